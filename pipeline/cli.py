@@ -1,0 +1,112 @@
+"""Command-line front end: ``friction-pipeline`` (also ``python -m pipeline``).
+
+A thin layer over the library: parse arguments, call one function, report.  Exit codes:
+0 success, 2 bad input (a one-line ``error:`` message on stderr, no traceback), 1 internal
+error (with a traceback, to report as a bug).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import traceback
+from collections.abc import Sequence
+from pathlib import Path
+
+from pipeline import __version__
+from pipeline.errors import InputError
+from pipeline.io import dumps_json
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pipeline.run import run_scene
+    from pipeline.scene import load_scene
+
+    scene = load_scene(args.scene)
+    rec = run_scene(scene, args.out, force=args.force, progress=_progress(args))
+    for st in rec.stages:
+        how = "cached" if st["cached"] else f"{st['wall_time_s']:.2f} s"
+        print(f"{st['stage']:>12}: {how}", file=sys.stderr)
+    if not rec.stages:
+        print("no stage of this version applies to this scene", file=sys.stderr)
+    print(rec.record_path)
+    return 0
+
+
+def _cmd_synth(args: argparse.Namespace) -> int:
+    from pipeline.scene import load_scene
+    from pipeline.synth import synthesize
+
+    scene = load_scene(args.scene)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    res = synthesize(scene, out, progress=_progress(args))
+    for name in sorted(res.files):
+        print(out / name)
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from pipeline.scene import load_scene
+
+    scene = load_scene(args.scene)
+    sys.stdout.write(dumps_json(scene.to_dict()))
+    return 0
+
+
+def _progress(args: argparse.Namespace) -> bool | None:
+    return False if args.quiet else None
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``friction-pipeline``."""
+    p = argparse.ArgumentParser(
+        prog="friction-pipeline",
+        description="Friction of rubber on nano-asperity surfaces: images → stress maps → model.",
+    )
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def common(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("scene", help="scene file (TOML)")
+        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+
+    r = sub.add_parser("run", help="run every stage the scene asks for into a run folder")
+    common(r)
+    r.add_argument("--out", required=True, help="run folder (run.json and one folder a stage)")
+    r.add_argument("--force", action="store_true", help="recompute stages even if cached")
+    r.set_defaults(func=_cmd_run)
+
+    s = sub.add_parser("synth", help="simulate a synthetic scene into an image stack + truth")
+    common(s)
+    s.add_argument("--out", required=True, help="output folder")
+    s.set_defaults(func=_cmd_synth)
+
+    v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
+    common(v)
+    v.set_defaults(func=_cmd_validate)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except Exception:
+        traceback.print_exc()
+        print("internal error: this is a bug in friction-pipeline; please report it with the "
+              "traceback above", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

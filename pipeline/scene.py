@@ -1,0 +1,431 @@
+"""Scenes: one experiment or simulation, read from TOML, validated, in SI units.
+
+A scene file has one table per concern.  Keys carry their unit in the name (``radius_m``,
+``normal_force_N``); values are SI.  Example (see ``data_samples/`` for complete ones)::
+
+    [scene]
+    name = "smooth_uniform"
+    seed = 1
+    effects = ["shot_noise", "read_noise"]
+
+    [lens]
+    radius_m = 9.4e-3
+    normal_force_N = 1.4
+
+    [sliding]
+    velocity_m_s = 1e-3          # the rubber moves towards +x under the fixed lens
+
+    [substrate]
+    youngs_modulus_Pa = 2.4e6
+    poisson_ratio = 0.5
+
+    [markers]
+    pitch_m = 400e-6
+    diameter_m = 20e-6
+
+    [camera]
+    pixel_size_m = 10e-6
+    width_px = 512
+    height_px = 512
+    frame_rate_Hz = 10
+    bit_depth = 8
+
+    [synth]                      # a synthetic scene; an experiment has [inputs] instead
+    shear_model = "uniform"
+    shear_stress_Pa = 0.4e6
+
+Paths in ``[inputs]`` are relative to the scene file.  :func:`load_scene` raises
+:class:`~pipeline.errors.InputError` naming the file, the line and the key for every mistake.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any
+
+from pipeline.effects import CATALOGUE
+from pipeline.errors import InputError
+from pipeline.schema import (
+    Where,
+    all_of,
+    between,
+    build,
+    non_negative,
+    one_of,
+    positive,
+    spec,
+    to_dict,
+)
+
+PRESETS = ("draft", "standard", "fine")
+
+
+@dataclass(frozen=True)
+class SceneInfo:
+    """``[scene]``: identity, random seed, effects and accuracy preset."""
+
+    name: str = spec("a short name for the scene")
+    seed: int = spec("seed of every random draw (same seed, same bytes out)", non_negative)
+    effects: tuple[str, ...] = spec("physical and imaging effects to simulate", default=())
+    preset: str = spec("accuracy preset", one_of(*PRESETS), default="standard")
+    description: str = spec("free text", default="")
+
+
+@dataclass(frozen=True)
+class Lens:
+    """``[lens]``: the fixed silica lens."""
+
+    radius_m: float = spec("radius of curvature", positive, "m")
+    normal_force_N: float = spec("imposed normal force", positive, "N")
+
+
+@dataclass(frozen=True)
+class Sliding:
+    """``[sliding]``: the rubber slides towards +x relative to the fixed lens."""
+
+    velocity_m_s: float = spec(
+        "sliding speed of the rubber towards +x",
+        lambda v: None if v > 0 else "must be > 0 (the rubber moves towards +x)",
+        "m/s",
+    )
+
+
+@dataclass(frozen=True)
+class Substrate:
+    """``[substrate]``: the PDMS block.  ``thickness_m`` matters only with ``finite_thickness``."""
+
+    youngs_modulus_Pa: float = spec("Young's modulus (relaxed)", positive, "Pa")
+    poisson_ratio: float = spec("Poisson's ratio; 0.5 is incompressible and allowed",
+                                between(-1.0, 0.5, lo_open=True))
+    thickness_m: float = spec("block thickness", positive, "m", default=15e-3)
+    length_m: float = spec("block length along sliding", positive, "m", default=60e-3)
+    width_m: float = spec("block width across sliding", positive, "m", default=30e-3)
+
+    @property
+    def shear_modulus_Pa(self) -> float:
+        """μ = E / (2(1 + ν)), Pa."""
+        return self.youngs_modulus_Pa / (2.0 * (1.0 + self.poisson_ratio))
+
+    @property
+    def contact_modulus_Pa(self) -> float:
+        """E* = E / (1 − ν²) for a rigid indenter, Pa."""
+        return self.youngs_modulus_Pa / (1.0 - self.poisson_ratio**2)
+
+
+@dataclass(frozen=True)
+class Markers:
+    """``[markers]``: the square network of marker dots on the rubber surface."""
+
+    pitch_m: float = spec("centre-to-centre spacing of the square lattice", positive, "m")
+    diameter_m: float = spec("dot diameter", positive, "m")
+
+    def __post_init__(self) -> None:
+        if self.diameter_m >= self.pitch_m:
+            raise ValueError(
+                f"diameter_m ({self.diameter_m:g}) must be smaller than pitch_m ({self.pitch_m:g})"
+            )
+
+
+@dataclass(frozen=True)
+class Camera:
+    """``[camera]``: the camera filming the contact through the rubber.
+
+    Image axes: x along columns, y along rows, pixel centres at integer coordinates, origin
+    at the centre of the top-left pixel.  The image centre sits at ``field_center_m`` in the
+    lens frame (origin at the lens apex, x along sliding).
+    """
+
+    pixel_size_m: float = spec("size of one pixel on the sample", positive, "m")
+    width_px: int = spec("image width", between(16, 65536), "px")
+    height_px: int = spec("image height", between(16, 65536), "px")
+    frame_rate_Hz: float = spec("frames per second", positive, "Hz")
+    bit_depth: int = spec("bits per pixel", lambda v: None if v in (8, 16) else "must be 8 or 16")
+    field_center_m: tuple[float, float] = spec("lens-frame position of the image centre",
+                                               unit="m", default=(0.0, 0.0))
+    psf_sigma_px: float = spec("Gaussian sigma of the in-focus optics PSF", positive, "px",
+                               default=0.7)
+    background_level: float = spec("bright background as a fraction of full scale",
+                                   between(0.05, 0.95), default=0.75)
+    marker_contrast: float = spec("relative darkening at the centre of an unblurred dot",
+                                  between(0.05, 1.0), default=0.6)
+
+
+@dataclass(frozen=True)
+class Synth:
+    """``[synth]``: what the forward simulation of steady sliding should produce.
+
+    Shear models (traction magnitude τ inside the Hertz contact of radius a, directed
+    against the rubber's motion):
+
+    - ``uniform``: τ = ``shear_stress_Pa``;
+    - ``amontons``: τ = ``friction_coefficient`` · p;
+    - ``gradient``: τ = ``shear_stress_Pa`` · (1 + ``shear_gradient`` · x / a).
+    """
+
+    shear_model: str = spec("shear stress model", one_of("uniform", "amontons", "gradient"),
+                            default="uniform")
+    shear_stress_Pa: float = spec("τ0 of the uniform and gradient models", positive, "Pa",
+                                  default=0.4e6)
+    friction_coefficient: float | None = spec("μ of the amontons model", positive, default=None)
+    shear_gradient: float = spec("g of the gradient model", between(-1, 1, True, True),
+                                 default=0.0)
+    n_frames: int = spec("frames in the stack", between(1, 100000), default=100)
+    grid_m: float = spec("cell size of the traction/displacement grid of the simulation",
+                         positive, "m", default=10e-6)
+    truth_grid_m: float = spec("cell size of the ground-truth maps in truth.npz", positive, "m",
+                               default=20e-6)
+    lattice_rotation_rad: float = spec("rotation of the marker lattice from the sliding axis",
+                                       between(-math.pi / 4, math.pi / 4), "rad", default=0.05)
+    lattice_origin_m: tuple[float, float] = spec(
+        "lens-frame position of marker (0, 0) at time 0", unit="m", default=(0.0, 0.0))
+    transient_length_m: float = spec("stage travel over which friction builds up at start",
+                                     non_negative, "m", default=150e-6)
+    force_log_rate_Hz: float = spec("sampling rate of the force log", positive, "Hz",
+                                    default=50.0)
+    supersampling: int = spec("sub-samples per pixel and axis when rendering dots",
+                              between(1, 32), default=8)
+
+    def __post_init__(self) -> None:
+        if self.shear_model == "amontons" and self.friction_coefficient is None:
+            raise ValueError("shear_model 'amontons' needs friction_coefficient")
+        if self.shear_model == "gradient" and self.shear_gradient == 0.0:
+            raise ValueError("shear_model 'gradient' needs a non-zero shear_gradient")
+        if self.truth_grid_m < self.grid_m:
+            raise ValueError("truth_grid_m must be >= grid_m (truth maps are averaged from it)")
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """``[inputs]``: files of a real experiment, relative to the scene file."""
+
+    stack: str = spec("image stack of the sliding contact (TIFF, video or folder)")
+    reference: str | None = spec("image of the unloaded block", default=None)
+    force_log: str | None = spec("CSV force log", default=None)
+
+
+SECTIONS: dict[str, type] = {
+    "scene": SceneInfo,
+    "lens": Lens,
+    "sliding": Sliding,
+    "substrate": Substrate,
+    "markers": Markers,
+    "camera": Camera,
+    "synth": Synth,
+    "inputs": Inputs,
+}
+REQUIRED = ("scene", "lens", "sliding", "substrate", "markers", "camera")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene.  Build with :func:`load_scene` or :func:`scene_from_dict`."""
+
+    path: Path
+    info: SceneInfo
+    lens: Lens
+    sliding: Sliding
+    substrate: Substrate
+    markers: Markers
+    camera: Camera
+    synth: Synth | None = None
+    inputs: Inputs | None = None
+    effect_params: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
+
+    @property
+    def name(self) -> str:
+        return self.info.name
+
+    @property
+    def seed(self) -> int:
+        return self.info.seed
+
+    @property
+    def effects(self) -> tuple[str, ...]:
+        """Names of the effects the scene calls for, in the order given."""
+        return self.info.effects
+
+    def has(self, effect: str) -> bool:
+        """Whether the scene calls for ``effect`` (which must be a catalogue name)."""
+        if effect not in CATALOGUE:
+            raise KeyError(f"{effect!r} is not an effect of the catalogue")
+        return effect in self.info.effects
+
+    def params(self, effect: str) -> Any:
+        """Parameters of an effect the scene calls for."""
+        if not self.has(effect):
+            raise KeyError(f"the scene does not call for {effect!r}")
+        return self.effect_params[effect]
+
+    def input_path(self, key: str) -> Path | None:
+        """Absolute path of an ``[inputs]`` file (relative paths are from the scene file)."""
+        if self.inputs is None:
+            return None
+        rel = getattr(self.inputs, key)
+        if rel is None:
+            return None
+        return (self.path.parent / rel).resolve()
+
+    def resolved_effects(self) -> list[dict[str, Any]]:
+        """The effects with their resolved parameters, as written into every output."""
+        return [
+            {
+                "name": n,
+                "kind": CATALOGUE[n].kind,
+                "params": to_dict(self.effect_params[n]),
+            }
+            for n in self.info.effects
+        ]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scene (defaults filled in, SI units) as plain data."""
+        out: dict[str, Any] = {"path": str(self.path)}
+        for name in SECTIONS:
+            sec = self.info if name == "scene" else getattr(self, name)
+            if sec is not None:
+                out[name] = to_dict(sec)
+        out["effect"] = {n: to_dict(p) for n, p in self.effect_params.items()}
+        return out
+
+    def section_dict(self, *names: str) -> dict[str, Any]:
+        """Plain data of some sections (used for a stage's cache key)."""
+        full = self.to_dict()
+        return {n: full.get(n) for n in names}
+
+
+def load_scene(path: str | Path) -> Scene:
+    """Read and validate a scene file.
+
+    Parameters
+    ----------
+    path
+        TOML scene file.
+
+    Returns
+    -------
+    Scene
+        Frozen, validated, SI units; defaults filled in.
+
+    Raises
+    ------
+    InputError
+        For a missing or unreadable file, invalid TOML, or any invalid key or value.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: scene file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read scene file ({exc})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: invalid TOML: {exc}") from None
+    return scene_from_dict(data, path=path, text=text)
+
+
+def scene_from_dict(data: Mapping[str, Any], path: str | Path = "<scene>", text: str = "") -> Scene:
+    """Validate a scene given as nested dicts (as TOML parses it); see :func:`load_scene`."""
+    path = Path(path)
+    if path.exists():
+        path = path.resolve()
+    root = Where(path, text, ())
+
+    allowed = set(SECTIONS) | {"effect"}
+    for key in data:
+        if key not in allowed:
+            close = difflib.get_close_matches(key, sorted(allowed), n=1, cutoff=0.5)
+            hint = f"; did you mean [{close[0]}]?" if close else ""
+            line = root.child(key).line_of()
+            at = f"{path}" + (f":{line}" if line else "")
+            raise InputError(
+                f"{at}: unknown table [{key}]{hint} (valid tables: {', '.join(sorted(allowed))})"
+            )
+    for name in REQUIRED:
+        if name not in data:
+            raise InputError(f"{path}: missing required table [{name}]")
+
+    sections = {
+        name: build(cls, data[name], root.child(name))
+        for name, cls in SECTIONS.items()
+        if name in data
+    }
+    info: SceneInfo = sections.pop("scene")
+    effect_params = _resolve_effects(info, data.get("effect", {}), root)
+    scene = Scene(
+        path=path,
+        info=info,
+        effect_params=MappingProxyType(effect_params),
+        **sections,
+    )
+    _check_consistency(scene, root)
+    return scene
+
+
+def _resolve_effects(info: SceneInfo, tables: Any, root: Where) -> dict[str, Any]:
+    where = root.child("scene")
+    seen: set[str] = set()
+    for name in info.effects:
+        if name not in CATALOGUE:
+            close = difflib.get_close_matches(name, list(CATALOGUE), n=1, cutoff=0.5)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise where.error(
+                "effects",
+                f"unknown effect {name!r}{hint} (known: {', '.join(sorted(CATALOGUE))})",
+            )
+        if name in seen:
+            raise where.error("effects", f"effect {name!r} is listed twice")
+        seen.add(name)
+        if not CATALOGUE[name].implemented_in:
+            raise where.error(
+                "effects",
+                f"effect {name!r} is known but no stage of this version implements it; "
+                "remove it from the list",
+            )
+    if not isinstance(tables, Mapping):
+        raise root.error("effect", "must be a table of tables, e.g. [effect.blur]")
+    for name in tables:
+        if name not in CATALOGUE:
+            close = difflib.get_close_matches(name, list(CATALOGUE), n=1, cutoff=0.5)
+            hint = f"; did you mean [effect.{close[0]}]?" if close else ""
+            raise root.child("effect").child(name).error(None, f"unknown effect{hint}")
+        if name not in info.effects:
+            raise root.child("effect").child(name).error(
+                None, f"parameters given for effect {name!r}, which [scene] effects does not name"
+            )
+    return {
+        name: build(CATALOGUE[name].params, tables.get(name, {}), root.child("effect").child(name))
+        for name in info.effects
+    }
+
+
+def _check_consistency(scene: Scene, root: Where) -> None:
+    """Checks that involve more than one table."""
+    if scene.synth is None and scene.inputs is None:
+        raise InputError(
+            f"{scene.path}: a scene needs [synth] (a simulation) or [inputs] (an experiment)"
+        )
+    if scene.synth is not None and scene.inputs is not None:
+        raise InputError(
+            f"{scene.path}: a scene has either [synth] or [inputs], not both "
+            "(a synthetic run writes its own inputs)"
+        )
+    dot_px = scene.markers.diameter_m / scene.camera.pixel_size_m
+    if dot_px < 1.0:
+        raise root.child("markers").error(
+            "diameter_m",
+            f"dots of {scene.markers.diameter_m:g} m are {dot_px:.2f} px with pixel_size_m "
+            f"{scene.camera.pixel_size_m:g}: markers under one pixel cannot be localised "
+            "(check the units: metres)",
+        )
+    if scene.inputs is not None:
+        for key in ("stack", "reference", "force_log"):
+            p = scene.input_path(key)
+            if p is not None and not p.exists():
+                raise root.child("inputs").error(key, f"file not found: {p}")

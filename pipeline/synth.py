@@ -1,0 +1,637 @@
+"""Forward simulation of steady sliding: what the camera would film, with its ground truth.
+
+The chain, each step a small function:
+
+1. :func:`traction_field` — tractions the lens exerts on the rubber: Hertz pressure from the
+   lens radius, load and modulus, and a shear stress by model (``uniform``, ``amontons``,
+   ``gradient``) opposing the rubber's motion (towards +x), so ``shear_x_Pa`` < 0.  Values are
+   cell averages (supersampled), so the contact edge is not staircased.
+2. :func:`surface_displacement` — the surface displacement, computed *aperiodically*: exact
+   cell integrals of the Boussinesq–Cerruti kernel convolved by zero-padded FFT, plus the
+   smooth bonded-layer correction when the scene calls for ``finite_thickness``.  This is
+   independent of the inversion's operators (no inverse crime).
+3. :class:`Lattice` and :func:`marker_tracks` — the square marker lattice translates with the
+   block; a marker's displacement is a function of its reference (Lagrangian) position in the
+   lens frame, and its image position is reference + translation + displacement.  Friction
+   builds up over ``transient_length_m`` of stage travel before steady sliding.
+4. Rendering (:mod:`pipeline.imaging.render`) with only the imaging effects the scene names.
+5. :func:`synthesize` writes ``stack.tif``, ``reference.tif``, ``force_log.csv``, ``truth.npz``
+   and ``synth.json`` atomically.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import interpolate, signal, special
+from tqdm import tqdm
+
+from pipeline import __version__
+from pipeline.errors import InputError, InternalError
+from pipeline.imaging.render import SpotModel, add_noise, quantize, render_spots
+from pipeline.imaging.stack import write_tiff_stack
+from pipeline.io import AtomicDir, dumps_json, npz_bytes, sha256_file
+from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
+from pipeline.mechanics.hertz import HertzContact, hertz_sphere
+from pipeline.scene import Scene
+
+OUTPUT_FILES = ("stack.tif", "reference.tif", "force_log.csv", "truth.npz", "synth.json")
+FORCE_LOG_COLUMNS = ("time_s", "normal_force_N", "tangential_force_N", "stage_position_m")
+
+
+def rng_for(seed: int, stream: str, *index: int) -> np.random.Generator:
+    """An independent, reproducible random stream per purpose (and frame)."""
+    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(stream.encode()),
+                                                         *index]))
+
+
+def _uniform_hash(seed: int, stream: str, i: NDArray, j: NDArray) -> NDArray[np.float64]:
+    """Uniform [0, 1) numbers fixed per lattice site (splitmix64 of seed, stream, i, j)."""
+    with np.errstate(over="ignore"):
+        x = (np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15)
+             ^ np.uint64(zlib.crc32(stream.encode())))
+        x = x + (i.astype(np.int64).astype(np.uint64) * np.uint64(0xBF58476D1CE4E5B9))
+        x = x ^ (j.astype(np.int64).astype(np.uint64) * np.uint64(0x94D049BB133111EB))
+        for shift, mult in ((30, 0xBF58476D1CE4E5B9), (27, 0x94D049BB133111EB)):
+            x = (x ^ (x >> np.uint64(shift))) * np.uint64(mult)
+        x = x ^ (x >> np.uint64(31))
+    return (x >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
+# --- 1. tractions ---------------------------------------------------------------------------
+
+
+def cell_centres(lo: float, hi: float, cell: float) -> NDArray[np.float64]:
+    """Centres (i + ½)·cell of the cells of a lattice aligned on 0 that cover [lo, hi]."""
+    i0, i1 = math.floor(lo / cell), math.ceil(hi / cell)
+    return (np.arange(i0, i1) + 0.5) * cell
+
+
+@dataclass(frozen=True)
+class TractionField:
+    """Cell-averaged tractions on the rubber surface, lens frame, SI.
+
+    Attributes
+    ----------
+    x_m, y_m
+        Cell centres, 1-D, m.
+    shear_x_Pa, shear_y_Pa, pressure_Pa
+        2-D, indexed [y, x], Pa.  Shear is the traction the lens exerts on the rubber.
+    cell_m
+        Cell side, m.
+    contact
+        The Hertz contact the pressure comes from.
+    """
+
+    x_m: NDArray[np.float64]
+    y_m: NDArray[np.float64]
+    shear_x_Pa: NDArray[np.float64]
+    shear_y_Pa: NDArray[np.float64]
+    pressure_Pa: NDArray[np.float64]
+    cell_m: float
+    contact: HertzContact
+
+    @property
+    def normal_force_N(self) -> float:
+        """∫ p dA, N."""
+        return float(self.pressure_Pa.sum() * self.cell_m**2)
+
+    @property
+    def friction_force_N(self) -> float:
+        """Magnitude of ∫ t dA, N."""
+        fx = self.shear_x_Pa.sum() * self.cell_m**2
+        fy = self.shear_y_Pa.sum() * self.cell_m**2
+        return float(math.hypot(fx, fy))
+
+
+def shear_magnitude(scene: Scene, x_m: NDArray, pressure_Pa: NDArray, a_m: float) -> NDArray:
+    """Shear stress magnitude τ (Pa) of the scene's shear model, zero outside the contact."""
+    syn = scene.synth
+    assert syn is not None
+    inside = pressure_Pa > 0
+    if syn.shear_model == "uniform":
+        tau = np.full_like(pressure_Pa, syn.shear_stress_Pa)
+    elif syn.shear_model == "amontons":
+        tau = syn.friction_coefficient * pressure_Pa
+    else:  # gradient along sliding, as the seed paper reports
+        tau = syn.shear_stress_Pa * (1.0 + syn.shear_gradient * x_m / a_m)
+    return np.where(inside, tau, 0.0)
+
+
+def traction_field(
+    scene: Scene,
+    cell_m: float,
+    extent_m: tuple[float, float, float, float] | None = None,
+    subsamples: int = 8,
+) -> TractionField:
+    """Cell-averaged Hertz pressure and model shear on an aligned grid.
+
+    Parameters
+    ----------
+    scene
+        A scene with a ``[synth]`` table.
+    cell_m
+        Cell side, m.
+    extent_m
+        (x_min, x_max, y_min, y_max) to cover, m; default: the contact's bounding square.
+    subsamples
+        Sub-samples per cell and axis for the cell averages.
+    """
+    sub = scene.substrate
+    hz = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
+                      sub.poisson_ratio)
+    a = hz.radius_m
+    if extent_m is None:
+        extent_m = (-a, a, -a, a)
+    x = cell_centres(extent_m[0], extent_m[1], cell_m)
+    y = cell_centres(extent_m[2], extent_m[3], cell_m)
+    off = ((np.arange(subsamples) + 0.5) / subsamples - 0.5) * cell_m
+    p = np.zeros((y.size, x.size))
+    tau = np.zeros_like(p)
+    # only cells that touch the contact need sub-sampling
+    near_x = np.abs(x) < a + cell_m
+    near_y = np.abs(y) < a + cell_m
+    xs = (x[near_x][:, None] + off[None, :]).ravel()  # (nx·s,)
+    ys = (y[near_y][:, None] + off[None, :]).ravel()
+    if xs.size and ys.size:
+        X, Y = np.meshgrid(xs, ys)
+        P = hz.pressure(np.hypot(X, Y))
+        T = shear_magnitude(scene, X, P, a)
+        ny, nx = near_y.sum(), near_x.sum()
+
+        def cell_mean(v: NDArray) -> NDArray:
+            return v.reshape(ny, subsamples, nx, subsamples).mean(axis=(1, 3))
+
+        p[np.ix_(near_y, near_x)] = cell_mean(P)
+        tau[np.ix_(near_y, near_x)] = cell_mean(T)
+    return TractionField(x_m=x, y_m=y, shear_x_Pa=-tau, shear_y_Pa=np.zeros_like(tau),
+                         pressure_Pa=p, cell_m=cell_m, contact=hz)
+
+
+# --- 2. displacement ------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DisplacementGrid:
+    """Surface displacement on a grid, split into the parts due to pressure and to shear.
+
+    The split lets the start-up transient scale the shear part alone (linear elasticity).
+
+    Attributes
+    ----------
+    x_m, y_m
+        Grid nodes, 1-D, m.
+    from_pressure, from_shear
+        Shape (3, ny, nx): (u_x, u_y, u_z), m; u_z > 0 into the rubber.
+    """
+
+    x_m: NDArray[np.float64]
+    y_m: NDArray[np.float64]
+    from_pressure: NDArray[np.float64]
+    from_shear: NDArray[np.float64]
+
+    def total(self, shear_factor: float = 1.0) -> NDArray[np.float64]:
+        """u = u_pressure + shear_factor · u_shear, shape (3, ny, nx), m."""
+        return self.from_pressure + shear_factor * self.from_shear
+
+    def splines(self) -> dict[str, interpolate.RectBivariateSpline]:
+        """Bicubic interpolants of the lateral components, keyed 'px', 'py', 'sx', 'sy'."""
+        out = {}
+        for key, field in (("p", self.from_pressure), ("s", self.from_shear)):
+            for c, name in ((0, "x"), (1, "y")):
+                out[key + name] = interpolate.RectBivariateSpline(self.y_m, self.x_m, field[c])
+        return out
+
+
+def surface_displacement(
+    tractions: TractionField,
+    x_m: NDArray[np.float64],
+    y_m: NDArray[np.float64],
+    youngs_modulus_Pa: float,
+    poisson_ratio: float,
+    thickness_m: float | None = None,
+) -> DisplacementGrid:
+    """Aperiodic surface displacement at grid nodes from cell tractions.
+
+    Parameters
+    ----------
+    tractions
+        Cell tractions; its cells must lie on the same aligned lattice as ``x_m``, ``y_m``.
+    x_m, y_m
+        Output nodes (cell centres of the same lattice), 1-D, m.
+    youngs_modulus_Pa, poisson_ratio
+        E (Pa) and ν.
+    thickness_m
+        Bonded layer thickness, m; ``None`` for a half-space.
+    """
+    d = tractions.cell_m
+    xs, ys = tractions.x_m, tractions.y_m
+    for name, out, src in (("x", x_m, xs), ("y", y_m, ys)):
+        shift = (out[0] - src[0]) / d
+        if abs(shift - round(shift)) > 1e-6 or not np.allclose(np.diff(out), d):
+            raise InternalError(f"output {name} nodes are not on the traction lattice")
+    # offsets observer − source covered by a 'valid' convolution, in order
+    ox = (x_m[0] - xs[-1]) + d * np.arange(x_m.size + xs.size - 1)
+    oy = (y_m[0] - ys[-1]) + d * np.arange(y_m.size + ys.size - 1)
+    OX, OY = np.meshgrid(ox, oy)
+    K = halfspace_cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio)
+    if thickness_m is not None:
+        K += layer_correction_kernel(OX, OY, youngs_modulus_Pa, poisson_ratio,
+                                     thickness_m) * d * d
+    del OX, OY
+
+    def conv(kernel: NDArray, load: NDArray) -> NDArray:
+        if not np.any(load):
+            return np.zeros((y_m.size, x_m.size))
+        return signal.fftconvolve(kernel, load, mode="valid")
+
+    t = (tractions.shear_x_Pa, tractions.shear_y_Pa)
+    p = tractions.pressure_Pa
+    from_p = np.stack([conv(K[i, 2], p) for i in range(3)])
+    from_s = np.stack([conv(K[i, 0], t[0]) + conv(K[i, 1], t[1]) for i in range(3)])
+    return DisplacementGrid(x_m=x_m, y_m=y_m, from_pressure=from_p, from_shear=from_s)
+
+
+# --- 3. kinematics --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Lattice:
+    """Square marker lattice on the block: site (i, j) at origin + pitch · R(θ) · (i, j).
+
+    Positions are in the lens frame at time 0 (before any translation), m.
+    """
+
+    pitch_m: float
+    rotation_rad: float
+    origin_m: tuple[float, float]
+
+    def positions(self, i: NDArray, j: NDArray) -> NDArray[np.float64]:
+        """Positions of sites (i, j), shape (N, 2), m."""
+        c, s = math.cos(self.rotation_rad), math.sin(self.rotation_rad)
+        px = self.origin_m[0] + self.pitch_m * (c * i - s * j)
+        py = self.origin_m[1] + self.pitch_m * (s * i + c * j)
+        return np.stack([px, py], axis=-1)
+
+    def sites_in(self, x0: float, x1: float, y0: float, y1: float) -> tuple[NDArray, NDArray]:
+        """Indices (i, j) of every site whose position lies in the box, 1-D int arrays."""
+        c, s = math.cos(self.rotation_rad), math.sin(self.rotation_rad)
+        corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]) - self.origin_m
+        ij = corners @ np.array([[c, -s], [s, c]]) / self.pitch_m  # inverse rotation
+        lo, hi = np.floor(ij.min(axis=0)) - 1, np.ceil(ij.max(axis=0)) + 1
+        I, J = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+        I, J = I.ravel().astype(int), J.ravel().astype(int)
+        pos = self.positions(I, J)
+        keep = ((pos[:, 0] >= x0) & (pos[:, 0] <= x1) & (pos[:, 1] >= y0) & (pos[:, 1] <= y1))
+        return I[keep], J[keep]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pixel ↔ lens-frame mapping of the scene's camera (x along columns, y along rows)."""
+
+    pixel_size_m: float
+    width_px: int
+    height_px: int
+    center_m: tuple[float, float]
+
+    def to_px(self, xy_m: NDArray) -> NDArray[np.float64]:
+        """Lens-frame positions (N, 2), m → pixel coordinates (N, 2)."""
+        cx = (self.width_px - 1) / 2.0
+        cy = (self.height_px - 1) / 2.0
+        return np.stack([(xy_m[:, 0] - self.center_m[0]) / self.pixel_size_m + cx,
+                         (xy_m[:, 1] - self.center_m[1]) / self.pixel_size_m + cy], axis=-1)
+
+    def field_m(self) -> tuple[float, float, float, float]:
+        """Lens-frame box (x0, x1, y0, y1) seen by the camera, m (pixel edges)."""
+        hw = 0.5 * self.width_px * self.pixel_size_m
+        hh = 0.5 * self.height_px * self.pixel_size_m
+        return (self.center_m[0] - hw, self.center_m[0] + hw,
+                self.center_m[1] - hh, self.center_m[1] + hh)
+
+
+@dataclass(frozen=True)
+class Timeline:
+    """Per-frame times, stage readings, true translations and shear build-up."""
+
+    time_s: NDArray[np.float64]
+    stage_position_m: NDArray[np.float64]
+    translation_m: NDArray[np.float64]  # (n, 2): true rigid translation of the block
+    shear_factor: NDArray[np.float64]
+
+
+def shear_buildup(stage_m: NDArray, transient_length_m: float) -> NDArray[np.float64]:
+    """Fraction of the steady friction reached after ``stage_m`` of travel: 1 − e^{−s/s0}."""
+    if transient_length_m == 0:
+        return np.ones_like(stage_m)
+    return -np.expm1(-np.clip(stage_m, 0, None) / transient_length_m)
+
+
+def timeline(scene: Scene) -> Timeline:
+    """Frame times from 0 at the camera's rate; stage at v·t; jitter when the scene names it."""
+    syn = scene.synth
+    assert syn is not None
+    t = np.arange(syn.n_frames) / scene.camera.frame_rate_Hz
+    stage = scene.sliding.velocity_m_s * t
+    trans = np.stack([stage, np.zeros_like(stage)], axis=1)
+    if scene.has("stage_jitter"):
+        sd = scene.params("stage_jitter").sd_m
+        trans = trans + rng_for(scene.seed, "stage_jitter").normal(0.0, sd, trans.shape)
+    return Timeline(time_s=t, stage_position_m=stage, translation_m=trans,
+                    shear_factor=shear_buildup(stage, syn.transient_length_m))
+
+
+@dataclass(frozen=True)
+class MarkerTrack:
+    """Markers of one frame (only sites that carry a marker and are seen)."""
+
+    i: NDArray[np.int64]
+    j: NDArray[np.int64]
+    ref_m: NDArray[np.float64]  # (N, 2) reference position in the lens frame (Lagrangian)
+    u_m: NDArray[np.float64]  # (N, 2) lateral displacement at ref_m
+    xy_px: NDArray[np.float64]  # (N, 2) image position
+
+
+def marker_tracks(
+    scene: Scene,
+    lattice: Lattice,
+    cam: Camera,
+    field: DisplacementGrid,
+    splines: dict[str, interpolate.RectBivariateSpline] | None,
+    translation_m: tuple[float, float],
+    shear_factor: float,
+    margin_px: float,
+) -> MarkerTrack:
+    """Image positions of the markers for one rigid translation of the block.
+
+    ``splines`` are ``field.splines()`` (computed once by the caller); ``None`` gives the
+    unloaded reference (no displacement).
+    """
+    gx0, gx1 = field.x_m[0], field.x_m[-1]
+    gy0, gy1 = field.y_m[0], field.y_m[-1]
+    tx, ty = translation_m
+    # sites whose translated reference position lies on the displacement grid
+    i, j = lattice.sites_in(gx0 - tx, gx1 - tx, gy0 - ty, gy1 - ty)
+    if scene.has("missing_markers"):
+        frac = scene.params("missing_markers").fraction
+        keep = _uniform_hash(scene.seed, "missing_markers", i, j) >= frac
+        i, j = i[keep], j[keep]
+    ref = lattice.positions(i, j) + np.array([tx, ty])
+    u = np.zeros_like(ref)
+    if splines is not None:
+        sp = splines
+        Y, X = ref[:, 1], ref[:, 0]
+        u[:, 0] = sp["px"].ev(Y, X) + shear_factor * sp["sx"].ev(Y, X)
+        u[:, 1] = sp["py"].ev(Y, X) + shear_factor * sp["sy"].ev(Y, X)
+    xy = cam.to_px(ref + u)
+    seen = ((xy[:, 0] > -margin_px) & (xy[:, 0] < cam.width_px - 1 + margin_px)
+            & (xy[:, 1] > -margin_px) & (xy[:, 1] < cam.height_px - 1 + margin_px))
+    return MarkerTrack(i=i[seen], j=j[seen], ref_m=ref[seen], u_m=u[seen], xy_px=xy[seen])
+
+
+# --- 4. imaging effects ---------------------------------------------------------------------
+
+
+def _smooth_step(r: NDArray, edge: float, width: float) -> NDArray:
+    """1 inside radius ``edge``, 0 outside, with an erf edge of ``width``."""
+    return 0.5 * special.erfc((r - edge) / width)
+
+
+def background_image(scene: Scene, cam: Camera, contact_radius_m: float,
+                     loaded: bool) -> NDArray[np.float64]:
+    """Bright background in DN with the illumination, dust and contact-shading effects named."""
+    full = 2.0**scene.camera.bit_depth - 1
+    H, W = cam.height_px, cam.width_px
+    yy, xx = np.mgrid[0:H, 0:W].astype(float)
+    bg = np.full((H, W), scene.camera.background_level * full)
+    if scene.has("illumination"):
+        q = scene.params("illumination")
+        ang = math.radians(q.angle_deg)
+        u = ((xx - (W - 1) / 2) * math.cos(ang) + (yy - (H - 1) / 2) * math.sin(ang)) / W
+        rho2 = ((xx - (W - 1) / 2) ** 2 + (yy - (H - 1) / 2) ** 2) / (((W - 1) / 2) ** 2
+                                                                      + ((H - 1) / 2) ** 2)
+        bg *= (1.0 + q.gradient * u) * (1.0 - q.vignetting * rho2)
+    if scene.has("contact_shading") and loaded:
+        q = scene.params("contact_shading")
+        X = (xx - (W - 1) / 2) * cam.pixel_size_m + cam.center_m[0]
+        Y = (yy - (H - 1) / 2) * cam.pixel_size_m + cam.center_m[1]
+        bg *= 1.0 + q.contrast * _smooth_step(np.hypot(X, Y), contact_radius_m, q.edge_width_m)
+    if scene.has("dust"):
+        q = scene.params("dust")
+        rng = rng_for(scene.seed, "dust")
+        sigma = _blur_sigma(scene)
+        for _ in range(q.count):
+            d_px = math.exp(rng.uniform(math.log(q.min_diameter_m), math.log(q.max_diameter_m)))
+            d_px /= cam.pixel_size_m
+            c = q.contrast * rng.uniform(0.5, 1.0)
+            pos = rng.uniform([0, 0], [W - 1, H - 1])
+            bg = render_spots(bg, pos[None, :], SpotModel(d_px, sigma, c), 4)
+    return bg
+
+
+def _blur_sigma(scene: Scene) -> float:
+    s = scene.camera.psf_sigma_px
+    if scene.has("blur"):
+        s = math.hypot(s, scene.params("blur").sigma_px)
+    return s
+
+
+def render_frame(scene: Scene, background: NDArray, spot: SpotModel, xy_px: NDArray,
+                 stream: str, index: int) -> NDArray:
+    """One quantised frame: dots on the background, then the noise effects named."""
+    img = render_spots(background, xy_px, spot, scene.synth.supersampling)
+    shot = scene.params("shot_noise").full_well_electrons if scene.has("shot_noise") else None
+    read = scene.params("read_noise").sd_DN if scene.has("read_noise") else None
+    if shot is not None or read is not None:
+        img = add_noise(img, rng_for(scene.seed, stream, index),
+                        2.0**scene.camera.bit_depth - 1, shot, read)
+    return quantize(img, scene.camera.bit_depth)
+
+
+# --- 5. the whole simulation ----------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    """What :func:`synthesize` wrote and its main numbers."""
+
+    out_dir: Path
+    files: dict[str, str]  # name → sha256
+    summary: dict[str, Any]
+
+
+def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camera, float]:
+    """Tractions and displacement over the camera field plus a margin.
+
+    Returns the tractions (contact box), the displacement grid, the camera and the margin (m).
+    """
+    syn, sub = scene.synth, scene.substrate
+    assert syn is not None
+    tr = traction_field(scene, syn.grid_m)
+    a = tr.contact.radius_m
+    if a / syn.grid_m < 20:
+        raise InputError(
+            f"{scene.path}: [synth] grid_m = {syn.grid_m:g} m resolves the contact radius "
+            f"({a:.3g} m) with only {a / syn.grid_m:.1f} cells; use grid_m <= {a / 20:.2g}"
+        )
+    cam = Camera(scene.camera.pixel_size_m, scene.camera.width_px, scene.camera.height_px,
+                 scene.camera.field_center_m)
+    # the largest lateral displacement is at the contact centre: (1+ν)(2−ν)τa/E for uniform τ
+    nu, E = sub.poisson_ratio, sub.youngs_modulus_Pa
+    tau_max = float(np.max(np.abs(tr.shear_x_Pa))) if tr.shear_x_Pa.size else 0.0
+    u_est = (1 + nu) * (2 - nu) * tau_max * a / E + (1 + nu) * (1 - 2 * nu) * \
+        tr.contact.mean_pressure_Pa * a / E
+    margin = 1.5 * u_est + 10 * cam.pixel_size_m + scene.markers.diameter_m
+    x0, x1, y0, y1 = cam.field_m()
+    xg = cell_centres(x0 - margin, x1 + margin, syn.grid_m)
+    yg = cell_centres(y0 - margin, y1 + margin, syn.grid_m)
+    thickness = sub.thickness_m if scene.has("finite_thickness") else None
+    field = surface_displacement(tr, xg, yg, E, nu, thickness)
+    u_max = float(np.max(np.hypot(field.total()[0], field.total()[1])))
+    if u_max > margin - 5 * cam.pixel_size_m:
+        raise InternalError(f"displacement {u_max:.3g} m exceeds the grid margin {margin:.3g} m")
+    return tr, field, cam, margin
+
+
+def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) -> SynthResult:
+    """Simulate the scene and write its stack, reference, force log and ground truth.
+
+    Parameters
+    ----------
+    scene
+        A scene with a ``[synth]`` table.
+    out_dir
+        Destination folder; files appear there only once all are complete.
+    progress
+        Show a progress bar; default: only when stderr is a terminal.
+
+    Returns
+    -------
+    SynthResult
+    """
+    if scene.synth is None:
+        raise InputError(f"{scene.path}: synth needs a [synth] table in the scene")
+    syn = scene.synth
+    if progress is None:
+        progress = sys.stderr.isatty()
+    tr, field, cam, margin = simulate_field(scene)
+    a = tr.contact.radius_m
+    lattice = Lattice(scene.markers.pitch_m, syn.lattice_rotation_rad, syn.lattice_origin_m)
+    spot = SpotModel(scene.markers.diameter_m / cam.pixel_size_m, _blur_sigma(scene),
+                     scene.camera.marker_contrast)
+    support = spot.support_px
+    tl = timeline(scene)
+    splines = field.splines()
+    bg_loaded = background_image(scene, cam, a, loaded=True)
+    bg_ref = background_image(scene, cam, a, loaded=False)
+
+    tracks: list[MarkerTrack] = []
+    out_dir = Path(out_dir)
+    with AtomicDir(out_dir) as tmp:
+
+        def frames():
+            for f in tqdm(range(syn.n_frames), desc="synth frames", disable=not progress,
+                          file=sys.stderr):
+                tk = marker_tracks(scene, lattice, cam, field, splines, tuple(tl.translation_m[f]),
+                                   float(tl.shear_factor[f]), support)
+                tracks.append(tk)
+                yield render_frame(scene, bg_loaded, spot, tk.xy_px, "frame", f)
+
+        write_tiff_stack(tmp.path("stack.tif"), frames())
+        ref_track = marker_tracks(scene, lattice, cam, field, None, (0.0, 0.0), 0.0, support)
+        write_tiff_stack(tmp.path("reference.tif"),
+                         [render_frame(scene, bg_ref, spot, ref_track.xy_px, "reference", 0)])
+        _write_force_log(tmp.path("force_log.csv"), scene, tr)
+        truth = _truth_arrays(scene, field, tl, tracks, ref_track, tr, cam, lattice)
+        with open(tmp.path("truth.npz"), "wb") as f:
+            f.write(npz_bytes(truth))
+        files = {n: sha256_file(tmp.path(n)) for n in OUTPUT_FILES if n != "synth.json"}
+        summary = {
+            "scene": scene.name,
+            "pipeline_version": __version__,
+            "effects": scene.resolved_effects(),
+            "n_frames": syn.n_frames,
+            "image_shape_px": [cam.height_px, cam.width_px],
+            "contact_radius_m": a,
+            "indentation_m": tr.contact.indentation_m,
+            "peak_pressure_Pa": tr.contact.peak_pressure_Pa,
+            "friction_force_N": tr.friction_force_N,
+            "normal_force_N": tr.normal_force_N,
+            "grid_m": syn.grid_m,
+            "grid_margin_m": margin,
+            "max_lateral_displacement_m": float(np.max(np.hypot(field.total()[0],
+                                                                field.total()[1]))),
+            "markers_per_frame_mean": float(np.mean([len(t.i) for t in tracks])),
+            "files": files,
+        }
+        with open(tmp.path("synth.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json(summary))
+        files["synth.json"] = sha256_file(tmp.path("synth.json"))
+    return SynthResult(out_dir=out_dir, files=files, summary=summary)
+
+
+def _write_force_log(path: Path, scene: Scene, tr: TractionField) -> None:
+    syn = scene.synth
+    rate = syn.force_log_rate_Hz
+    t_end = (syn.n_frames - 1) / scene.camera.frame_rate_Hz
+    t = np.arange(int(math.floor(t_end * rate + 1e-9)) + 1) / rate
+    stage = scene.sliding.velocity_m_s * t
+    ft = tr.friction_force_N * shear_buildup(stage, syn.transient_length_m)
+    fn = np.full_like(t, scene.lens.normal_force_N)
+    if scene.has("force_noise"):
+        sd = scene.params("force_noise").sd_N
+        rng = rng_for(scene.seed, "force_noise")
+        fn = fn + rng.normal(0, sd, t.size)
+        ft = ft + rng.normal(0, sd, t.size)
+    with open(path, "w", encoding="utf-8", newline="\n") as f:
+        f.write(",".join(FORCE_LOG_COLUMNS) + "\n")
+        for row in zip(t, fn, ft, stage, strict=True):
+            f.write(",".join(f"{v:.9g}" for v in row) + "\n")
+
+
+def _truth_arrays(scene: Scene, field: DisplacementGrid, tl: Timeline,
+                  tracks: list[MarkerTrack], ref: MarkerTrack, tr: TractionField, cam: Camera,
+                  lattice: Lattice) -> dict[str, NDArray]:
+    syn = scene.synth
+    x0, x1, y0, y1 = cam.field_m()
+    truth_tr = traction_field(scene, syn.truth_grid_m, (x0, x1, y0, y1))
+    X, Y = truth_tr.x_m, truth_tr.y_m
+    u = field.total()
+    comps = [interpolate.RectBivariateSpline(field.y_m, field.x_m, u[c])(Y, X) for c in range(3)]
+    counts = np.array([len(t.i) for t in tracks])
+
+    def cat(name: str) -> NDArray:
+        return np.concatenate([getattr(t, name) for t in tracks])
+
+    return {
+        "x_m": X, "y_m": Y,
+        "shear_x_Pa": truth_tr.shear_x_Pa, "shear_y_Pa": truth_tr.shear_y_Pa,
+        "pressure_Pa": truth_tr.pressure_Pa,
+        "ux_m": comps[0], "uy_m": comps[1], "uz_m": comps[2],
+        "contact_radius_m": np.float64(tr.contact.radius_m),
+        "indentation_m": np.float64(tr.contact.indentation_m),
+        "normal_force_N": np.float64(tr.normal_force_N),
+        "friction_force_N": np.float64(tr.friction_force_N),
+        "frame_time_s": tl.time_s,
+        "stage_position_m": tl.stage_position_m,
+        "translation_m": tl.translation_m,
+        "shear_factor": tl.shear_factor,
+        "lattice_pitch_m": np.float64(lattice.pitch_m),
+        "lattice_rotation_rad": np.float64(lattice.rotation_rad),
+        "lattice_origin_m": np.asarray(lattice.origin_m),
+        "marker_frame": np.repeat(np.arange(len(tracks)), counts),
+        "marker_i": cat("i"), "marker_j": cat("j"),
+        "marker_x_px": cat("xy_px")[:, 0], "marker_y_px": cat("xy_px")[:, 1],
+        "marker_ref_x_m": cat("ref_m")[:, 0], "marker_ref_y_m": cat("ref_m")[:, 1],
+        "marker_ux_m": cat("u_m")[:, 0], "marker_uy_m": cat("u_m")[:, 1],
+        "reference_i": ref.i, "reference_j": ref.j,
+        "reference_x_px": ref.xy_px[:, 0], "reference_y_px": ref.xy_px[:, 1],
+        "effects": np.array(dumps_json(scene.resolved_effects())),
+    }

@@ -1,0 +1,73 @@
+"""Shared fixtures: small scenes built in code, with fixed seeds."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SAMPLES = Path(__file__).resolve().parent.parent / "data_samples"
+
+BASE: dict = {
+    "scene": {"name": "tiny", "seed": 7, "effects": []},
+    "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4},
+    "sliding": {"velocity_m_s": 1e-3},
+    "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
+    "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
+    "camera": {"pixel_size_m": 10e-6, "width_px": 96, "height_px": 80, "frame_rate_Hz": 10.0,
+               "bit_depth": 8},
+    "synth": {"n_frames": 3, "grid_m": 40e-6, "truth_grid_m": 80e-6},
+}
+
+
+def scene_dict(**changes) -> dict:
+    """A copy of the tiny scene with ``section={key: value}`` updates applied."""
+    d = copy.deepcopy(BASE)
+    for section, values in changes.items():
+        if values is None:
+            d.pop(section, None)
+        else:
+            d.setdefault(section, {}).update(values)
+    return d
+
+
+def write_toml(path: Path, d: dict) -> Path:
+    """Write a nested dict as TOML (enough for scenes: tables of scalars and lists)."""
+
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace('"', '\\"') + '"'
+        if isinstance(v, list | tuple):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+
+    lines = []
+
+    def table(prefix, t):
+        scalars = {k: v for k, v in t.items() if not isinstance(v, dict)}
+        lines.append(f"[{prefix}]")
+        lines.extend(f"{k} = {val(v)}" for k, v in scalars.items())
+        lines.append("")
+        for k, v in t.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{k}", v)
+
+    for name, t in d.items():
+        if all(isinstance(v, dict) for v in t.values()) and t:
+            for k, v in t.items():
+                table(f"{name}.{k}", v)
+        else:
+            table(name, t)
+    path.write_text("\n".join(lines), encoding="utf-8")
+    return path
+
+
+@pytest.fixture
+def numerics():
+    """Floating-point errors raise inside numerical tests."""
+    with np.errstate(all="raise"):
+        yield
