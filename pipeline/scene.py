@@ -53,7 +53,6 @@ from pipeline.effects import CATALOGUE
 from pipeline.errors import InputError
 from pipeline.schema import (
     Where,
-    all_of,
     between,
     build,
     non_negative,

@@ -232,6 +232,9 @@ def build(cls: type, table: Mapping[str, Any], where: Where) -> Any:
                     None, f"missing required key {name!r} ({doc}{', in ' + unit if unit else ''})"
                 )
             continue
+        if table[name] is None and type(None) in typing.get_args(hints[name]):
+            kwargs[name] = None  # an optional value left unset (TOML itself has no null)
+            continue
         ok, value = _convert(table[name], hints[name])
         if not ok:
             raise where.error(name, f"expected {_describe(hints[name])}, got {table[name]!r}")

@@ -286,11 +286,11 @@ class Lattice:
         corners = np.array([[x0, y0], [x1, y0], [x0, y1], [x1, y1]]) - self.origin_m
         ij = corners @ np.array([[c, -s], [s, c]]) / self.pitch_m  # inverse rotation
         lo, hi = np.floor(ij.min(axis=0)) - 1, np.ceil(ij.max(axis=0)) + 1
-        I, J = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
-        I, J = I.ravel().astype(int), J.ravel().astype(int)
-        pos = self.positions(I, J)
+        ii, jj = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1))
+        ii, jj = ii.ravel().astype(int), jj.ravel().astype(int)
+        pos = self.positions(ii, jj)
         keep = ((pos[:, 0] >= x0) & (pos[:, 0] <= x1) & (pos[:, 1] >= y0) & (pos[:, 1] <= y1))
-        return I[keep], J[keep]
+        return ii[keep], jj[keep]
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,117 @@
+"""Run folders: run.json contents, the content-hash cache, atomic outputs, exit codes."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+import pipeline.synth as synth_mod
+from pipeline.cli import main
+from pipeline.io import TMP_PREFIX, AtomicDir
+from pipeline.run import run_scene
+from pipeline.scene import load_scene
+from tests.conftest import scene_dict, write_toml
+
+
+@pytest.fixture
+def scene_file(tmp_path):
+    return write_toml(tmp_path / "tiny.toml", scene_dict(scene={"effects": ["read_noise"]}))
+
+
+def test_run_json_records_everything(tmp_path, scene_file):
+    rec = run_scene(load_scene(scene_file), tmp_path / "run")
+    data = json.loads(rec.record_path.read_text())
+    assert data["scene"]["lens"]["radius_m"] == 9.4e-3
+    assert data["effects"] == [{"name": "read_noise", "kind": "imaging",
+                                "params": {"sd_DN": 2.0}}]
+    assert {"numpy", "scipy", "python", "pipeline", "tifffile"} <= set(data["versions"])
+    assert len(data["inputs"]["scene"]) == 64
+    (st,) = data["stages"]
+    assert st["stage"] == "synth" and st["cached"] is False and st["wall_time_s"] > 0
+    for out in st["outputs"]:
+        assert (tmp_path / "run" / out).is_file()
+
+
+def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
+    out = tmp_path / "run"
+    run_scene(load_scene(scene_file), out)
+    stack = out / "synth" / "stack.tif"
+    mtime = stack.stat().st_mtime_ns
+    rec = run_scene(load_scene(scene_file), out)
+    assert rec.stages[0]["cached"] is True
+    assert stack.stat().st_mtime_ns == mtime  # not rewritten
+    # a comment or description does not matter; a physical value does
+    scene_file.write_text(scene_file.read_text().replace("name = \"tiny\"",
+                                                         "name = \"tiny\"\n# note"))
+    assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is True
+    scene_file.write_text(scene_file.read_text().replace("normal_force_N = 1.4",
+                                                         "normal_force_N = 1.5"))
+    assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is False
+    # a damaged output is detected and recomputed
+    stack.write_bytes(b"damaged")
+    assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is False
+    assert stack.stat().st_size > 1000
+    assert run_scene(load_scene(scene_file), out, force=True).stages[0]["cached"] is False
+
+
+def test_interrupted_stage_leaves_no_partial_output(tmp_path, scene_file, monkeypatch):
+    calls = {"n": 0}
+    real = synth_mod._write_force_log
+
+    def boom(*args, **kwargs):
+        calls["n"] += 1
+        real(*args, **kwargs)
+        raise KeyboardInterrupt("power cut")
+
+    monkeypatch.setattr(synth_mod, "_write_force_log", boom)
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        run_scene(load_scene(scene_file), out)
+    assert calls["n"] == 1
+    folder = out / "synth"
+    assert not any(folder.iterdir())  # neither the stack written before, nor temporaries
+    assert not (out / "run.json").exists()
+    monkeypatch.setattr(synth_mod, "_write_force_log", real)
+    rec = run_scene(load_scene(scene_file), out)
+    assert rec.stages[0]["cached"] is False
+
+
+def test_atomic_dir_keeps_old_outputs_on_failure(tmp_path):
+    dest = tmp_path / "d"
+    with AtomicDir(dest) as a:
+        a.path("x.txt").write_text("old")
+    with pytest.raises(RuntimeError), AtomicDir(dest) as a:
+        a.path("x.txt").write_text("new, half")
+        raise RuntimeError
+    assert (dest / "x.txt").read_text() == "old"
+    assert not [p for p in dest.iterdir() if p.name.startswith(TMP_PREFIX)]
+
+
+def test_stale_temporaries_are_cleaned(tmp_path, scene_file):
+    out = tmp_path / "run" / "synth"
+    out.mkdir(parents=True)
+    (out / (TMP_PREFIX + "killed")).mkdir()
+    run_scene(load_scene(scene_file), tmp_path / "run")
+    assert not (out / (TMP_PREFIX + "killed")).exists()
+
+
+def test_cli_run_and_exit_codes(tmp_path, scene_file, capsys):
+    assert main(["run", str(scene_file), "--out", str(tmp_path / "r"), "-q"]) == 0
+    assert (tmp_path / "r" / "run.json").is_file()
+    (tmp_path / "file").write_text("x")
+    assert main(["synth", str(scene_file), "--out", str(tmp_path / "file")]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+
+
+def test_python_m_pipeline_exit_code_2(tmp_path):
+    bad = write_toml(tmp_path / "bad.toml", scene_dict(markers={"pitch_m": -1.0}))
+    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    r = subprocess.run([sys.executable, "-m", "pipeline", "validate", str(bad)],
+                       capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.startswith("error: ") and "[markers] pitch_m: must be > 0" in r.stderr
+    assert "Traceback" not in r.stderr

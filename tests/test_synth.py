@@ -1,0 +1,203 @@
+"""The synthetic forward model: analytic displacement checks, kinematics, determinism, effects."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tifffile
+
+from pipeline.io import load_npz
+from pipeline.mechanics.hertz import hertz_sphere
+from pipeline.scene import scene_from_dict
+from pipeline.synth import (
+    Lattice,
+    cell_centres,
+    surface_displacement,
+    synthesize,
+    traction_field,
+)
+from tests.conftest import scene_dict
+
+
+def _tr_scene(nu=0.5, model="uniform", **synth):
+    return scene_from_dict(scene_dict(substrate={"poisson_ratio": nu},
+                                      synth={"shear_model": model, **synth}))
+
+
+@pytest.mark.parametrize("nu", [0.5, 0.3, 0.0])
+def test_uniform_shear_on_disc_centre_displacement(nu, numerics):
+    """u_x(0) = (1+ν)(2−ν)τa/E for uniform τ on a disc (PHYSICS.md §2), within 1 %."""
+    s = _tr_scene(nu, grid_m=10e-6)
+    tr = traction_field(s, 10e-6)
+    a, tau, E = tr.contact.radius_m, 0.4e6, s.substrate.youngs_modulus_Pa
+    x = cell_centres(-20e-6, 20e-6, 10e-6)
+    u = surface_displacement(tr, x, x, E, nu).from_shear
+    u0 = u[0][1:3, 1:3].mean()  # the four cells around the origin
+    expect = -(1 + nu) * (2 - nu) * tau * a / E  # traction opposes +x sliding
+    assert u0 == pytest.approx(expect, rel=0.01)
+    assert abs(u[1].sum()) < 1e-9 * abs(expect)  # u_y is odd in x and y: zero mean
+
+
+def test_pressure_gives_no_lateral_displacement_when_incompressible(numerics):
+    s = _tr_scene(0.5)
+    tr = traction_field(s, 20e-6)
+    x = cell_centres(-3e-3, 3e-3, 20e-6)
+    u = surface_displacement(tr, x, x, s.substrate.youngs_modulus_Pa, 0.5).from_pressure
+    assert np.abs(u[:2]).max() == 0.0
+    # ... but it does when compressible, pointing towards the contact (inwards)
+    s3 = _tr_scene(0.3)
+    tr3 = traction_field(s3, 20e-6)
+    u3 = surface_displacement(tr3, x, x, s3.substrate.youngs_modulus_Pa, 0.3).from_pressure
+    j = np.argmin(np.abs(x - 2e-3))
+    i = np.argmin(np.abs(x))
+    assert u3[0][i, j] < 0 < u3[0][i, -j - 1]
+    assert np.abs(u3[:2]).max() > 1e-6
+
+
+def test_hertz_indentation_profile(numerics):
+    """u_z inside a Hertz contact equals δ − r²/(2R) (the lens shape), within 1 % of δ."""
+    s = _tr_scene(0.5)
+    tr = traction_field(s, 10e-6)
+    hz = tr.contact
+    x = cell_centres(-0.8 * hz.radius_m, 0.8 * hz.radius_m, 10e-6)
+    uz = surface_displacement(tr, x, x, s.substrate.youngs_modulus_Pa, 0.5).from_pressure[2]
+    X, Y = np.meshgrid(x, x)
+    expect = hz.indentation_m - (X**2 + Y**2) / (2 * s.lens.radius_m)
+    inside = np.hypot(X, Y) < 0.95 * hz.radius_m
+    assert np.abs(uz - expect)[inside].max() < 0.01 * hz.indentation_m
+
+
+def test_tractions_balance_and_models():
+    s = _tr_scene(0.5)
+    tr = traction_field(s, 10e-6)
+    a = tr.contact.radius_m
+    assert tr.normal_force_N == pytest.approx(1.4, rel=2e-4)
+    assert tr.friction_force_N == pytest.approx(0.4e6 * np.pi * a * a, rel=2e-4)
+    assert tr.shear_x_Pa.max() <= 0.0  # the lens drags the rubber back
+    am = traction_field(_tr_scene(0.5, "amontons", friction_coefficient=0.5), 10e-6)
+    assert am.friction_force_N == pytest.approx(0.5 * 1.4, rel=2e-4)
+    gr = traction_field(_tr_scene(0.5, "gradient", shear_gradient=0.4), 10e-6)
+    assert gr.friction_force_N == pytest.approx(0.4e6 * np.pi * a * a, rel=2e-4)  # odd term
+    front = (-gr.shear_x_Pa[:, gr.x_m > 0.5 * a]).max()
+    back = (-gr.shear_x_Pa[:, gr.x_m < -0.5 * a]).max()
+    assert front > back
+
+
+def test_finite_thickness_bonded_layer_limit(numerics):
+    """A thin bonded layer under uniform shear over a wide disc shears like simple shear:
+    u_x(0) → τh/μ, far below the half-space value."""
+    h = 0.1e-3
+    s = _tr_scene(0.5)
+    tr = traction_field(s, 20e-6)  # a = 1.46 mm ≈ 15 h
+    x = cell_centres(-20e-6, 20e-6, 20e-6)
+    E = s.substrate.youngs_modulus_Pa
+    u = surface_displacement(tr, x, x, E, 0.5, thickness_m=h).from_shear[0].mean()
+    assert u == pytest.approx(-0.4e6 * h / (E / 3), rel=0.03)
+
+
+def test_lattice_sites_and_rotation():
+    lat = Lattice(400e-6, 0.05, (10e-6, -20e-6))
+    i, j = lat.sites_in(-2e-3, 2e-3, -1e-3, 1e-3)
+    pos = lat.positions(i, j)
+    assert len(i) > 40 and np.all(np.abs(pos[:, 0]) <= 2e-3) and np.all(np.abs(pos[:, 1]) <= 1e-3)
+    d = lat.positions(np.array([1]), np.array([0])) - lat.positions(np.array([0]), np.array([0]))
+    assert np.hypot(*d[0]) == pytest.approx(400e-6)
+    assert np.arctan2(d[0, 1], d[0, 0]) == pytest.approx(0.05)
+
+
+def _small(tmp_path, name="a", **changes):
+    s = scene_from_dict(scene_dict(**changes))
+    return s, synthesize(s, tmp_path / name)
+
+
+def test_determinism_same_bytes(tmp_path):
+    changes = {"scene": {"effects": ["shot_noise", "read_noise", "dust", "stage_jitter",
+                                     "missing_markers", "force_noise"]}}
+    _, r1 = _small(tmp_path, "a", **changes)
+    _, r2 = _small(tmp_path, "b", **changes)
+    for name in ("stack.tif", "reference.tif", "force_log.csv", "truth.npz", "synth.json"):
+        assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+    changes["scene"]["seed"] = 8
+    _, r3 = _small(tmp_path, "c", **changes)
+    assert r3.files["stack.tif"] != r1.files["stack.tif"]
+
+
+def test_no_effects_no_random_draws(tmp_path):
+    """An effect the scene does not name costs nothing: without effects the output does not
+    depend on the seed (no noise, no jitter, no missing markers)."""
+    _, r1 = _small(tmp_path, "a")
+    _, r2 = _small(tmp_path, "b", scene={"seed": 99})
+    assert r1.files["stack.tif"] == r2.files["stack.tif"]
+    assert r1.files["force_log.csv"] == r2.files["force_log.csv"]
+    assert r1.summary["effects"] == []
+
+
+def test_marker_kinematics_and_truth(tmp_path):
+    s, r = _small(tmp_path, synth={"n_frames": 4, "grid_m": 20e-6},
+                  camera={"width_px": 200, "height_px": 160})
+    t = load_npz(tmp_path / "a" / "truth.npz")
+    lat = Lattice(float(t["lattice_pitch_m"]), float(t["lattice_rotation_rad"]),
+                  tuple(t["lattice_origin_m"]))
+    f = t["marker_frame"]
+    ref = lat.positions(t["marker_i"], t["marker_j"]) + t["translation_m"][f]
+    np.testing.assert_allclose(ref[:, 0], t["marker_ref_x_m"], atol=1e-12)
+    # image position = reference + translation + displacement, in pixels about the centre
+    ps = s.camera.pixel_size_m
+    x_m = (t["marker_x_px"] - (200 - 1) / 2) * ps
+    np.testing.assert_allclose(x_m, t["marker_ref_x_m"] + t["marker_ux_m"], atol=1e-12)
+    # frame 0 has no shear yet (start-up transient), later frames do
+    assert t["shear_factor"][0] == 0.0
+    assert t["shear_factor"][-1] == pytest.approx(1 - np.exp(-0.3e-3 / 150e-6))
+    assert float(t["friction_force_N"]) == pytest.approx(0.4e6 * np.pi *
+                                                         float(t["contact_radius_m"]) ** 2, 1e-3)
+    hz = hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5)
+    assert float(t["contact_radius_m"]) == pytest.approx(hz.radius_m)
+    assert t["ux_m"].shape == (t["y_m"].size, t["x_m"].size)
+    assert t["ux_m"].min() < -400e-6  # about one pitch at the contact centre
+    stack = tifffile.imread(tmp_path / "a" / "stack.tif")
+    assert stack.shape == (4, 160, 200) and stack.dtype == np.uint8
+
+
+def test_force_log_transient_then_plateau(tmp_path):
+    s, r = _small(tmp_path, synth={"n_frames": 20, "transient_length_m": 200e-6})
+    import pandas as pd
+
+    log = pd.read_csv(tmp_path / "a" / "force_log.csv")
+    assert list(log.columns) == ["time_s", "normal_force_N", "tangential_force_N",
+                                 "stage_position_m"]
+    ft = log["tangential_force_N"].to_numpy()
+    steady = r.summary["friction_force_N"]
+    assert ft[0] == 0.0 and np.all(np.diff(ft) >= 0)
+    assert ft[-1] == pytest.approx(steady, rel=1e-3)
+    np.testing.assert_allclose(log["stage_position_m"], 1e-3 * log["time_s"], rtol=1e-8)
+    assert log["time_s"].iloc[-1] == pytest.approx(19 / 10.0)
+
+
+def test_effects_change_only_what_they_name(tmp_path):
+    _, base = _small(tmp_path, "base")
+    _, jit = _small(tmp_path, "jit", scene={"effects": ["stage_jitter"]})
+    tb = load_npz(tmp_path / "base" / "truth.npz")
+    tj = load_npz(tmp_path / "jit" / "truth.npz")
+    assert np.array_equal(tb["ux_m"], tj["ux_m"])  # the field is untouched
+    dev = tj["translation_m"] - tb["translation_m"]
+    assert 0.2e-6 < np.std(dev) < 3e-6  # default sd 1 µm
+    assert base.files["force_log.csv"] == jit.files["force_log.csv"]  # the sensor reads nominal
+
+    _, miss = _small(tmp_path, "miss", scene={"effects": ["missing_markers"]},
+                     effect={"missing_markers": {"fraction": 0.3}},
+                     camera={"width_px": 400, "height_px": 400})
+    _, full = _small(tmp_path, "full", camera={"width_px": 400, "height_px": 400})
+    n_miss = miss.summary["markers_per_frame_mean"]
+    n_full = full.summary["markers_per_frame_mean"]
+    assert 0.55 < n_miss / n_full < 0.85
+
+
+def test_finite_thickness_effect_changes_field(tmp_path):
+    _, hs = _small(tmp_path, "hs")
+    _, ly = _small(tmp_path, "ly", scene={"effects": ["finite_thickness"]},
+                   substrate={"thickness_m": 3e-3})
+    th = load_npz(tmp_path / "hs" / "truth.npz")
+    tl = load_npz(tmp_path / "ly" / "truth.npz")
+    # a 3 mm layer is stiffer than the half-space: smaller displacement everywhere
+    assert np.abs(tl["ux_m"]).max() < np.abs(th["ux_m"]).max()
+    assert "finite_thickness" in ly.summary["effects"][0]["name"]
