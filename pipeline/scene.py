@@ -183,8 +183,9 @@ class Synth:
                                        between(-math.pi / 4, math.pi / 4), "rad", default=0.05)
     lattice_origin_m: tuple[float, float] = spec(
         "lens-frame position of marker (0, 0) at time 0", unit="m", default=(0.0, 0.0))
-    transient_length_m: float = spec("stage travel over which friction builds up at start",
-                                     non_negative, "m", default=150e-6)
+    transient_length_m: float | None = spec(
+        "stage travel over which friction builds up at the start (1 − e^(−s/s0)); default "
+        "1.5 × the largest steady lateral displacement", positive, "m", default=None)
     force_log_rate_Hz: float = spec("sampling rate of the force log", positive, "Hz",
                                     default=50.0)
     supersampling: int = spec("sub-samples per pixel and axis when rendering dots",

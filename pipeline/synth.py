@@ -329,12 +329,28 @@ class Timeline:
 
 def shear_buildup(stage_m: NDArray, transient_length_m: float) -> NDArray[np.float64]:
     """Fraction of the steady friction reached after ``stage_m`` of travel: 1 − e^{−s/s0}."""
-    if transient_length_m == 0:
-        return np.ones_like(stage_m)
     return -np.expm1(-np.clip(stage_m, 0, None) / transient_length_m)
 
 
-def timeline(scene: Scene) -> Timeline:
+def transient_length(scene: Scene, max_displacement_m: float) -> float:
+    """The start-up length s0, checked against what the rubber can physically do.
+
+    While friction builds up, a surface point under the lens moves at most with the lens
+    (stick), so the displacement cannot grow faster than the stage travels:
+    u_max / s0 ≤ 1.  Default s0 = 1.5 u_max.
+    """
+    s0 = scene.synth.transient_length_m
+    if s0 is None:
+        return 1.5 * max_displacement_m
+    if s0 < max_displacement_m:
+        raise InputError(
+            f"{scene.path}: [synth] transient_length_m = {s0:g} m is shorter than the steady "
+            f"displacement ({max_displacement_m:.3g} m): the rubber surface would move faster "
+            "than the stage during start-up; use a longer transient or omit the key")
+    return s0
+
+
+def timeline(scene: Scene, transient_length_m: float) -> Timeline:
     """Frame times from 0 at the camera's rate; stage at v·t; jitter when the scene names it."""
     syn = scene.synth
     assert syn is not None
@@ -345,7 +361,7 @@ def timeline(scene: Scene) -> Timeline:
         sd = scene.params("stage_jitter").sd_m
         trans = trans + rng_for(scene.seed, "stage_jitter").normal(0.0, sd, trans.shape)
     return Timeline(time_s=t, stage_position_m=stage, translation_m=trans,
-                    shear_factor=shear_buildup(stage, syn.transient_length_m))
+                    shear_factor=shear_buildup(stage, transient_length_m))
 
 
 @dataclass(frozen=True)
@@ -527,7 +543,9 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) 
     spot = SpotModel(scene.markers.diameter_m / cam.pixel_size_m, _blur_sigma(scene),
                      scene.camera.marker_contrast)
     support = spot.support_px
-    tl = timeline(scene)
+    u_max = float(np.max(np.hypot(field.from_shear[0], field.from_shear[1])))
+    s0 = transient_length(scene, u_max)
+    tl = timeline(scene, s0)
     splines = field.splines()
     bg_loaded = background_image(scene, cam, a, loaded=True)
     bg_ref = background_image(scene, cam, a, loaded=False)
@@ -548,7 +566,7 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) 
         ref_track = marker_tracks(scene, lattice, cam, field, None, (0.0, 0.0), 0.0, support)
         write_tiff_stack(tmp.path("reference.tif"),
                          [render_frame(scene, bg_ref, spot, ref_track.xy_px, "reference", 0)])
-        _write_force_log(tmp.path("force_log.csv"), scene, tr)
+        _write_force_log(tmp.path("force_log.csv"), scene, tr, s0)
         truth = _truth_arrays(scene, field, tl, tracks, ref_track, tr, cam, lattice)
         with open(tmp.path("truth.npz"), "wb") as f:
             f.write(npz_bytes(truth))
@@ -566,6 +584,7 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) 
             "normal_force_N": tr.normal_force_N,
             "grid_m": syn.grid_m,
             "grid_margin_m": margin,
+            "transient_length_m": s0,
             "max_lateral_displacement_m": float(np.max(np.hypot(field.total()[0],
                                                                 field.total()[1]))),
             "markers_per_frame_mean": float(np.mean([len(t.i) for t in tracks])),
@@ -577,13 +596,13 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) 
     return SynthResult(out_dir=out_dir, files=files, summary=summary)
 
 
-def _write_force_log(path: Path, scene: Scene, tr: TractionField) -> None:
+def _write_force_log(path: Path, scene: Scene, tr: TractionField, s0: float) -> None:
     syn = scene.synth
     rate = syn.force_log_rate_Hz
     t_end = (syn.n_frames - 1) / scene.camera.frame_rate_Hz
     t = np.arange(int(math.floor(t_end * rate + 1e-9)) + 1) / rate
     stage = scene.sliding.velocity_m_s * t
-    ft = tr.friction_force_N * shear_buildup(stage, syn.transient_length_m)
+    ft = tr.friction_force_N * shear_buildup(stage, s0)
     fn = np.full_like(t, scene.lens.normal_force_N)
     if scene.has("force_noise"):
         sd = scene.params("force_noise").sd_N

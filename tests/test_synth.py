@@ -147,7 +147,9 @@ def test_marker_kinematics_and_truth(tmp_path):
     np.testing.assert_allclose(x_m, t["marker_ref_x_m"] + t["marker_ux_m"], atol=1e-12)
     # frame 0 has no shear yet (start-up transient), later frames do
     assert t["shear_factor"][0] == 0.0
-    assert t["shear_factor"][-1] == pytest.approx(1 - np.exp(-0.3e-3 / 150e-6))
+    s0 = r.summary["transient_length_m"]  # default: 1.5 × the largest steady displacement
+    assert s0 == pytest.approx(1.5 * np.hypot(t["ux_m"], t["uy_m"]).max(), rel=0.02)
+    assert t["shear_factor"][-1] == pytest.approx(1 - np.exp(-0.3e-3 / s0))
     assert float(t["friction_force_N"]) == pytest.approx(0.4e6 * np.pi *
                                                          float(t["contact_radius_m"]) ** 2, 1e-3)
     hz = hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5)
@@ -159,7 +161,7 @@ def test_marker_kinematics_and_truth(tmp_path):
 
 
 def test_force_log_transient_then_plateau(tmp_path):
-    s, r = _small(tmp_path, synth={"n_frames": 20, "transient_length_m": 200e-6})
+    s, r = _small(tmp_path, synth={"n_frames": 60, "transient_length_m": 0.6e-3})
     import pandas as pd
 
     log = pd.read_csv(tmp_path / "a" / "force_log.csv")
@@ -170,7 +172,7 @@ def test_force_log_transient_then_plateau(tmp_path):
     assert ft[0] == 0.0 and np.all(np.diff(ft) >= 0)
     assert ft[-1] == pytest.approx(steady, rel=1e-3)
     np.testing.assert_allclose(log["stage_position_m"], 1e-3 * log["time_s"], rtol=1e-8)
-    assert log["time_s"].iloc[-1] == pytest.approx(19 / 10.0)
+    assert log["time_s"].iloc[-1] == pytest.approx(59 / 10.0)
 
 
 def test_effects_change_only_what_they_name(tmp_path):
@@ -201,3 +203,11 @@ def test_finite_thickness_effect_changes_field(tmp_path):
     # a 3 mm layer is stiffer than the half-space: smaller displacement everywhere
     assert np.abs(tl["ux_m"]).max() < np.abs(th["ux_m"]).max()
     assert "finite_thickness" in ly.summary["effects"][0]["name"]
+
+
+def test_transient_faster_than_the_stage_is_refused(tmp_path):
+    from pipeline.errors import InputError
+
+    with pytest.raises(InputError, match="faster than the stage"):
+        _small(tmp_path, synth={"transient_length_m": 100e-6})
+    assert not (tmp_path / "a" / "stack.tif").exists()

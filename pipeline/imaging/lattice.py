@@ -1,0 +1,424 @@
+"""The marker lattice: fit it on the reference image, then index every dot of every frame.
+
+Near the contact a marker moves by one or two pitches, so the nearest site of the rigidly
+moved lattice is often the wrong one.  Indexing therefore never relies on nearest sites alone:
+
+1. **Tracking** — a marker indexed in frame f − 1 is predicted in frame f at its previous
+   position plus the block's rigid step; the displacement of a marker changes little between
+   frames, so the nearest dot within 0.3 pitch of the prediction carries its index.
+2. **Propagation through neighbour links** — a dot that is not tracked (it entered the field,
+   or was missed) takes the index implied by an indexed neighbour, assuming the two share
+   their displacement; neighbours one pitch apart differ by the strain times the pitch, well
+   under half a pitch.  Indices are accepted only when the neighbours agree.
+3. **Seeding** — in the first frame (or when tracking is lost) the dots closest to their rigid
+   lattice sites (residual < 0.3 pitch) seed the propagation, best first.  The stack must
+   therefore start where some markers are displaced by less than 0.3 pitch — true of a stack
+   that begins before friction has built up, as recorded experiments do.
+4. **Consistency** — each index is used at most once per frame, and a dot whose displacement
+   differs from the median of its indexed neighbours by more than 0.35 pitch is un-indexed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import interpolate
+from scipy.spatial import QhullError, cKDTree
+
+from pipeline.errors import InputError
+
+TRACK_RADIUS = 0.3  # pitches
+LINK_TOLERANCE = 0.3  # pitches
+CONSISTENCY = 0.35  # pitches
+
+
+@dataclass(frozen=True)
+class LatticeFit:
+    """Affine square lattice fitted on the reference image (pixel coordinates).
+
+    Site (i, j) lies at ``origin_px + A @ (i, j)``; A's columns are the lattice vectors.
+
+    Attributes
+    ----------
+    origin_px
+        Position of site (0, 0), px.
+    vectors_px
+        2 × 2 matrix A, px.
+    i, j
+        Index of each reference dot.
+    xy_px
+        Measured reference positions (N, 2), px.
+    sigma_px
+        Their localisation uncertainty, px.
+    residual_px
+        RMS distance of the dots from their fitted sites, px.
+    """
+
+    origin_px: NDArray[np.float64]
+    vectors_px: NDArray[np.float64]
+    i: NDArray[np.int64]
+    j: NDArray[np.int64]
+    xy_px: NDArray[np.float64]
+    sigma_px: NDArray[np.float64]
+    residual_px: float
+
+    @property
+    def pitch_px(self) -> float:
+        """Mean length of the two lattice vectors, px."""
+        return float(np.mean(np.linalg.norm(self.vectors_px, axis=0)))
+
+    @property
+    def angle_rad(self) -> float:
+        """Orientation of the first lattice vector from +x, rad."""
+        return float(math.atan2(self.vectors_px[1, 0], self.vectors_px[0, 0]))
+
+    def sites(self, i: NDArray, j: NDArray) -> NDArray[np.float64]:
+        """Fitted (affine) positions of sites (i, j), shape (N, 2), px."""
+        return self.origin_px + np.stack([i, j], axis=-1) @ self.vectors_px.T
+
+    def nearest_site(self, xy: NDArray) -> tuple[NDArray, NDArray]:
+        """Index (i, j) of the site nearest to each position (N, 2)."""
+        ij = np.linalg.solve(self.vectors_px, (np.asarray(xy) - self.origin_px).T).T
+        r = np.rint(ij).astype(np.int64)
+        return r[:, 0], r[:, 1]
+
+    def lookup(self, i: NDArray, j: NDArray) -> NDArray[np.int64]:
+        """Row of each site (i, j) among the reference dots, −1 where the reference lacks it."""
+        keys = _site_key(self.i, self.j)
+        order = np.argsort(keys)
+        sk = keys[order]
+        q = _site_key(np.asarray(i), np.asarray(j))
+        pos = np.clip(np.searchsorted(sk, q), 0, max(len(sk) - 1, 0))
+        found = (len(sk) > 0) & (sk[pos] == q) if len(sk) else np.zeros(q.shape, bool)
+        return np.where(found, order[pos], -1)
+
+    def reference_positions(self, i: NDArray, j: NDArray) -> NDArray[np.float64]:
+        """Measured reference position of each site where the reference saw it, else fitted."""
+        out = self.sites(i, j)
+        row = self.lookup(i, j)
+        seen = row >= 0
+        out[seen] = self.xy_px[row[seen]]
+        return out
+
+
+def _site_key(i: NDArray, j: NDArray) -> NDArray[np.int64]:
+    return (np.asarray(i, np.int64) + 2**20) * 2**21 + (np.asarray(j, np.int64) + 2**20)
+
+
+def fit_lattice(xy_px: NDArray, sigma_px: NDArray | None = None, source: str = "reference",
+                expected_pitch_px: float | None = None) -> LatticeFit:
+    """Fit pitch, orientation and origin of a square lattice to dot positions.
+
+    Parameters
+    ----------
+    xy_px
+        Dot positions (N, 2), px, of an unloaded image.
+    sigma_px
+        Their uncertainties, px (default zeros).
+    source
+        Named in errors.
+    expected_pitch_px
+        Pitch from the scene, px; checked against the fit when given.
+
+    Raises
+    ------
+    InputError
+        Too few dots, or dots that do not form a square lattice.
+    """
+    xy = np.asarray(xy_px, float)
+    if sigma_px is None:
+        sigma_px = np.zeros(len(xy))
+    if len(xy) < 9:
+        raise InputError(f"{source}: {len(xy)} dots found; a lattice fit needs at least 9")
+    tree = cKDTree(xy)
+    d, nb = tree.query(xy, k=5)
+    nn = np.median(d[:, 1])
+    vec = xy[nb[:, 1:]] - xy[:, None, :]
+    ln = np.linalg.norm(vec, axis=2)
+    sel = (ln > 0.7 * nn) & (ln < 1.3 * nn)
+    ang = np.arctan2(vec[..., 1], vec[..., 0])[sel]
+    theta = np.angle(np.mean(np.exp(4j * ang))) / 4.0  # fold the four directions
+    pitch = float(np.median(ln[sel]))
+    if expected_pitch_px is not None and abs(pitch / expected_pitch_px - 1) > 0.2:
+        raise InputError(f"{source}: dots are {pitch:.1f} px apart, the scene's pitch is "
+                         f"{expected_pitch_px:.1f} px (check pitch_m and pixel_size_m)")
+    c, s = math.cos(theta), math.sin(theta)
+    A = pitch * np.array([[c, -s], [s, c]])
+    centre = xy[np.argmin(np.linalg.norm(xy - xy.mean(axis=0), axis=1))]
+    origin = centre.copy()
+    for _ in range(3):  # round to sites, refit the affine map, repeat
+        ij = np.rint(np.linalg.solve(A, (xy - origin).T).T)
+        M = np.column_stack([np.ones(len(xy)), ij])
+        coef, *_ = np.linalg.lstsq(M, xy, rcond=None)
+        origin, A = coef[0], coef[1:].T
+    ij = np.rint(np.linalg.solve(A, (xy - origin).T).T).astype(np.int64)
+    resid = np.linalg.norm(xy - (origin + ij @ A.T), axis=1)
+    pitch = float(np.mean(np.linalg.norm(A, axis=0)))
+    on_site = resid < 0.2 * pitch
+    _, counts = np.unique(ij, axis=0, return_counts=True)
+    duplicates = int((counts > 1).sum())
+    if on_site.mean() < 0.8 or duplicates > 0.05 * len(xy):
+        raise InputError(
+            f"{source}: the dots do not form a square lattice ({100 * on_site.mean():.0f} % "
+            f"within 0.2 pitch of a site, {duplicates} sites claimed twice); expected an "
+            "unloaded image of the marker network")
+    # robust cut: a dot far from its site (dust, a bad fit) must not define a reference
+    scale = 1.4826 * np.median(resid[on_site])
+    keep = on_site & (resid < max(5.0 * scale, 0.05 * pitch))
+    # a site claimed twice keeps neither dot
+    _, inv, counts = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
+    keep &= counts[inv.ravel()] == 1
+    return LatticeFit(origin_px=np.asarray(origin), vectors_px=np.asarray(A),
+                      i=ij[keep, 0], j=ij[keep, 1], xy_px=xy[keep],
+                      sigma_px=np.asarray(sigma_px, float)[keep],
+                      residual_px=float(np.sqrt(np.mean(resid[keep] ** 2))))
+
+
+@dataclass(frozen=True)
+class FrameIndex:
+    """Indices of the dots of one frame; ``i``, ``j`` are meaningful where ``indexed``."""
+
+    i: NDArray[np.int64]
+    j: NDArray[np.int64]
+    indexed: NDArray[np.bool_]
+    tracked: int
+    propagated: int
+    seeded: int
+    unindexed: int
+    inconsistent: int
+
+
+_FREE = np.int64(-(2**62))  # sentinel: dot not indexed yet
+
+
+def index_frame(lat: LatticeFit, xy: NDArray, shift_px: NDArray,
+                previous: dict[tuple[int, int], NDArray] | None,
+                step_px: NDArray) -> FrameIndex:
+    """Index the dots of one frame.
+
+    Parameters
+    ----------
+    lat
+        The reference lattice.
+    xy
+        Dot positions (N, 2) in this frame, px.
+    shift_px
+        Rigid translation of the block since the reference image, px (2,).
+    previous
+        Positions of the dots indexed in the previous frame, keyed by (i, j); ``None`` to seed.
+    step_px
+        Rigid translation between the previous frame and this one, px (2,).
+    """
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    n = len(xy)
+    ii = np.full(n, _FREE)
+    jj = np.full(n, _FREE)
+    pitch = lat.pitch_px
+    taken: set[tuple[int, int]] = set()
+    tracked = seeded = 0
+    if n == 0:
+        return FrameIndex(i=ii + 0, j=jj + 0, indexed=np.zeros(0, bool), tracked=0,
+                          propagated=0, seeded=0, unindexed=0, inconsistent=0)
+    tree = cKDTree(xy)
+
+    def assign(k: int, key: tuple[int, int]) -> bool:
+        if key in taken or ii[k] != _FREE:
+            return False
+        ii[k], jj[k] = key
+        taken.add(key)
+        return True
+
+    if previous:
+        keys = list(previous)
+        pred = _predict(lat, keys, np.array([previous[k] for k in keys]), shift_px, step_px)
+        d, nearest = tree.query(pred, k=1)
+        for o in np.argsort(d):
+            if d[o] >= TRACK_RADIUS * pitch:
+                break
+            tracked += assign(int(nearest[o]), keys[o])
+
+    propagated = _propagate(lat, xy, ii, jj, shift_px, taken)
+    if not taken:
+        # seed: dots near their rigid sites, best first
+        si, sj = lat.nearest_site(xy - shift_px)
+        resid = np.linalg.norm(xy - (lat.sites(si, sj) + shift_px), axis=1)
+        for k in np.argsort(resid):
+            if resid[k] >= TRACK_RADIUS * pitch:
+                break
+            seeded += assign(int(k), (int(si[k]), int(sj[k])))
+        propagated += _propagate(lat, xy, ii, jj, shift_px, taken)
+
+    inconsistent = _drop_inconsistent(lat, xy, ii, jj, shift_px, tree)
+    ok = ii != _FREE
+    ii[~ok] = 0
+    jj[~ok] = 0
+    return FrameIndex(i=ii, j=jj, indexed=ok, tracked=tracked, propagated=propagated,
+                      seeded=seeded,
+                      unindexed=int((~ok).sum()), inconsistent=inconsistent)
+
+
+def _predict(lat: LatticeFit, keys: list[tuple[int, int]], prev_xy: NDArray, shift_px: NDArray,
+             step_px: NDArray) -> NDArray:
+    """Where each marker of the previous frame should be now.
+
+    The marker moves rigidly by the step, and its displacement becomes the one the previous
+    frame had at its new reference position (the field is nearly stationary in the lens
+    frame), interpolated linearly between the previous frame's markers.
+    """
+    ii = np.array([k[0] for k in keys])
+    jj = np.array([k[1] for k in keys])
+    ref = lat.reference_positions(ii, jj)
+    x_prev = ref + (shift_px - step_px)
+    u_prev = prev_xy - x_prev
+    x_new = ref + shift_px
+    u_new = u_prev.copy()
+    if len(keys) >= 4:
+        try:
+            u_int = interpolate.LinearNDInterpolator(x_prev, u_prev)(x_new)
+        except QhullError:  # degenerate (collinear) layout: keep the rigid prediction
+            u_int = np.full_like(u_new, np.nan)
+        ok = np.isfinite(u_int).all(axis=1)
+        u_new[ok] = u_int[ok]
+    return x_new + u_new
+
+
+def _propagate(lat: LatticeFit, xy: NDArray, ii: NDArray, jj: NDArray, shift_px: NDArray,
+               taken: set[tuple[int, int]]) -> int:
+    """Index free dots from indexed neighbours, one ring per sweep, unanimous votes only."""
+    pitch = lat.pitch_px
+    count = 0
+    while True:
+        done = np.flatnonzero(ii != _FREE)
+        free = np.flatnonzero(ii == _FREE)
+        if done.size == 0 or free.size == 0:
+            return count
+        u = xy[done] - (lat.reference_positions(ii[done], jj[done]) + shift_px)
+        nbrs = cKDTree(xy[done]).query_ball_point(xy[free], 1.6 * pitch)
+        lens = np.fromiter((len(b) for b in nbrs), int, len(nbrs))
+        if lens.sum() == 0:
+            return count
+        k = np.repeat(free, lens)  # (pairs,) free dot of each pair
+        m = np.concatenate([np.asarray(b, int) for b in nbrs if b])  # its indexed neighbour
+        guess = xy[k] - u[m] - shift_px  # where the free dot's site would be, undisplaced
+        si, sj = lat.nearest_site(guess)
+        miss = np.linalg.norm(lat.sites(si, sj) - guess, axis=1)
+        valid = miss < LINK_TOLERANCE * pitch
+        k, si, sj = k[valid], si[valid], sj[valid]
+        if k.size == 0:
+            return count
+        order = np.argsort(k, kind="stable")
+        k, si, sj = k[order], si[order], sj[order]
+        starts = np.flatnonzero(np.r_[True, k[1:] != k[:-1]])
+        stops = np.r_[starts[1:], k.size]
+        new = 0
+        claimed: dict[tuple[int, int], int] = {}
+        for a, b in zip(starts, stops, strict=True):
+            if (si[a:b] == si[a]).all() and (sj[a:b] == sj[a]).all():
+                key = (int(si[a]), int(sj[a]))
+                if key not in taken:
+                    claimed[key] = -1 if key in claimed else int(k[a])
+        for key, dot in claimed.items():
+            if dot >= 0:
+                ii[dot], jj[dot] = key
+                taken.add(key)
+                new += 1
+        if new == 0:
+            return count
+        count += new
+
+
+def _drop_inconsistent(lat: LatticeFit, xy: NDArray, ii: NDArray, jj: NDArray,
+                       shift_px: NDArray, tree: cKDTree) -> int:
+    """Un-index dots whose displacement disagrees with the affine field of their neighbours.
+
+    The displacement of the indexed neighbours within 1.6 pitch (the first two rings) is
+    fitted with u(x) = u0 + G (x − x_k); a dot more than 0.1 pitch (plus three times the fit's
+    own residual, which grows where the field curves, near the contact edge) from that
+    prediction is a dust spot or a mis-indexed dot.
+    """
+    ok = np.flatnonzero(ii != _FREE)
+    if ok.size < 4:
+        return 0
+    u = np.full(xy.shape, np.nan)
+    u[ok] = xy[ok] - (lat.reference_positions(ii[ok], jj[ok]) + shift_px)
+    bad = []
+    tol = 0.1 * lat.pitch_px
+    for k, nbs in zip(ok, tree.query_ball_point(xy[ok], 1.6 * lat.pitch_px), strict=True):
+        nbs = [m for m in nbs if m != k and ii[m] != _FREE]
+        if len(nbs) < 2:
+            continue
+        slack = 0.0
+        if len(nbs) >= 4:
+            M = np.column_stack([np.ones(len(nbs)), xy[nbs] - xy[k]])
+            coef, *_ = np.linalg.lstsq(M, u[nbs], rcond=None)
+            pred = coef[0]
+            if len(nbs) > 4:  # curvature of the field shows in the fit's own residual
+                r = u[nbs] - M @ coef
+                slack = 3.0 * float(np.sqrt((r**2).sum() / (len(nbs) - 3)))
+        else:
+            pred = np.median(u[nbs], axis=0)
+        if np.linalg.norm(u[k] - pred) > tol + slack:
+            bad.append(k)
+    for k in bad:
+        ii[k] = jj[k] = _FREE
+    return len(bad)
+
+
+@dataclass(frozen=True)
+class StackIndex:
+    """Indices of every dot of a stack.
+
+    ``valid`` marks dots that are indexed *and* belong to a track seen in at least two
+    consecutive frames: dust is fixed in the image, so it cannot follow the block from one
+    frame to the next, and a dot indexed in one frame only is not trusted.
+    """
+
+    frames: list[FrameIndex]
+    valid: list[NDArray[np.bool_]]
+
+    def summary(self) -> dict[str, int]:
+        """Totals over the stack."""
+        keys = ("tracked", "propagated", "seeded", "unindexed", "inconsistent")
+        out = {k: int(sum(getattr(f, k) for f in self.frames)) for k in keys}
+        out["dots"] = int(sum(len(f.i) for f in self.frames))
+        out["valid"] = int(sum(v.sum() for v in self.valid))
+        out["single_frame_dropped"] = int(sum((f.indexed & ~v).sum()
+                                              for f, v in zip(self.frames, self.valid,
+                                                              strict=True)))
+        return out
+
+
+def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray) -> StackIndex:
+    """Index the dots of every frame by tracking, propagation and seeding.
+
+    Parameters
+    ----------
+    lat
+        The reference lattice.
+    positions
+        Dot positions of each frame, (N_f, 2) px.
+    shifts_px
+        Rigid translation of the block in each frame since the reference image, (F, 2) px.
+    """
+    frames: list[FrameIndex] = []
+    prev: dict[tuple[int, int], NDArray] | None = None
+    for f, xy in enumerate(positions):
+        step = shifts_px[f] - shifts_px[f - 1] if f else np.zeros(2)
+        fi = index_frame(lat, xy, shifts_px[f], prev, step)
+        frames.append(fi)
+        prev = {(int(a), int(b)): xy[k] for k, (a, b, ok) in
+                enumerate(zip(fi.i, fi.j, fi.indexed, strict=True)) if ok}
+    keys = [set(zip(f.i[f.indexed].tolist(), f.j[f.indexed].tolist(), strict=True))
+            for f in frames]
+    valid = []
+    for f, fi in enumerate(frames):
+        before = keys[f - 1] if f else set()
+        after = keys[f + 1] if f + 1 < len(frames) else set()
+        v = np.array([ok and ((a, b) in before or (a, b) in after)
+                      for a, b, ok in zip(fi.i.tolist(), fi.j.tolist(), fi.indexed,
+                                          strict=True)], dtype=bool)
+        valid.append(v)
+    return StackIndex(frames=frames, valid=valid)

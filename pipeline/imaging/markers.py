@@ -1,0 +1,376 @@
+"""Marker detection with sub-pixel precision.
+
+Per frame:
+
+1. **Noise** — the frame's own noise, from the median absolute difference of neighbouring
+   pixels (robust to the sparse dots and to smooth illumination).
+2. **Background** — a morphological closing removes the dark dots, a Gaussian smooths it;
+   the *darkness* ``background − image`` is flat whatever the illumination.
+3. **Candidates** — local maxima of the darkness filtered by a Gaussian matched to the dot, above
+   ``threshold_snr`` times the filtered noise.  Thresholds come from the frame's own noise, so
+   8- and 16-bit, dim and bright stacks need no re-tuning.
+4. **Sub-pixel fit** — a pixel-integrated Gaussian (erf differences) plus a constant offset,
+   fitted by Levenberg–Marquardt on the raw grey levels of a small window, vectorised over all
+   dots of the frame.  The fit gives each dot's covariance, hence ``sigma_px``.
+5. **Quality** — dots are rejected as saturated (a window pixel at 0 or full scale), merged
+   (another candidate closer than the fit window), non-converged, or outliers in width or
+   contrast against the frame's median dot (dust is larger or smaller, lighter or darker).
+
+Coordinates: x along columns, y along rows, pixel centres at integers, origin at the centre of
+the top-left pixel.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from collections.abc import Iterable
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+from scipy import special
+from tqdm import tqdm
+
+from pipeline.errors import InputError
+
+COLUMNS = ("frame", "x_px", "y_px", "sigma_px", "sigma_x_px", "sigma_y_px", "amplitude",
+           "width_px", "background", "contrast", "chi2")
+_SQRT2 = math.sqrt(2.0)
+
+
+@dataclass(frozen=True)
+class DetectionSettings:
+    """How to find and fit dots.
+
+    Parameters
+    ----------
+    dot_diameter_px
+        Expected marker diameter, px (from the scene: diameter_m / pixel_size_m).
+    width_px
+        Measured Gaussian sigma of the dots, px, when known (e.g. from a first frame);
+        default: estimated from the diameter and an in-focus PSF.
+    threshold_snr
+        Candidate threshold, in units of the matched-filtered noise.
+    window_px
+        Half-width of the fit window, px; default from the dot size.
+    max_iterations
+        Levenberg–Marquardt iterations.
+    width_tolerance, contrast_tolerance
+        Accepted relative deviation of a dot's width and contrast from the frame's median dot.
+    """
+
+    dot_diameter_px: float
+    width_px: float | None = None
+    threshold_snr: float = 5.0
+    window_px: int | None = None
+    max_iterations: int = 30
+    width_tolerance: float = 0.35
+    contrast_tolerance: float = 0.5
+
+    @property
+    def expected_width_px(self) -> float:
+        """Gaussian sigma of a dot: measured, or a disk of this diameter with a 0.7 px PSF."""
+        if self.width_px is not None:
+            return self.width_px
+        return math.sqrt((0.5 * self.dot_diameter_px) ** 2 / 4.0 + 0.7**2)
+
+    @property
+    def half_window(self) -> int:
+        if self.window_px is not None:
+            return int(self.window_px)
+        return max(3, int(math.ceil(3.0 * self.expected_width_px)))
+
+
+def frame_noise(image: NDArray) -> float:
+    """Robust noise standard deviation of a frame, DN (MAD of horizontal differences / √2)."""
+    # every 8th row is plenty for a robust estimate and much cheaper than the whole frame
+    d = np.diff(image[::8].astype(np.float32), axis=1).ravel()
+    mad = np.median(np.abs(d - np.median(d)))
+    return float(1.4826 * mad / _SQRT2)
+
+
+def background(image: NDArray[np.float32], dot_diameter_px: float) -> NDArray[np.float32]:
+    """Bright background under the dark dots: closing, then Gaussian smoothing.
+
+    Computed at half resolution (the background is smooth on the scale of several dots),
+    which makes it four times cheaper.
+    """
+    half = cv2.pyrDown(image)
+    k = 2 * int(math.ceil(0.75 * dot_diameter_px + 1)) + 1
+    closed = cv2.morphologyEx(half, cv2.MORPH_CLOSE,
+                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    smooth = cv2.GaussianBlur(closed, (0, 0), k / 2.0)
+    return cv2.resize(smooth, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
+
+
+def find_candidates(darkness: NDArray[np.float32], noise_sd: float,
+                    settings: DetectionSettings) -> tuple[NDArray[np.int64], NDArray]:
+    """Integer (x, y) of local maxima of the matched-filtered darkness above threshold,
+    and their filtered strength."""
+    s = settings.expected_width_px
+    filt = cv2.GaussianBlur(darkness, (0, 0), s)
+    # noise of a Gaussian-filtered white noise: σ / (2√π s)
+    thr = settings.threshold_snr * noise_sd / (2.0 * math.sqrt(math.pi) * s)
+    r = max(1, int(round(s)))
+    peak = cv2.dilate(filt, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
+    ys, xs = np.nonzero((filt >= peak) & (filt > thr))
+    return np.stack([xs, ys], axis=1), filt[ys, xs]
+
+
+def suppress(cand: NDArray, strength: NDArray, radius: float) -> tuple[NDArray, NDArray]:
+    """Keep the strongest candidate of each cluster; flag clusters of two real dots.
+
+    A weaker candidate within ``radius`` of a stronger one is noise on the dot's flank and is
+    dropped, unless it is at least half as strong: then both are two dots too close to fit
+    apart, and are flagged as merged.
+
+    Returns the kept candidates and their merged flags.
+    """
+    order = np.argsort(-strength)
+    cand, strength = cand[order], strength[order]
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(cand)
+    keep = np.ones(len(cand), bool)
+    merged = np.zeros(len(cand), bool)
+    for k in range(len(cand)):
+        if not keep[k]:
+            continue
+        for m in tree.query_ball_point(cand[k], radius):
+            if m > k and keep[m]:
+                keep[m] = False
+                if strength[m] >= 0.5 * strength[k]:
+                    merged[k] = True
+    return cand[keep], merged[keep]
+
+
+def _pixel_gauss(u: NDArray, c: NDArray, s: NDArray):
+    """Integral of a unit 1-D Gaussian over pixels centred at u, and its derivatives."""
+    a = (u + 0.5 - c) / (_SQRT2 * s)
+    b = (u - 0.5 - c) / (_SQRT2 * s)
+    g = 0.5 * (special.erf(a) - special.erf(b))
+    ea, eb = np.exp(-a * a), np.exp(-b * b)
+    dg_dc = -(ea - eb) / (math.sqrt(math.pi) * _SQRT2 * s)
+    dg_ds = -(a * ea - b * eb) / (math.sqrt(math.pi) * s)
+    return g, dg_dc, dg_ds
+
+
+@dataclass(frozen=True)
+class SpotFit:
+    """Result of fitting N spots (all arrays of length N)."""
+
+    x: NDArray
+    y: NDArray
+    amplitude: NDArray  # integrated darkness N, DN·px²
+    width: NDArray  # Gaussian sigma, px
+    offset: NDArray  # local background b, DN
+    sigma_x: NDArray
+    sigma_y: NDArray
+    sigma_width: NDArray
+    sigma_amplitude: NDArray
+    chi2: NDArray  # residual variance / frame noise variance
+    converged: NDArray
+
+
+def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
+              noise_sd: float, max_iterations: int = 30) -> SpotFit:
+    """Levenberg–Marquardt fit of pixel-integrated Gaussians, vectorised over spots.
+
+    Model in each (2·half + 1)² window: b − N · G_x(x0, s) · G_y(y0, s).
+
+    Parameters
+    ----------
+    image
+        Frame, float grey levels.
+    xy0
+        Integer starting centres (N, 2); windows must lie inside the image.
+    half
+        Window half-width, px.
+    width0
+        Starting Gaussian sigma, px.
+    noise_sd
+        Frame noise, DN (only to normalise ``chi2``).
+    """
+    n = len(xy0)
+    offs = np.arange(-half, half + 1)
+    cx, cy = xy0[:, 0], xy0[:, 1]
+    px = cx[:, None] + offs[None, :]  # (n, w) columns
+    py = cy[:, None] + offs[None, :]
+    win = image[py[:, :, None], px[:, None, :]].astype(float)  # (n, w, w)
+    border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, 1:-1, 0], win[:, 1:-1, -1]],
+                            axis=1)
+    b = np.median(border, axis=1)
+    dark = np.clip(b[:, None, None] - win, 0, None)
+    tot = dark.sum(axis=(1, 2)) + 1e-12
+    x = (dark.sum(axis=1) * px).sum(axis=1) / tot
+    y = (dark.sum(axis=2) * py).sum(axis=1) / tot
+    theta = np.stack([b, tot, x, y, np.full(n, width0)], axis=1)  # (n, 5)
+    lam = np.full(n, 1e-3)
+
+    def model(th, px, py):
+        gx, dgx_dc, dgx_ds = _pixel_gauss(px, th[:, 2:3], th[:, 4:5])
+        gy, dgy_dc, dgy_ds = _pixel_gauss(py, th[:, 3:4], th[:, 4:5])
+        N = th[:, 1][:, None, None]
+        G = gy[:, :, None] * gx[:, None, :]
+        mu = th[:, 0][:, None, None] - N * G
+        J = np.empty((len(th), 5, 2 * half + 1, 2 * half + 1))
+        J[:, 0] = 1.0
+        J[:, 1] = -G
+        J[:, 2] = -N * gy[:, :, None] * dgx_dc[:, None, :]
+        J[:, 3] = -N * dgy_dc[:, :, None] * gx[:, None, :]
+        J[:, 4] = -N * (dgy_ds[:, :, None] * gx[:, None, :] + gy[:, :, None] * dgx_ds[:, None, :])
+        return mu, J.reshape(len(th), 5, -1)
+
+    mu, J = model(theta, px, py)
+    res = (win - mu).reshape(n, -1)
+    cost = (res**2).sum(axis=1)
+    done = np.zeros(n, bool)
+    for _ in range(max_iterations):
+        a = np.flatnonzero(~done)  # iterate only the spots still moving
+        if a.size == 0:
+            break
+        Ja, ra = J[a], res[a]
+        JtJ = np.einsum("npk,nqk->npq", Ja, Ja)
+        Jtr = np.einsum("npk,nk->np", Ja, ra)
+        diag = np.diagonal(JtJ, axis1=1, axis2=2)
+        # Marquardt damping, plus a tiny ridge so a degenerate window cannot be singular
+        A = JtJ + np.eye(5) * (lam[a, None] * diag + 1e-12 * diag.max(axis=1, keepdims=True)
+                               + 1e-300)[:, :, None]
+        step = np.linalg.solve(A, Jtr[..., None])[..., 0]
+        step[~np.isfinite(step).all(axis=1)] = 0.0
+        trial = theta[a] + step
+        trial[:, 4] = np.clip(trial[:, 4], 0.3, 3.0 * half)
+        mu_t, J_t = model(trial, px[a], py[a])
+        res_t = (win[a] - mu_t).reshape(a.size, -1)
+        cost_t = (res_t**2).sum(axis=1)
+        better = cost_t < cost[a]
+        b_idx = a[better]
+        theta[b_idx], J[b_idx], res[b_idx] = trial[better], J_t[better], res_t[better]
+        cost[b_idx] = cost_t[better]
+        lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
+        small = np.abs(step[:, 2:4]).max(axis=1) < 1e-4  # px, far below any precision
+        done[a] = (better & small) | (lam[a] > 1e8)
+    dof = J.shape[2] - 5
+    s2 = cost / dof
+    JtJ = np.einsum("npk,nqk->npq", J, J)
+    JtJ += np.eye(5) * (1e-12 * np.diagonal(JtJ, axis1=1, axis2=2).max(axis=1)
+                        + 1e-300)[:, None, None]
+    cov = np.linalg.inv(JtJ) * s2[:, None, None]
+    inside = (np.abs(theta[:, 2] - cx) < half / 2) & (np.abs(theta[:, 3] - cy) < half / 2)
+    return SpotFit(x=theta[:, 2], y=theta[:, 3], amplitude=theta[:, 1], width=theta[:, 4],
+                   offset=theta[:, 0], sigma_x=np.sqrt(cov[:, 2, 2]),
+                   sigma_y=np.sqrt(cov[:, 3, 3]), sigma_width=np.sqrt(cov[:, 4, 4]),
+                   sigma_amplitude=np.sqrt(cov[:, 1, 1]), chi2=s2 / max(noise_sd**2, 1e-12),
+                   converged=done & inside & (theta[:, 1] > 0))
+
+
+def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float | None = None,
+                 frame_index: int = 0) -> tuple[pd.DataFrame, dict[str, int]]:
+    """Detect and fit the dots of one frame.
+
+    Parameters
+    ----------
+    frame
+        2-D grey-level image (any integer or float type).
+    settings
+        Detection settings.
+    full_scale
+        Saturation level, DN; default: the dtype's maximum for integer frames.
+    frame_index
+        Written into the ``frame`` column.
+
+    Returns
+    -------
+    table, rejected
+        One row per accepted dot (columns :data:`COLUMNS`), and counts of rejected
+        candidates by reason.
+    """
+    if full_scale is None:
+        full_scale = float(np.iinfo(frame.dtype).max) if frame.dtype.kind in "ui" else np.inf
+    img = frame.astype(np.float32)
+    noise = frame_noise(img)
+    bg = background(img, settings.dot_diameter_px)
+    darkness = bg - img
+    darkness -= np.median(darkness[::4, ::4])  # the closing sits slightly above the noise
+    cand, strength = find_candidates(darkness, max(noise, 1e-6), settings)
+    h = settings.half_window
+    H, W = img.shape
+    empty = pd.DataFrame({c: np.zeros(0) for c in COLUMNS})
+    if len(cand) == 0:
+        return empty, {"edge": 0}
+    cand, merged = suppress(cand, strength, 1.5 * h)
+    ok = ((cand[:, 0] >= h) & (cand[:, 0] < W - h) & (cand[:, 1] >= h) & (cand[:, 1] < H - h))
+    rejected = {"edge": int((~ok).sum())}
+    cand, merged = cand[ok], merged[ok]
+    if len(cand) == 0:
+        return empty, rejected
+    offs = np.arange(-h, h + 1)
+    wins = frame[(cand[:, 1, None] + offs)[:, :, None], (cand[:, 0, None] + offs)[:, None, :]]
+    saturated = (wins.reshape(len(cand), -1).min(axis=1) <= 0) | \
+        (wins.reshape(len(cand), -1).max(axis=1) >= full_scale)
+    fit = fit_spots(img, cand, h, settings.expected_width_px, noise, settings.max_iterations)
+    contrast = fit.amplitude / np.maximum(fit.offset, 1e-9)
+    good = fit.converged & ~merged & ~saturated & np.isfinite(fit.sigma_x + fit.sigma_y)
+    if good.sum() >= 3:
+        w_med = np.median(fit.width[good])
+        c_med = np.median(contrast[good])
+        # an outlier differs from the median dot by more than the tolerance *and* by more
+        # than 4 of its own standard errors (noisy low-SNR dots are not outliers)
+        width_bad = ((np.abs(fit.width / w_med - 1) > settings.width_tolerance)
+                     & (np.abs(fit.width - w_med) > 4 * fit.sigma_width))
+        c_sd = fit.sigma_amplitude / np.maximum(fit.offset, 1e-9)
+        contrast_bad = ((np.abs(contrast / c_med - 1) > settings.contrast_tolerance)
+                        & (np.abs(contrast - c_med) > 4 * c_sd))
+    else:
+        width_bad = contrast_bad = np.zeros(len(cand), bool)
+    rejected.update({
+        "merged": int(merged.sum()), "saturated": int((saturated & ~merged).sum()),
+        "not_converged": int((~fit.converged & ~merged & ~saturated).sum()),
+        "width_outlier": int((good & width_bad).sum()),
+        "contrast_outlier": int((good & ~width_bad & contrast_bad).sum()),
+    })
+    keep = good & ~width_bad & ~contrast_bad
+    sx, sy = fit.sigma_x[keep], fit.sigma_y[keep]
+    table = pd.DataFrame({
+        "frame": np.full(keep.sum(), frame_index, dtype=np.int64),
+        "x_px": fit.x[keep], "y_px": fit.y[keep],
+        "sigma_px": np.sqrt(0.5 * (sx**2 + sy**2)), "sigma_x_px": sx, "sigma_y_px": sy,
+        "amplitude": fit.amplitude[keep], "width_px": fit.width[keep],
+        "background": fit.offset[keep], "contrast": contrast[keep], "chi2": fit.chi2[keep],
+    })
+    return table, rejected
+
+
+def detect_stack(frames: Iterable[NDArray], settings: DetectionSettings,
+                 progress: bool | None = None, source: str = "stack",
+                 expected_frames: int | None = None) -> tuple[pd.DataFrame, list[dict]]:
+    """Detect dots in every frame (streamed one at a time).
+
+    Returns the concatenated table and one record per frame (counts and rejections).
+
+    Raises
+    ------
+    InputError
+        If a frame has no dot at all (an empty or non-marker image), naming the frame.
+    """
+    if progress is None:
+        progress = sys.stderr.isatty()
+    tables, per_frame = [], []
+    for f, frame in enumerate(tqdm(frames, desc="detect", total=expected_frames,
+                                   disable=not progress, file=sys.stderr)):
+        table, rej = detect_frame(frame, settings, frame_index=f)
+        if f == 0 and settings.width_px is None and len(table) >= 5:
+            # the dots' real width (defocus) sets the fit window for the whole stack
+            settings = replace(settings, width_px=float(np.median(table["width_px"])))
+            table, rej = detect_frame(frame, settings, frame_index=f)
+        if len(table) == 0:
+            raise InputError(f"{source}: frame {f}: no marker dot found (expected dots of "
+                             f"~{settings.dot_diameter_px:.1f} px)")
+        tables.append(table)
+        per_frame.append({"frame": f, "dots": len(table), "rejected": rej})
+    if not tables:
+        raise InputError(f"{source}: the stack has no frames")
+    return pd.concat(tables, ignore_index=True), per_frame
