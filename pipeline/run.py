@@ -19,9 +19,12 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline import __version__
 from pipeline.errors import InputError
 from pipeline.io import (
+    AtomicDir,
     canonical_json,
     dumps_json,
     remove_stale_temporaries,
@@ -39,29 +42,147 @@ PACKAGES = ("numpy", "scipy", "pandas", "matplotlib", "opencv-python-headless", 
 
 @dataclass(frozen=True)
 class Stage:
-    """One stage: when it applies, what its result depends on, and how to run it."""
+    """One stage: when it applies, what it reads, what its result depends on, how to run it.
+
+    ``inputs(scene, run_dir)`` names the files the stage reads (hashed into its cache key);
+    ``run(scene, folder, inputs, progress)`` writes ``outputs`` into ``folder`` and returns a
+    summary for run.json.
+    """
 
     name: str
     applies: Callable[[Scene], bool]
+    inputs: Callable[[Scene, Path], dict[str, Path]]
     settings: Callable[[Scene], dict[str, Any]]
     outputs: tuple[str, ...]
-    run: Callable[[Scene, Path, bool], dict[str, Any]]
+    run: Callable[[Scene, Path, dict[str, Path], bool], dict[str, Any]]
 
 
 def _synth_settings(scene: Scene) -> dict[str, Any]:
     d = scene.to_dict()
-    d.pop("path")
+    for k in ("path", "detection", "displacement", "inputs"):
+        d.pop(k, None)
     d["scene"].pop("description", None)
     d["scene"].pop("preset", None)  # synth has no accuracy preset
     return d
 
 
-def _run_synth(scene: Scene, out: Path, progress: bool) -> dict[str, Any]:
+def _run_synth(scene: Scene, out: Path, inputs: dict[str, Path],
+               progress: bool) -> dict[str, Any]:
     return synthesize(scene, out, progress=progress).summary
 
 
+def _experiment_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
+    """Stack, reference and force log: the synth stage's outputs or the scene's [inputs]."""
+    if scene.synth is not None:
+        d = run_dir / "synth"
+        return {"stack": d / "stack.tif", "reference": d / "reference.tif",
+                "force_log": d / "force_log.csv"}
+    out = {k: scene.input_path(k) for k in ("stack", "reference", "force_log")}
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def _detect_settings(scene: Scene) -> dict[str, Any]:
+    return {"detection": scene.section_dict("detection")["detection"],
+            "dot_diameter_px": scene.markers.diameter_m / scene.camera.pixel_size_m}
+
+
+def _run_detect(scene: Scene, out: Path, inputs: dict[str, Path],
+                progress: bool) -> dict[str, Any]:
+    from pipeline.imaging.markers import DetectionSettings, detect_stack
+    from pipeline.imaging.stack import open_stack
+
+    if "reference" not in inputs:
+        raise InputError(f"{scene.path}: [inputs] reference is required: the displacement "
+                         "field is measured against an image of the unloaded block")
+    d = scene.detection
+    settings = DetectionSettings(scene.markers.diameter_m / scene.camera.pixel_size_m,
+                                 threshold_snr=d.threshold_snr,
+                                 width_tolerance=d.width_tolerance,
+                                 contrast_tolerance=d.contrast_tolerance)
+    stack = open_stack(inputs["stack"])
+    _check_frame_shape(scene, stack.first(), inputs["stack"])
+    table, per_frame = detect_stack(stack, settings, progress, str(inputs["stack"]),
+                                    stack.n_frames)
+    ref = open_stack(inputs["reference"])
+    _check_frame_shape(scene, ref.first(), inputs["reference"])
+    ref_table, _ = detect_stack(ref, settings, False, str(inputs["reference"]), ref.n_frames)
+    with AtomicDir(out) as tmp:
+        table.to_csv(tmp.path("markers.csv"), index=False, float_format="%.6f")
+        ref_table[ref_table["frame"] == 0].to_csv(tmp.path("reference_markers.csv"),
+                                                  index=False, float_format="%.6f")
+        rejected: dict[str, int] = {}
+        for rec in per_frame:
+            for k, v in rec["rejected"].items():
+                rejected[k] = rejected.get(k, 0) + v
+        summary = {"frames": len(per_frame), "dots": int(len(table)),
+                   "dots_per_frame_median": float(np.median([r["dots"] for r in per_frame])),
+                   "reference_dots": int((ref_table["frame"] == 0).sum()),
+                   "median_sigma_px": float(table["sigma_px"].median()),
+                   "median_width_px": float(table["width_px"].median()),
+                   "rejected": rejected}
+        with open(tmp.path("detect.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json({"summary": summary, "per_frame": per_frame}))
+    return summary
+
+
+def _check_frame_shape(scene: Scene, frame: np.ndarray, path: Path) -> None:
+    want = (scene.camera.height_px, scene.camera.width_px)
+    if frame.shape != want:
+        raise InputError(f"{path}: frames are {frame.shape[0]} × {frame.shape[1]} px, the "
+                         f"scene's [camera] says {want[0]} × {want[1]} (height × width)")
+
+
+def _displacement_settings(scene: Scene) -> dict[str, Any]:
+    d = scene.section_dict("displacement", "camera", "markers", "sliding")
+    d["first_frame_time_s"] = scene.inputs.first_frame_time_s if scene.inputs else 0.0
+    return d
+
+
+def _run_displacement(scene: Scene, out: Path, inputs: dict[str, Path],
+                      progress: bool) -> dict[str, Any]:
+    import pandas as pd
+
+    from pipeline.displacement import build_field
+    from pipeline.forcelog import read_force_log
+    from pipeline.imaging.camera import CameraGeometry
+
+    markers = pd.read_csv(inputs["markers"])
+    reference = pd.read_csv(inputs["reference_markers"])
+    n_frames = int(markers["frame"].max()) + 1
+    t0 = scene.inputs.first_frame_time_s if scene.inputs else 0.0
+    times = t0 + np.arange(n_frames) / scene.camera.frame_rate_Hz
+    log = read_force_log(inputs["force_log"]) if "force_log" in inputs else None
+    res = build_field(markers, reference, times, CameraGeometry.from_scene(scene),
+                      scene.markers.pitch_m, scene.sliding.velocity_m_s, log,
+                      scene.displacement.grid_m, scene.displacement.steady_tolerance)
+    with AtomicDir(out) as tmp:
+        res.field.save(tmp.path("displacement.npz"))
+        res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")
+        with open(tmp.path("displacement.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json(res.info))
+    return res.info
+
+
+def _displacement_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
+    d = run_dir / "detect"
+    out = {"markers": d / "markers.csv", "reference_markers": d / "reference_markers.csv"}
+    log = _experiment_inputs(scene, run_dir).get("force_log")
+    if log is not None:
+        out["force_log"] = log
+    return out
+
+
+def _always(scene: Scene) -> bool:
+    return True
+
+
 STAGES: tuple[Stage, ...] = (
-    Stage("synth", lambda s: s.synth is not None, _synth_settings, SYNTH_FILES, _run_synth),
+    Stage("synth", lambda s: s.synth is not None, lambda s, d: {}, _synth_settings,
+          SYNTH_FILES, _run_synth),
+    Stage("detect", _always, _experiment_inputs, _detect_settings,
+          ("markers.csv", "reference_markers.csv", "detect.json"), _run_detect),
+    Stage("displacement", _always, _displacement_inputs, _displacement_settings,
+          ("displacement.npz", "samples.csv", "displacement.json"), _run_displacement),
 )
 
 
@@ -97,12 +218,16 @@ def input_hashes(scene: Scene) -> dict[str, str]:
     return out
 
 
-def stage_key(stage: Stage, scene: Scene, inputs: dict[str, str]) -> str:
-    """Cache key: hash of the stage name, package version, settings and input hashes."""
-    inputs = {k: v for k, v in inputs.items() if k != "scene"}  # settings already cover it
+def stage_key(stage: Stage, scene: Scene, input_files: dict[str, Path]) -> str:
+    """Cache key: hash of the stage name, package version, settings and its input files."""
+    hashes = {}
+    for k, p in input_files.items():
+        if not p.is_file():
+            raise InputError(f"stage {stage.name}: input {k} not found: {p}")
+        hashes[k] = sha256_file(p)
     return sha256_bytes(canonical_json({
         "stage": stage.name, "version": __version__, "settings": stage.settings(scene),
-        "inputs": inputs,
+        "inputs": hashes,
     }).encode())
 
 
@@ -154,13 +279,14 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
             continue
         folder = out_dir / stage.name
         remove_stale_temporaries(folder)
-        key = stage_key(stage, scene, inputs)
+        files = stage.inputs(scene, out_dir)
+        key = stage_key(stage, scene, files)
         t0 = time.perf_counter()
         cached = None if force else _cached(folder, key)
         if cached is not None:
             summary, cached_flag = cached["summary"], True
         else:
-            summary = stage.run(scene, folder, progress)
+            summary = stage.run(scene, folder, files, progress)
             files = {n: sha256_file(folder / n) for n in stage.outputs}
             write_text(folder / "stage.json", dumps_json(
                 {"stage": stage.name, "key": key, "files": files, "summary": summary}))
@@ -183,9 +309,6 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
         "platform": {"machine": platform.machine(), "system": platform.system(),
                      "processor": platform.processor()},
     }
-    if not records:
-        record["note"] = ("no stage of this version applies to this scene: experiment inputs are "
-                          "processed by the detection stage, which is not implemented yet")
     path = out_dir / "run.json"
     write_text(path, dumps_json(record))
     return RunRecord(out_dir=out_dir, stages=records, record_path=path)

@@ -184,8 +184,9 @@ class Synth:
     lattice_origin_m: tuple[float, float] = spec(
         "lens-frame position of marker (0, 0) at time 0", unit="m", default=(0.0, 0.0))
     transient_length_m: float | None = spec(
-        "stage travel over which friction builds up at the start (1 − e^(−s/s0)); default "
-        "1.5 × the largest steady lateral displacement", positive, "m", default=None)
+        "stage travel to full sliding (Cattaneo–Mindlin build-up 1 − (1 − s/s*)^1.5); "
+        "default and minimum: 1.5 × the largest steady lateral displacement", positive, "m",
+        default=None)
     force_log_rate_Hz: float = spec("sampling rate of the force log", positive, "Hz",
                                     default=50.0)
     supersampling: int = spec("sub-samples per pixel and axis when rendering dots",
@@ -207,6 +208,29 @@ class Inputs:
     stack: str = spec("image stack of the sliding contact (TIFF, video or folder)")
     reference: str | None = spec("image of the unloaded block", default=None)
     force_log: str | None = spec("CSV force log", default=None)
+    first_frame_time_s: float = spec("time of frame 0 on the force log's clock", unit="s",
+                                     default=0.0)
+
+
+@dataclass(frozen=True)
+class Detection:
+    """``[detection]``: finding and fitting the marker dots."""
+
+    threshold_snr: float = spec("candidate threshold in units of the matched-filtered noise",
+                                between(2.0, 50.0), default=5.0)
+    width_tolerance: float = spec("accepted relative deviation of a dot's width from the "
+                                  "frame's median dot", between(0.05, 2.0), default=0.35)
+    contrast_tolerance: float = spec("accepted relative deviation of a dot's contrast",
+                                     between(0.05, 5.0), default=0.5)
+
+
+@dataclass(frozen=True)
+class DisplacementSettings:
+    """``[displacement]``: accumulating steady sliding into a field."""
+
+    grid_m: float = spec("cell size of the displacement field", positive, "m", default=20e-6)
+    steady_tolerance: float = spec("relative band around the friction plateau that counts as "
+                                   "steady sliding", between(1e-4, 0.2), default=0.002)
 
 
 SECTIONS: dict[str, type] = {
@@ -218,6 +242,8 @@ SECTIONS: dict[str, type] = {
     "camera": Camera,
     "synth": Synth,
     "inputs": Inputs,
+    "detection": Detection,
+    "displacement": DisplacementSettings,
 }
 REQUIRED = ("scene", "lens", "sliding", "substrate", "markers", "camera")
 
@@ -235,6 +261,8 @@ class Scene:
     camera: Camera
     synth: Synth | None = None
     inputs: Inputs | None = None
+    detection: Detection = field(default_factory=Detection)
+    displacement: DisplacementSettings = field(default_factory=DisplacementSettings)
     effect_params: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     @property

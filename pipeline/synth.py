@@ -35,6 +35,7 @@ from tqdm import tqdm
 
 from pipeline import __version__
 from pipeline.errors import InputError, InternalError
+from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.render import SpotModel, add_noise, quantize, render_spots
 from pipeline.imaging.stack import write_tiff_stack
 from pipeline.io import AtomicDir, dumps_json, npz_bytes, sha256_file
@@ -294,30 +295,6 @@ class Lattice:
 
 
 @dataclass(frozen=True)
-class Camera:
-    """Pixel ↔ lens-frame mapping of the scene's camera (x along columns, y along rows)."""
-
-    pixel_size_m: float
-    width_px: int
-    height_px: int
-    center_m: tuple[float, float]
-
-    def to_px(self, xy_m: NDArray) -> NDArray[np.float64]:
-        """Lens-frame positions (N, 2), m → pixel coordinates (N, 2)."""
-        cx = (self.width_px - 1) / 2.0
-        cy = (self.height_px - 1) / 2.0
-        return np.stack([(xy_m[:, 0] - self.center_m[0]) / self.pixel_size_m + cx,
-                         (xy_m[:, 1] - self.center_m[1]) / self.pixel_size_m + cy], axis=-1)
-
-    def field_m(self) -> tuple[float, float, float, float]:
-        """Lens-frame box (x0, x1, y0, y1) seen by the camera, m (pixel edges)."""
-        hw = 0.5 * self.width_px * self.pixel_size_m
-        hh = 0.5 * self.height_px * self.pixel_size_m
-        return (self.center_m[0] - hw, self.center_m[0] + hw,
-                self.center_m[1] - hh, self.center_m[1] + hh)
-
-
-@dataclass(frozen=True)
 class Timeline:
     """Per-frame times, stage readings, true translations and shear build-up."""
 
@@ -328,24 +305,30 @@ class Timeline:
 
 
 def shear_buildup(stage_m: NDArray, transient_length_m: float) -> NDArray[np.float64]:
-    """Fraction of the steady friction reached after ``stage_m`` of travel: 1 − e^{−s/s0}."""
-    return -np.expm1(-np.clip(stage_m, 0, None) / transient_length_m)
+    """Fraction of the steady friction after ``stage_m`` of travel (Cattaneo–Mindlin).
+
+    Partial slip spreads in from the contact edge until the whole contact slides after a
+    travel s*: Q/Q_steady = 1 − (1 − s/s*)^{3/2} for s < s*, then 1.
+    """
+    x = np.clip(np.asarray(stage_m, float) / transient_length_m, 0.0, 1.0)
+    return 1.0 - (1.0 - x) ** 1.5
 
 
 def transient_length(scene: Scene, max_displacement_m: float) -> float:
-    """The start-up length s0, checked against what the rubber can physically do.
+    """The travel s* to full sliding, checked against what the rubber can physically do.
 
     While friction builds up, a surface point under the lens moves at most with the lens
-    (stick), so the displacement cannot grow faster than the stage travels:
-    u_max / s0 ≤ 1.  Default s0 = 1.5 u_max.
+    (stick), so the displacement cannot grow faster than the stage travels.  The build-up's
+    initial slope is 1.5 u_max / s*, hence s* ≥ 1.5 u_max, the default.
     """
     s0 = scene.synth.transient_length_m
+    lower = 1.5 * max_displacement_m
     if s0 is None:
-        return 1.5 * max_displacement_m
-    if s0 < max_displacement_m:
+        return lower
+    if s0 < lower * (1 - 1e-9):
         raise InputError(
-            f"{scene.path}: [synth] transient_length_m = {s0:g} m is shorter than the steady "
-            f"displacement ({max_displacement_m:.3g} m): the rubber surface would move faster "
+            f"{scene.path}: [synth] transient_length_m = {s0:g} m is shorter than 1.5 × the "
+            f"steady displacement ({lower:.3g} m): the rubber surface would move faster "
             "than the stage during start-up; use a longer transient or omit the key")
     return s0
 
@@ -378,7 +361,7 @@ class MarkerTrack:
 def marker_tracks(
     scene: Scene,
     lattice: Lattice,
-    cam: Camera,
+    cam: CameraGeometry,
     field: DisplacementGrid,
     splines: dict[str, interpolate.RectBivariateSpline] | None,
     translation_m: tuple[float, float],
@@ -420,7 +403,7 @@ def _smooth_step(r: NDArray, edge: float, width: float) -> NDArray:
     return 0.5 * special.erfc((r - edge) / width)
 
 
-def background_image(scene: Scene, cam: Camera, contact_radius_m: float,
+def background_image(scene: Scene, cam: CameraGeometry, contact_radius_m: float,
                      loaded: bool) -> NDArray[np.float64]:
     """Bright background in DN with the illumination, dust and contact-shading effects named."""
     full = 2.0**scene.camera.bit_depth - 1
@@ -483,7 +466,7 @@ class SynthResult:
     summary: dict[str, Any]
 
 
-def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camera, float]:
+def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, CameraGeometry, float]:
     """Tractions and displacement over the camera field plus a margin.
 
     Returns the tractions (contact box), the displacement grid, the camera and the margin (m).
@@ -497,8 +480,7 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
             f"{scene.path}: [synth] grid_m = {syn.grid_m:g} m resolves the contact radius "
             f"({a:.3g} m) with only {a / syn.grid_m:.1f} cells; use grid_m <= {a / 20:.2g}"
         )
-    cam = Camera(scene.camera.pixel_size_m, scene.camera.width_px, scene.camera.height_px,
-                 scene.camera.field_center_m)
+    cam = CameraGeometry.from_scene(scene)
     # the largest lateral displacement is at the contact centre: (1+ν)(2−ν)τa/E for uniform τ
     nu, E = sub.poisson_ratio, sub.youngs_modulus_Pa
     tau_max = float(np.max(np.abs(tr.shear_x_Pa))) if tr.shear_x_Pa.size else 0.0
@@ -616,8 +598,8 @@ def _write_force_log(path: Path, scene: Scene, tr: TractionField, s0: float) -> 
 
 
 def _truth_arrays(scene: Scene, field: DisplacementGrid, tl: Timeline,
-                  tracks: list[MarkerTrack], ref: MarkerTrack, tr: TractionField, cam: Camera,
-                  lattice: Lattice) -> dict[str, NDArray]:
+                  tracks: list[MarkerTrack], ref: MarkerTrack, tr: TractionField,
+                  cam: CameraGeometry, lattice: Lattice) -> dict[str, NDArray]:
     syn = scene.synth
     x0, x1, y0, y1 = cam.field_m()
     truth_tr = traction_field(scene, syn.truth_grid_m, (x0, x1, y0, y1))

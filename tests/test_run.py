@@ -19,7 +19,10 @@ from tests.conftest import scene_dict, write_toml
 
 @pytest.fixture
 def scene_file(tmp_path):
-    return write_toml(tmp_path / "tiny.toml", scene_dict(scene={"effects": ["read_noise"]}))
+    # big enough for a lattice (25 markers) and long enough to reach steady sliding
+    return write_toml(tmp_path / "tiny.toml", scene_dict(
+        scene={"effects": ["read_noise"]}, camera={"width_px": 220, "height_px": 200},
+        synth={"n_frames": 14}))
 
 
 def test_run_json_records_everything(tmp_path, scene_file):
@@ -30,10 +33,13 @@ def test_run_json_records_everything(tmp_path, scene_file):
                                 "params": {"sd_DN": 2.0}}]
     assert {"numpy", "scipy", "python", "pipeline", "tifffile"} <= set(data["versions"])
     assert len(data["inputs"]["scene"]) == 64
-    (st,) = data["stages"]
-    assert st["stage"] == "synth" and st["cached"] is False and st["wall_time_s"] > 0
-    for out in st["outputs"]:
-        assert (tmp_path / "run" / out).is_file()
+    assert [st["stage"] for st in data["stages"]] == ["synth", "detect", "displacement"]
+    for st in data["stages"]:
+        assert st["cached"] is False and st["wall_time_s"] > 0
+        for out in st["outputs"]:
+            assert (tmp_path / "run" / out).is_file()
+    disp = data["stages"][2]["summary"]
+    assert disp["translation_source"] == "force_log" and disp["steady_frames"] >= 3
 
 
 def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
@@ -42,12 +48,18 @@ def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     stack = out / "synth" / "stack.tif"
     mtime = stack.stat().st_mtime_ns
     rec = run_scene(load_scene(scene_file), out)
-    assert rec.stages[0]["cached"] is True
+    assert all(st["cached"] for st in rec.stages)
     assert stack.stat().st_mtime_ns == mtime  # not rewritten
     # a comment or description does not matter; a physical value does
     scene_file.write_text(scene_file.read_text().replace("name = \"tiny\"",
                                                          "name = \"tiny\"\n# note"))
     assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is True
+    # a detection setting reruns detection, not the synthesis; the displacement stage is
+    # keyed by the *content* of the markers it reads, which a slightly higher threshold
+    # leaves unchanged here, so it stays cached
+    scene_file.write_text(scene_file.read_text() + "\n[detection]\nthreshold_snr = 6.0\n")
+    rec = run_scene(load_scene(scene_file), out)
+    assert [st["cached"] for st in rec.stages] == [True, False, True]
     scene_file.write_text(scene_file.read_text().replace("normal_force_N = 1.4",
                                                          "normal_force_N = 1.5"))
     assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is False

@@ -149,7 +149,7 @@ def test_marker_kinematics_and_truth(tmp_path):
     assert t["shear_factor"][0] == 0.0
     s0 = r.summary["transient_length_m"]  # default: 1.5 × the largest steady displacement
     assert s0 == pytest.approx(1.5 * np.hypot(t["ux_m"], t["uy_m"]).max(), rel=0.02)
-    assert t["shear_factor"][-1] == pytest.approx(1 - np.exp(-0.3e-3 / s0))
+    assert t["shear_factor"][-1] == pytest.approx(1 - (1 - 0.3e-3 / s0) ** 1.5)
     assert float(t["friction_force_N"]) == pytest.approx(0.4e6 * np.pi *
                                                          float(t["contact_radius_m"]) ** 2, 1e-3)
     hz = hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5)
@@ -161,7 +161,7 @@ def test_marker_kinematics_and_truth(tmp_path):
 
 
 def test_force_log_transient_then_plateau(tmp_path):
-    s, r = _small(tmp_path, synth={"n_frames": 60, "transient_length_m": 0.6e-3})
+    s, r = _small(tmp_path, synth={"n_frames": 20, "transient_length_m": 1.0e-3})
     import pandas as pd
 
     log = pd.read_csv(tmp_path / "a" / "force_log.csv")
@@ -170,9 +170,11 @@ def test_force_log_transient_then_plateau(tmp_path):
     ft = log["tangential_force_N"].to_numpy()
     steady = r.summary["friction_force_N"]
     assert ft[0] == 0.0 and np.all(np.diff(ft) >= 0)
-    assert ft[-1] == pytest.approx(steady, rel=1e-3)
+    stage = log["stage_position_m"].to_numpy()
+    assert ft[stage < 1e-3][-1] < steady  # still building up before s* = 1 mm
+    np.testing.assert_allclose(ft[stage >= 1e-3], steady, rtol=1e-9)  # then exactly steady
     np.testing.assert_allclose(log["stage_position_m"], 1e-3 * log["time_s"], rtol=1e-8)
-    assert log["time_s"].iloc[-1] == pytest.approx(59 / 10.0)
+    assert log["time_s"].iloc[-1] == pytest.approx(19 / 10.0)
 
 
 def test_effects_change_only_what_they_name(tmp_path):
@@ -209,5 +211,5 @@ def test_transient_faster_than_the_stage_is_refused(tmp_path):
     from pipeline.errors import InputError
 
     with pytest.raises(InputError, match="faster than the stage"):
-        _small(tmp_path, synth={"transient_length_m": 100e-6})
+        _small(tmp_path, synth={"transient_length_m": 700e-6})  # 1.5 u_max ≈ 820 µm
     assert not (tmp_path / "a" / "stack.tif").exists()

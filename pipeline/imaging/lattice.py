@@ -55,6 +55,10 @@ class LatticeFit:
         Their localisation uncertainty, px.
     residual_px
         RMS distance of the dots from their fitted sites, px.
+    use_measured
+        Reference positions are the measured dots (the lattice has irregularities beyond the
+        localisation noise), or the fitted sites (it is regular within the noise, and the fit
+        over all dots is far more precise than any one dot).
     """
 
     origin_px: NDArray[np.float64]
@@ -64,6 +68,7 @@ class LatticeFit:
     xy_px: NDArray[np.float64]
     sigma_px: NDArray[np.float64]
     residual_px: float
+    use_measured: bool = True
 
     @property
     def pitch_px(self) -> float:
@@ -96,8 +101,11 @@ class LatticeFit:
         return np.where(found, order[pos], -1)
 
     def reference_positions(self, i: NDArray, j: NDArray) -> NDArray[np.float64]:
-        """Measured reference position of each site where the reference saw it, else fitted."""
+        """Reference position of each site: measured where the reference saw it and the
+        lattice is irregular (``use_measured``), else the fitted site."""
         out = self.sites(i, j)
+        if not self.use_measured:
+            return out
         row = self.lookup(i, j)
         seen = row >= 0
         out[seen] = self.xy_px[row[seen]]
@@ -171,10 +179,19 @@ def fit_lattice(xy_px: NDArray, sigma_px: NDArray | None = None, source: str = "
     # a site claimed twice keeps neither dot
     _, inv, counts = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
     keep &= counts[inv.ravel()] == 1
+    # refit on the kept dots only, then test regularity: residuals against the dots' own
+    # localisation errors (χ²/dof ≲ 2 means the lattice is regular within the noise)
+    M = np.column_stack([np.ones(keep.sum()), ij[keep]])
+    coef, *_ = np.linalg.lstsq(M, xy[keep], rcond=None)
+    origin, A = coef[0], coef[1:].T
+    sig = np.asarray(sigma_px, float)[keep]
+    r = xy[keep] - (origin + ij[keep] @ A.T)
+    chi2 = float(np.mean((r**2).sum(axis=1) / np.maximum(2 * sig**2, 1e-12))) if \
+        np.all(sig > 0) else np.inf
     return LatticeFit(origin_px=np.asarray(origin), vectors_px=np.asarray(A),
-                      i=ij[keep, 0], j=ij[keep, 1], xy_px=xy[keep],
-                      sigma_px=np.asarray(sigma_px, float)[keep],
-                      residual_px=float(np.sqrt(np.mean(resid[keep] ** 2))))
+                      i=ij[keep, 0], j=ij[keep, 1], xy_px=xy[keep], sigma_px=sig,
+                      residual_px=float(np.sqrt(np.mean((r**2).sum(axis=1)))),
+                      use_measured=not chi2 < 2.0)
 
 
 @dataclass(frozen=True)

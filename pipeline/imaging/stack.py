@@ -1,16 +1,24 @@
-"""Image stacks on disk: multi-page TIFF written and read one frame at a time.
+"""Image stacks on disk, read and written one frame at a time.
 
-Frames are 2-D unsigned integer arrays (8- or 16-bit), rows along y, columns along x.
-Writing streams pages (zlib-compressed, deterministic bytes); reading yields pages one by one
-so a multi-GB stack never has to fit in memory.
+Three kinds of stack are read: multi-page TIFF (8/16-bit), video files that OpenCV decodes,
+and folders of single images (sorted naturally: img2 before img10).  :func:`open_stack` picks
+the reader from the path; every reader yields 2-D frames one by one, so a multi-GB stack never
+has to fit in memory, and checks that every frame has the first frame's shape and dtype,
+naming the file and the frame when one does not.
+
+Frames are 2-D unsigned integer arrays, rows along y, columns along x.  Writing streams TIFF
+pages (zlib-compressed, deterministic bytes).
 """
 
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import tifffile
 from numpy.typing import NDArray
@@ -85,3 +93,134 @@ def iter_tiff_stack(path: str | os.PathLike[str]) -> Iterator[NDArray]:
             yield frame
         if first is None:
             raise InputError(f"{path}: the stack has no frames")
+
+
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".bmp", ".jpg", ".jpeg", ".pgm")
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".mj2", ".mpg", ".mpeg", ".wmv")
+
+
+def natural_key(name: str) -> list:
+    """Sort key that orders embedded numbers numerically (frame2 < frame10)."""
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
+def _to_gray(frame: NDArray, where: str) -> NDArray:
+    if frame.ndim == 3 and frame.shape[2] in (3, 4):
+        # a colour camera or an encoder's RGB output: the dots are grey, take luminance
+        code = cv2.COLOR_BGRA2GRAY if frame.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        return cv2.cvtColor(frame, code)
+    if frame.ndim != 2:
+        raise InputError(f"{where}: shape {frame.shape}; expected a 2-D grey image")
+    return frame
+
+
+@dataclass(frozen=True)
+class Stack:
+    """A readable image stack: iterate it for frames (2-D arrays), one at a time.
+
+    Attributes
+    ----------
+    path
+        The TIFF file, video file or folder.
+    kind
+        ``"tiff"``, ``"video"`` or ``"folder"``.
+    n_frames
+        Number of frames (for a video, as the container reports it; checked while reading).
+    """
+
+    path: Path
+    kind: str
+    n_frames: int
+    files: tuple[Path, ...] = ()
+
+    def __iter__(self) -> Iterator[NDArray]:
+        if self.kind == "tiff":
+            yield from iter_tiff_stack(self.path)
+        elif self.kind == "folder":
+            yield from _iter_folder(self.files, self.path)
+        else:
+            yield from _iter_video(self.path)
+
+    def first(self) -> NDArray:
+        """The first frame."""
+        return next(iter(self))
+
+
+def open_stack(path: str | os.PathLike[str]) -> Stack:
+    """Open a TIFF stack, a video file or a folder of images for frame-by-frame reading.
+
+    Raises
+    ------
+    InputError
+        Missing path, unknown file type, an empty folder, or an unreadable file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        files = tuple(sorted((p for p in path.iterdir()
+                              if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
+                             key=lambda p: natural_key(p.name)))
+        if not files:
+            raise InputError(f"{path}: folder holds no images ({', '.join(IMAGE_SUFFIXES)})")
+        return Stack(path=path, kind="folder", n_frames=len(files), files=files)
+    if not path.is_file():
+        raise InputError(f"{path}: image stack not found")
+    suffix = path.suffix.lower()
+    if suffix in (".tif", ".tiff"):
+        try:
+            with tifffile.TiffFile(path) as tif:
+                n = len(tif.pages)
+        except Exception as exc:
+            raise InputError(f"{path}: not a readable TIFF ({exc})") from None
+        if n == 0:
+            raise InputError(f"{path}: the stack has no frames")
+        return Stack(path=path, kind="tiff", n_frames=n)
+    if suffix in VIDEO_SUFFIXES:
+        cap = cv2.VideoCapture(str(path))
+        try:
+            if not cap.isOpened():
+                raise InputError(f"{path}: OpenCV cannot open this video")
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        finally:
+            cap.release()
+        return Stack(path=path, kind="video", n_frames=max(n, 0))
+    raise InputError(f"{path}: unknown stack type {suffix!r}; expected a TIFF, a video "
+                     f"({', '.join(VIDEO_SUFFIXES)}) or a folder of images")
+
+
+def _check(frame: NDArray, first: tuple | None, where: str) -> tuple:
+    sig = (frame.shape, frame.dtype)
+    if first is not None and sig != first:
+        raise InputError(f"{where} is {frame.dtype} {frame.shape}, frame 0 is "
+                         f"{first[1]} {first[0]}")
+    return sig
+
+
+def _iter_folder(files: tuple[Path, ...], folder: Path) -> Iterator[NDArray]:
+    first = None
+    for i, f in enumerate(files):
+        frame = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        where = f"{f}: frame {i}"
+        if frame is None:
+            raise InputError(f"{where} is unreadable (corrupt or not an image)")
+        frame = _to_gray(frame, where)
+        first = _check(frame, first, where)
+        yield frame
+
+
+def _iter_video(path: Path) -> Iterator[NDArray]:
+    cap = cv2.VideoCapture(str(path))
+    try:
+        first = None
+        i = 0
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            frame = _to_gray(frame, f"{path}: frame {i}")
+            first = _check(frame, first, f"{path}: frame {i}")
+            yield frame
+            i += 1
+        if i == 0:
+            raise InputError(f"{path}: the video has no readable frame")
+    finally:
+        cap.release()

@@ -1,0 +1,507 @@
+"""From indexed markers to the steady lateral displacement field in the lens frame.
+
+Steps (each a function):
+
+1. :func:`rigid_translation` — the block's translation per frame: the force log's stage
+   position when there is one, else the frame-to-frame step of the markers themselves.
+2. :func:`steady_frames` — frames of steady sliding: the plateau of the friction force in the
+   log, else the plateau of the spread of the markers' displacements (translation-free).
+3. :func:`marker_samples` — each indexed marker's displacement u = image position −
+   (reference position + translation), placed at its reference (Lagrangian) position in the
+   lens frame, with its uncertainty.
+4. :func:`refine_offsets` — per-frame rigid offsets: in steady sliding the field is stationary
+   in the lens frame, so the same point seen in different frames must show the same
+   displacement.  Leave-one-frame-out cell means give each frame's offset (stage jitter);
+   the mean offset is fixed at zero (gauge).  The field edge is never taken as the zero of
+   displacement: the Cerruti field still reaches ~100 µm there, and the absolute rigid offset
+   stays an unknown for the inversion.
+5. :func:`grid_field` — per cell (default 20 µm): the mean of the samples in the cell, each
+   moved to the cell centre with the local gradient (fitted on the 3 × 3 cells around), the
+   count, and a standard error; cells without data are NaN and masked, never interpolated.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from pipeline.errors import InputError
+from pipeline.forcelog import ForceLog, Plateau, find_plateau
+from pipeline.imaging.camera import CameraGeometry
+from pipeline.imaging.lattice import LatticeFit, StackIndex
+from pipeline.io import load_npz, save_npz
+
+FIELD_KEYS = ("x_m", "y_m", "ux_m", "uy_m", "sigma_m", "count")
+
+
+@dataclass(frozen=True)
+class DisplacementField:
+    """Steady lateral surface displacement on a grid in the lens frame, SI.
+
+    Attributes
+    ----------
+    x_m, y_m
+        Cell centres, 1-D, m.
+    ux_m, uy_m
+        Mean displacement per cell, 2-D [y, x], m; NaN where the cell has no sample.
+    sigma_m
+        Standard error of each cell's mean (per component), m; NaN where empty.
+    count
+        Samples per cell.
+    frame_offsets_m
+        Per-frame rigid offsets found by :func:`refine_offsets`, (F, 2), m.
+    steady
+        Which frames were accumulated, (F,).
+    """
+
+    x_m: NDArray[np.float64]
+    y_m: NDArray[np.float64]
+    ux_m: NDArray[np.float64]
+    uy_m: NDArray[np.float64]
+    sigma_m: NDArray[np.float64]
+    count: NDArray[np.int64]
+    frame_offsets_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
+    steady: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+
+    @property
+    def mask(self) -> NDArray[np.bool_]:
+        """Cells with data."""
+        return self.count > 0
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of cells with data."""
+        return float(self.mask.mean())
+
+    def save(self, path) -> None:
+        """Write ``displacement.npz`` (deterministic, atomic)."""
+        save_npz(path, {"x_m": self.x_m, "y_m": self.y_m, "ux_m": self.ux_m,
+                        "uy_m": self.uy_m, "sigma_m": self.sigma_m, "count": self.count,
+                        "frame_offsets_m": self.frame_offsets_m, "steady": self.steady})
+
+    @classmethod
+    def load(cls, path) -> DisplacementField:
+        """Read ``displacement.npz``; raises InputError for a missing key or a bad array."""
+        d = load_npz(path, required=FIELD_KEYS)
+        shape = (d["y_m"].size, d["x_m"].size)
+        for k in ("ux_m", "uy_m", "sigma_m", "count"):
+            if d[k].shape != shape:
+                raise InputError(f"{path}: {k} has shape {d[k].shape}, expected {shape}")
+        return cls(x_m=d["x_m"], y_m=d["y_m"], ux_m=d["ux_m"], uy_m=d["uy_m"],
+                   sigma_m=d["sigma_m"], count=d["count"].astype(np.int64),
+                   frame_offsets_m=d.get("frame_offsets_m", np.zeros((0, 2))),
+                   steady=d.get("steady", np.zeros(0, bool)).astype(bool))
+
+
+# --- 1. rigid translation -------------------------------------------------------------------
+
+
+def rigid_translation(frame_times_s: NDArray, force_log: ForceLog | None,
+                      positions_px: list[NDArray] | None = None,
+                      guess_step_px: NDArray | None = None,
+                      pitch_px: float | None = None) -> tuple[NDArray, str]:
+    """Translation of the block in each frame since the reference image, px-free (m or px).
+
+    With a force log: the stage position at each frame time (m, along +x).  Without one: the
+    cumulative frame-to-frame step of the dots (px), each step the median of the matched
+    nearest-neighbour displacements around ``guess_step_px`` (from the scene's speed).
+
+    Returns
+    -------
+    translation, source
+        (F, 2) array — metres with a log, pixels without — and ``"force_log"`` or
+        ``"markers"``.
+    """
+    t = np.asarray(frame_times_s, float)
+    if force_log is not None:
+        s = force_log.stage_at(t)
+        return np.stack([s, np.zeros_like(s)], axis=1), "force_log"
+    if positions_px is None or guess_step_px is None or pitch_px is None:
+        raise ValueError("without a force log, positions, a guess of the step and the pitch "
+                         "are needed")
+    steps = np.zeros((len(positions_px), 2))
+    for f in range(1, len(positions_px)):
+        a, b = positions_px[f - 1], positions_px[f]
+        step = np.asarray(guess_step_px, float)
+        if len(a) and len(b):
+            tree = cKDTree(b)
+            for _ in range(3):
+                d, k = tree.query(a + step)
+                ok = d < 0.3 * pitch_px
+                if ok.sum() < 3:
+                    break
+                step = step + np.median(b[k[ok]] - (a[ok] + step), axis=0)
+        steps[f] = step
+    return np.cumsum(steps, axis=0), "markers"
+
+
+# --- 2. steady state ------------------------------------------------------------------------
+
+
+def steady_frames(frame_times_s: NDArray, force_log: ForceLog | None,
+                  spread_per_frame: NDArray | None = None,
+                  rel_tolerance: float = 0.01) -> tuple[NDArray[np.bool_], Plateau, str]:
+    """Frames in steady sliding, the plateau found, and what it was found on."""
+    t = np.asarray(frame_times_s, float)
+    if force_log is not None:
+        p = find_plateau(force_log.time_s, force_log.tangential_force_N, rel_tolerance)
+        source = "force_log"
+    else:
+        if spread_per_frame is None:
+            raise ValueError("without a force log the per-frame displacement spread is needed")
+        p = find_plateau(t, spread_per_frame, rel_tolerance)
+        source = "displacement_spread"
+    steady = p.contains(t)
+    return steady, p, source
+
+
+# --- 3. samples -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Samples:
+    """One displacement sample per valid indexed marker and frame (lens frame, m)."""
+
+    frame: NDArray[np.int64]
+    i: NDArray[np.int64]
+    j: NDArray[np.int64]
+    x_m: NDArray[np.float64]  # reference (Lagrangian) position + translation
+    y_m: NDArray[np.float64]
+    ux_m: NDArray[np.float64]
+    uy_m: NDArray[np.float64]
+    sigma_m: NDArray[np.float64]
+
+    def table(self) -> pd.DataFrame:
+        return pd.DataFrame({k: getattr(self, k) for k in
+                             ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")})
+
+
+def marker_samples(markers: pd.DataFrame, lat: LatticeFit, index: StackIndex,
+                   translation_px: NDArray, cam: CameraGeometry) -> Samples:
+    """Displacement of every valid indexed dot, at its reference position in the lens frame.
+
+    Parameters
+    ----------
+    markers
+        Detected dots (``frame``, ``x_px``, ``y_px``, ``sigma_px``), rows grouped by frame in
+        the order the index was built.
+    lat, index
+        The reference lattice and the stack's indices.
+    translation_px
+        Rigid translation per frame, (F, 2), px.
+    cam
+        Pixel ↔ lens-frame mapping.
+    """
+    parts = []
+    for f, (fi, valid) in enumerate(zip(index.frames, index.valid, strict=True)):
+        rows = markers[markers["frame"] == f]
+        if not valid.any():
+            continue
+        xy = rows[["x_px", "y_px"]].to_numpy()[valid]
+        sig = rows["sigma_px"].to_numpy()[valid]
+        ref = lat.reference_positions(fi.i[valid], fi.j[valid]) + translation_px[f]
+        ref_sig = np.zeros(valid.sum())
+        if lat.use_measured:
+            row = lat.lookup(fi.i[valid], fi.j[valid])
+            ref_sig = np.where(row >= 0, lat.sigma_px[np.maximum(row, 0)], 0.0)
+        X = cam.to_m(ref)
+        u = (xy - ref) * cam.pixel_size_m
+        parts.append((np.full(valid.sum(), f), fi.i[valid], fi.j[valid], X, u,
+                      np.hypot(sig, ref_sig) * cam.pixel_size_m))
+    if not parts:
+        raise InputError("no indexed marker in any frame: the displacement field is empty")
+    f, i, j, X, u, s = (np.concatenate(p) for p in zip(*parts, strict=True))
+    return Samples(frame=f.astype(np.int64), i=i, j=j, x_m=X[:, 0], y_m=X[:, 1],
+                   ux_m=u[:, 0], uy_m=u[:, 1], sigma_m=s)
+
+
+# --- 4. per-frame offsets -------------------------------------------------------------------
+
+
+def _cell_index(x: NDArray, y: NDArray, xc: NDArray, yc: NDArray) -> tuple[NDArray, NDArray,
+                                                                          NDArray]:
+    d = xc[1] - xc[0]
+    ix = np.floor((x - (xc[0] - 0.5 * d)) / d).astype(np.int64)
+    iy = np.floor((y - (yc[0] - 0.5 * d)) / d).astype(np.int64)
+    inside = (ix >= 0) & (ix < xc.size) & (iy >= 0) & (iy < yc.size)
+    return ix, iy, inside
+
+
+def local_planes(X: NDArray, V: NDArray, nb: NDArray, w: NDArray) -> tuple[NDArray, NDArray]:
+    """Weighted least-squares planes v ≈ c0 + c1 Δx + c2 Δy through each point's neighbours.
+
+    Parameters
+    ----------
+    X
+        Positions (n, 2).
+    V
+        Values (n,).
+    nb
+        Neighbour indices (n, k).
+    w
+        Neighbour weights (n, k) (0 excludes a neighbour).
+
+    Returns
+    -------
+    value, gradient
+        c0 at each point (n,) and (c1, c2) (n, 2); NaN where fewer than 4 neighbours weigh
+        in or their layout is degenerate.
+    """
+    dx = X[nb, 0] - X[:, None, 0]
+    dy = X[nb, 1] - X[:, None, 1]
+    v = V[nb]
+    S = lambda a: (w * a).sum(1)  # noqa: E731
+    A = np.stack([np.stack([S(1.0), S(dx), S(dy)], -1),
+                  np.stack([S(dx), S(dx * dx), S(dx * dy)], -1),
+                  np.stack([S(dy), S(dx * dy), S(dy * dy)], -1)], -2)
+    b = np.stack([S(v), S(v * dx), S(v * dy)], -1)
+    scale = np.maximum(A[:, 1, 1] * A[:, 2, 2], 1e-300)
+    ok = ((w > 0).sum(1) >= 4) & (np.abs(np.linalg.det(A)) > 1e-9 * scale * A[:, 0, 0])
+    c = np.full((len(X), 3), np.nan)
+    if ok.any():
+        c[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+    return c[:, 0], c[:, 1:]
+
+
+def refine_offsets(s: Samples, n_frames: int, iterations: int = 3,
+                   neighbours: int = 10) -> tuple[NDArray[np.float64], dict[str, float]]:
+    """Per-frame rigid offsets δ_f that make the field stationary (mean δ = 0), m.
+
+    Each sample is predicted from its nearest samples of *other* frames by a local plane
+    fit (so neither the frame itself nor the field's gradient biases it); a frame's offset is
+    the median of its samples' residuals.  Offsets are applied only when they are
+    significant — their scatter across frames exceeds their own errors (χ²/dof > 2) —
+    otherwise refining would only add noise.
+
+    Returns
+    -------
+    offsets, stats
+        (F, 2) offsets in m (zeros if not significant) and {"chi2": ..., "applied": 0/1}.
+    """
+    X = np.column_stack([s.x_m, s.y_m])
+    U = np.column_stack([s.ux_m, s.uy_m])
+    n = len(X)
+    k = min(neighbours + 8, n)
+    offsets = np.zeros((n_frames, 2))
+    stats = {"chi2": 0.0, "applied": 0.0}
+    if n < 20 or n_frames < 2:
+        return offsets, stats
+    _, nb = cKDTree(X).query(X, k=k)
+    other = s.frame[nb] != s.frame[:, None]  # (n, k): neighbours from other frames
+    for _ in range(iterations):
+        V = U - offsets[s.frame]
+        resid = np.full((n, 2), np.nan)
+        for c in range(2):
+            pred, _ = local_planes(X, V[:, c], nb, other.astype(float))
+            resid[:, c] = V[:, c] - pred
+        new = np.zeros_like(offsets)
+        err = np.full((n_frames, 2), np.inf)
+        for f in range(n_frames):
+            r = resid[s.frame == f]
+            r = r[np.isfinite(r).all(axis=1)]
+            if len(r) >= 5:
+                new[f] = np.median(r, axis=0)
+                mad = 1.4826 * np.median(np.abs(r - new[f]), axis=0)
+                err[f] = 1.2533 * mad / math.sqrt(len(r))  # s.e. of a median
+        seen = np.isfinite(err).all(axis=1)
+        if seen.sum() < 2:
+            break
+        new[seen] -= new[seen].mean(axis=0)
+        new[~seen] = 0.0
+        offsets = offsets + new
+        if np.abs(new).max() < 1e-10:
+            break
+    dev = offsets[seen] - offsets[seen].mean(axis=0)
+    chi2 = float(np.mean((dev / err[seen]) ** 2))
+    stats = {"chi2": chi2, "applied": float(chi2 > 2.0)}
+    if chi2 <= 2.0:
+        offsets[:] = 0.0
+    return offsets, stats
+
+
+# --- 5. gridding ----------------------------------------------------------------------------
+
+
+def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = None,
+               steady: NDArray | None = None, smooth_cells: float = 2.0) -> DisplacementField:
+    """Accumulate samples into cells: gradient-corrected mean, count, standard error.
+
+    Within a 20 µm cell the field can change by several µm near the contact (strains ~0.4),
+    and the samples need not be spread evenly over the cell (a lattice commensurate with the
+    grid puts them all near one edge), so each sample is first moved to its cell centre with
+    the local gradient of a smoothed field (normalised Gaussian convolution of the cell means,
+    ``smooth_cells`` wide, which copes with sparse cells).  The
+    standard error is the scatter of the corrected samples over √n when the cell has three or
+    more, never below the samples' own localisation error; with one or two samples it is
+    their localisation error plus the extra scatter typical of well-filled cells, over √n.
+    """
+    n_frames = int(s.frame.max()) + 1 if s.frame.size else 0
+    if offsets is None:
+        offsets = np.zeros((n_frames, 2))
+    U = np.column_stack([s.ux_m - offsets[s.frame, 0], s.uy_m - offsets[s.frame, 1]])
+    ix, iy, inside = _cell_index(s.x_m, s.y_m, xc, yc)
+    shape = (yc.size, xc.size)
+    flat = (iy * xc.size + ix)[inside]
+    off = np.column_stack([s.x_m - xc[np.clip(ix, 0, xc.size - 1)],
+                           s.y_m - yc[np.clip(iy, 0, yc.size - 1)]])[inside]
+    sig = s.sigma_m[inside]
+
+    def cellsum(v):
+        return np.bincount(flat, weights=v, minlength=xc.size * yc.size).reshape(shape)
+
+    n = cellsum(np.ones(flat.size))
+    empty = n == 0
+    out, se = [], []
+    d = xc[1] - xc[0]
+
+    def corrected(values: NDArray, width: float) -> NDArray:
+        corr = values
+        for _ in range(2):  # gradient of the corrected field, then correct again
+            num = ndimage.gaussian_filter(cellsum(corr), width, mode="constant")
+            den = ndimage.gaussian_filter(n, width, mode="constant")
+            smooth = num / np.where(den > 1e-3, den, np.nan)
+            gy, gx = np.gradient(smooth, d)
+            g = np.nan_to_num(np.stack([gx.ravel()[flat], gy.ravel()[flat]], axis=1))
+            corr = values - (g * off).sum(axis=1)
+        return corr
+
+    for c in range(2):
+        corr = corrected(U[inside, c], smooth_cells)
+        # the correction's own error: twice the change a twice wider smoothing makes (the
+        # difference of two estimates understates the error of the better one)
+        corr_err2 = 2.0 * (corr - corrected(U[inside, c], 2.0 * smooth_cells)) ** 2
+        sig2 = sig**2 + corr_err2
+        mean = cellsum(corr) / np.where(empty, 1, n)
+        var = (cellsum(corr**2) - n * mean**2) / np.where(n > 1, n - 1, 1)
+        var = np.clip(var, 0, None)
+        loc = cellsum(sig2) / np.where(empty, 1, n)  # mean localisation + correction variance
+        filled = n >= 3
+        extra = float(np.median(np.clip(var - loc, 0, None)[filled])) if filled.any() else 0.0
+        v = np.where(filled, np.maximum(var, loc), loc + extra) / np.where(empty, 1, n)
+        mean[empty] = np.nan
+        v[empty] = np.nan
+        out.append(mean)
+        se.append(np.sqrt(v))
+    sigma = np.fmax(se[0], se[1])
+    return DisplacementField(x_m=xc, y_m=yc, ux_m=out[0], uy_m=out[1], sigma_m=sigma,
+                             count=n.astype(np.int64), frame_offsets_m=offsets,
+                             steady=np.ones(n_frames, bool) if steady is None else steady)
+
+
+def field_grid(cam: CameraGeometry, grid_m: float) -> tuple[NDArray, NDArray]:
+    """Cell centres (aligned on the lens apex) covering the camera's field."""
+    x0, x1, y0, y1 = cam.field_m()
+    xc = (np.arange(math.floor(x0 / grid_m), math.ceil(x1 / grid_m)) + 0.5) * grid_m
+    yc = (np.arange(math.floor(y0 / grid_m), math.ceil(y1 / grid_m)) + 0.5) * grid_m
+    return xc, yc
+
+
+def summary(fld: DisplacementField) -> dict[str, Any]:
+    """Numbers for run.json."""
+    m = fld.mask
+    return {
+        "cells": int(m.size), "cells_with_data": int(m.sum()), "coverage": fld.coverage,
+        "samples": int(fld.count.sum()),
+        "median_sigma_m": float(np.nanmedian(fld.sigma_m)) if m.any() else None,
+        "max_abs_ux_m": float(np.nanmax(np.abs(fld.ux_m))) if m.any() else None,
+        "steady_frames": int(fld.steady.sum()),
+        "frame_offset_sd_m": float(np.std(fld.frame_offsets_m[fld.steady], axis=0).max())
+        if fld.steady.any() else None,
+    }
+
+
+# --- the stage -------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FieldResult:
+    """What :func:`build_field` produced, for the stage to save and record."""
+
+    field: DisplacementField
+    samples: Samples
+    lattice: LatticeFit
+    index: StackIndex
+    plateau: Plateau
+    info: dict[str, Any]
+
+
+def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: NDArray,
+                cam: CameraGeometry, pitch_m: float, velocity_m_s: float,
+                force_log: ForceLog | None = None, grid_m: float = 20e-6,
+                steady_tolerance: float = 0.002) -> FieldResult:
+    """Index the markers, remove rigid motion, keep steady frames, grid the displacement.
+
+    Parameters
+    ----------
+    markers, reference
+        Detected dots of the stack and of the unloaded reference image (``frame``,
+        ``x_px``, ``y_px``, ``sigma_px``).
+    frame_times_s
+        Time of each frame, s (the force log's clock).
+    cam
+        Camera geometry.
+    pitch_m, velocity_m_s
+        Marker pitch and nominal sliding speed (the latter guesses the step without a log).
+    force_log
+        The force log, if any.
+    grid_m
+        Output cell size, m.
+    steady_tolerance
+        Relative band of the plateau that counts as steady sliding.
+    """
+    from pipeline.imaging.lattice import fit_lattice, index_stack
+
+    ps = cam.pixel_size_m
+    lat = fit_lattice(reference[["x_px", "y_px"]].to_numpy(), reference["sigma_px"].to_numpy(),
+                      expected_pitch_px=pitch_m / ps)
+    n_frames = len(frame_times_s)
+    positions = [markers.loc[markers["frame"] == f, ["x_px", "y_px"]].to_numpy()
+                 for f in range(n_frames)]
+    dt = np.diff(frame_times_s, prepend=frame_times_s[0])
+    guess = np.array([velocity_m_s * float(np.median(dt[1:])) / ps if n_frames > 1 else 0.0,
+                      0.0])
+    trans, source = rigid_translation(frame_times_s, force_log, positions, guess, lat.pitch_px)
+    trans_px = trans / ps if source == "force_log" else trans
+    index = index_stack(lat, positions, trans_px)
+    samples = marker_samples(markers, lat, index, trans_px, cam)
+    spread = np.array([np.std(samples.ux_m[samples.frame == f]) if np.any(samples.frame == f)
+                       else np.nan for f in range(n_frames)])
+    if force_log is None and np.isnan(spread).any():
+        spread = pd.Series(spread).ffill().bfill().to_numpy()
+    steady, plateau, steady_source = steady_frames(frame_times_s, force_log, spread,
+                                                   steady_tolerance)
+    if steady.sum() == 0:
+        raise InputError("no frame lies in steady sliding; the stack ends before the "
+                         f"plateau ({plateau.warning or 'no plateau'})")
+    keep = steady[samples.frame]
+    steady_samples = Samples(**{k: getattr(samples, k)[keep] for k in
+                                ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")})
+    xc, yc = field_grid(cam, grid_m)
+    offsets, off_stats = refine_offsets(steady_samples, n_frames)
+    offsets[~steady] = 0.0
+    fld = grid_field(steady_samples, xc, yc, offsets, steady)
+    info = {
+        "translation_source": source,
+        "steady_source": steady_source,
+        "steady_window_s": [plateau.start_s, plateau.end_s],
+        "steady_frames": int(steady.sum()),
+        "plateau_warning": plateau.warning,
+        "lattice": {"pitch_px": lat.pitch_px, "angle_rad": lat.angle_rad,
+                    "residual_px": lat.residual_px, "reference_dots": int(len(lat.i)),
+                    "reference_positions": "measured" if lat.use_measured else "fitted"},
+        "indexing": index.summary(),
+        "frame_offsets": off_stats,
+        "gauge": ("rigid offset: mean per-frame offset = 0 relative to the "
+                  + ("stage sensor" if source == "force_log" else "markers' own step")
+                  + "; the absolute rigid offset is left to the inversion"),
+        **summary(fld),
+    }
+    return FieldResult(field=fld, samples=samples, lattice=lat, index=index, plateau=plateau,
+                       info=info)
