@@ -59,6 +59,9 @@ class DisplacementField:
         Per-frame rigid offsets found by :func:`refine_offsets`, (F, 2), m.
     steady
         Which frames were accumulated, (F,).
+    calibration
+        Per component, the scale factors applied to the a priori sample variances
+        (localisation, gradient correction) after calibration on repeatedly seen cells.
     """
 
     x_m: NDArray[np.float64]
@@ -69,6 +72,7 @@ class DisplacementField:
     count: NDArray[np.int64]
     frame_offsets_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
     steady: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
+    calibration: tuple[dict[str, float], ...] = ()
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -336,11 +340,14 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
     Within a 20 µm cell the field can change by several µm near the contact (strains ~0.4),
     and the samples need not be spread evenly over the cell (a lattice commensurate with the
     grid puts them all near one edge), so each sample is first moved to its cell centre with
-    the local gradient of a smoothed field (normalised Gaussian convolution of the cell means,
-    ``smooth_cells`` wide, which copes with sparse cells).  The
-    standard error is the scatter of the corrected samples over √n when the cell has three or
-    more, never below the samples' own localisation error; with one or two samples it is
-    their localisation error plus the extra scatter typical of well-filled cells, over √n.
+    the local gradient: ∂/∂x along the marker's own track (the block slides along x, so the
+    same marker one frame earlier and later samples the field a step away on either side),
+    ∂/∂y from a smoothed field (normalised Gaussian convolution of the cell means,
+    ``smooth_cells`` wide, which copes with sparse cells).  Each corrected sample carries an a
+    priori variance — its localisation error plus the correction's own error (how much a twice
+    wider smoothing changes the y part) — scaled by factors calibrated on the cells seen more
+    than once (:func:`_calibrate`).  The standard error of a cell is that variance over √n, or the
+    corrected samples' own scatter over √n when the cell has three or more and it is larger.
     """
     n_frames = int(s.frame.max()) + 1 if s.frame.size else 0
     if offsets is None:
@@ -358,33 +365,52 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
 
     n = cellsum(np.ones(flat.size))
     empty = n == 0
-    out, se = [], []
+    out, se, calibration = [], [], []
     d = xc[1] - xc[0]
 
-    def corrected(values: NDArray, width: float) -> NDArray:
-        corr = values
-        for _ in range(2):  # gradient of the corrected field, then correct again
-            num = ndimage.gaussian_filter(cellsum(corr), width, mode="constant")
-            den = ndimage.gaussian_filter(n, width, mode="constant")
-            smooth = num / np.where(den > 1e-3, den, np.nan)
-            gy, gx = np.gradient(smooth, d)
-            g = np.nan_to_num(np.stack([gx.ravel()[flat], gy.ravel()[flat]], axis=1))
-            corr = values - (g * off).sum(axis=1)
-        return corr
+    X_in = np.column_stack([s.x_m, s.y_m])[inside]
 
+    def smooth_gradient_y(values: NDArray, width: float) -> NDArray:
+        num = ndimage.gaussian_filter(cellsum(values), width, mode="constant")
+        den = ndimage.gaussian_filter(n, width, mode="constant")
+        smooth = num / np.where(den > 1e-3, den, np.nan)
+        gy = np.gradient(smooth, d, axis=0)
+        return np.nan_to_num(gy.ravel()[flat])
+
+    track_prev, track_next = _track_neighbours(s.i[inside], s.j[inside], s.frame[inside])
     for c in range(2):
-        corr = corrected(U[inside, c], smooth_cells)
-        # the correction's own error: twice the change a twice wider smoothing makes (the
-        # difference of two estimates understates the error of the better one)
-        corr_err2 = 2.0 * (corr - corrected(U[inside, c], 2.0 * smooth_cells)) ** 2
-        sig2 = sig**2 + corr_err2
+        v = U[inside, c]
+        # ∂u/∂x along each marker's own track (the same marker one frame before and after,
+        # a step apart along x); ∂u/∂y across neighbouring tracks (other markers passing a
+        # few µm above or below), with its standard error
+        gx = _track_gradient(X_in[:, 0], v, track_prev, track_next)
+        no_track = ~np.isfinite(gx)
+        if no_track.any():  # a marker seen once: fall back on the smoothed field along x
+            num = ndimage.gaussian_filter(cellsum(v), smooth_cells, mode="constant")
+            den = ndimage.gaussian_filter(n, smooth_cells, mode="constant")
+            sm = num / np.where(den > 1e-3, den, np.nan)
+            gx_s = np.nan_to_num(np.gradient(sm, d, axis=1).ravel()[flat])
+            gx = np.where(no_track, gx_s, gx)
+        gy1, gy_err = _cross_track_gradient(X_in, v, gx, s.i[inside], s.j[inside], d)
+        no_gy = ~np.isfinite(gy1)
+        if no_gy.any():
+            gy_s = smooth_gradient_y(v, smooth_cells)
+            gy_err = np.where(no_gy, np.abs(gy_s - smooth_gradient_y(v, 2 * smooth_cells)),
+                              gy_err)
+            gy1 = np.where(no_gy, gy_s, gy1)
+        corr = v - gx * off[:, 0] - gy1 * off[:, 1]
+        loc2 = sig**2
+        cor2 = (gy_err * off[:, 1]) ** 2 + np.where(no_track, (gx * off[:, 0]) ** 2, 0.0)
         mean = cellsum(corr) / np.where(empty, 1, n)
         var = (cellsum(corr**2) - n * mean**2) / np.where(n > 1, n - 1, 1)
         var = np.clip(var, 0, None)
-        loc = cellsum(sig2) / np.where(empty, 1, n)  # mean localisation + correction variance
+        a, b = _calibrate(var, cellsum(loc2) / np.where(empty, 1, n),
+                          cellsum(cor2) / np.where(empty, 1, n), n)
+        sig2 = a * loc2 + b * cor2
+        calibration.append({"localisation_scale": a, "correction_scale": b})
+        loc = cellsum(sig2) / np.where(empty, 1, n)
         filled = n >= 3
-        extra = float(np.median(np.clip(var - loc, 0, None)[filled])) if filled.any() else 0.0
-        v = np.where(filled, np.maximum(var, loc), loc + extra) / np.where(empty, 1, n)
+        v = np.where(filled, np.maximum(var, loc), loc) / np.where(empty, 1, n)
         mean[empty] = np.nan
         v[empty] = np.nan
         out.append(mean)
@@ -392,7 +418,84 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
     sigma = np.fmax(se[0], se[1])
     return DisplacementField(x_m=xc, y_m=yc, ux_m=out[0], uy_m=out[1], sigma_m=sigma,
                              count=n.astype(np.int64), frame_offsets_m=offsets,
-                             steady=np.ones(n_frames, bool) if steady is None else steady)
+                             steady=np.ones(n_frames, bool) if steady is None else steady,
+                             calibration=tuple(calibration))
+
+
+def _cross_track_gradient(X: NDArray, v: NDArray, gx: NDArray, i: NDArray, j: NDArray,
+                          cell: float, k: int = 16) -> tuple[NDArray, NDArray]:
+    """∂v/∂y from nearby samples of *other* markers, after removing the known x-gradient.
+
+    Weighted least squares of Δv − g_x Δx against Δy over the ``k`` nearest samples of other
+    tracks within 3 cells in y and 5 cells in x, weights falling off with |Δx|.  Returns the
+    slope and its standard error (NaN where fewer than 3 usable neighbours).
+    """
+    n = len(X)
+    kk = min(k + 1, n)
+    scale = np.array([1.0 / (5 * cell), 1.0 / (3 * cell)])
+    dist, nb = cKDTree(X * scale).query(X * scale, k=kk)
+    dx = X[nb, 0] - X[:, None, 0]
+    dy = X[nb, 1] - X[:, None, 1]
+    other = ~((i[nb] == i[:, None]) & (j[nb] == j[:, None]))
+    use = other & (dist <= np.sqrt(2.0)) & (np.abs(dy) > 0.1 * cell)
+    w = np.where(use, 1.0 / (1.0 + (dx / (2 * cell)) ** 2), 0.0)
+    r = v[nb] - v[:, None] - gx[:, None] * dx
+    sw = (w * dy * dy).sum(1)
+    g = np.where(sw > 0, (w * dy * r).sum(1) / np.where(sw > 0, sw, 1), np.nan)
+    res = r - np.nan_to_num(g)[:, None] * dy
+    m = use.sum(1)
+    # residual variance (weighted, dof-corrected), then var(g) = Σ w² Δy² σ² / (Σ w Δy²)²
+    s2 = (w * res**2).sum(1) / np.maximum(w.sum(1), 1e-300) * m / np.where(m > 1, m - 1, 1)
+    var = s2 * (w * w * dy * dy).sum(1) / np.where(sw > 0, sw * sw, 1)
+    g[m < 3] = np.nan
+    return g, np.sqrt(var)
+
+
+def _track_neighbours(i: NDArray, j: NDArray, frame: NDArray) -> tuple[NDArray, NDArray]:
+    """Index of the same marker's sample in the previous and next frame (−1 if none)."""
+    n = len(i)
+    key = (np.asarray(i, np.int64) + 2**20) * 2**21 + (np.asarray(j, np.int64) + 2**20)
+    order = np.lexsort((frame, key))
+    k, f = key[order], frame[order]
+    same = (k[1:] == k[:-1]) & (f[1:] == f[:-1] + 1)
+    prev = np.full(n, -1)
+    nxt = np.full(n, -1)
+    prev[order[1:][same]] = order[:-1][same]
+    nxt[order[:-1][same]] = order[1:][same]
+    return prev, nxt
+
+
+def _track_gradient(x: NDArray, v: NDArray, prev: NDArray, nxt: NDArray) -> NDArray:
+    """∂v/∂x from the neighbours along each sample's track: central, else one-sided; NaN
+    for a sample without neighbours."""
+    g = np.full(len(x), np.nan)
+    both = (prev >= 0) & (nxt >= 0)
+    g[both] = (v[nxt[both]] - v[prev[both]]) / (x[nxt[both]] - x[prev[both]])
+    only_n = (prev < 0) & (nxt >= 0)
+    g[only_n] = (v[nxt[only_n]] - v[only_n]) / (x[nxt[only_n]] - x[only_n])
+    only_p = (prev >= 0) & (nxt < 0)
+    g[only_p] = (v[only_p] - v[prev[only_p]]) / (x[only_p] - x[prev[only_p]])
+    return g
+
+
+def _calibrate(var: NDArray, loc: NDArray, cor: NDArray, n: NDArray) -> tuple[float, float]:
+    """Scale factors (a, b) ≥ 1 of the a priori variances from the scatter the data show.
+
+    In cells seen more than once, the sample variance estimates a·loc + b·cor (localisation
+    and gradient-correction variances); a non-negative least-squares fit weighted by the
+    degrees of freedom gives a and b, never below 1 (the a priori model is a floor).
+    """
+    from scipy.optimize import nnls
+
+    m = n >= 2
+    if m.sum() < 10:
+        return 1.0, 1.0
+    w = np.sqrt(n[m] - 1)
+    A = np.column_stack([loc[m], cor[m]]) * w[:, None]
+    scale = np.maximum(A.max(axis=0), 1e-300)
+    coef, _ = nnls(A / scale, var[m] * w)
+    a, b = coef / scale
+    return max(1.0, float(a)), max(1.0, float(b))
 
 
 def field_grid(cam: CameraGeometry, grid_m: float) -> tuple[NDArray, NDArray]:
@@ -412,6 +515,7 @@ def summary(fld: DisplacementField) -> dict[str, Any]:
         "median_sigma_m": float(np.nanmedian(fld.sigma_m)) if m.any() else None,
         "max_abs_ux_m": float(np.nanmax(np.abs(fld.ux_m))) if m.any() else None,
         "steady_frames": int(fld.steady.sum()),
+        "error_calibration": list(fld.calibration),
         "frame_offset_sd_m": float(np.std(fld.frame_offsets_m[fld.steady], axis=0).max())
         if fld.steady.any() else None,
     }

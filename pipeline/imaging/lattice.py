@@ -11,9 +11,12 @@ moved lattice is often the wrong one.  Indexing therefore never relies on neares
    their displacement; neighbours one pitch apart differ by the strain times the pitch, well
    under half a pitch.  Indices are accepted only when the neighbours agree.
 3. **Seeding** — in the first frame (or when tracking is lost) the dots closest to their rigid
-   lattice sites (residual < 0.3 pitch) seed the propagation, best first.  The stack must
-   therefore start where some markers are displaced by less than 0.3 pitch — true of a stack
-   that begins before friction has built up, as recorded experiments do.
+   lattice sites (residual < 0.15 pitch) seed the propagation, best first.  A periodic lattice
+   makes this ambiguous for a dot displaced by more than 0.85 pitch (it looks undisplaced
+   from the next site), so a frame indexed without tracking must stay below that; a stack
+   that begins before friction has built up, as recorded experiments do, is tracked instead.
+   Where strains are large (a neighbour's displacement differs by more than 0.3 pitch), a dot
+   left over is indexed from the affine displacement field of its indexed neighbours.
 4. **Consistency** — each index is used at most once per frame, and a dot whose displacement
    differs from the median of its indexed neighbours by more than 0.35 pitch is un-indexed.
 """
@@ -31,6 +34,7 @@ from scipy.spatial import QhullError, cKDTree
 from pipeline.errors import InputError
 
 TRACK_RADIUS = 0.3  # pitches
+SEED_RADIUS = 0.15  # pitches: only clearly undisplaced dots seed
 LINK_TOLERANCE = 0.3  # pitches
 CONSISTENCY = 0.35  # pitches
 
@@ -232,6 +236,9 @@ def index_frame(lat: LatticeFit, xy: NDArray, shift_px: NDArray,
     xy = np.asarray(xy, float).reshape(-1, 2)
     n = len(xy)
     ii = np.full(n, _FREE)
+    ignored = ~np.isfinite(xy).all(axis=1)  # dots ruled out beforehand (static dust)
+    if ignored.any():
+        xy = np.where(ignored[:, None], 1e12, xy)  # far from every site and every dot
     jj = np.full(n, _FREE)
     pitch = lat.pitch_px
     taken: set[tuple[int, int]] = set()
@@ -263,13 +270,13 @@ def index_frame(lat: LatticeFit, xy: NDArray, shift_px: NDArray,
         si, sj = lat.nearest_site(xy - shift_px)
         resid = np.linalg.norm(xy - (lat.sites(si, sj) + shift_px), axis=1)
         for k in np.argsort(resid):
-            if resid[k] >= TRACK_RADIUS * pitch:
+            if resid[k] >= SEED_RADIUS * pitch:
                 break
             seeded += assign(int(k), (int(si[k]), int(sj[k])))
         propagated += _propagate(lat, xy, ii, jj, shift_px, taken)
 
     inconsistent = _drop_inconsistent(lat, xy, ii, jj, shift_px, tree)
-    ok = ii != _FREE
+    ok = (ii != _FREE) & ~ignored
     ii[~ok] = 0
     jj[~ok] = 0
     return FrameIndex(i=ii, j=jj, indexed=ok, tracked=tracked, propagated=propagated,
@@ -343,8 +350,47 @@ def _propagate(lat: LatticeFit, xy: NDArray, ii: NDArray, jj: NDArray, shift_px:
                 taken.add(key)
                 new += 1
         if new == 0:
-            return count
+            new = _propagate_affine(lat, xy, ii, jj, shift_px, taken)
+            if new == 0:
+                return count
         count += new
+
+
+def _propagate_affine(lat: LatticeFit, xy: NDArray, ii: NDArray, jj: NDArray,
+                      shift_px: NDArray, taken: set[tuple[int, int]]) -> int:
+    """Index free dots from the displacement field of their indexed neighbours within 2.2
+    pitch: affine with 3–8 neighbours, quadratic with 9 or more."""
+    pitch = lat.pitch_px
+    done = np.flatnonzero(ii != _FREE)
+    free = np.flatnonzero(ii == _FREE)
+    if done.size < 3 or free.size == 0:
+        return 0
+    u = xy[done] - (lat.reference_positions(ii[done], jj[done]) + shift_px)
+    tree = cKDTree(xy[done])
+    claimed: dict[tuple[int, int], int] = {}
+    for k, nbs in zip(free, tree.query_ball_point(xy[free], 2.2 * pitch), strict=True):
+        if len(nbs) < 3:
+            continue
+        d = (xy[done[nbs]] - xy[k]) / pitch
+        M = np.column_stack([np.ones(len(nbs)), d])
+        if len(nbs) >= 9:  # enough neighbours to follow the field's curvature too
+            M = np.column_stack([M, d[:, 0] ** 2, d[:, 0] * d[:, 1], d[:, 1] ** 2])
+        if np.linalg.matrix_rank(M) < M.shape[1]:
+            continue
+        coef, *_ = np.linalg.lstsq(M, u[nbs], rcond=None)
+        guess = xy[k] - coef[0] - shift_px
+        si, sj = lat.nearest_site(guess[None])
+        if np.linalg.norm(lat.sites(si, sj)[0] - guess) < LINK_TOLERANCE * pitch:
+            key = (int(si[0]), int(sj[0]))
+            if key not in taken:
+                claimed[key] = -1 if key in claimed else int(k)
+    new = 0
+    for key, dot in claimed.items():
+        if dot >= 0:
+            ii[dot], jj[dot] = key
+            taken.add(key)
+            new += 1
+    return new
 
 
 def _drop_inconsistent(lat: LatticeFit, xy: NDArray, ii: NDArray, jj: NDArray,
@@ -389,23 +435,57 @@ class StackIndex:
     """Indices of every dot of a stack.
 
     ``valid`` marks dots that are indexed *and* belong to a track seen in at least two
-    consecutive frames: dust is fixed in the image, so it cannot follow the block from one
-    frame to the next, and a dot indexed in one frame only is not trusted.
+    consecutive frames, a dot indexed in one frame only is not trusted.  ``static`` marks dots
+    that stayed put in the image while the block moved (dust on the optics); they are never
+    indexed.
     """
 
     frames: list[FrameIndex]
     valid: list[NDArray[np.bool_]]
+    static: list[NDArray[np.bool_]]
 
     def summary(self) -> dict[str, int]:
         """Totals over the stack."""
         keys = ("tracked", "propagated", "seeded", "unindexed", "inconsistent")
         out = {k: int(sum(getattr(f, k) for f in self.frames)) for k in keys}
+        out["static_dust"] = int(sum(s.sum() for s in self.static))
         out["dots"] = int(sum(len(f.i) for f in self.frames))
         out["valid"] = int(sum(v.sum() for v in self.valid))
         out["single_frame_dropped"] = int(sum((f.indexed & ~v).sum()
                                               for f, v in zip(self.frames, self.valid,
                                                               strict=True)))
         return out
+
+
+def static_dots(positions: list[NDArray], shifts_px: NDArray, radius_px: float = 0.75,
+                min_links: int = 3) -> list[NDArray[np.bool_]]:
+    """Dots that stay put in the image while the block moves: dust on the optics.
+
+    Dots of consecutive frames within ``radius_px`` of each other, while the block moved by
+    more than 4 × that, are linked; a chain of at least ``min_links`` links is static.  A
+    marker in the stick zone can stand still for a frame or two during start-up; dust stays
+    for the whole stack.
+    """
+    n = len(positions)
+    links: list[tuple[NDArray, NDArray]] = [(np.zeros(0, int), np.zeros(0, int))]
+    for f in range(1, n):
+        a, b = positions[f - 1], positions[f]
+        moved = np.linalg.norm(shifts_px[f] - shifts_px[f - 1]) > 4 * radius_px
+        if len(a) == 0 or len(b) == 0 or not moved:
+            links.append((np.zeros(0, int), np.zeros(0, int)))
+            continue
+        d, k = cKDTree(a).query(b)
+        ok = d < radius_px
+        links.append((np.flatnonzero(ok), k[ok]))  # dot of frame f ← dot of frame f − 1
+    fwd = [np.zeros(len(p), int) for p in positions]  # links behind each dot
+    for f in range(1, n):
+        cur, prev = links[f]
+        fwd[f][cur] = fwd[f - 1][prev] + 1
+    run = [v.copy() for v in fwd]  # length of the whole chain through each dot
+    for f in range(n - 1, 0, -1):
+        cur, prev = links[f]
+        run[f - 1][prev] = np.maximum(run[f - 1][prev], run[f][cur])
+    return [r >= min_links for r in run]
 
 
 def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray) -> StackIndex:
@@ -422,8 +502,10 @@ def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray) -
     """
     frames: list[FrameIndex] = []
     prev: dict[tuple[int, int], NDArray] | None = None
+    static = static_dots(positions, shifts_px)
     for f, xy in enumerate(positions):
         step = shifts_px[f] - shifts_px[f - 1] if f else np.zeros(2)
+        xy = np.where(static[f][:, None], np.nan, xy)  # dust fixed in the image: no marker
         fi = index_frame(lat, xy, shifts_px[f], prev, step)
         frames.append(fi)
         prev = {(int(a), int(b)): xy[k] for k, (a, b, ok) in
@@ -438,4 +520,4 @@ def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray) -
                       for a, b, ok in zip(fi.i.tolist(), fi.j.tolist(), fi.indexed,
                                           strict=True)], dtype=bool)
         valid.append(v)
-    return StackIndex(frames=frames, valid=valid)
+    return StackIndex(frames=frames, valid=valid, static=static)

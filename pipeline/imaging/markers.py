@@ -333,9 +333,11 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
         "contrast_outlier": int((good & ~width_bad & contrast_bad).sum()),
     })
     keep = good & ~width_bad & ~contrast_bad
+    # row-major order (by y, then x): stable whatever the candidates' strengths
+    keep = np.flatnonzero(keep)[np.lexsort((fit.x[keep], fit.y[keep]))]
     sx, sy = fit.sigma_x[keep], fit.sigma_y[keep]
     table = pd.DataFrame({
-        "frame": np.full(keep.sum(), frame_index, dtype=np.int64),
+        "frame": np.full(keep.size, frame_index, dtype=np.int64),
         "x_px": fit.x[keep], "y_px": fit.y[keep],
         "sigma_px": np.sqrt(0.5 * (sx**2 + sy**2)), "sigma_x_px": sx, "sigma_y_px": sy,
         "amplitude": fit.amplitude[keep], "width_px": fit.width[keep],

@@ -1,0 +1,137 @@
+"""Marker detection: accuracy against the Cramér–Rao bound, no bias, hard imaging cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from pipeline.errors import InputError
+from pipeline.imaging.crlb import crlb_px
+from pipeline.imaging.markers import DetectionSettings, detect_frame, detect_stack
+from pipeline.imaging.render import SpotModel, add_noise, quantize, render_spots
+
+
+def _grid_dots(n, spacing, rng, offset=20):
+    xs, ys = np.meshgrid(np.arange(n) * spacing + offset, np.arange(n) * spacing + offset)
+    return np.stack([xs.ravel(), ys.ravel()], 1) + rng.random((n * n, 2))
+
+
+def _match(table, true, radius=1.0):
+    xy = table[["x_px", "y_px"]].to_numpy()
+    d, k = cKDTree(true).query(xy)
+    ok = d < radius
+    return xy[ok] - true[k[ok]], int((~ok).sum()), len(np.unique(k[ok]))
+
+
+@pytest.mark.parametrize(("contrast", "full_well", "read"), [(0.6, 20000, 1.5), (0.3, 4000, 3)])
+def test_rms_error_near_cramer_rao_bound(contrast, full_well, read):
+    rng = np.random.default_rng(11)
+    m = SpotModel(2.0, 0.7, contrast)
+    true = _grid_dots(10, 45, rng)
+    bg = 0.75 * 255
+    clean = render_spots(np.full((480, 480), bg), true, m)
+    bound = np.sqrt((crlb_px(m, bg, 255, full_well, read) ** 2).mean())
+    errs = []
+    for _ in range(4):
+        img = quantize(add_noise(clean, rng, 255, full_well, read), 8)
+        table, _ = detect_frame(img, DetectionSettings(2.0))
+        e, false, found = _match(table, true)
+        assert found >= 95 and false == 0
+        errs.append(e)
+    rms = np.sqrt((np.concatenate(errs) ** 2).mean())
+    assert rms <= 1.2 * bound
+    # the per-dot uncertainty the fit reports is honest
+    assert 0.7 < table["sigma_px"].median() / rms < 1.4
+
+
+def test_no_bias_noise_free_random_offsets():
+    rng = np.random.default_rng(5)
+    m = SpotModel(2.5, 0.6, 0.5)
+    true = _grid_dots(12, 30, rng)
+    img = render_spots(np.full((400, 400), 40000.0), true, m)
+    table, _ = detect_frame(quantize(img, 16), DetectionSettings(2.5))
+    e, false, found = _match(table, true)
+    assert found == 144 and false == 0
+    assert np.abs(e.mean(axis=0)).max() < 0.005  # no pixel locking
+    assert np.abs(e).max() < 0.02
+
+
+def test_8_and_16_bit_give_the_same_positions():
+    rng = np.random.default_rng(6)
+    m = SpotModel(2.0, 0.7, 0.6)
+    true = _grid_dots(8, 40, rng)
+    clean = render_spots(np.full((340, 340), 0.75), true, m)
+    noisy = add_noise(clean * 255, rng, 255, 20000, 1.0) / 255  # one noise draw for both
+    t8, _ = detect_frame(quantize(noisy * 255, 8), DetectionSettings(2.0))
+    t16, _ = detect_frame(quantize(noisy * 65535, 16), DetectionSettings(2.0))
+    assert len(t8) == len(t16) == 64
+    a, b = t8[["x_px", "y_px"]].to_numpy(), t16[["x_px", "y_px"]].to_numpy()
+    d = a - b[cKDTree(b).query(a)[1]]
+    assert np.abs(d).max() < 0.05 and np.sqrt((d**2).mean()) < 0.02
+
+
+def test_illumination_gradient_and_vignetting():
+    rng = np.random.default_rng(7)
+    m = SpotModel(2.0, 0.7, 0.5)
+    true = _grid_dots(10, 45, rng)
+    yy, xx = np.mgrid[0:480, 0:480]
+    light = 200 * (1 + 0.6 * (xx - 240) / 480) * (1 - 0.3 * ((xx - 240) ** 2 + (yy - 240) ** 2)
+                                                  / (2 * 240**2))
+    img = quantize(add_noise(render_spots(light, true, m), rng, 255, 20000, 1.5), 8)
+    table, _ = detect_frame(img, DetectionSettings(2.0))
+    e, false, found = _match(table, true)
+    assert found == 100 and false == 0 and np.sqrt((e**2).mean()) < 0.1
+
+
+def test_defocus_is_measured_from_the_first_frame():
+    rng = np.random.default_rng(8)
+    m = SpotModel(2.0, 1.6, 0.8)  # strongly defocused dots
+    true = _grid_dots(8, 45, rng)
+    clean = render_spots(np.full((400, 400), 190.0), true, m)
+    frames = [quantize(add_noise(clean, rng, 255, 20000, 1.0), 8) for _ in range(2)]
+    table, per_frame = detect_stack(frames, DetectionSettings(2.0), progress=False)
+    e, false, found = _match(table[table.frame == 1], true)
+    assert found == 64 and false == 0
+    assert np.abs(e.mean(axis=0)).max() < 0.03
+    assert table["width_px"].median() > 1.4  # the fit saw the blur
+
+
+def test_dust_and_saturated_dots_are_rejected():
+    rng = np.random.default_rng(9)
+    m = SpotModel(2.0, 0.7, 0.5)
+    true = _grid_dots(8, 45, rng)
+    bg = np.full((400, 400), 180.0)
+    img = render_spots(bg, true, m)
+    dust = np.array([[42.0, 40.0], [150.5, 222.0], [300.0, 100.0]])
+    for c, d in zip(dust, (9.0, 7.0, 12.0), strict=True):  # large dust spots
+        img = render_spots(img, c[None], SpotModel(d, 0.8, 0.5))
+    sat = np.array([200.3, 130.6])  # a black blot between markers: clips at 0
+    img = render_spots(img, sat[None], SpotModel(7.0, 0.7, 1.0))
+    table, rejected = detect_frame(quantize(add_noise(img, rng, 255, 20000, 1.0), 8),
+                                   DetectionSettings(2.0))
+    xy = table[["x_px", "y_px"]].to_numpy()
+    assert cKDTree(dust).query(xy)[0].min() > 5  # no dust accepted as a marker
+    assert np.linalg.norm(xy - sat, axis=1).min() > 1  # the saturated dot is rejected
+    assert rejected["saturated"] >= 1
+    assert rejected["width_outlier"] + rejected["contrast_outlier"] + rejected["merged"] >= 2
+
+
+def test_missing_markers_leave_no_false_dot():
+    rng = np.random.default_rng(10)
+    m = SpotModel(2.0, 0.7, 0.4)
+    true = _grid_dots(10, 40, rng)
+    keep = rng.random(100) > 0.2
+    img = render_spots(np.full((440, 440), 190.0), true[keep], m)
+    table, _ = detect_frame(quantize(add_noise(img, rng, 255, 20000, 2.0), 8),
+                            DetectionSettings(2.0))
+    e, false, found = _match(table, true[keep])
+    assert found == keep.sum() and false == 0
+
+
+def test_frame_without_dots_is_an_input_error():
+    flat = np.full((100, 100), 128, np.uint8)
+    with pytest.raises(InputError, match="frame 1: no marker dot found"):
+        img = quantize(render_spots(np.full((100, 100), 180.0), [[50.3, 50.6]],
+                                    SpotModel(2.0, 0.7, 0.6)), 8)
+        detect_stack([img, flat], DetectionSettings(2.0), progress=False, source="s.tif")

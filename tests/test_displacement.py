@@ -1,0 +1,122 @@
+"""Displacement stage on the committed samples: indices, rigid motion, field vs truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from pipeline.displacement import DisplacementField, build_field
+from pipeline.errors import InputError
+from pipeline.forcelog import read_force_log
+from pipeline.imaging.camera import CameraGeometry
+from pipeline.imaging.markers import DetectionSettings, detect_stack
+from pipeline.imaging.stack import open_stack
+from pipeline.io import load_npz, save_npz
+from pipeline.scene import load_scene
+from tests.conftest import SAMPLES
+
+_CACHE: dict = {}
+_OFF = (0, 0)  # fit numbering vs truth numbering on the smooth sample (checked below)
+
+
+def _field(name, with_log=True):
+    key = (name, with_log)
+    if key not in _CACHE:
+        s = load_scene(SAMPLES / f"{name}.toml")
+        d = SAMPLES / name
+        cam = CameraGeometry.from_scene(s)
+        st = DetectionSettings(s.markers.diameter_m / cam.pixel_size_m)
+        mk = _CACHE.get((name, "mk"))
+        if mk is None:
+            mk = detect_stack(open_stack(d / "stack.tif"), st, progress=False)[0]
+            ref = detect_stack(open_stack(d / "reference.tif"), st, progress=False)[0]
+            _CACHE[(name, "mk")] = mk, ref
+        mk, ref = _CACHE[(name, "mk")]
+        times = np.arange(int(mk.frame.max()) + 1) / s.camera.frame_rate_Hz
+        log = read_force_log(d / "force_log.csv") if with_log else None
+        _CACHE[key] = (build_field(mk, ref, times, cam, s.markers.pitch_m,
+                                   s.sliding.velocity_m_s, log), load_npz(d / "truth.npz"))
+    return _CACHE[key]
+
+
+@pytest.mark.parametrize("name", ["smooth_uniform", "rough_gradient", "hard_low_snr"])
+def test_zero_index_errors_on_samples(name):
+    res, t = _field(name)
+    s = res.samples
+    offset = None
+    for f in np.unique(s.frame):
+        sel = t["marker_frame"] == f
+        ref = np.stack([t["marker_ref_x_m"][sel], t["marker_ref_y_m"][sel]], 1)
+        m = s.frame == f
+        d, k = cKDTree(ref).query(np.stack([s.x_m[m], s.y_m[m]], 1))
+        assert d.max() < 1e-5  # at a true marker's reference position (up to stage jitter)
+        di = t["marker_i"][sel][k] - s.i[m]
+        dj = t["marker_j"][sel][k] - s.j[m]
+        if offset is None:
+            offset = (di[0], dj[0])
+        assert np.all(di == offset[0]) and np.all(dj == offset[1]), f"frame {f}"
+
+
+@pytest.mark.parametrize("name", ["smooth_uniform", "rough_gradient", "hard_low_snr"])
+def test_field_within_its_standard_error(name):
+    res, t = _field(name)
+    f = res.field
+    m = f.mask
+    assert res.info["plateau_warning"] is None and res.info["steady_frames"] >= 20
+    for comp in ("ux_m", "uy_m"):
+        e = (getattr(f, comp) - t[comp])[m]
+        z = np.abs(e) / f.sigma_m[m]
+        assert np.mean(z < 2) >= 0.85, comp  # target 0.90, looser so noise cannot flake
+        assert abs(e.mean()) < 0.5 * np.median(f.sigma_m[m]) + 0.3e-6
+
+
+def test_jitter_is_recovered_as_frame_offsets():
+    res, t = _field("hard_low_snr")
+    steady = res.field.steady
+    true = t["translation_m"][steady] - np.stack([t["stage_position_m"][steady],
+                                                  np.zeros(steady.sum())], 1)
+    est = res.field.frame_offsets_m[steady]
+    assert res.info["frame_offsets"]["applied"] == 1.0
+    true = true - true.mean(axis=0)  # gauge: mean offset zero
+    assert np.corrcoef(true[:, 0], est[:, 0])[0, 1] > 0.9
+    assert np.sqrt(((true - est) ** 2).mean()) < 0.5 * np.sqrt((true**2).mean())
+
+
+def test_without_force_log_uses_markers():
+    res, t = _field("smooth_uniform", with_log=False)
+    assert res.info["translation_source"] == "markers"
+    assert res.info["steady_source"] == "displacement_spread"
+    # without a stage reading the block's translation is known up to a constant c (the
+    # gauge): samples match the truth up to that one rigid offset
+    s = res.samples
+    e, fr = [], []
+    for f in np.flatnonzero(res.field.steady):
+        sel = t["marker_frame"] == f
+        key = {(a, b): k for k, (a, b) in
+               enumerate(zip(t["marker_i"][sel], t["marker_j"][sel], strict=True))}
+        m = np.flatnonzero(s.frame == f)
+        for q in m:
+            k = key.get((s.i[q] + _OFF[0], s.j[q] + _OFF[1]))
+            if k is not None:
+                e.append(s.ux_m[q] - res.field.frame_offsets_m[f, 0] - t["marker_ux_m"][sel][k])
+        fr.extend([f] * (len(e) - len(fr)))
+    e, fr = np.array(e), np.array(fr)
+    assert len(e) > 3000
+    # a speed error of the marker-based step is degenerate with a uniform strain (see
+    # pipeline.displacement): it leaves a drift linear in time, here 0.3 % of the speed
+    trend = np.polyval(np.polyfit(fr, e, 1), fr)
+    assert abs(np.polyfit(fr, e, 1)[0]) < 0.01 * 100e-6  # m/frame: < 1 % of the 100 µm step
+    assert np.sqrt(np.mean((e - trend) ** 2)) < 1e-6
+
+
+def test_field_save_load_and_bad_file(tmp_path):
+    res, _ = _field("smooth_uniform")
+    p = tmp_path / "displacement.npz"
+    res.field.save(p)
+    back = DisplacementField.load(p)
+    np.testing.assert_array_equal(back.count, res.field.count)
+    assert np.isnan(back.ux_m[~back.mask]).all()  # empty cells stay NaN, never filled
+    save_npz(tmp_path / "bad.npz", {"x_m": np.zeros(3)})
+    with pytest.raises(InputError, match="missing array"):
+        DisplacementField.load(tmp_path / "bad.npz")
