@@ -47,6 +47,34 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_detect(args: argparse.Namespace) -> int:
+    from pipeline.imaging.markers import DetectionSettings, detect_stack
+    from pipeline.imaging.stack import open_stack
+    from pipeline.io import atomic_write
+
+    if args.scene is not None:
+        from pipeline.scene import load_scene
+
+        sc = load_scene(args.scene)
+        diameter = sc.markers.diameter_m / sc.camera.pixel_size_m
+        threshold = sc.detection.threshold_snr
+    else:
+        diameter, threshold = args.diameter_px, args.threshold_snr
+    if diameter <= 0:
+        raise InputError(f"--diameter-px must be > 0, got {diameter}")
+    stack = open_stack(args.stack)
+    settings = DetectionSettings(diameter, threshold_snr=threshold)
+    table, per_frame = detect_stack(stack, settings, _progress(args), str(args.stack),
+                                    stack.n_frames)
+    out = Path(args.out)
+    if not out.parent.is_dir():
+        raise InputError(f"{out.parent}: output folder does not exist")
+    with atomic_write(out, "w") as f:
+        table.to_csv(f, index=False, float_format="%.6f", lineterminator="\n")
+    print(f"{len(table)} dots in {len(per_frame)} frames -> {out}", file=sys.stderr)
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
@@ -82,6 +110,17 @@ def build_parser() -> argparse.ArgumentParser:
     common(s)
     s.add_argument("--out", required=True, help="output folder")
     s.set_defaults(func=_cmd_synth)
+
+    d = sub.add_parser("detect", help="detect marker dots in a stack, one CSV row per dot")
+    d.add_argument("stack", help="TIFF stack, video file or folder of images")
+    d.add_argument("--out", required=True, help="CSV file (frame, x_px, y_px, sigma_px, ...)")
+    d.add_argument("--scene", help="take the dot size and threshold from this scene")
+    d.add_argument("--diameter-px", type=float, default=2.5,
+                   help="expected dot diameter in pixels (default 2.5)")
+    d.add_argument("--threshold-snr", type=float, default=5.0,
+                   help="candidate threshold in units of the filtered noise (default 5)")
+    d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    d.set_defaults(func=_cmd_detect)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
     common(v)

@@ -127,3 +127,18 @@ def test_python_m_pipeline_exit_code_2(tmp_path):
     assert r.returncode == 2
     assert r.stderr.startswith("error: ") and "[markers] pitch_m: must be > 0" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def test_cli_detect_writes_one_row_per_dot(tmp_path, capsys):
+    from tests.conftest import SAMPLES
+
+    out = tmp_path / "markers.csv"
+    assert main(["detect", str(SAMPLES / "smooth_uniform" / "reference.tif"), "--out", str(out),
+                 "--diameter-px", "2.0", "-q"]) == 0
+    import pandas as pd
+
+    t = pd.read_csv(out)
+    assert list(t.columns[:4]) == ["frame", "x_px", "y_px", "sigma_px"]
+    assert len(t) == 169 and (t["frame"] == 0).all()
+    assert main(["detect", str(tmp_path / "none.tif"), "--out", str(out)]) == 2
+    assert "image stack not found" in capsys.readouterr().err

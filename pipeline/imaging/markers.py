@@ -66,7 +66,7 @@ class DetectionSettings:
     width_px: float | None = None
     threshold_snr: float = 5.0
     window_px: int | None = None
-    max_iterations: int = 30
+    max_iterations: int = 10
     width_tolerance: float = 0.35
     contrast_tolerance: float = 0.5
 
@@ -85,24 +85,41 @@ class DetectionSettings:
 
 
 def frame_noise(image: NDArray) -> float:
-    """Robust noise standard deviation of a frame, DN (MAD of horizontal differences / √2)."""
-    # every 8th row is plenty for a robust estimate and much cheaper than the whole frame
-    d = np.diff(image[::8].astype(np.float32), axis=1).ravel()
-    mad = np.median(np.abs(d - np.median(d)))
+    """Robust noise standard deviation of a frame, DN (MAD of horizontal differences / √2).
+
+    Every 16th row (64k differences on a 1024² frame) is plenty for a robust estimate; integer
+    frames take their medians from a histogram, which is cheaper than sorting.
+    """
+    rows = image[::16]
+    if rows.dtype.kind in "ui":
+        d = np.diff(rows.astype(np.int32), axis=1).ravel()
+        med = _hist_median(d)
+        mad = _hist_median(np.abs(d - int(round(med))))
+    else:
+        d = np.diff(rows.astype(np.float32), axis=1).ravel()
+        mad = np.median(np.abs(d - np.median(d)))
     return float(1.4826 * mad / _SQRT2)
+
+
+def _hist_median(v: NDArray) -> float:
+    lo = int(v.min())
+    counts = np.bincount(v - lo)
+    return float(np.searchsorted(np.cumsum(counts), (v.size + 1) / 2.0) + lo)
 
 
 def background(image: NDArray[np.float32], dot_diameter_px: float) -> NDArray[np.float32]:
     """Bright background under the dark dots: closing, then Gaussian smoothing.
 
-    Computed at half resolution (the background is smooth on the scale of several dots),
-    which makes it four times cheaper.
+    Computed at half resolution (the background is smooth on the scale of several dots, and
+    it only serves to find candidates: each fit has its own offset), four times cheaper.
     """
     half = cv2.pyrDown(image)
     k = 2 * int(math.ceil(0.75 * dot_diameter_px + 1)) + 1
     closed = cv2.morphologyEx(half, cv2.MORPH_CLOSE,
                               cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
-    smooth = cv2.GaussianBlur(closed, (0, 0), k / 2.0)
+    sigma = k / 2.0
+    ksize = 2 * int(math.ceil(2.5 * sigma)) + 1
+    smooth = cv2.GaussianBlur(closed, (ksize, ksize), sigma)
     return cv2.resize(smooth, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
@@ -111,13 +128,21 @@ def find_candidates(darkness: NDArray[np.float32], noise_sd: float,
     """Integer (x, y) of local maxima of the matched-filtered darkness above threshold,
     and their filtered strength."""
     s = settings.expected_width_px
-    filt = cv2.GaussianBlur(darkness, (0, 0), s)
+    ksize = 2 * int(math.ceil(2.5 * s)) + 1  # ±2.5σ holds 98.8 % of the kernel
+    filt = cv2.GaussianBlur(darkness, (ksize, ksize), s)
     # noise of a Gaussian-filtered white noise: σ / (2√π s)
     thr = settings.threshold_snr * noise_sd / (2.0 * math.sqrt(math.pi) * s)
-    r = max(1, int(round(s)))
-    peak = cv2.dilate(filt, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2))
-    ys, xs = np.nonzero((filt >= peak) & (filt > thr))
-    return np.stack([xs, ys], axis=1), filt[ys, xs]
+    ys, xs = np.nonzero(filt > thr)
+    H, W = filt.shape
+    inner = (ys > 0) & (ys < H - 1) & (xs > 0) & (xs < W - 1)
+    ys, xs = ys[inner], xs[inner]
+    v = filt[ys, xs]
+    is_max = np.ones(ys.size, bool)
+    for dy in (-1, 0, 1):  # local maximum of its 3 × 3 neighbourhood (sparse check)
+        for dx in (-1, 0, 1):
+            if dy or dx:
+                is_max &= v >= filt[ys + dy, xs + dx]
+    return np.stack([xs[is_max], ys[is_max]], axis=1), v[is_max]
 
 
 def suppress(cand: NDArray, strength: NDArray, radius: float) -> tuple[NDArray, NDArray]:
@@ -133,17 +158,17 @@ def suppress(cand: NDArray, strength: NDArray, radius: float) -> tuple[NDArray, 
     cand, strength = cand[order], strength[order]
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(cand)
+    pairs = cKDTree(cand).query_pairs(radius, output_type="ndarray")  # (a, b), a < b
     keep = np.ones(len(cand), bool)
     merged = np.zeros(len(cand), bool)
-    for k in range(len(cand)):
-        if not keep[k]:
-            continue
-        for m in tree.query_ball_point(cand[k], radius):
-            if m > k and keep[m]:
-                keep[m] = False
-                if strength[m] >= 0.5 * strength[k]:
-                    merged[k] = True
+    if len(pairs):
+        # strongest first: a candidate survives unless a stronger survivor is close by
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+        for a, b in pairs:  # a is stronger (sorted by strength)
+            if keep[a] and keep[b]:
+                keep[b] = False
+                if strength[b] >= 0.5 * strength[a]:
+                    merged[a] = True
     return cand[keep], merged[keep]
 
 
@@ -176,7 +201,7 @@ class SpotFit:
 
 
 def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
-              noise_sd: float, max_iterations: int = 30) -> SpotFit:
+              noise_sd: float, max_iterations: int = 10) -> SpotFit:
     """Levenberg–Marquardt fit of pixel-integrated Gaussians, vectorised over spots.
 
     Model in each (2·half + 1)² window: b − N · G_x(x0, s) · G_y(y0, s).
@@ -251,8 +276,10 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         theta[b_idx], J[b_idx], res[b_idx] = trial[better], J_t[better], res_t[better]
         cost[b_idx] = cost_t[better]
         lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
-        small = np.abs(step[:, 2:4]).max(axis=1) < 1e-4  # px, far below any precision
-        done[a] = (better & small) | (lam[a] > 1e8)
+        small = np.abs(step[:, 2:4]).max(axis=1) < 2e-3  # px, ≥ 10× below any precision
+        # converged when the centre no longer moves (a rejected tiny step means we sit at
+        # the minimum already), or when damping has given up
+        done[a] = small | (lam[a] > 1e8)
     dof = J.shape[2] - 5
     s2 = cost / dof
     JtJ = np.einsum("npk,nqk->npq", J, J)
@@ -294,7 +321,7 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
     noise = frame_noise(img)
     bg = background(img, settings.dot_diameter_px)
     darkness = bg - img
-    darkness -= np.median(darkness[::4, ::4])  # the closing sits slightly above the noise
+    darkness -= np.median(darkness[::8, ::8])  # the closing sits slightly above the noise
     cand, strength = find_candidates(darkness, max(noise, 1e-6), settings)
     h = settings.half_window
     H, W = img.shape

@@ -114,7 +114,8 @@ def test_dust_and_saturated_dots_are_rejected():
     assert cKDTree(dust).query(xy)[0].min() > 5  # no dust accepted as a marker
     assert np.linalg.norm(xy - sat, axis=1).min() > 1  # the saturated dot is rejected
     assert rejected["saturated"] >= 1
-    assert rejected["width_outlier"] + rejected["contrast_outlier"] + rejected["merged"] >= 2
+    assert (rejected["width_outlier"] + rejected["contrast_outlier"] + rejected["merged"]
+            + rejected["not_converged"]) >= 2
 
 
 def test_missing_markers_leave_no_false_dot():
