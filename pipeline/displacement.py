@@ -539,7 +539,8 @@ class FieldResult:
 def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: NDArray,
                 cam: CameraGeometry, pitch_m: float, velocity_m_s: float,
                 force_log: ForceLog | None = None, grid_m: float = 20e-6,
-                steady_tolerance: float = 0.002) -> FieldResult:
+                steady_tolerance: float = 0.002,
+                reference_source: str = "reference") -> FieldResult:
     """Index the markers, remove rigid motion, keep steady frames, grid the displacement.
 
     Parameters
@@ -559,12 +560,14 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
         Output cell size, m.
     steady_tolerance
         Relative band of the plateau that counts as steady sliding.
+    reference_source
+        Named in errors about the reference lattice.
     """
     from pipeline.imaging.lattice import fit_lattice, index_stack
 
     ps = cam.pixel_size_m
     lat = fit_lattice(reference[["x_px", "y_px"]].to_numpy(), reference["sigma_px"].to_numpy(),
-                      expected_pitch_px=pitch_m / ps)
+                      source=reference_source, expected_pitch_px=pitch_m / ps)
     n_frames = len(frame_times_s)
     positions = [markers.loc[markers["frame"] == f, ["x_px", "y_px"]].to_numpy()
                  for f in range(n_frames)]

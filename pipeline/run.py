@@ -154,7 +154,8 @@ def _run_displacement(scene: Scene, out: Path, inputs: dict[str, Path],
     log = read_force_log(inputs["force_log"]) if "force_log" in inputs else None
     res = build_field(markers, reference, times, CameraGeometry.from_scene(scene),
                       scene.markers.pitch_m, scene.sliding.velocity_m_s, log,
-                      scene.displacement.grid_m, scene.displacement.steady_tolerance)
+                      scene.displacement.grid_m, scene.displacement.steady_tolerance,
+                      reference_source=f"reference image (dots in {inputs['reference_markers']})")
     with AtomicDir(out) as tmp:
         res.field.save(tmp.path("displacement.npz"))
         res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")

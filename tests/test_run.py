@@ -7,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 import pipeline.synth as synth_mod
@@ -142,3 +143,44 @@ def test_cli_detect_writes_one_row_per_dot(tmp_path, capsys):
     assert len(t) == 169 and (t["frame"] == 0).all()
     assert main(["detect", str(tmp_path / "none.tif"), "--out", str(out)]) == 2
     assert "image stack not found" in capsys.readouterr().err
+
+
+def test_experiment_scene_runs_detect_and_displacement(tmp_path):
+    """A scene with [inputs] (a recording) goes through the same stages as a synthetic one,
+    and gives the same field as the synthetic run of the same stack."""
+    from pipeline.displacement import DisplacementField
+    from tests.conftest import SAMPLES
+
+    rec = run_scene(load_scene(SAMPLES / "experiment_smooth_uniform.toml"), tmp_path / "exp")
+    assert [st["stage"] for st in rec.stages] == ["detect", "displacement"]
+    fld = DisplacementField.load(tmp_path / "exp" / "displacement" / "displacement.npz")
+    from pipeline.io import load_npz
+
+    t = load_npz(SAMPLES / "smooth_uniform" / "truth.npz")
+    e = (fld.ux_m - t["ux_m"])[fld.mask]
+    assert fld.coverage > 0.05 and np.sqrt(np.mean(e**2)) < 1e-6
+
+
+def test_bad_reference_is_a_clear_error(tmp_path, capsys):
+    """A reference image that is not a marker lattice stops the run with exit code 2."""
+    import shutil
+
+    from tests.conftest import SAMPLES
+
+    d = tmp_path / "data"
+    shutil.copytree(SAMPLES / "smooth_uniform", d / "smooth_uniform")
+    rng = np.random.default_rng(0)
+    import tifffile
+
+    from pipeline.imaging.render import SpotModel, quantize, render_spots
+
+    img = render_spots(np.full((512, 512), 190.0), rng.random((150, 2)) * 500,
+                       SpotModel(2.0, 0.7, 0.6))
+    tifffile.imwrite(d / "smooth_uniform" / "reference.tif", quantize(img, 8))
+    scene = d / "exp.toml"
+    scene.write_text((SAMPLES / "experiment_smooth_uniform.toml").read_text())
+    assert main(["run", str(scene), "--out", str(tmp_path / "out"), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert "reference image" in err and "reference_markers.csv" in err
+    assert ("square lattice" in err or "scene's pitch" in err) and err.count("\n") == 1
+    assert not (tmp_path / "out" / "displacement" / "displacement.npz").exists()
