@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 from pipeline.errors import InputError
 from pipeline.forcelog import ForceLog, Plateau, find_plateau
 from pipeline.imaging.camera import CameraGeometry
-from pipeline.imaging.lattice import LatticeFit, StackIndex
+from pipeline.imaging.lattice import LatticeFit, StackIndex, site_key
 from pipeline.io import load_npz, save_npz
 
 FIELD_KEYS = ("x_m", "y_m", "ux_m", "uy_m", "sigma_m", "count")
@@ -454,7 +454,7 @@ def _cross_track_gradient(X: NDArray, v: NDArray, gx: NDArray, i: NDArray, j: ND
 def _track_neighbours(i: NDArray, j: NDArray, frame: NDArray) -> tuple[NDArray, NDArray]:
     """Index of the same marker's sample in the previous and next frame (−1 if none)."""
     n = len(i)
-    key = (np.asarray(i, np.int64) + 2**20) * 2**21 + (np.asarray(j, np.int64) + 2**20)
+    key = site_key(i, j)
     order = np.lexsort((frame, key))
     k, f = key[order], frame[order]
     same = (k[1:] == k[:-1]) & (f[1:] == f[:-1] + 1)

@@ -96,10 +96,10 @@ class LatticeFit:
 
     def lookup(self, i: NDArray, j: NDArray) -> NDArray[np.int64]:
         """Row of each site (i, j) among the reference dots, −1 where the reference lacks it."""
-        keys = _site_key(self.i, self.j)
+        keys = site_key(self.i, self.j)
         order = np.argsort(keys)
         sk = keys[order]
-        q = _site_key(np.asarray(i), np.asarray(j))
+        q = site_key(np.asarray(i), np.asarray(j))
         pos = np.clip(np.searchsorted(sk, q), 0, max(len(sk) - 1, 0))
         found = (len(sk) > 0) & (sk[pos] == q) if len(sk) else np.zeros(q.shape, bool)
         return np.where(found, order[pos], -1)
@@ -116,7 +116,8 @@ class LatticeFit:
         return out
 
 
-def _site_key(i: NDArray, j: NDArray) -> NDArray[np.int64]:
+def site_key(i: NDArray, j: NDArray) -> NDArray[np.int64]:
+    """One integer per lattice site (i, j), for sorting and look-ups (|i|, |j| < 2²⁰)."""
     return (np.asarray(i, np.int64) + 2**20) * 2**21 + (np.asarray(j, np.int64) + 2**20)
 
 

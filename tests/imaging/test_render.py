@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import tifffile
 
-from pipeline.errors import InputError
 from pipeline.imaging.render import SpotModel, add_noise, quantize, render_spots
-from pipeline.imaging.stack import iter_tiff_stack, write_tiff_stack
+from pipeline.imaging.stack import iter_tiff_stack
 from pipeline.io import load_npz
 from pipeline.scene import scene_from_dict
 from pipeline.synth import synthesize
@@ -79,23 +77,3 @@ def test_quantize_clips_and_rounds():
     q = quantize(np.array([[-3.0, 0.4, 0.6, 300.0]]), 8)
     assert q.dtype == np.uint8 and q.tolist() == [[0, 0, 1, 255]]
     assert quantize(np.array([[70000.0]]), 16).tolist() == [[65535]]
-
-
-def test_stack_round_trip_and_errors(tmp_path):
-    frames = [np.full((8, 9), i, np.uint16) for i in range(3)]
-    p = tmp_path / "s.tif"
-    assert write_tiff_stack(p, frames) == 3
-    back = list(iter_tiff_stack(p))
-    assert [f[0, 0] for f in back] == [0, 1, 2] and back[0].dtype == np.uint16
-    with pytest.raises(ValueError, match="frame 1"):
-        write_tiff_stack(tmp_path / "m.tif", [frames[0], np.zeros((4, 4), np.uint16)])
-    bad = tmp_path / "bad.tif"
-    bad.write_bytes(b"not a tiff at all")
-    with pytest.raises(InputError, match="bad.tif: not a readable TIFF"):
-        list(iter_tiff_stack(bad))
-    mixed = tmp_path / "mixed.tif"
-    with tifffile.TiffWriter(mixed) as tw:
-        tw.write(np.zeros((4, 4), np.uint8))
-        tw.write(np.zeros((5, 4), np.uint8))
-    with pytest.raises(InputError, match="frame 1 is uint8"):
-        list(iter_tiff_stack(mixed))

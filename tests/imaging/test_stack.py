@@ -61,3 +61,17 @@ def test_truncated_tiff_names_the_frame(tmp_path):
         tw.write(np.zeros((4, 4), np.uint16))
     with pytest.raises(InputError, match="frame 1 is uint16"):
         list(open_stack(bad))
+
+
+def test_tiff_round_trip_keeps_dtype_and_order(tmp_path):
+    frames = [np.full((8, 9), i, np.uint16) for i in range(3)]
+    p = tmp_path / "s.tif"
+    assert write_tiff_stack(p, frames) == 3
+    back = list(open_stack(p))
+    assert [f[0, 0] for f in back] == [0, 1, 2] and back[0].dtype == np.uint16
+    with pytest.raises(ValueError, match="frame 1"):
+        write_tiff_stack(tmp_path / "m.tif", [frames[0], np.zeros((4, 4), np.uint16)])
+    bad = tmp_path / "bad.tif"
+    bad.write_bytes(b"not a tiff at all")
+    with pytest.raises(InputError, match="bad.tif: not a readable TIFF"):
+        open_stack(bad)
