@@ -184,3 +184,10 @@ def test_bad_reference_is_a_clear_error(tmp_path, capsys):
     assert "reference image" in err and "reference_markers.csv" in err
     assert ("square lattice" in err or "scene's pitch" in err) and err.count("\n") == 1
     assert not (tmp_path / "out" / "displacement" / "displacement.npz").exists()
+
+
+def test_public_api_is_importable():
+    import pipeline.api as api
+
+    for name in api.__all__:
+        assert getattr(api, name) is not None

@@ -12,9 +12,11 @@ Per frame:
 4. **Sub-pixel fit** — a pixel-integrated Gaussian (erf differences) plus a constant offset,
    fitted by Levenberg–Marquardt on the raw grey levels of a small window, vectorised over all
    dots of the frame.  The fit gives each dot's covariance, hence ``sigma_px``.
-5. **Quality** — dots are rejected as saturated (a window pixel at 0 or full scale), merged
-   (another candidate closer than the fit window), non-converged, or outliers in width or
-   contrast against the frame's median dot (dust is larger or smaller, lighter or darker).
+5. **Quality** — weaker candidates on a dot's flank are dropped (noise); dots are rejected as
+   merged (another candidate at least half as strong within 1.5 fit windows), saturated (a
+   window pixel at 0 or full scale), non-converged, or outliers in width or contrast against
+   the frame's median dot (dust is larger or smaller, lighter or darker) by more than the
+   tolerance and four of their own standard errors.
 
 Coordinates: x along columns, y along rows, pixel centres at integers, origin at the centre of
 the top-left pixel.
