@@ -68,10 +68,13 @@ def score(found_xy, true):
 
 
 def run_ours(frames):
+    # as detect_stack does: the first frame's dots give the width (and fit window)
+    first, _ = detect_frame(frames[0][0], DetectionSettings(2.5))
+    settings = DetectionSettings(2.5, width_px=float(np.median(first["width_px"])))
     errs, fps, found, times = [], 0, 0, []
     for img, true in frames:
         t0 = time.perf_counter()
-        table, _ = detect_frame(img, DetectionSettings(2.5))
+        table, _ = detect_frame(img, settings)
         times.append(time.perf_counter() - t0)
         e, fp, n = score(table[["x_px", "y_px"]].to_numpy(), true)
         errs.append(e)

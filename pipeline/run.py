@@ -9,6 +9,8 @@ records the resolved scene and effects, package versions, input hashes and per-s
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import platform
 import sys
@@ -219,15 +221,29 @@ def input_hashes(scene: Scene) -> dict[str, str]:
     return out
 
 
+@functools.cache
+def code_hash() -> str:
+    """Hash of the package's source files: a code change invalidates every cached stage,
+    not only a version bump."""
+    h = hashlib.sha256()
+    root = Path(__file__).resolve().parent
+    for p in sorted(root.rglob("*.py")):
+        h.update(str(p.relative_to(root)).encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
 def stage_key(stage: Stage, scene: Scene, input_files: dict[str, Path]) -> str:
-    """Cache key: hash of the stage name, package version, settings and its input files."""
+    """Cache key: hash of the stage name, package version and source, settings and the
+    content of its input files."""
     hashes = {}
     for k, p in input_files.items():
         if not p.is_file():
             raise InputError(f"stage {stage.name}: input {k} not found: {p}")
         hashes[k] = sha256_file(p)
     return sha256_bytes(canonical_json({
-        "stage": stage.name, "version": __version__, "settings": stage.settings(scene),
+        "stage": stage.name, "version": __version__, "code": code_hash(),
+        "settings": stage.settings(scene),
         "inputs": hashes,
     }).encode())
 

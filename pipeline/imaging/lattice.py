@@ -406,29 +406,44 @@ def _drop_inconsistent(lat: LatticeFit, xy: NDArray, ii: NDArray, jj: NDArray,
     ok = np.flatnonzero(ii != _FREE)
     if ok.size < 4:
         return 0
-    u = np.full(xy.shape, np.nan)
-    u[ok] = xy[ok] - (lat.reference_positions(ii[ok], jj[ok]) + shift_px)
-    bad = []
-    tol = 0.1 * lat.pitch_px
-    for k, nbs in zip(ok, tree.query_ball_point(xy[ok], 1.6 * lat.pitch_px), strict=True):
-        nbs = [m for m in nbs if m != k and ii[m] != _FREE]
-        if len(nbs) < 2:
-            continue
-        slack = 0.0
-        if len(nbs) >= 4:
-            M = np.column_stack([np.ones(len(nbs)), xy[nbs] - xy[k]])
-            coef, *_ = np.linalg.lstsq(M, u[nbs], rcond=None)
-            pred = coef[0]
-            if len(nbs) > 4:  # curvature of the field shows in the fit's own residual
-                r = u[nbs] - M @ coef
-                slack = 3.0 * float(np.sqrt((r**2).sum() / (len(nbs) - 3)))
-        else:
-            pred = np.median(u[nbs], axis=0)
-        if np.linalg.norm(u[k] - pred) > tol + slack:
-            bad.append(k)
-    for k in bad:
-        ii[k] = jj[k] = _FREE
-    return len(bad)
+    pitch = lat.pitch_px
+    u = xy[ok] - (lat.reference_positions(ii[ok], jj[ok]) + shift_px)
+    P = xy[ok]
+    k = min(13, ok.size)
+    dist, nb = cKDTree(P).query(P, k=k, distance_upper_bound=1.6 * pitch)
+    valid = np.isfinite(dist) & (nb != np.arange(ok.size)[:, None])  # not itself
+    nb = np.where(valid, nb, 0)
+    w = valid.astype(float)
+    m = w.sum(axis=1)
+    dx = (P[nb, 0] - P[:, None, 0]) / pitch
+    dy = (P[nb, 1] - P[:, None, 1]) / pitch
+    # batched affine fits u = c0 + c1 dx + c2 dy through each dot's neighbours (normal eqs.)
+    S = lambda a: (w * a).sum(axis=1)  # noqa: E731
+    A = np.stack([np.stack([S(1.0), S(dx), S(dy)], -1),
+                  np.stack([S(dx), S(dx * dx), S(dx * dy)], -1),
+                  np.stack([S(dy), S(dx * dy), S(dy * dy)], -1)], -2)
+    affine = (m >= 4) & (np.abs(np.linalg.det(A)) > 1e-6)
+    pred = np.full((ok.size, 2), np.nan)
+    slack = np.zeros(ok.size)
+    for c in range(2):
+        v = u[nb, c]
+        b = np.stack([S(v), S(v * dx), S(v * dy)], -1)
+        coef = np.zeros((ok.size, 3))
+        if affine.any():
+            coef[affine] = np.linalg.solve(A[affine], b[affine][..., None])[..., 0]
+        pred[affine, c] = coef[affine, 0]
+        r = v - (coef[:, :1] + coef[:, 1:2] * dx + coef[:, 2:3] * dy)
+        # curvature of the field shows in the fit's own residual (needs > 4 neighbours)
+        slack += np.where(affine & (m > 4), (w * r * r).sum(axis=1) / np.maximum(m - 3, 1), 0.0)
+    few = ~affine & (m >= 2)  # 2–3 neighbours: their median displacement
+    for q in np.flatnonzero(few):
+        pred[q] = np.median(u[nb[q][valid[q]]], axis=0)
+    slack = 3.0 * np.sqrt(slack / 2.0)
+    miss = np.linalg.norm(u - pred, axis=1)
+    bad = ok[np.isfinite(miss) & (miss > 0.1 * pitch + slack)]
+    ii[bad] = _FREE
+    jj[bad] = _FREE
+    return int(bad.size)
 
 
 @dataclass(frozen=True)

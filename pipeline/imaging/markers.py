@@ -83,7 +83,8 @@ class DetectionSettings:
     def half_window(self) -> int:
         if self.window_px is not None:
             return int(self.window_px)
-        return max(3, int(math.ceil(3.0 * self.expected_width_px)))
+        # ±2.5 σ holds the dot; wider windows only add background pixels (and time)
+        return max(3, int(round(2.5 * self.expected_width_px)))
 
 
 def frame_noise(image: NDArray) -> float:
