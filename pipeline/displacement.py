@@ -22,6 +22,7 @@ Steps (each a function):
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -84,11 +85,13 @@ class DisplacementField:
         """Fraction of cells with data."""
         return float(self.mask.mean())
 
-    def save(self, path) -> None:
-        """Write ``displacement.npz`` (deterministic, atomic)."""
+    def save(self, path, effects: list | None = None) -> None:
+        """Write ``displacement.npz`` (deterministic, atomic), with the resolved effects of
+        the scene as a JSON string under ``effects``."""
         save_npz(path, {"x_m": self.x_m, "y_m": self.y_m, "ux_m": self.ux_m,
                         "uy_m": self.uy_m, "sigma_m": self.sigma_m, "count": self.count,
-                        "frame_offsets_m": self.frame_offsets_m, "steady": self.steady})
+                        "frame_offsets_m": self.frame_offsets_m, "steady": self.steady,
+                        "effects": np.array(json.dumps(effects or []))})
 
     @classmethod
     def load(cls, path) -> DisplacementField:

@@ -123,7 +123,8 @@ def _run_detect(scene: Scene, out: Path, inputs: dict[str, Path],
                    "median_width_px": float(table["width_px"].median()),
                    "rejected": rejected}
         with open(tmp.path("detect.json"), "w", encoding="utf-8") as f:
-            f.write(dumps_json({"summary": summary, "per_frame": per_frame}))
+            f.write(dumps_json({"summary": summary, "per_frame": per_frame,
+                                "effects": scene.resolved_effects()}))
     return summary
 
 
@@ -159,10 +160,10 @@ def _run_displacement(scene: Scene, out: Path, inputs: dict[str, Path],
                       scene.displacement.grid_m, scene.displacement.steady_tolerance,
                       reference_source=f"reference image (dots in {inputs['reference_markers']})")
     with AtomicDir(out) as tmp:
-        res.field.save(tmp.path("displacement.npz"))
+        res.field.save(tmp.path("displacement.npz"), effects=scene.resolved_effects())
         res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")
         with open(tmp.path("displacement.json"), "w", encoding="utf-8") as f:
-            f.write(dumps_json(res.info))
+            f.write(dumps_json({**res.info, "effects": scene.resolved_effects()}))
     return res.info
 
 

@@ -41,6 +41,13 @@ def test_run_json_records_everything(tmp_path, scene_file):
             assert (tmp_path / "run" / out).is_file()
     disp = data["stages"][2]["summary"]
     assert disp["translation_source"] == "force_log" and disp["steady_frames"] >= 3
+    # every output carries the resolved effects
+    for f in ("detect/detect.json", "displacement/displacement.json"):
+        assert json.loads((tmp_path / "run" / f).read_text())["effects"] == data["effects"]
+    import numpy as np
+
+    z = np.load(tmp_path / "run" / "displacement" / "displacement.npz")
+    assert json.loads(str(z["effects"])) == data["effects"]
 
 
 def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
