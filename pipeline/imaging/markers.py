@@ -204,7 +204,8 @@ class SpotFit:
 
 
 def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
-              noise_sd: float, max_iterations: int = 10) -> SpotFit:
+              noise_sd: float, max_iterations: int = 10,
+              width_prior: float | None = None) -> SpotFit:
     """Levenberg–Marquardt fit of pixel-integrated Gaussians, vectorised over spots.
 
     Model in each (2·half + 1)² window: b − N · G_x(x0, s) · G_y(y0, s).
@@ -220,7 +221,13 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
     width0
         Starting Gaussian sigma, px.
     noise_sd
-        Frame noise, DN (only to normalise ``chi2``).
+        Frame noise, DN (normalises ``chi2`` and weighs the width prior).
+    width_prior
+        Relative standard deviation of a Gaussian prior on the width, centred on ``width0``
+        (the stack's measured dot width).  At low SNR a free width is poorly determined and
+        costs position precision; the prior keeps it near the stack's value, while at high
+        SNR the data dominate (a dust spot of another size still fits its own width).
+        ``None``: free width.
     """
     n = len(xy0)
     offs = np.arange(-half, half + 1)
@@ -252,9 +259,16 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         J[:, 4] = -N * (dgy_ds[:, :, None] * gx[:, None, :] + gy[:, :, None] * dgx_ds[:, None, :])
         return mu, J.reshape(len(th), 5, -1)
 
+    # the prior adds ((w − w0)/σ_w)² in units of the noise variance, so that it weighs
+    # against the data term Σ r² as one more observation would
+    k_prior = 0.0 if width_prior is None else (noise_sd / (width_prior * width0)) ** 2
+
+    def prior_cost(th):
+        return k_prior * (th[:, 4] - width0) ** 2
+
     mu, J = model(theta, px, py)
     res = (win - mu).reshape(n, -1)
-    cost = (res**2).sum(axis=1)
+    cost = (res**2).sum(axis=1) + prior_cost(theta)
     done = np.zeros(n, bool)
     for _ in range(max_iterations):
         a = np.flatnonzero(~done)  # iterate only the spots still moving
@@ -263,6 +277,8 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         Ja, ra = J[a], res[a]
         JtJ = np.einsum("npk,nqk->npq", Ja, Ja)
         Jtr = np.einsum("npk,nk->np", Ja, ra)
+        JtJ[:, 4, 4] += k_prior
+        Jtr[:, 4] += k_prior * (width0 - theta[a, 4])
         diag = np.diagonal(JtJ, axis1=1, axis2=2)
         # Marquardt damping, plus a tiny ridge so a degenerate window cannot be singular
         A = JtJ + np.eye(5) * (lam[a, None] * diag + 1e-12 * diag.max(axis=1, keepdims=True)
@@ -273,7 +289,7 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         trial[:, 4] = np.clip(trial[:, 4], 0.3, 3.0 * half)
         mu_t, J_t = model(trial, px[a], py[a])
         res_t = (win[a] - mu_t).reshape(a.size, -1)
-        cost_t = (res_t**2).sum(axis=1)
+        cost_t = (res_t**2).sum(axis=1) + prior_cost(trial)
         better = cost_t < cost[a]
         b_idx = a[better]
         theta[b_idx], J[b_idx], res[b_idx] = trial[better], J_t[better], res_t[better]
@@ -284,8 +300,9 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         # the minimum already), or when damping has given up
         done[a] = small | (lam[a] > 1e8)
     dof = J.shape[2] - 5
-    s2 = cost / dof
+    s2 = (res**2).sum(axis=1) / dof
     JtJ = np.einsum("npk,nqk->npq", J, J)
+    JtJ[:, 4, 4] += k_prior
     JtJ += np.eye(5) * (1e-12 * np.diagonal(JtJ, axis1=1, axis2=2).max(axis=1)
                         + 1e-300)[:, None, None]
     cov = np.linalg.inv(JtJ) * s2[:, None, None]
@@ -341,7 +358,9 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
     wins = frame[(cand[:, 1, None] + offs)[:, :, None], (cand[:, 0, None] + offs)[:, None, :]]
     saturated = (wins.reshape(len(cand), -1).min(axis=1) <= 0) | \
         (wins.reshape(len(cand), -1).max(axis=1) >= full_scale)
-    fit = fit_spots(img, cand, h, settings.expected_width_px, noise, settings.max_iterations)
+    prior = 0.08 if settings.width_px is not None else None  # width measured on the stack
+    fit = fit_spots(img, cand, h, settings.expected_width_px, noise, settings.max_iterations,
+                    prior)
     contrast = fit.amplitude / np.maximum(fit.offset, 1e-9)
     good = fit.converged & ~merged & ~saturated & np.isfinite(fit.sigma_x + fit.sigma_y)
     if good.sum() >= 3:
