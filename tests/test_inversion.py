@@ -1,0 +1,93 @@
+"""Shear inversion (half-space path): recovery on synthetic truth, offsets, force, hard cases."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.inversion import HalfspaceShearOperator, contact_support, invert_shear
+from pipeline.io import load_npz
+from tests.conftest import SAMPLES
+
+
+@pytest.fixture(scope="module")
+def coarse():
+    """smooth_uniform's truth averaged onto 40 µm cells (the synth used 10 µm cells and an
+    independent discretisation)."""
+    t = load_npz(SAMPLES / "smooth_uniform" / "truth.npz")
+
+    def block(a):
+        return a.reshape(128, 2, 128, 2).mean(axis=(1, 3))
+
+    x, y = t["x_m"][::2] + 10e-6, t["y_m"][::2] + 10e-6
+    a = float(t["contact_radius_m"])
+    op = HalfspaceShearOperator(x, y, contact_support(x, y, a, 100e-6), 2.4e6, 0.5)
+    return {"x": x, "y": y, "ux": block(t["ux_m"]), "uy": block(t["uy_m"]),
+            "sx": block(t["shear_x_Pa"]), "inside": block(t["pressure_Pa"]) > 0, "op": op,
+            "F": -float(t["friction_force_N"])}
+
+
+def _l2(r, c):
+    m = c["inside"]
+    return np.linalg.norm((r.shear_x_Pa - c["sx"])[m]) / np.linalg.norm(c["sx"][m])
+
+
+def test_recovers_uniform_shear_at_1um_noise(coarse):
+    rng = np.random.default_rng(0)
+    n = 1e-6
+    c = coarse
+    r = invert_shear(c["ux"] + rng.normal(0, n, c["ux"].shape),
+                     c["uy"] + rng.normal(0, n, c["ux"].shape), np.full(c["ux"].shape, n), c["op"])
+    assert 0.9 < r.chi2 / r.n_data < 1.1  # discrepancy principle
+    assert _l2(r, c) < 0.12  # target 0.08
+    assert r.friction_force_N[0] == pytest.approx(c["F"], rel=0.02)  # target 1 %
+    assert abs(r.friction_force_N[1]) < 0.01 * abs(c["F"])
+
+
+def test_free_offset_absorbs_a_constant(coarse):
+    c = coarse
+    sig = np.full(c["ux"].shape, 1e-6)
+    a = invert_shear(c["ux"], c["uy"], sig, c["op"], lam=0.3)
+    b = invert_shear(c["ux"] + 37e-6, c["uy"] - 12e-6, sig, c["op"], lam=0.3)
+    # identical up to the CG tolerance (the problem is linear in the offset)
+    np.testing.assert_allclose(b.shear_x_Pa, a.shear_x_Pa, atol=3e-3 * np.abs(a.shear_x_Pa).max())
+    np.testing.assert_allclose(b.offset_m - a.offset_m, [37e-6, -12e-6], atol=1e-8)
+
+
+def test_gaps_and_the_force_constraint(coarse):
+    c = coarse
+    rng = np.random.default_rng(1)
+    n = 1e-6
+    gaps = rng.random(c["ux"].shape) < 0.6  # 60 % of the cells without data
+    ux = np.where(gaps, np.nan, c["ux"] + rng.normal(0, n, c["ux"].shape))
+    uy = np.where(gaps, np.nan, c["uy"] + rng.normal(0, n, c["ux"].shape))
+    sig = np.full(ux.shape, n)
+    r = invert_shear(ux, uy, sig, c["op"], friction_force_N=(c["F"], 0.0),
+                     friction_force_sd_N=0.003)
+    assert r.n_data == 2 * int((~gaps).sum())
+    assert r.friction_force_N[0] == pytest.approx(c["F"], rel=0.005)
+    assert _l2(r, c) < 0.2
+
+
+def test_ten_times_the_noise_stays_bounded(coarse):
+    c = coarse
+    rng = np.random.default_rng(2)
+    fits = []
+    for n in (1e-6, 10e-6):
+        fits.append(invert_shear(c["ux"] + rng.normal(0, n, c["ux"].shape),
+                                 c["uy"] + rng.normal(0, n, c["ux"].shape),
+                                 np.full(c["ux"].shape, n), c["op"]))
+    assert fits[1].lam > fits[0].lam  # more noise, more regularisation
+    assert np.abs(fits[1].shear_x_Pa).max() < 3 * np.abs(c["sx"]).max()
+    assert _l2(fits[1], c) < 0.5
+
+
+def test_no_data_or_no_support_is_an_input_error(coarse):
+    c = coarse
+    nan = np.full(c["ux"].shape, np.nan)
+    with pytest.raises(InputError, match="no cell with data"):
+        invert_shear(nan, nan, nan, c["op"])
+    empty = HalfspaceShearOperator(c["x"], c["y"], np.zeros(c["ux"].shape, bool), 2.4e6, 0.5)
+    with pytest.raises(InputError, match="support is empty"):
+        invert_shear(c["ux"], c["uy"], np.full(c["ux"].shape, 1e-6), empty)
