@@ -67,20 +67,27 @@ def score(found_xy, true):
     return err, int((~ok).sum()), len(np.unique(k[ok]))
 
 
-def run_ours(frames):
-    # as detect_stack does: the first frame's dots give the width (and fit window)
-    first, _ = detect_frame(frames[0][0], DetectionSettings(2.5))
-    settings = DetectionSettings(2.5, width_px=float(np.median(first["width_px"])))
+def measure(locate, frames):
+    """Run ``locate(image) -> (N, 2) positions`` on every frame: errors, false positives,
+    dots found and the time of each call."""
     errs, fps, found, times = [], 0, 0, []
     for img, true in frames:
         t0 = time.perf_counter()
-        table, _ = detect_frame(img, settings)
+        xy = locate(img)
         times.append(time.perf_counter() - t0)
-        e, fp, n = score(table[["x_px", "y_px"]].to_numpy(), true)
+        e, fp, n = score(xy, true)
         errs.append(e)
         fps += fp
         found += n
     return np.concatenate(errs), fps, found, times
+
+
+def run_ours(frames):
+    # as detect_stack does: the first frame's dots give the width (and fit window)
+    first, _ = detect_frame(frames[0][0], DetectionSettings(2.5))
+    settings = DetectionSettings(2.5, width_px=float(np.median(first["width_px"])))
+    return measure(lambda img: detect_frame(img, settings)[0][["x_px", "y_px"]].to_numpy(),
+                   frames)
 
 
 def run_trackpy(frames):
@@ -97,16 +104,8 @@ def run_trackpy(frames):
     minmass = float(min(np.percentile(true_mass, 5),
                         1.01 * false_mass.max() if len(false_mass) else 0.0))
     tp.locate(img0, 7, invert=True, engine="numba", minmass=minmass)  # JIT warm-up
-    errs, fps, found, times = [], 0, 0, []
-    for img, true in frames:
-        t0 = time.perf_counter()
-        f = tp.locate(img, 7, invert=True, engine="numba", minmass=minmass)
-        times.append(time.perf_counter() - t0)
-        e, fp, n = score(f[["x", "y"]].to_numpy(), true)
-        errs.append(e)
-        fps += fp
-        found += n
-    return np.concatenate(errs), fps, found, times
+    return measure(lambda img: tp.locate(img, 7, invert=True, engine="numba",
+                                         minmass=minmass)[["x", "y"]].to_numpy(), frames)
 
 
 def main():
