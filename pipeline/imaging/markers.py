@@ -135,7 +135,13 @@ def find_candidates(darkness: NDArray[np.float32], noise_sd: float,
     filt = cv2.GaussianBlur(darkness, (ksize, ksize), s)
     # noise of a Gaussian-filtered white noise: σ / (2√π s)
     thr = settings.threshold_snr * noise_sd / (2.0 * math.sqrt(math.pi) * s)
-    ys, xs = np.nonzero(filt > thr)
+    # OpenCV's threshold and findNonZero are several times faster than numpy's on a full frame
+    _, mask = cv2.threshold(filt, thr, 1, cv2.THRESH_BINARY)
+    nz = cv2.findNonZero(mask.astype(np.uint8))
+    if nz is None:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
+    nz = nz.reshape(-1, 2)  # (x, y) pairs; OpenCV versions differ in the array's shape
+    xs, ys = nz[:, 0].astype(np.int64), nz[:, 1].astype(np.int64)
     H, W = filt.shape
     inner = (ys > 0) & (ys < H - 1) & (xs > 0) & (xs < W - 1)
     ys, xs = ys[inner], xs[inner]
