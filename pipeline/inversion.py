@@ -1,7 +1,9 @@
 """Regularised, aperiodic inversion of a lateral displacement field into shear tractions.
 
-Status: the tangential half-space path of issue 4.  The finite-element layer model, the
-pressure inversion and the ``invert`` stage are not built yet; see the README.
+Status: the half-space paths of issue 4 — tangential tractions from the lateral field, and the
+pressure from the lens geometry inside a contact region.  The finite-element layer model, the
+normal–tangential coupling of a finite layer, posterior maps and the ``invert`` stage are not
+built yet; see the README.
 
 Model: u = K t + c on the cells that hold data, where t are the tractions (t_x, t_y) on the
 *support* cells (the contact region and a margin), K is the exact cell-integrated
@@ -242,6 +244,87 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: HalfspaceSh
                           wall_time_s=time.perf_counter() - t0)
 
 
+@dataclass(frozen=True)
+class PressureSolution:
+    """Result of :func:`pressure_from_lens`.
+
+    Attributes
+    ----------
+    pressure_Pa
+        Pressure on the grid, 2-D [y, x], Pa (zero outside the contact).
+    indentation_m
+        Rigid approach δ of the lens, m.
+    iterations
+        CG iterations (two solves).
+    min_pressure_Pa
+        Smallest pressure inside the contact: negative means the contact given is larger
+        than the lens can press (tension at its edge).
+    """
+
+    pressure_Pa: NDArray
+    indentation_m: float
+    iterations: int
+    min_pressure_Pa: float
+
+
+def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
+                       lens_radius_m: float, normal_force_N: float, youngs_modulus_Pa: float,
+                       poisson_ratio: float, center_m: tuple[float, float] = (0.0, 0.0),
+                       tol: float = 1e-10) -> PressureSolution:
+    """Contact pressure from the lens geometry inside a measured contact region.
+
+    Inside the contact the rubber surface follows the rigid lens, u_z = δ − r²/2R; outside it
+    is free.  With the half-space's normal compliance K_zz (exact cell integrals) the pressure
+    on the contact cells solves K p − δ = −r²/2R with Σ p dA = F_N.  Two CG solves
+    (K p₁ = 1, K p₂ = −r²/2R) and p = p₂ + δ p₁ with δ from the load.  For a circular contact
+    of the Hertz radius this is the Hertz pressure; a contact region measured larger or
+    smaller than the lens can make shows as negative pressure at the edge (``min_pressure_Pa``)
+    or a pressure that does not vanish there.
+
+    Raises
+    ------
+    InputError
+        An empty contact region or a non-positive load.
+    """
+    n = int(contact.sum())
+    if n == 0:
+        raise InputError("the contact region is empty")
+    if normal_force_N <= 0:
+        raise InputError(f"the normal force must be > 0, got {normal_force_N:g} N")
+    d = float(x_m[1] - x_m[0])
+    ny, nx = contact.shape
+    oy = d * np.arange(-(ny - 1), ny)
+    ox = d * np.arange(-(nx - 1), nx)
+    OX, OY = np.meshgrid(ox, oy)
+    kzz = halfspace_cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio)[2, 2]
+    fshape = (sfft.next_fast_len(3 * ny - 2), sfft.next_fast_len(3 * nx - 2))
+    K = sfft.rfft2(kzz, fshape)
+
+    def apply(p):
+        f = np.zeros((ny, nx))
+        f[contact] = p
+        full = sfft.irfft2(K * sfft.rfft2(f, fshape), fshape)
+        return full[ny - 1:2 * ny - 1, nx - 1:2 * nx - 1][contact]
+
+    A = LinearOperator((n, n), matvec=apply, dtype=float)
+    X, Y = np.meshgrid(x_m, y_m)
+    r2 = ((X - center_m[0]) ** 2 + (Y - center_m[1]) ** 2)[contact]
+    count = [0]
+
+    def cb(_):
+        count[0] += 1
+
+    p1, _ = cg(A, np.ones(n), rtol=tol, maxiter=5000, callback=cb)
+    p2, _ = cg(A, -r2 / (2.0 * lens_radius_m), rtol=tol, maxiter=5000, callback=cb)
+    dA = d * d
+    delta = (normal_force_N / dA - p2.sum()) / p1.sum()
+    p = p2 + delta * p1
+    out = np.zeros((ny, nx))
+    out[contact] = p
+    return PressureSolution(pressure_Pa=out, indentation_m=float(delta), iterations=count[0],
+                            min_pressure_Pa=float(p.min()))
+
+
 def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float,
                     center_m: tuple[float, float] = (0.0, 0.0)) -> NDArray[np.bool_]:
     """Cells within ``radius_m + margin_m`` of the contact centre."""
@@ -249,4 +332,5 @@ def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float
     return np.hypot(X - center_m[0], Y - center_m[1]) <= radius_m + margin_m
 
 
-__all__ = ["HalfspaceShearOperator", "ShearInversion", "contact_support", "invert_shear"]
+__all__ = ["HalfspaceShearOperator", "PressureSolution", "ShearInversion", "contact_support",
+           "invert_shear", "pressure_from_lens"]

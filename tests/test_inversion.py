@@ -91,3 +91,30 @@ def test_no_data_or_no_support_is_an_input_error(coarse):
     empty = HalfspaceShearOperator(c["x"], c["y"], np.zeros(c["ux"].shape, bool), 2.4e6, 0.5)
     with pytest.raises(InputError, match="support is empty"):
         invert_shear(c["ux"], c["uy"], np.full(c["ux"].shape, 1e-6), empty)
+
+
+def test_pressure_from_lens_is_hertz_inside_the_hertz_contact():
+    from pipeline.inversion import pressure_from_lens
+    from pipeline.mechanics.hertz import hertz_sphere
+    from pipeline.synth import cell_centres
+
+    hz = hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5)
+    d = 40e-6
+    x = cell_centres(-2.5e-3, 2.5e-3, d)
+    c = contact_support(x, x, hz.radius_m, 0.0)
+    r = pressure_from_lens(x, x, c, 9.4e-3, 1.4, 2.4e6, 0.5)
+    assert r.pressure_Pa.sum() * d * d == pytest.approx(1.4, rel=1e-9)  # load balance
+    assert r.indentation_m == pytest.approx(hz.indentation_m, rel=1e-3)
+    X, Y = np.meshgrid(x, x)
+    R = np.hypot(X, Y)
+    inner = R < 0.9 * hz.radius_m
+    assert np.abs(r.pressure_Pa - hz.pressure(R))[inner].max() < 0.01 * hz.peak_pressure_Pa
+    assert r.min_pressure_Pa > 0
+    # a contact region drawn 10 % too large cannot be pressed by this lens: tension at the edge
+    big = pressure_from_lens(x, x, contact_support(x, x, 1.1 * hz.radius_m, 0.0), 9.4e-3,
+                             1.4, 2.4e6, 0.5)
+    assert big.min_pressure_Pa < -0.5 * hz.peak_pressure_Pa
+    with pytest.raises(InputError, match="contact region is empty"):
+        pressure_from_lens(x, x, np.zeros_like(c), 9.4e-3, 1.4, 2.4e6, 0.5)
+    with pytest.raises(InputError, match="normal force must be > 0"):
+        pressure_from_lens(x, x, c, 9.4e-3, 0.0, 2.4e6, 0.5)
