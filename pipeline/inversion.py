@@ -20,6 +20,7 @@ the discrepancy principle, χ²(λ) = number of data, by bisection in log λ.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 
@@ -29,7 +30,22 @@ from scipy import fft as sfft
 from scipy.sparse.linalg import LinearOperator, cg
 
 from pipeline.errors import InputError
-from pipeline.mechanics.greens import halfspace_cell_kernel
+from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
+
+
+def surface_kernel(shape: tuple[int, int], cell_m: float, youngs_modulus_Pa: float,
+                   poisson_ratio: float, thickness_m: float | None = None) -> NDArray:
+    """Cell kernel (3, 3, 2ny − 1, 2nx − 1) over every offset of a grid: the exact half-space
+    cell integrals, plus the smooth bonded-layer correction for a finite ``thickness_m``."""
+    ny, nx = shape
+    oy = cell_m * np.arange(-(ny - 1), ny)
+    ox = cell_m * np.arange(-(nx - 1), nx)
+    OX, OY = np.meshgrid(ox, oy)
+    K = halfspace_cell_kernel(OX, OY, cell_m, youngs_modulus_Pa, poisson_ratio)
+    if thickness_m is not None:
+        K += layer_correction_kernel(OX, OY, youngs_modulus_Pa, poisson_ratio,
+                                     thickness_m) * cell_m**2
+    return K
 
 
 class HalfspaceShearOperator:
@@ -42,21 +58,21 @@ class HalfspaceShearOperator:
     support
         Cells that may carry traction, 2-D bool [y, x].
     youngs_modulus_Pa, poisson_ratio
-        E (Pa) and ν of the half-space.
+        E (Pa) and ν of the rubber.
+    thickness_m
+        Bonded layer thickness, m; ``None`` for a half-space.
     """
 
     def __init__(self, x_m: NDArray, y_m: NDArray, support: NDArray[np.bool_],
-                 youngs_modulus_Pa: float, poisson_ratio: float) -> None:
+                 youngs_modulus_Pa: float, poisson_ratio: float,
+                 thickness_m: float | None = None) -> None:
         d = float(x_m[1] - x_m[0])
         self.cell_m = d
         self.shape = (y_m.size, x_m.size)
         self.support = support
         self.n = int(support.sum())
         ny, nx = self.shape
-        oy = d * np.arange(-(ny - 1), ny)
-        ox = d * np.arange(-(nx - 1), nx)
-        OX, OY = np.meshgrid(ox, oy)
-        K = halfspace_cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio)[:2, :2]
+        K = surface_kernel(self.shape, d, youngs_modulus_Pa, poisson_ratio, thickness_m)[:2, :2]
         self._fshape = (sfft.next_fast_len(2 * ny - 1 + ny - 1),
                         sfft.next_fast_len(2 * nx - 1 + nx - 1))
         self._K = [[sfft.rfft2(K[i, j], self._fshape) for j in range(2)] for i in range(2)]
@@ -117,6 +133,8 @@ class ShearInversion:
         CG iterations, summed over the λ search.
     wall_time_s
         Time of the whole inversion, s.
+    shear_x_sd_Pa, shear_y_sd_Pa
+        Posterior standard deviations (NaN when not estimated), Pa.
     """
 
     shear_x_Pa: NDArray
@@ -128,12 +146,15 @@ class ShearInversion:
     friction_force_N: NDArray
     iterations: int
     wall_time_s: float
+    shear_x_sd_Pa: NDArray | None = None
+    shear_y_sd_Pa: NDArray | None = None
 
 
 def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: HalfspaceShearOperator,
                  friction_force_N: tuple[float, float] | None = None,
                  friction_force_sd_N: float = 0.01, lam: float | None = None,
-                 tol: float = 1e-8, max_iterations: int = 2000) -> ShearInversion:
+                 tol: float = 1e-8, max_iterations: int = 2000, n_probes: int = 0,
+                 seed: int = 0) -> ShearInversion:
     """Tikhonov inversion of a (possibly sparse) displacement field into shear tractions.
 
     Parameters
@@ -151,6 +172,13 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: HalfspaceSh
         Regularisation weight; ``None``: chosen by the discrepancy principle.
     tol, max_iterations
         CG stopping rule.
+    n_probes
+        Random probes for the posterior standard deviation (0: none).  The Tikhonov solution
+        is the posterior mean under a Gaussian prior of precision λ, whose covariance is
+        (KᵀWK + λI)⁻¹; its diagonal is estimated by Hutchinson's method, one CG solve a probe
+        (the estimate's relative error is about √(2/n_probes) per cell).
+    seed
+        Seed of the probes.
 
     Raises
     ------
@@ -238,10 +266,26 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: HalfspaceSh
     t = z[:2 * n].reshape(2, n)
     tx, ty = np.zeros(op.shape), np.zeros(op.shape)
     tx[op.support], ty[op.support] = t[0], t[1]
+    sdx, sdy = np.full(op.shape, np.nan), np.full(op.shape, np.nan)
+    if n_probes > 0:
+        lam_ = lam_used * lam_unit
+        A = LinearOperator((2 * n + 2,) * 2, matvec=lambda q: normal(q, lam_), dtype=float)
+        dinv = 1.0 / np.concatenate([diag_t + lam_, diag_c])
+        M = LinearOperator((2 * n + 2,) * 2, matvec=lambda q: dinv * q, dtype=float)
+        rng = np.random.default_rng(seed)
+        acc = np.zeros(2 * n + 2)
+        for _ in range(n_probes):
+            v = rng.choice([-1.0, 1.0], size=2 * n + 2)
+            xk, _ = cg(A, v, rtol=1e-6, maxiter=max_iterations, M=M)
+            acc += v * xk
+        var = np.clip(acc[:2 * n] / n_probes, 0, None).reshape(2, n)
+        sdx[op.support], sdy[op.support] = np.sqrt(var[0]), np.sqrt(var[1])
+        sdx[~op.support], sdy[~op.support] = 0.0, 0.0
     return ShearInversion(shear_x_Pa=tx, shear_y_Pa=ty, offset_m=z[2 * n:], lam=float(lam_used),
                           chi2=float(chi2), n_data=n_data,
                           friction_force_N=t.sum(axis=1) * dA, iterations=iters,
-                          wall_time_s=time.perf_counter() - t0)
+                          wall_time_s=time.perf_counter() - t0, shear_x_sd_Pa=sdx,
+                          shear_y_sd_Pa=sdy)
 
 
 @dataclass(frozen=True)
@@ -270,7 +314,7 @@ class PressureSolution:
 def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
                        lens_radius_m: float, normal_force_N: float, youngs_modulus_Pa: float,
                        poisson_ratio: float, center_m: tuple[float, float] = (0.0, 0.0),
-                       tol: float = 1e-10) -> PressureSolution:
+                       tol: float = 1e-10, thickness_m: float | None = None) -> PressureSolution:
     """Contact pressure from the lens geometry inside a measured contact region.
 
     Inside the contact the rubber surface follows the rigid lens, u_z = δ − r²/2R; outside it
@@ -293,10 +337,7 @@ def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
         raise InputError(f"the normal force must be > 0, got {normal_force_N:g} N")
     d = float(x_m[1] - x_m[0])
     ny, nx = contact.shape
-    oy = d * np.arange(-(ny - 1), ny)
-    ox = d * np.arange(-(nx - 1), nx)
-    OX, OY = np.meshgrid(ox, oy)
-    kzz = halfspace_cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio)[2, 2]
+    kzz = surface_kernel((ny, nx), d, youngs_modulus_Pa, poisson_ratio, thickness_m)[2, 2]
     fshape = (sfft.next_fast_len(3 * ny - 2), sfft.next_fast_len(3 * nx - 2))
     K = sfft.rfft2(kzz, fshape)
 
@@ -325,6 +366,109 @@ def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
                             min_pressure_Pa=float(p.min()))
 
 
+STRESS_KEYS = ("x_m", "y_m", "shear_x_Pa", "shear_y_Pa", "pressure_Pa", "shear_x_sd_Pa",
+               "shear_y_sd_Pa", "contact_mask")
+
+
+@dataclass(frozen=True)
+class StressMap:
+    """Shear and pressure maps on the displacement grid, SI (the ``stress.npz`` contents).
+
+    Shear is the traction the lens exerts on the rubber: negative ``shear_x_Pa`` for rubber
+    sliding towards +x.
+    """
+
+    x_m: NDArray
+    y_m: NDArray
+    shear_x_Pa: NDArray
+    shear_y_Pa: NDArray
+    pressure_Pa: NDArray
+    shear_x_sd_Pa: NDArray
+    shear_y_sd_Pa: NDArray
+    contact_mask: NDArray
+    support_mask: NDArray
+    info: dict
+
+    def save(self, path, effects: list | None = None) -> None:
+        """Write ``stress.npz`` (deterministic, atomic)."""
+        from pipeline.io import save_npz
+
+        save_npz(path, {**{k: getattr(self, k) for k in STRESS_KEYS},
+                        "support_mask": self.support_mask,
+                        "effects": np.array(json.dumps(effects or []))})
+
+
+def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
+                        sigma_m: NDArray, *, lens_radius_m: float, normal_force_N: float,
+                        youngs_modulus_Pa: float, poisson_ratio: float,
+                        contact_radius_m: float, margin_m: float = 100e-6,
+                        thickness_m: float | None = None,
+                        friction_force_N: tuple[float, float] | None = None,
+                        friction_force_sd_N: float = 0.01, n_probes: int = 8,
+                        seed: int = 0) -> StressMap:
+    """Pressure from the lens, then shear from the lateral field, on one grid.
+
+    1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
+       :func:`pressure_from_lens` with the measured load.
+    2. The lateral displacement that pressure causes (zero on an incompressible half-space, not
+       on a finite layer or a compressible rubber) is subtracted from the field.
+    3. :func:`invert_shear` on the contact plus ``margin_m``, with the friction force as a
+       constraint when given, λ by the discrepancy principle, ``n_probes`` for the posterior.
+
+    Raises
+    ------
+    InputError
+        A field of NaNs, an empty contact, a non-positive load.
+    """
+    t0 = time.perf_counter()
+    if not np.isfinite(ux_m).any():
+        raise InputError("the displacement field has no cell with data (all NaN)")
+    contact = contact_support(x_m, y_m, contact_radius_m, 0.0)
+    support = contact_support(x_m, y_m, contact_radius_m, margin_m)
+    if not contact.any():
+        raise InputError(f"no grid cell lies inside the contact radius {contact_radius_m:g} m")
+    warnings = []
+    edge = support[0].any() or support[-1].any() or support[:, 0].any() or support[:, -1].any()
+    if edge:
+        warnings.append("the contact (plus margin) touches the edge of the field: tractions "
+                        "there are poorly constrained and the friction force may be biased")
+    pres = pressure_from_lens(x_m, y_m, contact, lens_radius_m, normal_force_N,
+                              youngs_modulus_Pa, poisson_ratio, thickness_m=thickness_m)
+    if pres.min_pressure_Pa < 0:
+        warnings.append(f"negative pressure ({pres.min_pressure_Pa:.3g} Pa) at the contact edge:"
+                        " the contact radius is larger than the lens can press with this load")
+    d = float(x_m[1] - x_m[0])
+    K = surface_kernel(contact.shape, d, youngs_modulus_Pa, poisson_ratio, thickness_m)
+    ny, nx = contact.shape
+    fshape = (sfft.next_fast_len(3 * ny - 2), sfft.next_fast_len(3 * nx - 2))
+    P = sfft.rfft2(pres.pressure_Pa, fshape)
+    from_p = [sfft.irfft2(sfft.rfft2(K[c, 2], fshape) * P, fshape)[ny - 1:2 * ny - 1,
+                                                                   nx - 1:2 * nx - 1]
+              for c in range(2)]
+    op = HalfspaceShearOperator(x_m, y_m, support, youngs_modulus_Pa, poisson_ratio,
+                                thickness_m)
+    sh = invert_shear(ux_m - from_p[0], uy_m - from_p[1], sigma_m, op, friction_force_N,
+                      friction_force_sd_N, n_probes=n_probes, seed=seed)
+    sdx = sh.shear_x_sd_Pa if sh.shear_x_sd_Pa is not None else np.full(contact.shape, np.nan)
+    sdy = sh.shear_y_sd_Pa if sh.shear_y_sd_Pa is not None else np.full(contact.shape, np.nan)
+    info = {
+        "lambda": sh.lam, "chi2": sh.chi2, "n_data": sh.n_data,
+        "chi2_per_datum": sh.chi2 / sh.n_data, "iterations": sh.iterations + pres.iterations,
+        "shear_wall_time_s": sh.wall_time_s, "wall_time_s": time.perf_counter() - t0,
+        "friction_force_N": sh.friction_force_N.tolist(),
+        "friction_force_constraint_N": None if friction_force_N is None
+        else list(friction_force_N),
+        "rigid_offset_m": sh.offset_m.tolist(), "indentation_m": pres.indentation_m,
+        "contact_radius_m": contact_radius_m, "support_margin_m": margin_m,
+        "min_pressure_Pa": pres.min_pressure_Pa, "posterior_probes": n_probes,
+        "operator": "half-space" if thickness_m is None else f"bonded layer h={thickness_m:g} m",
+        "warnings": warnings,
+    }
+    return StressMap(x_m=x_m, y_m=y_m, shear_x_Pa=sh.shear_x_Pa, shear_y_Pa=sh.shear_y_Pa,
+                     pressure_Pa=pres.pressure_Pa, shear_x_sd_Pa=sdx, shear_y_sd_Pa=sdy,
+                     contact_mask=contact, support_mask=support, info=info)
+
+
 def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float,
                     center_m: tuple[float, float] = (0.0, 0.0)) -> NDArray[np.bool_]:
     """Cells within ``radius_m + margin_m`` of the contact centre."""
@@ -332,5 +476,6 @@ def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float
     return np.hypot(X - center_m[0], Y - center_m[1]) <= radius_m + margin_m
 
 
-__all__ = ["HalfspaceShearOperator", "PressureSolution", "ShearInversion", "contact_support",
-           "invert_shear", "pressure_from_lens"]
+__all__ = ["HalfspaceShearOperator", "PressureSolution", "ShearInversion", "StressMap",
+           "contact_support", "invert_displacement", "invert_shear", "pressure_from_lens",
+           "surface_kernel"]

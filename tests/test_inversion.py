@@ -118,3 +118,26 @@ def test_pressure_from_lens_is_hertz_inside_the_hertz_contact():
         pressure_from_lens(x, x, np.zeros_like(c), 9.4e-3, 1.4, 2.4e6, 0.5)
     with pytest.raises(InputError, match="normal force must be > 0"):
         pressure_from_lens(x, x, c, 9.4e-3, 0.0, 2.4e6, 0.5)
+
+
+def test_posterior_sd_and_the_whole_inversion(coarse):
+    """invert_displacement: pressure from the lens, shear with its posterior standard
+    deviation, which covers the true error (≈ 95 % within 2 sd)."""
+    from pipeline.inversion import invert_displacement
+    from pipeline.mechanics.hertz import hertz_sphere
+
+    c = coarse
+    rng = np.random.default_rng(3)
+    n = 1e-6
+    hz = hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5)
+    st = invert_displacement(
+        c["x"], c["y"], c["ux"] + rng.normal(0, n, c["ux"].shape),
+        c["uy"] + rng.normal(0, n, c["ux"].shape), np.full(c["ux"].shape, n),
+        lens_radius_m=9.4e-3, normal_force_N=1.4, youngs_modulus_Pa=2.4e6, poisson_ratio=0.5,
+        contact_radius_m=hz.radius_m, n_probes=6)
+    m = c["inside"]
+    err = np.abs(st.shear_x_Pa - c["sx"])[m]
+    assert 0.8 < np.mean(err < 2 * st.shear_x_sd_Pa[m]) <= 1.0
+    assert st.pressure_Pa.sum() * (c["x"][1] - c["x"][0]) ** 2 == pytest.approx(1.4, rel=1e-6)
+    assert st.info["warnings"] == [] and st.info["indentation_m"] > 0
+    assert _l2(st, c) < 0.12
