@@ -9,6 +9,7 @@ from pipeline.imaging.lattice import LatticeFit, fit_lattice, index_stack
 from pipeline.imaging.markers import DetectionSettings, detect_frame, detect_stack
 from pipeline.imaging.render import SpotModel, render_spots
 from pipeline.imaging.stack import Stack, open_stack, write_tiff_stack
+from pipeline.inversion import invert_displacement, invert_shear, pressure_from_lens
 from pipeline.io import load_npz, save_npz
 from pipeline.mechanics.greens import (
     fourier_tensor,
@@ -45,11 +46,14 @@ __all__ = [
     "halfspace_cell_kernel",
     "hertz_sphere",
     "index_stack",
+    "invert_displacement",
+    "invert_shear",
     "layer_correction_kernel",
     "layer_modes",
     "load_npz",
     "load_scene",
     "open_stack",
+    "pressure_from_lens",
     "read_force_log",
     "render_spots",
     "run_scene",
