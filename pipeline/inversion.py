@@ -20,6 +20,7 @@ the discrepancy principle, χ²(λ) = number of data, by bisection in log λ.
 
 from __future__ import annotations
 
+import functools
 import json
 import time
 from dataclasses import dataclass
@@ -33,10 +34,14 @@ from pipeline.errors import InputError
 from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
 
 
+@functools.lru_cache(maxsize=4)
 def surface_kernel(shape: tuple[int, int], cell_m: float, youngs_modulus_Pa: float,
                    poisson_ratio: float, thickness_m: float | None = None) -> NDArray:
     """Cell kernel (3, 3, 2ny − 1, 2nx − 1) over every offset of a grid: the exact half-space
-    cell integrals, plus the smooth bonded-layer correction for a finite ``thickness_m``."""
+    cell integrals, plus the smooth bonded-layer correction for a finite ``thickness_m``.
+
+    Cached (the pressure, the coupling and the shear operator of one inversion share it) and
+    returned read-only."""
     ny, nx = shape
     oy = cell_m * np.arange(-(ny - 1), ny)
     ox = cell_m * np.arange(-(nx - 1), nx)
@@ -45,6 +50,7 @@ def surface_kernel(shape: tuple[int, int], cell_m: float, youngs_modulus_Pa: flo
     if thickness_m is not None:
         K += layer_correction_kernel(OX, OY, youngs_modulus_Pa, poisson_ratio,
                                      thickness_m) * cell_m**2
+    K.flags.writeable = False
     return K
 
 
@@ -438,7 +444,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         warnings.append(f"negative pressure ({pres.min_pressure_Pa:.3g} Pa) at the contact edge:"
                         " the contact radius is larger than the lens can press with this load")
     d = float(x_m[1] - x_m[0])
-    K = surface_kernel(contact.shape, d, youngs_modulus_Pa, poisson_ratio, thickness_m)
+    K = surface_kernel(tuple(contact.shape), d, youngs_modulus_Pa, poisson_ratio, thickness_m)
     ny, nx = contact.shape
     fshape = (sfft.next_fast_len(3 * ny - 2), sfft.next_fast_len(3 * nx - 2))
     P = sfft.rfft2(pres.pressure_Pa, fshape)
