@@ -1,21 +1,26 @@
-"""Regularised, aperiodic inversion of a lateral displacement field into shear tractions.
+"""Regularised, aperiodic inversion of a lateral displacement field into shear and pressure.
 
-Status: the half-space paths of issue 4 — tangential tractions from the lateral field, and the
-pressure from the lens geometry inside a contact region.  The finite-element layer model, the
-normal–tangential coupling of a finite layer, posterior maps and the ``invert`` stage are not
-built yet; see the README.
+Model: u = K t + c on the cells of the displacement grid that hold data, where t are the
+tractions (t_x, t_y) on the *support* (the contact region and a margin) of a traction grid whose
+cells are ``factor`` × ``factor`` displacement cells, K is the exact cell-integrated
+Boussinesq–Cerruti operator (plus the bonded-layer correction for a finite block) applied by
+zero-padded FFT convolution — nothing is periodic, so the net force is not lost —, and c is a
+free rigid offset per component (the field's absolute zero is unknown).  Minimised:
 
-Model: u = K t + c on the cells that hold data, where t are the tractions (t_x, t_y) on the
-*support* cells (the contact region and a margin), K is the exact cell-integrated
-Boussinesq–Cerruti operator applied by zero-padded FFT convolution (so nothing is periodic and
-the net force is not lost), and c is a free rigid offset per component (the field's absolute
-zero is unknown).  Minimised:
+    χ²(t, c) + λ Σ |t|²,    χ² = Σ_cells ((K t + c − u) / σ)²  [+ the force rows]
 
-    χ²(t, c) + λ Σ |t|² dA / (mean σ)² · …   with χ² = Σ_cells ((K t + c − u) / σ)²
+The offsets are eliminated exactly (a weighted projection), the measured friction force, when
+given, enters as two more observations with their own uncertainty.  The solve is a hybrid
+Golub–Kahan (LSQR-type) bidiagonalisation with full reorthogonalisation: one Krylov basis
+serves every λ, so the regularisation is chosen on the small projected problem — discrepancy
+principle χ² = number of data, GCV as the fallback when σ cannot be right — at no extra
+operator cost, and the iteration stops when the chosen solution no longer changes.  The same
+basis gives the posterior covariance (KᵀWK + λI)⁻¹: exact on the Krylov subspace, the prior's
+1/λ outside it (conservative), so standard-deviation maps cost one small matrix product.
 
-solved by conjugate gradients on the normal equations (matrix-free).  The measured friction
-force, when given, enters as one more observation with its own uncertainty.  λ is chosen by
-the discrepancy principle, χ²(λ) = number of data, by bisection in log λ.
+A ``draft`` path (:func:`fourier_shear`) bins and fills the field and divides by the Fourier
+Green's tensor (periodic, Tikhonov with GCV): a quick look, with the known loss of net force of
+periodic inversions corrected by the force log when one is given.
 """
 
 from __future__ import annotations
@@ -23,15 +28,21 @@ from __future__ import annotations
 import functools
 import json
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import fft as sfft
+from scipy import optimize
 from scipy.sparse.linalg import LinearOperator, cg
 
 from pipeline.errors import InputError
-from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
+from pipeline.mechanics.greens import (
+    fourier_tensor,
+    halfspace_cell_kernel,
+    layer_correction_kernel,
+)
 
 
 @functools.lru_cache(maxsize=4)
@@ -54,244 +65,598 @@ def surface_kernel(shape: tuple[int, int], cell_m: float, youngs_modulus_Pa: flo
     return K
 
 
-class HalfspaceShearOperator:
-    """Displacement on a grid from tangential tractions on a support, aperiodic (FFT).
+def traction_grid(x_m: NDArray, y_m: NDArray, factor: int) -> tuple[NDArray, NDArray]:
+    """Centres of the traction cells: blocks of ``factor`` × ``factor`` displacement cells
+    (a trailing row or column that does not fill a block carries no traction cell)."""
+    if factor < 1:
+        raise ValueError("factor must be >= 1")
+    nx, ny = x_m.size // factor, y_m.size // factor
+    xc = x_m[:nx * factor].reshape(nx, factor).mean(axis=1)
+    yc = y_m[:ny * factor].reshape(ny, factor).mean(axis=1)
+    return xc, yc
+
+
+class ShearOperator:
+    """Lateral displacement on the displacement grid from tractions on a traction support.
+
+    The tractions are uniform on each traction cell (``factor`` × ``factor`` displacement
+    cells), so the operator is the displacement grid's exact cell kernel applied to the
+    piecewise-constant field: no approximation beyond the cell integrals.  Convolutions are
+    zero-padded FFTs over the support's bounding box only (size n + s − 1 per axis).
 
     Parameters
     ----------
     x_m, y_m
-        Cell centres of the grid (uniform, same spacing), m.
+        Cell centres of the displacement grid (uniform, same spacing), m.
     support
-        Cells that may carry traction, 2-D bool [y, x].
+        Traction cells that may carry traction, 2-D bool on :func:`traction_grid`'s grid.
+    factor
+        Traction cell size in displacement cells.
     youngs_modulus_Pa, poisson_ratio
         E (Pa) and ν of the rubber.
     thickness_m
         Bonded layer thickness, m; ``None`` for a half-space.
     """
 
-    def __init__(self, x_m: NDArray, y_m: NDArray, support: NDArray[np.bool_],
+    def __init__(self, x_m: NDArray, y_m: NDArray, support: NDArray[np.bool_], factor: int,
                  youngs_modulus_Pa: float, poisson_ratio: float,
                  thickness_m: float | None = None) -> None:
         d = float(x_m[1] - x_m[0])
         self.cell_m = d
+        self.factor = f = int(factor)
+        self.traction_cell_m = f * d
         self.shape = (y_m.size, x_m.size)
+        self.x_m, self.y_m = traction_grid(x_m, y_m, f)
+        if support.shape != (self.y_m.size, self.x_m.size):
+            raise ValueError(f"support has shape {support.shape}, the traction grid is "
+                             f"{(self.y_m.size, self.x_m.size)}")
         self.support = support
         self.n = int(support.sum())
         ny, nx = self.shape
-        K = surface_kernel(self.shape, d, youngs_modulus_Pa, poisson_ratio, thickness_m)[:2, :2]
-        self._fshape = (sfft.next_fast_len(2 * ny - 1 + ny - 1),
-                        sfft.next_fast_len(2 * nx - 1 + nx - 1))
-        self._K = [[sfft.rfft2(K[i, j], self._fshape) for j in range(2)] for i in range(2)]
-        # the adjoint of a convolution with K_ij is a correlation: kernel K_ji(−d)
-        self._Kt = [[sfft.rfft2(K[j, i][::-1, ::-1], self._fshape) for j in range(2)]
-                    for i in range(2)]
-        # for the Jacobi preconditioner: correlations with the squared kernels
-        self._K2t = [[sfft.rfft2((K[j, i] ** 2)[::-1, ::-1], self._fshape) for j in range(2)]
-                     for i in range(2)]
+        rows, cols = np.nonzero(support.any(axis=1))[0], np.nonzero(support.any(axis=0))[0]
+        if self.n == 0:
+            rows = cols = np.array([0])
+        self._box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        self._box_support = support[self._box]
+        r0, c0 = rows[0] * f, cols[0] * f
+        sy, sx = (rows[-1] + 1 - rows[0]) * f, (cols[-1] + 1 - cols[0]) * f
+        self._s = (sy, sx)
+        self._L = (sfft.next_fast_len(ny + sy - 1, real=True),
+                   sfft.next_fast_len(nx + sx - 1, real=True))
+        K = surface_kernel(self.shape, d, youngs_modulus_Pa, poisson_ratio, thickness_m)
+        # offsets i − j for outputs i of the grid and sources j of the box
+        ks = K[:2, :, ny - r0 - sy:2 * ny - 1 - r0, nx - c0 - sx:2 * nx - 1 - c0]
+        self._K = [[sfft.rfft2(ks[i, j], self._L) for j in range(3)] for i in range(2)]
 
-    def _conv(self, kernels, fields):
+    def _prolong(self, t: NDArray) -> NDArray:
+        f = self.factor
+        box = np.zeros((t.shape[0], *self._box_support.shape))
+        box[:, self._box_support] = t
+        return np.repeat(np.repeat(box, f, axis=1), f, axis=2)
+
+    def _restrict(self, fine: NDArray) -> NDArray:
+        f = self.factor
+        by, bx = self._box_support.shape
+        blocks = fine.reshape(fine.shape[0], by, f, bx, f).sum(axis=(2, 4))
+        return blocks[:, self._box_support]
+
+    def _convolve(self, sources: list[NDArray], columns: tuple[int, ...]) -> NDArray:
         ny, nx = self.shape
-        F = [sfft.rfft2(f, self._fshape) for f in fields]
-        out = []
+        sy, sx = self._s
+        F = [sfft.rfft2(s, self._L) for s in sources]
+        out = np.empty((2, ny, nx))
         for i in range(2):
-            acc = kernels[i][0] * F[0] + kernels[i][1] * F[1]
-            full = sfft.irfft2(acc, self._fshape)
-            out.append(full[ny - 1:2 * ny - 1, nx - 1:2 * nx - 1])
+            acc = sum(self._K[i][j] * Fj for j, Fj in zip(columns, F, strict=True))
+            out[i] = sfft.irfft2(acc, self._L)[sy - 1:sy - 1 + ny, sx - 1:sx - 1 + nx]
         return out
 
     def apply(self, t: NDArray) -> NDArray:
         """u (2, ny, nx), m, from support tractions t (2, n), Pa."""
-        fields = []
-        for c in range(2):
-            f = np.zeros(self.shape)
-            f[self.support] = t[c]
-            fields.append(f)
-        return np.stack(self._conv(self._K, fields))
+        fine = self._prolong(t)
+        return self._convolve([fine[0], fine[1]], (0, 1))
 
     def adjoint(self, u: NDArray) -> NDArray:
-        """Kᵀ u restricted to the support, (2, n)."""
-        out = self._conv(self._Kt, [u[0], u[1]])
-        return np.stack([o[self.support] for o in out])
+        """Kᵀ u on the support, (2, n), for u (2, ny, nx)."""
+        ny, nx = self.shape
+        sy, sx = self._s
+        U = []
+        for c in range(2):
+            pad = np.zeros(self._L)
+            pad[sy - 1:sy - 1 + ny, sx - 1:sx - 1 + nx] = u[c]
+            U.append(sfft.rfft2(pad))
+        fine = np.empty((2, sy, sx))
+        for j in range(2):
+            acc = np.conj(self._K[0][j]) * U[0] + np.conj(self._K[1][j]) * U[1]
+            fine[j] = sfft.irfft2(acc, self._L)[:sy, :sx]
+        return self._restrict(fine)
 
-    def normal_diagonal(self, w: NDArray) -> NDArray:
-        """diag(Kᵀ W K) on the support for data weights w (ny, nx), (2, n)."""
-        out = self._conv(self._K2t, [w, w])
-        return np.stack([o[self.support] for o in out])
+    def from_pressure(self, p: NDArray) -> NDArray:
+        """Lateral displacement (2, ny, nx), m, caused by a pressure p (n,) on the support, Pa
+        (the normal–tangential coupling: zero on an incompressible half-space)."""
+        fine = self._prolong(p[None])
+        return self._convolve([fine[0]], (2,))
+
+
+# --- the regularised solve ------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class KrylovTikhonov:
+    """Result of :func:`krylov_tikhonov`.
+
+    Attributes
+    ----------
+    x
+        Solution at the chosen λ.
+    lam
+        λ (absolute: the penalty is λ‖x‖²).
+    rule
+        ``"given"``, ``"discrepancy"`` or ``"gcv"`` (discrepancy unattainable).
+    residual2
+        ‖A x − b‖².
+    iterations
+        Golub–Kahan steps (each one A and one Aᵀ product).
+    converged
+        Whether the relative change of x between two checks fell below the tolerance.
+    s_max
+        Largest singular value of A seen (λ / s_max² is the scale-free weight).
+    posterior_var
+        diag((AᵀA + λI)⁻¹) (``None`` unless asked for).
+    """
+
+    x: NDArray
+    lam: float
+    rule: str
+    residual2: float
+    iterations: int
+    converged: bool
+    s_max: float
+    posterior_var: NDArray | None = None
+
+
+def _projected(B: NDArray, beta0: float):
+    P, s, Qt = np.linalg.svd(B, full_matrices=False)
+    g = beta0 * P[0]
+    floor = max(beta0**2 - float(g @ g), 0.0)  # the part of b outside the Krylov range
+    return s, Qt, g, floor
+
+
+def _residual2(lam: float, s: NDArray, g: NDArray, floor: float) -> float:
+    return float(np.sum((lam / (s * s + lam) * g) ** 2) + floor)
+
+
+def _choose_lambda(s: NDArray, g: NDArray, floor: float, beta0: float, target: float | None,
+                   m: int) -> tuple[float, str]:
+    """λ on the projected problem: discrepancy χ²(λ) = target when attainable, else GCV."""
+    s2max = float(s[0] ** 2)
+    lo, hi = 1e-14 * s2max, 1e4 * s2max
+    if target is not None and _residual2(lo, s, g, floor) < target < beta0**2:
+        f = lambda ll: np.log(_residual2(np.exp(ll), s, g, floor) / target)  # noqa: E731
+        return float(np.exp(optimize.brentq(f, np.log(lo), np.log(hi), xtol=1e-4))), \
+            "discrepancy"
+
+    def gcv(ll):
+        lam = np.exp(ll)
+        dof = m - np.sum(s * s / (s * s + lam))
+        return _residual2(lam, s, g, floor) / max(dof, 1e-12) ** 2
+
+    grid = np.linspace(np.log(lo), np.log(hi), 181)
+    i = int(np.argmin([gcv(v) for v in grid]))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    res = optimize.minimize_scalar(gcv, bounds=(a, b), method="bounded",
+                                   options={"xatol": 1e-3})
+    return float(np.exp(res.x)), "gcv"
+
+
+def _reorthogonalise(w: NDArray, Q: NDArray) -> NDArray:
+    """w minus its components on the orthonormal rows of Q: Gram–Schmidt, repeated once when
+    cancellation took more than half the norm ("twice is enough", Kahan–Parlett)."""
+    norm0 = np.linalg.norm(w)
+    w = w - Q.T @ (Q @ w)
+    if np.linalg.norm(w) < 0.7 * norm0:
+        w = w - Q.T @ (Q @ w)
+    return w
+
+
+def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDArray], NDArray],
+                    b: NDArray, n: int, *, lam: float | None = None,
+                    target: float | None = None, tol: float = 1e-3,
+                    max_iterations: int = 600, check_every: int = 10,
+                    posterior: bool = False) -> KrylovTikhonov:
+    """min ‖A x − b‖² + λ‖x‖² by Golub–Kahan bidiagonalisation (hybrid LSQR).
+
+    Parameters
+    ----------
+    matvec, rmatvec
+        x ↦ A x and y ↦ Aᵀ y.
+    b
+        Data (already weighted: the noise is unit).
+    n
+        Number of unknowns.
+    lam
+        A fixed, scale-free λ / s_max²; ``None`` chooses λ on the projected problem at every
+        check.
+    target
+        Discrepancy target for ‖A x − b‖² (the number of data); ``None``: GCV.
+    tol
+        Stop when ‖x_k − x_{k−check}‖ ≤ tol ‖x_k‖ (and λ has settled).
+    max_iterations, check_every
+        Iteration cap and how often the projected problem is solved.
+    posterior
+        Also return diag((AᵀA + λI)⁻¹) from the Krylov basis.
+    """
+    m = b.size
+    beta0 = float(np.linalg.norm(b))
+    if beta0 == 0.0:
+        return KrylovTikhonov(np.zeros(n), 0.0, "zero data", 0.0, 0,
+                              True, 0.0, np.full(n, np.inf) if posterior else None)
+    kmax = int(min(max_iterations, n, m))
+    U = np.empty((kmax + 1, m))
+    V = np.empty((kmax, n))
+    alpha = np.zeros(kmax)
+    beta = np.zeros(kmax + 1)
+    U[0] = b / beta0
+    v = rmatvec(U[0])
+    alpha[0] = np.linalg.norm(v)
+    V[0] = v / alpha[0]
+    def projected(k):
+        B = np.zeros((k + 1, k))
+        B[np.arange(k), np.arange(k)] = alpha[:k]
+        B[np.arange(1, k + 1), np.arange(k)] = beta[1:k + 1]
+        s, Qt, g, floor = _projected(B, beta0)
+        if lam is None:
+            lam_k, rule = _choose_lambda(s, g, floor, beta0, target, m)
+        else:  # scale-free: relative to the largest singular value, which settles first
+            lam_k, rule = lam * float(s[0]) ** 2, "given"
+        y = Qt.T @ (s * g / (s * s + lam_k))
+        return V[:k].T @ y, lam_k, rule, _residual2(lam_k, s, g, floor), s, Qt
+
+    x_prev, lam_prev = None, None
+    converged = False
+    k = 0
+    while True:
+        k += 1
+        u = _reorthogonalise(matvec(V[k - 1]) - alpha[k - 1] * U[k - 1], U[:k])
+        beta[k] = np.linalg.norm(u)
+        breakdown = beta[k] <= 1e-13 * beta0  # b lies in the Krylov range: exact
+        if not breakdown:
+            U[k] = u / beta[k]
+        if k % check_every == 0 or breakdown or k == kmax:
+            result = projected(k)
+            x, lam_k = result[0], result[1]
+            if x_prev is not None:
+                dx = np.linalg.norm(x - x_prev) / max(np.linalg.norm(x), 1e-300)
+                settled = abs(np.log(lam_k / lam_prev)) < 0.05
+                converged = dx <= tol and settled
+            x_prev, lam_prev = x, lam_k
+            if converged or breakdown or k == kmax:
+                converged = converged or breakdown
+                break
+        v = _reorthogonalise(rmatvec(U[k]) - beta[k] * V[k - 1], V[:k])
+        alpha[k] = np.linalg.norm(v)
+        if alpha[k] <= 1e-13 * alpha[0]:  # Aᵀ r vanishes: the Krylov space is exact
+            result, converged = projected(k), True
+            break
+        V[k] = v / alpha[k]
+    x, lam_k, rule, r2, s, Qt = result
+    var = None
+    if posterior:
+        # C ≈ V Q diag(1/(s²+λ)) Qᵀ Vᵀ + (I − V Vᵀ)/λ
+        W = Qt @ V[:k]
+        var = 1.0 / lam_k - ((s * s / (lam_k * (s * s + lam_k)))[:, None] * W * W).sum(axis=0)
+        var = np.clip(var, 0.0, None)
+    return KrylovTikhonov(x=x, lam=float(lam_k), rule=rule, residual2=float(r2), iterations=k,
+                          converged=bool(converged), s_max=float(s[0]), posterior_var=var)
 
 
 @dataclass(frozen=True)
 class ShearInversion:
-    """Result of :func:`invert_shear`.
+    """Result of :func:`invert_shear`, on the operator's traction grid.
 
     Attributes
     ----------
+    x_m, y_m
+        Traction cell centres, m.
     shear_x_Pa, shear_y_Pa
-        Tractions on the grid, 2-D [y, x], Pa (zero off the support).
+        Tractions, 2-D [y, x], Pa (zero off the support).
+    shear_x_sd_Pa, shear_y_sd_Pa
+        Posterior standard deviations, Pa (zero off the support, where no traction is
+        allowed; NaN everywhere when not asked for).
     offset_m
         Fitted rigid offset (2,), m.
     lam
-        Regularisation weight chosen.
+        Regularisation weight, scale-free: λ / s_max² (s_max the largest singular value of
+        the weighted operator).
+    lam_rule
+        How λ was chosen: ``given``, ``discrepancy`` or ``gcv``.
     chi2, n_data
-        Misfit Σ((Ku + c − u)/σ)² and the number of data it is taken over.
+        Misfit Σ((K t + c − u)/σ)² over the data and the number of data.
     friction_force_N
         (F_x, F_y) = Σ t dA, N.
-    iterations
-        CG iterations, summed over the λ search.
+    iterations, converged
+        Golub–Kahan steps and whether the solution settled within the tolerance.
     wall_time_s
         Time of the whole inversion, s.
-    shear_x_sd_Pa, shear_y_sd_Pa
-        Posterior standard deviations (NaN when not estimated), Pa.
     """
 
+    x_m: NDArray
+    y_m: NDArray
     shear_x_Pa: NDArray
     shear_y_Pa: NDArray
+    shear_x_sd_Pa: NDArray
+    shear_y_sd_Pa: NDArray
     offset_m: NDArray
     lam: float
+    lam_rule: str
     chi2: float
     n_data: int
     friction_force_N: NDArray
     iterations: int
+    converged: bool
     wall_time_s: float
-    shear_x_sd_Pa: NDArray | None = None
-    shear_y_sd_Pa: NDArray | None = None
 
 
-def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: HalfspaceShearOperator,
+def _data_mask(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> NDArray[np.bool_]:
+    return np.isfinite(ux_m) & np.isfinite(uy_m) & np.isfinite(sigma_m) & (sigma_m > 0)
+
+
+def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperator,
                  friction_force_N: tuple[float, float] | None = None,
                  friction_force_sd_N: float = 0.01, lam: float | None = None,
-                 tol: float = 1e-8, max_iterations: int = 2000, n_probes: int = 0,
-                 seed: int = 0) -> ShearInversion:
+                 tol: float = 1e-3, max_iterations: int = 600,
+                 posterior: bool = True) -> ShearInversion:
     """Tikhonov inversion of a (possibly sparse) displacement field into shear tractions.
 
     Parameters
     ----------
     ux_m, uy_m, sigma_m
-        Displacement field and its standard error, 2-D [y, x], m; NaN cells carry no data.
+        Displacement field and its standard error on the operator's displacement grid,
+        2-D [y, x], m; NaN cells carry no data.
     op
-        The forward operator (grid and support).
+        The forward operator (grids and support).
     friction_force_N
         Measured (F_x, F_y) acting on the rubber, N, to constrain the net traction; ``None``:
         no constraint.
     friction_force_sd_N
         Its uncertainty, N.
     lam
-        Regularisation weight; ``None``: chosen by the discrepancy principle.
-    tol, max_iterations
-        CG stopping rule.
-    n_probes
-        Random probes for the posterior standard deviation (0: none).  The Tikhonov solution
-        is the posterior mean under a Gaussian prior of precision λ, whose covariance is
-        (KᵀWK + λI)⁻¹; its diagonal is estimated by Hutchinson's method, one CG solve a probe
-        (the estimate's relative error is about √(2/n_probes) per cell).
-    seed
-        Seed of the probes.
+        Scale-free regularisation weight λ / s_max²; ``None``: the discrepancy principle
+        (χ² = number of data − 2 offsets), GCV when that cannot be met.
+    tol
+        Relative change of the solution between checks at which the Krylov iteration stops.
+    max_iterations
+        Cap on the Golub–Kahan steps (one forward and one adjoint operator each).
+    posterior
+        Standard-deviation maps from the Krylov basis (nearly free).
 
     Raises
     ------
     InputError
-        No data, an empty support, or data that cannot reach the discrepancy target.
+        No data, or an empty support.
     """
     t0 = time.perf_counter()
-    data = np.isfinite(ux_m) & np.isfinite(uy_m) & np.isfinite(sigma_m) & (sigma_m > 0)
-    n_data = int(2 * data.sum())
-    if n_data == 0:
+    data = _data_mask(ux_m, uy_m, sigma_m)
+    nd = int(data.sum())
+    if nd == 0:
         raise InputError("the displacement field has no cell with data")
     if op.n == 0:
         raise InputError("the traction support is empty (no contact cell)")
-    w = np.where(data, 1.0 / np.where(data, sigma_m, 1.0) ** 2, 0.0)
-    u = np.stack([np.where(data, ux_m, 0.0), np.where(data, uy_m, 0.0)])
-    dA = op.cell_m**2
+    if ux_m.shape != op.shape:
+        raise ValueError(f"field shape {ux_m.shape} does not match the operator {op.shape}")
     n = op.n
-    wf = 0.0 if friction_force_N is None else 1.0 / friction_force_sd_N**2
-    f_obs = np.zeros(2) if friction_force_N is None else np.asarray(friction_force_N, float)
+    sw = 1.0 / sigma_m[data]
+    q = sw / np.linalg.norm(sw)  # the weighted offset direction, eliminated exactly
+    dA = op.traction_cell_m**2
+    has_force = friction_force_N is not None
+    sf = 1.0 / friction_force_sd_N if has_force else 0.0
 
-    def forward(z):
-        return op.apply(z[:2 * n].reshape(2, n)) + z[2 * n:, None, None]
+    def project(r):
+        return r - q * (q @ r)
 
-    diag_t = op.normal_diagonal(w).ravel() + wf * dA**2
-    diag_c = np.full(2, w.sum())
-    lam_unit = float(np.mean(diag_t))  # λ is quoted relative to the mean data weight
+    def matvec(z):
+        U = op.apply(z.reshape(2, n))
+        out = [project(sw * U[0][data]), project(sw * U[1][data])]
+        if has_force:
+            out.append(sf * dA * z.reshape(2, n).sum(axis=1))
+        return np.concatenate(out)
 
-    def normal(z, lam_):
-        r = forward(z) * w
-        out = np.concatenate([op.adjoint(r).ravel(), [r[0].sum(), r[1].sum()]])
-        out[:2 * n] += lam_ * z[:2 * n]
-        if wf:
-            f = z[:2 * n].reshape(2, n).sum(axis=1) * dA
-            out[:2 * n] += np.repeat(f * wf * dA, n)
-        return out
+    def rmatvec(r):
+        G = np.zeros((2, *op.shape))
+        G[0][data] = sw * project(r[:nd])
+        G[1][data] = sw * project(r[nd:2 * nd])
+        out = op.adjoint(G)
+        if has_force:
+            out += (sf * dA * r[2 * nd:])[:, None]
+        return out.ravel()
 
-    rhs = np.concatenate([op.adjoint(w * u).ravel(), [(w * u)[0].sum(), (w * u)[1].sum()]])
-    if wf:
-        rhs[:2 * n] += np.repeat(f_obs * wf * dA, n)
-    iters = 0
-
-    def solve(lam_rel, z0):
-        nonlocal iters
-        lam_ = lam_rel * lam_unit
-        A = LinearOperator((2 * n + 2,) * 2, matvec=lambda z: normal(z, lam_), dtype=float)
-        dinv = 1.0 / np.concatenate([diag_t + lam_, diag_c])
-        M = LinearOperator((2 * n + 2,) * 2, matvec=lambda v: dinv * v, dtype=float)
-        count = [0]
-
-        def cb(_):
-            count[0] += 1
-
-        z, _ = cg(A, rhs, x0=z0, rtol=tol, maxiter=max_iterations, M=M, callback=cb)
-        iters += count[0]
-        r = forward(z) - u
-        return z, float((w * r * r).sum())
-
-    z = np.zeros(2 * n + 2)
-    if lam is not None:
-        z, chi2 = solve(lam, z)
-        lam_used = lam
-    else:
-        lo, hi = -6.0, 6.0  # log10 of λ relative to the mean data weight
-        z_lo, chi_lo = solve(10**lo, z)
-        z_hi, chi_hi = solve(10**hi, z)
-        if chi_lo > n_data:  # even a tiny λ cannot reach the noise: keep the closest fit
-            lam_used, z, chi2 = 10**lo, z_lo, chi_lo
-        elif chi_hi < n_data:
-            raise InputError(
-                f"the discrepancy principle fails: even λ = 1e{hi:.0f} fits the data within "
-                f"the noise (χ² = {chi_hi:.3g} < {n_data}); the reported σ is too large or the "
-                "field carries no traction")
-        else:
-            # χ² grows monotonically with λ: bisection in log λ to 0.1 decade.  No warm
-            # start: CG stops on a residual relative to ‖b‖, which the change of λ between
-            # neighbouring solves does not reach, so a warm start would return unchanged
-            while hi - lo > 0.1:
-                mid = 0.5 * (lo + hi)
-                zc, chi_mid = solve(10**mid, z)
-                if chi_mid > n_data:
-                    hi = mid
-                else:
-                    lo, z_lo, chi_lo = mid, zc, chi_mid
-            lam_used, z, chi2 = 10**lo, z_lo, chi_lo
-    t = z[:2 * n].reshape(2, n)
-    tx, ty = np.zeros(op.shape), np.zeros(op.shape)
+    b = [project(sw * ux_m[data]), project(sw * uy_m[data])]
+    if has_force:
+        b.append(sf * np.asarray(friction_force_N, float))
+    b = np.concatenate(b)
+    res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - 2), lam=lam,
+                          tol=tol, max_iterations=max_iterations, posterior=posterior)
+    t = res.x.reshape(2, n)
+    U = op.apply(t)
+    w = sw * sw
+    offset = np.array([np.sum(w * (ux_m[data] - U[0][data])),
+                       np.sum(w * (uy_m[data] - U[1][data]))]) / w.sum()
+    chi2 = float(np.sum(w * (U[0][data] + offset[0] - ux_m[data]) ** 2)
+                 + np.sum(w * (U[1][data] + offset[1] - uy_m[data]) ** 2))
+    shape = op.support.shape
+    tx, ty = np.zeros(shape), np.zeros(shape)
     tx[op.support], ty[op.support] = t[0], t[1]
-    sdx, sdy = np.full(op.shape, np.nan), np.full(op.shape, np.nan)
-    if n_probes > 0:
-        lam_ = lam_used * lam_unit
-        A = LinearOperator((2 * n + 2,) * 2, matvec=lambda q: normal(q, lam_), dtype=float)
-        dinv = 1.0 / np.concatenate([diag_t + lam_, diag_c])
-        M = LinearOperator((2 * n + 2,) * 2, matvec=lambda q: dinv * q, dtype=float)
-        rng = np.random.default_rng(seed)
-        acc = np.zeros(2 * n + 2)
-        for _ in range(n_probes):
-            v = rng.choice([-1.0, 1.0], size=2 * n + 2)
-            xk, _ = cg(A, v, rtol=1e-6, maxiter=max_iterations, M=M)
-            acc += v * xk
-        var = np.clip(acc[:2 * n] / n_probes, 0, None).reshape(2, n)
-        sdx[op.support], sdy[op.support] = np.sqrt(var[0]), np.sqrt(var[1])
-        sdx[~op.support], sdy[~op.support] = 0.0, 0.0
-    return ShearInversion(shear_x_Pa=tx, shear_y_Pa=ty, offset_m=z[2 * n:], lam=float(lam_used),
-                          chi2=float(chi2), n_data=n_data,
-                          friction_force_N=t.sum(axis=1) * dA, iterations=iters,
-                          wall_time_s=time.perf_counter() - t0, shear_x_sd_Pa=sdx,
-                          shear_y_sd_Pa=sdy)
+    sdx, sdy = np.full(shape, np.nan), np.full(shape, np.nan)
+    if res.posterior_var is not None:
+        sd = np.sqrt(res.posterior_var).reshape(2, n)
+        sdx[:], sdy[:] = 0.0, 0.0
+        sdx[op.support], sdy[op.support] = sd[0], sd[1]
+    return ShearInversion(
+        x_m=op.x_m, y_m=op.y_m, shear_x_Pa=tx, shear_y_Pa=ty, shear_x_sd_Pa=sdx,
+        shear_y_sd_Pa=sdy, offset_m=offset, lam=res.lam / max(res.s_max, 1e-300) ** 2,
+        lam_rule=res.rule,
+        chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
+        iterations=res.iterations, converged=res.converged,
+        wall_time_s=time.perf_counter() - t0)
+
+
+# --- the draft path: Fourier ----------------------------------------------------------------
+
+
+def bin_field(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, factor: int
+              ) -> tuple[NDArray, NDArray, NDArray]:
+    """Inverse-variance means of the field over ``factor`` × ``factor`` blocks (NaN where a
+    block holds no data), and their standard errors."""
+    data = _data_mask(ux_m, uy_m, sigma_m)
+    ny, nx = ux_m.shape[0] // factor, ux_m.shape[1] // factor
+
+    def blocks(a):
+        return a[:ny * factor, :nx * factor].reshape(ny, factor, nx, factor).sum(axis=(1, 3))
+
+    w = np.where(data, 1.0 / np.where(data, sigma_m, 1.0) ** 2, 0.0)
+    ws = blocks(w)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        bx = np.where(ws > 0, blocks(w * np.where(data, ux_m, 0.0)) / ws, np.nan)
+        by = np.where(ws > 0, blocks(w * np.where(data, uy_m, 0.0)) / ws, np.nan)
+        bs = np.where(ws > 0, 1.0 / np.sqrt(ws), np.nan)
+    return bx, by, bs
+
+
+def _fill(x_m: NDArray, y_m: NDArray, a: NDArray) -> NDArray:
+    """Fill NaN cells by linear interpolation (nearest value outside the data's hull)."""
+    from scipy.interpolate import griddata
+
+    good = np.isfinite(a)
+    if good.all():
+        return a
+    X, Y = np.meshgrid(x_m, y_m)
+    pts = np.column_stack([X[good], Y[good]])
+    out = griddata(pts, a[good], (X, Y), method="linear")
+    hole = ~np.isfinite(out)
+    if hole.any():
+        out[hole] = griddata(pts, a[good], (X[hole], Y[hole]), method="nearest")
+    return out
+
+
+@dataclass(frozen=True)
+class FourierShear:
+    """Result of :func:`fourier_shear` (the ``draft`` path), on the traction grid.
+
+    ``shear_*_sd_Pa`` is the Bayesian posterior sd of the periodic Tikhonov problem with the
+    median block noise — spatially uniform, ignoring the filled holes' lack of data."""
+
+    x_m: NDArray
+    y_m: NDArray
+    shear_x_Pa: NDArray
+    shear_y_Pa: NDArray
+    shear_x_sd_Pa: NDArray
+    shear_y_sd_Pa: NDArray
+    lam: float
+    lam_rule: str
+    friction_force_N: NDArray
+    force_correction_N: NDArray
+    filled_fraction: float
+    wall_time_s: float
+
+
+def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray,
+                  support: NDArray[np.bool_], factor: int, youngs_modulus_Pa: float,
+                  poisson_ratio: float, thickness_m: float | None = None,
+                  friction_force_N: tuple[float, float] | None = None) -> FourierShear:
+    """Quick-look shear by Fourier division (FTTC-like), λ by GCV.
+
+    The field is binned onto the traction grid, holes are filled by interpolation, and
+    t̃ = G u / (G² + λ) per wavevector along and across k (where the Green's tensor is
+    diagonal).  Periodic: the mean traction over the field is zero by construction, so the
+    tractions kept on the support miss part of the friction force (by about the ratio of
+    contact to field area).  With ``friction_force_N`` the missing part is spread uniformly
+    over the support and reported as ``force_correction_N``.
+    """
+    t0 = time.perf_counter()
+    if not _data_mask(ux_m, uy_m, sigma_m).any():
+        raise InputError("the displacement field has no cell with data")
+    xc, yc = traction_grid(x_m, y_m, factor)
+    bx, by, bs = bin_field(ux_m, uy_m, sigma_m, factor)
+    filled = float(np.mean(~np.isfinite(bx)))
+    fx, fy = _fill(xc, yc, bx), _fill(xc, yc, by)
+    fx, fy = fx - fx.mean(), fy - fy.mean()
+    D = float(xc[1] - xc[0])
+    ny, nx = fx.shape
+    kx = 2 * np.pi * sfft.rfftfreq(nx, D)
+    ky = 2 * np.pi * sfft.fftfreq(ny, D)
+    KX, KY = np.meshgrid(kx, ky)
+    G = fourier_tensor(KX, KY, youngs_modulus_Pa, poisson_ratio, thickness_m)
+    k = np.hypot(KX, KY)
+    ks = np.where(k > 0, k, 1.0)
+    cx, cy = KX / ks, KY / ks
+    g_par = (G[0, 0] * cx * cx + 2 * G[0, 1] * cx * cy + G[1, 1] * cy * cy).real
+    g_perp = (G[0, 0] * cy * cy - 2 * G[0, 1] * cx * cy + G[1, 1] * cx * cx).real
+    g_par[k == 0], g_perp[k == 0] = 0.0, 0.0  # the mean is the free offset
+    Ux, Uy = sfft.rfft2(fx, norm="ortho"), sfft.rfft2(fy, norm="ortho")
+    u_par, u_perp = cx * Ux + cy * Uy, -cy * Ux + cx * Uy
+    # rfft holds the modes 1 ≤ kx < nx/2 twice over the full spectrum
+    mult = np.full(kx.shape, 2.0)
+    mult[0] = 1.0
+    if nx % 2 == 0:
+        mult[-1] = 1.0
+    mult = np.broadcast_to(mult, KX.shape).copy()
+    mult[k == 0] = 0.0  # the mean is the offset, not a datum (and would make GCV degenerate)
+    g2 = np.stack([g_par**2, g_perp**2])
+    e2 = np.stack([np.abs(u_par) ** 2, np.abs(u_perp) ** 2]) * mult
+    m = 2 * (nx * ny - 1)
+
+    def gcv(ll):
+        lam = np.exp(ll)
+        f = lam / (g2 + lam)
+        return float(np.sum(f * f * e2)) / max(float(np.sum(f * mult)), 1e-300) ** 2 * m
+
+    def misfit(ll):
+        f = lam_filter(np.exp(ll))
+        return float(np.sum(f * f * e2))
+
+    def lam_filter(lam):
+        return lam / (g2 + lam)
+
+    scale = float(np.max(g2))
+    lo, hi = np.log(scale) + np.log(1e-12), np.log(scale)
+    s2 = float(np.nanmedian(bs**2))  # noise variance of a traction-grid cell
+    target = m * s2
+    if misfit(lo) < target < misfit(hi):  # discrepancy principle, as the accurate path
+        lam = float(np.exp(optimize.brentq(lambda v: np.log(misfit(v) / target), lo, hi,
+                                           xtol=1e-3)))
+        rule = "discrepancy"
+    else:
+        grid = np.linspace(lo, hi, 97)
+        i = int(np.argmin([gcv(v) for v in grid]))
+        r = optimize.minimize_scalar(gcv, bounds=(grid[max(i - 1, 0)], grid[min(i + 1, 96)]),
+                                     method="bounded", options={"xatol": 1e-3})
+        lam, rule = float(np.exp(r.x)), "gcv"
+    t_par, t_perp = g_par * u_par / (g_par**2 + lam), g_perp * u_perp / (g_perp**2 + lam)
+    Tx, Ty = cx * t_par - cy * t_perp, cy * t_par + cx * t_perp
+    tx = sfft.irfft2(Tx, (ny, nx), norm="ortho")
+    ty = sfft.irfft2(Ty, (ny, nx), norm="ortho")
+    # posterior: per mode σ̄²/(g² + λ), uniform in space; per cell the mean over the modes
+    v_par, v_perp = s2 / (g_par**2 + lam), s2 / (g_perp**2 + lam)
+    n_modes = float(mult.sum()) + 1.0
+    var_x = float(np.sum(mult * (cx * cx * v_par + cy * cy * v_perp))) / n_modes
+    var_y = float(np.sum(mult * (cy * cy * v_par + cx * cx * v_perp))) / n_modes
+    tx, ty = np.where(support, tx, 0.0), np.where(support, ty, 0.0)
+    dA = D * D
+    F = np.array([tx.sum(), ty.sum()]) * dA
+    corr = np.zeros(2)
+    if friction_force_N is not None:
+        corr = np.asarray(friction_force_N, float) - F
+        a = support.sum() * dA
+        tx = np.where(support, tx + corr[0] / a, 0.0)
+        ty = np.where(support, ty + corr[1] / a, 0.0)
+        F = F + corr
+    return FourierShear(x_m=xc, y_m=yc, shear_x_Pa=tx, shear_y_Pa=ty,
+                        shear_x_sd_Pa=np.where(support, np.sqrt(var_x), 0.0),
+                        shear_y_sd_Pa=np.where(support, np.sqrt(var_y), 0.0),
+                        lam=lam / scale, lam_rule=rule, friction_force_N=F, force_correction_N=corr,
+                        filled_fraction=filled, wall_time_s=time.perf_counter() - t0)
+
+
+# --- pressure -------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -344,14 +709,20 @@ def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
     d = float(x_m[1] - x_m[0])
     ny, nx = contact.shape
     kzz = surface_kernel((ny, nx), d, youngs_modulus_Pa, poisson_ratio, thickness_m)[2, 2]
-    fshape = (sfft.next_fast_len(3 * ny - 2), sfft.next_fast_len(3 * nx - 2))
-    K = sfft.rfft2(kzz, fshape)
+    # sources and targets both lie in the contact's bounding box: offsets within ±(s − 1)
+    rows, cols = np.nonzero(contact.any(axis=1))[0], np.nonzero(contact.any(axis=0))[0]
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    inside = contact[box]
+    sy, sx = inside.shape
+    ks = kzz[ny - sy:ny + sy - 1, nx - sx:nx + sx - 1]
+    fshape = (sfft.next_fast_len(2 * sy - 1, real=True), sfft.next_fast_len(2 * sx - 1, real=True))
+    K = sfft.rfft2(ks, fshape)
 
     def apply(p):
-        f = np.zeros((ny, nx))
-        f[contact] = p
+        f = np.zeros((sy, sx))
+        f[inside] = p
         full = sfft.irfft2(K * sfft.rfft2(f, fshape), fshape)
-        return full[ny - 1:2 * ny - 1, nx - 1:2 * nx - 1][contact]
+        return full[sy - 1:2 * sy - 1, sx - 1:2 * sx - 1][inside]
 
     A = LinearOperator((n, n), matvec=apply, dtype=float)
     X, Y = np.meshgrid(x_m, y_m)
@@ -378,10 +749,11 @@ STRESS_KEYS = ("x_m", "y_m", "shear_x_Pa", "shear_y_Pa", "pressure_Pa", "shear_x
 
 @dataclass(frozen=True)
 class StressMap:
-    """Shear and pressure maps on the displacement grid, SI (the ``stress.npz`` contents).
+    """Shear and pressure maps on the traction grid, SI (the ``stress.npz`` contents).
 
     Shear is the traction the lens exerts on the rubber: negative ``shear_x_Pa`` for rubber
-    sliding towards +x.
+    sliding towards +x.  ``info`` holds what run.json records: λ and its rule, χ², iterations,
+    convergence, times, forces and warnings.
     """
 
     x_m: NDArray
@@ -393,7 +765,7 @@ class StressMap:
     shear_y_sd_Pa: NDArray
     contact_mask: NDArray
     support_mask: NDArray
-    info: dict
+    info: dict = field(default_factory=dict)
 
     def save(self, path, effects: list | None = None) -> None:
         """Write ``stress.npz`` (deterministic, atomic)."""
@@ -403,76 +775,14 @@ class StressMap:
                         "support_mask": self.support_mask,
                         "effects": np.array(json.dumps(effects or []))})
 
+    @classmethod
+    def load(cls, path) -> StressMap:
+        """Read ``stress.npz``; InputError for a missing key."""
+        from pipeline.io import load_npz
 
-def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
-                        sigma_m: NDArray, *, lens_radius_m: float, normal_force_N: float,
-                        youngs_modulus_Pa: float, poisson_ratio: float,
-                        contact_radius_m: float, margin_m: float = 100e-6,
-                        thickness_m: float | None = None,
-                        friction_force_N: tuple[float, float] | None = None,
-                        friction_force_sd_N: float = 0.01, n_probes: int = 8,
-                        seed: int = 0) -> StressMap:
-    """Pressure from the lens, then shear from the lateral field, on one grid.
-
-    1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
-       :func:`pressure_from_lens` with the measured load.
-    2. The lateral displacement that pressure causes (zero on an incompressible half-space, not
-       on a finite layer or a compressible rubber) is subtracted from the field.
-    3. :func:`invert_shear` on the contact plus ``margin_m``, with the friction force as a
-       constraint when given, λ by the discrepancy principle, ``n_probes`` for the posterior.
-
-    Raises
-    ------
-    InputError
-        A field of NaNs, an empty contact, a non-positive load.
-    """
-    t0 = time.perf_counter()
-    if not np.isfinite(ux_m).any():
-        raise InputError("the displacement field has no cell with data (all NaN)")
-    contact = contact_support(x_m, y_m, contact_radius_m, 0.0)
-    support = contact_support(x_m, y_m, contact_radius_m, margin_m)
-    if not contact.any():
-        raise InputError(f"no grid cell lies inside the contact radius {contact_radius_m:g} m")
-    warnings = []
-    edge = support[0].any() or support[-1].any() or support[:, 0].any() or support[:, -1].any()
-    if edge:
-        warnings.append("the contact (plus margin) touches the edge of the field: tractions "
-                        "there are poorly constrained and the friction force may be biased")
-    pres = pressure_from_lens(x_m, y_m, contact, lens_radius_m, normal_force_N,
-                              youngs_modulus_Pa, poisson_ratio, thickness_m=thickness_m)
-    if pres.min_pressure_Pa < 0:
-        warnings.append(f"negative pressure ({pres.min_pressure_Pa:.3g} Pa) at the contact edge:"
-                        " the contact radius is larger than the lens can press with this load")
-    d = float(x_m[1] - x_m[0])
-    K = surface_kernel(tuple(contact.shape), d, youngs_modulus_Pa, poisson_ratio, thickness_m)
-    ny, nx = contact.shape
-    fshape = (sfft.next_fast_len(3 * ny - 2), sfft.next_fast_len(3 * nx - 2))
-    P = sfft.rfft2(pres.pressure_Pa, fshape)
-    from_p = [sfft.irfft2(sfft.rfft2(K[c, 2], fshape) * P, fshape)[ny - 1:2 * ny - 1,
-                                                                   nx - 1:2 * nx - 1]
-              for c in range(2)]
-    op = HalfspaceShearOperator(x_m, y_m, support, youngs_modulus_Pa, poisson_ratio,
-                                thickness_m)
-    sh = invert_shear(ux_m - from_p[0], uy_m - from_p[1], sigma_m, op, friction_force_N,
-                      friction_force_sd_N, n_probes=n_probes, seed=seed)
-    sdx = sh.shear_x_sd_Pa if sh.shear_x_sd_Pa is not None else np.full(contact.shape, np.nan)
-    sdy = sh.shear_y_sd_Pa if sh.shear_y_sd_Pa is not None else np.full(contact.shape, np.nan)
-    info = {
-        "lambda": sh.lam, "chi2": sh.chi2, "n_data": sh.n_data,
-        "chi2_per_datum": sh.chi2 / sh.n_data, "iterations": sh.iterations + pres.iterations,
-        "shear_wall_time_s": sh.wall_time_s, "wall_time_s": time.perf_counter() - t0,
-        "friction_force_N": sh.friction_force_N.tolist(),
-        "friction_force_constraint_N": None if friction_force_N is None
-        else list(friction_force_N),
-        "rigid_offset_m": sh.offset_m.tolist(), "indentation_m": pres.indentation_m,
-        "contact_radius_m": contact_radius_m, "support_margin_m": margin_m,
-        "min_pressure_Pa": pres.min_pressure_Pa, "posterior_probes": n_probes,
-        "operator": "half-space" if thickness_m is None else f"bonded layer h={thickness_m:g} m",
-        "warnings": warnings,
-    }
-    return StressMap(x_m=x_m, y_m=y_m, shear_x_Pa=sh.shear_x_Pa, shear_y_Pa=sh.shear_y_Pa,
-                     pressure_Pa=pres.pressure_Pa, shear_x_sd_Pa=sdx, shear_y_sd_Pa=sdy,
-                     contact_mask=contact, support_mask=support, info=info)
+        d = load_npz(path, required=STRESS_KEYS)
+        return cls(**{k: d[k] for k in STRESS_KEYS},
+                   support_mask=d.get("support_mask", d["contact_mask"]).astype(bool))
 
 
 def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float,
@@ -482,6 +792,137 @@ def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float
     return np.hypot(X - center_m[0], Y - center_m[1]) <= radius_m + margin_m
 
 
-__all__ = ["HalfspaceShearOperator", "PressureSolution", "ShearInversion", "StressMap",
-           "contact_support", "invert_displacement", "invert_shear", "pressure_from_lens",
-           "surface_kernel"]
+def _fourier_coupling(x_m, y_m, p, E, nu, h):
+    """Lateral displacement of a pressure map on the traction grid, Fourier (draft path)."""
+    ny, nx = p.shape
+    D = float(x_m[1] - x_m[0])
+    KX, KY = np.meshgrid(2 * np.pi * sfft.rfftfreq(2 * nx, D),
+                         2 * np.pi * sfft.fftfreq(2 * ny, D))
+    G = fourier_tensor(KX, KY, E, nu, h)
+    P = sfft.rfft2(p, (2 * ny, 2 * nx))
+    return [sfft.irfft2(G[c, 2] * P, (2 * ny, 2 * nx))[:ny, :nx] for c in range(2)]
+
+
+def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
+                        sigma_m: NDArray, *, lens_radius_m: float, normal_force_N: float,
+                        youngs_modulus_Pa: float, poisson_ratio: float,
+                        contact_radius_m: float, margin_m: float = 100e-6, factor: int = 2,
+                        method: str = "krylov", thickness_m: float | None = None,
+                        friction_force_N: tuple[float, float] | None = None,
+                        friction_force_sd_N: float = 0.01, tol: float = 1e-3,
+                        max_iterations: int = 600) -> StressMap:
+    """Pressure from the lens, then shear from the lateral field: the stress maps.
+
+    1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
+       :func:`pressure_from_lens` with the measured load, on the traction grid.
+    2. The lateral displacement that pressure causes (zero on an incompressible half-space,
+       not on a finite layer or a compressible rubber) is subtracted from the field.
+    3. Shear on the contact plus ``margin_m``: :func:`invert_shear` (``method="krylov"``,
+       aperiodic, with posterior sd) or :func:`fourier_shear` (``"fourier"``, the draft).
+
+    Parameters
+    ----------
+    x_m, y_m, ux_m, uy_m, sigma_m
+        The displacement field (``displacement.npz``), m.
+    lens_radius_m, normal_force_N
+        Lens radius (m) and load (N).
+    youngs_modulus_Pa, poisson_ratio, thickness_m
+        The rubber; ``thickness_m`` for a bonded layer, ``None`` for a half-space.
+    contact_radius_m, margin_m
+        Contact radius and the margin of the traction support beyond it, m.
+    factor
+        Traction cell size in displacement cells.
+    friction_force_N, friction_force_sd_N
+        The force log's (F_x, F_y) on the rubber and its uncertainty, N; ``None``: free.
+    tol, max_iterations
+        Stopping rule of the Krylov solve.
+
+    Raises
+    ------
+    InputError
+        A field of NaNs, an empty contact, a non-positive load.
+    """
+    t0 = time.perf_counter()
+    if method not in ("krylov", "fourier"):
+        raise ValueError(f"method must be 'krylov' or 'fourier', got {method!r}")
+    if not _data_mask(ux_m, uy_m, sigma_m).any():
+        raise InputError("the displacement field has no cell with data (all NaN)")
+    xc, yc = traction_grid(x_m, y_m, factor)
+    contact = contact_support(xc, yc, contact_radius_m, 0.0)
+    support = contact_support(xc, yc, contact_radius_m, margin_m)
+    if not contact.any():
+        raise InputError(f"no grid cell lies inside the contact radius {contact_radius_m:g} m")
+    warnings = []
+    if support[0].any() or support[-1].any() or support[:, 0].any() or support[:, -1].any():
+        warnings.append("the contact (plus margin) touches the edge of the field: tractions "
+                        "there are poorly constrained and the friction force may be biased")
+    pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
+                              youngs_modulus_Pa, poisson_ratio, thickness_m=thickness_m)
+    if pres.min_pressure_Pa < 0:
+        warnings.append(f"negative pressure ({pres.min_pressure_Pa:.3g} Pa) at the contact edge:"
+                        " the contact radius is larger than the lens can press with this load")
+    coupled = thickness_m is not None or poisson_ratio < 0.5
+    info: dict = {"method": method, "traction_cell_m": float(xc[1] - xc[0]),
+                  "operator": "half-space" if thickness_m is None
+                  else f"bonded layer h={thickness_m:g} m",
+                  "pressure_shear_coupling": coupled}
+    if method == "krylov":
+        t1 = time.perf_counter()
+        op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
+                           thickness_m)
+        info["operator_build_s"] = time.perf_counter() - t1
+        if coupled:
+            fp = op.from_pressure(pres.pressure_Pa[support])
+            ux_m, uy_m = ux_m - fp[0], uy_m - fp[1]
+        sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N, friction_force_sd_N,
+                          tol=tol, max_iterations=max_iterations)
+        if not sh.converged:
+            warnings.append(f"the Krylov solve did not settle within {sh.iterations} "
+                            "iterations: the maps are the last iterate")
+        if sh.lam_rule == "gcv":
+            warnings.append("the discrepancy principle cannot be met with the reported "
+                            "uncertainty (σ too small or too large for this misfit): λ by GCV")
+        info.update({"lambda": sh.lam, "lambda_rule": sh.lam_rule, "chi2": sh.chi2,
+                     "n_data": sh.n_data, "chi2_per_datum": sh.chi2 / sh.n_data,
+                     "iterations": sh.iterations, "converged": sh.converged,
+                     "rigid_offset_m": sh.offset_m.tolist(),
+                     "shear_wall_time_s": sh.wall_time_s})
+        tx, ty, sdx, sdy, F = (sh.shear_x_Pa, sh.shear_y_Pa, sh.shear_x_sd_Pa,
+                               sh.shear_y_sd_Pa, sh.friction_force_N)
+    else:
+        if coupled:
+            cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,
+                                    thickness_m)
+            fine = [np.repeat(np.repeat(c, factor, 0), factor, 1) for c in cpl]
+            pad = [np.zeros_like(ux_m) for _ in range(2)]
+            for c in range(2):
+                pad[c][:fine[c].shape[0], :fine[c].shape[1]] = fine[c]
+            ux_m, uy_m = ux_m - pad[0], uy_m - pad[1]
+        fs = fourier_shear(x_m, y_m, ux_m, uy_m, sigma_m, support, factor, youngs_modulus_Pa,
+                           poisson_ratio, thickness_m, friction_force_N)
+        if friction_force_N is None:
+            warnings.append("draft (Fourier) shear without a force log: periodic inversions "
+                            "lose part of the net friction force")
+        info.update({"lambda": fs.lam, "lambda_rule": fs.lam_rule, "iterations": 0,
+                     "converged": True, "filled_fraction": fs.filled_fraction,
+                     "force_correction_N": fs.force_correction_N.tolist(),
+                     "shear_wall_time_s": fs.wall_time_s})
+        tx, ty, sdx, sdy, F = (fs.shear_x_Pa, fs.shear_y_Pa, fs.shear_x_sd_Pa,
+                               fs.shear_y_sd_Pa, fs.friction_force_N)
+    info.update({
+        "friction_force_N": np.asarray(F).tolist(),
+        "friction_force_constraint_N": None if friction_force_N is None
+        else list(friction_force_N),
+        "indentation_m": pres.indentation_m, "contact_radius_m": contact_radius_m,
+        "support_margin_m": margin_m, "min_pressure_Pa": pres.min_pressure_Pa,
+        "wall_time_s": time.perf_counter() - t0, "warnings": warnings,
+    })
+    return StressMap(x_m=xc, y_m=yc, shear_x_Pa=tx, shear_y_Pa=ty,
+                     pressure_Pa=pres.pressure_Pa, shear_x_sd_Pa=sdx, shear_y_sd_Pa=sdy,
+                     contact_mask=contact, support_mask=support, info=info)
+
+
+__all__ = ["FourierShear", "KrylovTikhonov", "PressureSolution", "ShearInversion",
+           "ShearOperator", "StressMap", "bin_field", "contact_support", "fourier_shear",
+           "invert_displacement", "invert_shear", "krylov_tikhonov", "pressure_from_lens",
+           "surface_kernel", "traction_grid"]

@@ -1,4 +1,5 @@
-"""Shear inversion (half-space path): recovery on synthetic truth, offsets, force, hard cases."""
+"""Inversion of displacement into stress: the operator, the Krylov–Tikhonov solve, recovery of
+synthetic truths (uniform, amontons, gradient), force, offsets, posterior, hard cases."""
 
 from __future__ import annotations
 
@@ -6,91 +7,203 @@ import numpy as np
 import pytest
 
 from pipeline.errors import InputError
-from pipeline.inversion import HalfspaceShearOperator, contact_support, invert_shear
+from pipeline.inversion import (
+    ShearOperator,
+    contact_support,
+    invert_displacement,
+    invert_shear,
+    krylov_tikhonov,
+    surface_kernel,
+    traction_grid,
+)
 from pipeline.io import load_npz
 from tests.conftest import SAMPLES
 
+LENS = {"lens_radius_m": 9.4e-3, "normal_force_N": 1.4, "youngs_modulus_Pa": 2.4e6,
+        "poisson_ratio": 0.5}
+
+
+def _truth(name):
+    t = load_npz(SAMPLES / name / "truth.npz")
+    return {k: t[k] for k in ("x_m", "y_m", "ux_m", "uy_m", "shear_x_Pa", "shear_y_Pa",
+                              "pressure_Pa")} | {
+        "a": float(t["contact_radius_m"]), "F": -float(t["friction_force_N"])}
+
 
 @pytest.fixture(scope="module")
-def coarse():
-    """smooth_uniform's truth averaged onto 40 µm cells (the synth used 10 µm cells and an
-    independent discretisation)."""
-    t = load_npz(SAMPLES / "smooth_uniform" / "truth.npz")
-
-    def block(a):
-        return a.reshape(128, 2, 128, 2).mean(axis=(1, 3))
-
-    x, y = t["x_m"][::2] + 10e-6, t["y_m"][::2] + 10e-6
-    a = float(t["contact_radius_m"])
-    op = HalfspaceShearOperator(x, y, contact_support(x, y, a, 100e-6), 2.4e6, 0.5)
-    return {"x": x, "y": y, "ux": block(t["ux_m"]), "uy": block(t["uy_m"]),
-            "sx": block(t["shear_x_Pa"]), "inside": block(t["pressure_Pa"]) > 0, "op": op,
-            "F": -float(t["friction_force_N"])}
+def uniform():
+    """smooth_uniform's truth: 256² cells of 20 µm (the synth used 10 µm cells and an
+    independent discretisation, so this is no inverse crime)."""
+    return _truth("smooth_uniform")
 
 
-def _l2(r, c):
-    m = c["inside"]
-    return np.linalg.norm((r.shear_x_Pa - c["sx"])[m]) / np.linalg.norm(c["sx"][m])
+def _noisy(t, noise, seed=0, gaps=0.0):
+    rng = np.random.default_rng(seed)
+    ux = t["ux_m"] + rng.normal(0, noise, t["ux_m"].shape)
+    uy = t["uy_m"] + rng.normal(0, noise, t["ux_m"].shape)
+    if gaps:
+        hole = rng.random(ux.shape) < gaps
+        ux, uy = np.where(hole, np.nan, ux), np.where(hole, np.nan, uy)
+    return ux, uy, np.full(ux.shape, noise)
 
 
-def test_recovers_uniform_shear_at_1um_noise(coarse):
+def _blocks(a, f):
+    ny, nx = a.shape[0] // f, a.shape[1] // f
+    return a[:ny * f, :nx * f].reshape(ny, f, nx, f).mean(axis=(1, 3))
+
+
+def _l2(st, t, f=2, comp="shear_x_Pa"):
+    truth = _blocks(t[comp], f)
+    inside = _blocks(t["pressure_Pa"], f) > 0
+    return float(np.linalg.norm((getattr(st, comp) - truth)[inside])
+                 / np.linalg.norm(truth[inside]))
+
+
+def _invert(t, ux, uy, sig, **kw):
+    return invert_displacement(t["x_m"], t["y_m"], ux, uy, sig, contact_radius_m=t["a"],
+                               **(LENS | kw))
+
+
+# --- the operator and the solver ------------------------------------------------------------
+
+
+def test_operator_is_the_cell_kernel_and_its_adjoint_is_exact():
+    x = (np.arange(48) - 23.5) * 20e-6
+    xc, yc = traction_grid(x, x, 2)
+    op = ShearOperator(x, x, contact_support(xc, yc, 0.2e-3, 40e-6), 2, 2.4e6, 0.45, 4e-3)
     rng = np.random.default_rng(0)
-    n = 1e-6
-    c = coarse
-    r = invert_shear(c["ux"] + rng.normal(0, n, c["ux"].shape),
-                     c["uy"] + rng.normal(0, n, c["ux"].shape), np.full(c["ux"].shape, n), c["op"])
-    assert 0.9 < r.chi2 / r.n_data < 1.1  # discrepancy principle
-    assert _l2(r, c) < 0.12  # target 0.08
-    assert r.friction_force_N[0] == pytest.approx(c["F"], rel=0.02)  # target 1 %
-    assert abs(r.friction_force_N[1]) < 0.01 * abs(c["F"])
+    t, u = rng.normal(size=(2, op.n)), rng.normal(size=(2, 48, 48))
+    assert np.sum(op.apply(t) * u) == pytest.approx(np.sum(t * op.adjoint(u)), rel=1e-12)
+    # a traction cell is 2 × 2 kernel cells: compare one output with the direct sum
+    K = surface_kernel((48, 48), 20e-6, 2.4e6, 0.45, 4e-3)
+    fine = np.zeros((2, 48, 48))
+    for c in range(2):
+        blk = np.zeros(op.support.shape)
+        blk[op.support] = t[c]
+        fine[c, :48, :48] = np.kron(blk, np.ones((2, 2)))
+    j, i = np.nonzero(fine[0] != 0)
+    r, s = 7, 30
+    direct = sum(K[0, c, r - j + 47, s - i + 47] @ fine[c][j, i] for c in range(2))
+    assert op.apply(t)[0, r, s] == pytest.approx(direct, rel=1e-10)
 
 
-def test_free_offset_absorbs_a_constant(coarse):
-    c = coarse
-    sig = np.full(c["ux"].shape, 1e-6)
-    a = invert_shear(c["ux"], c["uy"], sig, c["op"], lam=0.3)
-    b = invert_shear(c["ux"] + 37e-6, c["uy"] - 12e-6, sig, c["op"], lam=0.3)
-    # identical up to the CG tolerance (the problem is linear in the offset)
-    np.testing.assert_allclose(b.shear_x_Pa, a.shear_x_Pa, atol=3e-3 * np.abs(a.shear_x_Pa).max())
-    np.testing.assert_allclose(b.offset_m - a.offset_m, [37e-6, -12e-6], atol=1e-8)
+def test_krylov_tikhonov_matches_the_dense_solution_and_its_posterior():
+    """Oracle: the normal equations solved densely; with k = n the Krylov posterior is exact."""
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(90, 40)) @ np.diag(np.logspace(0, -4, 40))
+    x_true = rng.normal(size=40)
+    b = A @ x_true + 1e-3 * rng.normal(size=90)
+    r = krylov_tikhonov(lambda v: A @ v, lambda v: A.T @ v, b, 40, target=90.0 * 1e-6,
+                        tol=1e-10, max_iterations=40, posterior=True)
+    assert r.rule == "discrepancy"
+    assert r.residual2 == pytest.approx(90e-6, rel=1e-3)
+    M = A.T @ A + r.lam * np.eye(40)
+    np.testing.assert_allclose(r.x, np.linalg.solve(M, A.T @ b), rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(r.posterior_var, np.diag(np.linalg.inv(M)), rtol=1e-6)
+    # noise larger than the whole signal: the discrepancy principle cannot hold → GCV
+    g = krylov_tikhonov(lambda v: A @ v, lambda v: A.T @ v, b, 40, target=1e9)
+    assert g.rule == "gcv" and np.isfinite(g.x).all()
 
 
-def test_gaps_and_the_force_constraint(coarse):
-    c = coarse
-    rng = np.random.default_rng(1)
-    n = 1e-6
-    gaps = rng.random(c["ux"].shape) < 0.6  # 60 % of the cells without data
-    ux = np.where(gaps, np.nan, c["ux"] + rng.normal(0, n, c["ux"].shape))
-    uy = np.where(gaps, np.nan, c["uy"] + rng.normal(0, n, c["ux"].shape))
-    sig = np.full(ux.shape, n)
-    r = invert_shear(ux, uy, sig, c["op"], friction_force_N=(c["F"], 0.0),
-                     friction_force_sd_N=0.003)
-    assert r.n_data == 2 * int((~gaps).sum())
-    assert r.friction_force_N[0] == pytest.approx(c["F"], rel=0.005)
-    assert _l2(r, c) < 0.2
+# --- recovery -------------------------------------------------------------------------------
 
 
-def test_ten_times_the_noise_stays_bounded(coarse):
-    c = coarse
-    rng = np.random.default_rng(2)
-    fits = []
-    for n in (1e-6, 10e-6):
-        fits.append(invert_shear(c["ux"] + rng.normal(0, n, c["ux"].shape),
-                                 c["uy"] + rng.normal(0, n, c["ux"].shape),
-                                 np.full(c["ux"].shape, n), c["op"]))
-    assert fits[1].lam > fits[0].lam  # more noise, more regularisation
-    assert np.abs(fits[1].shear_x_Pa).max() < 3 * np.abs(c["sx"]).max()
-    assert _l2(fits[1], c) < 0.5
+@pytest.mark.parametrize("noise, l2_bound, force_rel", [(1e-6, 0.10, 0.015), (3e-6, 0.15, 0.03)])
+def test_recovers_uniform_shear_and_the_friction_force(uniform, noise, l2_bound, force_rel):
+    """Targets: L2 ≤ 0.08 / 0.12 and force within 1 % / 2 % at 1 / 3 µm (measured 0.049 and
+    0.079, −0.01 % and −0.07 %: analyses/bench_inversion.py)."""
+    st = _invert(uniform, *_noisy(uniform, noise))
+    assert 0.95 < st.info["chi2_per_datum"] < 1.05 and st.info["lambda_rule"] == "discrepancy"
+    assert st.info["converged"]
+    assert _l2(st, uniform) < l2_bound
+    assert st.info["friction_force_N"][0] == pytest.approx(uniform["F"], rel=force_rel)
+    assert abs(st.info["friction_force_N"][1]) < 0.01 * abs(uniform["F"])
+    # load balance of the pressure from the lens
+    d = float(st.x_m[1] - st.x_m[0])
+    assert st.pressure_Pa.sum() * d * d == pytest.approx(1.4, rel=1e-6)
+    # posterior: the error stays within 2 sd on ≈ 95 % of the contact
+    inside = _blocks(uniform["pressure_Pa"], 2) > 0
+    err = np.abs(st.shear_x_Pa - _blocks(uniform["shear_x_Pa"], 2))[inside]
+    assert 0.85 < np.mean(err < 2 * st.shear_x_sd_Pa[inside]) <= 1.0
 
 
-def test_no_data_or_no_support_is_an_input_error(coarse):
-    c = coarse
-    nan = np.full(c["ux"].shape, np.nan)
+@pytest.mark.parametrize("sample", ["rough_gradient", "hard_low_snr"])
+def test_recovers_gradient_and_amontons_shear(sample):
+    t = _truth(sample)
+    st = _invert(t, *_noisy(t, 1e-6, seed=5))
+    assert _l2(st, t) < 0.12
+    assert st.info["friction_force_N"][0] == pytest.approx(t["F"], rel=0.02)
+
+
+def test_free_offset_absorbs_a_constant(uniform):
+    ux, uy, sig = _noisy(uniform, 1e-6, seed=2)
+    a = _invert(uniform, ux, uy, sig)
+    b = _invert(uniform, ux + 37e-6, uy - 12e-6, sig)
+    np.testing.assert_allclose(b.shear_x_Pa, a.shear_x_Pa, atol=1e-6 * 4e5)
+    np.testing.assert_allclose(np.subtract(b.info["rigid_offset_m"], a.info["rigid_offset_m"]),
+                               [37e-6, -12e-6], atol=1e-10)
+
+
+def test_gaps_and_the_force_constraint(uniform):
+    ux, uy, sig = _noisy(uniform, 3e-6, seed=1, gaps=0.9)  # 90 % of the cells without data
+    free = _invert(uniform, ux, uy, sig)
+    tied = _invert(uniform, ux, uy, sig, friction_force_N=(uniform["F"], 0.0),
+                   friction_force_sd_N=0.003)
+    e_free = abs(free.info["friction_force_N"][0] / uniform["F"] - 1)
+    e_tied = abs(tied.info["friction_force_N"][0] / uniform["F"] - 1)
+    assert e_tied < 0.005 and e_tied <= e_free
+    assert tied.info["n_data"] == 2 * int(np.isfinite(ux).sum())
+    assert _l2(tied, uniform) < 0.25
+
+
+def test_ten_times_the_noise_stays_bounded_and_regularises_more(uniform):
+    lo = _invert(uniform, *_noisy(uniform, 1e-6, seed=3))
+    hi = _invert(uniform, *_noisy(uniform, 10e-6, seed=3))
+    assert hi.info["lambda"] > lo.info["lambda"]
+    assert np.abs(hi.shear_x_Pa).max() < 2 * np.abs(uniform["shear_x_Pa"]).max()
+    assert _l2(hi, uniform) < 0.4
+    assert np.all(hi.shear_x_sd_Pa[hi.contact_mask] > lo.shear_x_sd_Pa[lo.contact_mask])
+
+
+def test_nearly_incompressible_rubber_is_stable(uniform):
+    st = _invert(uniform, *_noisy(uniform, 1e-6), poisson_ratio=0.4999)
+    assert np.isfinite(st.shear_x_Pa).all() and _l2(st, uniform) < 0.10
+    assert st.info["pressure_shear_coupling"]  # ν < 0.5: the pressure's lateral part removed
+
+
+def test_contact_touching_the_field_edge_warns(uniform):
+    t = dict(uniform)
+    # keep the left 90 cells only: the contact reaches past the field's edge
+    for k in ("ux_m", "uy_m", "shear_x_Pa", "shear_y_Pa", "pressure_Pa"):
+        t[k] = uniform[k][:, 40:130]
+    t["x_m"] = uniform["x_m"][40:130]
+    st = _invert(t, *_noisy(t, 1e-6))
+    assert any("edge of the field" in w for w in st.info["warnings"])
+    assert np.isfinite(st.shear_x_Pa).all()
+
+
+def test_bad_fields_are_input_errors(uniform):
+    nan = np.full(uniform["ux_m"].shape, np.nan)
     with pytest.raises(InputError, match="no cell with data"):
-        invert_shear(nan, nan, nan, c["op"])
-    empty = HalfspaceShearOperator(c["x"], c["y"], np.zeros(c["ux"].shape, bool), 2.4e6, 0.5)
+        _invert(uniform, nan, nan, nan)
+    ux, uy, sig = _noisy(uniform, 1e-6)
+    with pytest.raises(InputError, match="inside the contact radius"):
+        invert_displacement(uniform["x_m"] + 1.0, uniform["y_m"], ux, uy, sig,
+                            contact_radius_m=1e-3, **LENS)
+    op = ShearOperator(uniform["x_m"], uniform["y_m"], np.zeros((128, 128), bool), 2, 2.4e6, 0.5)
     with pytest.raises(InputError, match="support is empty"):
-        invert_shear(c["ux"], c["uy"], np.full(c["ux"].shape, 1e-6), empty)
+        invert_shear(ux, uy, sig, op)
+
+
+def test_draft_fourier_path(uniform):
+    """Periodic: loses ≈ the contact/field area share of the force, restored by the log."""
+    ux, uy, sig = _noisy(uniform, 1e-6)
+    free = _invert(uniform, ux, uy, sig, method="fourier")
+    assert -0.35 < free.info["friction_force_N"][0] / uniform["F"] - 1 < -0.05
+    assert any("lose part of the net friction force" in w for w in free.info["warnings"])
+    tied = _invert(uniform, ux, uy, sig, method="fourier", friction_force_N=(uniform["F"], 0.0))
+    assert tied.info["friction_force_N"][0] == pytest.approx(uniform["F"], rel=1e-9)
+    assert _l2(tied, uniform) < 0.15
 
 
 def test_pressure_from_lens_is_hertz_inside_the_hertz_contact():
@@ -120,24 +233,33 @@ def test_pressure_from_lens_is_hertz_inside_the_hertz_contact():
         pressure_from_lens(x, x, c, 9.4e-3, 0.0, 2.4e6, 0.5)
 
 
-def test_posterior_sd_and_the_whole_inversion(coarse):
-    """invert_displacement: pressure from the lens, shear with its posterior standard
-    deviation, which covers the true error (≈ 95 % within 2 sd)."""
-    from pipeline.inversion import invert_displacement
-    from pipeline.mechanics.hertz import hertz_sphere
+def test_finite_layer_with_pressure_coupling():
+    """A compressible 3 mm layer: the pressure drags the surface inwards, so the coupling must be
+    removed and the layer's operator used; the half-space operator misreads it."""
+    from pipeline.scene import scene_from_dict
+    from pipeline.synth import cell_centres, surface_displacement, traction_field
+    from tests.conftest import scene_dict
 
-    c = coarse
-    rng = np.random.default_rng(3)
-    n = 1e-6
-    hz = hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5)
-    st = invert_displacement(
-        c["x"], c["y"], c["ux"] + rng.normal(0, n, c["ux"].shape),
-        c["uy"] + rng.normal(0, n, c["ux"].shape), np.full(c["ux"].shape, n),
-        lens_radius_m=9.4e-3, normal_force_N=1.4, youngs_modulus_Pa=2.4e6, poisson_ratio=0.5,
-        contact_radius_m=hz.radius_m, n_probes=6)
-    m = c["inside"]
-    err = np.abs(st.shear_x_Pa - c["sx"])[m]
-    assert 0.8 < np.mean(err < 2 * st.shear_x_sd_Pa[m]) <= 1.0
-    assert st.pressure_Pa.sum() * (c["x"][1] - c["x"][0]) ** 2 == pytest.approx(1.4, rel=1e-6)
-    assert st.info["warnings"] == [] and st.info["indentation_m"] > 0
-    assert _l2(st, c) < 0.12
+    sc = scene_from_dict(scene_dict(substrate={"poisson_ratio": 0.45, "thickness_m": 3e-3},
+                                    scene={"effects": ["finite_thickness"]}))
+    tr = traction_field(sc, 40e-6)
+    x = cell_centres(-2.56e-3, 2.56e-3, 40e-6)
+    fld = surface_displacement(tr, x, x, 2.4e6, 0.45, 3e-3).total()
+    X, Y = np.meshgrid(x, x)
+    # the truth on the field grid: the contact box's tractions placed on it
+    sx = np.zeros(X.shape)
+    ix = np.searchsorted(x, tr.x_m[0] - 1e-9)
+    iy = np.searchsorted(x, tr.y_m[0] - 1e-9)
+    sx[iy:iy + tr.y_m.size, ix:ix + tr.x_m.size] = tr.shear_x_Pa
+    p = np.zeros(X.shape)
+    p[iy:iy + tr.y_m.size, ix:ix + tr.x_m.size] = tr.pressure_Pa
+    t = {"x_m": x, "y_m": x, "ux_m": fld[0], "uy_m": fld[1], "shear_x_Pa": sx,
+         "pressure_Pa": p, "a": tr.contact.radius_m}
+    kw = LENS | {"poisson_ratio": 0.45}
+    ux, uy, sig = _noisy(t, 1e-6, seed=9)
+    layer = invert_displacement(x, x, ux, uy, sig, contact_radius_m=t["a"], thickness_m=3e-3,
+                                factor=1, **kw)
+    half = invert_displacement(x, x, ux, uy, sig, contact_radius_m=t["a"], factor=1,
+                               max_iterations=150, **kw)
+    assert _l2(layer, t, 1) < 0.12
+    assert _l2(half, t, 1) > 1.5 * _l2(layer, t, 1)
