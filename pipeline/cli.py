@@ -75,6 +75,30 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_invert(args: argparse.Namespace) -> int:
+    from pipeline.displacement import DisplacementField
+    from pipeline.forcelog import read_force_log
+    from pipeline.inversion import invert_scene
+    from pipeline.scene import load_scene
+
+    scene = load_scene(args.scene)
+    disp = Path(args.displacement)
+    if not disp.is_file():
+        raise InputError(f"{disp}: displacement field not found")
+    field = DisplacementField.load(disp)
+    log_path = Path(args.force_log) if args.force_log else scene.input_path("force_log")
+    log = read_force_log(log_path) if log_path is not None else None
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    stress = invert_scene(scene, field, log)
+    stress.write(out, effects=scene.resolved_effects())
+    for w in stress.info["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(out / "stress.npz")
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
@@ -121,6 +145,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="candidate threshold in units of the filtered noise (default 5)")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_detect)
+
+    i = sub.add_parser("invert", help="invert a displacement field into shear and pressure maps")
+    common(i)
+    i.add_argument("--displacement", required=True, help="displacement.npz of the scene")
+    i.add_argument("--force-log", help="force log CSV (default: the scene's [inputs] force_log)")
+    i.add_argument("--out", required=True, help="output folder (stress.npz, inversion.json)")
+    i.set_defaults(func=_cmd_invert)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
     common(v)

@@ -401,7 +401,7 @@ def _data_mask(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> NDArray[np.boo
 
 
 def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperator,
-                 friction_force_N: tuple[float, float] | None = None,
+                 friction_force_N: tuple[float | None, float | None] | None = None,
                  friction_force_sd_N: float = 0.01, lam: float | None = None,
                  tol: float = 1e-3, max_iterations: int = 600,
                  posterior: bool = True) -> ShearInversion:
@@ -415,8 +415,8 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     op
         The forward operator (grids and support).
     friction_force_N
-        Measured (F_x, F_y) acting on the rubber, N, to constrain the net traction; ``None``:
-        no constraint.
+        Measured (F_x, F_y) acting on the rubber, N, to constrain the net traction; ``None``
+        (or a ``None`` component): not measured.
     friction_force_sd_N
         Its uncertainty, N.
     lam
@@ -447,7 +447,10 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     sw = 1.0 / sigma_m[data]
     q = sw / np.linalg.norm(sw)  # the weighted offset direction, eliminated exactly
     dA = op.traction_cell_m**2
-    has_force = friction_force_N is not None
+    # rows of the force constraint: the components that were measured
+    fc = [] if friction_force_N is None else [c for c in range(2)
+                                              if friction_force_N[c] is not None]
+    has_force = bool(fc)
     sf = 1.0 / friction_force_sd_N if has_force else 0.0
 
     def project(r):
@@ -457,7 +460,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         U = op.apply(z.reshape(2, n))
         out = [project(sw * U[0][data]), project(sw * U[1][data])]
         if has_force:
-            out.append(sf * dA * z.reshape(2, n).sum(axis=1))
+            out.append(sf * dA * z.reshape(2, n).sum(axis=1)[fc])
         return np.concatenate(out)
 
     def rmatvec(r):
@@ -466,12 +469,12 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         G[1][data] = sw * project(r[nd:2 * nd])
         out = op.adjoint(G)
         if has_force:
-            out += (sf * dA * r[2 * nd:])[:, None]
+            out[fc] += (sf * dA * r[2 * nd:])[:, None]
         return out.ravel()
 
     b = [project(sw * ux_m[data]), project(sw * uy_m[data])]
     if has_force:
-        b.append(sf * np.asarray(friction_force_N, float))
+        b.append(sf * np.array([friction_force_N[c] for c in fc], float))
     b = np.concatenate(b)
     res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - 2), lam=lam,
                           tol=tol, max_iterations=max_iterations, posterior=posterior)
@@ -561,7 +564,8 @@ class FourierShear:
 def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray,
                   support: NDArray[np.bool_], factor: int, youngs_modulus_Pa: float,
                   poisson_ratio: float, thickness_m: float | None = None,
-                  friction_force_N: tuple[float, float] | None = None) -> FourierShear:
+                  friction_force_N: tuple[float | None, float | None] | None = None
+                  ) -> FourierShear:
     """Quick-look shear by Fourier division (FTTC-like), λ by GCV.
 
     The field is binned onto the traction grid, holes are filled by interpolation, and
@@ -644,7 +648,8 @@ def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigm
     F = np.array([tx.sum(), ty.sum()]) * dA
     corr = np.zeros(2)
     if friction_force_N is not None:
-        corr = np.asarray(friction_force_N, float) - F
+        corr = np.array([0.0 if f is None else f - F[c]
+                         for c, f in enumerate(friction_force_N)])
         a = support.sum() * dA
         tx = np.where(support, tx + corr[0] / a, 0.0)
         ty = np.where(support, ty + corr[1] / a, 0.0)
@@ -775,6 +780,17 @@ class StressMap:
                         "support_mask": self.support_mask,
                         "effects": np.array(json.dumps(effects or []))})
 
+    def write(self, folder, effects: list | None = None) -> list[str]:
+        """Publish ``stress.npz`` and ``inversion.json`` (the info) into ``folder`` together
+        (atomic: both or neither); returns their names."""
+        from pipeline.io import AtomicDir, dumps_json
+
+        with AtomicDir(folder) as tmp:
+            self.save(tmp.path("stress.npz"), effects=effects)
+            with open(tmp.path("inversion.json"), "w", encoding="utf-8") as f:
+                f.write(dumps_json({**self.info, "effects": effects or []}))
+        return ["stress.npz", "inversion.json"]
+
     @classmethod
     def load(cls, path) -> StressMap:
         """Read ``stress.npz``; InputError for a missing key."""
@@ -808,7 +824,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         youngs_modulus_Pa: float, poisson_ratio: float,
                         contact_radius_m: float, margin_m: float = 100e-6, factor: int = 2,
                         method: str = "krylov", thickness_m: float | None = None,
-                        friction_force_N: tuple[float, float] | None = None,
+                        friction_force_N: tuple[float | None, float | None] | None = None,
                         friction_force_sd_N: float = 0.01, tol: float = 1e-3,
                         max_iterations: int = 600) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
@@ -922,7 +938,106 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                      contact_mask=contact, support_mask=support, info=info)
 
 
-__all__ = ["FourierShear", "KrylovTikhonov", "PressureSolution", "ShearInversion",
+# --- the stage: a scene's field into stress maps --------------------------------------------
+
+PRESET_METHODS: dict[str, dict] = {
+    "draft": {"method": "fourier", "factor": 2, "tol": 1e-3},
+    "standard": {"method": "krylov", "factor": 2, "tol": 1e-3},
+    "fine": {"method": "krylov", "factor": 1, "tol": 1e-4},
+}
+
+
+@dataclass(frozen=True)
+class MeasuredLoad:
+    """Forces the inversion uses: the normal load and the friction force on the rubber.
+
+    ``source`` says where they come from: ``force log`` (the steady plateau) or ``scene``
+    (``[lens] normal_force_N``; no friction force)."""
+
+    normal_force_N: float
+    friction_force_N: float | None
+    friction_force_sd_N: float | None
+    source: str
+    window_s: tuple[float, float] | None = None
+    warning: str | None = None
+
+
+def measured_load(force_log, scene_normal_force_N: float, steady_tolerance: float,
+                  relative_sd: float) -> MeasuredLoad:
+    """The loads of steady sliding from a force log (or the scene's load without one).
+
+    The friction force acting on the rubber is −F_T x̂ (the rubber moves towards +x); its
+    uncertainty combines the standard error of the plateau mean and a relative calibration
+    uncertainty.
+    """
+    from pipeline.forcelog import find_plateau
+
+    if force_log is None:
+        return MeasuredLoad(scene_normal_force_N, None, None, "scene")
+    p = find_plateau(force_log.time_s, force_log.tangential_force_N, steady_tolerance)
+    sel = p.contains(force_log.time_s)
+    n_s = int(sel.sum())
+    F_t = float(np.mean(force_log.tangential_force_N[sel]))
+    F_n = float(np.mean(force_log.normal_force_N[sel]))
+    if not F_n > 0:
+        raise InputError(f"{force_log.path}: the normal force over steady sliding is "
+                         f"{F_n:g} N; expected a positive load")
+    sd = float(np.hypot(p.noise / np.sqrt(max(n_s, 1)), relative_sd * abs(F_t)))
+    return MeasuredLoad(F_n, -F_t, sd, "force log", (p.start_s, p.end_s), p.warning)
+
+
+def invert_scene(scene, field, force_log=None) -> StressMap:
+    """The ``invert`` stage: a scene's displacement field into its stress maps.
+
+    Parameters
+    ----------
+    scene : pipeline.scene.Scene
+        Lens, rubber, effects (``finite_thickness`` selects the bonded-layer operator), the
+        accuracy preset and the ``[inversion]`` settings.
+    field : pipeline.displacement.DisplacementField
+        The steady displacement field.
+    force_log : pipeline.forcelog.ForceLog, optional
+        The measured loads; without one the scene's normal force is used and the net shear
+        is left free.
+    """
+    from pipeline.mechanics.hertz import hertz_sphere
+
+    st = scene.inversion
+    sub = scene.substrate
+    load = measured_load(force_log, scene.lens.normal_force_N,
+                         scene.displacement.steady_tolerance, st.force_relative_sd)
+    if st.contact_radius_m is not None:
+        a, a_src = st.contact_radius_m, "[inversion] contact_radius_m"
+    else:
+        a = hertz_sphere(load.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
+                         sub.poisson_ratio).radius_m
+        a_src = f"Hertz radius at {load.normal_force_N:.4g} N ({load.source})"
+    use_force = st.use_force_log and load.friction_force_N is not None
+    cfg = PRESET_METHODS[scene.info.preset]
+    out = invert_displacement(
+        field.x_m, field.y_m, field.ux_m, field.uy_m, field.sigma_m,
+        lens_radius_m=scene.lens.radius_m, normal_force_N=load.normal_force_N,
+        youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
+        contact_radius_m=a, margin_m=st.margin_m, factor=cfg["factor"], method=cfg["method"],
+        thickness_m=sub.thickness_m if scene.has("finite_thickness") else None,
+        friction_force_N=(load.friction_force_N, None) if use_force else None,
+        friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01, tol=cfg["tol"])
+    info = dict(out.info)
+    info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
+                 "normal_force_N": load.normal_force_N, "load_source": load.source,
+                 "steady_window_s": load.window_s,
+                 "measured_friction_force_N": load.friction_force_N,
+                 "measured_friction_force_sd_N": load.friction_force_sd_N,
+                 "force_constraint": use_force})
+    if load.warning:
+        info["warnings"] = [*info["warnings"], f"force log: {load.warning}"]
+    return StressMap(**{**{k: getattr(out, k) for k in (*STRESS_KEYS, "support_mask")},
+                        "info": info})
+
+
+__all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad", "PRESET_METHODS",
+           "PressureSolution", "ShearInversion",
            "ShearOperator", "StressMap", "bin_field", "contact_support", "fourier_shear",
-           "invert_displacement", "invert_shear", "krylov_tikhonov", "pressure_from_lens",
+           "invert_displacement", "invert_scene", "invert_shear", "krylov_tikhonov",
+           "measured_load", "pressure_from_lens",
            "surface_kernel", "traction_grid"]

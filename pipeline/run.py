@@ -61,7 +61,7 @@ class Stage:
 
 def _synth_settings(scene: Scene) -> dict[str, Any]:
     d = scene.to_dict()
-    for k in ("path", "detection", "displacement", "inputs"):
+    for k in ("path", "detection", "displacement", "inversion", "inputs"):
         d.pop(k, None)
     d["scene"].pop("description", None)
     d["scene"].pop("preset", None)  # synth has no accuracy preset
@@ -176,6 +176,35 @@ def _displacement_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
     return out
 
 
+def _invert_settings(scene: Scene) -> dict[str, Any]:
+    d = scene.section_dict("inversion", "lens", "substrate")
+    d["preset"] = scene.info.preset
+    d["steady_tolerance"] = scene.displacement.steady_tolerance
+    d["finite_thickness"] = scene.has("finite_thickness")
+    return d
+
+
+def _invert_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
+    out = {"displacement": run_dir / "displacement" / "displacement.npz"}
+    log = _experiment_inputs(scene, run_dir).get("force_log")
+    if log is not None:
+        out["force_log"] = log
+    return out
+
+
+def _run_invert(scene: Scene, out: Path, inputs: dict[str, Path],
+                progress: bool) -> dict[str, Any]:
+    from pipeline.displacement import DisplacementField
+    from pipeline.forcelog import read_force_log
+    from pipeline.inversion import invert_scene
+
+    field = DisplacementField.load(inputs["displacement"])
+    log = read_force_log(inputs["force_log"]) if "force_log" in inputs else None
+    stress = invert_scene(scene, field, log)
+    stress.write(out, effects=scene.resolved_effects())
+    return stress.info
+
+
 def _always(scene: Scene) -> bool:
     return True
 
@@ -187,6 +216,8 @@ STAGES: tuple[Stage, ...] = (
           ("markers.csv", "reference_markers.csv", "detect.json"), _run_detect),
     Stage("displacement", _always, _displacement_inputs, _displacement_settings,
           ("displacement.npz", "samples.csv", "displacement.json"), _run_displacement),
+    Stage("invert", _always, _invert_inputs, _invert_settings,
+          ("stress.npz", "inversion.json"), _run_invert),
 )
 
 

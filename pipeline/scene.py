@@ -233,6 +233,27 @@ class DisplacementSettings:
                                    "steady sliding", between(1e-4, 0.2), default=0.002)
 
 
+@dataclass(frozen=True)
+class InversionSettings:
+    """``[inversion]``: from the displacement field to shear and pressure maps.
+
+    The accuracy preset (``[scene] preset``) picks the method: ``draft`` Fourier division on
+    traction cells of 2 × 2 displacement cells; ``standard`` the aperiodic Krylov–Tikhonov solve
+    on the same cells; ``fine`` the same solve on the displacement cells themselves with a
+    10× tighter stopping rule.
+    """
+
+    contact_radius_m: float | None = spec(
+        "radius of the contact region (measured); default: the Hertz radius of the lens at the "
+        "force log's normal force", positive, "m", default=None)
+    margin_m: float = spec("margin of the traction support beyond the contact radius",
+                           non_negative, "m", default=100e-6)
+    use_force_log: bool = spec("constrain the net shear by the friction force of the log",
+                               default=True)
+    force_relative_sd: float = spec("relative uncertainty of the friction force (calibration)",
+                                    between(1e-5, 0.5), default=0.005)
+
+
 SECTIONS: dict[str, type] = {
     "scene": SceneInfo,
     "lens": Lens,
@@ -244,6 +265,7 @@ SECTIONS: dict[str, type] = {
     "inputs": Inputs,
     "detection": Detection,
     "displacement": DisplacementSettings,
+    "inversion": InversionSettings,
 }
 REQUIRED = ("scene", "lens", "sliding", "substrate", "markers", "camera")
 
@@ -263,6 +285,7 @@ class Scene:
     inputs: Inputs | None = None
     detection: Detection = field(default_factory=Detection)
     displacement: DisplacementSettings = field(default_factory=DisplacementSettings)
+    inversion: InversionSettings = field(default_factory=InversionSettings)
     effect_params: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     @property

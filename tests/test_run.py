@@ -34,7 +34,8 @@ def test_run_json_records_everything(tmp_path, scene_file):
                                 "params": {"sd_DN": 2.0}}]
     assert {"numpy", "scipy", "python", "pipeline", "tifffile"} <= set(data["versions"])
     assert len(data["inputs"]["scene"]) == 64
-    assert [st["stage"] for st in data["stages"]] == ["synth", "detect", "displacement"]
+    assert [st["stage"] for st in data["stages"]] == ["synth", "detect", "displacement",
+                                                     "invert"]
     for st in data["stages"]:
         assert st["cached"] is False and st["wall_time_s"] > 0
         for out in st["outputs"]:
@@ -67,7 +68,11 @@ def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     # leaves unchanged here, so it stays cached
     scene_file.write_text(scene_file.read_text() + "\n[detection]\nthreshold_snr = 6.0\n")
     rec = run_scene(load_scene(scene_file), out)
-    assert [st["cached"] for st in rec.stages] == [True, False, True]
+    assert [st["cached"] for st in rec.stages] == [True, False, True, True]
+    # an inversion setting reruns the inversion only
+    scene_file.write_text(scene_file.read_text() + "\n[inversion]\nmargin_m = 50e-6\n")
+    rec = run_scene(load_scene(scene_file), out)
+    assert [st["cached"] for st in rec.stages] == [True, True, True, False]
     scene_file.write_text(scene_file.read_text().replace("normal_force_N = 1.4",
                                                          "normal_force_N = 1.5"))
     assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is False
@@ -159,13 +164,25 @@ def test_experiment_scene_runs_detect_and_displacement(tmp_path):
     from tests.conftest import SAMPLES
 
     rec = run_scene(load_scene(SAMPLES / "experiment_smooth_uniform.toml"), tmp_path / "exp")
-    assert [st["stage"] for st in rec.stages] == ["detect", "displacement"]
+    assert [st["stage"] for st in rec.stages] == ["detect", "displacement", "invert"]
     fld = DisplacementField.load(tmp_path / "exp" / "displacement" / "displacement.npz")
+    from pipeline.inversion import STRESS_KEYS, StressMap
     from pipeline.io import load_npz
 
     t = load_npz(SAMPLES / "smooth_uniform" / "truth.npz")
     e = (fld.ux_m - t["ux_m"])[fld.mask]
     assert fld.coverage > 0.05 and np.sqrt(np.mean(e**2)) < 1e-6
+    # the stress maps: every key, shear against the rubber's motion, the logged force kept
+    path = tmp_path / "exp" / "invert" / "stress.npz"
+    assert set(STRESS_KEYS) <= set(load_npz(path))
+    st = StressMap.load(path)
+    inside = st.contact_mask
+    assert np.median(st.shear_x_Pa[inside]) == pytest.approx(-0.4e6, rel=0.1)
+    assert np.all(st.shear_x_sd_Pa[inside] > 0) and np.isfinite(st.shear_x_sd_Pa).all()
+    info = rec.stages[-1]["summary"]
+    assert info["force_constraint"] and info["lambda_rule"] == "discrepancy"
+    assert info["friction_force_N"][0] == pytest.approx(-float(t["friction_force_N"]), rel=0.02)
+    assert {"lambda", "chi2", "iterations", "wall_time_s"} <= set(info)
 
 
 def test_bad_reference_is_a_clear_error(tmp_path, capsys):
@@ -198,3 +215,37 @@ def test_public_api_is_importable():
 
     for name in api.__all__:
         assert getattr(api, name) is not None
+
+
+def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
+    """``friction-pipeline invert``: stress.npz from a displacement.npz; a field of NaNs and a
+    missing file are exit code 2 with one line and nothing written."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.io import load_npz, save_npz
+    from tests.conftest import SAMPLES
+
+    t = load_npz(SAMPLES / "smooth_uniform" / "truth.npz")
+    rng = np.random.default_rng(0)
+    noise = 1e-6
+    fld = DisplacementField(t["x_m"], t["y_m"], t["ux_m"] + rng.normal(0, noise, (256, 256)),
+                            t["uy_m"] + rng.normal(0, noise, (256, 256)),
+                            np.full((256, 256), noise), np.ones((256, 256), np.int64))
+    fld.save(tmp_path / "d.npz")
+    scene = SAMPLES / "smooth_uniform.toml"
+    out = tmp_path / "inv"
+    assert main(["invert", str(scene), "--displacement", str(tmp_path / "d.npz"),
+                 "--force-log", str(SAMPLES / "smooth_uniform" / "force_log.csv"),
+                 "--out", str(out)]) == 0
+    s = load_npz(out / "stress.npz")
+    assert s["shear_x_Pa"].shape == (128, 128) and (out / "inversion.json").is_file()
+    d = dict(load_npz(tmp_path / "d.npz"))
+    d["ux_m"] = np.full((256, 256), np.nan)
+    save_npz(tmp_path / "nan.npz", d)
+    capsys.readouterr()
+    assert main(["invert", str(scene), "--displacement", str(tmp_path / "nan.npz"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "no cell with data" in err and err.count("\n") == 1
+    assert not (tmp_path / "bad" / "stress.npz").exists()
+    assert main(["invert", str(scene), "--displacement", str(tmp_path / "none.npz"),
+                 "--out", str(tmp_path / "bad")]) == 2
