@@ -38,6 +38,7 @@ from scipy import optimize
 from scipy.sparse.linalg import LinearOperator, cg
 
 from pipeline.errors import InputError
+from pipeline.friction import shear_pressure_law
 from pipeline.mechanics.greens import (
     fourier_tensor,
     halfspace_cell_kernel,
@@ -212,6 +213,17 @@ class KrylovTikhonov:
     converged: bool
     s_max: float
     posterior_var: NDArray | None = None
+    basis: tuple[NDArray, NDArray] | None = None  # (W = Qᵀ V_kᵀ, s): for covariance()
+
+    def covariance(self, L: NDArray) -> NDArray:
+        """L C Lᵀ for the rows of L (r × n), with C ≈ (AᵀA + λI)⁻¹ from the Krylov basis:
+        the posterior covariance of r linear functionals of x."""
+        if self.basis is None:
+            raise ValueError("no Krylov basis kept")
+        W, s = self.basis
+        WL = W @ L.T
+        d = s * s / (self.lam * (s * s + self.lam))
+        return L @ L.T / self.lam - WL.T @ (d[:, None] * WL)
 
 
 def _projected(B: NDArray, beta0: float):
@@ -339,14 +351,16 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
             break
         V[k] = v / alpha[k]
     x, lam_k, rule, r2, s, Qt = result
-    var = None
+    var, basis = None, None
     if posterior:
         # C ≈ V Q diag(1/(s²+λ)) Qᵀ Vᵀ + (I − V Vᵀ)/λ
         W = Qt @ V[:k]
         var = 1.0 / lam_k - ((s * s / (lam_k * (s * s + lam_k)))[:, None] * W * W).sum(axis=0)
         var = np.clip(var, 0.0, None)
+        basis = (W, s)
     return KrylovTikhonov(x=x, lam=float(lam_k), rule=rule, residual2=float(r2), iterations=k,
-                          converged=bool(converged), s_max=float(s[0]), posterior_var=var)
+                          converged=bool(converged), s_max=float(s[0]), posterior_var=var,
+                          basis=basis)
 
 
 @dataclass(frozen=True)
@@ -394,6 +408,16 @@ class ShearInversion:
     iterations: int
     converged: bool
     wall_time_s: float
+    krylov: KrylovTikhonov | None = None
+
+    def covariance(self, Lx: NDArray, Ly: NDArray | None = None) -> NDArray:
+        """Posterior covariance of linear functionals Lx·t_x + Ly·t_y of the tractions, where
+        the rows of ``Lx``, ``Ly`` (r × support cells, in the support's order) weight the
+        support cells; r × r, Pa²."""
+        if self.krylov is None or self.krylov.basis is None:
+            raise ValueError("the inversion kept no posterior")
+        Ly = np.zeros_like(Lx) if Ly is None else Ly
+        return self.krylov.covariance(np.hstack([Lx, Ly]))
 
 
 def _data_mask(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> NDArray[np.bool_]:
@@ -499,7 +523,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         lam_rule=res.rule,
         chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
         iterations=res.iterations, converged=res.converged,
-        wall_time_s=time.perf_counter() - t0)
+        wall_time_s=time.perf_counter() - t0, krylov=res)
 
 
 # --- the draft path: Fourier ----------------------------------------------------------------
@@ -905,6 +929,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                      "shear_wall_time_s": sh.wall_time_s})
         tx, ty, sdx, sdy, F = (sh.shear_x_Pa, sh.shear_y_Pa, sh.shear_x_sd_Pa,
                                sh.shear_y_sd_Pa, sh.friction_force_N)
+        law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
+                                 covariance=lambda L: sh.covariance(L), support_mask=support)
     else:
         if coupled:
             cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,
@@ -925,12 +951,15 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                      "shear_wall_time_s": fs.wall_time_s})
         tx, ty, sdx, sdy, F = (fs.shear_x_Pa, fs.shear_y_Pa, fs.shear_x_sd_Pa,
                                fs.shear_y_sd_Pa, fs.friction_force_N)
+        law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
+                                 shear_sd_Pa=sdx)
     info.update({
         "friction_force_N": np.asarray(F).tolist(),
         "friction_force_constraint_N": None if friction_force_N is None
         else list(friction_force_N),
         "indentation_m": pres.indentation_m, "contact_radius_m": contact_radius_m,
         "support_margin_m": margin_m, "min_pressure_Pa": pres.min_pressure_Pa,
+        "shear_pressure_law": law.to_dict(),
         "wall_time_s": time.perf_counter() - t0, "warnings": warnings,
     })
     return StressMap(x_m=xc, y_m=yc, shear_x_Pa=tx, shear_y_Pa=ty,
