@@ -1,0 +1,266 @@
+"""The finite PDMS block as a finite-element model (scikit-fem): the check of the analytic
+surface operators the inversion uses.
+
+Geometry: a block of ``length_m`` (along sliding, x) × ``width_m`` (y) × ``thickness_m`` (z),
+its base z = 0 bonded to the rigid stage, its sides free, its top z = h loaded by the contact
+tractions about the centre.  The loads the inversion meets are either even in x and y (the
+Hertz pressure) or a shear along x that is even in x and y; each is solved on a quarter of the
+block with the matching symmetry planes:
+
+- ``pressure``: u_x = 0 on x = 0, u_y = 0 on y = 0;
+- ``shear_x``: u_y = u_z = 0 on x = 0 (the response is antisymmetric there), u_y = 0 on y = 0.
+
+Discretisation: Taylor–Hood P2–P1 tetrahedra (displacement and pressure fields), which stays
+free of volumetric locking up to and including ν = 0.5 — linear tetrahedra give 10–20 % of
+the displacement at ν = 0.4999 (PHYSICS.md §2).  The mesh is a tensor product of graded axes:
+a uniform ``fine_cell_m`` over the field of view, growing geometrically to the block's sides
+and base.  One sparse LU factorisation (SciPy's SuperLU) serves every load of a symmetry.
+
+Conventions as in :mod:`pipeline.mechanics.greens`: traction (t_x, t_y, p) on the rubber, p > 0
+pressing into it; u_z > 0 into the body.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import bmat
+from scipy.sparse.linalg import splu
+
+Load = Callable[[NDArray, NDArray], NDArray]  # (x, y) ↦ traction component, Pa
+
+
+@dataclass(frozen=True)
+class Block:
+    """The rubber block: dimensions (m) and elastic constants (Pa, −)."""
+
+    length_m: float
+    width_m: float
+    thickness_m: float
+    youngs_modulus_Pa: float
+    poisson_ratio: float
+
+    def __post_init__(self) -> None:
+        if min(self.length_m, self.width_m, self.thickness_m) <= 0:
+            raise ValueError("block dimensions must be > 0")
+        if not 0.0 < self.poisson_ratio <= 0.5:  # the mixed form needs λ > 0
+            raise ValueError("poisson_ratio must be in (0, 0.5]")
+
+
+def graded_axis(extent_m: float, fine_cell_m: float, fine_extent_m: float,
+                growth: float = 1.5) -> NDArray[np.float64]:
+    """Nodes from 0 to ``extent_m``: cells of ``fine_cell_m`` up to ``fine_extent_m``, then
+    each cell ``growth`` times the previous one (the last one stretched to end on the
+    extent)."""
+    fine_extent_m = min(fine_extent_m, extent_m)
+    n_fine = max(1, int(round(fine_extent_m / fine_cell_m)))
+    nodes = list(np.linspace(0.0, n_fine * fine_cell_m, n_fine + 1))
+    h = fine_cell_m
+    while nodes[-1] < extent_m * (1 - 1e-9):
+        h *= growth
+        nxt = nodes[-1] + h
+        if extent_m - nxt < 0.5 * h * growth:
+            nxt = extent_m
+        nodes.append(min(nxt, extent_m))
+    return np.array(nodes)
+
+
+@dataclass(frozen=True)
+class SurfaceResponse:
+    """FE surface displacement (u_x, u_y, u_z) at points of the top surface, m.
+
+    Attributes
+    ----------
+    x_m, y_m
+        The points (any shape, broadcast together), m.
+    u_m
+        (3, *shape) displacement, u_z > 0 into the rubber, m.
+    dofs
+        Number of unknowns of the system solved.
+    wall_time_s
+        Assembly (first use) plus solve, s.
+    """
+
+    x_m: NDArray
+    y_m: NDArray
+    u_m: NDArray
+    dofs: int
+    wall_time_s: float
+
+
+@dataclass
+class LayerModel:
+    """Quarter-block Taylor–Hood model of a :class:`Block`.
+
+    Parameters
+    ----------
+    block
+        The block.
+    fine_cell_m
+        Element size over the field of view (top surface, |x|, |y| ≤ ``fine_extent_m``, and
+        the same depth into the block).
+    fine_extent_m
+        Half-width of the finely meshed window, m.
+    growth
+        Ratio of neighbouring element sizes outside the window.
+    """
+
+    block: Block
+    fine_cell_m: float
+    fine_extent_m: float
+    growth: float = 1.5
+    _cache: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
+
+        b = self.block
+        t0 = time.perf_counter()
+        x = graded_axis(b.length_m / 2, self.fine_cell_m, self.fine_extent_m, self.growth)
+        y = graded_axis(b.width_m / 2, self.fine_cell_m, self.fine_extent_m, self.growth)
+        depth = graded_axis(b.thickness_m, self.fine_cell_m, self.fine_extent_m, self.growth)
+        z = b.thickness_m - depth[::-1]  # fine at the top surface
+        z[0] = 0.0
+        self.mesh = MeshTet.init_tensor(x, y, z)
+        self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)
+        self.basis_p = Basis(self.mesh, ElementTetP1(), intorder=4)
+        self._assemble()
+        self.assembly_s = time.perf_counter() - t0
+
+    @property
+    def dofs(self) -> int:
+        """Unknowns (displacement + pressure)."""
+        return self.basis_u.N + self.basis_p.N
+
+    def _assemble(self) -> None:
+        from skfem import BilinearForm
+        from skfem.helpers import ddot, div, sym_grad
+
+        E, nu = self.block.youngs_modulus_Pa, self.block.poisson_ratio
+        mu = E / (2 * (1 + nu))
+        inv_lam = (1 - 2 * nu) * (1 + nu) / (E * nu)
+
+        @BilinearForm
+        def stiffness(u, v, w):
+            return 2 * mu * ddot(sym_grad(u), sym_grad(v))
+
+        @BilinearForm
+        def divergence(u, q, w):
+            return div(u) * q
+
+        @BilinearForm
+        def mass(p, q, w):
+            return p * q
+
+        A = stiffness.assemble(self.basis_u)
+        B = divergence.assemble(self.basis_u, self.basis_p)
+        C = mass.assemble(self.basis_p) * inv_lam  # 1/λ = 0 at ν = 0.5: exact incompressibility
+        # σ = 2μ ε(u) + p I with p = λ div u:  [A Bᵀ; B −C/λ] [u; p] = [f; 0]
+        self._K = bmat([[A, B.T], [B, -C]], format="csc")
+
+    def _fixed(self, symmetry: str) -> NDArray[np.int64]:
+        bu = self.basis_u
+        base = bu.get_dofs(lambda x: np.isclose(x[2], 0.0)).all()
+        on_x0 = bu.get_dofs(lambda x: np.isclose(x[0], 0.0))
+        on_y0 = bu.get_dofs(lambda x: np.isclose(x[1], 0.0))
+        if symmetry == "pressure":
+            sym = [on_x0.all("u^1"), on_y0.all("u^2")]
+        elif symmetry == "shear_x":
+            sym = [on_x0.all("u^2"), on_x0.all("u^3"), on_y0.all("u^2")]
+        else:
+            raise ValueError(f"symmetry must be 'pressure' or 'shear_x', got {symmetry!r}")
+        return np.unique(np.concatenate([base, *sym]))
+
+    def _factor(self, symmetry: str):
+        if symmetry not in self._cache:
+            fixed = self._fixed(symmetry)
+            free = np.setdiff1d(np.arange(self.dofs), fixed)
+            K = self._K[free][:, free]
+            self._cache[symmetry] = (free, splu(K.tocsc()))
+        return self._cache[symmetry]
+
+    def _load_vector(self, shear_x: Load | None, pressure: Load | None) -> NDArray:
+        from skfem import FacetBasis, LinearForm
+
+        h = self.block.thickness_m
+        top = self.mesh.facets_satisfying(lambda x: np.isclose(x[2], h))
+        fb = FacetBasis(self.mesh, self.basis_u.elem, facets=top, intorder=8)
+
+        @LinearForm
+        def traction(v, w):
+            X, Y = w.x[0], w.x[1]
+            out = 0.0 * X
+            if shear_x is not None:
+                out = out + shear_x(X, Y) * v[0]
+            if pressure is not None:
+                out = out - pressure(X, Y) * v[2]  # p pushes along −z (into the block)
+            return out
+
+        f = np.zeros(self.dofs)
+        f[:self.basis_u.N] = traction.assemble(fb)
+        return f
+
+    def solve(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
+              pressure: Load | None = None) -> SurfaceResponse:
+        """Surface displacement at (x_m, y_m) (x, y ≥ 0: the quarter) under a load even in x and
+        y: a shear along x (``shear_x``) or a pressure (``pressure``), one at a time."""
+        if (shear_x is None) == (pressure is None):
+            raise ValueError("give exactly one of shear_x and pressure")
+        t0 = time.perf_counter()
+        symmetry = "shear_x" if shear_x is not None else "pressure"
+        free, lu = self._factor(symmetry)
+        f = self._load_vector(shear_x, pressure)
+        sol = np.zeros(self.dofs)
+        sol[free] = lu.solve(f[free])
+        X, Y = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
+        pts = np.vstack([X.ravel(), Y.ravel(), np.full(X.size, self.block.thickness_m)])
+        # probes: rows component-major (u_x at every point, then u_y, then u_z)
+        u = (self.basis_u.probes(pts) @ sol[:self.basis_u.N]).reshape(3, *X.shape)
+        u[2] *= -1.0  # the project's u_z is positive into the rubber
+        return SurfaceResponse(x_m=X, y_m=Y, u_m=u, dofs=len(free),
+                               wall_time_s=time.perf_counter() - t0)
+
+
+def analytic_response(x_m: NDArray, y_m: NDArray, block: Block, *, shear_x: Load | None = None,
+                      pressure: Load | None = None, extent_m: float, cell_m: float,
+                      layer: bool = True) -> NDArray:
+    """The analytic surface displacement (3, *shape) at (x_m, y_m) under the same loads: exact
+    cell integrals of the half-space kernel over cells of ``cell_m`` covering |x|, |y| ≤
+    ``extent_m``, plus the bonded-layer correction of an infinite layer of the block's
+    thickness when ``layer``."""
+    from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
+
+    n = int(np.ceil(extent_m / cell_m))
+    c = (np.arange(-n, n) + 0.5) * cell_m
+    CX, CY = np.meshgrid(c, c)
+    col = 0 if shear_x is not None else 2
+    load = (shear_x if shear_x is not None else pressure)(CX, CY)
+    keep = load != 0
+    cx, cy, q = CX[keep], CY[keep], load[keep]
+    X, Y = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
+    E, nu, h = block.youngs_modulus_Pa, block.poisson_ratio, block.thickness_m
+    DX = X.ravel()[:, None] - cx[None, :]  # (points, cells): one kernel call for all
+    DY = Y.ravel()[:, None] - cy[None, :]
+    K = halfspace_cell_kernel(DX, DY, cell_m, E, nu)[:, col]
+    if layer:
+        K = K + layer_correction_kernel(DX, DY, E, nu, h)[:, col] * cell_m**2
+    out = K @ q
+    return out.reshape(3, *X.shape)
+
+
+def disc(value_Pa: float, radius_m: float) -> Load:
+    """A uniform traction on a disc about the origin."""
+    return lambda x, y: np.where(x * x + y * y <= radius_m**2, value_Pa, 0.0)
+
+
+def hertz(peak_Pa: float, radius_m: float) -> Load:
+    """The Hertz pressure p0 √(1 − r²/a²)."""
+    return lambda x, y: peak_Pa * np.sqrt(np.clip(1.0 - (x * x + y * y) / radius_m**2, 0, None))
+
+
+__all__ = ["Block", "LayerModel", "SurfaceResponse", "analytic_response", "disc", "graded_axis",
+           "hertz"]
