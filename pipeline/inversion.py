@@ -714,7 +714,8 @@ class PressureSolution:
 def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
                        lens_radius_m: float, normal_force_N: float, youngs_modulus_Pa: float,
                        poisson_ratio: float, center_m: tuple[float, float] = (0.0, 0.0),
-                       tol: float = 1e-10, thickness_m: float | None = None) -> PressureSolution:
+                       tol: float = 1e-10, thickness_m: float | None = None,
+                       uz_other_m: NDArray | None = None) -> PressureSolution:
     """Contact pressure from the lens geometry inside a measured contact region.
 
     Inside the contact the rubber surface follows the rigid lens, u_z = δ − r²/2R; outside it
@@ -724,6 +725,9 @@ def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
     of the Hertz radius this is the Hertz pressure; a contact region measured larger or
     smaller than the lens can make shows as negative pressure at the edge (``min_pressure_Pa``)
     or a pressure that does not vanish there.
+
+    ``uz_other_m`` (2-D, m), when given, is a normal displacement caused by other loads (the
+    shear on a finite layer), which the pressure need not produce.
 
     Raises
     ------
@@ -762,7 +766,10 @@ def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
         count[0] += 1
 
     p1, _ = cg(A, np.ones(n), rtol=tol, maxiter=5000, callback=cb)
-    p2, _ = cg(A, -r2 / (2.0 * lens_radius_m), rtol=tol, maxiter=5000, callback=cb)
+    shape_rhs = -r2 / (2.0 * lens_radius_m)
+    if uz_other_m is not None:  # what the shear already indents: the pressure makes the rest
+        shape_rhs = shape_rhs - uz_other_m[contact]
+    p2, _ = cg(A, shape_rhs, rtol=tol, maxiter=5000, callback=cb)
     dA = d * d
     delta = (normal_force_N / dA - p2.sum()) / p1.sum()
     p = p2 + delta * p1
@@ -830,6 +837,15 @@ def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float
     """Cells within ``radius_m + margin_m`` of the contact centre."""
     X, Y = np.meshgrid(x_m, y_m)
     return np.hypot(X - center_m[0], Y - center_m[1]) <= radius_m + margin_m
+
+
+def _uz_from_shear(x_m, y_m, tx, ty, E, nu, h):
+    """Normal displacement (into the rubber) of shear maps on the traction grid, aperiodic."""
+    ny, nx = tx.shape
+    K = surface_kernel((ny, nx), float(x_m[1] - x_m[0]), E, nu, h)
+    L = (sfft.next_fast_len(3 * ny - 2, real=True), sfft.next_fast_len(3 * nx - 2, real=True))
+    acc = sfft.rfft2(K[2, 0], L) * sfft.rfft2(tx, L) + sfft.rfft2(K[2, 1], L) * sfft.rfft2(ty, L)
+    return sfft.irfft2(acc, L)[ny - 1:2 * ny - 1, nx - 1:2 * nx - 1]
 
 
 def _fourier_coupling(x_m, y_m, p, E, nu, h):
@@ -911,11 +927,23 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
                            thickness_m)
         info["operator_build_s"] = time.perf_counter() - t1
-        if coupled:
-            fp = op.from_pressure(pres.pressure_Pa[support])
-            ux_m, uy_m = ux_m - fp[0], uy_m - fp[1]
-        sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N, friction_force_sd_N,
-                          tol=tol, max_iterations=max_iterations)
+        ux0, uy0 = ux_m, uy_m
+        # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and the
+        # shear moves it vertically, so pressure and shear are solved in turn; the coupling is
+        # weak (∝ 1 − 2ν, or through the layer's base): on a 3 mm layer at ν = 0.45 the second
+        # pass changes the shear by 1e-5 of its norm
+        for _ in range(2 if coupled else 1):
+            if coupled:
+                fp = op.from_pressure(pres.pressure_Pa[support])
+                ux_m, uy_m = ux0 - fp[0], uy0 - fp[1]
+            sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N, friction_force_sd_N,
+                              tol=tol, max_iterations=max_iterations)
+            if coupled:
+                uz = _uz_from_shear(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, youngs_modulus_Pa,
+                                    poisson_ratio, thickness_m)
+                pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
+                                          youngs_modulus_Pa, poisson_ratio,
+                                          thickness_m=thickness_m, uz_other_m=uz)
         if not sh.converged:
             warnings.append(f"the Krylov solve did not settle within {sh.iterations} "
                             "iterations: the maps are the last iterate")
