@@ -99,6 +99,28 @@ def _cmd_invert(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_contact(args: argparse.Namespace) -> int:
+    from pipeline.contact.model import run_contact, write_contact
+    from pipeline.scene import load_scene
+
+    scene = load_scene(args.scene)
+    if scene.contact is None:
+        raise InputError(f"{scene.path}: no [contact] table: not a contact-model scene")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    res = run_contact(scene)
+    write_contact(res, out, scene.resolved_effects())
+    for w in res.record["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    r = res.record
+    print(f"tau_v = {r['tau_v_Pa']:.4g} Pa (± {r['error_estimate']['tau_v_Pa']:.2g}), contact "
+          f"fraction {r['contact_fraction']:.4g}, {r['wall_time_s']:.2f} s, "
+          f"{'converged' if r['converged'] else 'NOT converged'}", file=sys.stderr)
+    print(out / "contact.json")
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
@@ -152,6 +174,11 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--force-log", help="force log CSV (default: the scene's [inputs] force_log)")
     i.add_argument("--out", required=True, help="output folder (stress.npz, inversion.json)")
     i.set_defaults(func=_cmd_invert)
+
+    c = sub.add_parser("contact", help="viscoelastic contact model of a [contact] scene: τ_v")
+    common(c)
+    c.add_argument("--out", required=True, help="output folder (contact.json, contact.npz)")
+    c.set_defaults(func=_cmd_contact)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
     common(v)

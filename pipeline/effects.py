@@ -122,13 +122,13 @@ CATALOGUE: dict[str, Effect] = {
     e.name: e
     for e in (
         Effect("viscoelastic", "physical", "complex modulus in the contact model", NoParameters,
-               ()),
+               ("contact",)),
         Effect("finite_thickness", "physical", FiniteThickness.__doc__, FiniteThickness,
-               ("synth",)),
+               ("synth", "invert")),
         Effect("base_plane_contact", "physical", "contact of the rubber with the base plane "
-               "between asperities", NoParameters, ()),
+               "between asperities", NoParameters, ("contact",)),
         Effect("asperity_interaction", "physical", "elastic interaction between asperities",
-               NoParameters, ()),
+               NoParameters, ("contact",)),
         Effect("large_strain", "physical", "geometrically non-linear elasticity", NoParameters,
                ()),
         Effect("shot_noise", "imaging", ShotNoise.__doc__, ShotNoise, ("synth",)),

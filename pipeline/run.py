@@ -61,7 +61,8 @@ class Stage:
 
 def _synth_settings(scene: Scene) -> dict[str, Any]:
     d = scene.to_dict()
-    for k in ("path", "detection", "displacement", "inversion", "inputs"):
+    for k in ("path", "detection", "displacement", "inversion", "inputs", "material", "surface",
+              "contact"):
         d.pop(k, None)
     d["scene"].pop("description", None)
     d["scene"].pop("preset", None)  # synth has no accuracy preset
@@ -205,19 +206,48 @@ def _run_invert(scene: Scene, out: Path, inputs: dict[str, Path],
     return stress.info
 
 
-def _always(scene: Scene) -> bool:
-    return True
+def _images(scene: Scene) -> bool:
+    """The imaging stages apply to scenes with a camera (not to contact-model scenes)."""
+    return scene.camera is not None
+
+
+def _contact_settings(scene: Scene) -> dict[str, Any]:
+    d = scene.section_dict("surface", "contact", "material", "substrate", "sliding")
+    d["preset"] = scene.info.preset
+    d["seed"] = scene.seed
+    d["effects"] = list(scene.effects)
+    return d
+
+
+def _contact_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
+    out = {}
+    if scene.material.file is not None:
+        out["material"] = (scene.path.parent / scene.material.file).resolve()
+    if scene.surface is not None and scene.surface.path is not None:
+        out["surface"] = (scene.path.parent / scene.surface.path).resolve()
+    return out
+
+
+def _run_contact(scene: Scene, out: Path, inputs: dict[str, Path],
+                 progress: bool) -> dict[str, Any]:
+    from pipeline.contact.model import run_contact, write_contact
+
+    res = run_contact(scene)
+    write_contact(res, out, scene.resolved_effects())
+    return res.record
 
 
 STAGES: tuple[Stage, ...] = (
     Stage("synth", lambda s: s.synth is not None, lambda s, d: {}, _synth_settings,
           SYNTH_FILES, _run_synth),
-    Stage("detect", _always, _experiment_inputs, _detect_settings,
+    Stage("detect", _images, _experiment_inputs, _detect_settings,
           ("markers.csv", "reference_markers.csv", "detect.json"), _run_detect),
-    Stage("displacement", _always, _displacement_inputs, _displacement_settings,
+    Stage("displacement", _images, _displacement_inputs, _displacement_settings,
           ("displacement.npz", "samples.csv", "displacement.json"), _run_displacement),
-    Stage("invert", _always, _invert_inputs, _invert_settings,
+    Stage("invert", _images, _invert_inputs, _invert_settings,
           ("stress.npz", "inversion.json"), _run_invert),
+    Stage("contact", lambda s: s.contact is not None, _contact_inputs, _contact_settings,
+          ("contact.json", "contact.npz"), _run_contact),
 )
 
 

@@ -254,6 +254,76 @@ class InversionSettings:
                                     between(1e-5, 0.5), default=0.005)
 
 
+@dataclass(frozen=True)
+class MaterialSettings:
+    """``[material]``: the rubber's viscoelasticity (used with the ``viscoelastic`` effect).
+
+    Either a Prony series here, or ``file`` (a Prony CSV: ``relaxation_time_s,
+    shear_modulus_Pa``, the equilibrium term on an ``inf`` row), or nothing: the default PDMS
+    model of PHYSICS.md §5.
+    """
+
+    equilibrium_shear_modulus_Pa: float | None = spec("G_∞", non_negative, "Pa", default=None)
+    shear_moduli_Pa: tuple[float, ...] = spec("Prony moduli G_i", unit="Pa", default=())
+    relaxation_times_s: tuple[float, ...] = spec("Prony times τ_i", unit="s", default=())
+    file: str | None = spec("Prony CSV, relative to the scene file", default=None)
+
+    def __post_init__(self) -> None:
+        if len(self.shear_moduli_Pa) != len(self.relaxation_times_s):
+            raise ValueError(f"{len(self.shear_moduli_Pa)} shear_moduli_Pa but "
+                             f"{len(self.relaxation_times_s)} relaxation_times_s")
+        if self.file is not None and (self.shear_moduli_Pa or
+                                      self.equilibrium_shear_modulus_Pa is not None):
+            raise ValueError("give either file or the Prony series, not both")
+        if self.shear_moduli_Pa and self.equilibrium_shear_modulus_Pa is None:
+            raise ValueError("a Prony series needs equilibrium_shear_modulus_Pa")
+
+
+@dataclass(frozen=True)
+class SurfaceSettings:
+    """``[surface]``: the rigid periodic surface of the contact model.
+
+    Kinds and their keys: ``sphere`` (``radius_m``), ``cylinder`` (1-D, ``radius_m``),
+    ``sinusoid`` (``amplitude_m``, ``wavelength_m``, ``dimension`` 1 or 2), ``asperities``
+    (``density_per_m2``, ``cap_radius_m``, ``height_m``, ``height_sd_m``; spherical caps on a
+    flat plane, contact on the caps only unless the ``base_plane_contact`` effect is named),
+    ``file`` (``path``: a square .npy or .csv height map spanning the window).
+    """
+
+    kind: str = spec("surface kind", one_of("sphere", "cylinder", "sinusoid", "asperities",
+                                            "file"))
+    radius_m: float | None = spec("sphere or cylinder radius", positive, "m", default=None)
+    amplitude_m: float | None = spec("sinusoid amplitude Δ", positive, "m", default=None)
+    wavelength_m: float | None = spec("sinusoid wavelength λ", positive, "m", default=None)
+    dimension: int = spec("1 (a profile, plane strain) or 2", between(1, 2), default=2)
+    density_per_m2: float | None = spec("asperities per area", positive, "1/m²", default=None)
+    cap_radius_m: float | None = spec("sphere radius of each cap", positive, "m", default=None)
+    height_m: float | None = spec("mean cap height above the plane", positive, "m",
+                                  default=None)
+    height_sd_m: float = spec("sd of the cap heights", non_negative, "m", default=0.0)
+    path: str | None = spec("height map (kind file), relative to the scene file", default=None)
+
+    def __post_init__(self) -> None:
+        need = {"sphere": ("radius_m",), "cylinder": ("radius_m",),
+                "sinusoid": ("amplitude_m", "wavelength_m"),
+                "asperities": ("density_per_m2", "cap_radius_m", "height_m"),
+                "file": ("path",)}[self.kind]
+        missing = [k for k in need if getattr(self, k) is None]
+        if missing:
+            raise ValueError(f"kind {self.kind!r} needs {', '.join(missing)}")
+
+
+@dataclass(frozen=True)
+class ContactSettings:
+    """``[contact]``: load and numerics of the contact model.  ``grid`` and ``tolerance``
+    default to the preset: draft 128 / 1e-6, standard 256 / 1e-8, fine 512 / 1e-10."""
+
+    mean_pressure_Pa: float = spec("load per nominal area", positive, "Pa")
+    window_m: float = spec("side of the periodic window", positive, "m")
+    grid: int | None = spec("points per side", between(16, 8192), default=None)
+    tolerance: float | None = spec("solver tolerance", between(1e-14, 1e-2), default=None)
+
+
 SECTIONS: dict[str, type] = {
     "scene": SceneInfo,
     "lens": Lens,
@@ -266,8 +336,12 @@ SECTIONS: dict[str, type] = {
     "detection": Detection,
     "displacement": DisplacementSettings,
     "inversion": InversionSettings,
+    "material": MaterialSettings,
+    "surface": SurfaceSettings,
+    "contact": ContactSettings,
 }
 REQUIRED = ("scene", "lens", "sliding", "substrate", "markers", "camera")
+REQUIRED_CONTACT = ("scene", "sliding", "substrate", "surface", "contact")
 
 
 @dataclass(frozen=True)
@@ -276,16 +350,19 @@ class Scene:
 
     path: Path
     info: SceneInfo
-    lens: Lens
     sliding: Sliding
     substrate: Substrate
-    markers: Markers
-    camera: Camera
+    lens: Lens | None = None
+    markers: Markers | None = None
+    camera: Camera | None = None
     synth: Synth | None = None
     inputs: Inputs | None = None
     detection: Detection = field(default_factory=Detection)
     displacement: DisplacementSettings = field(default_factory=DisplacementSettings)
     inversion: InversionSettings = field(default_factory=InversionSettings)
+    material: MaterialSettings = field(default_factory=MaterialSettings)
+    surface: SurfaceSettings | None = None
+    contact: ContactSettings | None = None
     effect_params: Mapping[str, Any] = field(default_factory=lambda: MappingProxyType({}))
 
     @property
@@ -398,9 +475,10 @@ def scene_from_dict(data: Mapping[str, Any], path: str | Path = "<scene>", text:
             raise InputError(
                 f"{at}: unknown table [{key}]{hint} (valid tables: {', '.join(sorted(allowed))})"
             )
-    for name in REQUIRED:
+    for name in REQUIRED_CONTACT if "contact" in data else REQUIRED:
         if name not in data:
-            raise InputError(f"{path}: missing required table [{name}]")
+            what = "a contact-model scene" if "contact" in data else "an imaging scene"
+            raise InputError(f"{path}: missing required table [{name}] ({what})")
 
     sections = {
         name: build(cls, data[name], root.child(name))
@@ -458,6 +536,19 @@ def _resolve_effects(info: SceneInfo, tables: Any, root: Where) -> dict[str, Any
 
 def _check_consistency(scene: Scene, root: Where) -> None:
     """Checks that involve more than one table."""
+    if scene.contact is not None:
+        if scene.synth is not None or scene.inputs is not None:
+            raise InputError(f"{scene.path}: a contact-model scene ([contact]) has neither "
+                             "[synth] nor [inputs]; put the images in a scene of their own")
+        if scene.surface.kind == "asperities" and not scene.has("asperity_interaction"):
+            raise root.child("scene").error(
+                "effects", "an asperity field is solved as one elastic problem, in which the "
+                "asperities interact through the half-space: name 'asperity_interaction'")
+        if scene.material.file is not None:
+            p = (scene.path.parent / scene.material.file)
+            if not p.is_file():
+                raise root.child("material").error("file", f"file not found: {p}")
+        return
     if scene.synth is None and scene.inputs is None:
         raise InputError(
             f"{scene.path}: a scene needs [synth] (a simulation) or [inputs] (an experiment)"

@@ -1,0 +1,92 @@
+"""Viscoelastic friction of a contact solution, three ways, and the paper's scaling model.
+
+Per nominal area, the drag on the rigid surface along the rubber's motion (+x) is
+
+1. τ_v = ⟨p ∂h/∂x⟩ with the surface's exact slope (not a spectral one);
+2. τ_v = ⟨p ∂u/∂x⟩ with the computed displacement (spectral derivative of a smooth field);
+3. τ_v = Σ_q |p̂(q)|² (2 q_x/|q|) (−Im 1/E*(q_x v)) (the same dissipation in Fourier space).
+
+On a converged solution they agree (1 vs 2 tests the contact condition u = h on the contact;
+2 vs 3 is Parseval); their spread is reported as part of the error estimate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import fft as sfft
+from scipy import stats
+
+from pipeline.contact.solver import WORKERS, ContactSolution, Kernel
+from pipeline.contact.surfaces import Surface
+
+
+@dataclass(frozen=True)
+class Friction:
+    """τ_v by the three routes (Pa) and their largest relative disagreement."""
+
+    tau_slope_Pa: float
+    tau_displacement_Pa: float
+    tau_fourier_Pa: float
+    spread: float
+
+    @property
+    def tau_v_Pa(self) -> float:
+        """The slope route: the most direct (the surface's geometry and the pressure)."""
+        return self.tau_slope_Pa
+
+    def to_dict(self) -> dict:
+        return asdict(self) | {"tau_v_Pa": self.tau_v_Pa}
+
+
+def friction(solution: ContactSolution, surface: Surface, kernel: Kernel) -> Friction:
+    """τ_v of a solution by the three routes."""
+    p = solution.pressure_Pa
+    t1 = float(np.mean(p * surface.slope_x))
+    P = sfft.rfftn(p, workers=WORKERS)
+    dudx = sfft.irfftn(1j * kernel.qx * kernel.hat * P, p.shape, workers=WORKERS)
+    t2 = float(np.mean(p * dudx))
+    N = p.size
+    mult = np.full(kernel.qx.shape, 2.0)
+    mult[..., 0] = 1.0
+    if p.shape[-1] % 2 == 0:
+        mult[..., -1] = 1.0
+    q = np.where(kernel.q > 0, kernel.q, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dissip = np.where(kernel.q > 0, 2 * kernel.qx / q * (-np.imag(1.0 / kernel.modulus)), 0.0)
+    t3 = float(np.sum(mult * np.abs(P / N) ** 2 * dissip))
+    vals = np.array([t1, t2, t3])
+    scale = max(np.max(np.abs(vals)), 1e-300)
+    return Friction(t1, t2, t3, float((vals.max() - vals.min()) / scale))
+
+
+def scaling_tau_v(loss_modulus_Pa: float, contact_radius_m: float, cap_radius_m: float,
+                  density_per_m2: float) -> float:
+    """The paper's scaling estimate for non-interacting asperities: τ_v ≈ φ E'' a⁴ / R²."""
+    return density_per_m2 * loss_modulus_Pa * contact_radius_m**4 / cap_radius_m**2
+
+
+@dataclass(frozen=True)
+class PowerLaw:
+    """y = A x^n fitted in log–log, with the exponent's 95 % confidence interval."""
+
+    exponent: float
+    prefactor: float
+    exponent_ci95: tuple[float, float]
+    n_points: int
+
+
+def power_law(x: NDArray, y: NDArray) -> PowerLaw:
+    """Least squares of log y on log x; the interval from Student's t on the slope."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if x.size < 3 or np.any(x <= 0) or np.any(y <= 0):
+        raise ValueError("a power law needs ≥ 3 positive points")
+    r = stats.linregress(np.log(x), np.log(y))
+    t = stats.t.ppf(0.975, x.size - 2)
+    return PowerLaw(float(r.slope), float(np.exp(r.intercept)),
+                    (float(r.slope - t * r.stderr), float(r.slope + t * r.stderr)), int(x.size))
+
+
+__all__ = ["Friction", "PowerLaw", "friction", "power_law", "scaling_tau_v"]

@@ -1,0 +1,148 @@
+"""The ``contact`` stage: a scene's surface, material and load through the solver, with
+τ_v by three routes and an error estimate from a coarser grid.
+
+Presets: ``draft`` 128 points a side and tolerance 1e-6, ``standard`` 256 / 1e-8, ``fine``
+512 / 1e-10 (``[contact] grid`` and ``tolerance`` override).  The error estimate is the change
+of τ_v and of the contact fraction from the half-resolution grid (same window and seed), plus
+the spread of the three friction routes; its cost is reported beside the main solve's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.contact.friction import friction
+from pipeline.contact.solver import ContactSolution, Kernel, solve_contact
+from pipeline.contact.surfaces import Surface, asperities, from_file, sinusoid, sphere
+from pipeline.errors import InputError
+from pipeline.materials import Prony, default_pdms, elastic, read_prony_csv
+
+PRESET_GRID = {"draft": (128, 1e-6), "standard": (256, 1e-8), "fine": (512, 1e-10)}
+
+
+def scene_material(scene) -> Prony:
+    """The rubber: a Prony model with ``viscoelastic``, else elastic from ``[substrate]``."""
+    sub = scene.substrate
+    if not scene.has("viscoelastic"):
+        return elastic(sub.youngs_modulus_Pa, sub.poisson_ratio)
+    m = scene.material
+    if m.file is not None:
+        return read_prony_csv(scene.path.parent / m.file, sub.poisson_ratio)
+    if m.equilibrium_shear_modulus_Pa is not None:
+        return Prony(m.equilibrium_shear_modulus_Pa, tuple(m.shear_moduli_Pa),
+                     tuple(m.relaxation_times_s), sub.poisson_ratio,
+                     source=f"{scene.path} [material]")
+    return default_pdms()
+
+
+def scene_surface(scene, n: int) -> Surface:
+    """The scene's rigid surface on an n-point grid."""
+    s, L = scene.surface, scene.contact.window_m
+    if s.kind == "sphere":
+        return sphere(L, n, s.radius_m, ndim=s.dimension)
+    if s.kind == "cylinder":
+        return sphere(L, n, s.radius_m, ndim=1)
+    if s.kind == "sinusoid":
+        return sinusoid(L, n, s.amplitude_m, s.wavelength_m, ndim=s.dimension)
+    if s.kind == "asperities":
+        return asperities(L, n, s.density_per_m2, s.cap_radius_m, s.height_m, s.height_sd_m,
+                          seed=scene.seed, caps_only=not scene.has("base_plane_contact"))
+    return from_file(scene.path.parent / s.path, L, n)
+
+
+@dataclass(frozen=True)
+class ContactResult:
+    """What the stage computed: the solution, its surface, τ_v and the error estimate."""
+
+    solution: ContactSolution
+    surface: Surface
+    record: dict
+
+
+def run_contact(scene) -> ContactResult:
+    """Solve the scene's contact at its preset and estimate the error from half the grid."""
+    t0 = time.perf_counter()
+    grid, tol = PRESET_GRID[scene.info.preset]
+    grid = scene.contact.grid or grid
+    tol = scene.contact.tolerance or tol
+    material = scene_material(scene)
+    v = scene.sliding.velocity_m_s if scene.has("viscoelastic") else 0.0
+    p_mean = scene.contact.mean_pressure_Pa
+    warnings = []
+    L = scene.contact.window_m
+    if v:
+        # the window's lowest frequency 2πv/L: relaxation times beyond 1/ω_L dissipate at
+        # wavelengths the window cannot hold; warn when they carry > 10 % of G'' at ω_L
+        w_L = 2 * math.pi * abs(v) / L
+        t = np.asarray(material.times_s)
+        g = np.asarray(material.moduli_Pa)
+        loss = g * w_L * t / (1 + (w_L * t) ** 2)
+        slow = t > 1 / w_L
+        share = float(loss[slow].sum() / loss.sum()) if loss.sum() > 0 else 0.0
+        if share > 0.1:
+            warnings.append(
+                f"the window ({L:g} m) is too small for the slowest relaxations: terms with "
+                f"τ > L/(2πv) = {1 / w_L:.3g} s carry {100 * share:.0f} % of G'' at the "
+                "window's lowest frequency; dissipation at longer wavelengths is missing")
+
+    def solve(n):
+        surf = scene_surface(scene, n)
+        sol = solve_contact(surf, material, p_mean, v, tol)
+        fr = friction(sol, surf, Kernel(surf, material, v))
+        return surf, sol, fr
+
+    surf, sol, fr = solve(grid)
+    t_main = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    _, coarse, fr_c = solve(grid // 2)
+    t_coarse = time.perf_counter() - t1
+    err_tau = abs(fr.tau_v_Pa - fr_c.tau_v_Pa)
+    scale = max(abs(fr.tau_v_Pa), 1e-300)
+    error = {"tau_v_Pa": err_tau, "tau_v_relative": err_tau / scale if fr.tau_v_Pa else None,
+             "contact_fraction": abs(sol.contact_fraction - coarse.contact_fraction),
+             "friction_routes_spread": fr.spread,
+             "method": f"difference from the {grid // 2}-point grid, and the spread of the "
+                       "three friction routes", "coarse_wall_time_s": t_coarse}
+    if surf.kind == "asperities" and surf.info["cap_radius_cells"] < 8:
+        warnings.append(f"the caps' base radius spans {surf.info['cap_radius_cells']:.1f} grid "
+                        "cells: ≈ 1 % accuracy needs a contact radius of ≥ 16 cells")
+    if not sol.converged:
+        warnings.append("the solver did not converge: " + "; ".join(sol.warnings))
+    warnings += [w for w in sol.warnings if w not in warnings and sol.converged]
+    rec = {"tau_v_Pa": fr.tau_v_Pa, "friction": fr.to_dict(),
+           "mean_pressure_Pa": sol.mean_pressure_Pa, "contact_fraction": sol.contact_fraction,
+           "approach_m": sol.approach_m, "converged": sol.converged,
+           "iterations": sol.iterations, "active_set_updates": sol.outer_iterations,
+           "residual": sol.residual, "solver": sol.solver, "wall_time_s": t_main,
+           "error_estimate": error, "grid": grid, "tolerance": tol, "window_m": L,
+           "preset": scene.info.preset, "velocity_m_s": v, "material": material.to_dict(),
+           "surface": {"kind": surf.kind, **{k: val for k, val in surf.info.items()
+                                             if k not in ("centres_m", "tops_m")}},
+           "warnings": warnings, "total_wall_time_s": time.perf_counter() - t0}
+    if not np.isfinite(fr.tau_v_Pa):
+        raise InputError("the contact solve gave a non-finite friction: see the warnings "
+                         f"({warnings})")
+    return ContactResult(sol, surf, rec)
+
+
+def write_contact(res: ContactResult, folder, effects: list) -> list[str]:
+    """``contact.json`` and ``contact.npz`` (height, pressure, gap maps, grid), atomically."""
+    from pipeline.io import AtomicDir, dumps_json, save_npz
+
+    s = res.surface
+    with AtomicDir(folder) as tmp:
+        save_npz(tmp.path("contact.npz"), {
+            "x_m": s.x_m, "y_m": s.y_m if s.y_m is not None else np.zeros(0),
+            "height_m": s.height_m, "pressure_Pa": res.solution.pressure_Pa,
+            "gap_m": res.solution.gap_m, "contact": res.solution.contact})
+        with open(tmp.path("contact.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json({**res.record, "effects": effects}))
+    return ["contact.json", "contact.npz"]
+
+
+__all__ = ["ContactResult", "PRESET_GRID", "run_contact", "scene_material", "scene_surface",
+           "write_contact"]

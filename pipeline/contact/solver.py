@@ -1,0 +1,317 @@
+"""Spectral contact of a rigid periodic surface on a (visco)elastic half-space, load control.
+
+In the frame of the rigid surface the rubber slides at ``velocity_m_s`` towards +x; in steady
+state a material point sees a mode e^{iq·x} at ω = q_x v, so the surface displacement (into the
+rubber) is
+
+    ũ(q) = 2 p̃(q) / (|q| E*(q_x v)),       E*(ω) = 2 G*(ω)/(1 − ν),
+
+with the mean (q = 0) left to the rigid approach.  E*(−ω) = conj E*(ω) keeps the kernel real;
+on the Nyquist line the real part is used.  Contact: where p > 0 the rubber follows the surface,
+u = h − h_max + δ; elsewhere the gap u − h + h_max − δ ≥ 0 and p = 0; the mean pressure is the
+load.
+
+Two solvers:
+
+- elastic (a real modulus, or no sliding): Polonsky–Keer conjugate gradients (1999) — CG on the
+  contact set with the mean gap removed, conjugacy reset when the set changes, p < 0 clipped,
+  penetrating points re-admitted, rescaling to the load; stop when Σ|p − p_old| / Σp < tol;
+- viscoelastic (steady sliding): the operator is not symmetric and Polonsky–Keer stalls, so an
+  active-set loop solves, on each trial contact set C, K_CC a = h_C and K_CC b = 1 by GMRES
+  (FFT mat-vecs, warm-started) and sets p_C = a + c b with c from the load; points with p < 0
+  leave C, penetrating points join it, until C no longer changes.  Converged means both the
+  set and the Krylov solves converged; otherwise the result says so.
+
+Float64, rfft with ``scipy.fft`` workers; the memory is a few N² arrays.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import fft as sfft
+from scipy.sparse.linalg import LinearOperator, gmres
+
+from pipeline.contact.surfaces import Surface
+from pipeline.materials import Prony
+
+WORKERS = min(2, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class ContactSolution:
+    """A converged (or flagged) contact state; SI.
+
+    Attributes
+    ----------
+    pressure_Pa, gap_m, displacement_m
+        On the surface's grid; the displacement is into the rubber, up to the approach.
+    contact
+        p > 0.
+    mean_pressure_Pa, contact_fraction
+        The load per nominal area and the fraction of the window in contact.
+    approach_m
+        δ: the rigid surface's highest point sits δ deep in the undeformed rubber.
+    converged, iterations, outer_iterations, residual
+        Convergence record: total Krylov/CG iterations, active-set updates (0 for
+        Polonsky–Keer), and the last relative pressure change or Krylov residual.
+    solver
+        ``polonsky-keer`` or ``active-set gmres``.
+    wall_time_s
+        Time of the solve, s.
+    """
+
+    pressure_Pa: NDArray
+    gap_m: NDArray
+    displacement_m: NDArray
+    contact: NDArray[np.bool_]
+    mean_pressure_Pa: float
+    contact_fraction: float
+    approach_m: float
+    converged: bool
+    iterations: int
+    outer_iterations: int
+    residual: float
+    solver: str
+    wall_time_s: float
+    warnings: list = field(default_factory=list)
+
+
+class Kernel:
+    """u = K p on a periodic grid: the moving-frame compliance 2/(|q| E*(q_x v))."""
+
+    def __init__(self, surface: Surface, material: Prony, velocity_m_s: float) -> None:
+        d, n = surface.dx_m, surface.x_m.size
+        self.shape = surface.height_m.shape
+        qx = 2 * np.pi * sfft.rfftfreq(n, d)
+        if surface.ndim == 1:
+            QX, Q = qx, np.abs(qx)
+        else:
+            qy = 2 * np.pi * sfft.fftfreq(n, d)
+            QX, QY = np.meshgrid(qx, qy)
+            Q = np.hypot(QX, QY)
+        E = material.contact_modulus(QX * velocity_m_s)
+        if n % 2 == 0:  # Nyquist column: its mode is real, so is its modulus
+            E[..., -1] = E[..., -1].real
+        self.modulus = E
+        qs = np.where(Q > 0, Q, 1.0)
+        self.hat = np.where(Q > 0, 2.0 / (qs * E), 0.0)
+        self.q, self.qx = Q, QX
+        self.real = bool(np.all(np.abs(E.imag) <= 1e-14 * np.abs(E.real)))
+        if self.real:
+            self.hat = self.hat.real
+
+    def symmetric(self) -> Kernel:
+        """The same grid with the real, symmetric compliance 2/(|q| Re E*): the storage
+        modulus of each mode without its loss."""
+        out = object.__new__(Kernel)
+        out.shape, out.q, out.qx, out.real = self.shape, self.q, self.qx, True
+        out.modulus = self.modulus.real.copy()
+        qs = np.where(self.q > 0, self.q, 1.0)
+        out.hat = np.where(self.q > 0, 2.0 / (qs * out.modulus), 0.0)
+        return out
+
+    def __call__(self, p: NDArray) -> NDArray:
+        P = sfft.rfftn(p, workers=WORKERS)
+        return sfft.irfftn(self.hat * P, self.shape, workers=WORKERS)
+
+    def elastic_inverse(self, u: NDArray) -> NDArray:
+        """The inverse of the elastic part (E* real part), for preconditioning."""
+        inv = np.where(self.q > 0, 0.5 * self.q * self.modulus.real, 0.0)
+        return sfft.irfftn(inv * sfft.rfftn(u, workers=WORKERS), self.shape, workers=WORKERS)
+
+
+def _finish(kernel, surface, p, solver, t0, it, outer, residual, converged, warnings):
+    u = kernel(p)
+    h = surface.height_m
+    on = p > 0
+    # the approach that makes the mean gap over the contact zero: u = h + c there
+    c = float(np.mean((u - h)[on])) if on.any() else float(np.min(u - h))
+    gap = u - h - c
+    approach = float(-c + h.max() - 0.0) if on.any() else 0.0
+    return ContactSolution(pressure_Pa=p, gap_m=gap, displacement_m=u - c, contact=on,
+                           mean_pressure_Pa=float(p.mean()), contact_fraction=float(on.mean()),
+                           approach_m=approach, converged=bool(converged), iterations=int(it),
+                           outer_iterations=int(outer), residual=float(residual),
+                           solver=solver, wall_time_s=time.perf_counter() - t0,
+                           warnings=warnings)
+
+
+def polonsky_keer(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float = 1e-8,
+                  max_iterations: int = 10000, p0: NDArray | None = None) -> ContactSolution:
+    """Elastic contact by Polonsky–Keer conjugate gradients (symmetric operators only)."""
+    t0 = time.perf_counter()
+    h = surface.height_m
+    allowed = surface.contact_allowed
+    N = h.size
+    W = mean_pressure_Pa * N
+    p = np.where(allowed, mean_pressure_Pa / max(allowed.mean(), 1e-300), 0.0) if p0 is None \
+        else np.where(allowed, np.clip(p0, 0, None), 0.0)
+    if p.sum() <= 0:
+        p = np.where(allowed, 1.0, 0.0)
+    p *= W / p.sum()
+    t = np.zeros_like(p)
+    G_old, delta = 1.0, 0.0
+    err, converged, k = np.inf, False, 0
+    while k < max_iterations:
+        k += 1
+        u = kernel(p)
+        g = u - h
+        on = p > 0
+        g = g - g[on].mean()
+        G = float(np.sum(g[on] ** 2))
+        t = np.where(on, g + delta * (G / G_old) * t, 0.0)
+        G_old = G
+        r = kernel(t)
+        r = r - r[on].mean()
+        den = float(np.sum(r[on] * t[on]))
+        tau = float(np.sum(g[on] * t[on]) / den) if den != 0 else 0.0
+        p_old = p
+        p = np.where(on, p - tau * t, 0.0)
+        p = np.clip(p, 0.0, None)
+        J = allowed & (p == 0) & (g < 0)
+        delta = 0.0 if J.any() else 1.0
+        p = np.where(J, p - tau * g, p)
+        s = p.sum()
+        if s <= 0:
+            break
+        p *= W / s
+        err = float(np.sum(np.abs(p - p_old)) / W)
+        if err < tol:
+            converged = True
+            break
+    warnings = [] if converged else [f"Polonsky–Keer did not reach tol {tol:g} in {k} "
+                                     f"iterations (last change {err:.2g})"]
+    return _finish(kernel, surface, p, "polonsky-keer", t0, k, 0, err, converged, warnings)
+
+
+def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float = 1e-8,
+               max_outer: int = 60, max_krylov: int = 3000,
+               p0: NDArray | None = None) -> ContactSolution:
+    """Contact for a non-symmetric (moving-frame viscoelastic) operator: active set + GMRES."""
+    t0 = time.perf_counter()
+    h = surface.height_m
+    allowed = surface.contact_allowed
+    N = h.size
+    if p0 is None or not np.any(p0 > 0):
+        # start from the elastic contact of the same surface with Re E* (a symmetric kernel,
+        # solved fast by Polonsky–Keer): its contact set is close to the viscoelastic one
+        # (measured: 4 set updates instead of 29 with |E*| on a stiff SLS at low speed)
+        p0 = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa,
+                           tol=max(tol, 1e-6)).pressure_Pa
+    C = allowed & (p0 > 0)
+    iters, residual, krylov_ok = 0, 0.0, True
+    p = np.zeros(h.shape)
+    z_prev = None
+    history: list[int] = []
+    converged = False
+    outer = 0
+    kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))  # balances the load row
+    # preconditioner: the inverse of the whole-window operator, |q| E*(q_x v)/2
+    inv = np.where(kernel.q > 0, 0.5 * kernel.q * kernel.modulus, 0.0)
+    while outer < max_outer:
+        outer += 1
+        idx = np.flatnonzero(C.ravel())
+        n = idx.size
+
+        def mv(z, idx=idx, n=n):
+            f = np.zeros(N)
+            f[idx] = z[:n]
+            u = kernel(f.reshape(h.shape)).ravel()[idx]
+            return np.concatenate([u - z[n], [kappa * z[:n].sum() / N]])
+
+        def pre(r, idx=idx, n=n):
+            # the exact inverse of the bordered operator in full contact: the mean-free part
+            # of the displacement residual gives the pressure's variation, the load row its
+            # mean, and the residual's mean the approach
+            rm = float(r[:n].mean())
+            f = np.zeros(N)
+            f[idx] = r[:n] - rm
+            g = sfft.irfftn(inv * sfft.rfftn(f.reshape(h.shape), workers=WORKERS), h.shape,
+                            workers=WORKERS).ravel()[idx]
+            g += r[n] / kappa * N / n - g.mean()
+            return np.concatenate([g, [-rm]])
+
+        A = LinearOperator((n + 1, n + 1), matvec=mv, dtype=float)
+        M = LinearOperator((n + 1, n + 1), matvec=pre, dtype=float)
+        count = [0]
+
+        def cb(_, count=count):
+            count[0] += 1
+
+        rhs = np.concatenate([h.ravel()[idx], [kappa * mean_pressure_Pa]])
+        restart = min(n + 1, 200)
+        z = z_prev
+        for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
+            z, _ = gmres(A, rhs, x0=z, rtol=tol, restart=restart,
+                         maxiter=max(1, max_krylov // restart), M=M, callback=cb,
+                         callback_type="pr_norm")
+            residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
+            if residual <= 10 * tol:
+                break
+        iters += count[0]
+        krylov_ok = residual <= 10 * tol  # GMRES tests a preconditioned residual
+        c = z[n]
+        p = np.zeros(N)
+        p[idx] = z[:n]
+        p = p.reshape(h.shape)
+        gap = kernel(p) - h - c
+        scale = max(float(np.ptp(h)), 1e-300)
+        leave = C & (p < 0)
+        join = allowed & ~C & (gap < -tol * scale)
+        history.append(int(C.sum()))
+        if not leave.any() and not join.any():
+            converged = krylov_ok
+            break
+        # points with tension leave first; penetrating points join only once none leaves
+        # (moving both at once can cycle on a stiff moving-frame operator)
+        C = C & ~leave if leave.any() else C | join
+        # warm start: the pressures of the points that stay, the same approach
+        nidx = np.flatnonzero(C.ravel())
+        z_prev = np.concatenate([p.ravel()[nidx], [c]])
+    warnings = []
+    if not converged:
+        why = "the Krylov solves did not converge" if not krylov_ok else \
+            f"the contact set still changed after {outer} updates (sizes {history[-4:]})"
+        warnings.append(f"active set: {why}")
+    p = np.clip(p, 0.0, None)
+    return _finish(kernel, surface, p, "active-set gmres", t0, iters, outer, residual,
+                   converged, warnings)
+
+
+def solve_contact(surface: Surface, material: Prony, mean_pressure_Pa: float,
+                  velocity_m_s: float = 0.0, tol: float = 1e-8,
+                  p0: NDArray | None = None) -> ContactSolution:
+    """Load-controlled contact: Polonsky–Keer for a real modulus (elastic, or no sliding),
+    the active-set GMRES solver otherwise.
+
+    Parameters
+    ----------
+    surface
+        The rigid surface (its grid is the solver's).
+    material
+        The rubber (a term-less :class:`~pipeline.materials.Prony` is elastic).
+    mean_pressure_Pa
+        Load per nominal area, Pa (> 0).
+    velocity_m_s
+        Sliding speed of the rubber along +x relative to the surface, m/s.
+    tol
+        Relative tolerance (pressure change for Polonsky–Keer, Krylov residual for GMRES).
+    p0
+        A previous pressure map to start from (warm start across loads or speeds).
+    """
+    if not mean_pressure_Pa > 0:
+        from pipeline.errors import InputError
+
+        raise InputError(f"the mean pressure must be > 0, got {mean_pressure_Pa:g} Pa")
+    kernel = Kernel(surface, material, velocity_m_s)
+    if kernel.real:
+        return polonsky_keer(surface, kernel, mean_pressure_Pa, tol, p0=p0)
+    return active_set(surface, kernel, mean_pressure_Pa, tol, p0=p0)
+
+
+__all__ = ["ContactSolution", "Kernel", "active_set", "polonsky_keer", "solve_contact"]

@@ -1,0 +1,203 @@
+"""Periodic rigid surfaces for the contact solver: height maps with their exact slopes.
+
+A surface is a height h (m, positive towards the rubber) on a periodic grid, 1-D (a profile
+along x, plane strain) or 2-D [y, x], with ∂h/∂x from the geometry itself (not spectral: a
+spectral slope rings at the kink where a cap meets the plane), and the mask of the points where
+contact may happen (everything, or the caps only: the "suspended state").
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import InputError
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A periodic rigid surface.
+
+    Attributes
+    ----------
+    x_m, y_m
+        Grid coordinates (cell centres), m; ``y_m`` is ``None`` for a 1-D profile.
+    height_m, slope_x
+        h and ∂h/∂x on the grid ([y, x] or [x]).
+    contact_allowed
+        Where the rubber may touch the surface.
+    kind
+        The surface's kind; ``info`` holds what was drawn (asperity count, heights ...).
+    """
+
+    x_m: NDArray
+    y_m: NDArray | None
+    height_m: NDArray
+    slope_x: NDArray
+    contact_allowed: NDArray[np.bool_]
+    kind: str
+    info: dict = field(default_factory=dict)
+
+    @property
+    def ndim(self) -> int:
+        return 1 if self.y_m is None else 2
+
+    @property
+    def dx_m(self) -> float:
+        return float(self.x_m[1] - self.x_m[0])
+
+    @property
+    def window_m(self) -> float:
+        return self.dx_m * self.x_m.size
+
+
+def _grid(window_m: float, n: int) -> NDArray:
+    return (np.arange(n) - n / 2 + 0.5) * (window_m / n)
+
+
+def _mesh(window_m: float, n: int, ndim: int):
+    x = _grid(window_m, n)
+    if ndim == 1:
+        return x, None, x, None
+    X, Y = np.meshgrid(x, x)
+    return x, x, X, Y
+
+
+def _cap(dx: NDArray, dy: NDArray | None, radius_m: float, top_m: float):
+    """A sphere of ``radius_m`` whose top is at ``top_m`` above the base plane: height above the
+    plane (≥ 0 where the sphere is above it) and its exact x-slope."""
+    r2 = dx * dx + (0.0 if dy is None else dy * dy)
+    inside = r2 < radius_m**2
+    root = np.sqrt(np.where(inside, radius_m**2 - r2, 1.0))
+    h = np.where(inside, root - (radius_m - top_m), -np.inf)
+    slope = np.where(inside, -dx / root, 0.0)
+    return h, slope
+
+
+def sphere(window_m: float, n: int, radius_m: float, ndim: int = 2) -> Surface:
+    """A sphere (exact, not a paraboloid) with its apex at h = 0 at the window's centre; a
+    cylinder along y when ``ndim`` = 1."""
+    if radius_m <= window_m / 2:
+        raise InputError(f"the sphere radius {radius_m:g} m must exceed half the window "
+                         f"({window_m / 2:g} m)")
+    x, y, X, Y = _mesh(window_m, n, ndim)
+    h, s = _cap(X, Y, radius_m, 0.0)
+    return Surface(x, y, h, s, np.ones(h.shape, bool), "sphere" if ndim == 2 else "cylinder",
+                   {"radius_m": radius_m})
+
+
+def sinusoid(window_m: float, n: int, amplitude_m: float, wavelength_m: float,
+             ndim: int = 2) -> Surface:
+    """h = Δ cos(2πx/λ); λ must divide the window."""
+    m = window_m / wavelength_m
+    if abs(m - round(m)) > 1e-9 or round(m) < 1:
+        raise InputError(f"the window {window_m:g} m must hold a whole number of wavelengths "
+                         f"({wavelength_m:g} m)")
+    x, y, X, _ = _mesh(window_m, n, ndim)
+    k = 2 * math.pi / wavelength_m
+    h = amplitude_m * np.cos(k * X)
+    return Surface(x, y, h, -amplitude_m * k * np.sin(k * X), np.ones(h.shape, bool), "sinusoid",
+                   {"amplitude_m": amplitude_m, "wavelength_m": wavelength_m})
+
+
+def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: float,
+               height_m: float, height_sd_m: float = 0.0, seed: int = 0,
+               caps_only: bool = True, max_tries: int = 200000) -> Surface:
+    """Spherical caps on a flat base plane, placed at random without overlap (periodic).
+
+    Parameters
+    ----------
+    density_per_m2
+        Caps per unit area (the window holds round(density × window²) of them).
+    cap_radius_m, height_m, height_sd_m
+        Sphere radius R of every cap; the caps' heights above the plane, normal with this
+        mean and sd, clipped to (0, R] (a cap is at most a hemisphere).
+    caps_only
+        Contact only on the caps (the suspended state); else anywhere, the plane included.
+
+    Raises
+    ------
+    InputError
+        Caps that cannot be placed without overlap at this density.
+    """
+    if not 0 < height_m <= cap_radius_m:
+        raise InputError(f"asperity height {height_m:g} m must be in (0, cap_radius_m = "
+                         f"{cap_radius_m:g} m]")
+    rng = np.random.default_rng(seed)
+    count = int(round(density_per_m2 * window_m**2))
+    if count < 1:
+        raise InputError(f"density {density_per_m2:g} /m² puts no asperity in a window of "
+                         f"{window_m:g} m; enlarge [contact] window_m")
+    tops = np.clip(rng.normal(height_m, height_sd_m, count), 0.05 * height_m, cap_radius_m)
+    base = np.sqrt(2 * cap_radius_m * tops - tops**2)  # base radius of each cap
+    centres: list[tuple[float, float]] = []
+    tries = 0
+    for i in range(count):
+        while True:
+            tries += 1
+            if tries > max_tries:
+                raise InputError(
+                    f"cannot place {count} non-overlapping caps of base radius up to "
+                    f"{base.max():g} m in a {window_m:g} m window (coverage "
+                    f"{count * math.pi * np.mean(base**2) / window_m**2:.2f}); lower the density")
+            c = rng.random(2) * window_m - window_m / 2
+            ok = True
+            for j, (cx, cy) in enumerate(centres):
+                ddx = (c[0] - cx + window_m / 2) % window_m - window_m / 2
+                ddy = (c[1] - cy + window_m / 2) % window_m - window_m / 2
+                if ddx * ddx + ddy * ddy < (base[i] + base[j]) ** 2:
+                    ok = False
+                    break
+            if ok:
+                centres.append((float(c[0]), float(c[1])))
+                break
+    x, y, X, Y = _mesh(window_m, n, 2)
+    h = np.zeros(X.shape)
+    slope = np.zeros(X.shape)
+    on_cap = np.zeros(X.shape, bool)
+    for (cx, cy), top in zip(centres, tops, strict=True):
+        ddx = (X - cx + window_m / 2) % window_m - window_m / 2
+        ddy = (Y - cy + window_m / 2) % window_m - window_m / 2
+        hc, sc = _cap(ddx, ddy, cap_radius_m, top)
+        cap = hc > 0
+        h = np.where(cap, hc, h)
+        slope = np.where(cap, sc, slope)
+        on_cap |= cap
+    return Surface(x, y, h, slope, on_cap if caps_only else np.ones(h.shape, bool),
+                   "asperities",
+                   {"count": count, "centres_m": centres, "tops_m": tops.tolist(),
+                    "density_per_m2": count / window_m**2, "cap_radius_m": cap_radius_m,
+                    "caps_only": caps_only,
+                    "cap_radius_cells": float(np.mean(base)) / (window_m / n)})
+
+
+def from_file(path, window_m: float, n: int | None = None) -> Surface:
+    """A square height map (.npy, or .csv of numbers) spanning ``window_m``; x-slope by
+    centred differences (the file carries no geometry)."""
+    from pathlib import Path
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: height map not found")
+    try:
+        h = np.load(path) if path.suffix == ".npy" else np.loadtxt(path, delimiter=",")
+    except Exception as exc:  # noqa: BLE001 - the user's file
+        raise InputError(f"{path}: not a readable height map ({exc})") from None
+    h = np.asarray(h, float)
+    if h.ndim != 2 or h.shape[0] != h.shape[1]:
+        raise InputError(f"{path}: expected a square 2-D height map, got shape {h.shape}")
+    if not np.isfinite(h).all():
+        raise InputError(f"{path}: the height map holds NaN or inf")
+    if n is not None and n != h.shape[0]:
+        raise InputError(f"{path}: the map is {h.shape[0]}² but [contact] grid = {n}")
+    m = h.shape[0]
+    x = _grid(window_m, m)
+    d = window_m / m
+    slope = (np.roll(h, -1, axis=1) - np.roll(h, 1, axis=1)) / (2 * d)
+    return Surface(x, x.copy(), h, slope, np.ones(h.shape, bool), "file", {"path": str(path)})
+
+
+__all__ = ["Surface", "asperities", "from_file", "sinusoid", "sphere"]
