@@ -172,8 +172,12 @@ class MasterCurve:
     loss_Pa: NDArray
 
 
-def _pair_shift(f_ref, g_ref, f, g) -> float | None:
-    """log10 shift s that puts isotherm (f, g) onto (f_ref, g_ref): overlap of log G', G''."""
+SUPERPOSITION_TOLERANCE_DEC = 0.1  # RMS mismatch of log G', log G'' after the best shift
+
+
+def _pair_shift(f_ref, g_ref, f, g) -> tuple[float, float] | None:
+    """log10 shift s that puts isotherm (f, g) onto (f_ref, g_ref), and the RMS mismatch of
+    log G', log G'' (decades) over the overlap at that shift."""
     lf_ref, lf = np.log10(f_ref), np.log10(f)
 
     def cost(s):
@@ -196,7 +200,7 @@ def _pair_shift(f_ref, g_ref, f, g) -> float | None:
     i = int(np.argmin(costs))
     lo, hi = trial[max(i - 1, 0)], trial[min(i + 1, trial.size - 1)]
     res = optimize.minimize_scalar(cost, bounds=(lo, hi), method="bounded")
-    return float(res.x)
+    return float(res.x), float(np.sqrt(res.fun / 2))
 
 
 def master_curve(path: str | Path, reference_C: float) -> MasterCurve:
@@ -238,20 +242,26 @@ def master_curve(path: str | Path, reference_C: float) -> MasterCurve:
                        (d["storage_Pa"].to_numpy(float), d["loss_Pa"].to_numpy(float))))
     shifts = [0.0]
     for k in range(1, temps.size):
-        s = _pair_shift(curves[k - 1][0], curves[k - 1][1], curves[k][0], curves[k][1])
-        if s is None:
+        found = _pair_shift(curves[k - 1][0], curves[k - 1][1], curves[k][0], curves[k][1])
+        if found is None or found[1] > SUPERPOSITION_TOLERANCE_DEC:
+            how = "" if found is None else f" (best mismatch {found[1]:.2f} decades)"
             raise InputError(f"{path}: the isotherms at {temps[k - 1]:g} °C and {temps[k]:g} °C "
-                             "do not overlap for any shift: time–temperature superposition "
-                             "cannot join them")
-        shifts.append(shifts[-1] + s)
+                             f"do not overlap for any shift{how}: time–temperature "
+                             "superposition cannot join them")
+        shifts.append(shifts[-1] + found[0])
     shifts = np.array(shifts)
     shifts -= np.interp(reference_C, temps[::-1], shifts[::-1])  # a_T(T_ref) = 1
 
     def wlf(T, c1, c2):
         return -c1 * (T - reference_C) / (c2 + T - reference_C)
 
+    import warnings
+
     try:
-        (c1, c2), _ = optimize.curve_fit(wlf, temps, shifts, p0=(8.0, 150.0), maxfev=20000)
+        with warnings.catch_warnings():  # two isotherms fit WLF exactly: no covariance
+            warnings.simplefilter("ignore", optimize.OptimizeWarning)
+            (c1, c2), _ = optimize.curve_fit(wlf, temps, shifts, p0=(8.0, 150.0),
+                                             maxfev=20000)
         rms = float(np.sqrt(np.mean((wlf(temps, c1, c2) - shifts) ** 2)))
     except RuntimeError:
         c1, c2, rms = math.nan, math.nan, math.nan

@@ -1,0 +1,166 @@
+"""The contact solvers against the oracles of PHYSICS.md §4."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.contact.friction import friction
+from pipeline.contact.solver import Kernel, active_set, polonsky_keer, solve_contact
+from pipeline.contact.surfaces import asperities, sinusoid, sphere
+from pipeline.errors import InputError
+from pipeline.materials import Prony, elastic
+from pipeline.mechanics.hertz import hertz_sphere
+
+E, NU = 3e6, 0.5
+ES = E / (1 - NU**2)
+G0, TAU = 1e6, 1e-3  # standard linear solid: G(t) = G0 + G1 e^{-t/τ}
+
+
+def sls(ratio):
+    return Prony(G0, (G0 * (ratio - 1),), (TAU,))
+
+
+def _hertz_case(n=128):
+    L, R = 1e-3, 10e-3
+    a = L / 6
+    W = 4 * ES * a**3 / (3 * R)
+    return sphere(L, n, R), W, W / L**2, R
+
+
+def test_hertz_sphere_and_complementarity():
+    s, W, pbar, R = _hertz_case()
+    sol = solve_contact(s, elastic(E, NU), pbar, tol=1e-10)
+    assert sol.converged and sol.solver == "polonsky-keer"
+    hz = hertz_sphere(W, R, E, NU)
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    r = np.hypot(X, Y)
+    inner = r < 0.8 * hz.radius_m
+    # a/dx = 21 here: the interior within 1 % of p0, the radius within 2 %
+    assert np.max(np.abs(sol.pressure_Pa - hz.pressure(r))[inner]) < 0.01 * hz.peak_pressure_Pa
+    assert math.sqrt(sol.contact_fraction * 1e-6 / math.pi) == pytest.approx(hz.radius_m,
+                                                                           rel=0.02)
+    assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-12)  # load balance
+    assert np.all(sol.pressure_Pa >= 0)
+    assert sol.gap_m.min() > -1e-6 * np.ptp(s.height_m)  # no penetration
+    assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
+    # the non-symmetric solver on the same (symmetric) problem gives the same answer
+    other = active_set(s, Kernel(s, elastic(E, NU), 0.0), pbar, tol=1e-10)
+    assert other.converged
+    assert np.max(np.abs(other.pressure_Pa - sol.pressure_Pa)) < 1e-6 * hz.peak_pressure_Pa
+
+
+def test_hertz_cylinder_plane_strain():
+    L, R, n = 1e-3, 20e-3, 2048
+    a = L / 16  # 1-D periodic images press harder than in 2-D: 1.3 % at L = 8a, 0.3 % here
+    Wl = math.pi * a * a * ES / (4 * R)  # a² = 4W'R/(πE*)
+    s = sphere(L, n, R, ndim=1)
+    sol = solve_contact(s, elastic(E, NU), Wl / L, tol=1e-10)
+    p0 = 2 * Wl / (math.pi * a)
+    x = s.x_m
+    inner = np.abs(x) < 0.8 * a
+    exact = p0 * np.sqrt(np.clip(1 - (x / a) ** 2, 0, None))
+    assert np.max(np.abs(sol.pressure_Pa - exact)[inner]) < 0.01 * p0
+    assert sol.contact_fraction * L / 2 == pytest.approx(a, rel=0.02)
+
+
+def test_westergaard_partial_and_full_contact():
+    lam, delta, n = 1e-3, 1e-6, 512
+    s = sinusoid(lam, n, delta, lam, ndim=1)
+    pstar = math.pi * ES * delta / lam
+    sol = solve_contact(s, elastic(E, NU), 0.3 * pstar, tol=1e-10)
+    a = lam / math.pi * math.asin(math.sqrt(0.3))  # half-width: sin²(πa/λ) = p̄/p*
+    assert sol.contact_fraction * lam / 2 == pytest.approx(a, rel=0.01)
+    full = solve_contact(s, elastic(E, NU), 1.5 * pstar, tol=1e-10)
+    assert full.contact_fraction == 1.0 and full.converged
+
+
+@pytest.mark.parametrize("ndim, n", [(1, 256), (2, 64)])
+@pytest.mark.parametrize("ratio", [10, 1000])
+def test_viscoelastic_sinusoid_is_exact_at_every_speed(ndim, n, ratio):
+    """Full contact: τ_v = ¼ Δ² k² Im E*(kv), from vτ/λ = 1e-4 to 1e4 (measured ≤ 1e-10)."""
+    m = sls(ratio)
+    lam, delta = 1e-3, 2e-6
+    k = 2 * math.pi / lam
+    s = sinusoid(lam, n, delta, lam, ndim=ndim)
+    for vr in (1e-4, 1e-2, 1.0, 1e2, 1e4):
+        v = vr * lam / TAU
+        Es = m.contact_modulus(k * v)
+        sol = solve_contact(s, m, 3 * abs(Es) * math.pi * delta / lam, v, tol=1e-10)
+        assert sol.converged and sol.contact_fraction == 1.0
+        f = friction(sol, s, Kernel(s, m, v))
+        exact = 0.25 * delta**2 * k**2 * Es.imag
+        for got in (f.tau_slope_Pa, f.tau_displacement_Pa, f.tau_fourier_Pa):
+            assert got == pytest.approx(exact, rel=5e-3)
+
+
+@pytest.fixture(scope="module")
+def visco_sphere():
+    L, R, n = 1e-3, 10e-3, 64
+    a = L / 6
+    W = 4 * 4 * G0 * a**3 / (3 * R)
+    return sphere(L, n, R), W / L**2, a
+
+
+@pytest.mark.parametrize("ratio", [10, 1000])
+def test_viscoelastic_sphere_converges_at_every_speed(visco_sphere, ratio):
+    """Active set + GMRES converges from vτ/a = 1e-4 to 1e4; friction vanishes at both ends
+    and peaks between; the three routes agree where the contact is resolved."""
+    s, pbar, a = visco_sphere
+    m = sls(ratio)
+    taus = []
+    for vr in (1e-4, 1e-2, 1.0, 1e2, 1e4):
+        v = vr * a / TAU
+        sol = solve_contact(s, m, pbar, v, tol=1e-8)
+        assert sol.converged, sol.warnings
+        assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
+        taus.append(friction(sol, s, Kernel(s, m, v)).tau_v_Pa)
+    assert all(t > 0 for t in taus)
+    # far below the loss peak (which moves to lower speed for the stiffer glass) and above it
+    v_low = 1e-4 * a / TAU / ratio**1.5
+    low = friction(solve_contact(s, m, pbar, v_low, tol=1e-8), s, Kernel(s, m, v_low)).tau_v_Pa
+    assert max(taus) > 20 * low and max(taus) > 20 * taus[-1]
+
+
+def test_elastic_limits_symmetry_and_real_modulus(visco_sphere):
+    s, pbar, a = visco_sphere
+    m = sls(10)
+    slow = solve_contact(s, m, pbar, 1e-6 * a / TAU, tol=1e-10)
+    el0 = solve_contact(s, elastic(3 * G0, 0.5), pbar, tol=1e-10)
+    assert np.max(np.abs(slow.pressure_Pa - el0.pressure_Pa)) < 1e-3 * el0.pressure_Pa.max()
+    # v → ∞: glassy Hertz.  Checked on a cylinder: in 2-D the modes with q_x = 0 (uniform
+    # along x, hence static) keep the rubbery modulus in a periodic window at any speed
+    cyl = sphere(1e-3, 512, 20e-3, ndim=1)
+    fast = solve_contact(cyl, m, 20.0, 1e6 * a / TAU, tol=1e-10)
+    elinf = solve_contact(cyl, elastic(3 * G0 * 10, 0.5), 20.0, tol=1e-10)
+    assert np.max(np.abs(fast.pressure_Pa - elinf.pressure_Pa)) < 1e-3 * elinf.pressure_Pa.max()
+    # v → −v mirrors the pressure and the friction
+    v = a / TAU
+    fwd = solve_contact(s, m, pbar, v, tol=1e-10)
+    back = solve_contact(s, m, pbar, -v, tol=1e-10)
+    mirrored = back.pressure_Pa[:, ::-1]  # the cell-centred grid is symmetric about x = 0
+    assert np.max(np.abs(fwd.pressure_Pa - mirrored)) < 1e-6 * fwd.pressure_Pa.max()
+    f1 = friction(fwd, s, Kernel(s, m, v)).tau_v_Pa
+    f2 = friction(back, s, Kernel(s, m, -v)).tau_v_Pa
+    assert f2 == pytest.approx(-f1, rel=1e-6)
+    # the rubber leads: the contact shifts towards −x (the side the rubber comes from)
+    X, _ = np.meshgrid(s.x_m, s.y_m)
+    assert np.sum(X * fwd.pressure_Pa) < 0
+    # a real modulus dissipates nothing
+    assert abs(friction(el0, s, Kernel(s, elastic(3 * G0, 0.5), 0.0)).tau_v_Pa) < 1e-9 * pbar
+
+
+def test_hard_cases_have_a_clear_diagnosis():
+    s, _, pbar, _ = _hertz_case(64)
+    with pytest.raises(InputError, match="mean pressure must be > 0"):
+        solve_contact(s, elastic(E, NU), 0.0)
+    # hemispherical caps (h/R = 1) on a plane, contact on the caps only: stable, converged
+    surf = asperities(1e-6, 128, 20e12, 40e-9, 40e-9, 0.0, seed=2)
+    sol = solve_contact(surf, sls(10), 0.2e6, 1e-3, tol=1e-8)
+    assert sol.converged and np.all(sol.pressure_Pa[~surf.contact_allowed] == 0)
+    assert np.isfinite(friction(sol, surf, Kernel(surf, sls(10), 1e-3)).tau_v_Pa)
+    # an iteration cap reached is reported, never silent
+    capped = polonsky_keer(s, Kernel(s, elastic(E, NU), 0.0), pbar, tol=1e-14, max_iterations=3)
+    assert not capped.converged and "did not reach" in capped.warnings[0]

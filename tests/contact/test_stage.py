@@ -1,0 +1,78 @@
+"""The contact stage and command: scene → contact.json / contact.npz, errors exit 2."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.cli import main
+from pipeline.io import load_npz
+from pipeline.run import run_scene
+from pipeline.scene import load_scene
+from tests.conftest import SAMPLES, write_toml
+
+SINUS = {
+    "scene": {"name": "sinus", "seed": 0, "effects": ["viscoelastic"], "preset": "draft"},
+    "sliding": {"velocity_m_s": 1.0},
+    "substrate": {"youngs_modulus_Pa": 3e6, "poisson_ratio": 0.5},
+    "material": {"equilibrium_shear_modulus_Pa": 1e6, "shear_moduli_Pa": [9e6],
+                 "relaxation_times_s": [1e-3]},
+    "surface": {"kind": "sinusoid", "amplitude_m": 2e-6, "wavelength_m": 1e-3,
+                "dimension": 1},
+    "contact": {"mean_pressure_Pa": 1e6, "window_m": 1e-3},  # above p* = π|E*|Δ/λ: full
+}
+
+
+def test_contact_stage_is_the_exact_sinusoid(tmp_path):
+    rec = run_scene(load_scene(write_toml(tmp_path / "s.toml", SINUS)), tmp_path / "run")
+    assert [s["stage"] for s in rec.stages] == ["contact"]
+    out = json.loads((tmp_path / "run" / "contact" / "contact.json").read_text())
+    k, v = 2 * np.pi / 1e-3, 1.0
+    w = k * v
+    G = 1e6 + 9e6 * 1j * w * 1e-3 / (1 + 1j * w * 1e-3)
+    exact = 0.25 * (2e-6) ** 2 * k**2 * (4 * G).imag
+    assert out["tau_v_Pa"] == pytest.approx(exact, rel=1e-6)
+    assert out["contact_fraction"] == 1.0 and out["converged"]
+    assert {"tau_v_Pa", "mean_pressure_Pa", "contact_fraction", "converged", "iterations",
+            "wall_time_s", "error_estimate", "effects"} <= set(out)
+    assert out["error_estimate"]["tau_v_relative"] < 1e-6
+    npz = load_npz(tmp_path / "run" / "contact" / "contact.npz")
+    assert npz["pressure_Pa"].shape == (128,) and np.all(npz["pressure_Pa"] > 0)
+
+
+def test_without_viscoelastic_nothing_dissipates(tmp_path):
+    d = json.loads(json.dumps(SINUS))
+    d["scene"]["effects"] = []
+    d.pop("material")
+    run_scene(load_scene(write_toml(tmp_path / "e.toml", d)), tmp_path / "run")
+    out = json.loads((tmp_path / "run" / "contact" / "contact.json").read_text())
+    assert abs(out["tau_v_Pa"]) < 1e-9 and out["solver"] == "polonsky-keer"
+
+
+def test_shipped_asperity_scene_and_command(tmp_path, capsys):
+    assert main(["contact", str(SAMPLES / "contact_asperities.toml"), "--out",
+                 str(tmp_path / "c")]) == 0
+    out = json.loads((tmp_path / "c" / "contact.json").read_text())
+    assert out["converged"] and out["tau_v_Pa"] > 0
+    assert 0 < out["contact_fraction"] < 0.2  # on the caps only
+    assert out["surface"]["count"] == 30
+    err = capsys.readouterr().err
+    assert "tau_v" in err and "grid cells" in err  # the resolution warning at draft
+
+
+def test_contact_scene_errors(tmp_path, capsys):
+    d = json.loads(json.dumps(SINUS))
+    d["surface"] = {"kind": "asperities", "density_per_m2": 3e13, "cap_radius_m": 4e-8,
+                    "height_m": 3e-8}
+    d["contact"]["window_m"] = 1e-6
+    assert main(["contact", str(write_toml(tmp_path / "a.toml", d)), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "asperity_interaction" in capsys.readouterr().err
+    d = json.loads(json.dumps(SINUS))
+    d["surface"] = {"kind": "sinusoid", "amplitude_m": 1e-6}
+    assert main(["contact", str(write_toml(tmp_path / "b.toml", d)), "--out",
+                 str(tmp_path / "o")]) == 2
+    assert "needs wavelength_m" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "contact.json").exists()
