@@ -202,7 +202,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         # solved fast by Polonsky–Keer): its contact set is close to the viscoelastic one
         # (measured: 4 set updates instead of 29 with |E*| on a stiff SLS at low speed)
         p0 = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa,
-                           tol=max(tol, 1e-6)).pressure_Pa
+                           tol=max(tol, 1e-3)).pressure_Pa
     C = allowed & (p0 > 0)
     iters, residual, krylov_ok = 0, 0.0, True
     p = np.zeros(h.shape)
@@ -285,9 +285,13 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
 
 def solve_contact(surface: Surface, material: Prony, mean_pressure_Pa: float,
                   velocity_m_s: float = 0.0, tol: float = 1e-8,
-                  p0: NDArray | None = None) -> ContactSolution:
-    """Load-controlled contact: Polonsky–Keer for a real modulus (elastic, or no sliding),
-    the active-set GMRES solver otherwise.
+                  p0: NDArray | None = None, method: str = "auto") -> ContactSolution:
+    """Load-controlled contact.
+
+    ``method="auto"``: the active-set GMRES solver (its preconditioner, the whole-window
+    inverse, makes it 2× faster than Polonsky–Keer on an elastic 1024² Hertz problem), with
+    Polonsky–Keer taking over should an elastic active set not settle; 1-D elastic profiles go
+    to Polonsky–Keer directly.  ``"polonsky-keer"`` or ``"active-set"`` force one.
 
     Parameters
     ----------
@@ -303,15 +307,28 @@ def solve_contact(surface: Surface, material: Prony, mean_pressure_Pa: float,
         Relative tolerance (pressure change for Polonsky–Keer, Krylov residual for GMRES).
     p0
         A previous pressure map to start from (warm start across loads or speeds).
+    method
+        ``auto``, ``polonsky-keer`` or ``active-set``.
     """
+    if method not in ("auto", "polonsky-keer", "active-set"):
+        raise ValueError(f"unknown method {method!r}")
     if not mean_pressure_Pa > 0:
         from pipeline.errors import InputError
 
         raise InputError(f"the mean pressure must be > 0, got {mean_pressure_Pa:g} Pa")
     kernel = Kernel(surface, material, velocity_m_s)
-    if kernel.real:
+    if method == "polonsky-keer" or (method == "auto" and kernel.real and surface.ndim == 1):
+        if not kernel.real:
+            from pipeline.errors import InputError
+
+            raise InputError("Polonsky–Keer needs a real modulus (elastic, or no sliding)")
         return polonsky_keer(surface, kernel, mean_pressure_Pa, tol, p0=p0)
-    return active_set(surface, kernel, mean_pressure_Pa, tol, p0=p0)
+    sol = active_set(surface, kernel, mean_pressure_Pa, tol, p0=p0)
+    if not sol.converged and kernel.real and method == "auto":  # the robust elastic fallback
+        pk = polonsky_keer(surface, kernel, mean_pressure_Pa, tol, p0=sol.pressure_Pa)
+        pk.warnings.insert(0, "active set did not converge; Polonsky–Keer took over")
+        return pk
+    return sol
 
 
 __all__ = ["ContactSolution", "Kernel", "active_set", "polonsky_keer", "solve_contact"]

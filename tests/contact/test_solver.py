@@ -32,7 +32,7 @@ def _hertz_case(n=128):
 
 def test_hertz_sphere_and_complementarity():
     s, W, pbar, R = _hertz_case()
-    sol = solve_contact(s, elastic(E, NU), pbar, tol=1e-10)
+    sol = solve_contact(s, elastic(E, NU), pbar, tol=1e-10, method="polonsky-keer")
     assert sol.converged and sol.solver == "polonsky-keer"
     hz = hertz_sphere(W, R, E, NU)
     X, Y = np.meshgrid(s.x_m, s.y_m)

@@ -1,0 +1,127 @@
+"""The contact solver against tamaas 2.9 (optional: ``pip install tamaas``) on the same
+elastic problems: Hertz at 256²–1024² and one rough surface (an asperity field), tolerance
+1e-10; time (median of 3, 1 at 1024²), iterations, error against Hertz in the contact interior
+and the largest pressure difference to tamaas (relative to the peak).  Then the viscoelastic
+solver's time against the elastic one on the same grid, over speeds.
+
+Run:  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=2 python3 analyses/bench_contact.py
+Writes analyses/out/bench_contact.json and prints a table.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.contact.solver import solve_contact
+from pipeline.contact.surfaces import asperities, sphere
+from pipeline.materials import Prony, elastic
+from pipeline.mechanics.hertz import hertz_sphere
+
+OUT = Path(__file__).resolve().parent.parent / "analyses" / "out"
+E, NU = 3e6, 0.5
+
+
+def timed(fn, repeats):
+    ts, out = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t0)
+    return out, statistics.median(ts)
+
+
+def tamaas_solve(surface, pbar, tol):
+    import tamaas as tm
+
+    n = surface.x_m.size
+    L = surface.window_m
+    model = tm.ModelFactory.createModel(tm.model_type.basic_2d, [L, L], [n, n])
+    model.E, model.nu = E, NU
+    h = np.ascontiguousarray(surface.height_m - surface.height_m.max())
+    solver = tm.PolonskyKeerRey(model, h, tol)
+    solver.solve(pbar)
+    return np.array(model.traction).reshape(n, n).copy()
+
+
+def main() -> None:
+    try:
+        import tamaas  # noqa: F401
+        have = True
+        tm_version = tamaas.__version__
+    except ImportError:
+        have, tm_version = False, None
+        print("tamaas not installed: its columns are skipped", file=sys.stderr)
+    rows = []
+    L, R = 1e-3, 10e-3
+    a = L / 6
+    W = 4 * E / (1 - NU**2) * a**3 / (3 * R)
+    pbar = W / L**2
+    hz = hertz_sphere(W, R, E, NU)
+    cases = [(f"Hertz {n}²", sphere(L, n, R), pbar) for n in (256, 512, 1024)]
+    cases.append(("asperities 512²", asperities(1e-6, 512, 20e12, 40e-9, 30e-9, 5e-9, seed=1,
+                                                caps_only=False), 0.3e6))
+    for name, surf, pb in cases:
+        reps = 1 if surf.x_m.size >= 1024 else 3
+        row = {"case": name}
+        for method in ("auto", "polonsky-keer"):
+            sol, t = timed(lambda m=method, s=surf, p=pb: solve_contact(
+                s, elastic(E, NU), p, tol=1e-10, method=m), reps)
+            row[method] = {"time_s": t, "iterations": sol.iterations,
+                           "solver": sol.solver, "converged": sol.converged}
+            if name.startswith("Hertz"):
+                X, Y = np.meshgrid(surf.x_m, surf.y_m)
+                r = np.hypot(X, Y)
+                inner = r < 0.8 * hz.radius_m
+                row[method]["hertz_error"] = float(
+                    np.max(np.abs(sol.pressure_Pa - hz.pressure(r))[inner]) / hz.peak_pressure_Pa)
+            row[method]["pressure"] = sol.pressure_Pa
+        if have:
+            pt, t = timed(lambda s=surf, p=pb: tamaas_solve(s, p, 1e-10), reps)
+            row["tamaas"] = {"time_s": t}
+            for method in ("auto", "polonsky-keer"):
+                row[method]["max_diff_to_tamaas"] = float(
+                    np.max(np.abs(row[method]["pressure"] - pt)) / pt.max())
+        for method in ("auto", "polonsky-keer"):
+            row[method].pop("pressure")
+        rows.append(row)
+        line = f"{name:16s} auto {row['auto']['time_s']:6.2f} s ({row['auto']['iterations']} it)"
+        line += f"  PK {row['polonsky-keer']['time_s']:6.2f} s"
+        line += f" ({row['polonsky-keer']['iterations']} it)"
+        if have:
+            line += (f"  tamaas {row['tamaas']['time_s']:6.2f} s  speed-up "
+                     f"{row['tamaas']['time_s'] / row['auto']['time_s']:.1f}×  "
+                     f"|Δp|/p_max {row['auto']['max_diff_to_tamaas']:.1e}")
+        if "hertz_error" in row["auto"]:
+            line += f"  vs Hertz {row['auto']['hertz_error']:.1e}"
+        print(line, flush=True)
+    # viscoelastic against elastic on the same 256² sphere (standard linear solid)
+    visco = []
+    s = sphere(L, 256, R)
+    G0, tau = 1e6, 1e-3
+    pb = 4 * 4 * G0 * a**3 / (3 * R) / L**2
+    _, t_el = timed(lambda: solve_contact(s, elastic(3 * G0, 0.5), pb, tol=1e-8), 3)
+    for ratio in (10, 1000):
+        m = Prony(G0, (G0 * (ratio - 1),), (tau,))
+        for vr in (1e-4, 1e-2, 1.0, 1e2, 1e4):
+            sol, t = timed(lambda m=m, v=vr * a / tau: solve_contact(s, m, pb, v, tol=1e-8), 1)
+            visco.append({"ratio": ratio, "v_tau_over_a": vr, "time_s": t,
+                          "elastic_time_s": t_el, "converged": sol.converged,
+                          "iterations": sol.iterations, "updates": sol.outer_iterations})
+            print(f"SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}  {t:6.2f} s = "
+                  f"{t / t_el:5.1f}× elastic  converged {sol.converged}  "
+                  f"({sol.outer_iterations} set updates, {sol.iterations} GMRES)", flush=True)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "bench_contact.json").write_text(json.dumps(
+        {"machine": platform.platform(), "tamaas": tm_version, "elastic": rows,
+         "viscoelastic": visco}, indent=2))
+
+
+if __name__ == "__main__":
+    main()
