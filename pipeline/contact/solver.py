@@ -244,7 +244,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             count[0] += 1
 
         rhs = np.concatenate([h.ravel()[idx], [kappa * mean_pressure_Pa]])
-        restart = min(n + 1, 200)
+        # GMRES keeps `restart` vectors of the contact set's size: bound them to ~200 MB
+        restart = int(min(n + 1, 200, max(30, 2.5e7 // (n + 1))))
         z = z_prev
         for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
             z, _ = gmres(A, rhs, x0=z, rtol=tol, restart=restart,

@@ -164,3 +164,62 @@ def test_hard_cases_have_a_clear_diagnosis():
     # an iteration cap reached is reported, never silent
     capped = polonsky_keer(s, Kernel(s, elastic(E, NU), 0.0), pbar, tol=1e-14, max_iterations=3)
     assert not capped.converged and "did not reach" in capped.warnings[0]
+
+
+def test_prescribed_hertz_pressure_dissipation_matches_the_quadrature():
+    """No contact iteration: the Hertz pressure put on the grid, its dissipation by the Fourier
+    route against the continuous quadrature ∫ d²q/(2π)² |p̃(q)|² (2q_x/|q|)(−Im 1/E*) with the
+    analytic transform p̃(q) = 2π p0 a² (sin qa − qa cos qa)/(qa)³ (Persson's structure).
+    The periodic window misses the wavelengths longer than itself: −24 % at L = 10a, −1.4 %
+    at L = 40a (PHYSICS.md §3: −12 % at 16a)."""
+    from pipeline.contact.solver import ContactSolution
+
+    a, p0 = 1e-4, 1e5
+    m, v = sls(10), a / TAU
+    q = np.linspace(1e-4, 400, 8000) / a
+    th = np.linspace(0, 2 * np.pi, 1441)[:-1]
+    Q, T = np.meshgrid(q, th)
+    qa = Q * a
+    pq = 2 * np.pi * p0 * a * a * (np.sin(qa) - qa * np.cos(qa)) / qa**3
+    integrand = np.abs(pq) ** 2 * 2 * np.cos(T) * (-np.imag(1 / m.contact_modulus(
+        Q * np.cos(T) * v)))
+    dissipation = np.sum(integrand * Q) * (q[1] - q[0]) * (th[1] - th[0]) / (2 * np.pi) ** 2
+
+    def on_grid(L, n):
+        s = sphere(L, n, 10 * L)
+        X, Y = np.meshgrid(s.x_m, s.y_m)
+        p = p0 * np.sqrt(np.clip(1 - (X**2 + Y**2) / a**2, 0, None))
+        sol = ContactSolution(p, p * 0, p * 0, p > 0, float(p.mean()), 0.0, 0.0, True, 0, 0,
+                              0.0, "given", 0.0)
+        f = friction(sol, s, Kernel(s, m, v))
+        assert f.tau_fourier_Pa == pytest.approx(f.tau_displacement_Pa, rel=1e-10)  # Parseval
+        return f.tau_fourier_Pa * L * L  # the force, independent of the window
+
+    assert on_grid(40 * a, 1024) == pytest.approx(dissipation, rel=0.03)
+    assert on_grid(10 * a, 256) < 0.9 * dissipation
+
+
+def test_three_friction_routes_agree_on_a_resolved_sphere(visco_sphere):
+    s, pbar, a = visco_sphere
+    m = sls(10)
+    sol = solve_contact(s, m, pbar, a / TAU, tol=1e-10)
+    f = friction(sol, s, Kernel(s, m, a / TAU))
+    assert f.spread < 0.02  # measured 0.7 % at 64² (a/dx = 11), 0.06 % at 128²
+
+
+def test_window_too_small_for_slow_relaxations_warns(tmp_path):
+    from pipeline.contact.model import run_contact
+    from pipeline.scene import scene_from_dict
+
+    d = {"scene": {"name": "w", "seed": 0, "effects": ["viscoelastic"], "preset": "draft"},
+         "sliding": {"velocity_m_s": 1e-3},
+         "substrate": {"youngs_modulus_Pa": 3e6, "poisson_ratio": 0.5},
+         "material": {"equilibrium_shear_modulus_Pa": 1e6, "shear_moduli_Pa": [1e6, 1e6],
+                      "relaxation_times_s": [1.0, 1e-7]},
+         "surface": {"kind": "sphere", "radius_m": 1e-5},
+         "contact": {"mean_pressure_Pa": 1e4, "window_m": 1e-6}}
+    res = run_contact(scene_from_dict(d, tmp_path / "w.toml"))
+    assert any("too small for the slowest relaxations" in w for w in res.record["warnings"])
+    d["material"]["relaxation_times_s"] = [1e-9, 1e-7]  # all fast: no warning
+    res = run_contact(scene_from_dict(d, tmp_path / "w.toml"))
+    assert not any("slowest relaxations" in w for w in res.record["warnings"])
