@@ -12,7 +12,9 @@ model (PHYSICS.md §5).  Several random placements a point; each figure states i
 (grid, tolerance) and run time.
 
 Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/seed_model_figures.py [--preset draft|standard]
-Writes analyses/out/seed_model_*.png and seed_model.json.
+      [--material PRONY.csv]   (a user model; e.g. analyses/pdms_high_loss_prony.csv, the
+      default's relaxing moduli ×40 — the G″ the seed's own estimate implies)
+Writes analyses/out/seed_model_*.png and seed_model*.json.
 """
 
 from __future__ import annotations
@@ -39,8 +41,11 @@ R, H, H_SD, V, L = 38.5e-9, 30e-9, 5e-9, 1e-3, 1.0e-6
 SEEDS = (1, 2, 3)
 
 
-def tau_v(density, pressure, n, tol, caps_only=True, height=H, seed=1, material=None):
-    m = material or default_pdms()
+MATERIAL = default_pdms()
+
+
+def tau_v(density, pressure, n, tol, caps_only=True, height=H, seed=1):
+    m = MATERIAL
     s = asperities(L, n, density, R, height, H_SD if height == H else 0.0, seed=seed,
                    caps_only=caps_only)
     sol = solve_contact(s, m, pressure, V, tol)
@@ -56,11 +61,22 @@ def mean_over_seeds(**kw):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="standard", choices=list(PRESET_GRID))
+    ap.add_argument("--material", help="a Prony CSV (relaxation_time_s, shear_modulus_Pa) "
+                                       "instead of the default PDMS model")
     args = ap.parse_args()
+    global MATERIAL
+    tag = ""
+    if args.material:
+        from pipeline.materials import read_prony_csv
+
+        MATERIAL = read_prony_csv(args.material)
+        tag = "_" + Path(args.material).stem
     n, tol = PRESET_GRID[args.preset]
-    label = f"preset {args.preset} ({n}², tol {tol:g}), {len(SEEDS)} seeds a point"
+    label = (f"preset {args.preset} ({n}², tol {tol:g}), {len(SEEDS)} seeds a point, "
+             f"{Path(MATERIAL.source).name}")
     OUT.mkdir(parents=True, exist_ok=True)
-    out: dict = {"preset": args.preset, "grid": n, "tolerance": tol}
+    out: dict = {"preset": args.preset, "grid": n, "tolerance": tol,
+                 "material": MATERIAL.to_dict()}
 
     # 1. suspended state
     t0 = time.perf_counter()
@@ -91,7 +107,7 @@ def main() -> None:
     ax.set_title(f"suspended state, v = 1 mm/s\n{label}, "
                  f"{out['suspended']['wall_time_s']:.0f} s", fontsize=8)
     ax.legend(fontsize=7)
-    fig.savefig(OUT / "seed_model_suspended.png", dpi=120)
+    fig.savefig(OUT / f"seed_model_suspended{tag}.png", dpi=120)
     plt.close(fig)
     print(f"suspended: exponents in p {[round(table[k]['exponent_p'], 2) for k in table]}, "
           f"in φ {np.round(ex_phi, 2).tolist()} ({out['suspended']['wall_time_s']:.0f} s)",
@@ -116,7 +132,7 @@ def main() -> None:
     ax.set_title(f"partial contact, p = 0.3 MPa\n{label}, "
                  f"{out['partial']['wall_time_s']:.0f} s", fontsize=8)
     ax.legend(fontsize=7)
-    fig.savefig(OUT / "seed_model_partial.png", dpi=120)
+    fig.savefig(OUT / f"seed_model_partial{tag}.png", dpi=120)
     plt.close(fig)
     print(f"partial: slope {slope:.3g} N ({out['partial']['wall_time_s']:.0f} s)", flush=True)
 
@@ -134,11 +150,11 @@ def main() -> None:
     ax.set_ylabel("τ_v / φ (N)")
     ax.set_title(f"φ = 30 µm⁻², p = 0.3 MPa, suspended\n{label}, "
                  f"{out['height']['wall_time_s']:.0f} s", fontsize=8)
-    fig.savefig(OUT / "seed_model_height.png", dpi=120)
+    fig.savefig(OUT / f"seed_model_height{tag}.png", dpi=120)
     plt.close(fig)
     print(f"height: τ_v/φ {np.round(per, 12).tolist()} ({out['height']['wall_time_s']:.0f} s)",
           flush=True)
-    (OUT / "seed_model.json").write_text(json.dumps(out, indent=2))
+    (OUT / f"seed_model{tag}.json").write_text(json.dumps(out, indent=2))
 
 
 if __name__ == "__main__":
