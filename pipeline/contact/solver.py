@@ -125,6 +125,26 @@ class Kernel:
         return sfft.irfftn(inv * sfft.rfftn(u, workers=WORKERS), self.shape, workers=WORKERS)
 
 
+DENSE_MAX = 1500  # contact sets up to this size are solved by a dense LU
+
+
+def _bordered(kernel: Kernel, idx: NDArray, load_row: float) -> NDArray:
+    """[K_CC −1; load_row·1ᵀ 0] from the periodic real-space kernel, for the points idx."""
+    k = sfft.irfftn(kernel.hat, kernel.shape, workers=WORKERS)
+    n = idx.size
+    A = np.empty((n + 1, n + 1))
+    if len(kernel.shape) == 1:
+        A[:n, :n] = k[(idx[:, None] - idx[None, :]) % kernel.shape[0]]
+    else:
+        ny, nx = kernel.shape
+        iy, ix = np.divmod(idx, nx)
+        A[:n, :n] = k[(iy[:, None] - iy[None, :]) % ny, (ix[:, None] - ix[None, :]) % nx]
+    A[:n, n] = -1.0
+    A[n, :n] = load_row
+    A[n, n] = 0.0
+    return A
+
+
 def _finish(kernel, surface, p, solver, t0, it, outer, residual, converged, warnings):
     u = kernel(p)
     h = surface.height_m
@@ -213,6 +233,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))  # balances the load row
     # preconditioner: the inverse of the whole-window operator, |q| E*(q_x v)/2
     inv = np.where(kernel.q > 0, 0.5 * kernel.q * kernel.modulus, 0.0)
+    loose = max(tol, 1e-4) if tol < 1e-4 else None
     while outer < max_outer:
         outer += 1
         idx = np.flatnonzero(C.ravel())
@@ -244,18 +265,44 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             count[0] += 1
 
         rhs = np.concatenate([h.ravel()[idx], [kappa * mean_pressure_Pa]])
+        if n <= DENSE_MAX:
+            # a small contact set: the bordered matrix from the real-space kernel, solved
+            # directly (cheaper than Krylov there, and immune to the operator's non-normality)
+            z = np.linalg.solve(_bordered(kernel, idx, kappa / N), rhs)
+            residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
+            iters += 1
+            krylov_ok = residual <= 10 * tol or residual < 1e-10
+            loose = None
+            c = z[n]
+            p = np.zeros(N)
+            p[idx] = z[:n]
+            p = p.reshape(h.shape)
+            gap = kernel(p) - h - c
+            scale = max(float(np.ptp(h)), 1e-300)
+            leave = C & (p < 0)
+            join = allowed & ~C & (gap < -tol * scale)
+            history.append(int(C.sum()))
+            if not leave.any() and not join.any():
+                converged = krylov_ok
+                break
+            C = C & ~leave if leave.any() else C | join
+            z_prev = None
+            continue
         # GMRES keeps `restart` vectors of the contact set's size: bound them to ~200 MB
         restart = int(min(n + 1, 200, max(30, 2.5e7 // (n + 1))))
         z = z_prev
+        # inexact while the set still moves (a loose solve tells who leaves and who joins),
+        # the full tolerance once it has settled
+        rtol = tol if loose is None else loose
         for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
-            z, _ = gmres(A, rhs, x0=z, rtol=tol, restart=restart,
+            z, _ = gmres(A, rhs, x0=z, rtol=rtol, restart=restart,
                          maxiter=max(1, max_krylov // restart), M=M, callback=cb,
                          callback_type="pr_norm")
             residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
-            if residual <= 10 * tol:
+            if residual <= 10 * rtol:
                 break
         iters += count[0]
-        krylov_ok = residual <= 10 * tol  # GMRES tests a preconditioned residual
+        krylov_ok = residual <= 10 * tol
         c = z[n]
         p = np.zeros(N)
         p[idx] = z[:n]
@@ -266,6 +313,10 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         join = allowed & ~C & (gap < -tol * scale)
         history.append(int(C.sum()))
         if not leave.any() and not join.any():
+            if loose is not None:  # settled at the loose tolerance: confirm at the full one
+                loose = None
+                z_prev = z
+                continue
             converged = krylov_ok
             break
         # points with tension leave first; penetrating points join only once none leaves
