@@ -13,16 +13,23 @@ load.
 
 Two solvers:
 
-- elastic (a real modulus, or no sliding): Polonsky–Keer conjugate gradients (1999) — CG on the
-  contact set with the mean gap removed, conjugacy reset when the set changes, p < 0 clipped,
-  penetrating points re-admitted, rescaling to the load; stop when Σ|p − p_old| / Σp < tol;
-- viscoelastic (steady sliding): the operator is not symmetric and Polonsky–Keer stalls, so an
-  active-set loop solves, on each trial contact set C, K_CC a = h_C and K_CC b = 1 by GMRES
-  (FFT mat-vecs, warm-started) and sets p_C = a + c b with c from the load; points with p < 0
-  leave C, penetrating points join it, until C no longer changes.  Converged means both the
-  set and the Krylov solves converged; otherwise the result says so.
+- Polonsky–Keer conjugate gradients (1999), for a real modulus only — CG on the contact set
+  with the mean gap removed, conjugacy reset when the set changes, p < 0 clipped, penetrating
+  points re-admitted, rescaling to the load; stop when Σ|p − p_old| / Σp < tol;
+- an active set, for any modulus (the moving-frame viscoelastic operator is not symmetric,
+  and Polonsky–Keer stalls on it): on each trial contact set C the bordered system
+  [K_CC −1; 1ᵀ 0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs, preconditioned
+  by the whole-window inverse |q|E*/2 (exact in full contact), loose while the set still moves
+  and at the full tolerance once it has settled, or by a dense LU for sets of ≤ ``DENSE_MAX``
+  points.  Points with p < 0 leave C first; penetrating points join once none leaves, until C
+  no longer changes.  Converged means both the set and the linear solves converged;
+  otherwise the result says so.  It starts from the elastic contact with Re E*.
 
-Float64, rfft with ``scipy.fft`` workers; the memory is a few N² arrays.
+:func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
+as the elastic fallback and for 1-D elastic profiles.
+
+Float64, rfft with ``scipy.fft`` workers; the memory is a few N² arrays plus at most ~200 MB of
+Krylov vectors.
 """
 
 from __future__ import annotations
