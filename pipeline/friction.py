@@ -1,4 +1,9 @@
-"""Friction from the stress maps: the local friction law τ(p).
+"""Friction: the average frictional shear stress τ̄ = F_T/A, and the local law τ(p).
+
+:func:`average_friction` takes the steady plateau of the force log (the start-up transient
+excluded by the same plateau finder as the displacement stage, the window reported) and a
+contact area: measured in the images when the contact is visible there, else the Hertz area at
+the measured load; the pressure map's support and Hertz are reported beside it as checks.
 
 The paper's central claim is that the local frictional shear stress does not depend on the
 local contact pressure.  :func:`shear_pressure_law` fits τ = τ0 + α p over the inner part of
@@ -117,4 +122,109 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
                             covariance_source=source)
 
 
-__all__ = ["LocalFrictionLaw", "shear_pressure_law"]
+@dataclass(frozen=True)
+class AverageFriction:
+    """τ̄ = F_T / A of one experiment, with its pieces and their uncertainties (SI).
+
+    Attributes
+    ----------
+    tangential_force_N, tangential_force_sd_N
+        Friction force over the steady plateau and the uncertainty of its mean (standard
+        error ⊕ calibration).
+    tangential_force_spread_N
+        Standard deviation of the force over the plateau (stick-slip shows here).
+    normal_force_N
+        Mean normal force over the plateau.
+    window_s
+        The steady window used.
+    area_m2, area_sd_m2, area_source
+        The contact area, its uncertainty and where it comes from.
+    tau_mean_Pa, tau_mean_sd_Pa
+        τ̄ and its uncertainty.
+    checks
+        Other estimates of the area (m²): ``images``, ``hertz``, ``pressure_map``; and τ̄ from
+        the shear map (mean of −shear_x over the contact), Pa.
+    warnings
+        The plateau's doubts and disagreements between the areas.
+    """
+
+    tangential_force_N: float
+    tangential_force_sd_N: float
+    tangential_force_spread_N: float
+    normal_force_N: float
+    window_s: tuple[float, float]
+    area_m2: float
+    area_sd_m2: float
+    area_source: str
+    tau_mean_Pa: float
+    tau_mean_sd_Pa: float
+    checks: dict
+    warnings: list
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: float,
+                     poisson_ratio: float, steady_tolerance: float = 0.002,
+                     force_relative_sd: float = 0.005, image_area=None,
+                     stress=None) -> AverageFriction:
+    """τ̄ = F_T/A over steady sliding.
+
+    Parameters
+    ----------
+    force_log : pipeline.forcelog.ForceLog
+        The force log.
+    lens_radius_m, youngs_modulus_Pa, poisson_ratio
+        For the Hertz area at the measured load.
+    steady_tolerance
+        Band around the friction plateau that counts as steady.
+    force_relative_sd
+        Calibration uncertainty of the force sensor, relative.
+    image_area : pipeline.imaging.contact_area.ContactArea, optional
+        The contact measured in the images; used when visible.
+    stress : pipeline.inversion.StressMap, optional
+        The stress maps: their contact mask's area and mean shear are reported as checks.
+    """
+    from pipeline.forcelog import find_plateau
+    from pipeline.mechanics.hertz import hertz_sphere
+
+    p = find_plateau(force_log.time_s, force_log.tangential_force_N, steady_tolerance)
+    sel = p.contains(force_log.time_s)
+    ft = force_log.tangential_force_N[sel]
+    fn = force_log.normal_force_N[sel]
+    F = float(ft.mean())
+    F_sd = float(np.hypot(p.noise / np.sqrt(max(sel.sum(), 1)), force_relative_sd * abs(F)))
+    N = float(fn.mean())
+    warnings = [p.warning] if p.warning else []
+    hz = hertz_sphere(N, lens_radius_m, youngs_modulus_Pa, poisson_ratio)
+    a_hz = float(np.pi * hz.radius_m**2)
+    checks: dict = {"hertz_m2": a_hz, "hertz_radius_m": hz.radius_m}
+    if image_area is not None:
+        checks["images_m2"] = image_area.area_m2 if image_area.visible else None
+        checks["images_contrast"] = image_area.contrast
+    if stress is not None:
+        d = float(stress.x_m[1] - stress.x_m[0])
+        checks["pressure_map_m2"] = float(stress.contact_mask.sum() * d * d)
+        checks["shear_map_tau_Pa"] = float(np.mean(-stress.shear_x_Pa[stress.contact_mask]))
+    if image_area is not None and image_area.visible:
+        A = image_area.area_m2
+        A_sd = float(2 * np.pi * image_area.radius_m * image_area.radius_sd_m)
+        source = "images (contact shading)"
+        if abs(A / a_hz - 1) > 0.1:
+            warnings.append(f"the contact area in the images ({A:.4g} m²) differs from "
+                            f"Hertz's at the measured load ({a_hz:.4g} m²) by "
+                            f"{100 * (A / a_hz - 1):+.0f} %")
+    else:
+        A = a_hz
+        # Hertz: A ∝ (F R / E*)^(2/3); E is the weakest link: 5 % on E gives 3.3 % on A
+        A_sd = 0.033 * A
+        source = ("Hertz at the measured load (the contact is not visible in the images; "
+                  "E taken as 5 % uncertain)")
+    tau = F / A
+    tau_sd = float(abs(tau) * np.hypot(F_sd / F, A_sd / A)) if F else float("nan")
+    return AverageFriction(F, F_sd, float(ft.std()), N, (p.start_s, p.end_s), float(A),
+                           float(A_sd), source, float(tau), tau_sd, checks, warnings)
+
+
+__all__ = ["AverageFriction", "LocalFrictionLaw", "average_friction", "shear_pressure_law"]

@@ -206,6 +206,53 @@ def _run_invert(scene: Scene, out: Path, inputs: dict[str, Path],
     return stress.info
 
 
+def _friction_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
+    out = dict(_experiment_inputs(scene, run_dir))
+    out["stress"] = run_dir / "invert" / "stress.npz"
+    return out
+
+
+def _friction_settings(scene: Scene) -> dict[str, Any]:
+    d = scene.section_dict("lens", "substrate", "camera", "markers")
+    d["steady_tolerance"] = scene.displacement.steady_tolerance
+    d["force_relative_sd"] = scene.inversion.force_relative_sd
+    return d
+
+
+def _run_friction(scene: Scene, out: Path, inputs: dict[str, Path],
+                  progress: bool) -> dict[str, Any]:
+    from pipeline.forcelog import read_force_log
+    from pipeline.friction import average_friction
+    from pipeline.imaging.camera import CameraGeometry
+    from pipeline.imaging.contact_area import measure_contact_area
+    from pipeline.imaging.stack import open_stack
+    from pipeline.inversion import StressMap
+
+    if "force_log" not in inputs:
+        raise InputError(f"{scene.path}: the friction stage needs a force log ([inputs] "
+                         "force_log): τ̄ = F_T/A is the measured force over the area")
+    cam = CameraGeometry.from_scene(scene)
+    stress = StressMap.load(inputs["stress"])
+    log = read_force_log(inputs["force_log"])
+    ref = open_stack(inputs["reference"]).first()
+    cx, cy = (float(v) for v in cam.to_px(np.zeros(2)))  # the lens-frame origin, px
+    area = measure_contact_area(iter(open_stack(inputs["stack"])), ref, cam.pixel_size_m,
+                                (cx, cy), scene.markers.diameter_m / cam.pixel_size_m,
+                                guess_radius_m=float(np.sqrt(stress.contact_mask.sum() / np.pi)
+                                                     * (stress.x_m[1] - stress.x_m[0])))
+    res = average_friction(log, lens_radius_m=scene.lens.radius_m,
+                           youngs_modulus_Pa=scene.substrate.youngs_modulus_Pa,
+                           poisson_ratio=scene.substrate.poisson_ratio,
+                           steady_tolerance=scene.displacement.steady_tolerance,
+                           force_relative_sd=scene.inversion.force_relative_sd,
+                           image_area=area, stress=stress)
+    summary = {**res.to_dict(), "image_contact": area.to_dict()}
+    with AtomicDir(out) as tmp:
+        with open(tmp.path("friction.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json({**summary, "effects": scene.resolved_effects()}))
+    return summary
+
+
 def _images(scene: Scene) -> bool:
     """The imaging stages apply to scenes with a camera (not to contact-model scenes)."""
     return scene.camera is not None
@@ -246,6 +293,8 @@ STAGES: tuple[Stage, ...] = (
           ("displacement.npz", "samples.csv", "displacement.json"), _run_displacement),
     Stage("invert", _images, _invert_inputs, _invert_settings,
           ("stress.npz", "inversion.json"), _run_invert),
+    Stage("friction", _images, _friction_inputs, _friction_settings, ("friction.json",),
+          _run_friction),
     Stage("contact", lambda s: s.contact is not None, _contact_inputs, _contact_settings,
           ("contact.json", "contact.npz"), _run_contact),
 )

@@ -33,7 +33,16 @@ def test_the_maps_tell_uniform_from_amontons(tmp_path, name, right, wrong):
     covariance) excludes the wrong model and not the right one.  Measured: uniform sample
     α = 0.009 ± 0.018, τ0 79 sd from 0; Amontons sample (μ = 1.2) α = 1.18 ± 0.09."""
     rec = run_scene(_as_experiment(name, tmp_path), tmp_path / "run")
-    law = rec.stages[-1]["summary"]["shear_pressure_law"]
+    summary = {s["stage"]: s["summary"] for s in rec.stages}
+    law = summary["invert"]["shear_pressure_law"]
+    # the average friction: τ̄ = F_T/A against the truth's, within its uncertainty
+    from pipeline.io import load_npz
+
+    t = load_npz(SAMPLES / name / "truth.npz")
+    truth_tau = float(t["friction_force_N"]) / (np.pi * float(t["contact_radius_m"]) ** 2)
+    fr = summary["friction"]
+    assert abs(fr["tau_mean_Pa"] - truth_tau) < 2 * fr["tau_mean_sd_Pa"]
+    assert fr["tau_mean_sd_Pa"] < 0.05 * truth_tau
     z = {"uniform": law["z_uniform"], "amontons": law["z_amontons"]}
     assert abs(z[wrong]) > 5
     assert abs(z[right]) < 3
@@ -52,3 +61,23 @@ def test_fit_oracle_and_independent_cells():
     assert law.covariance_source == "independent cells"
     with pytest.raises(ValueError, match="no fit"):
         shear_pressure_law(x, x, p, p, 1e-5, shear_sd_Pa=np.ones(p.shape))
+
+
+def test_contact_area_from_the_shading():
+    """hard_low_snr shades its contact (−6 %): the radius within 2 sd of the truth (measured
+    +0.7 %, one pixel); smooth_uniform does not: "not visible"."""
+    from pipeline.imaging.contact_area import measure_contact_area
+    from pipeline.imaging.stack import open_stack
+    from pipeline.io import load_npz
+
+    for name, visible in (("hard_low_snr", True), ("smooth_uniform", False)):
+        folder = SAMPLES / name
+        t = load_npz(folder / "truth.npz")
+        a = float(t["contact_radius_m"])
+        r = measure_contact_area(iter(open_stack(folder / "stack.tif")),
+                                 open_stack(folder / "reference.tif").first(), 10e-6,
+                                 (255.5, 255.5), 2.0, guess_radius_m=a)
+        assert r.visible is visible
+        if visible:
+            assert abs(r.radius_m - a) < 2 * r.radius_sd_m
+            assert r.contrast == pytest.approx(-0.06, abs=0.03)

@@ -35,7 +35,7 @@ def test_run_json_records_everything(tmp_path, scene_file):
     assert {"numpy", "scipy", "python", "pipeline", "tifffile"} <= set(data["versions"])
     assert len(data["inputs"]["scene"]) == 64
     assert [st["stage"] for st in data["stages"]] == ["synth", "detect", "displacement",
-                                                     "invert"]
+                                                     "invert", "friction"]
     for st in data["stages"]:
         assert st["cached"] is False and st["wall_time_s"] > 0
         for out in st["outputs"]:
@@ -68,11 +68,13 @@ def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     # leaves unchanged here, so it stays cached
     scene_file.write_text(scene_file.read_text() + "\n[detection]\nthreshold_snr = 6.0\n")
     rec = run_scene(load_scene(scene_file), out)
-    assert [st["cached"] for st in rec.stages] == [True, False, True, True]
+    assert [st["cached"] for st in rec.stages] == [True, False, True, True, True]
     # an inversion setting reruns the inversion only
     scene_file.write_text(scene_file.read_text() + "\n[inversion]\nmargin_m = 50e-6\n")
     rec = run_scene(load_scene(scene_file), out)
-    assert [st["cached"] for st in rec.stages] == [True, True, True, False]
+    # (this tiny field lies inside the contact: the margin leaves stress.npz unchanged, so the
+    # friction stage, keyed by content, stays cached)
+    assert [st["cached"] for st in rec.stages] == [True, True, True, False, True]
     scene_file.write_text(scene_file.read_text().replace("normal_force_N = 1.4",
                                                          "normal_force_N = 1.5"))
     assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is False
@@ -164,7 +166,8 @@ def test_experiment_scene_runs_detect_and_displacement(tmp_path):
     from tests.conftest import SAMPLES
 
     rec = run_scene(load_scene(SAMPLES / "experiment_smooth_uniform.toml"), tmp_path / "exp")
-    assert [st["stage"] for st in rec.stages] == ["detect", "displacement", "invert"]
+    assert [st["stage"] for st in rec.stages] == ["detect", "displacement", "invert",
+                                                  "friction"]
     fld = DisplacementField.load(tmp_path / "exp" / "displacement" / "displacement.npz")
     from pipeline.inversion import STRESS_KEYS, StressMap
     from pipeline.io import load_npz
@@ -179,7 +182,7 @@ def test_experiment_scene_runs_detect_and_displacement(tmp_path):
     inside = st.contact_mask
     assert np.median(st.shear_x_Pa[inside]) == pytest.approx(-0.4e6, rel=0.1)
     assert np.all(st.shear_x_sd_Pa[inside] > 0) and np.isfinite(st.shear_x_sd_Pa).all()
-    info = rec.stages[-1]["summary"]
+    info = rec.stages[2]["summary"]
     assert info["force_constraint"] and info["lambda_rule"] == "discrepancy"
     assert info["friction_force_N"][0] == pytest.approx(-float(t["friction_force_N"]), rel=0.02)
     assert {"lambda", "chi2", "iterations", "wall_time_s"} <= set(info)

@@ -1,0 +1,134 @@
+"""The contact zone in the images: its radius from the shading of the loaded frames.
+
+In transmitted light the contact zone can look slightly brighter or darker than the rest of
+the field (``contact_shading`` in synthetic scenes).  The markers are removed from every frame
+by a grey closing (they are dark and small), the frames' median is divided by the reference
+image's (so illumination, vignetting and static dust cancel), and the ratio is fitted by a
+smooth disc, b + c · ½ erfc((r − a)/w), r measured from a free centre.  The contact is "not
+visible" when the contrast c is within 5 of its standard deviations of zero.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage, optimize, special
+
+
+@dataclass(frozen=True)
+class ContactArea:
+    """The contact radius measured in the images.
+
+    Attributes
+    ----------
+    visible
+        Whether the shading was strong enough to measure.
+    radius_m, radius_sd_m
+        Fitted radius a and its standard deviation (NaN when not visible), m.
+    center_m
+        Fitted centre in the lens frame, m.
+    contrast, contrast_sd
+        Relative brightness change c inside the contact, and its sd.
+    edge_width_m
+        Width w of the fitted edge, m.
+    frames
+        Frames used.
+    """
+
+    visible: bool
+    radius_m: float
+    radius_sd_m: float
+    center_m: tuple[float, float]
+    contrast: float
+    contrast_sd: float
+    edge_width_m: float
+    frames: int
+
+    @property
+    def area_m2(self) -> float:
+        return float(np.pi * self.radius_m**2)
+
+    def to_dict(self) -> dict:
+        return asdict(self) | {"area_m2": self.area_m2}
+
+
+def _clean(frame: NDArray, dot_px: float) -> NDArray:
+    size = max(3, int(2 * round(dot_px) + 3))
+    return ndimage.grey_closing(frame.astype(float), size=(size, size))
+
+
+def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
+                         center_px: tuple[float, float], dot_diameter_px: float,
+                         max_frames: int = 20, guess_radius_m: float | None = None) -> ContactArea:
+    """Fit the contact zone's radius on the shading ratio (loaded / reference background).
+
+    Parameters
+    ----------
+    frames
+        Iterable of loaded frames (any number; up to ``max_frames`` evenly taken).
+    reference
+        The unloaded block's image.
+    pixel_size_m
+        Pixel size in the lens frame, m.
+    center_px
+        (x, y) pixel of the lens-frame origin (the first guess of the centre).
+    dot_diameter_px
+        Marker size, to size the closing that removes them.
+    guess_radius_m
+        First guess of a (e.g. Hertz); default a quarter of the field.
+    """
+    frames = list(frames)
+    take = frames[:: max(1, len(frames) // max_frames)][:max_frames]
+    med = np.median(np.stack([_clean(f, dot_diameter_px) for f in take]), axis=0)
+    ref = _clean(reference, dot_diameter_px)
+    ratio = med / np.where(ref > 0, ref, 1.0)
+    step = 4
+    H, W = ratio.shape
+    yy, xx = np.mgrid[0:H:step, 0:W:step].astype(float)
+    z = ratio[::step, ::step]
+    X = (xx - center_px[0]) * pixel_size_m
+    Y = (yy - center_px[1]) * pixel_size_m
+    a0 = guess_radius_m or 0.25 * min(H, W) * pixel_size_m
+
+    def model(q):
+        b, c, a, w, x0, y0 = q
+        r = np.hypot(X - x0, Y - y0)
+        return b * (1 + c * 0.5 * special.erfc((r - a) / max(abs(w), 1e-12)))
+
+    def resid(q):
+        return (model(q) - z).ravel()
+
+    q0 = [float(np.median(z)), 0.0, a0, 5 * pixel_size_m, 0.0, 0.0]
+    # the sign of the contrast from the inside against the outside
+    r0 = np.hypot(X, Y)
+    inside, outside = z[r0 < 0.7 * a0], z[r0 > 1.3 * a0]
+    if inside.size and outside.size:
+        q0[1] = float(np.median(inside) / np.median(outside) - 1)
+        q0[0] = float(np.median(outside))
+    fit = optimize.least_squares(resid, q0, x_scale=[1, 0.01, a0, 10 * pixel_size_m, a0, a0],
+                                 max_nfev=300)
+    J = fit.jac
+    dof = max(z.size - 6, 1)
+    s2 = float(np.sum(fit.fun**2) / dof)
+    try:
+        cov = np.linalg.inv(J.T @ J) * s2
+        sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    except np.linalg.LinAlgError:
+        sd = np.full(6, np.inf)
+    b, c, a, w, x0, y0 = fit.x
+    visible = bool(abs(c) > 5 * sd[1] and abs(c) > 1e-3 and 0 < a < 0.6 * min(H, W) *
+                   pixel_size_m)
+    # pixels are not independent after the closing and the median: the sd is inflated by the
+    # closing's footprint (its side in samples of the fit grid); and the edge model is only
+    # as good as a pixel (measured: +0.7 % = 1 px on hard_low_snr), a systematic floor
+    inflate = max(1.0, (2 * round(dot_diameter_px) + 3) / step)
+    radius_sd = float(np.hypot(sd[2] * inflate, pixel_size_m))
+    return ContactArea(visible=visible, radius_m=float(a) if visible else float("nan"),
+                       radius_sd_m=radius_sd if visible else float("nan"),
+                       center_m=(float(x0), float(y0)), contrast=float(c),
+                       contrast_sd=float(sd[1]), edge_width_m=float(abs(w)), frames=len(take))
+
+
+__all__ = ["ContactArea", "measure_contact_area"]
