@@ -121,6 +121,18 @@ def _cmd_contact(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from pipeline.report.notebook import write_report
+
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise InputError(f"{run_dir}: run folder not found")
+    html_path, md_path = write_report(run_dir)
+    print(html_path)
+    print(md_path)
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
@@ -179,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     common(c)
     c.add_argument("--out", required=True, help="output folder (contact.json, contact.npz)")
     c.set_defaults(func=_cmd_contact)
+
+    rp = sub.add_parser("report", help="write the lab-notebook report of a run folder")
+    rp.add_argument("run_dir", help="a run folder (run.json and the stages' folders)")
+    rp.set_defaults(func=_cmd_report)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
     common(v)

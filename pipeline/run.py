@@ -378,7 +378,7 @@ def _cached(folder: Path, key: str) -> dict[str, Any] | None:
 
 
 def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
-              progress: bool | None = None) -> RunRecord:
+              progress: bool | None = None, report: bool = True) -> RunRecord:
     """Run every stage that applies to ``scene`` into ``out_dir`` and write ``run.json``.
 
     Parameters
@@ -391,6 +391,8 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
         Recompute every stage even when its cache is valid.
     progress
         Progress bars on stderr; default: only when stderr is a terminal.
+    report
+        Write the lab-notebook report (``DIR/report/``) at the end.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
@@ -439,4 +441,8 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
     }
     path = out_dir / "run.json"
     write_text(path, dumps_json(record))
+    if report and records:
+        from pipeline.report.notebook import write_report
+
+        write_report(out_dir)
     return RunRecord(out_dir=out_dir, stages=records, record_path=path)
