@@ -133,6 +133,20 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from pipeline.sweep import run_sweep
+
+    rows = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers)
+    failed = [r for r in rows if r["status"] != "ok"]
+    cached = sum(1 for r in rows if r.get("cached"))
+    print(f"{len(rows)} points: {len(rows) - len(failed)} ok ({cached} from an earlier run), "
+          f"{len(failed)} failed", file=sys.stderr)
+    for r in failed:
+        print(f"failed {r['id']}: {r['error']}", file=sys.stderr)
+    print(Path(args.out) / "results.csv")
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
@@ -195,6 +209,13 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("report", help="write the lab-notebook report of a run folder")
     rp.add_argument("run_dir", help="a run folder (run.json and the stages' folders)")
     rp.set_defaults(func=_cmd_report)
+
+    w = sub.add_parser("sweep", help="run a grid of scenes on Dask; results.csv + figures")
+    w.add_argument("sweep", help="sweep file (TOML: [sweep] base, [sweep.grid])")
+    w.add_argument("--out", required=True, help="output folder (resumes what it finds there)")
+    w.add_argument("--scheduler", help="address of a Dask scheduler (default: a local cluster)")
+    w.add_argument("--workers", type=int, default=2, help="local cluster workers (default 2)")
+    w.set_defaults(func=_cmd_sweep)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
     common(v)

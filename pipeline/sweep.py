@@ -1,0 +1,209 @@
+"""Parameter sweeps over scenes, on Dask (``friction-pipeline sweep SWEEP.toml``).
+
+A sweep file names a base scene and a grid of values for scene keys::
+
+    [sweep]
+    name = "density"
+    base = "contact_asperities.toml"        # relative to the sweep file
+    outputs = ["tau_v_Pa", "contact_fraction"]   # from the last stage's summary (optional)
+
+    [sweep.grid]
+    "surface.density_per_m2" = [10e12, 20e12, 30e12]
+    "scene.seed" = [1, 2, 3]
+
+Every point of the Cartesian product is a scene (validated before anything runs) run into
+``OUT/points/<id>/`` by :func:`pipeline.run.run_scene`.  A finished point leaves ``point.json``
+and is not run again, so an interrupted sweep resumes where it stopped; a point that fails is
+recorded with its error and the others go on.  ``OUT/results.csv`` holds one row a point (its
+parameters, outputs, status, error, wall time) and ``OUT/sweep.png`` the outputs against each
+swept parameter.  Points run on a Dask cluster: a local one by default (``--workers``), or
+``--scheduler ADDRESS``.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import time
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from pipeline.errors import InputError
+from pipeline.io import dumps_json, write_text
+
+DEFAULT_OUTPUTS = ("tau_v_Pa", "contact_fraction", "converged", "tau_mean_Pa")
+
+
+@dataclass(frozen=True)
+class Point:
+    """One point of a sweep: its id, parameter values and the scene's data."""
+
+    id: str
+    values: dict
+    data: dict
+    base_path: str
+
+
+def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
+    """Read a sweep file and validate every point's scene.
+
+    Raises
+    ------
+    InputError
+        Missing tables or keys, a grid key that is not ``table.key``, or a point whose scene is
+        invalid (named with its values).
+    """
+    from pipeline.scene import scene_from_dict
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: sweep file not found")
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    sw = doc.get("sweep")
+    if not isinstance(sw, dict) or "base" not in sw or not isinstance(sw.get("grid"), dict):
+        raise InputError(f"{path}: needs [sweep] with base = \"SCENE.toml\" and a [sweep.grid]")
+    unknown = set(sw) - {"name", "base", "grid", "outputs"}
+    if unknown:
+        raise InputError(f"{path}: [sweep] unknown key(s) {sorted(unknown)} (valid: name, base, "
+                         "grid, outputs)")
+    base = (path.parent / sw["base"]).resolve()
+    if not base.is_file():
+        raise InputError(f"{path}: [sweep] base: scene file not found: {base}")
+    base_data = tomllib.loads(base.read_text(encoding="utf-8"))
+    keys = list(sw["grid"])
+    for k in keys:
+        if k.count(".") != 1:
+            raise InputError(f"{path}: [sweep.grid] key {k!r} must be TABLE.KEY, e.g. "
+                             "\"contact.mean_pressure_Pa\"")
+        if not isinstance(sw["grid"][k], list) or not sw["grid"][k]:
+            raise InputError(f"{path}: [sweep.grid] {k!r} must be a non-empty list of values")
+    points = []
+    for combo in itertools.product(*(sw["grid"][k] for k in keys)):
+        values = dict(zip(keys, combo, strict=True))
+        data = copy.deepcopy(base_data)
+        for k, v in values.items():
+            table, key = k.split(".")
+            data.setdefault(table, {})[key] = v
+        try:
+            scene_from_dict(data, base)
+        except InputError as exc:
+            raise InputError(f"{path}: the point {values} is not a valid scene: {exc}") from None
+        pid = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
+        points.append(Point(pid, values, data, str(base)))
+    outputs = tuple(sw.get("outputs", DEFAULT_OUTPUTS))
+    return str(sw.get("name", path.stem)), points, outputs
+
+
+def run_point(point: Point, out_dir: str) -> dict:
+    """Run one point (in a worker); never raises: a failure is returned as its row."""
+    from pipeline.run import run_scene
+    from pipeline.scene import scene_from_dict
+
+    folder = Path(out_dir) / "points" / point.id
+    t0 = time.perf_counter()
+    row = {"id": point.id, **point.values}
+    try:
+        rec = run_scene(scene_from_dict(point.data, point.base_path), folder, progress=False,
+                        report=False)
+        summary = {}
+        for st in rec.stages:
+            summary.update({k: v for k, v in st["summary"].items()
+                            if isinstance(v, int | float | bool | str)})
+        row.update({"status": "ok", "error": "", "summary": summary})
+    except Exception as exc:  # noqa: BLE001 - a failing point is recorded, the sweep goes on
+        row.update({"status": "failed", "error": f"{type(exc).__name__}: {exc}", "summary": {}})
+    row["wall_time_s"] = time.perf_counter() - t0
+    write_text(folder / "point.json", dumps_json(row))
+    return row
+
+
+def _client(scheduler: str | None, workers: int, processes: bool):
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
+                           dashboard_address=None)
+    return Client(cluster), cluster
+
+
+def run_sweep(path: str | Path, out_dir: str | Path, scheduler: str | None = None,
+              workers: int = 2, processes: bool = True) -> list[dict]:
+    """Run every unfinished point of a sweep on Dask; write results.csv and sweep.png."""
+    import pandas as pd
+
+    name, points, outputs = load_sweep(path)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, todo = [], []
+    for p in points:
+        done = out / "points" / p.id / "point.json"
+        if done.is_file():
+            row = json.loads(done.read_text(encoding="utf-8"))
+            row["cached"] = True
+            rows.append(row)
+        else:
+            todo.append(p)
+    if todo:
+        from dask.distributed import as_completed
+
+        client, cluster = _client(scheduler, workers, processes)
+        try:
+            futures = client.map(run_point, todo, out_dir=str(out), pure=False)
+            for fut in as_completed(futures):
+                row = fut.result()
+                row["cached"] = False
+                rows.append(row)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    flat = []
+    for r in rows:
+        f = {k: v for k, v in r.items() if k != "summary"}
+        f.update({o: r["summary"].get(o) for o in outputs})
+        flat.append(f)
+    order = {p.id: i for i, p in enumerate(points)}
+    flat.sort(key=lambda r: order[r["id"]])
+    table = pd.DataFrame(flat)
+    tmp = out / "results.csv.tmp"
+    table.to_csv(tmp, index=False)
+    tmp.replace(out / "results.csv")
+    _plot(table, [k for k in points[0].values], outputs, out / "sweep.png", name)
+    return flat
+
+
+def _plot(table, params, outputs, path, name) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    ok = table[table["status"] == "ok"]
+    numeric = [o for o in outputs if o in ok and pd.api.types.is_numeric_dtype(ok[o])
+               and ok[o].notna().any()]
+    swept = [p for p in params if table[p].nunique() > 1]
+    if ok.empty or not numeric or not swept:
+        return
+    fig, axes = plt.subplots(len(numeric), len(swept), squeeze=False,
+                             figsize=(4 * len(swept), 3 * len(numeric)), constrained_layout=True)
+    for i, o in enumerate(numeric):
+        for j, p in enumerate(swept):
+            g = ok.groupby(p)[o]
+            m, s = g.mean(), g.std()
+            axes[i][j].errorbar(m.index, m.values, yerr=s.fillna(0).values, marker="o")
+            axes[i][j].set_xlabel(p)
+            axes[i][j].set_ylabel(o)
+    fig.suptitle(f"sweep {name}: mean ± sd over the other parameters", fontsize=9)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+__all__ = ["Point", "load_sweep", "run_point", "run_sweep"]
