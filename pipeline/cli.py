@@ -147,6 +147,16 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from pipeline.compare import compare
+
+    s = compare(args.comparison, args.out)
+    print(f"τ_a = {s['tau_a_Pa'] / 1e6:.4g} MPa; dτ/dφ measured {s['slope_measured_N']:.3g} ± "
+          f"{s['slope_measured_sd_N']:.2g} N, model {s['slope_model_N']:.3g} N", file=sys.stderr)
+    print(Path(args.out) / "compare.json")
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
@@ -216,6 +226,11 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--scheduler", help="address of a Dask scheduler (default: a local cluster)")
     w.add_argument("--workers", type=int, default=2, help="local cluster workers (default 2)")
     w.set_defaults(func=_cmd_sweep)
+
+    cp = sub.add_parser("compare", help="τ = τ_a + τ_v of the contact model against runs")
+    cp.add_argument("comparison", help="comparison file (TOML: [compare] smooth, rough, ...)")
+    cp.add_argument("--out", required=True, help="output folder (compare.json/csv/png)")
+    cp.set_defaults(func=_cmd_compare)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
     common(v)

@@ -38,7 +38,7 @@ def test_every_section_and_figure(report):
     for ref in re.findall(r"\]\((figure_[a-z_]+\.png)\)", md):
         assert (report / ref).is_file() and (report / ref.replace(".png", ".svg")).is_file()
     assert "τ̄ = F_T/A" in md and "sha256" in md
-    assert "not built yet" in md  # the model comparison says what it is not
+    assert "friction-pipeline compare" in md  # the model comparison says where it lives
 
 
 def test_report_renders_in_chromium(report, tmp_path):

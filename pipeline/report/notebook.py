@@ -223,8 +223,9 @@ def write_report(run_dir: str | Path) -> tuple[Path, Path]:
         doc.text("Not run (no [contact] in this scene).")
 
     doc.section(SECTIONS[8])
-    doc.text("Not computed: the comparison of τ = τ_a + τ_v with measured τ̄ across runs "
-             "(`friction-pipeline compare`) is not built yet.")
+    doc.text("A comparison spans runs (a smooth lens and lenses with particles), so it is not "
+             "part of one run: `friction-pipeline compare COMPARISON.toml --out DIR` sets "
+             "τ = τ_a + τ_v from the contact model beside the runs' τ̄ and their slopes dτ/dφ.")
 
     doc.section(SECTIONS[9])
     rows = []

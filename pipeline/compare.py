@@ -1,0 +1,121 @@
+"""Model versus experiment: τ = τ_a + τ_v against the measured τ̄ across runs.
+
+A comparison file lists finished runs::
+
+    [compare]
+    name = "density"
+    smooth = "runs/smooth_uniform"              # τ_a: the smooth lens's τ̄
+    rough = ["runs/rough_a", "runs/rough_b"]     # lenses with particles
+    densities_per_m2 = [7.3e12, 29.5e12]         # their particle densities
+    contact = "contact_asperities.toml"          # the asperity model (caps, material, window)
+
+For every rough run the contact model is solved at that run's particle density and at the mean
+pressure measured in that run (F_N / A from its friction stage), giving τ_v; the model's
+τ = τ_a + τ_v is set beside the run's τ̄ = F_T/A, and the slopes dτ/dφ of experiment and model
+(straight lines through the smooth lens at φ = 0 and the rough runs) are compared, as in the
+seed's figures.  Paths are relative to the comparison file.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.io import AtomicDir, dumps_json
+
+
+def _friction(run: Path) -> dict:
+    f = run / "friction" / "friction.json"
+    if not f.is_file():
+        raise InputError(f"{run}: no friction/friction.json: run the scene first "
+                         "(`friction-pipeline run SCENE --out RUN`)")
+    return json.loads(f.read_text(encoding="utf-8"))
+
+
+def _slope(phi, tau, sd):
+    """Weighted straight line τ = τ_a + s φ; returns (s, sd(s))."""
+    phi, tau, sd = (np.asarray(v, float) for v in (phi, tau, sd))
+    w = 1.0 / np.maximum(sd, 1e-300) ** 2
+    A = np.column_stack([np.ones_like(phi), phi])
+    cov = np.linalg.inv(A.T @ (w[:, None] * A))
+    coef = cov @ (A.T @ (w * tau))
+    return float(coef[1]), float(np.sqrt(cov[1, 1]))
+
+
+def compare(path: str | Path, out_dir: str | Path) -> dict:
+    """Run the comparison described in ``path`` into ``out_dir`` (compare.json, compare.csv,
+    compare.png)."""
+    from pipeline.contact.model import run_contact
+    from pipeline.scene import scene_from_dict
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: comparison file not found")
+    c = tomllib.loads(path.read_text(encoding="utf-8")).get("compare")
+    need = ("smooth", "rough", "densities_per_m2", "contact")
+    if not isinstance(c, dict) or any(k not in c for k in need):
+        raise InputError(f"{path}: needs [compare] with {', '.join(need)}")
+    if len(c["rough"]) != len(c["densities_per_m2"]):
+        raise InputError(f"{path}: {len(c['rough'])} rough runs but "
+                         f"{len(c['densities_per_m2'])} densities")
+    root = path.parent
+    smooth = _friction(root / c["smooth"])
+    tau_a, tau_a_sd = smooth["tau_mean_Pa"], smooth["tau_mean_sd_Pa"]
+    contact_path = (root / c["contact"]).resolve()
+    base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
+    rows = [{"run": str(c["smooth"]), "density_per_m2": 0.0, "tau_measured_Pa": tau_a,
+             "tau_measured_sd_Pa": tau_a_sd, "mean_pressure_Pa": smooth["normal_force_N"]
+             / smooth["area_m2"], "tau_v_Pa": 0.0, "tau_v_error_Pa": 0.0,
+             "tau_model_Pa": tau_a}]
+    for run, phi in zip(c["rough"], c["densities_per_m2"], strict=True):
+        fr = _friction(root / run)
+        p_mean = fr["normal_force_N"] / fr["area_m2"]
+        data = json.loads(json.dumps(base))
+        data["surface"]["density_per_m2"] = float(phi)
+        data["contact"]["mean_pressure_Pa"] = float(p_mean)
+        res = run_contact(scene_from_dict(data, contact_path))
+        tv = res.record["tau_v_Pa"]
+        rows.append({"run": str(run), "density_per_m2": float(phi),
+                     "tau_measured_Pa": fr["tau_mean_Pa"],
+                     "tau_measured_sd_Pa": fr["tau_mean_sd_Pa"], "mean_pressure_Pa": p_mean,
+                     "tau_v_Pa": tv, "tau_v_error_Pa": res.record["error_estimate"]["tau_v_Pa"],
+                     "tau_model_Pa": tau_a + tv, "contact_converged": res.record["converged"]})
+    phi = [r["density_per_m2"] for r in rows]
+    s_exp, s_exp_sd = _slope(phi, [r["tau_measured_Pa"] for r in rows],
+                             [r["tau_measured_sd_Pa"] for r in rows])
+    s_mod, s_mod_sd = _slope(phi, [r["tau_model_Pa"] for r in rows],
+                             [max(r["tau_v_error_Pa"], 1e-6 * abs(r["tau_model_Pa"]))
+                              for r in rows])
+    summary = {"name": c.get("name", path.stem), "tau_a_Pa": tau_a, "tau_a_sd_Pa": tau_a_sd,
+               "slope_measured_N": s_exp, "slope_measured_sd_N": s_exp_sd,
+               "slope_model_N": s_mod, "slope_model_sd_N": s_mod_sd,
+               "ratio_model_to_measured": s_mod / s_exp if s_exp else None, "rows": rows}
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    fig, ax = plt.subplots(figsize=(5.5, 4), constrained_layout=True)
+    x = np.array(phi) / 1e12
+    ax.errorbar(x, [r["tau_measured_Pa"] / 1e6 for r in rows],
+                yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rows], fmt="o",
+                label=f"measured τ̄ (slope {s_exp:.3g} ± {s_exp_sd:.2g} N)")
+    ax.plot(x, [r["tau_model_Pa"] / 1e6 for r in rows], "s--",
+            label=f"τ_a + τ_v model (slope {s_mod:.3g} N)")
+    ax.set_xlabel("particle density (µm⁻²)")
+    ax.set_ylabel("shear stress (MPa)")
+    ax.legend(fontsize=7)
+    with AtomicDir(out_dir) as tmp:
+        fig.savefig(tmp.path("compare.png"), dpi=110)
+        pd.DataFrame(rows).to_csv(tmp.path("compare.csv"), index=False)
+        tmp.path("compare.json").write_text(dumps_json(summary), encoding="utf-8")
+    plt.close(fig)
+    return summary
+
+
+__all__ = ["compare"]

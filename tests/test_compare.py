@@ -1,0 +1,41 @@
+"""Model versus experiment: τ_a from the smooth run, τ_v at each rough run's measured pressure."""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+
+from pipeline.cli import main
+from pipeline.compare import compare
+from pipeline.run import run_scene
+from tests.conftest import SAMPLES
+from tests.test_friction import _as_experiment
+
+
+def test_compare_smooth_and_rough_runs(tmp_path, capsys):
+    for name in ("smooth_uniform", "rough_gradient"):
+        run_scene(_as_experiment(name, tmp_path), tmp_path / name, report=False)
+    for f in ("contact_asperities.toml", "pdms_default_prony.csv"):
+        shutil.copy(SAMPLES / f, tmp_path / f)
+    (tmp_path / "c.toml").write_text(
+        '[compare]\nsmooth = "smooth_uniform"\nrough = ["rough_gradient"]\n'
+        'densities_per_m2 = [29.5e12]\ncontact = "contact_asperities.toml"\n')
+    s = compare(tmp_path / "c.toml", tmp_path / "out")
+    smooth, rough = s["rows"]
+    assert s["tau_a_Pa"] == smooth["tau_measured_Pa"] == pytest.approx(0.4e6, rel=0.05)
+    assert rough["tau_measured_Pa"] == pytest.approx(0.6e6, rel=0.05)  # the sample's τ0
+    # the model: τ_a + τ_v, τ_v solved at the pressure measured in that run
+    assert rough["tau_model_Pa"] == pytest.approx(s["tau_a_Pa"] + rough["tau_v_Pa"])
+    assert rough["mean_pressure_Pa"] == pytest.approx(1.4 / (3.1416 * 1.456e-3**2), rel=0.03)
+    assert rough["tau_v_Pa"] > 0 and rough["contact_converged"]
+    # two points: the slopes are the differences over the density
+    assert s["slope_measured_N"] == pytest.approx(
+        (rough["tau_measured_Pa"] - smooth["tau_measured_Pa"]) / 29.5e12, rel=1e-9)
+    assert s["slope_model_N"] == pytest.approx(rough["tau_v_Pa"] / 29.5e12, rel=1e-9)
+    assert (tmp_path / "out" / "compare.png").is_file()
+    (tmp_path / "bad.toml").write_text(
+        '[compare]\nsmooth = "nowhere"\nrough = []\ndensities_per_m2 = []\n'
+        'contact = "contact_asperities.toml"\n')
+    assert main(["compare", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "no friction/friction.json" in capsys.readouterr().err
