@@ -9,11 +9,11 @@ A comparison file lists finished runs::
     densities_per_m2 = [7.3e12, 29.5e12]         # their particle densities
     contact = "contact_asperities.toml"          # the asperity model (caps, material, window)
 
-For every rough run the contact model is solved at that run's particle density and at the mean
-pressure measured in that run (F_N / A from its friction stage), giving τ_v; the model's
-τ = τ_a + τ_v is set beside the run's τ̄ = F_T/A, and the slopes dτ/dφ of experiment and model
-(straight lines through the smooth lens at φ = 0 and the rough runs) are compared, as in the
-seed's figures.  Paths are relative to the comparison file.
+For every rough run the contact model is solved at that run's particle density, its sliding
+speed and the mean pressure measured in it (F_N / A from its friction stage), giving τ_v; the
+model's τ = τ_a + τ_v is set beside the run's τ̄ = F_T/A, and the slopes dτ/dφ of experiment
+and model (straight lines through the smooth lens at φ = 0 and the rough runs) are compared,
+as in the seed's figures.  Paths are relative to the comparison file.
 """
 
 from __future__ import annotations
@@ -67,19 +67,25 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     tau_a, tau_a_sd = smooth["tau_mean_Pa"], smooth["tau_mean_sd_Pa"]
     contact_path = (root / c["contact"]).resolve()
     base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
-    rows = [{"run": str(c["smooth"]), "density_per_m2": 0.0, "tau_measured_Pa": tau_a,
+    v_smooth = json.loads((root / c["smooth"] / "run.json").read_text(encoding="utf-8"))[
+        "scene"]["sliding"]["velocity_m_s"]
+    rows = [{"run": str(c["smooth"]), "density_per_m2": 0.0, "velocity_m_s": float(v_smooth),
+             "tau_measured_Pa": tau_a,
              "tau_measured_sd_Pa": tau_a_sd, "mean_pressure_Pa": smooth["normal_force_N"]
              / smooth["area_m2"], "tau_v_Pa": 0.0, "tau_v_error_Pa": 0.0,
              "tau_model_Pa": tau_a}]
     for run, phi in zip(c["rough"], c["densities_per_m2"], strict=True):
         fr = _friction(root / run)
         p_mean = fr["normal_force_N"] / fr["area_m2"]
+        v = json.loads((root / run / "run.json").read_text(encoding="utf-8"))["scene"][
+            "sliding"]["velocity_m_s"]
         data = json.loads(json.dumps(base))
         data["surface"]["density_per_m2"] = float(phi)
         data["contact"]["mean_pressure_Pa"] = float(p_mean)
+        data["sliding"]["velocity_m_s"] = float(v)  # the run's own speed
         res = run_contact(scene_from_dict(data, contact_path))
         tv = res.record["tau_v_Pa"]
-        rows.append({"run": str(run), "density_per_m2": float(phi),
+        rows.append({"run": str(run), "density_per_m2": float(phi), "velocity_m_s": float(v),
                      "tau_measured_Pa": fr["tau_mean_Pa"],
                      "tau_measured_sd_Pa": fr["tau_mean_sd_Pa"], "mean_pressure_Pa": p_mean,
                      "tau_v_Pa": tv, "tau_v_error_Pa": res.record["error_estimate"]["tau_v_Pa"],
