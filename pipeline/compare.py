@@ -90,12 +90,17 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                      "tau_measured_sd_Pa": fr["tau_mean_sd_Pa"], "mean_pressure_Pa": p_mean,
                      "tau_v_Pa": tv, "tau_v_error_Pa": res.record["error_estimate"]["tau_v_Pa"],
                      "tau_model_Pa": tau_a + tv, "contact_converged": res.record["converged"]})
-    phi = [r["density_per_m2"] for r in rows]
-    s_exp, s_exp_sd = _slope(phi, [r["tau_measured_Pa"] for r in rows],
-                             [r["tau_measured_sd_Pa"] for r in rows])
-    s_mod, s_mod_sd = _slope(phi, [r["tau_model_Pa"] for r in rows],
+    # the density slope is taken over runs at the smooth run's speed when speeds differ
+    same = [i for i, r in enumerate(rows) if r["velocity_m_s"] == rows[0]["velocity_m_s"]]
+    if len(same) < 2:
+        same = list(range(len(rows)))
+    rows_s = [rows[i] for i in same]
+    phi = [r["density_per_m2"] for r in rows_s]
+    s_exp, s_exp_sd = _slope(phi, [r["tau_measured_Pa"] for r in rows_s],
+                             [r["tau_measured_sd_Pa"] for r in rows_s])
+    s_mod, s_mod_sd = _slope(phi, [r["tau_model_Pa"] for r in rows_s],
                              [max(r["tau_v_error_Pa"], 1e-6 * abs(r["tau_model_Pa"]))
-                              for r in rows])
+                              for r in rows_s])
     summary = {"name": c.get("name", path.stem), "tau_a_Pa": tau_a, "tau_a_sd_Pa": tau_a_sd,
                "slope_measured_N": s_exp, "slope_measured_sd_N": s_exp_sd,
                "slope_model_N": s_mod, "slope_model_sd_N": s_mod_sd,
@@ -106,16 +111,31 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     import matplotlib.pyplot as plt
     import pandas as pd
 
-    fig, ax = plt.subplots(figsize=(5.5, 4), constrained_layout=True)
+    speeds = [r["velocity_m_s"] for r in rows]
+    by_speed = len(set(speeds[1:])) > 1
+    fig, axes = plt.subplots(1, 2 if by_speed else 1, figsize=(11 if by_speed else 5.5, 4),
+                             constrained_layout=True, squeeze=False)
+    ax = axes[0][0]
     x = np.array(phi) / 1e12
-    ax.errorbar(x, [r["tau_measured_Pa"] / 1e6 for r in rows],
-                yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rows], fmt="o",
+    ax.errorbar(x, [r["tau_measured_Pa"] / 1e6 for r in rows_s],
+                yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rows_s], fmt="o",
                 label=f"measured τ̄ (slope {s_exp:.3g} ± {s_exp_sd:.2g} N)")
-    ax.plot(x, [r["tau_model_Pa"] / 1e6 for r in rows], "s--",
+    ax.plot(x, [r["tau_model_Pa"] / 1e6 for r in rows_s], "s--",
             label=f"τ_a + τ_v model (slope {s_mod:.3g} N)")
     ax.set_xlabel("particle density (µm⁻²)")
     ax.set_ylabel("shear stress (MPa)")
     ax.legend(fontsize=7)
+    if by_speed:  # rough runs at several speeds: τ̄(v) and the model's τ(v)
+        b = axes[0][1]
+        rr = rows[1:]
+        b.errorbar(speeds[1:], [r["tau_measured_Pa"] / 1e6 for r in rr],
+                   yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rr], fmt="o",
+                   label="measured τ̄")
+        b.plot(speeds[1:], [r["tau_model_Pa"] / 1e6 for r in rr], "s--", label="τ_a + τ_v")
+        b.set_xscale("log")
+        b.set_xlabel("sliding speed (m/s)")
+        b.set_ylabel("shear stress (MPa)")
+        b.legend(fontsize=7)
     with AtomicDir(out_dir) as tmp:
         fig.savefig(tmp.path("compare.png"), dpi=110)
         pd.DataFrame(rows).to_csv(tmp.path("compare.csv"), index=False)
