@@ -1,8 +1,13 @@
 """The public API, in one explicit list (no star imports elsewhere)."""
 
+from pipeline.compare import compare
+from pipeline.contact.friction import friction as contact_friction
+from pipeline.contact.model import run_contact
+from pipeline.contact.solver import solve_contact
 from pipeline.displacement import DisplacementField, build_field, grid_field
 from pipeline.errors import InputError
 from pipeline.forcelog import ForceLog, Plateau, find_plateau, read_force_log
+from pipeline.friction import average_friction, shear_pressure_law
 from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.crlb import crlb_px
 from pipeline.imaging.lattice import LatticeFit, fit_lattice, index_stack
@@ -18,6 +23,7 @@ from pipeline.inversion import (
     pressure_from_lens,
 )
 from pipeline.io import load_npz, save_npz
+from pipeline.materials import Prony, default_pdms, fit_prony, master_curve
 from pipeline.mechanics.greens import (
     fourier_tensor,
     halfspace_cell_kernel,
@@ -25,20 +31,27 @@ from pipeline.mechanics.greens import (
     layer_modes,
 )
 from pipeline.mechanics.hertz import HertzContact, hertz_sphere
+from pipeline.report.notebook import write_report
 from pipeline.run import run_scene
 from pipeline.scene import Scene, load_scene, scene_from_dict
+from pipeline.sweep import run_sweep
 from pipeline.synth import Lattice, surface_displacement, synthesize, traction_field
 
 __all__ = [
+    "average_friction",
     "build_field",
     "CameraGeometry",
+    "compare",
+    "contact_friction",
     "crlb_px",
+    "default_pdms",
     "detect_frame",
     "detect_stack",
     "DetectionSettings",
     "DisplacementField",
     "find_plateau",
     "fit_lattice",
+    "fit_prony",
     "ForceLog",
     "fourier_shear",
     "fourier_tensor",
@@ -57,20 +70,27 @@ __all__ = [
     "layer_modes",
     "load_npz",
     "load_scene",
+    "master_curve",
     "open_stack",
     "Plateau",
     "pressure_from_lens",
+    "Prony",
     "read_force_log",
     "render_spots",
+    "run_contact",
     "run_scene",
+    "run_sweep",
     "save_npz",
     "Scene",
     "scene_from_dict",
+    "shear_pressure_law",
+    "solve_contact",
     "SpotModel",
     "Stack",
     "StressMap",
     "surface_displacement",
     "synthesize",
     "traction_field",
+    "write_report",
     "write_tiff_stack",
 ]
