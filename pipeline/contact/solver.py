@@ -272,44 +272,30 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             count[0] += 1
 
         rhs = np.concatenate([h.ravel()[idx], [kappa * mean_pressure_Pa]])
-        if n <= DENSE_MAX:
+        dense = n <= DENSE_MAX
+        if dense:
             # a small contact set: the bordered matrix from the real-space kernel, solved
             # directly (cheaper than Krylov there, and immune to the operator's non-normality)
             z = np.linalg.solve(_bordered(kernel, idx, kappa / N), rhs)
             residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
             iters += 1
-            krylov_ok = residual <= 10 * tol or residual < 1e-10
             loose = None
-            c = z[n]
-            p = np.zeros(N)
-            p[idx] = z[:n]
-            p = p.reshape(h.shape)
-            gap = kernel(p) - h - c
-            scale = max(float(np.ptp(h)), 1e-300)
-            leave = C & (p < 0)
-            join = allowed & ~C & (gap < -tol * scale)
-            history.append(int(C.sum()))
-            if not leave.any() and not join.any():
-                converged = krylov_ok
-                break
-            C = C & ~leave if leave.any() else C | join
-            z_prev = None
-            continue
-        # GMRES keeps `restart` vectors of the contact set's size: bound them to ~200 MB
-        restart = int(min(n + 1, 200, max(30, 2.5e7 // (n + 1))))
-        z = z_prev
-        # inexact while the set still moves (a loose solve tells who leaves and who joins),
-        # the full tolerance once it has settled
-        rtol = tol if loose is None else loose
-        for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
-            z, _ = gmres(A, rhs, x0=z, rtol=rtol, restart=restart,
-                         maxiter=max(1, max_krylov // restart), M=M, callback=cb,
-                         callback_type="pr_norm")
-            residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
-            if residual <= 10 * rtol:
-                break
-        iters += count[0]
-        krylov_ok = residual <= 10 * tol
+        else:
+            # GMRES keeps `restart` vectors of the contact set's size: bound them to ~200 MB
+            restart = int(min(n + 1, 200, max(30, 2.5e7 // (n + 1))))
+            z = z_prev
+            # inexact while the set still moves (a loose solve tells who leaves and who
+            # joins), the full tolerance once it has settled
+            rtol = tol if loose is None else loose
+            for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
+                z, _ = gmres(A, rhs, x0=z, rtol=rtol, restart=restart,
+                             maxiter=max(1, max_krylov // restart), M=M, callback=cb,
+                             callback_type="pr_norm")
+                residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
+                if residual <= 10 * rtol:
+                    break
+            iters += count[0]
+        krylov_ok = residual <= 10 * tol or (dense and residual < 1e-10)
         c = z[n]
         p = np.zeros(N)
         p[idx] = z[:n]
