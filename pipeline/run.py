@@ -236,10 +236,12 @@ def _run_friction(scene: Scene, out: Path, inputs: dict[str, Path],
     log = read_force_log(inputs["force_log"])
     ref = open_stack(inputs["reference"]).first()
     cx, cy = (float(v) for v in cam.to_px(np.zeros(2)))  # the lens-frame origin, px
-    area = measure_contact_area(iter(open_stack(inputs["stack"])), ref, cam.pixel_size_m,
+    stack = open_stack(inputs["stack"])
+    area = measure_contact_area(iter(stack), ref, cam.pixel_size_m,
                                 (cx, cy), scene.markers.diameter_m / cam.pixel_size_m,
                                 guess_radius_m=float(np.sqrt(stress.contact_mask.sum() / np.pi)
-                                                     * (stress.x_m[1] - stress.x_m[0])))
+                                                     * (stress.x_m[1] - stress.x_m[0])),
+                                n_frames=stack.n_frames)
     res = average_friction(log, lens_radius_m=scene.lens.radius_m,
                            youngs_modulus_Pa=scene.substrate.youngs_modulus_Pa,
                            poisson_ratio=scene.substrate.poisson_ratio,

@@ -61,13 +61,15 @@ def _clean(frame: NDArray, dot_px: float) -> NDArray:
 
 def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
                          center_px: tuple[float, float], dot_diameter_px: float,
-                         max_frames: int = 20, guess_radius_m: float | None = None) -> ContactArea:
+                         max_frames: int = 20, guess_radius_m: float | None = None,
+                         n_frames: int | None = None) -> ContactArea:
     """Fit the contact zone's radius on the shading ratio (loaded / reference background).
 
     Parameters
     ----------
     frames
-        Iterable of loaded frames (any number; up to ``max_frames`` evenly taken).
+        Iterable of loaded frames, read once and streamed: every k-th frame is kept (k from
+        ``n_frames``), at most ``max_frames`` of them, so memory stays bounded.
     reference
         The unloaded block's image.
     pixel_size_m
@@ -79,9 +81,14 @@ def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
     guess_radius_m
         First guess of a (e.g. Hertz); default a quarter of the field.
     """
-    frames = list(frames)
-    take = frames[:: max(1, len(frames) // max_frames)][:max_frames]
-    med = np.median(np.stack([_clean(f, dot_diameter_px) for f in take]), axis=0)
+    every = max(1, (n_frames or max_frames) // max_frames)
+    take = []
+    for i, f in enumerate(frames):
+        if i % every == 0 and len(take) < max_frames:
+            take.append(_clean(f, dot_diameter_px))
+    if not take:
+        raise ValueError("no frame to measure the contact on")
+    med = np.median(np.stack(take), axis=0)
     ref = _clean(reference, dot_diameter_px)
     ratio = med / np.where(ref > 0, ref, 1.0)
     step = 4
