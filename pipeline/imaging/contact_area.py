@@ -114,6 +114,12 @@ def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
     if inside.size and outside.size:
         q0[1] = float(np.median(inside) / np.median(outside) - 1)
         q0[0] = float(np.median(outside))
+        # no shading to speak of: say so without a fit (which would wander on noise)
+        noise = 1.4826 * float(np.median(np.abs(outside - np.median(outside))))
+        c_sd = 1.25 * noise / max(q0[0], 1e-300) / np.sqrt(inside.size)
+        if abs(q0[1]) <= max(1e-3, 5 * c_sd):
+            return ContactArea(False, float("nan"), float("nan"), (0.0, 0.0), q0[1], c_sd,
+                               float("nan"), len(take))
     fit = optimize.least_squares(resid, q0, x_scale=[1, 0.01, a0, 10 * pixel_size_m, a0, a0],
                                  max_nfev=300)
     J = fit.jac
