@@ -2,7 +2,8 @@
 elastic problems: Hertz at 256²–1024² and one rough surface (an asperity field), tolerance
 1e-10; time (median of 3, 1 at 1024²), iterations, error against Hertz in the contact interior
 and the largest pressure difference to tamaas (relative to the peak).  Then the viscoelastic
-solver's time against the elastic one on the same grid, over speeds.
+solver's time against the elastic one on the same grid, at twelve speeds from vτ/a = 1e-4 to
+1e4 (every decade, and half-decades where the loss peak of E∞/E0 = 1000 sits).
 
 Run:  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=2 python3 analyses/bench_contact.py
 Writes analyses/out/bench_contact.json and prints a table.
@@ -109,11 +110,12 @@ def main() -> None:
     _, t_el = timed(lambda: solve_contact(s, elastic(3 * G0, 0.5), pb, tol=1e-8), 3)
     for ratio in (10, 1000):
         m = Prony(G0, (G0 * (ratio - 1),), (tau,))
-        for vr in (1e-4, 1e-2, 1.0, 1e2, 1e4):
+        for vr in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0, 10.0, 1e2, 1e3, 1e4):
             sol, t = timed(lambda m=m, v=vr * a / tau: solve_contact(s, m, pb, v, tol=1e-8), 1)
             visco.append({"ratio": ratio, "v_tau_over_a": vr, "time_s": t,
                           "elastic_time_s": t_el, "converged": sol.converged,
-                          "iterations": sol.iterations, "updates": sol.outer_iterations})
+                          "iterations": sol.iterations, "updates": sol.outer_iterations,
+                          "warnings": sol.warnings})
             print(f"SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}  {t:6.2f} s = "
                   f"{t / t_el:5.1f}× elastic  converged {sol.converged}  "
                   f"({sol.outer_iterations} set updates, {sol.iterations} GMRES)", flush=True)

@@ -23,7 +23,11 @@ Two solvers:
   and at the full tolerance once it has settled, or by a dense LU for sets of ≤ ``DENSE_MAX``
   points.  Points with p < 0 leave C first; penetrating points join once none leaves, until C
   no longer changes.  Converged means both the set and the linear solves converged;
-  otherwise the result says so.  It starts from the elastic contact with Re E*.
+  otherwise the result says so.  It starts from the elastic contact with Re E*, or — where
+  the loss modulus matters at the contact's scales and that set is far too large — from the
+  same problem solved on the grid half as fine.  It stops early, and says why, when the
+  count of points with tension or penetration stops falling (a cycle: measured for an SLS
+  with E∞/E0 = 1000 at vτ/a ≈ 4e-4 … 2e-3).
 
 :func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
 as the elastic fallback and for 1-D elastic profiles.
@@ -105,6 +109,7 @@ class Kernel:
         if n % 2 == 0:  # Nyquist column: its mode is real, so is its modulus
             E[..., -1] = E[..., -1].real
         self.modulus = E
+        self.material, self.velocity_m_s = material, velocity_m_s
         qs = np.where(Q > 0, Q, 1.0)
         self.hat = np.where(Q > 0, 2.0 / (qs * E), 0.0)
         self.q, self.qx = Q, QX
@@ -112,12 +117,13 @@ class Kernel:
         if self.real:
             self.hat = self.hat.real
 
-    def symmetric(self) -> Kernel:
-        """The same grid with the real, symmetric compliance 2/(|q| Re E*): the storage
-        modulus of each mode without its loss."""
+    def symmetric(self, modulus: str = "storage") -> Kernel:
+        """The same grid with a real, symmetric compliance 2/(|q| E): E = Re E* (``storage``:
+        each mode's storage modulus without its loss) or |E*| (``magnitude``)."""
         out = object.__new__(Kernel)
         out.shape, out.q, out.qx, out.real = self.shape, self.q, self.qx, True
-        out.modulus = self.modulus.real.copy()
+        out.material, out.velocity_m_s = self.material, self.velocity_m_s
+        out.modulus = self.modulus.real.copy() if modulus == "storage" else np.abs(self.modulus)
         qs = np.where(self.q > 0, self.q, 1.0)
         out.hat = np.where(self.q > 0, 2.0 / (qs * out.modulus), 0.0)
         return out
@@ -216,6 +222,75 @@ def polonsky_keer(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol
     return _finish(kernel, surface, p, "polonsky-keer", t0, k, 0, err, converged, warnings)
 
 
+def loss_dominance(kernel: Kernel, pressure_Pa: NDArray) -> float:
+    """How much the loss modulus matters where a pressure map lives: the elastic energy of
+    the pressure with the storage modulus Re E* over that with |E*|, each mode weighted by
+    |p̃(q)|²/|q|.  1 for an elastic or slow/fast (relaxed/glassy) contact; large where
+    E'' ≫ E' at the contact's scales."""
+    P2 = np.abs(sfft.rfftn(pressure_Pa, workers=WORKERS)) ** 2
+    w = np.where(kernel.q > 0, P2 / np.where(kernel.q > 0, kernel.q, 1.0), 0.0)
+    den = float(np.sum(w / np.abs(kernel.modulus)))
+    return float(np.sum(w / kernel.modulus.real)) / den if den > 0 else 1.0
+
+
+def _coarsened(surface: Surface) -> Surface:
+    """The same window on a grid half as fine: heights and slopes averaged over 2 × 2 cells
+    (whose centres are the coarse cell centres), contact allowed where any fine cell allows it."""
+    n = surface.x_m.size
+    x = surface.x_m.reshape(-1, 2).mean(axis=1)
+    if surface.ndim == 1:
+        def block(a):
+            return a.reshape(-1, 2).mean(axis=1)
+
+        allowed = surface.contact_allowed.reshape(-1, 2).any(axis=1)
+        return Surface(x, None, block(surface.height_m), block(surface.slope_x), allowed,
+                       surface.kind)
+
+    def block(a):
+        return a.reshape(n // 2, 2, n // 2, 2).mean(axis=(1, 3))
+
+    allowed = surface.contact_allowed.reshape(n // 2, 2, n // 2, 2).any(axis=(1, 3))
+    return Surface(x, x.copy(), block(surface.height_m), block(surface.slope_x), allowed,
+                   surface.kind)
+
+
+def _prolonged(p: NDArray) -> NDArray:
+    """A coarse-grid map on the grid twice as fine (each coarse cell to its 2 × 2 cells)."""
+    out = np.repeat(p, 2, axis=-1)
+    return np.repeat(out, 2, axis=0) if p.ndim == 2 else out
+
+
+LOSS_DOMINANCE = 1.25 # above: the loss matters at the contact's scales, start coarse
+PATIENCE = 12  # set updates without fewer wrong points before the active set gives up
+COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
+
+
+def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float) -> NDArray:
+    """A starting pressure for the active set.
+
+    The elastic contact with the storage modulus Re E* (a symmetric kernel, solved fast by
+    Polonsky–Keer) is a slightly too large set that the active set shrinks in a few updates
+    (measured: 4 updates instead of 29 from |E*| on a stiff SLS at low speed).  Where the
+    loss modulus matters at the contact's own scale (near the loss peak) that set is far too
+    large — up to 11× the area for an SLS with E∞/E0 = 1000 — and the active set would shrink
+    it by a fringe per update (24 updates).  That is detected by :func:`loss_dominance` of
+    that start exceeding ``LOSS_DOMINANCE``; the start is then the viscoelastic solution on the
+    grid half as fine (recursively, at a loose tolerance), which is off by about a coarse
+    cell along the edge.
+    """
+    pk_tol = max(tol, 1e-3)
+    p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
+    n = surface.x_m.size
+    if kernel.real or n % 2 or n // 2 < COARSE_MIN:
+        return p_re
+    if loss_dominance(kernel, p_re) <= LOSS_DOMINANCE:
+        return p_re
+    coarse = _coarsened(surface)
+    sol = active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
+                     mean_pressure_Pa, tol=max(tol, 1e-4))
+    return np.where(surface.contact_allowed, _prolonged(sol.pressure_Pa), 0.0)
+
+
 def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float = 1e-8,
                max_outer: int = 60, max_krylov: int = 3000,
                p0: NDArray | None = None) -> ContactSolution:
@@ -225,16 +300,13 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     allowed = surface.contact_allowed
     N = h.size
     if p0 is None or not np.any(p0 > 0):
-        # start from the elastic contact of the same surface with Re E* (a symmetric kernel,
-        # solved fast by Polonsky–Keer): its contact set is close to the viscoelastic one
-        # (measured: 4 set updates instead of 29 with |E*| on a stiff SLS at low speed)
-        p0 = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa,
-                           tol=max(tol, 1e-3)).pressure_Pa
+        p0 = _start(surface, kernel, mean_pressure_Pa, tol)
     C = allowed & (p0 > 0)
     iters, residual, krylov_ok = 0, 0.0, True
     p = np.zeros(h.shape)
     z_prev = None
     history: list[int] = []
+    best_wrong, best_at, stalled = 1 << 62, 0, False
     converged = False
     outer = 0
     kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))  # balances the load row
@@ -305,6 +377,12 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         leave = C & (p < 0)
         join = allowed & ~C & (gap < -tol * scale)
         history.append(int(C.sum()))
+        wrong = int(leave.sum() + join.sum())
+        if wrong < best_wrong:
+            best_wrong, best_at = wrong, outer
+        elif outer - best_at >= PATIENCE:  # cycling: the count of wrong points stopped falling
+            stalled = True
+            break
         if not leave.any() and not join.any():
             if loose is not None:  # settled at the loose tolerance: confirm at the full one
                 loose = None
@@ -320,8 +398,20 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         z_prev = np.concatenate([p.ravel()[nidx], [c]])
     warnings = []
     if not converged:
-        why = "the Krylov solves did not converge" if not krylov_ok else \
-            f"the contact set still changed after {outer} updates (sizes {history[-4:]})"
+        if not krylov_ok:
+            why = "the Krylov solves did not converge"
+        elif stalled:
+            why = (f"the contact set cycles: {PATIENCE} updates without fewer wrong points "
+                   f"(sizes {history[-4:]}; best {best_wrong} points with tension or "
+                   f"penetration)")
+        else:
+            why = f"the contact set still changed after {outer} updates (sizes {history[-4:]})"
+        loss = loss_dominance(kernel, p)
+        why += f"; energy-weighted |E*|/E' = {loss:.2f} at this contact's scales"
+        if loss > 1.2:
+            why += (" (the loss modulus matters: the moving-frame operator is far from "
+                    "symmetric and the trial sets' pressures swing to large tension; known to "
+                    "fail for a standard linear solid with E∞/E0 = 1000 near vτ/a = 1e-3)")
         warnings.append(f"active set: {why}")
     p = np.clip(p, 0.0, None)
     return _finish(kernel, surface, p, "active-set gmres", t0, iters, outer, residual,

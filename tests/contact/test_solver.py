@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from pipeline.contact import solver as contact_solver
 from pipeline.contact.friction import friction
-from pipeline.contact.solver import Kernel, active_set, polonsky_keer, solve_contact
+from pipeline.contact.solver import Kernel, active_set, loss_dominance, polonsky_keer, solve_contact
 from pipeline.contact.surfaces import asperities, sinusoid, sphere
 from pipeline.errors import InputError
 from pipeline.materials import Prony, elastic
@@ -164,6 +165,51 @@ def test_hard_cases_have_a_clear_diagnosis():
     # an iteration cap reached is reported, never silent
     capped = polonsky_keer(s, Kernel(s, elastic(E, NU), 0.0), pbar, tol=1e-14, max_iterations=3)
     assert not capped.converged and "did not reach" in capped.warnings[0]
+
+
+def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
+    """Where the loss dominates at the contact's scale (E∞/E0 = 1000, vτ/a = 1e-2) the Re E*
+    start is several times too large; the start from the half grid reaches the same contact
+    in fewer set updates."""
+    L, R, n = 1e-3, 10e-3, 128
+    a = L / 6
+    s = sphere(L, n, R)
+    pbar = 4 * 4 * G0 * a**3 / (3 * R) / L**2
+    m, v = sls(1000), 1e-2 * a / TAU
+    k = Kernel(s, m, v)
+    start = polonsky_keer(s, k.symmetric(), pbar, tol=1e-3).pressure_Pa
+    assert loss_dominance(k, start) > contact_solver.LOSS_DOMINANCE
+    coarse = solve_contact(s, m, pbar, v, tol=1e-8)
+    monkeypatch.setattr(contact_solver, "LOSS_DOMINANCE", np.inf)  # force the Re E* start
+    fine = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert coarse.converged and fine.converged
+    assert np.max(np.abs(coarse.pressure_Pa - fine.pressure_Pa)) < 1e-6 * fine.pressure_Pa.max()
+    assert coarse.outer_iterations < fine.outer_iterations
+    # the half grid keeps the window and puts its points at the 2 × 2 blocks' centres
+    half = contact_solver._coarsened(s)
+    assert half.window_m == pytest.approx(s.window_m)
+    assert np.allclose(half.x_m, s.x_m.reshape(-1, 2).mean(axis=1))
+    assert contact_solver._prolonged(half.height_m).shape == s.height_m.shape
+
+
+def test_loss_dominated_band_converges_or_says_why():
+    """E∞/E0 = 1000 at vτ/a = 1e-3: the trial sets' pressures swing to large tension and the
+    active set may cycle (it does today).  It must then stop early and say why — never
+    report convergence with tension or penetration left."""
+    L, R, n = 1e-3, 10e-3, 128
+    a = L / 6
+    s = sphere(L, n, R)
+    pbar = 4 * 4 * G0 * a**3 / (3 * R) / L**2
+    m, v = sls(1000), 1e-3 * a / TAU
+    sol = solve_contact(s, m, pbar, v, tol=1e-8)
+    if sol.converged:
+        gap = sol.gap_m
+        assert np.all(gap[~sol.contact] > -1e-8 * np.ptp(s.height_m))
+        assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
+    else:
+        assert sol.outer_iterations < 60  # stopped by the cycle test, not the cap
+        assert "cycles" in sol.warnings[0] and "|E*|/E'" in sol.warnings[0]
+    assert np.all(np.isfinite(sol.pressure_Pa)) and np.all(sol.pressure_Pa >= 0)
 
 
 def test_prescribed_hertz_pressure_dissipation_matches_the_quadrature():
