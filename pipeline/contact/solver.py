@@ -261,6 +261,7 @@ def _prolonged(p: NDArray) -> NDArray:
 
 
 LOSS_DOMINANCE = 1.25 # above: the loss matters at the contact's scales, start coarse
+KRYLOV_BUDGET = 3  # all the set's GMRES solves together: this many × max_krylov
 PATIENCE = 12  # set updates without fewer wrong points before the active set gives up
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
 
@@ -360,13 +361,16 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             # joins), the full tolerance once it has settled
             rtol = tol if loose is None else loose
             for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
-                z, _ = gmres(A, rhs, x0=z, rtol=rtol, restart=restart,
-                             maxiter=max(1, max_krylov // restart), M=M, callback=cb,
-                             callback_type="pr_norm")
+                z, info = gmres(A, rhs, x0=z, rtol=rtol, restart=restart,
+                                maxiter=max(1, max_krylov // restart), M=M, callback=cb,
+                                callback_type="pr_norm")
                 residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
-                if residual <= 10 * rtol:
+                if residual <= 10 * rtol or info > 0:  # met, or the iteration cap spent
                     break
             iters += count[0]
+            if iters > KRYLOV_BUDGET * max_krylov:
+                krylov_ok = False
+                break
         krylov_ok = residual <= 10 * tol or (dense and residual < 1e-10)
         c = z[n]
         p = np.zeros(N)
@@ -398,7 +402,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         z_prev = np.concatenate([p.ravel()[nidx], [c]])
     warnings = []
     if not converged:
-        if not krylov_ok:
+        if iters > KRYLOV_BUDGET * max_krylov:
+            why = f"the Krylov budget ({KRYLOV_BUDGET} × {max_krylov} iterations) is spent"
+        elif not krylov_ok:
             why = "the Krylov solves did not converge"
         elif stalled:
             why = (f"the contact set cycles: {PATIENCE} updates without fewer wrong points "
