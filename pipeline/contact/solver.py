@@ -260,7 +260,7 @@ def _prolonged(p: NDArray) -> NDArray:
     return np.repeat(out, 2, axis=0) if p.ndim == 2 else out
 
 
-LOSS_DOMINANCE = 1.25 # above: the loss matters at the contact's scales, start coarse
+LOSS_DOMINANCE = 1.25  # above: the loss matters at the contact's scales, start coarse
 KRYLOV_BUDGET = 3  # all the set's GMRES solves together: this many × max_krylov
 PATIENCE = 12  # set updates without fewer wrong points before the active set gives up
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
