@@ -117,13 +117,13 @@ class Kernel:
         if self.real:
             self.hat = self.hat.real
 
-    def symmetric(self, modulus: str = "storage") -> Kernel:
-        """The same grid with a real, symmetric compliance 2/(|q| E): E = Re E* (``storage``:
-        each mode's storage modulus without its loss) or |E*| (``magnitude``)."""
+    def symmetric(self) -> Kernel:
+        """The same grid with the real, symmetric compliance 2/(|q| Re E*): the storage
+        modulus of each mode without its loss."""
         out = object.__new__(Kernel)
         out.shape, out.q, out.qx, out.real = self.shape, self.q, self.qx, True
         out.material, out.velocity_m_s = self.material, self.velocity_m_s
-        out.modulus = self.modulus.real.copy() if modulus == "storage" else np.abs(self.modulus)
+        out.modulus = self.modulus.real.copy()
         qs = np.where(self.q > 0, self.q, 1.0)
         out.hat = np.where(self.q > 0, 2.0 / (qs * out.modulus), 0.0)
         return out
