@@ -38,9 +38,10 @@ Krylov vectors.
 
 from __future__ import annotations
 
+import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -141,9 +142,12 @@ class Kernel:
 DENSE_MAX = 1500  # contact sets up to this size are solved by a dense LU
 
 
-def _bordered(kernel: Kernel, idx: NDArray, load_row: float) -> NDArray:
-    """[K_CC −1; load_row·1ᵀ 0] from the periodic real-space kernel, for the points idx."""
-    k = sfft.irfftn(kernel.hat, kernel.shape, workers=WORKERS)
+def _bordered(kernel: Kernel, idx: NDArray, load_row: float,
+              k: NDArray | None = None) -> NDArray:
+    """[K_CC −1; load_row·1ᵀ 0] from the periodic real-space kernel ``k`` (computed when not
+    given), for the points idx."""
+    if k is None:
+        k = sfft.irfftn(kernel.hat, kernel.shape, workers=WORKERS)
     n = idx.size
     A = np.empty((n + 1, n + 1))
     if len(kernel.shape) == 1:
@@ -292,10 +296,91 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float
     return np.where(surface.contact_allowed, _prolonged(sol.pressure_Pa), 0.0)
 
 
+FB_DENSE_MAX = 2500  # the Newton rescue's reduced systems are solved densely up to this size
+
+
+def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
+                       p0: NDArray, tol: float = 1e-6,
+                       max_newton: int = 80) -> tuple[NDArray, int, float, str]:
+    """Semismooth Newton on the Fischer–Burmeister form of the contact problem.
+
+    Complementarity p ≥ 0, w ≥ 0, p·w = 0 (w = gap/κ, κ the median compliance, so that w is
+    a pressure) is written φ(p, w) = √(p² + w²) − p − w = 0 at every point, with the load as
+    one linear row; Newton steps on φ with a backtracking line search on ½‖φ‖² are globally
+    convergent for this problem (the compliance has a positive-definite symmetric part, so it
+    is a P-matrix), where active-set updates can cycle.  Points with p = 0 and w > 0 drop out
+    of the Newton system; the rest is solved densely from the real-space kernel.  Used to find
+    the contact set, which the active set then finishes exactly.
+
+    Returns
+    -------
+    pressure, Newton steps, rms φ / mean pressure, and why it stopped (``converged``,
+    ``line search``, ``steps`` or ``too large``).
+    """
+    h, allowed = surface.height_m, surface.contact_allowed
+    N, shape = h.size, h.shape
+    k_real = sfft.irfftn(kernel.hat, shape, workers=WORKERS)
+    kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))
+    p = np.where(allowed, np.clip(p0, 0.0, None), 0.0)
+    p *= mean_pressure_Pa * N / p.sum()
+    u = kernel(p)
+    c = float(np.mean((u - h)[p > 0]))
+
+    def state(p, u, c):
+        w = (u - h - c) / kappa
+        r = np.hypot(p, w)
+        return w, np.where(allowed, r - p - w, 0.0), r
+
+    w, phi, r = state(p, u, c)
+    psi = 0.5 * float(np.sum(phi**2))
+    why, steps = "steps", 0
+    while steps < max_newton:
+        res = math.sqrt(2 * psi / N) / mean_pressure_Pa
+        if res < tol:
+            why = "converged"
+            break
+        rs = np.where(r > 0, r, 1.0)
+        edge = 1.0 / math.sqrt(2.0) - 1.0  # a generalized derivative at p = w = 0
+        da = np.where(r > 0, p / rs - 1.0, edge)
+        db = np.where(r > 0, w / rs - 1.0, edge)
+        idx = np.flatnonzero((allowed & (np.abs(db) > 1e-14)).ravel())
+        n = idx.size
+        if n > FB_DENSE_MAX:
+            why = "too large"
+            break
+        A = _bordered(kernel, idx, 1.0 / N, k_real)
+        dbi = db.ravel()[idx]
+        A[:n] *= dbi[:, None] / kappa
+        A[np.arange(n), np.arange(n)] += da.ravel()[idx]
+        rhs = np.concatenate([-phi.ravel()[idx], [mean_pressure_Pa - p.mean()]])
+        d = np.linalg.solve(A, rhs)
+        dp = np.zeros(N)
+        dp[idx] = d[:n]
+        dp = dp.reshape(shape)
+        du, dc = kernel(dp), d[n]
+        t = 1.0
+        while True:
+            trial = state(p + t * dp, u + t * du, c + t * dc)
+            psi_t = 0.5 * float(np.sum(trial[1] ** 2))
+            if psi_t <= (1.0 - 1e-4 * t) * psi or t < 1e-8:
+                break
+            t *= 0.5
+        if t < 1e-8:
+            why = "line search"
+            break
+        p, u, c = p + t * dp, u + t * du, c + t * dc
+        (w, phi, r), psi = trial, psi_t
+        steps += 1
+    return p, steps, math.sqrt(2 * psi / N) / mean_pressure_Pa, why
+
+
 def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float = 1e-8,
                max_outer: int = 60, max_krylov: int = 3000,
-               p0: NDArray | None = None) -> ContactSolution:
-    """Contact for a non-symmetric (moving-frame viscoelastic) operator: active set + GMRES."""
+               p0: NDArray | None = None, rescue: bool = True) -> ContactSolution:
+    """Contact for a non-symmetric (moving-frame viscoelastic) operator: active set + GMRES.
+
+    Should the set not settle on a non-symmetric kernel (``rescue``), the contact set is found
+    by :func:`fischer_burmeister` from the same start and the active set finishes from it."""
     t0 = time.perf_counter()
     h = surface.height_m
     allowed = surface.contact_allowed
@@ -420,6 +505,35 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
                     "fail for a standard linear solid with E∞/E0 = 1000 near vτ/a = 1e-3)")
         warnings.append(f"active set: {why}")
     p = np.clip(p, 0.0, None)
+    if not converged and rescue and not kernel.real:
+        n_grid = surface.x_m.size
+        fb_start = p0
+        if n_grid % 2 == 0 and n_grid // 2 >= COARSE_MIN:
+            # the Newton system grows with the start's support: start from the (rescued)
+            # solution on the half grid, close to this one
+            coarse = _coarsened(surface)
+            half = active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
+                              mean_pressure_Pa, max(tol, 1e-4), max_outer, max_krylov)
+            if half.converged:
+                fb_start = np.where(allowed, _prolonged(half.pressure_Pa), 0.0)
+        p_fb, steps, fb_res, fb_why = fischer_burmeister(surface, kernel, mean_pressure_Pa,
+                                                         fb_start)
+        if fb_why != "too large":
+            # the Newton iterate's support as the start; tiny pressures are noise of the
+            # smoothed complementarity, not contact
+            start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
+            fin = active_set(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
+                             p0=start, rescue=False)
+            note = (f"after {fin.outer_iterations} set updates from {steps} Newton steps "
+                    f"(Fischer–Burmeister, rms φ {fb_res:.1e} of the load, {fb_why})")
+            return replace(fin, solver="active-set gmres + fischer-burmeister",
+                           iterations=iters + fin.iterations + steps,
+                           outer_iterations=outer + fin.outer_iterations,
+                           wall_time_s=time.perf_counter() - t0,
+                           warnings=[] if fin.converged else
+                           warnings + [w + "; " + note for w in fin.warnings])
+        warnings[-1] += (f"; the Newton rescue was not tried: its system exceeds "
+                         f"{FB_DENSE_MAX} points")
     return _finish(kernel, surface, p, "active-set gmres", t0, iters, outer, residual,
                    converged, warnings)
 

@@ -192,24 +192,45 @@ def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
     assert contact_solver._prolonged(half.height_m).shape == s.height_m.shape
 
 
-def test_loss_dominated_band_converges_or_says_why():
+def test_loss_dominated_band_is_rescued_by_newton():
     """E∞/E0 = 1000 at vτ/a = 1e-3: the trial sets' pressures swing to large tension and the
-    active set may cycle (it does today).  It must then stop early and say why — never
-    report convergence with tension or penetration left."""
+    active set cycles; the Fischer–Burmeister Newton finds the set and the active set
+    finishes: load balance and complementarity hold exactly."""
     L, R, n = 1e-3, 10e-3, 128
     a = L / 6
     s = sphere(L, n, R)
     pbar = 4 * 4 * G0 * a**3 / (3 * R) / L**2
     m, v = sls(1000), 1e-3 * a / TAU
+    k = Kernel(s, m, v)
+    plain = active_set(s, k, pbar, tol=1e-8, rescue=False)
+    assert not plain.converged and "cycles" in plain.warnings[0]
+    assert "|E*|/E'" in plain.warnings[0]
     sol = solve_contact(s, m, pbar, v, tol=1e-8)
-    if sol.converged:
-        gap = sol.gap_m
-        assert np.all(gap[~sol.contact] > -1e-8 * np.ptp(s.height_m))
-        assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
-    else:
-        assert sol.outer_iterations < 60  # stopped by the cycle test, not the cap
-        assert "cycles" in sol.warnings[0] and "|E*|/E'" in sol.warnings[0]
-    assert np.all(np.isfinite(sol.pressure_Pa)) and np.all(sol.pressure_Pa >= 0)
+    assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
+    assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
+    assert np.all(sol.pressure_Pa >= 0)
+    assert np.all(sol.gap_m[~sol.contact] > -1e-8 * np.ptp(s.height_m))
+    assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
+
+
+def test_fischer_burmeister_newton_solves_hertz():
+    """On a symmetric (elastic) problem the Newton iteration reaches the active set's contact
+    (to its line search's floor) from a uniform pressure on a disc 1.5 × (too large) or
+    0.6 × (too small) the Hertz radius."""
+    s, W, pbar, R = _hertz_case(64)
+    k = Kernel(s, elastic(E, NU), 0.0)
+    ref = active_set(s, k, pbar, tol=1e-10)
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    a = hertz_sphere(W, R, E, NU).radius_m
+    for f in (1.5, 0.6):
+        p, steps, res, why = contact_solver.fischer_burmeister(
+            s, k, pbar, (np.hypot(X, Y) < f * a).astype(float), tol=1e-9)
+        assert why in ("converged", "line search") and res < 1e-4, (why, res)
+        assert np.max(np.abs(p - ref.pressure_Pa)) < 1e-3 * ref.pressure_Pa.max()
+        # its support is the contact set: the active set confirms it in one or two updates
+        fin = active_set(s, k, pbar, tol=1e-10, p0=np.where(p > 1e-6 * p.max(), p, 0.0))
+        assert fin.converged and fin.outer_iterations <= 2
+        assert np.max(np.abs(fin.pressure_Pa - ref.pressure_Pa)) < 1e-8 * ref.pressure_Pa.max()
 
 
 def test_prescribed_hertz_pressure_dissipation_matches_the_quadrature():
