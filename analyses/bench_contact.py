@@ -115,10 +115,11 @@ def main() -> None:
             visco.append({"ratio": ratio, "v_tau_over_a": vr, "time_s": t,
                           "elastic_time_s": t_el, "converged": sol.converged,
                           "iterations": sol.iterations, "updates": sol.outer_iterations,
-                          "warnings": sol.warnings})
+                          "solver": sol.solver, "warnings": sol.warnings})
             print(f"SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}  {t:6.2f} s = "
                   f"{t / t_el:5.1f}× elastic  converged {sol.converged}  "
-                  f"({sol.outer_iterations} set updates, {sol.iterations} GMRES)", flush=True)
+                  f"({sol.outer_iterations} set updates, {sol.iterations} GMRES; "
+                  f"{sol.solver})", flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "bench_contact.json").write_text(json.dumps(
         {"machine": platform.platform(), "tamaas": tm_version, "elastic": rows,
