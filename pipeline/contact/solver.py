@@ -25,9 +25,10 @@ Two solvers:
   no longer changes.  Converged means both the set and the linear solves converged;
   otherwise the result says so.  It starts from the elastic contact with Re E*, or — where
   the loss modulus matters at the contact's scales and that set is far too large — from the
-  same problem solved on the grid half as fine.  It stops early, and says why, when the
-  count of points with tension or penetration stops falling (a cycle: measured for an SLS
-  with E∞/E0 = 1000 at vτ/a ≈ 4e-4 … 2e-3).
+  same problem solved on the grid half as fine.  When the count of points with tension or
+  penetration stops falling (a cycle: measured for an SLS with E∞/E0 = 1000 at vτ/a ≈
+  3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact set and
+  the active set finishes from it.
 
 :func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
 as the elastic fallback and for 1-D elastic profiles.
@@ -265,8 +266,8 @@ def _prolonged(p: NDArray) -> NDArray:
 
 
 LOSS_DOMINANCE = 1.25  # above: the loss matters at the contact's scales, start coarse
-KRYLOV_BUDGET = 3  # all the set's GMRES solves together: this many × max_krylov
-PATIENCE = 12  # set updates without fewer wrong points before the active set gives up
+KRYLOV_BUDGET = 1  # all the set's GMRES solves together: this many × max_krylov
+PATIENCE = 6  # set updates without fewer wrong points: the active set is cycling
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
 
 
@@ -296,12 +297,54 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float
     return np.where(surface.contact_allowed, _prolonged(sol.pressure_Pa), 0.0)
 
 
-FB_DENSE_MAX = 2500  # the Newton rescue's reduced systems are solved densely up to this size
+def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa: float,
+                  k0: float, rhs: NDArray, rtol: float) -> tuple[NDArray, int]:
+    """GMRES on the Fischer–Burmeister Newton system [da + db K/κ, −db/κ; 1ᵀ/N, 0] over the
+    points idx.  Preconditioner: rows dominated by the kernel (|da| < |db|, the contact's
+    interior) get the whole-window inverse of the bordered system, as in the active set;
+    the others (the edge, where complementarity is mixed) their diagonal da + db K(0)/κ."""
+    shape = kernel.shape
+    N, n = int(np.prod(shape)), idx.size
+    krow = np.abs(da) < np.abs(db)
+    iK, iB = np.flatnonzero(krow), np.flatnonzero(~krow)
+    inv = np.where(kernel.q > 0, 0.5 * kernel.q * kernel.modulus, 0.0)
+    diag_B = da[iB] + db[iB] * k0 / kappa
+
+    def mv(z):
+        f = np.zeros(N)
+        f[idx] = z[:n]
+        Kf = kernel(f.reshape(shape)).ravel()[idx]
+        return np.concatenate([da * z[:n] + db * (Kf - z[n]) / kappa, [z[:n].sum() / N]])
+
+    def pre(r):
+        x = np.zeros(n + 1)
+        x[iB] = r[iB] / diag_B
+        g = r[iK] * kappa / db[iK]  # the kernel rows as displacement residuals
+        rm = float(g.mean()) if iK.size else 0.0
+        f = np.zeros(N)
+        f[idx[iK]] = g - rm
+        y = sfft.irfftn(inv * sfft.rfftn(f.reshape(shape), workers=WORKERS), shape,
+                        workers=WORKERS).ravel()[idx[iK]]
+        x[iK] = y - y.mean() + (r[n] - x[iB].sum() / N) * N / max(iK.size, 1)
+        x[n] = -rm
+        return x
+
+    count = [0]
+
+    def cb(_):
+        count[0] += 1
+
+    A = LinearOperator((n + 1, n + 1), matvec=mv, dtype=float)
+    M = LinearOperator((n + 1, n + 1), matvec=pre, dtype=float)
+    restart = int(min(n + 1, 150))
+    d, _ = gmres(A, rhs, rtol=rtol, restart=restart, maxiter=10, M=M, callback=cb,
+                 callback_type="pr_norm")
+    return d, count[0]
 
 
 def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
                        p0: NDArray, tol: float = 1e-6,
-                       max_newton: int = 80) -> tuple[NDArray, int, float, str]:
+                       max_newton: int = 80) -> tuple[NDArray, int, int, float, str]:
     """Semismooth Newton on the Fischer–Burmeister form of the contact problem.
 
     Complementarity p ≥ 0, w ≥ 0, p·w = 0 (w = gap/κ, κ the median compliance, so that w is
@@ -309,13 +352,14 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     one linear row; Newton steps on φ with a backtracking line search on ½‖φ‖² are globally
     convergent for this problem (the compliance has a positive-definite symmetric part, so it
     is a P-matrix), where active-set updates can cycle.  Points with p = 0 and w > 0 drop out
-    of the Newton system; the rest is solved densely from the real-space kernel.  Used to find
-    the contact set, which the active set then finishes exactly.
+    of the Newton system; the rest is solved densely from the real-space kernel up to
+    ``DENSE_MAX`` points, by preconditioned GMRES (:func:`_newton_gmres`) beyond.  Used to
+    find the contact set, which the active set then finishes exactly.
 
     Returns
     -------
-    pressure, Newton steps, rms φ / mean pressure, and why it stopped (``converged``,
-    ``line search``, ``steps`` or ``too large``).
+    pressure, Newton steps, GMRES iterations, rms φ / mean pressure, and why it stopped
+    (``converged``, ``line search`` or ``steps``).
     """
     h, allowed = surface.height_m, surface.contact_allowed
     N, shape = h.size, h.shape
@@ -333,7 +377,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
 
     w, phi, r = state(p, u, c)
     psi = 0.5 * float(np.sum(phi**2))
-    why, steps = "steps", 0
+    why, steps, krylov = "steps", 0, 0
     while steps < max_newton:
         res = math.sqrt(2 * psi / N) / mean_pressure_Pa
         if res < tol:
@@ -345,15 +389,17 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
         db = np.where(r > 0, w / rs - 1.0, edge)
         idx = np.flatnonzero((allowed & (np.abs(db) > 1e-14)).ravel())
         n = idx.size
-        if n > FB_DENSE_MAX:
-            why = "too large"
-            break
-        A = _bordered(kernel, idx, 1.0 / N, k_real)
-        dbi = db.ravel()[idx]
-        A[:n] *= dbi[:, None] / kappa
-        A[np.arange(n), np.arange(n)] += da.ravel()[idx]
+        dai, dbi = da.ravel()[idx], db.ravel()[idx]
         rhs = np.concatenate([-phi.ravel()[idx], [mean_pressure_Pa - p.mean()]])
-        d = np.linalg.solve(A, rhs)
+        if n <= DENSE_MAX:
+            A = _bordered(kernel, idx, 1.0 / N, k_real)
+            A[:n] *= dbi[:, None] / kappa
+            A[np.arange(n), np.arange(n)] += dai
+            d = np.linalg.solve(A, rhs)
+        else:  # inexact Newton: the forcing term follows the residual
+            d, its = _newton_gmres(kernel, idx, dai, dbi, kappa, float(k_real.flat[0]), rhs,
+                                   rtol=min(0.1, max(res, 1e-6)))
+            krylov += its
         dp = np.zeros(N)
         dp[idx] = d[:n]
         dp = dp.reshape(shape)
@@ -371,7 +417,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
         p, u, c = p + t * dp, u + t * du, c + t * dc
         (w, phi, r), psi = trial, psi_t
         steps += 1
-    return p, steps, math.sqrt(2 * psi / N) / mean_pressure_Pa, why
+    return p, steps, krylov, math.sqrt(2 * psi / N) / mean_pressure_Pa, why
 
 
 def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float = 1e-8,
@@ -501,8 +547,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         why += f"; energy-weighted |E*|/E' = {loss:.2f} at this contact's scales"
         if loss > 1.2:
             why += (" (the loss modulus matters: the moving-frame operator is far from "
-                    "symmetric and the trial sets' pressures swing to large tension; known to "
-                    "fail for a standard linear solid with E∞/E0 = 1000 near vτ/a = 1e-3)")
+                    "symmetric and the trial sets' pressures swing to large tension, as for a "
+                    "standard linear solid with E∞/E0 = 1000 near vτ/a = 1e-3)")
         warnings.append(f"active set: {why}")
     p = np.clip(p, 0.0, None)
     if not converged and rescue and not kernel.real:
@@ -516,24 +562,21 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
                               mean_pressure_Pa, max(tol, 1e-4), max_outer, max_krylov)
             if half.converged:
                 fb_start = np.where(allowed, _prolonged(half.pressure_Pa), 0.0)
-        p_fb, steps, fb_res, fb_why = fischer_burmeister(surface, kernel, mean_pressure_Pa,
-                                                         fb_start)
-        if fb_why != "too large":
-            # the Newton iterate's support as the start; tiny pressures are noise of the
-            # smoothed complementarity, not contact
-            start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
-            fin = active_set(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
-                             p0=start, rescue=False)
-            note = (f"after {fin.outer_iterations} set updates from {steps} Newton steps "
-                    f"(Fischer–Burmeister, rms φ {fb_res:.1e} of the load, {fb_why})")
-            return replace(fin, solver="active-set gmres + fischer-burmeister",
-                           iterations=iters + fin.iterations + steps,
-                           outer_iterations=outer + fin.outer_iterations,
-                           wall_time_s=time.perf_counter() - t0,
-                           warnings=[] if fin.converged else
-                           warnings + [w + "; " + note for w in fin.warnings])
-        warnings[-1] += (f"; the Newton rescue was not tried: its system exceeds "
-                         f"{FB_DENSE_MAX} points")
+        p_fb, steps, fb_krylov, fb_res, fb_why = fischer_burmeister(
+            surface, kernel, mean_pressure_Pa, fb_start)
+        # the Newton iterate's support as the start; tiny pressures are noise of the
+        # smoothed complementarity, not contact
+        start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
+        fin = active_set(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
+                         p0=start, rescue=False)
+        note = (f"after {fin.outer_iterations} set updates from {steps} Fischer–Burmeister "
+                f"Newton steps (rms φ {fb_res:.1e} of the load, {fb_why})")
+        return replace(fin, solver="active-set gmres + fischer-burmeister",
+                       iterations=iters + fin.iterations + steps + fb_krylov,
+                       outer_iterations=outer + fin.outer_iterations,
+                       wall_time_s=time.perf_counter() - t0,
+                       warnings=[] if fin.converged else
+                       warnings + [w + "; " + note for w in fin.warnings])
     return _finish(kernel, surface, p, "active-set gmres", t0, iters, outer, residual,
                    converged, warnings)
 

@@ -213,19 +213,21 @@ def test_loss_dominated_band_is_rescued_by_newton():
     assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
 
 
-def test_fischer_burmeister_newton_solves_hertz():
+@pytest.mark.parametrize("dense_max", [contact_solver.DENSE_MAX, 0])  # dense, GMRES
+def test_fischer_burmeister_newton_solves_hertz(monkeypatch, dense_max):
     """On a symmetric (elastic) problem the Newton iteration reaches the active set's contact
     (to its line search's floor) from a uniform pressure on a disc 1.5 × (too large) or
     0.6 × (too small) the Hertz radius."""
     s, W, pbar, R = _hertz_case(64)
     k = Kernel(s, elastic(E, NU), 0.0)
     ref = active_set(s, k, pbar, tol=1e-10)
+    monkeypatch.setattr(contact_solver, "DENSE_MAX", dense_max)
     X, Y = np.meshgrid(s.x_m, s.y_m)
     a = hertz_sphere(W, R, E, NU).radius_m
     for f in (1.5, 0.6):
-        p, steps, res, why = contact_solver.fischer_burmeister(
+        p, steps, _, res, why = contact_solver.fischer_burmeister(
             s, k, pbar, (np.hypot(X, Y) < f * a).astype(float), tol=1e-9)
-        assert why in ("converged", "line search") and res < 1e-4, (why, res)
+        assert why in ("converged", "line search") and res < 1e-4 and steps < 60, (why, res)
         assert np.max(np.abs(p - ref.pressure_Pa)) < 1e-3 * ref.pressure_Pa.max()
         # its support is the contact set: the active set confirms it in one or two updates
         fin = active_set(s, k, pbar, tol=1e-10, p0=np.where(p > 1e-6 * p.max(), p, 0.0))
