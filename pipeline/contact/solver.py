@@ -420,6 +420,32 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     return p, steps, krylov, math.sqrt(2 * psi / N) / mean_pressure_Pa, why
 
 
+def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
+                   max_outer: int, max_krylov: int, p0: NDArray):
+    """The contact set by :func:`fischer_burmeister`, finished by the active set.
+
+    The Newton system grows with its start's support, so it starts from the (itself
+    rescued, if need be) solution on the half grid where the grid allows, else from ``p0``.
+    Returns the finishing active set's solution and the Newton record (steps, Krylov
+    iterations, residual, why it stopped)."""
+    fb_start = p0
+    n = surface.x_m.size
+    if n % 2 == 0 and n // 2 >= COARSE_MIN:
+        coarse = _coarsened(surface)
+        half = active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
+                          mean_pressure_Pa, max(tol, 1e-4), max_outer, max_krylov)
+        if half.converged:
+            fb_start = np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0)
+    p_fb, steps, krylov, res, why = fischer_burmeister(surface, kernel, mean_pressure_Pa,
+                                                       fb_start)
+    # the Newton iterate's support as the start; tiny pressures are noise of the smoothed
+    # complementarity, not contact
+    start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
+    fin = active_set(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0=start,
+                     rescue=False)
+    return fin, steps, krylov, res, why
+
+
 def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float = 1e-8,
                max_outer: int = 60, max_krylov: int = 3000,
                p0: NDArray | None = None, rescue: bool = True) -> ContactSolution:
@@ -552,23 +578,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         warnings.append(f"active set: {why}")
     p = np.clip(p, 0.0, None)
     if not converged and rescue and not kernel.real:
-        n_grid = surface.x_m.size
-        fb_start = p0
-        if n_grid % 2 == 0 and n_grid // 2 >= COARSE_MIN:
-            # the Newton system grows with the start's support: start from the (rescued)
-            # solution on the half grid, close to this one
-            coarse = _coarsened(surface)
-            half = active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
-                              mean_pressure_Pa, max(tol, 1e-4), max_outer, max_krylov)
-            if half.converged:
-                fb_start = np.where(allowed, _prolonged(half.pressure_Pa), 0.0)
-        p_fb, steps, fb_krylov, fb_res, fb_why = fischer_burmeister(
-            surface, kernel, mean_pressure_Pa, fb_start)
-        # the Newton iterate's support as the start; tiny pressures are noise of the
-        # smoothed complementarity, not contact
-        start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
-        fin = active_set(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
-                         p0=start, rescue=False)
+        fin, steps, fb_krylov, fb_res, fb_why = _newton_rescue(
+            surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0)
         note = (f"after {fin.outer_iterations} set updates from {steps} Fischer–Burmeister "
                 f"Newton steps (rms φ {fb_res:.1e} of the load, {fb_why})")
         return replace(fin, solver="active-set gmres + fischer-burmeister",
