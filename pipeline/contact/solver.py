@@ -266,7 +266,7 @@ def _prolonged(p: NDArray) -> NDArray:
 
 
 LOSS_DOMINANCE = 1.25  # above: the loss matters at the contact's scales, start coarse
-KRYLOV_BUDGET = 1  # all the set's GMRES solves together: this many × max_krylov
+KRYLOV_BUDGET = 1000  # GMRES iterations of all the set's solves before the rescue
 PATIENCE = 6  # set updates without fewer wrong points: the active set is cycling
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
 
@@ -461,6 +461,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         p0 = _start(surface, kernel, mean_pressure_Pa, tol)
     C = allowed & (p0 > 0)
     iters, residual, krylov_ok = 0, 0.0, True
+    # with a rescue to hand, a set whose GMRES solves crawl goes to it early (the largest
+    # converging case measured used 223 iterations); without, the whole cap
+    budget = KRYLOV_BUDGET if rescue and not kernel.real else 3 * max_krylov
     p = np.zeros(h.shape)
     z_prev = None
     history: list[int] = []
@@ -519,13 +522,13 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             rtol = tol if loose is None else loose
             for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
                 z, info = gmres(A, rhs, x0=z, rtol=rtol, restart=restart,
-                                maxiter=max(1, max_krylov // restart), M=M, callback=cb,
-                                callback_type="pr_norm")
+                                maxiter=max(1, min(max_krylov, budget - iters) // restart),
+                                M=M, callback=cb, callback_type="pr_norm")
                 residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
                 if residual <= 10 * rtol or info > 0:  # met, or the iteration cap spent
                     break
             iters += count[0]
-            if iters > KRYLOV_BUDGET * max_krylov:
+            if iters > budget:
                 krylov_ok = False
                 break
         krylov_ok = residual <= 10 * tol or (dense and residual < 1e-10)
@@ -559,8 +562,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         z_prev = np.concatenate([p.ravel()[nidx], [c]])
     warnings = []
     if not converged:
-        if iters > KRYLOV_BUDGET * max_krylov:
-            why = f"the Krylov budget ({KRYLOV_BUDGET} × {max_krylov} iterations) is spent"
+        if iters > budget:
+            why = f"the Krylov budget ({budget} iterations) is spent"
         elif not krylov_ok:
             why = "the Krylov solves did not converge"
         elif stalled:
