@@ -19,7 +19,8 @@ Two solvers:
 - an active set, for any modulus (the moving-frame viscoelastic operator is not symmetric,
   and Polonsky–Keer stalls on it): on each trial contact set C the bordered system
   [K_CC −1; 1ᵀ 0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs, preconditioned
-  by the whole-window inverse |q|E*/2 (exact in full contact), loose while the set still moves
+  by the whole-window inverse |q|E*/2 (exact in full contact; where that crawls, corrected by
+  the exterior band next to the set, :class:`SetInverse`), loose while the set still moves
   and at the full tolerance once it has settled, or by a dense LU for sets of ≤ ``DENSE_MAX``
   points.  Points with p < 0 leave C first; penetrating points join once none leaves, until C
   no longer changes.  Converged means both the set and the linear solves converged;
@@ -28,13 +29,14 @@ Two solvers:
   same problem solved on the grid half as fine.  When the count of points with tension or
   penetration stops falling (a cycle: measured for an SLS with E∞/E0 = 1000 at vτ/a ≈
   3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact set and
-  the active set finishes from it.
+  the active set finishes from it; where the half grid's set already cycled, the Newton
+  iteration runs at once.
 
 :func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
 as the elastic fallback and for 1-D elastic profiles.
 
 Float64, rfft with ``scipy.fft`` workers; the memory is a few N² arrays plus at most ~200 MB of
-Krylov vectors.
+Krylov vectors and the band's LU (≤ ``BAND_MAX``² doubles, 18 MB).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from pipeline.contact.surfaces import Surface
 from pipeline.materials import Prony
 
 WORKERS = min(2, os.cpu_count() or 1)
+_ALWAYS = bool(int(os.environ.get('ALWAYS', '0')))
 
 
 @dataclass(frozen=True)
@@ -134,13 +137,86 @@ class Kernel:
         P = sfft.rfftn(p, workers=WORKERS)
         return sfft.irfftn(self.hat * P, self.shape, workers=WORKERS)
 
-    def elastic_inverse(self, u: NDArray) -> NDArray:
-        """The inverse of the elastic part (E* real part), for preconditioning."""
-        inv = np.where(self.q > 0, 0.5 * self.q * self.modulus.real, 0.0)
-        return sfft.irfftn(inv * sfft.rfftn(u, workers=WORKERS), self.shape, workers=WORKERS)
+    def inverse(self, u: NDArray) -> NDArray:
+        """The whole window's inverse |q| E*(q_x v)/2 (the mean dropped): the pressure of a
+        displacement map in full contact."""
+        return sfft.irfftn(self.inverse_hat * sfft.rfftn(u, workers=WORKERS), self.shape,
+                           workers=WORKERS)
+
+    @property
+    def inverse_hat(self) -> NDArray:
+        if getattr(self, "_inverse_hat", None) is None:
+            self._inverse_hat = np.where(self.q > 0, 0.5 * self.q * self.modulus, 0.0)
+        return self._inverse_hat
 
 
 DENSE_MAX = 1500  # contact sets up to this size are solved by a dense LU
+BAND_WIDTH = 3  # cells of the exterior band that corrects the set's inverse (SetInverse)
+BAND_MAX = 1500  # band points beyond which the band narrows (its LU costs ~ points³)
+BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
+
+
+def _block(k: NDArray, rows: NDArray, cols: NDArray) -> NDArray:
+    """The dense block [k(x_i − x_j)] of a periodic real-space convolution kernel ``k`` for
+    the flat grid indices rows × cols."""
+    if k.ndim == 1:
+        return k[np.subtract.outer(rows, cols) % k.shape[0]]
+    ny, nx = k.shape
+    ry, rx = np.divmod(rows, nx)
+    cy, cx = np.divmod(cols, nx)
+    # one flat gather: row offset (dy mod ny)·nx plus column offset dx mod nx
+    flat = np.subtract.outer(ry, cy) % ny * nx
+    flat += np.subtract.outer(rx, cx) % nx
+    return k.ravel()[flat]
+
+
+class SetInverse:
+    """An approximate inverse of the kernel restricted to a point set C, for preconditioning.
+
+    The restriction of the whole-window inverse H = |q|E*/2 to C is exact only in full
+    contact; the missing part is the coupling through the points outside C.  By the block
+    inverse identity, (K_CC)⁻¹ = H_CC − H_CO (H_OO)⁻¹ H_OC exactly, O being every point
+    outside C; this keeps the term for the ``BAND_WIDTH`` cells of O next to C (H decays like
+    1/r³), with a dense LU of H on that band.  On a stiff moving-frame kernel (an SLS with
+    E∞/E0 = 1000 near vτ/a = 1e-3) it takes GMRES on the contact set from 364 to 44
+    iterations; it is used where the kernel is complex (an elastic set needs ~5 iterations
+    without it).  One application: two FFT pairs and the band's triangular solves.
+    """
+
+    def __init__(self, kernel: Kernel, mask: NDArray[np.bool_], band: bool = True) -> None:
+        self.kernel, self.shape = kernel, kernel.shape
+        self.idx = np.flatnonzero(mask.ravel())
+        self.lu = None
+        if band and not kernel.real and self.idx.size:
+            self._band(mask)
+
+    def _band(self, mask: NDArray[np.bool_]) -> None:
+        from scipy.linalg import lu_factor
+
+        grown, rings = mask.copy(), []
+        for _ in range(BAND_WIDTH):  # periodic dilation, one cell (4 neighbours) at a time
+            grown = grown | np.logical_or.reduce(
+                [np.roll(grown, s, axis=a) for a in range(grown.ndim) for s in (1, -1)])
+            rings.append(grown & ~mask)
+        ring = next((r for r in reversed(rings) if 0 < r.sum() <= BAND_MAX), None)
+        if ring is None:
+            return  # no band small enough (a set with a very long edge): H_CC alone
+        self.bidx = np.flatnonzero(ring.ravel())
+        h_real = sfft.irfftn(self.kernel.inverse_hat, self.shape, workers=WORKERS)
+        self.lu = lu_factor(_block(h_real, self.bidx, self.bidx), check_finite=False)
+
+    def __call__(self, g: NDArray) -> NDArray:
+        """The pressure on C (flat, in C's order) of the displacement residual g on C."""
+        from scipy.linalg import lu_solve
+
+        f = np.zeros(int(np.prod(self.shape)))
+        f[self.idx] = g
+        y = self.kernel.inverse(f.reshape(self.shape)).ravel()
+        if self.lu is None:
+            return y[self.idx]
+        f[:] = 0.0
+        f[self.bidx] = lu_solve(self.lu, y[self.bidx], check_finite=False)
+        return y[self.idx] - self.kernel.inverse(f.reshape(self.shape)).ravel()[self.idx]
 
 
 def _bordered(kernel: Kernel, idx: NDArray, load_row: float,
@@ -151,12 +227,7 @@ def _bordered(kernel: Kernel, idx: NDArray, load_row: float,
         k = sfft.irfftn(kernel.hat, kernel.shape, workers=WORKERS)
     n = idx.size
     A = np.empty((n + 1, n + 1))
-    if len(kernel.shape) == 1:
-        A[:n, :n] = k[(idx[:, None] - idx[None, :]) % kernel.shape[0]]
-    else:
-        ny, nx = kernel.shape
-        iy, ix = np.divmod(idx, nx)
-        A[:n, :n] = k[(iy[:, None] - iy[None, :]) % ny, (ix[:, None] - ix[None, :]) % nx]
+    A[:n, :n] = _block(k, idx, idx)
     A[:n, n] = -1.0
     A[n, :n] = load_row
     A[n, n] = 0.0
@@ -266,13 +337,27 @@ def _prolonged(p: NDArray) -> NDArray:
 
 
 LOSS_DOMINANCE = 1.25  # above: the loss matters at the contact's scales, start coarse
-KRYLOV_BUDGET = 1000  # GMRES iterations of all the set's solves before the rescue
-PATIENCE = 6  # set updates without fewer wrong points: the active set is cycling
+KRYLOV_BUDGET = 500  # GMRES iterations of all the set's solves before the rescue
+PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
+SETTLE = 1e-2  # rms φ (of the load) below which a settled Newton set goes to the active set
 
 
-def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float) -> NDArray:
-    """A starting pressure for the active set.
+def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
+               max_outer: int = 60, max_krylov: int = 3000) -> ContactSolution | None:
+    """The same problem on the grid half as fine (:func:`_coarsened`) at a loose tolerance,
+    or None where the grid is odd or would fall below ``COARSE_MIN``."""
+    n = surface.x_m.size
+    if n % 2 or n // 2 < COARSE_MIN:
+        return None
+    coarse = _coarsened(surface)
+    return active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
+                      mean_pressure_Pa, max(tol, 1e-4), max_outer, max_krylov)
+
+
+def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
+           tol: float) -> tuple[NDArray, ContactSolution | None]:
+    """A starting pressure for the active set, and the half-grid solution when it was used.
 
     The elastic contact with the storage modulus Re E* (a symmetric kernel, solved fast by
     Polonsky–Keer) is a slightly too large set that the active set shrinks in a few updates
@@ -286,28 +371,28 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float
     """
     pk_tol = max(tol, 1e-3)
     p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
-    n = surface.x_m.size
-    if kernel.real or n % 2 or n // 2 < COARSE_MIN:
-        return p_re
-    if loss_dominance(kernel, p_re) <= LOSS_DOMINANCE:
-        return p_re
-    coarse = _coarsened(surface)
-    sol = active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
-                     mean_pressure_Pa, tol=max(tol, 1e-4))
-    return np.where(surface.contact_allowed, _prolonged(sol.pressure_Pa), 0.0)
+    if kernel.real or (not _ALWAYS and loss_dominance(kernel, p_re) <= LOSS_DOMINANCE):
+        return p_re, None
+    half = _half_grid(surface, kernel, mean_pressure_Pa, tol)
+    if half is None:
+        return p_re, None
+    return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), half
 
 
 def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa: float,
                   k0: float, rhs: NDArray, rtol: float) -> tuple[NDArray, int]:
     """GMRES on the Fischer–Burmeister Newton system [da + db K/κ, −db/κ; 1ᵀ/N, 0] over the
-    points idx.  Preconditioner: rows dominated by the kernel (|da| < |db|, the contact's
-    interior) get the whole-window inverse of the bordered system, as in the active set;
+    points idx.  Scaled by κ/db, a row is the kernel plus λ = κ da/db ≥ 0 on the diagonal.
+    Preconditioner: the rows with λ < K(0) (the contact's interior, where the kernel
+    dominates) get the set's inverse (:class:`SetInverse`, the others counted as outside),
     the others (the edge, where complementarity is mixed) their diagonal da + db K(0)/κ."""
     shape = kernel.shape
     N, n = int(np.prod(shape)), idx.size
-    krow = np.abs(da) < np.abs(db)
+    krow = kappa * da > k0 * db  # λ = κ da/db < K(0), with db < 0
     iK, iB = np.flatnonzero(krow), np.flatnonzero(~krow)
-    inv = np.where(kernel.q > 0, 0.5 * kernel.q * kernel.modulus, 0.0)
+    mask = np.zeros(N, dtype=bool)
+    mask[idx[iK]] = True
+    inverse = SetInverse(kernel, mask.reshape(shape))
     diag_B = da[iB] + db[iB] * k0 / kappa
 
     def mv(z):
@@ -321,10 +406,7 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
         x[iB] = r[iB] / diag_B
         g = r[iK] * kappa / db[iK]  # the kernel rows as displacement residuals
         rm = float(g.mean()) if iK.size else 0.0
-        f = np.zeros(N)
-        f[idx[iK]] = g - rm
-        y = sfft.irfftn(inv * sfft.rfftn(f.reshape(shape), workers=WORKERS), shape,
-                        workers=WORKERS).ravel()[idx[iK]]
+        y = inverse(g - rm) if iK.size else g
         x[iK] = y - y.mean() + (r[n] - x[iB].sum() / N) * N / max(iK.size, 1)
         x[n] = -rm
         return x
@@ -343,8 +425,8 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
 
 
 def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
-                       p0: NDArray, tol: float = 1e-6,
-                       max_newton: int = 80) -> tuple[NDArray, int, int, float, str]:
+                       p0: NDArray, tol: float = 1e-6, max_newton: int = 80,
+                       settle: float | None = None) -> tuple[NDArray, int, int, float, str]:
     """Semismooth Newton on the Fischer–Burmeister form of the contact problem.
 
     Complementarity p ≥ 0, w ≥ 0, p·w = 0 (w = gap/κ, κ the median compliance, so that w is
@@ -354,12 +436,14 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     is a P-matrix), where active-set updates can cycle.  Points with p = 0 and w > 0 drop out
     of the Newton system; the rest is solved densely from the real-space kernel up to
     ``DENSE_MAX`` points, by preconditioned GMRES (:func:`_newton_gmres`) beyond.  Used to
-    find the contact set, which the active set then finishes exactly.
+    find the contact set, which the active set then finishes exactly: with ``settle``, it
+    stops once rms φ is below ``settle`` (of the load) and a step left the set {p > w}
+    unchanged (measured: the set is then exact, 3 of 11 steps earlier).
 
     Returns
     -------
     pressure, Newton steps, GMRES iterations, rms φ / mean pressure, and why it stopped
-    (``converged``, ``line search`` or ``steps``).
+    (``converged``, ``set settled``, ``line search`` or ``steps``).
     """
     h, allowed = surface.height_m, surface.contact_allowed
     N, shape = h.size, h.shape
@@ -378,10 +462,19 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     w, phi, r = state(p, u, c)
     psi = 0.5 * float(np.sum(phi**2))
     why, steps, krylov = "steps", 0, 0
+    support = None
     while steps < max_newton:
         res = math.sqrt(2 * psi / N) / mean_pressure_Pa
         if res < tol:
             why = "converged"
+            break
+        # the set {p > w} is what the active set needs: once a step leaves it unchanged near
+        # the solution, the remaining (linearly converging) steps only refine the pressures
+        # that the active set's exact solve gives anyway
+        was, support = support, allowed & (p > w)
+        if settle is not None and res < settle and was is not None \
+                and np.array_equal(was, support):
+            why = "set settled"
             break
         rs = np.where(r > 0, r, 1.0)
         edge = 1.0 / math.sqrt(2.0) - 1.0  # a generalized derivative at p = w = 0
@@ -421,23 +514,21 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
 
 
 def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
-                   max_outer: int, max_krylov: int, p0: NDArray):
+                   max_outer: int, max_krylov: int, p0: NDArray,
+                   half: ContactSolution | None = None):
     """The contact set by :func:`fischer_burmeister`, finished by the active set.
 
     The Newton system grows with its start's support, so it starts from the (itself
-    rescued, if need be) solution on the half grid where the grid allows, else from ``p0``.
-    Returns the finishing active set's solution and the Newton record (steps, Krylov
-    iterations, residual, why it stopped)."""
+    rescued, if need be) solution on the half grid — ``half`` when the start already solved
+    it — where the grid allows, else from ``p0``.  Returns the finishing active set's
+    solution and the Newton record (steps, Krylov iterations, residual, why it stopped)."""
+    if half is None:
+        half = _half_grid(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov)
     fb_start = p0
-    n = surface.x_m.size
-    if n % 2 == 0 and n // 2 >= COARSE_MIN:
-        coarse = _coarsened(surface)
-        half = active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
-                          mean_pressure_Pa, max(tol, 1e-4), max_outer, max_krylov)
-        if half.converged:
-            fb_start = np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0)
+    if half is not None and half.converged:
+        fb_start = np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0)
     p_fb, steps, krylov, res, why = fischer_burmeister(surface, kernel, mean_pressure_Pa,
-                                                       fb_start)
+                                                       fb_start, settle=SETTLE)
     # the Newton iterate's support as the start; tiny pressures are noise of the smoothed
     # complementarity, not contact
     start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
@@ -452,29 +543,40 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     """Contact for a non-symmetric (moving-frame viscoelastic) operator: active set + GMRES.
 
     Should the set not settle on a non-symmetric kernel (``rescue``), the contact set is found
-    by :func:`fischer_burmeister` from the same start and the active set finishes from it."""
+    by :func:`fischer_burmeister` from the half grid's solution and the active set finishes
+    from it (``rescue=False``: then the band preconditioner from the first solve, at the full
+    tolerance, warm-started from ``p0``).  When the start already solved the half grid and
+    that needed the rescue, the set updates are skipped."""
     t0 = time.perf_counter()
     h = surface.height_m
     allowed = surface.contact_allowed
     N = h.size
+    half = None
     if p0 is None or not np.any(p0 > 0):
-        p0 = _start(surface, kernel, mean_pressure_Pa, tol)
+        p0, half = _start(surface, kernel, mean_pressure_Pa, tol)
+    # a half grid whose own set cycled predicts the same here: straight to the Newton rescue
+    direct = rescue and half is not None and half.solver.endswith("fischer-burmeister")
     C = allowed & (p0 > 0)
     iters, residual, krylov_ok = 0, 0.0, True
     # with a rescue to hand, a set whose GMRES solves crawl goes to it early (the largest
-    # converging case measured used 223 iterations); without, the whole cap
+    # converging case measured, E∞/E0 = 1000 at vτ/a = 1e-4 on 256², used 168); without, all
     budget = KRYLOV_BUDGET if rescue and not kernel.real else 3 * max_krylov
-    p = np.zeros(h.shape)
     z_prev = None
+    p = np.zeros(h.shape)
     history: list[int] = []
     best_wrong, best_at, stalled = 1 << 62, 0, False
     converged = False
     outer = 0
     kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))  # balances the load row
-    # preconditioner: the inverse of the whole-window operator, |q| E*(q_x v)/2
-    inv = np.where(kernel.q > 0, 0.5 * kernel.q * kernel.modulus, 0.0)
     loose = max(tol, 1e-4) if tol < 1e-4 else None
-    while outer < max_outer:
+    banded = not rescue and not kernel.real  # the finish of a rescue: a known stiff set
+    if banded:
+        # the set comes from the Newton iteration and is (nearly) right: solve it at the
+        # full tolerance at once, from the Newton pressures and their approach
+        loose = None
+        u0 = kernel(np.where(C, p0, 0.0))
+        z_prev = np.concatenate([p0[C].ravel(), [float(np.mean((u0 - h)[C]))]])
+    while outer < max_outer and not direct:
         outer += 1
         idx = np.flatnonzero(C.ravel())
         n = idx.size
@@ -485,15 +587,14 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             u = kernel(f.reshape(h.shape)).ravel()[idx]
             return np.concatenate([u - z[n], [kappa * z[:n].sum() / N]])
 
-        def pre(r, idx=idx, n=n):
+        inverse = [None if n <= DENSE_MAX else SetInverse(kernel, C, band=banded)]
+
+        def pre(r, n=n, inverse=inverse):
             # the exact inverse of the bordered operator in full contact: the mean-free part
             # of the displacement residual gives the pressure's variation, the load row its
             # mean, and the residual's mean the approach
             rm = float(r[:n].mean())
-            f = np.zeros(N)
-            f[idx] = r[:n] - rm
-            g = sfft.irfftn(inv * sfft.rfftn(f.reshape(h.shape), workers=WORKERS), h.shape,
-                            workers=WORKERS).ravel()[idx]
+            g = inverse[0](r[:n] - rm)
             g += r[n] / kappa * N / n - g.mean()
             return np.concatenate([g, [-rm]])
 
@@ -521,11 +622,23 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             # joins), the full tolerance once it has settled
             rtol = tol if loose is None else loose
             for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
-                z, info = gmres(A, rhs, x0=z, rtol=rtol, restart=restart,
-                                maxiter=max(1, min(max_krylov, budget - iters) // restart),
-                                M=M, callback=cb, callback_type="pr_norm")
+                # the band costs an LU per set and two more FFTs per iteration: a complex
+                # kernel tries the plain inverse for BAND_AFTER iterations first
+                plain = not banded and not kernel.real
+                cap = max(1, min(max_krylov, budget - iters - count[0]) // restart)
+                before = count[0]
+                z, info = gmres(A, rhs, x0=z, rtol=rtol,
+                                restart=min(restart, BAND_AFTER) if plain else restart,
+                                maxiter=1 if plain else cap, M=M, callback=cb,
+                                callback_type="pr_norm")
                 residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
-                if residual <= 10 * rtol or info > 0:  # met, or the iteration cap spent
+                if residual <= 10 * rtol:
+                    break
+                if plain:
+                    if count[0] - before >= BAND_AFTER:  # it crawls (a stiff set): the band
+                        banded = True  # from here on
+                        inverse[0] = SetInverse(kernel, C)
+                elif info > 0:  # the iteration cap spent
                     break
             iters += count[0]
             if iters > budget:
@@ -561,7 +674,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         nidx = np.flatnonzero(C.ravel())
         z_prev = np.concatenate([p.ravel()[nidx], [c]])
     warnings = []
-    if not converged:
+    if direct:
+        warnings.append("active set: skipped, as the half grid's set cycled")
+    elif not converged:
         if iters > budget:
             why = f"the Krylov budget ({budget} iterations) is spent"
         elif not krylov_ok:
@@ -582,7 +697,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     p = np.clip(p, 0.0, None)
     if not converged and rescue and not kernel.real:
         fin, steps, fb_krylov, fb_res, fb_why = _newton_rescue(
-            surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0)
+            surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0, half)
         note = (f"after {fin.outer_iterations} set updates from {steps} Fischer–Burmeister "
                 f"Newton steps (rms φ {fb_res:.1e} of the load, {fb_why})")
         return replace(fin, solver="active-set gmres + fischer-burmeister",

@@ -207,10 +207,60 @@ def test_loss_dominated_band_is_rescued_by_newton():
     assert "|E*|/E'" in plain.warnings[0]
     sol = solve_contact(s, m, pbar, v, tol=1e-8)
     assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
+    # the half grid cycled too, so the Newton ran at once; its settled set was exact
+    assert sol.outer_iterations <= 2
     assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
     assert np.all(sol.pressure_Pa >= 0)
     assert np.all(sol.gap_m[~sol.contact] > -1e-8 * np.ptp(s.height_m))
     assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
+
+
+def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
+    """(K_CC)⁻¹ = H_CC − H_CO (H_OO)⁻¹ H_OC with H = K⁻¹ the whole window's inverse: with the
+    band grown over the whole exterior the set's inverse is exact (up to the mean, which the
+    load row fixes), on a stiff non-symmetric kernel; an elastic kernel gets no band."""
+    s = sphere(1e-3, 32, 10e-3)
+    k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    C = np.hypot(X, Y) < 0.25e-3
+    g = np.random.default_rng(0).normal(size=C.sum())
+    g -= g.mean()
+    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 40)
+    monkeypatch.setattr(contact_solver, "BAND_MAX", 10**9)
+    inverse = contact_solver.SetInverse(k, C)
+    assert inverse.bidx.size == (~C).sum()
+    f = np.zeros(C.shape)
+    f[C] = inverse(g)
+    u = k(f)[C]
+    assert np.max(np.abs(u - u.mean() - g)) < 1e-10 * np.max(np.abs(g))
+    # without the band the restriction of H is far from the inverse on such a set
+    f[C] = contact_solver.SetInverse(k, C, band=False)(g)
+    u = k(f)[C]
+    assert np.max(np.abs(u - u.mean() - g)) > 0.3 * np.max(np.abs(g))
+    assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C).lu is None
+
+
+def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
+    """E∞/E0 = 1000 at vτ/a = 1e-3, the converged contact set solved by GMRES from a uniform
+    pressure: the exterior band takes the iterations down more than 2.5× (measured 166 → 47)
+    to the same pressure."""
+    L, R, n = 1e-3, 10e-3, 128
+    a = L / 6
+    s = sphere(L, n, R)
+    pbar = 4 * 4 * G0 * a**3 / (3 * R) / L**2
+    m, v = sls(1000), 1e-3 * a / TAU
+    ref = solve_contact(s, m, pbar, v, tol=1e-8)
+    k = Kernel(s, m, v)
+    monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)  # GMRES on the whole set
+    start = ref.contact.astype(float)
+    banded = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)  # no band
+    plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    assert banded.converged and plain.converged
+    assert banded.outer_iterations == plain.outer_iterations == 1
+    assert 2.5 * banded.iterations < plain.iterations, (banded.iterations, plain.iterations)
+    for sol in (banded, plain):
+        assert np.max(np.abs(sol.pressure_Pa - ref.pressure_Pa)) < 1e-6 * ref.pressure_Pa.max()
 
 
 @pytest.mark.parametrize("dense_max", [contact_solver.DENSE_MAX, 0])  # dense, GMRES
