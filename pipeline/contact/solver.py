@@ -55,7 +55,6 @@ from pipeline.contact.surfaces import Surface
 from pipeline.materials import Prony
 
 WORKERS = min(2, os.cpu_count() or 1)
-_ALWAYS = bool(int(os.environ.get('ALWAYS', '0')))
 
 
 @dataclass(frozen=True)
@@ -371,7 +370,7 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     """
     pk_tol = max(tol, 1e-3)
     p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
-    if kernel.real or (not _ALWAYS and loss_dominance(kernel, p_re) <= LOSS_DOMINANCE):
+    if kernel.real or loss_dominance(kernel, p_re) <= LOSS_DOMINANCE:
         return p_re, None
     half = _half_grid(surface, kernel, mean_pressure_Pa, tol)
     if half is None:
