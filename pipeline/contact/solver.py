@@ -654,17 +654,18 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         join = allowed & ~C & (gap < -tol * scale)
         history.append(int(C.sum()))
         wrong = int(leave.sum() + join.sum())
+        if wrong == 0:
+            if loose is not None:  # settled at the loose tolerance: confirm at the full one
+                loose = None
+                z_prev = z
+                best_wrong = 1 << 62  # the full tolerance's count starts afresh
+                continue
+            converged = krylov_ok
+            break
         if wrong < best_wrong:
             best_wrong, best_at = wrong, outer
         elif outer - best_at >= PATIENCE:  # cycling: the count of wrong points stopped falling
             stalled = True
-            break
-        if not leave.any() and not join.any():
-            if loose is not None:  # settled at the loose tolerance: confirm at the full one
-                loose = None
-                z_prev = z
-                continue
-            converged = krylov_ok
             break
         # points with tension leave first; penetrating points join only once none leaves
         # (moving both at once can cycle on a stiff moving-frame operator)

@@ -53,6 +53,21 @@ def test_hertz_sphere_and_complementarity():
     assert np.max(np.abs(other.pressure_Pa - sol.pressure_Pa)) < 1e-6 * hz.peak_pressure_Pa
 
 
+def test_large_hertz_settles_in_the_active_set():
+    """1024², tol 1e-10: the full-tolerance confirmation moves a few edge points (16, 8, 0
+    wrong) after the loose phase had settled; that is convergence, not a cycle (it once
+    counted against the loose phase's best and handed the solve to Polonsky–Keer)."""
+    s, W, pbar, R = _hertz_case(1024)
+    sol = solve_contact(s, elastic(E, NU), pbar, tol=1e-10)
+    assert sol.converged and sol.solver == "active-set gmres" and not sol.warnings
+    hz = hertz_sphere(W, R, E, NU)
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    r = np.hypot(X, Y)
+    inner = r < 0.8 * hz.radius_m
+    err = np.max(np.abs(sol.pressure_Pa - hz.pressure(r))[inner]) / hz.peak_pressure_Pa
+    assert err < 0.01
+
+
 def test_hertz_cylinder_plane_strain():
     L, R, n = 1e-3, 20e-3, 2048
     a = L / 16  # 1-D periodic images press harder than in 2-D: 1.3 % at L = 8a, 0.3 % here
