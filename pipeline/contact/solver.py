@@ -113,7 +113,7 @@ class Kernel:
         if n % 2 == 0:  # Nyquist column: its mode is real, so is its modulus
             E[..., -1] = E[..., -1].real
         self.modulus = E
-        self.material, self.velocity_m_s = material, velocity_m_s
+        self.material, self.velocity_m_s, self.dx_m = material, velocity_m_s, d
         qs = np.where(Q > 0, Q, 1.0)
         self.hat = np.where(Q > 0, 2.0 / (qs * E), 0.0)
         self.q, self.qx = Q, QX
@@ -126,7 +126,7 @@ class Kernel:
         modulus of each mode without its loss."""
         out = object.__new__(Kernel)
         out.shape, out.q, out.qx, out.real = self.shape, self.q, self.qx, True
-        out.material, out.velocity_m_s = self.material, self.velocity_m_s
+        out.material, out.velocity_m_s, out.dx_m = self.material, self.velocity_m_s, self.dx_m
         out.modulus = self.modulus.real.copy()
         qs = np.where(self.q > 0, self.q, 1.0)
         out.hat = np.where(self.q > 0, 2.0 / (qs * out.modulus), 0.0)
@@ -153,6 +153,7 @@ DENSE_MAX = 1500  # contact sets up to this size are solved by a dense LU
 BAND_WIDTH = 3  # cells of the exterior band that corrects the set's inverse (SetInverse)
 BAND_MAX = 1500  # band points beyond which the band narrows (its LU costs ~ points³)
 BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
+CROP_MARGIN = 16  # cells of H's sub-window beyond the band (SetInverse)
 
 
 def _block(k: NDArray, rows: NDArray, cols: NDArray) -> NDArray:
@@ -169,6 +170,18 @@ def _block(k: NDArray, rows: NDArray, cols: NDArray) -> NDArray:
     return k.ravel()[flat]
 
 
+def _circular_extent(occupied: NDArray[np.bool_]) -> tuple[int, int]:
+    """The shortest periodic interval (start, length) holding every True entry."""
+    n = occupied.size
+    on = np.flatnonzero(occupied)
+    if on.size == 0:
+        return 0, 0
+    gaps = np.diff(np.concatenate([on, [on[0] + n]]))  # from each occupied index to the next
+    k = int(np.argmax(gaps))
+    start = int(on[(k + 1) % on.size])
+    return start, n - int(gaps[k]) + 1
+
+
 class SetInverse:
     """An approximate inverse of the kernel restricted to a point set C, for preconditioning.
 
@@ -179,7 +192,10 @@ class SetInverse:
     1/r³), with a dense LU of H on that band.  On a stiff moving-frame kernel (an SLS with
     E∞/E0 = 1000 near vτ/a = 1e-3) it takes GMRES on the contact set from 364 to 44
     iterations; it is used where the kernel is complex (an elastic set needs ~5 iterations
-    without it).  One application: two FFT pairs and the band's triangular solves.
+    without it).  With the band, H is applied on a periodic sub-window around the set
+    (``CROP_MARGIN`` cells beyond the band; H is short-ranged, unlike K), a quarter of the
+    window or less for a compact contact.  One application: two FFT pairs (of the
+    sub-window) and the band's triangular solves.
     """
 
     def __init__(self, kernel: Kernel, mask: NDArray[np.bool_], band: bool = True) -> None:
@@ -200,22 +216,62 @@ class SetInverse:
         ring = next((r for r in reversed(rings) if 0 < r.sum() <= BAND_MAX), None)
         if ring is None:
             return  # no band small enough (a set with a very long edge): H_CC alone
-        self.bidx = np.flatnonzero(ring.ravel())
-        h_real = sfft.irfftn(self.kernel.inverse_hat, self.shape, workers=WORKERS)
+        bidx = np.flatnonzero(ring.ravel())
+        self._window(grown)
+        self.cidx, self.bidx = self._local(self.idx), self._local(bidx)
+        h_real = sfft.irfftn(self.inv_hat, self.sub_shape, workers=WORKERS)
         self.lu = lu_factor(_block(h_real, self.bidx, self.bidx), check_finite=False)
+
+    def _window(self, grown: NDArray[np.bool_]) -> None:
+        """The periodic sub-window on which H is applied, and H's symbol there."""
+        self.origin, self.sub_shape = [0] * grown.ndim, list(self.shape)
+        self.inv_hat = self.kernel.inverse_hat
+        n = self.shape[-1]
+        if grown.ndim != 2 or self.shape[0] != n:
+            return
+        extents = [_circular_extent(np.any(grown, axis=1 - a)) for a in (0, 1)]
+        m = sfft.next_fast_len(max(e[1] for e in extents) + 2 * CROP_MARGIN, real=True)
+        m += m % 2
+        if 2 * m > n:
+            return  # no gain over the whole window
+        self.origin = [(start + length // 2 - m // 2) % n for start, length in extents]
+        self.sub_shape = [m, m]
+        d = self.kernel.dx_m
+        qx = 2 * np.pi * sfft.rfftfreq(m, d)
+        QX, QY = np.meshgrid(qx, 2 * np.pi * sfft.fftfreq(m, d))
+        Q = np.hypot(QX, QY)
+        E = self.kernel.material.contact_modulus(QX * self.kernel.velocity_m_s)
+        E[..., -1] = E[..., -1].real  # the Nyquist column's mode is real
+        self.inv_hat = np.where(Q > 0, 0.5 * Q * E, 0.0)
+
+    def _local(self, flat: NDArray) -> NDArray:
+        """Flat indices of the sub-window for flat indices of the window."""
+        if len(self.shape) == 1:
+            return flat
+        n = self.shape[1]
+        iy, ix = np.divmod(flat, n)
+        ly, lx = (iy - self.origin[0]) % n, (ix - self.origin[1]) % n
+        return ly * self.sub_shape[1] + lx
+
+    def _H(self, f: NDArray) -> NDArray:
+        shape = tuple(self.sub_shape)
+        return sfft.irfftn(self.inv_hat * sfft.rfftn(f.reshape(shape), workers=WORKERS), shape,
+                           workers=WORKERS).ravel()
 
     def __call__(self, g: NDArray) -> NDArray:
         """The pressure on C (flat, in C's order) of the displacement residual g on C."""
         from scipy.linalg import lu_solve
 
-        f = np.zeros(int(np.prod(self.shape)))
-        f[self.idx] = g
-        y = self.kernel.inverse(f.reshape(self.shape)).ravel()
         if self.lu is None:
-            return y[self.idx]
+            f = np.zeros(int(np.prod(self.shape)))
+            f[self.idx] = g
+            return self.kernel.inverse(f.reshape(self.shape)).ravel()[self.idx]
+        f = np.zeros(int(np.prod(self.sub_shape)))
+        f[self.cidx] = g
+        y = self._H(f)
         f[:] = 0.0
         f[self.bidx] = lu_solve(self.lu, y[self.bidx], check_finite=False)
-        return y[self.idx] - self.kernel.inverse(f.reshape(self.shape)).ravel()[self.idx]
+        return y[self.cidx] - self._H(f)[self.cidx]
 
 
 def _bordered(kernel: Kernel, idx: NDArray, load_row: float,

@@ -255,10 +255,33 @@ def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
     assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C).lu is None
 
 
+def test_cropped_set_inverse_is_translation_invariant(monkeypatch):
+    """H's sub-window follows the set across the periodic window's edge: the same set shifted
+    by half the window (so that it wraps) gets the same preconditioned pressures."""
+    assert contact_solver._circular_extent(np.array([1, 0, 0, 0, 1, 1], bool)) == (4, 3)
+    n = 64
+    s = sphere(1e-3, n, 10e-3)
+    k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    C = np.hypot(X, Y) < 0.12e-3
+    monkeypatch.setattr(contact_solver, "CROP_MARGIN", 4)
+    g = np.zeros(C.shape)
+    g[C] = np.random.default_rng(1).normal(size=C.sum())
+    out = []
+    for shift in (0, n // 2):
+        Cs, gs = np.roll(C, shift, axis=(0, 1)), np.roll(g, shift, axis=(0, 1))
+        inverse = contact_solver.SetInverse(k, Cs)
+        assert inverse.sub_shape[0] < n
+        f = np.zeros(C.shape)
+        f[Cs] = inverse(gs[Cs])
+        out.append(np.roll(f, -shift, axis=(0, 1)))
+    assert np.max(np.abs(out[1] - out[0])) < 1e-9 * np.max(np.abs(out[0]))
+
+
 def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
     """E∞/E0 = 1000 at vτ/a = 1e-3, the converged contact set solved by GMRES from a uniform
     pressure: the exterior band takes the iterations down more than 2.5× (measured 166 → 47)
-    to the same pressure."""
+    to the same pressure, also with H on a cropped sub-window."""
     L, R, n = 1e-3, 10e-3, 128
     a = L / 6
     s = sphere(L, n, R)
@@ -269,12 +292,18 @@ def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
     monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)  # GMRES on the whole set
     start = ref.contact.astype(float)
     banded = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    assert contact_solver.SetInverse(k, ref.contact).sub_shape == [n, n]  # too small to crop
+    # H on a sub-window 4 cells beyond the band: as good a preconditioner
+    monkeypatch.setattr(contact_solver, "CROP_MARGIN", 4)
+    assert contact_solver.SetInverse(k, ref.contact).sub_shape[0] <= n // 2
+    cropped = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
     monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)  # no band
     plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
-    assert banded.converged and plain.converged
-    assert banded.outer_iterations == plain.outer_iterations == 1
+    assert banded.converged and plain.converged and cropped.converged
+    assert banded.outer_iterations == plain.outer_iterations == cropped.outer_iterations == 1
     assert 2.5 * banded.iterations < plain.iterations, (banded.iterations, plain.iterations)
-    for sol in (banded, plain):
+    assert cropped.iterations < 1.3 * banded.iterations, (cropped.iterations, banded.iterations)
+    for sol in (banded, plain, cropped):
         assert np.max(np.abs(sol.pressure_Pa - ref.pressure_Pa)) < 1e-6 * ref.pressure_Pa.max()
 
 
