@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from scipy import fft as sfft
 from scipy import stats
 
-from pipeline.contact.solver import WORKERS, ContactSolution, Kernel
+from pipeline.contact.solver import ContactSolution, Kernel
 from pipeline.contact.surfaces import Surface
 
 
@@ -45,8 +45,8 @@ def friction(solution: ContactSolution, surface: Surface, kernel: Kernel) -> Fri
     """τ_v of a solution by the three routes."""
     p = solution.pressure_Pa
     t1 = float(np.mean(p * surface.slope_x))
-    P = sfft.rfftn(p, workers=WORKERS)
-    dudx = sfft.irfftn(1j * kernel.qx * kernel.hat * P, p.shape, workers=WORKERS)
+    P = sfft.rfftn(p, workers=kernel.workers)
+    dudx = sfft.irfftn(1j * kernel.qx * kernel.hat * P, p.shape, workers=kernel.workers)
     t2 = float(np.mean(p * dudx))
     N = p.size
     mult = np.full(kernel.qx.shape, 2.0)

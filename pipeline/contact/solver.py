@@ -55,6 +55,14 @@ from pipeline.contact.surfaces import Surface
 from pipeline.materials import Prony
 
 WORKERS = min(2, os.cpu_count() or 1)
+THREADED_MIN = 512 * 512  # grid points from which the FFTs use WORKERS threads
+
+
+def fft_workers(shape: tuple[int, ...]) -> int:
+    """FFT threads for a grid: below 512² a second thread costs more than it saves (measured
+    on the 2-core reference machine: an FFT pair at 256² 0.9 ms with one, 1.3–1.9 ms with
+    two; equal at 512², two ahead from 1024²)."""
+    return WORKERS if math.prod(shape) >= THREADED_MIN else 1
 
 
 @dataclass(frozen=True)
@@ -102,6 +110,7 @@ class Kernel:
     def __init__(self, surface: Surface, material: Prony, velocity_m_s: float) -> None:
         d, n = surface.dx_m, surface.x_m.size
         self.shape = surface.height_m.shape
+        self.workers = fft_workers(self.shape)
         qx = 2 * np.pi * sfft.rfftfreq(n, d)
         if surface.ndim == 1:
             QX, Q = qx, np.abs(qx)
@@ -126,6 +135,7 @@ class Kernel:
         modulus of each mode without its loss."""
         out = object.__new__(Kernel)
         out.shape, out.q, out.qx, out.real = self.shape, self.q, self.qx, True
+        out.workers = self.workers
         out.material, out.velocity_m_s, out.dx_m = self.material, self.velocity_m_s, self.dx_m
         out.modulus = self.modulus.real.copy()
         qs = np.where(self.q > 0, self.q, 1.0)
@@ -133,14 +143,14 @@ class Kernel:
         return out
 
     def __call__(self, p: NDArray) -> NDArray:
-        P = sfft.rfftn(p, workers=WORKERS)
-        return sfft.irfftn(self.hat * P, self.shape, workers=WORKERS)
+        P = sfft.rfftn(p, workers=self.workers)
+        return sfft.irfftn(self.hat * P, self.shape, workers=self.workers)
 
     def inverse(self, u: NDArray) -> NDArray:
         """The whole window's inverse |q| E*(q_x v)/2 (the mean dropped): the pressure of a
         displacement map in full contact."""
-        return sfft.irfftn(self.inverse_hat * sfft.rfftn(u, workers=WORKERS), self.shape,
-                           workers=WORKERS)
+        return sfft.irfftn(self.inverse_hat * sfft.rfftn(u, workers=self.workers), self.shape,
+                           workers=self.workers)
 
     @property
     def inverse_hat(self) -> NDArray:
@@ -150,6 +160,7 @@ class Kernel:
 
 
 DENSE_MAX = 1500  # contact sets up to this size are solved by a dense LU
+NEWTON_DENSE_MAX = 800  # Newton systems up to this size: dense LU (GMRES is cheaper beyond)
 BAND_WIDTH = 3  # cells of the exterior band that corrects the set's inverse (SetInverse)
 BAND_MAX = 1500  # band points beyond which the band narrows (its LU costs ~ points³)
 BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
@@ -219,7 +230,7 @@ class SetInverse:
         bidx = np.flatnonzero(ring.ravel())
         self._window(grown)
         self.cidx, self.bidx = self._local(self.idx), self._local(bidx)
-        h_real = sfft.irfftn(self.inv_hat, self.sub_shape, workers=WORKERS)
+        h_real = sfft.irfftn(self.inv_hat, self.sub_shape, workers=fft_workers(self.sub_shape))
         self.lu = lu_factor(_block(h_real, self.bidx, self.bidx), check_finite=False)
 
     def _window(self, grown: NDArray[np.bool_]) -> None:
@@ -255,8 +266,9 @@ class SetInverse:
 
     def _H(self, f: NDArray) -> NDArray:
         shape = tuple(self.sub_shape)
-        return sfft.irfftn(self.inv_hat * sfft.rfftn(f.reshape(shape), workers=WORKERS), shape,
-                           workers=WORKERS).ravel()
+        w = fft_workers(shape)
+        return sfft.irfftn(self.inv_hat * sfft.rfftn(f.reshape(shape), workers=w), shape,
+                           workers=w).ravel()
 
     def __call__(self, g: NDArray) -> NDArray:
         """The pressure on C (flat, in C's order) of the displacement residual g on C."""
@@ -279,7 +291,7 @@ def _bordered(kernel: Kernel, idx: NDArray, load_row: float,
     """[K_CC −1; load_row·1ᵀ 0] from the periodic real-space kernel ``k`` (computed when not
     given), for the points idx."""
     if k is None:
-        k = sfft.irfftn(kernel.hat, kernel.shape, workers=WORKERS)
+        k = sfft.irfftn(kernel.hat, kernel.shape, workers=kernel.workers)
     n = idx.size
     A = np.empty((n + 1, n + 1))
     A[:n, :n] = _block(k, idx, idx)
@@ -358,7 +370,7 @@ def loss_dominance(kernel: Kernel, pressure_Pa: NDArray) -> float:
     the pressure with the storage modulus Re E* over that with |E*|, each mode weighted by
     |p̃(q)|²/|q|.  1 for an elastic or slow/fast (relaxed/glassy) contact; large where
     E'' ≫ E' at the contact's scales."""
-    P2 = np.abs(sfft.rfftn(pressure_Pa, workers=WORKERS)) ** 2
+    P2 = np.abs(sfft.rfftn(pressure_Pa, workers=kernel.workers)) ** 2
     w = np.where(kernel.q > 0, P2 / np.where(kernel.q > 0, kernel.q, 1.0), 0.0)
     den = float(np.sum(w / np.abs(kernel.modulus)))
     return float(np.sum(w / kernel.modulus.real)) / den if den > 0 else 1.0
@@ -399,15 +411,22 @@ SETTLE = 1e-2  # rms φ (of the load) below which a settled Newton set goes to t
 
 
 def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
-               max_outer: int = 60, max_krylov: int = 3000) -> ContactSolution | None:
+               max_outer: int = 60, max_krylov: int = 3000,
+               newton: bool = False) -> ContactSolution | None:
     """The same problem on the grid half as fine (:func:`_coarsened`) at a loose tolerance,
-    or None where the grid is odd or would fall below ``COARSE_MIN``."""
+    or None where the grid is odd or would fall below ``COARSE_MIN``.  ``newton``: straight
+    to the Newton rescue there (the fine grid's set cycled, so the half grid's would too)."""
     n = surface.x_m.size
     if n % 2 or n // 2 < COARSE_MIN:
         return None
     coarse = _coarsened(surface)
-    return active_set(coarse, Kernel(coarse, kernel.material, kernel.velocity_m_s),
-                      mean_pressure_Pa, max(tol, 1e-4), max_outer, max_krylov)
+    ck = Kernel(coarse, kernel.material, kernel.velocity_m_s)
+    tol = max(tol, 1e-4)
+    if not newton:
+        return active_set(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov)
+    p0 = polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
+    fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0)
+    return fin
 
 
 def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
@@ -490,7 +509,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     convergent for this problem (the compliance has a positive-definite symmetric part, so it
     is a P-matrix), where active-set updates can cycle.  Points with p = 0 and w > 0 drop out
     of the Newton system; the rest is solved densely from the real-space kernel up to
-    ``DENSE_MAX`` points, by preconditioned GMRES (:func:`_newton_gmres`) beyond.  Used to
+    ``NEWTON_DENSE_MAX`` points, by preconditioned GMRES (:func:`_newton_gmres`) beyond.  Used to
     find the contact set, which the active set then finishes exactly: with ``settle``, it
     stops once rms φ is below ``settle`` (of the load) and a step left the set {p > w}
     unchanged (measured: the set is then exact, 3 of 11 steps earlier).
@@ -502,7 +521,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     """
     h, allowed = surface.height_m, surface.contact_allowed
     N, shape = h.size, h.shape
-    k_real = sfft.irfftn(kernel.hat, shape, workers=WORKERS)
+    k_real = sfft.irfftn(kernel.hat, shape, workers=kernel.workers)
     kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))
     p = np.where(allowed, np.clip(p0, 0.0, None), 0.0)
     p *= mean_pressure_Pa * N / p.sum()
@@ -539,7 +558,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
         n = idx.size
         dai, dbi = da.ravel()[idx], db.ravel()[idx]
         rhs = np.concatenate([-phi.ravel()[idx], [mean_pressure_Pa - p.mean()]])
-        if n <= DENSE_MAX:
+        if n <= NEWTON_DENSE_MAX:
             A = _bordered(kernel, idx, 1.0 / N, k_real)
             A[:n] *= dbi[:, None] / kappa
             A[np.arange(n), np.arange(n)] += dai
@@ -578,7 +597,8 @@ def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, to
     it — where the grid allows, else from ``p0``.  Returns the finishing active set's
     solution and the Newton record (steps, Krylov iterations, residual, why it stopped)."""
     if half is None:
-        half = _half_grid(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov)
+        half = _half_grid(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
+                          newton=True)
     fb_start = p0
     if half is not None and half.converged:
         fb_start = np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0)

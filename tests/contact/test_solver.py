@@ -307,7 +307,7 @@ def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
         assert np.max(np.abs(sol.pressure_Pa - ref.pressure_Pa)) < 1e-6 * ref.pressure_Pa.max()
 
 
-@pytest.mark.parametrize("dense_max", [contact_solver.DENSE_MAX, 0])  # dense, GMRES
+@pytest.mark.parametrize("dense_max", [contact_solver.NEWTON_DENSE_MAX, 0])  # dense, GMRES
 def test_fischer_burmeister_newton_solves_hertz(monkeypatch, dense_max):
     """On a symmetric (elastic) problem the Newton iteration reaches the active set's contact
     (to its line search's floor) from a uniform pressure on a disc 1.5 × (too large) or
@@ -315,7 +315,7 @@ def test_fischer_burmeister_newton_solves_hertz(monkeypatch, dense_max):
     s, W, pbar, R = _hertz_case(64)
     k = Kernel(s, elastic(E, NU), 0.0)
     ref = active_set(s, k, pbar, tol=1e-10)
-    monkeypatch.setattr(contact_solver, "DENSE_MAX", dense_max)
+    monkeypatch.setattr(contact_solver, "NEWTON_DENSE_MAX", dense_max)
     X, Y = np.meshgrid(s.x_m, s.y_m)
     a = hertz_sphere(W, R, E, NU).radius_m
     for f in (1.5, 0.6):
