@@ -2,8 +2,9 @@
 elastic problems: Hertz at 256²–1024² and one rough surface (an asperity field), tolerance
 1e-10; time (median of 3, 1 at 1024²), iterations, error against Hertz in the contact interior
 and the largest pressure difference to tamaas (relative to the peak).  Then the viscoelastic
-solver's time against the elastic one on the same grid, at twelve speeds from vτ/a = 1e-4 to
-1e4 (every decade, and half-decades where the loss peak of E∞/E0 = 1000 sits).
+solver's time against the elastic one on the same grid (median of 3, timed just before each
+case), at twelve speeds from vτ/a = 1e-4 to 1e4 (every decade, and half-decades where the
+loss peak of E∞/E0 = 1000 sits).
 
 Run:  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=2 python3 analyses/bench_contact.py
 Writes analyses/out/bench_contact.json and prints a table.
@@ -107,10 +108,11 @@ def main() -> None:
     s = sphere(L, 256, R)
     G0, tau = 1e6, 1e-3
     pb = 4 * 4 * G0 * a**3 / (3 * R) / L**2
-    _, t_el = timed(lambda: solve_contact(s, elastic(3 * G0, 0.5), pb, tol=1e-8), 3)
     for ratio in (10, 1000):
         m = Prony(G0, (G0 * (ratio - 1),), (tau,))
         for vr in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0, 10.0, 1e2, 1e3, 1e4):
+            # the elastic baseline timed next to each case: the shared machine's load drifts
+            _, t_el = timed(lambda: solve_contact(s, elastic(3 * G0, 0.5), pb, tol=1e-8), 3)
             sol, t = timed(lambda m=m, v=vr * a / tau: solve_contact(s, m, pb, v, tol=1e-8), 1)
             visco.append({"ratio": ratio, "v_tau_over_a": vr, "time_s": t,
                           "elastic_time_s": t_el, "converged": sol.converged,
