@@ -18,7 +18,8 @@ Two solvers:
   points re-admitted, rescaling to the load; stop when Σ|p − p_old| / Σp < tol;
 - an active set, for any modulus (the moving-frame viscoelastic operator is not symmetric,
   and Polonsky–Keer stalls on it): on each trial contact set C the bordered system
-  [K_CC −1; 1ᵀ 0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs, preconditioned
+  [K_CC −1; 1ᵀ 0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs (on a
+  zero-padded sub-window twice the set's extent, exact: :class:`SetKernel`), preconditioned
   by the whole-window inverse |q|E*/2 (exact in full contact; where that crawls, corrected by
   the exterior band next to the set, :class:`SetInverse`), loose while the set still moves
   and at the full tolerance once it has settled, or by a dense LU for sets of ≤ ``DENSE_MAX``
@@ -153,6 +154,13 @@ class Kernel:
                            workers=self.workers)
 
     @property
+    def real_space(self) -> NDArray:
+        """The periodic real-space kernel k(x): u = k ⊛ p."""
+        if getattr(self, "_real_space", None) is None:
+            self._real_space = sfft.irfftn(self.hat, self.shape, workers=self.workers)
+        return self._real_space
+
+    @property
     def inverse_hat(self) -> NDArray:
         if getattr(self, "_inverse_hat", None) is None:
             self._inverse_hat = np.where(self.q > 0, 0.5 * self.q * self.modulus, 0.0)
@@ -191,6 +199,52 @@ def _circular_extent(occupied: NDArray[np.bool_]) -> tuple[int, int]:
     k = int(np.argmax(gaps))
     start = int(on[(k + 1) % on.size])
     return start, n - int(gaps[k]) + 1
+
+
+class SetKernel:
+    """The kernel between the points of a set C: u_C = K_CC p_C, exactly, by FFT on a sub-window.
+
+    For two points of C the offset is shorter than C's (periodic) extent e along each axis, so
+    the cyclic convolution on a zero-padded window of m ≥ 2e − 1 cells, with the window's
+    periodic kernel k(d) put at the offsets |d| < e, equals the window's own for them.  For a
+    compact contact (a sphere: e ≈ 2a) that window is a fraction of the whole one: 180² for a
+    Hertz contact of radius 43 cells on 256².
+    """
+
+    def __init__(self, kernel: Kernel, mask: NDArray[np.bool_]) -> None:
+        self.kernel, self.shape = kernel, kernel.shape
+        self.idx = np.flatnonzero(mask.ravel())
+        self.sub = None
+        if mask.ndim != 2 or not self.idx.size:
+            return
+        ext = [_circular_extent(np.any(mask, axis=1 - a)) for a in (0, 1)]
+        m = [sfft.next_fast_len(2 * e - 1, real=True) for _, e in ext]
+        if m[0] * m[1] > 0.7 * mask.size:
+            return  # little to gain over the whole window
+        ny, nx = self.shape
+        self.origin = [start for start, _ in ext]
+        iy, ix = np.divmod(self.idx, nx)
+        self.local = (iy - self.origin[0]) % ny * m[1] + (ix - self.origin[1]) % nx
+        # k at the offsets |d| < e, placed cyclically on the sub-window
+        k_sub = np.zeros(m)
+        dy = np.arange(-(ext[0][1] - 1), ext[0][1])
+        dx = np.arange(-(ext[1][1] - 1), ext[1][1])
+        k_sub[np.ix_(dy % m[0], dx % m[1])] = kernel.real_space[np.ix_(dy % ny, dx % nx)]
+        self.sub = tuple(m)
+        self.workers = fft_workers(self.sub)
+        self.hat = sfft.rfftn(k_sub, workers=self.workers)
+
+    def __call__(self, p_C: NDArray) -> NDArray:
+        """u on C (flat, C's order) of the pressures p_C on C."""
+        if self.sub is None:
+            f = np.zeros(int(np.prod(self.shape)))
+            f[self.idx] = p_C
+            return self.kernel(f.reshape(self.shape)).ravel()[self.idx]
+        f = np.zeros(self.sub[0] * self.sub[1])
+        f[self.local] = p_C
+        u = sfft.irfftn(self.hat * sfft.rfftn(f.reshape(self.sub), workers=self.workers),
+                        self.sub, workers=self.workers)
+        return u.ravel()[self.local]
 
 
 class SetInverse:
@@ -469,10 +523,12 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
     inverse = SetInverse(kernel, mask.reshape(shape))
     diag_B = da[iB] + db[iB] * k0 / kappa
 
+    on = np.zeros(N, dtype=bool)
+    on[idx] = True
+    K_S = SetKernel(kernel, on.reshape(shape))
+
     def mv(z):
-        f = np.zeros(N)
-        f[idx] = z[:n]
-        Kf = kernel(f.reshape(shape)).ravel()[idx]
+        Kf = K_S(z[:n])
         return np.concatenate([da * z[:n] + db * (Kf - z[n]) / kappa, [z[:n].sum() / N]])
 
     def pre(r):
@@ -521,7 +577,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     """
     h, allowed = surface.height_m, surface.contact_allowed
     N, shape = h.size, h.shape
-    k_real = sfft.irfftn(kernel.hat, shape, workers=kernel.workers)
+    k_real = kernel.real_space
     kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))
     p = np.where(allowed, np.clip(p0, 0.0, None), 0.0)
     p *= mean_pressure_Pa * N / p.sum()
@@ -656,11 +712,10 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         idx = np.flatnonzero(C.ravel())
         n = idx.size
 
-        def mv(z, idx=idx, n=n):
-            f = np.zeros(N)
-            f[idx] = z[:n]
-            u = kernel(f.reshape(h.shape)).ravel()[idx]
-            return np.concatenate([u - z[n], [kappa * z[:n].sum() / N]])
+        K_C = SetKernel(kernel, C)
+
+        def mv(z, n=n, K_C=K_C):
+            return np.concatenate([K_C(z[:n]) - z[n], [kappa * z[:n].sum() / N]])
 
         inverse = [None if n <= DENSE_MAX else SetInverse(kernel, C, band=banded)]
 
@@ -685,7 +740,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         if dense:
             # a small contact set: the bordered matrix from the real-space kernel, solved
             # directly (cheaper than Krylov there, and immune to the operator's non-normality)
-            z = np.linalg.solve(_bordered(kernel, idx, kappa / N), rhs)
+            z = np.linalg.solve(_bordered(kernel, idx, kappa / N, kernel.real_space), rhs)
             residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
             iters += 1
             loose = None

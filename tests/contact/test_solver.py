@@ -255,6 +255,24 @@ def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
     assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C).lu is None
 
 
+def test_set_kernel_on_a_sub_window_is_exact():
+    """K between the points of a compact set by FFT on a zero-padded sub-window (≥ 2 × the
+    set's extent) equals the whole periodic window's, also for a set across the edge."""
+    n = 128
+    s = sphere(1e-3, n, 10e-3)
+    k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    for shift in (0, n // 3, n // 2):
+        C = np.roll(np.hypot(X, Y) < 0.15e-3, shift, axis=(0, 1))
+        K_C = contact_solver.SetKernel(k, C)
+        assert K_C.sub is not None and K_C.sub[0] < n
+        p = np.random.default_rng(shift).normal(size=C.sum())
+        f = np.zeros(C.shape)
+        f[C] = p
+        u = k(f)[C]
+        assert np.max(np.abs(K_C(p) - u)) < 1e-12 * np.max(np.abs(u))
+
+
 def test_cropped_set_inverse_is_translation_invariant(monkeypatch):
     """H's sub-window follows the set across the periodic window's edge: the same set shifted
     by half the window (so that it wraps) gets the same preconditioned pressures."""
