@@ -105,6 +105,30 @@ class ContactSolution:
     warnings: list = field(default_factory=list)
 
 
+def _moving_modulus(n: int, d: float, ndim: int, material: Prony,
+                    velocity_m_s: float) -> tuple[NDArray, NDArray, NDArray]:
+    """|q|, q_x and E*(q_x v) on the rfft grid of a periodic window of n (or n × n) cells of
+    size d, m."""
+    qx = 2 * np.pi * sfft.rfftfreq(n, d)
+    if ndim == 1:
+        QX, Q = qx, np.abs(qx)
+    else:
+        QX, QY = np.meshgrid(qx, 2 * np.pi * sfft.fftfreq(n, d))
+        Q = np.hypot(QX, QY)
+    E = material.contact_modulus(QX * velocity_m_s)
+    if n % 2 == 0:  # Nyquist column: its mode is real, so is its modulus
+        E[..., -1] = E[..., -1].real
+    return Q, QX, E
+
+
+def _to_sub(flat: NDArray, shape: tuple[int, ...], origin: list[int],
+            sub_shape: tuple[int, ...]) -> NDArray:
+    """Flat indices on a periodic sub-window starting at ``origin`` of flat window indices."""
+    ny, nx = shape
+    iy, ix = np.divmod(flat, nx)
+    return (iy - origin[0]) % ny * sub_shape[1] + (ix - origin[1]) % nx
+
+
 class Kernel:
     """u = K p on a periodic grid: the moving-frame compliance 2/(|q| E*(q_x v))."""
 
@@ -112,16 +136,7 @@ class Kernel:
         d, n = surface.dx_m, surface.x_m.size
         self.shape = surface.height_m.shape
         self.workers = fft_workers(self.shape)
-        qx = 2 * np.pi * sfft.rfftfreq(n, d)
-        if surface.ndim == 1:
-            QX, Q = qx, np.abs(qx)
-        else:
-            qy = 2 * np.pi * sfft.fftfreq(n, d)
-            QX, QY = np.meshgrid(qx, qy)
-            Q = np.hypot(QX, QY)
-        E = material.contact_modulus(QX * velocity_m_s)
-        if n % 2 == 0:  # Nyquist column: its mode is real, so is its modulus
-            E[..., -1] = E[..., -1].real
+        Q, QX, E = _moving_modulus(n, d, surface.ndim, material, velocity_m_s)
         self.modulus = E
         self.material, self.velocity_m_s, self.dx_m = material, velocity_m_s, d
         qs = np.where(Q > 0, Q, 1.0)
@@ -222,9 +237,7 @@ class SetKernel:
         if m[0] * m[1] > 0.7 * mask.size:
             return  # little to gain over the whole window
         ny, nx = self.shape
-        self.origin = [start for start, _ in ext]
-        iy, ix = np.divmod(self.idx, nx)
-        self.local = (iy - self.origin[0]) % ny * m[1] + (ix - self.origin[1]) % nx
+        self.local = _to_sub(self.idx, self.shape, [start for start, _ in ext], m)
         # k at the offsets |d| < e, placed cyclically on the sub-window
         k_sub = np.zeros(m)
         dy = np.arange(-(ext[0][1] - 1), ext[0][1])
@@ -301,22 +314,15 @@ class SetInverse:
             return  # no gain over the whole window
         self.origin = [(start + length // 2 - m // 2) % n for start, length in extents]
         self.sub_shape = [m, m]
-        d = self.kernel.dx_m
-        qx = 2 * np.pi * sfft.rfftfreq(m, d)
-        QX, QY = np.meshgrid(qx, 2 * np.pi * sfft.fftfreq(m, d))
-        Q = np.hypot(QX, QY)
-        E = self.kernel.material.contact_modulus(QX * self.kernel.velocity_m_s)
-        E[..., -1] = E[..., -1].real  # the Nyquist column's mode is real
+        Q, _, E = _moving_modulus(m, self.kernel.dx_m, 2, self.kernel.material,
+                                  self.kernel.velocity_m_s)
         self.inv_hat = np.where(Q > 0, 0.5 * Q * E, 0.0)
 
     def _local(self, flat: NDArray) -> NDArray:
         """Flat indices of the sub-window for flat indices of the window."""
         if len(self.shape) == 1:
             return flat
-        n = self.shape[1]
-        iy, ix = np.divmod(flat, n)
-        ly, lx = (iy - self.origin[0]) % n, (ix - self.origin[1]) % n
-        return ly * self.sub_shape[1] + lx
+        return _to_sub(flat, self.shape, self.origin, self.sub_shape)
 
     def _H(self, f: NDArray) -> NDArray:
         shape = tuple(self.sub_shape)
@@ -345,7 +351,7 @@ def _bordered(kernel: Kernel, idx: NDArray, load_row: float,
     """[K_CC −1; load_row·1ᵀ 0] from the periodic real-space kernel ``k`` (computed when not
     given), for the points idx."""
     if k is None:
-        k = sfft.irfftn(kernel.hat, kernel.shape, workers=kernel.workers)
+        k = kernel.real_space
     n = idx.size
     A = np.empty((n + 1, n + 1))
     A[:n, :n] = _block(k, idx, idx)

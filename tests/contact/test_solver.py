@@ -24,6 +24,14 @@ def sls(ratio):
     return Prony(G0, (G0 * (ratio - 1),), (TAU,))
 
 
+def _sls_sphere(n, v_tau_over_a, ratio=1000):
+    """A sphere on an SLS: relaxed contact radius a = L/6, sliding at v = (vτ/a)·a/τ."""
+    L, R = 1e-3, 10e-3
+    a = L / 6
+    return (sphere(L, n, R), 4 * 4 * G0 * a**3 / (3 * R) / L**2, sls(ratio),
+            v_tau_over_a * a / TAU)
+
+
 def _hertz_case(n=128):
     L, R = 1e-3, 10e-3
     a = L / 6
@@ -186,11 +194,7 @@ def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
     """Where the loss dominates at the contact's scale (E∞/E0 = 1000, vτ/a = 1e-2) the Re E*
     start is several times too large; the start from the half grid reaches the same contact
     in fewer set updates."""
-    L, R, n = 1e-3, 10e-3, 128
-    a = L / 6
-    s = sphere(L, n, R)
-    pbar = 4 * 4 * G0 * a**3 / (3 * R) / L**2
-    m, v = sls(1000), 1e-2 * a / TAU
+    s, pbar, m, v = _sls_sphere(128, 1e-2)
     k = Kernel(s, m, v)
     start = polonsky_keer(s, k.symmetric(), pbar, tol=1e-3).pressure_Pa
     assert loss_dominance(k, start) > contact_solver.LOSS_DOMINANCE
@@ -211,11 +215,7 @@ def test_loss_dominated_band_is_rescued_by_newton():
     """E∞/E0 = 1000 at vτ/a = 1e-3: the trial sets' pressures swing to large tension and the
     active set cycles; the Fischer–Burmeister Newton finds the set and the active set
     finishes: load balance and complementarity hold exactly."""
-    L, R, n = 1e-3, 10e-3, 128
-    a = L / 6
-    s = sphere(L, n, R)
-    pbar = 4 * 4 * G0 * a**3 / (3 * R) / L**2
-    m, v = sls(1000), 1e-3 * a / TAU
+    s, pbar, m, v = _sls_sphere(128, 1e-3)
     k = Kernel(s, m, v)
     plain = active_set(s, k, pbar, tol=1e-8, rescue=False)
     assert not plain.converged and "cycles" in plain.warnings[0]
@@ -300,11 +300,8 @@ def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
     """E∞/E0 = 1000 at vτ/a = 1e-3, the converged contact set solved by GMRES from a uniform
     pressure: the exterior band takes the iterations down more than 2.5× (measured 166 → 47)
     to the same pressure, also with H on a cropped sub-window."""
-    L, R, n = 1e-3, 10e-3, 128
-    a = L / 6
-    s = sphere(L, n, R)
-    pbar = 4 * 4 * G0 * a**3 / (3 * R) / L**2
-    m, v = sls(1000), 1e-3 * a / TAU
+    n = 128
+    s, pbar, m, v = _sls_sphere(n, 1e-3)
     ref = solve_contact(s, m, pbar, v, tol=1e-8)
     k = Kernel(s, m, v)
     monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)  # GMRES on the whole set
