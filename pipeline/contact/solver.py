@@ -267,13 +267,13 @@ class SetInverse:
     contact; the missing part is the coupling through the points outside C.  By the block
     inverse identity, (K_CC)⁻¹ = H_CC − H_CO (H_OO)⁻¹ H_OC exactly, O being every point
     outside C; this keeps the term for the ``BAND_WIDTH`` cells of O next to C (H decays like
-    1/r³), with a dense LU of H on that band.  On a stiff moving-frame kernel (an SLS with
-    E∞/E0 = 1000 near vτ/a = 1e-3) it takes GMRES on the contact set from 364 to 44
-    iterations; it is used where the kernel is complex (an elastic set needs ~5 iterations
-    without it).  With the band, H is applied on a periodic sub-window around the set
-    (``CROP_MARGIN`` cells beyond the band; H is short-ranged, unlike K), a quarter of the
-    window or less for a compact contact.  One application: two FFT pairs (of the
-    sub-window) and the band's triangular solves.
+    1/r³), with a dense LU of H on each connected piece of that band (one per contact spot).
+    On a stiff moving-frame kernel (an SLS with E∞/E0 = 1000 near vτ/a = 1e-3) it takes
+    GMRES on the contact set from 364 to 44 iterations; it is used where the kernel is
+    complex (an elastic set needs ~5 iterations without it).  With the band, H is applied on
+    a periodic sub-window around the set (``CROP_MARGIN`` cells beyond the band; H is
+    short-ranged, unlike K), a quarter of the window or less for a compact contact.  One
+    application: two FFT pairs (of the sub-window) and the band's triangular solves.
     """
 
     def __init__(self, kernel: Kernel, mask: NDArray[np.bool_], band: bool = True) -> None:
@@ -284,6 +284,7 @@ class SetInverse:
             self._band(mask)
 
     def _band(self, mask: NDArray[np.bool_]) -> None:
+        from scipy import ndimage
         from scipy.linalg import lu_factor
 
         grown, rings = mask.copy(), []
@@ -291,14 +292,30 @@ class SetInverse:
             grown = grown | np.logical_or.reduce(
                 [np.roll(grown, s, axis=a) for a in range(grown.ndim) for s in (1, -1)])
             rings.append(grown & ~mask)
-        ring = next((r for r in reversed(rings) if 0 < r.sum() <= BAND_MAX), None)
-        if ring is None:
-            return  # no band small enough (a set with a very long edge): H_CC alone
-        bidx = np.flatnonzero(ring.ravel())
+        if not rings:
+            return
+        # the band in pieces, one per contact spot (a connected piece of the set with its
+        # band), each with its own dense LU: H between spots, a few cells or more apart, is
+        # left out (block Jacobi); the widest band whose pieces all fit BAND_MAX, else the
+        # one-cell band's pieces that fit
+        for ring in reversed(rings):
+            labels, count = ndimage.label(ring | mask, structure=np.ones((3,) * ring.ndim))
+            labels[~ring] = 0
+            sizes = np.bincount(labels.ravel(), minlength=count + 1)[1:]
+            if count and sizes.max() <= BAND_MAX:
+                break
+        keep = np.flatnonzero((sizes > 0) & (sizes <= BAND_MAX)) + 1
+        if keep.size == 0:
+            return  # no piece small enough (a set with a very long edge): H_CC alone
+        flat = labels.ravel()
+        bidx = np.flatnonzero(np.isin(flat, keep))
         self._window(grown)
         self.cidx, self.bidx = self._local(self.idx), self._local(bidx)
         h_real = sfft.irfftn(self.inv_hat, self.sub_shape, workers=fft_workers(self.sub_shape))
-        self.lu = lu_factor(_block(h_real, self.bidx, self.bidx), check_finite=False)
+        order = flat[bidx]
+        self.pieces = [np.flatnonzero(order == c) for c in keep]
+        self.lu = [lu_factor(_block(h_real, self.bidx[i], self.bidx[i]), check_finite=False)
+                   for i in self.pieces]
 
     def _window(self, grown: NDArray[np.bool_]) -> None:
         """The periodic sub-window on which H is applied, and H's symbol there."""
@@ -342,7 +359,9 @@ class SetInverse:
         f[self.cidx] = g
         y = self._H(f)
         f[:] = 0.0
-        f[self.bidx] = lu_solve(self.lu, y[self.bidx], check_finite=False)
+        for i, lu in zip(self.pieces, self.lu, strict=True):
+            b = self.bidx[i]
+            f[b] = lu_solve(lu, y[b], check_finite=False)
         return y[self.cidx] - self._H(f)[self.cidx]
 
 

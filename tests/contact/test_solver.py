@@ -255,6 +255,30 @@ def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
     assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C).lu is None
 
 
+def test_band_pieces_precondition_a_many_spot_contact(monkeypatch):
+    """Caps on a plane, the rubber reaching the plane, E∞/E0 = 1000 at 0.1 µm/s: the set is
+    some forty spots whose trial pressures the plain inverse cannot precondition (GMRES does
+    not converge in 900 iterations); the band, one dense LU per spot's ring, converges in
+    ≤ 300 (measured 80).  Even where the whole band exceeds BAND_MAX its pieces are kept."""
+    s = asperities(1e-6, 128, 30e12, 40e-9, 30e-9, 5e-9, seed=1, caps_only=False)
+    m, v, pbar = sls(1000), 1e-7, 0.3e6
+    ref = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert ref.converged
+    k = Kernel(s, m, v)
+    inverse = contact_solver.SetInverse(k, ref.contact)
+    assert len(inverse.pieces) > 20 and inverse.bidx.size > 1000
+    monkeypatch.setattr(contact_solver, "BAND_MAX", 1000)  # smaller than the whole band
+    assert contact_solver.SetInverse(k, ref.contact).bidx.size > 1000
+    monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)
+    start = ref.contact.astype(float)
+    banded = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False)
+    assert banded.converged and banded.iterations <= 300
+    assert np.max(np.abs(banded.pressure_Pa - ref.pressure_Pa)) < 1e-6 * ref.pressure_Pa.max()
+    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)
+    plain = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False)
+    assert not plain.converged and plain.warnings
+
+
 def test_set_kernel_on_a_sub_window_is_exact():
     """K between the points of a compact set by FFT on a zero-padded sub-window (≥ 2 × the
     set's extent) equals the whole periodic window's, also for a set across the edge."""
