@@ -216,6 +216,36 @@ def _circular_extent(occupied: NDArray[np.bool_]) -> tuple[int, int]:
     return start, n - int(gaps[k]) + 1
 
 
+def _periodic_label(mask: NDArray[np.bool_]) -> tuple[NDArray, int]:
+    """Connected pieces (8 neighbours) of a mask on a periodic grid: scipy's labels, with the
+    pieces that touch across the window's edges joined; labels 1 … count."""
+    from scipy import ndimage
+
+    labels, count = ndimage.label(mask, structure=np.ones((3,) * mask.ndim))
+    parent = np.arange(count + 1)
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for axis in range(mask.ndim):
+        first = np.take(labels, 0, axis=axis)
+        last = np.take(labels, -1, axis=axis)
+        for shift in ((-1, 0, 1) if mask.ndim == 2 else (0,)):
+            other = np.roll(last, shift) if mask.ndim == 2 else last
+            for a, b in zip(np.atleast_1d(first).ravel(), np.atleast_1d(other).ravel(),
+                            strict=True):
+                if a and b:
+                    ra, rb = root(a), root(b)
+                    if ra != rb:
+                        parent[max(ra, rb)] = min(ra, rb)
+    roots = np.array([root(i) for i in range(count + 1)])
+    _, dense = np.unique(roots, return_inverse=True)  # renumber 0 (background), 1, 2 …
+    return dense[labels], int(dense.max())
+
+
 class SetKernel:
     """The kernel between the points of a set C: u_C = K_CC p_C, exactly, by FFT on a sub-window.
 
@@ -284,7 +314,6 @@ class SetInverse:
             self._band(mask)
 
     def _band(self, mask: NDArray[np.bool_]) -> None:
-        from scipy import ndimage
         from scipy.linalg import lu_factor
 
         grown, rings = mask.copy(), []
@@ -299,7 +328,7 @@ class SetInverse:
         # left out (block Jacobi); the widest band whose pieces all fit BAND_MAX, else the
         # one-cell band's pieces that fit
         for ring in reversed(rings):
-            labels, count = ndimage.label(ring | mask, structure=np.ones((3,) * ring.ndim))
+            labels, count = _periodic_label(ring | mask)
             labels[~ring] = 0
             sizes = np.bincount(labels.ravel(), minlength=count + 1)[1:]
             if count and sizes.max() <= BAND_MAX:

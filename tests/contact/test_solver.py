@@ -301,6 +301,8 @@ def test_cropped_set_inverse_is_translation_invariant(monkeypatch):
     """H's sub-window follows the set across the periodic window's edge: the same set shifted
     by half the window (so that it wraps) gets the same preconditioned pressures."""
     assert contact_solver._circular_extent(np.array([1, 0, 0, 0, 1, 1], bool)) == (4, 3)
+    labels, count = contact_solver._periodic_label(np.array([1, 1, 0, 0, 1, 0, 1], bool))
+    assert count == 2 and labels[0] == labels[1] == labels[6] != labels[4]
     n = 64
     s = sphere(1e-3, n, 10e-3)
     k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
