@@ -4,7 +4,8 @@ elastic problems: Hertz at 256²–1024² and one rough surface (an asperity fie
 and the largest pressure difference to tamaas (relative to the peak).  Then the viscoelastic
 solver's time against the elastic one on the same grid (median of 3, timed just before each
 case), at twelve speeds from vτ/a = 1e-4 to 1e4 (every decade, and half-decades where the
-loss peak of E∞/E0 = 1000 sits).
+loss peak of E∞/E0 = 1000 sits).  Last, the hard rough case: caps on a plane (contact on the
+caps only, and the rubber reaching the plane) on the SLS with E∞/E0 = 1000 at 0.1 µm/s … 1 mm/s.
 
 Run:  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=2 python3 analyses/bench_contact.py
 Writes analyses/out/bench_contact.json and prints a table.
@@ -122,10 +123,27 @@ def main() -> None:
                   f"{t / t_el:5.1f}× elastic  converged {sol.converged}  "
                   f"({sol.outer_iterations} set updates, {sol.iterations} GMRES; "
                   f"{sol.solver})", flush=True)
+    # the hard rough case: silica-like caps on a plane, the stiff SLS, slow to fast sliding
+    rough = []
+    m = Prony(G0, (G0 * 999,), (tau,))
+    for caps_only in (True, False):
+        s = asperities(1e-6, 256, 30e12, 40e-9, 30e-9, 5e-9, seed=1, caps_only=caps_only)
+        for v in (1e-7, 1e-6, 1e-5, 1e-3):
+            _, t_el = timed(lambda s=s: solve_contact(s, elastic(3 * G0, 0.5), 0.3e6, tol=1e-8),
+                            3)
+            sol, t = timed(lambda s=s, v=v: solve_contact(s, m, 0.3e6, v, tol=1e-8), 1)
+            rough.append({"caps_only": caps_only, "velocity_m_s": v, "time_s": t,
+                          "elastic_time_s": t_el, "converged": sol.converged,
+                          "updates": sol.outer_iterations, "iterations": sol.iterations,
+                          "solver": sol.solver, "contact_fraction": sol.contact_fraction})
+            print(f"asperities 256² caps_only={caps_only!s:5} SLS 1000  v = {v:5.0e} m/s  "
+                  f"{t:6.2f} s = {t / t_el:5.1f}× elastic  converged {sol.converged}  "
+                  f"({sol.outer_iterations} updates, {sol.iterations} GMRES; {sol.solver})",
+                  flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "bench_contact.json").write_text(json.dumps(
         {"machine": platform.platform(), "tamaas": tm_version, "elastic": rows,
-         "viscoelastic": visco}, indent=2))
+         "viscoelastic": visco, "viscoelastic_rough": rough}, indent=2))
 
 
 if __name__ == "__main__":
