@@ -40,6 +40,20 @@ def timed(fn, repeats):
     return out, statistics.median(ts)
 
 
+def against_elastic(label, surface, material, pbar, velocity, E_relaxed):
+    """One viscoelastic solve (tol 1e-8) and the elastic one with the relaxed modulus on the
+    same surface, timed just before it (median of 3: the shared machine's load drifts)."""
+    _, t_el = timed(lambda: solve_contact(surface, elastic(E_relaxed, 0.5), pbar, tol=1e-8), 3)
+    sol, t = timed(lambda: solve_contact(surface, material, pbar, velocity, tol=1e-8), 1)
+    print(f"{label}  {t:6.2f} s = {t / t_el:5.1f}× elastic  converged {sol.converged}  "
+          f"({sol.outer_iterations} set updates, {sol.iterations} GMRES; {sol.solver})",
+          flush=True)
+    return {"time_s": t, "elastic_time_s": t_el, "converged": sol.converged,
+            "iterations": sol.iterations, "updates": sol.outer_iterations,
+            "solver": sol.solver, "contact_fraction": sol.contact_fraction,
+            "warnings": sol.warnings}
+
+
 def tamaas_solve(surface, pbar, tol):
     import tamaas as tm
 
@@ -112,34 +126,18 @@ def main() -> None:
     for ratio in (10, 1000):
         m = Prony(G0, (G0 * (ratio - 1),), (tau,))
         for vr in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0, 10.0, 1e2, 1e3, 1e4):
-            # the elastic baseline timed next to each case: the shared machine's load drifts
-            _, t_el = timed(lambda: solve_contact(s, elastic(3 * G0, 0.5), pb, tol=1e-8), 3)
-            sol, t = timed(lambda m=m, v=vr * a / tau: solve_contact(s, m, pb, v, tol=1e-8), 1)
-            visco.append({"ratio": ratio, "v_tau_over_a": vr, "time_s": t,
-                          "elastic_time_s": t_el, "converged": sol.converged,
-                          "iterations": sol.iterations, "updates": sol.outer_iterations,
-                          "solver": sol.solver, "warnings": sol.warnings})
-            print(f"SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}  {t:6.2f} s = "
-                  f"{t / t_el:5.1f}× elastic  converged {sol.converged}  "
-                  f"({sol.outer_iterations} set updates, {sol.iterations} GMRES; "
-                  f"{sol.solver})", flush=True)
+            visco.append({"ratio": ratio, "v_tau_over_a": vr,
+                          **against_elastic(f"SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}",
+                                            s, m, pb, vr * a / tau, 3 * G0)})
     # the hard rough case: silica-like caps on a plane, the stiff SLS, slow to fast sliding
     rough = []
     m = Prony(G0, (G0 * 999,), (tau,))
     for caps_only in (True, False):
         s = asperities(1e-6, 256, 30e12, 40e-9, 30e-9, 5e-9, seed=1, caps_only=caps_only)
         for v in (1e-7, 1e-6, 1e-5, 1e-3):
-            _, t_el = timed(lambda s=s: solve_contact(s, elastic(3 * G0, 0.5), 0.3e6, tol=1e-8),
-                            3)
-            sol, t = timed(lambda s=s, v=v: solve_contact(s, m, 0.3e6, v, tol=1e-8), 1)
-            rough.append({"caps_only": caps_only, "velocity_m_s": v, "time_s": t,
-                          "elastic_time_s": t_el, "converged": sol.converged,
-                          "updates": sol.outer_iterations, "iterations": sol.iterations,
-                          "solver": sol.solver, "contact_fraction": sol.contact_fraction})
-            print(f"asperities 256² caps_only={caps_only!s:5} SLS 1000  v = {v:5.0e} m/s  "
-                  f"{t:6.2f} s = {t / t_el:5.1f}× elastic  converged {sol.converged}  "
-                  f"({sol.outer_iterations} updates, {sol.iterations} GMRES; {sol.solver})",
-                  flush=True)
+            rough.append({"caps_only": caps_only, "velocity_m_s": v, **against_elastic(
+                f"asperities 256² caps_only={caps_only!s:5} SLS 1000  v = {v:5.0e} m/s",
+                s, m, 0.3e6, v, 3 * G0)})
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "bench_contact.json").write_text(json.dumps(
         {"machine": platform.platform(), "tamaas": tm_version, "elastic": rows,
