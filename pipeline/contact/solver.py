@@ -192,16 +192,38 @@ CROP_MARGIN = 16  # cells of H's sub-window beyond the band (SetInverse)
 
 def _block(k: NDArray, rows: NDArray, cols: NDArray) -> NDArray:
     """The dense block [k(x_i − x_j)] of a periodic real-space convolution kernel ``k`` for
-    the flat grid indices rows × cols."""
+    the flat grid indices rows × cols.
+
+    The points span a periodic extent e (per axis) of the window, so their offsets lie in
+    (−e, e): with k laid out on a (2e − 1)-wide extended grid, the flat index of offset
+    x_i − x_j is a_i − a_j + const for the points' flat positions a on that grid — one outer
+    subtraction and one gather instead of a modulo per entry and axis."""
+    both = np.concatenate([rows, cols])
     if k.ndim == 1:
-        return k[np.subtract.outer(rows, cols) % k.shape[0]]
-    ny, nx = k.shape
-    ry, rx = np.divmod(rows, nx)
-    cy, cx = np.divmod(cols, nx)
-    # one flat gather: row offset (dy mod ny)·nx plus column offset dx mod nx
-    flat = np.subtract.outer(ry, cy) % ny * nx
-    flat += np.subtract.outer(rx, cx) % nx
-    return k.ravel()[flat]
+        extents = [_circular_extent(np.bincount(both, minlength=k.size) > 0)]
+        coords = [both]
+    else:
+        ny, nx = k.shape
+        iy, ix = np.divmod(both, nx)
+        extents = [_circular_extent(np.bincount(c, minlength=m) > 0)
+                   for c, m in ((iy, ny), (ix, nx))]
+        coords = [iy, ix]
+    flat = np.zeros(both.size, dtype=np.int64)
+    offsets = []
+    stride, const = 1, 0
+    for axis in reversed(range(k.ndim)):
+        start, e = extents[axis]
+        m = k.shape[axis]
+        local = (coords[axis] - start) % m  # in [0, e)
+        flat += local * stride
+        const += (e - 1) * stride
+        offsets.insert(0, np.arange(-(e - 1), e) % m)
+        stride *= 2 * e - 1
+    ext = k[np.ix_(*offsets)].ravel()  # k at every offset of (−e, e), row-major
+    index_type = np.int32 if ext.size < 2**31 else np.int64
+    a = (flat[:rows.size] + const).astype(index_type)
+    b = flat[rows.size:].astype(index_type)
+    return ext[np.subtract.outer(a, b)]
 
 
 def _circular_extent(occupied: NDArray[np.bool_]) -> tuple[int, int]:
