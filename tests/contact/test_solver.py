@@ -279,6 +279,22 @@ def test_band_pieces_precondition_a_many_spot_contact(monkeypatch):
     assert not plain.converged and plain.warnings
 
 
+@pytest.mark.parametrize("shape", [(96,), (64, 64), (48, 80)])
+def test_dense_block_is_the_periodic_kernel_between_the_points(shape):
+    """_block's extended-grid gather equals k((x_i − x_j) mod n) entry by entry, for a compact
+    set across the window's edge, a scattered one, and rows ≠ columns."""
+    rng = np.random.default_rng(7)
+    k = rng.normal(size=shape)
+    N = k.size
+    coords = np.array(np.unravel_index(np.arange(N), shape))
+    near_corner = np.all(np.minimum(coords, np.array(shape)[:, None] - coords) < 7, axis=0)
+    for rows in (np.flatnonzero(near_corner), np.sort(rng.choice(N, 60, replace=False))):
+        cols = rows[::2]
+        ri, ci = np.unravel_index(rows, shape), np.unravel_index(cols, shape)
+        offset = tuple(np.subtract.outer(r, c) % m for r, c, m in zip(ri, ci, shape, strict=True))
+        np.testing.assert_array_equal(contact_solver._block(k, rows, cols), k[offset])
+
+
 def test_set_kernel_on_a_sub_window_is_exact():
     """K between the points of a compact set by FFT on a zero-padded sub-window (≥ 2 × the
     set's extent) equals the whole periodic window's, also for a set across the edge."""
