@@ -536,6 +536,7 @@ def _prolonged(p: NDArray) -> NDArray:
 LOSS_DOMINANCE = 1.25  # above: the loss matters at the contact's scales, start coarse
 KRYLOV_BUDGET = 500  # GMRES iterations of all the set's solves before the rescue
 PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
+MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
 SETTLE = 1e-2  # rms φ (of the load) below which a settled Newton set goes to the active set
 
@@ -772,6 +773,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     p = np.zeros(h.shape)
     history: list[int] = []
     best_wrong, best_at, stalled = 1 << 62, 0, False
+    first_join = 0  # penetrating points after the first solve, when points also had tension
+    misplaced = False
     converged = False
     outer = 0
     kappa = float(np.median(np.abs(kernel.hat[kernel.q > 0])))  # balances the load row
@@ -860,7 +863,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         leave = C & (p < 0)
         join = allowed & ~C & (gap < -tol * scale)
         history.append(int(C.sum()))
-        wrong = int(leave.sum() + join.sum())
+        n_join = int(join.sum())
+        wrong = int(leave.sum()) + n_join
         if wrong == 0:
             if loose is not None:  # settled at the loose tolerance: confirm at the full one
                 loose = None
@@ -869,6 +873,17 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
                 continue
             converged = krylov_ok
             break
+        # a start set that is misplaced, not merely too large: shrinking it (the first leave
+        # step) pushes penetration elsewhere, several times more of it; leave-first updates
+        # move such a set a fringe at a time and end up cycling (measured over 52 runs: the
+        # growth, in units of MISPLACED × the first count + 0.5 % of the set, is ≤ 0.4 where
+        # the set settled and 1.6–3.1 where it cycled)
+        if (rescue and not kernel.real and outer == 2 and first_join and leave.any()
+                and n_join >= MISPLACED * first_join + 0.005 * C.sum()):
+            stalled = misplaced = True
+            break
+        if outer == 1 and leave.any():
+            first_join = n_join
         if wrong < best_wrong:
             best_wrong, best_at = wrong, outer
         elif outer - best_at >= PATIENCE:  # cycling: the count of wrong points stopped falling
@@ -888,6 +903,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             why = f"the Krylov budget ({budget} iterations) is spent"
         elif not krylov_ok:
             why = "the Krylov solves did not converge"
+        elif misplaced:
+            why = (f"the start's set is misplaced: shrinking it raised the penetrating points "
+                   f"from {first_join} to {n_join} (sizes {history})")
         elif stalled:
             why = (f"the contact set cycles: {PATIENCE} updates without fewer wrong points "
                    f"(sizes {history[-4:]}; best {best_wrong} points with tension or "

@@ -230,6 +230,26 @@ def test_loss_dominated_band_is_rescued_by_newton():
     assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
 
 
+def test_a_misplaced_start_goes_to_newton_at_once(monkeypatch):
+    """E∞/E0 = 1000 at vτ/a = 3e-3 on 64² (too coarse for a half grid): shrinking the Re E*
+    start's set raises the penetrating points from 2 to 28, so the set is misplaced; the
+    Newton rescue takes over after 2 updates instead of after the active set has cycled
+    through 17, and finds the same contact.  A speed where the set settles keeps to the
+    active set."""
+    s, pbar, m, v = _sls_sphere(64, 3e-3)
+    sol = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
+    assert sol.outer_iterations <= 4
+    monkeypatch.setattr(contact_solver, "MISPLACED", np.inf)
+    slow = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert slow.converged and slow.outer_iterations > 10
+    assert np.max(np.abs(sol.pressure_Pa - slow.pressure_Pa)) < 1e-6 * slow.pressure_Pa.max()
+    monkeypatch.undo()
+    s, pbar, m, v = _sls_sphere(128, 1e-4)
+    settles = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert settles.converged and settles.solver == "active-set gmres"
+
+
 def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
     """(K_CC)⁻¹ = H_CC − H_CO (H_OO)⁻¹ H_OC with H = K⁻¹ the whole window's inverse: with the
     band grown over the whole exterior the set's inverse is exact (up to the mean, which the
