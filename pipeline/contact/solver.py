@@ -184,7 +184,7 @@ class Kernel:
 
 DENSE_MAX = 1500  # contact sets up to this size are solved by a dense LU
 NEWTON_DENSE_MAX = 800  # Newton systems up to this size: dense LU (GMRES is cheaper beyond)
-BAND_WIDTH = 3  # cells of the exterior band that corrects the set's inverse (SetInverse)
+BAND_WIDTH = 2  # cells of the exterior band that corrects the set's inverse (SetInverse)
 BAND_MAX = 1500  # band points beyond which the band narrows (its LU costs ~ points³)
 BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
 CROP_MARGIN = 16  # cells of H's sub-window beyond the band (SetInverse)
@@ -321,7 +321,8 @@ class SetInverse:
     outside C; this keeps the term for the ``BAND_WIDTH`` cells of O next to C (H decays like
     1/r³), with a dense LU of H on each connected piece of that band (one per contact spot).
     On a stiff moving-frame kernel (an SLS with E∞/E0 = 1000 near vτ/a = 1e-3) it takes
-    GMRES on the contact set from 364 to 44 iterations; it is used where the kernel is
+    GMRES on the converged contact set (256²) from 370 to 45 iterations with a 2-cell band
+    (57 with 1 cell, 49 with 3, whose LU costs 3× more); it is used where the kernel is
     complex (an elastic set needs ~5 iterations without it).  With the band, H is applied on
     a periodic sub-window around the set (``CROP_MARGIN`` cells beyond the band; H is
     short-ranged, unlike K), a quarter of the window or less for a compact contact.  One
