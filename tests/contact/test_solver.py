@@ -360,7 +360,7 @@ def test_cropped_set_inverse_is_translation_invariant(monkeypatch):
 
 def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
     """E∞/E0 = 1000 at vτ/a = 1e-3, the converged contact set solved by GMRES from a uniform
-    pressure: the exterior band takes the iterations down more than 2.5× (measured 166 → 47)
+    pressure: the exterior band takes the iterations down more than 2.5× (measured 166 → 44)
     to the same pressure, also with H on a cropped sub-window."""
     n = 128
     s, pbar, m, v = _sls_sphere(n, 1e-3)
