@@ -16,22 +16,21 @@ Two solvers:
 - Polonsky–Keer conjugate gradients (1999), for a real modulus only — CG on the contact set
   with the mean gap removed, conjugacy reset when the set changes, p < 0 clipped, penetrating
   points re-admitted, rescaling to the load; stop when Σ|p − p_old| / Σp < tol;
-- an active set, for any modulus (the moving-frame viscoelastic operator is not symmetric,
-  and Polonsky–Keer stalls on it): on each trial contact set C the bordered system
-  [K_CC −1; 1ᵀ 0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs (on a
-  zero-padded sub-window twice the set's extent, exact: :class:`SetKernel`), preconditioned
-  by the whole-window inverse |q|E*/2 (exact in full contact; where that crawls, corrected by
-  the exterior band next to the set, :class:`SetInverse`), loose while the set still moves
-  and at the full tolerance once it has settled, or by a dense LU for sets of ≤ ``DENSE_MAX``
-  points.  Points with p < 0 leave C first; penetrating points join once none leaves, until C
-  no longer changes.  Converged means both the set and the linear solves converged;
-  otherwise the result says so.  It starts from the elastic contact with Re E*, or — where
-  the loss modulus matters at the contact's scales and that set is far too large — from the
-  same problem solved on the grid half as fine.  When the count of points with tension or
-  penetration stops falling (a cycle: measured for an SLS with E∞/E0 = 1000 at vτ/a ≈
-  3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact set and
-  the active set finishes from it; where the half grid's set already cycled, the Newton
-  iteration runs at once.
+- an active set, for any modulus (the moving-frame viscoelastic operator is not symmetric, and
+  Polonsky–Keer stalls on it): on each trial contact set C the bordered system [K_CC −1; 1ᵀ 0][p_C;
+  c] = [h_C; load] is solved — by GMRES with FFT mat-vecs (on a zero-padded sub-window twice the
+  set's extent, exact: :class:`SetKernel`), preconditioned by the whole-window inverse |q|E*/2
+  (exact in full contact; where that crawls, corrected by the exterior band next to the set,
+  :class:`SetInverse`), loose while the set still moves and at the full tolerance once it has
+  settled, or by a dense LU where that costs less than the GMRES iterations of the last solve (sets
+  of ≤ ``DENSE_MAX`` points).  Points with p < 0 leave C first; penetrating points join once none
+  leaves, until C no longer changes. Converged means both the set and the linear solves converged;
+  otherwise the result says so.  It starts from the elastic contact with Re E*, or — where the loss
+  modulus matters at the contact's scales and that set is far too large — from the same problem
+  solved on the grid half as fine.  When the count of points with tension or penetration stops
+  falling (a cycle: measured for an SLS with E∞/E0 = 1000 at vτ/a ≈ 3e-4 … 2e-3) a
+  Fischer–Burmeister semismooth Newton iteration finds the contact set and the active set finishes
+  from it; where the half grid's set already cycled, the Newton iteration runs at once.
 
 :func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
 as the elastic fallback and for 1-D elastic profiles.
@@ -182,12 +181,29 @@ class Kernel:
         return self._inverse_hat
 
 
-DENSE_MAX = 1500  # contact sets up to this size are solved by a dense LU
+DENSE_MAX = 1500  # contact sets up to this size may be solved by a dense LU (_dense_is_cheaper)
 NEWTON_DENSE_MAX = 800  # Newton systems up to this size: dense LU (GMRES is cheaper beyond)
 BAND_WIDTH = 2  # cells of the exterior band that corrects the set's inverse (SetInverse)
 BAND_MAX = 1500  # band points beyond which the band narrows (its LU costs ~ points³)
 BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
 CROP_MARGIN = 16  # cells of H's sub-window beyond the band (SetInverse)
+SOFT_MAX = 30.0  # Newton edge rows with λ below this × K(0) join the set's inverse
+
+
+# the dense solve of n points against one GMRES iteration on N grid points (measured here,
+# numpy 2.4 / OpenBLAS, one thread: 1.7 ms against 0.13 ms at n = 253, N = 64²; 82 ms against
+# 0.39 ms at n = 1373, N = 128²; 26 ms against 1.07 ms at n = 901, N = 256²)
+DENSE_COST = 0.046  # seconds of a dense LU per n³, in units of an iteration's per N log₂N
+ITERATION_OVERHEAD = 1.3e5  # an iteration's fixed cost (Python, GMRES), in the same units
+FIRST_ITERATIONS = 30  # GMRES iterations expected of a set's first solve
+
+
+def _dense_is_cheaper(n: int, N: int, iterations: int) -> bool:
+    """Whether a dense LU of an n-point set costs less than ``iterations`` GMRES iterations
+    on an N-point grid (a mild kernel needs ~10 iterations on a sphere's 1400 points at 128²,
+    where the dense LU costs as much as 200)."""
+    work = iterations * (N * math.log2(max(N, 2)) + ITERATION_OVERHEAD)
+    return n <= DENSE_MAX and DENSE_COST * float(n) ** 3 < work
 
 
 def _block(k: NDArray, rows: NDArray, cols: NDArray) -> NDArray:
@@ -327,14 +343,23 @@ class SetInverse:
     a periodic sub-window around the set (``CROP_MARGIN`` cells beyond the band; H is
     short-ranged, unlike K), a quarter of the window or less for a compact contact.  One
     application: two FFT pairs (of the sub-window) and the band's triangular solves.
+
+    ``soft``: points (a mask disjoint from ``mask``, and their compliances λ > 0, m/Pa, in
+    flat order) whose rows carry λ on the diagonal — the inverse is then that of
+    (K + diag λ) on mask ∪ soft.  By the same identity, with O the band and the soft points,
+    the soft points' 1/λ joins the diagonal of H_OO (λ → ∞ is a point outside, λ → 0 one of
+    C): the edge rows of a Newton system (:func:`_newton_gmres`).
     """
 
-    def __init__(self, kernel: Kernel, mask: NDArray[np.bool_], band: bool = True) -> None:
+    def __init__(self, kernel: Kernel, mask: NDArray[np.bool_], band: bool = True,
+                 soft: tuple[NDArray[np.bool_], NDArray] | None = None) -> None:
         self.kernel, self.shape = kernel, kernel.shape
-        self.idx = np.flatnonzero(mask.ravel())
+        self.soft = soft if soft is not None and soft[0].any() else None
+        core = mask if self.soft is None else mask | self.soft[0]
+        self.idx = np.flatnonzero(core.ravel())
         self.lu = None
         if band and not kernel.real and self.idx.size:
-            self._band(mask)
+            self._band(core)
 
     def _band(self, mask: NDArray[np.bool_]) -> None:
         from scipy.linalg import lu_factor
@@ -344,6 +369,9 @@ class SetInverse:
             grown = grown | np.logical_or.reduce(
                 [np.roll(grown, s, axis=a) for a in range(grown.ndim) for s in (1, -1)])
             rings.append(grown & ~mask)
+        if self.soft is not None:  # the soft points belong to the band
+            rings = [ring | self.soft[0] for ring in rings] if rings else [self.soft[0]]
+            mask = mask & ~self.soft[0]
         if not rings:
             return
         # the band in pieces, one per contact spot (a connected piece of the set with its
@@ -366,8 +394,16 @@ class SetInverse:
         h_real = sfft.irfftn(self.inv_hat, self.sub_shape, workers=fft_workers(self.sub_shape))
         order = flat[bidx]
         self.pieces = [np.flatnonzero(order == c) for c in keep]
-        self.lu = [lu_factor(_block(h_real, self.bidx[i], self.bidx[i]), check_finite=False)
-                   for i in self.pieces]
+        diag = np.zeros(bidx.size)
+        if self.soft is not None:
+            inv_lambda = np.zeros(flat.size)
+            inv_lambda[np.flatnonzero(self.soft[0].ravel())] = 1.0 / self.soft[1]
+            diag = inv_lambda[bidx]
+        self.lu = []
+        for i in self.pieces:
+            block = _block(h_real, self.bidx[i], self.bidx[i])
+            block[np.arange(i.size), np.arange(i.size)] += diag[i]
+            self.lu.append(lu_factor(block, check_finite=False))
 
     def _window(self, grown: NDArray[np.bool_]) -> None:
         """The periodic sub-window on which H is applied, and H's symbol there."""
@@ -574,15 +610,26 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     that start exceeding ``LOSS_DOMINANCE``; the start is then the viscoelastic solution on the
     grid half as fine (recursively, at a loose tolerance), which is off by about a coarse
     cell along the edge.
+
+    The test is made on the half grid's Re E* contact where there is one (the measure is a
+    property of the contact's scales: the same to 3 digits on 64², 128² and 256² spheres),
+    so a loss-dominated start never solves the fine grid's; otherwise the fine grid's
+    Polonsky–Keer starts from it (half the iterations).
     """
     pk_tol = max(tol, 1e-3)
-    p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
-    if kernel.real or loss_dominance(kernel, p_re) <= LOSS_DOMINANCE:
-        return p_re, None
-    half = _half_grid(surface, kernel, mean_pressure_Pa, tol)
-    if half is None:
-        return p_re, None
-    return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), half
+    guess = None
+    n = surface.x_m.size
+    if not kernel.real and n % 2 == 0 and n // 2 >= COARSE_MIN:
+        coarse = _coarsened(surface)
+        ck = Kernel(coarse, kernel.material, kernel.velocity_m_s)
+        p_c = polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
+        if loss_dominance(ck, p_c) > LOSS_DOMINANCE:
+            half = _half_grid(surface, kernel, mean_pressure_Pa, tol)
+            return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), half
+        guess = _prolonged(p_c)
+    p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol,
+                         p0=guess).pressure_Pa
+    return p_re, None
 
 
 def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa: float,
@@ -590,15 +637,25 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
     """GMRES on the Fischer–Burmeister Newton system [da + db K/κ, −db/κ; 1ᵀ/N, 0] over the
     points idx.  Scaled by κ/db, a row is the kernel plus λ = κ da/db ≥ 0 on the diagonal.
     Preconditioner: the rows with λ < K(0) (the contact's interior, where the kernel
-    dominates) get the set's inverse (:class:`SetInverse`, the others counted as outside),
-    the others (the edge, where complementarity is mixed) their diagonal da + db K(0)/κ."""
+    dominates) count as λ = 0, those with λ up to ``SOFT_MAX`` K(0) (the edge, where
+    complementarity is mixed) keep their λ, and together they get the inverse of
+    (K + diag λ) on their points (:class:`SetInverse` with soft points: on the 1e-3 and 3e-4
+    sets of an SLS with E∞/E0 = 1000 on 256², 20 % fewer iterations than with the edge rows
+    on their diagonal, half as many on the first step).  The rest (nearly out of contact,
+    λ → ∞) get their diagonal da + db K(0)/κ."""
     shape = kernel.shape
     N, n = int(np.prod(shape)), idx.size
-    krow = kappa * da > k0 * db  # λ = κ da/db < K(0), with db < 0
-    iK, iB = np.flatnonzero(krow), np.flatnonzero(~krow)
+    lam = kappa * da / db  # ≥ 0: da, db ≤ 0, db < 0 on idx
+    krow = lam < k0
+    srow = ~krow & (lam < SOFT_MAX * k0)
+    iC = np.flatnonzero(krow | srow)  # the rows of the set's inverse
+    iK, iB = np.flatnonzero(krow), np.flatnonzero(~krow & ~srow)
     mask = np.zeros(N, dtype=bool)
-    mask[idx[iK]] = True
-    inverse = SetInverse(kernel, mask.reshape(shape))
+    mask[idx[krow]] = True
+    soft = np.zeros(N, dtype=bool)
+    soft[idx[srow]] = True
+    # the soft points' λ in flat order (idx is sorted, so idx[srow] is)
+    inverse = SetInverse(kernel, mask.reshape(shape), soft=(soft.reshape(shape), lam[srow]))
     diag_B = da[iB] + db[iB] * k0 / kappa
 
     on = np.zeros(N, dtype=bool)
@@ -612,10 +669,12 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
     def pre(r):
         x = np.zeros(n + 1)
         x[iB] = r[iB] / diag_B
-        g = r[iK] * kappa / db[iK]  # the kernel rows as displacement residuals
-        rm = float(g.mean()) if iK.size else 0.0
-        y = inverse(g - rm) if iK.size else g
-        x[iK] = y - y.mean() + (r[n] - x[iB].sum() / N) * N / max(iK.size, 1)
+        g = r[iC] * kappa / db[iC]  # the kernel rows as displacement residuals
+        rm = float(g.mean()) if iC.size else 0.0
+        x[iC] = inverse(g - rm) if iC.size else g
+        # the load row fixes the mean of the contact's (λ = 0) pressures
+        y = x[iK]
+        x[iK] = y - y.mean() + (r[n] - (x[:n].sum() - y.sum()) / N) * N / max(iK.size, 1)
         x[n] = -rm
         return x
 
@@ -771,6 +830,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     # converging case measured, E∞/E0 = 1000 at vτ/a = 1e-4 on 256², used 168); without, all
     budget = KRYLOV_BUDGET if rescue and not kernel.real else 3 * max_krylov
     z_prev = None
+    last_iterations = FIRST_ITERATIONS
     p = np.zeros(h.shape)
     history: list[int] = []
     best_wrong, best_at, stalled = 1 << 62, 0, False
@@ -797,7 +857,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         def mv(z, n=n, K_C=K_C):
             return np.concatenate([K_C(z[:n]) - z[n], [kappa * z[:n].sum() / N]])
 
-        inverse = [None if n <= DENSE_MAX else SetInverse(kernel, C, band=banded)]
+        # dense where its LU costs less than the GMRES iterations the last solve took
+        dense = _dense_is_cheaper(n, N, last_iterations)
+        inverse = [None if dense else SetInverse(kernel, C, band=banded)]
 
         def pre(r, n=n, inverse=inverse):
             # the exact inverse of the bordered operator in full contact: the mean-free part
@@ -816,7 +878,6 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             count[0] += 1
 
         rhs = np.concatenate([h.ravel()[idx], [kappa * mean_pressure_Pa]])
-        dense = n <= DENSE_MAX
         if dense:
             # a small contact set: the bordered matrix from the real-space kernel, solved
             # directly (cheaper than Krylov there, and immune to the operator's non-normality)
@@ -851,6 +912,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
                 elif info > 0:  # the iteration cap spent
                     break
             iters += count[0]
+            last_iterations = max(count[0], 1)
             if iters > budget:
                 krylov_ok = False
                 break

@@ -198,6 +198,11 @@ def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
     k = Kernel(s, m, v)
     start = polonsky_keer(s, k.symmetric(), pbar, tol=1e-3).pressure_Pa
     assert loss_dominance(k, start) > contact_solver.LOSS_DOMINANCE
+    # the test is made on the half grid's Re E* contact: the measure is the fine grid's
+    half = contact_solver._coarsened(s)
+    kh = Kernel(half, m, v)
+    half_start = polonsky_keer(half, kh.symmetric(), pbar, tol=1e-3).pressure_Pa
+    assert loss_dominance(kh, half_start) == pytest.approx(loss_dominance(k, start), rel=0.01)
     coarse = solve_contact(s, m, pbar, v, tol=1e-8)
     monkeypatch.setattr(contact_solver, "LOSS_DOMINANCE", np.inf)  # force the Re E* start
     fine = solve_contact(s, m, pbar, v, tol=1e-8)
@@ -205,7 +210,6 @@ def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
     assert np.max(np.abs(coarse.pressure_Pa - fine.pressure_Pa)) < 1e-6 * fine.pressure_Pa.max()
     assert coarse.outer_iterations < fine.outer_iterations
     # the half grid keeps the window and puts its points at the 2 × 2 blocks' centres
-    half = contact_solver._coarsened(s)
     assert half.window_m == pytest.approx(s.window_m)
     assert np.allclose(half.x_m, s.x_m.reshape(-1, 2).mean(axis=1))
     assert contact_solver._prolonged(half.height_m).shape == s.height_m.shape
@@ -273,6 +277,47 @@ def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
     u = k(f)[C]
     assert np.max(np.abs(u - u.mean() - g)) > 0.3 * np.max(np.abs(g))
     assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C).lu is None
+
+
+def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance(monkeypatch):
+    """Soft points carry a compliance λ on the diagonal (the edge rows of a Newton system):
+    with the band grown over the whole exterior, the set's inverse is exactly that of
+    (K + diag λ) on the set and the soft points (up to the mean), on a stiff non-symmetric
+    kernel; λ from K(0) to the cut-off 30 K(0)."""
+    s = sphere(1e-3, 32, 10e-3)
+    k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    r = np.hypot(X, Y)
+    C, soft = r < 0.2e-3, (r >= 0.2e-3) & (r < 0.26e-3)
+    lam = float(k.real_space.flat[0]) * np.geomspace(1.0, contact_solver.SOFT_MAX, soft.sum())
+    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 40)
+    monkeypatch.setattr(contact_solver, "BAND_MAX", 10**9)
+    inverse = contact_solver.SetInverse(k, C, soft=(soft, lam))
+    core = C | soft
+    assert inverse.bidx.size == (~C).sum()  # the exterior and the soft points
+    g = np.random.default_rng(1).normal(size=core.sum())
+    g -= g.mean()
+    f = np.zeros(C.shape)
+    f[core] = inverse(g)
+    lam_map = np.zeros(C.shape)
+    lam_map[soft] = lam
+    u = (k(f) + lam_map * f)[core]
+    assert np.max(np.abs(u - u.mean() - g)) < 1e-9 * np.max(np.abs(g))
+    # the soft points counted as contact (λ = 0) give a different, worse inverse
+    f[core] = contact_solver.SetInverse(k, core)(g)
+    u = (k(f) + lam_map * f)[core]
+    assert np.max(np.abs(u - u.mean() - g)) > 0.05 * np.max(np.abs(g))
+
+
+def test_dense_solves_only_where_cheaper_than_the_krylov_iterations():
+    """The dense LU costs ~n³, a GMRES iteration ~N log N: a mild kernel's 1400-point set on
+    128² (about 10 iterations; the LU costs as much as 200) goes to GMRES, a small set on 64²
+    to the LU, and a 1000-point set whose last solve crawled through 300 iterations to the
+    LU too; nothing beyond DENSE_MAX."""
+    assert not contact_solver._dense_is_cheaper(1400, 128**2, 10)
+    assert contact_solver._dense_is_cheaper(250, 64**2, contact_solver.FIRST_ITERATIONS)
+    assert contact_solver._dense_is_cheaper(1000, 64**2, 300)
+    assert not contact_solver._dense_is_cheaper(contact_solver.DENSE_MAX + 1, 512**2, 10**6)
 
 
 def test_band_pieces_precondition_a_many_spot_contact(monkeypatch):
