@@ -17,9 +17,9 @@ Two solvers:
   with the mean gap removed, conjugacy reset when the set changes, p < 0 clipped, penetrating
   points re-admitted, rescaling to the load; stop when Σ|p − p_old| / Σp < tol;
 - an active set, for any modulus (the moving-frame viscoelastic operator is not symmetric, and
-  Polonsky–Keer stalls on it): on each trial contact set C the bordered system [K_CC −1; 1ᵀ 0][p_C;
-  c] = [h_C; load] is solved — by GMRES with FFT mat-vecs (on a zero-padded sub-window twice the
-  set's extent, exact: :class:`SetKernel`), preconditioned by the whole-window inverse |q|E*/2
+  Polonsky–Keer stalls on it): on each trial contact set C the bordered system [K_CC −1; 1ᵀ
+  0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs (on a zero-padded sub-window twice
+  the set's extent, exact: :class:`SetKernel`), preconditioned by the whole-window inverse |q|E*/2
   (exact in full contact; where that crawls, corrected by the exterior band next to the set,
   :class:`SetInverse`), loose while the set still moves and at the full tolerance once it has
   settled, or by a dense LU where that costs less than the GMRES iterations of the last solve (sets
@@ -27,10 +27,12 @@ Two solvers:
   leaves, until C no longer changes. Converged means both the set and the linear solves converged;
   otherwise the result says so.  It starts from the elastic contact with Re E*, or — where the loss
   modulus matters at the contact's scales and that set is far too large — from the same problem
-  solved on the grid half as fine.  When the count of points with tension or penetration stops
-  falling (a cycle: measured for an SLS with E∞/E0 = 1000 at vτ/a ≈ 3e-4 … 2e-3) a
-  Fischer–Burmeister semismooth Newton iteration finds the contact set and the active set finishes
-  from it; where the half grid's set already cycled, the Newton iteration runs at once.
+  solved on the grid half as fine; where the loss only displaces it (a measure between
+  ``LOSS_SHIFT`` and ``LOSS_DOMINANCE``), the Newton ladder below finds the set at once.  When the
+  count of points with tension or penetration stops falling (a cycle: measured for an SLS with E∞/E0
+  = 1000 at vτ/a ≈ 3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact
+  set and the active set finishes from it; where the half grid's set already cycled, the Newton
+  iteration runs at once.
 
 :func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
 as the elastic fallback and for 1-D elastic profiles.
@@ -571,6 +573,7 @@ def _prolonged(p: NDArray) -> NDArray:
 
 
 LOSS_DOMINANCE = 1.25  # above: the loss matters at the contact's scales, start coarse
+LOSS_SHIFT = 1.02  # above (up to LOSS_DOMINANCE): the loss displaces the set, Newton ladder
 KRYLOV_BUDGET = 500  # GMRES iterations of all the set's solves before the rescue
 PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
 MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
@@ -579,11 +582,12 @@ SETTLE = 1e-2  # rms φ (of the load) below which a settled Newton set goes to t
 
 
 def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
-               max_outer: int = 60, max_krylov: int = 3000,
-               newton: bool = False) -> ContactSolution | None:
+               max_outer: int = 60, max_krylov: int = 3000, newton: bool = False,
+               coarse_start: NDArray | None = None) -> ContactSolution | None:
     """The same problem on the grid half as fine (:func:`_coarsened`) at a loose tolerance,
     or None where the grid is odd or would fall below ``COARSE_MIN``.  ``newton``: straight
-    to the Newton rescue there (the fine grid's set cycled, so the half grid's would too)."""
+    to the Newton rescue there (the fine grid's set cycled, so the half grid's would too),
+    from ``coarse_start`` (the half grid's Re E* contact) when it is at hand."""
     n = surface.x_m.size
     if n % 2 or n // 2 < COARSE_MIN:
         return None
@@ -592,14 +596,16 @@ def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     tol = max(tol, 1e-4)
     if not newton:
         return active_set(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov)
-    p0 = polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
+    p0 = coarse_start if coarse_start is not None else \
+        polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
     fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0)
     return fin
 
 
 def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
-           tol: float) -> tuple[NDArray, ContactSolution | None]:
-    """A starting pressure for the active set, and the half-grid solution when it was used.
+           tol: float) -> tuple[NDArray, ContactSolution | None, bool]:
+    """A starting pressure for the active set, the half-grid solution when it was used, and
+    whether the contact set is better found by the Newton ladder at once.
 
     The elastic contact with the storage modulus Re E* (a symmetric kernel, solved fast by
     Polonsky–Keer) is a slightly too large set that the active set shrinks in a few updates
@@ -615,6 +621,15 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     property of the contact's scales: the same to 3 digits on 64², 128² and 256² spheres),
     so a loss-dominated start never solves the fine grid's; otherwise the fine grid's
     Polonsky–Keer starts from it (half the iterations).
+
+    Where the loss matters moderately (``LOSS_SHIFT`` < measure ≤ ``LOSS_DOMINANCE``) the
+    Re E* set is a little too large and displaced (the loss moves the contact forward); the
+    active set shrinks such a set a fringe per update and, on a stiff solid, cycles (E∞/E0 =
+    1000 at vτ/a = 3e-4: 10 updates on 128², a misplaced start on 256²).  The Newton ladder —
+    Fischer–Burmeister on the coarsest grid from its Re E* contact, on each finer one from
+    the prolonged solution, the active set finishing — is then the start (measured against
+    the active set: 3e-4 on 256² 0.95 → 0.63 s and on 128² 0.50 → 0.14 s; E∞/E0 = 10 at
+    vτ/a = 0.1 and 1 1.3–1.6× faster; at 0.03, 1.1× slower on 256²).
     """
     pk_tol = max(tol, 1e-3)
     guess = None
@@ -623,13 +638,22 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
         coarse = _coarsened(surface)
         ck = Kernel(coarse, kernel.material, kernel.velocity_m_s)
         p_c = polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
-        if loss_dominance(ck, p_c) > LOSS_DOMINANCE:
+        loss = loss_dominance(ck, p_c)
+        if loss > LOSS_DOMINANCE:
             half = _half_grid(surface, kernel, mean_pressure_Pa, tol)
-            return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), half
+            return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), half, \
+                False
+        if loss > LOSS_SHIFT:
+            half = _half_grid(surface, kernel, mean_pressure_Pa, tol, newton=True,
+                              coarse_start=p_c)
+            if half is not None and half.converged:
+                return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), \
+                    half, True
         guess = _prolonged(p_c)
     p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol,
                          p0=guess).pressure_Pa
-    return p_re, None
+    newton = not kernel.real and LOSS_SHIFT < loss_dominance(kernel, p_re) <= LOSS_DOMINANCE
+    return p_re, None, newton
 
 
 def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa: float,
@@ -821,9 +845,13 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     N = h.size
     half = None
     if p0 is None or not np.any(p0 > 0):
-        p0, half = _start(surface, kernel, mean_pressure_Pa, tol)
-    # a half grid whose own set cycled predicts the same here: straight to the Newton rescue
-    direct = rescue and half is not None and half.solver.endswith("fischer-burmeister")
+        p0, half, newton = _start(surface, kernel, mean_pressure_Pa, tol)
+        # a half grid whose own set cycled predicts the same here: straight to the Newton
+        # rescue, as where the start's set is displaced by the loss (the Newton ladder)
+        direct = rescue and (newton or (half is not None
+                                        and half.solver.endswith("fischer-burmeister")))
+    else:
+        direct = newton = False
     C = allowed & (p0 > 0)
     iters, residual, krylov_ok = 0, 0.0, True
     # with a rescue to hand, a set whose GMRES solves crawl goes to it early (the largest
@@ -960,7 +988,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         z_prev = np.concatenate([p.ravel()[nidx], [c]])
     warnings = []
     if direct:
-        warnings.append("active set: skipped, as the half grid's set cycled")
+        warnings.append("active set: skipped, as the loss displaces the start's set (Newton "
+                        "ladder)" if newton else "active set: skipped, as the half grid's set "
+                        "cycled")
     elif not converged:
         if iters > budget:
             why = f"the Krylov budget ({budget} iterations) is spent"

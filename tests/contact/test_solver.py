@@ -205,6 +205,7 @@ def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
     assert loss_dominance(kh, half_start) == pytest.approx(loss_dominance(k, start), rel=0.01)
     coarse = solve_contact(s, m, pbar, v, tol=1e-8)
     monkeypatch.setattr(contact_solver, "LOSS_DOMINANCE", np.inf)  # force the Re E* start
+    monkeypatch.setattr(contact_solver, "LOSS_SHIFT", np.inf)  # and the active set on it
     fine = solve_contact(s, m, pbar, v, tol=1e-8)
     assert coarse.converged and fine.converged
     assert np.max(np.abs(coarse.pressure_Pa - fine.pressure_Pa)) < 1e-6 * fine.pressure_Pa.max()
@@ -252,6 +253,28 @@ def test_a_misplaced_start_goes_to_newton_at_once(monkeypatch):
     s, pbar, m, v = _sls_sphere(128, 1e-4)
     settles = solve_contact(s, m, pbar, v, tol=1e-8)
     assert settles.converged and settles.solver == "active-set gmres"
+
+
+def test_a_displaced_start_goes_up_the_newton_ladder(monkeypatch):
+    """E∞/E0 = 1000 at vτ/a = 3e-4 on 128²: the loss measure of the Re E* start lies between
+    LOSS_SHIFT and LOSS_DOMINANCE (a set displaced by the loss, not far too large).  The
+    Newton ladder (64² then 128²) finds the contact with no trial set updates, where the
+    active set shrinks the start a fringe per update and cycles (measured: 10 updates)
+    before its rescue; the same pressures, load balance and complementarity."""
+    s, pbar, m, v = _sls_sphere(128, 3e-4)
+    k = Kernel(s, m, v)
+    start = polonsky_keer(s, k.symmetric(), pbar, tol=1e-3).pressure_Pa
+    assert contact_solver.LOSS_SHIFT < loss_dominance(k, start) <= contact_solver.LOSS_DOMINANCE
+    sol = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
+    assert sol.outer_iterations <= 2  # the finish only
+    assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
+    assert np.all(sol.gap_m[~sol.contact] > -1e-8 * np.ptp(s.height_m))
+    assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
+    monkeypatch.setattr(contact_solver, "LOSS_SHIFT", np.inf)  # the active set first
+    slow = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert slow.converged and slow.outer_iterations >= 6
+    assert np.max(np.abs(sol.pressure_Pa - slow.pressure_Pa)) < 1e-6 * slow.pressure_Pa.max()
 
 
 def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
