@@ -666,7 +666,10 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
     (K + diag λ) on their points (:class:`SetInverse` with soft points: on the 1e-3 and 3e-4
     sets of an SLS with E∞/E0 = 1000 on 256², 20 % fewer iterations than with the edge rows
     on their diagonal, half as many on the first step).  The rest (nearly out of contact,
-    λ → ∞) get their diagonal da + db K(0)/κ."""
+    λ → ∞) get their diagonal da + db K(0)/κ.  Soft rows from 0.1 K(0) take 256²'s 1e-3
+    solve from 153 to 99 iterations but 512²'s from 221 to 444 (its longer edge's band then
+    outgrows ``BAND_MAX``); beyond 30 K(0) the truncated band cannot cancel the rows' large
+    scaled residuals (with 1e6 a many-spot contact took 800 iterations a step, not 35)."""
     shape = kernel.shape
     N, n = int(np.prod(shape)), idx.size
     lam = kappa * da / db  # ≥ 0: da, db ≤ 0, db < 0 on idx

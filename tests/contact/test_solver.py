@@ -306,7 +306,7 @@ def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance(monkeypatc
     """Soft points carry a compliance λ on the diagonal (the edge rows of a Newton system):
     with the band grown over the whole exterior, the set's inverse is exactly that of
     (K + diag λ) on the set and the soft points (up to the mean), on a stiff non-symmetric
-    kernel; λ from K(0) to the cut-off 30 K(0)."""
+    kernel; λ from K(0) to the cut-off SOFT_MAX K(0)."""
     s = sphere(1e-3, 32, 10e-3)
     k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
     X, Y = np.meshgrid(s.x_m, s.y_m)
