@@ -4,15 +4,18 @@ elastic problems: Hertz at 256²–1024² and one rough surface (an asperity fie
 and the largest pressure difference to tamaas (relative to the peak).  Then the viscoelastic
 solver's time against the elastic one on the same grid (median of 3, timed just before each
 case), at twelve speeds from vτ/a = 1e-4 to 1e4 (every decade, and half-decades where the
-loss peak of E∞/E0 = 1000 sits).  Last, the hard rough case: caps on a plane (contact on the
+loss peak of E∞/E0 = 1000 sits), on 256² and on 128², and on 512² for E∞/E0 = 1000 at the
+four speeds around its loss peak.  Last, the hard rough case: caps on a plane (contact on the
 caps only, and the rubber reaching the plane) on the SLS with E∞/E0 = 1000 at 0.1 µm/s … 1 mm/s.
 
-Run:  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=2 python3 analyses/bench_contact.py
-Writes analyses/out/bench_contact.json and prints a table.
+Run:  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=2 python3 analyses/bench_contact.py [--parts ...]
+(``--parts elastic viscoelastic rough``, all by default).
+Writes analyses/out/bench_contact.json (the parts run) and prints a table.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import platform
 import statistics
@@ -68,6 +71,10 @@ def tamaas_solve(surface, pbar, tol):
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--parts", nargs="+", choices=("elastic", "viscoelastic", "rough"),
+                        default=["elastic", "viscoelastic", "rough"])
+    parts = parser.parse_args().parts
     try:
         import tamaas  # noqa: F401
         have = True
@@ -84,7 +91,7 @@ def main() -> None:
     cases = [(f"Hertz {n}²", sphere(L, n, R), pbar) for n in (256, 512, 1024)]
     cases.append(("asperities 512²", asperities(1e-6, 512, 20e12, 40e-9, 30e-9, 5e-9, seed=1,
                                                 caps_only=False), 0.3e6))
-    for name, surf, pb in cases:
+    for name, surf, pb in cases if "elastic" in parts else []:
         reps = 1 if surf.x_m.size >= 1024 else 3
         row = {"case": name}
         for method in ("auto", "polonsky-keer"):
@@ -118,21 +125,25 @@ def main() -> None:
         if "hertz_error" in row["auto"]:
             line += f"  vs Hertz {row['auto']['hertz_error']:.1e}"
         print(line, flush=True)
-    # viscoelastic against elastic on the same 256² sphere (standard linear solid)
+    # viscoelastic against elastic on the same sphere (standard linear solid): every speed on
+    # 256² and 128², the four around E∞/E0 = 1000's loss peak on 512²
     visco = []
-    s = sphere(L, 256, R)
     G0, tau = 1e6, 1e-3
     pb = 4 * 4 * G0 * a**3 / (3 * R) / L**2
-    for ratio in (10, 1000):
-        m = Prony(G0, (G0 * (ratio - 1),), (tau,))
-        for vr in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0, 10.0, 1e2, 1e3, 1e4):
-            visco.append({"ratio": ratio, "v_tau_over_a": vr,
-                          **against_elastic(f"SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}",
-                                            s, m, pb, vr * a / tau, 3 * G0)})
+    speeds = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0, 10.0, 1e2, 1e3, 1e4)
+    grids = [(256, (10, 1000), speeds), (128, (10, 1000), speeds), (512, (1000,), speeds[:4])]
+    for n, ratios, vrs in grids if "viscoelastic" in parts else []:
+        s = sphere(L, n, R)
+        for ratio in ratios:
+            m = Prony(G0, (G0 * (ratio - 1),), (tau,))
+            for vr in vrs:
+                visco.append({"grid": n, "ratio": ratio, "v_tau_over_a": vr,
+                              **against_elastic(f"{n}² SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}",
+                                                s, m, pb, vr * a / tau, 3 * G0)})
     # the hard rough case: silica-like caps on a plane, the stiff SLS, slow to fast sliding
     rough = []
     m = Prony(G0, (G0 * 999,), (tau,))
-    for caps_only in (True, False):
+    for caps_only in (True, False) if "rough" in parts else ():
         s = asperities(1e-6, 256, 30e12, 40e-9, 30e-9, 5e-9, seed=1, caps_only=caps_only)
         for v in (1e-7, 1e-6, 1e-5, 1e-3):
             rough.append({"caps_only": caps_only, "velocity_m_s": v, **against_elastic(
