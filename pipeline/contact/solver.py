@@ -17,21 +17,22 @@ Two solvers:
   with the mean gap removed, conjugacy reset when the set changes, p < 0 clipped, penetrating
   points re-admitted, rescaling to the load; stop when Σ|p − p_old| / Σp < tol;
 - an active set, for any modulus (the moving-frame viscoelastic operator is not symmetric, and
-  Polonsky–Keer stalls on it): on each trial contact set C the bordered system [K_CC −1; 1ᵀ
-  0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs (on a zero-padded sub-window twice
-  the set's extent, exact: :class:`SetKernel`), preconditioned by the whole-window inverse |q|E*/2
-  (exact in full contact; where that crawls, corrected by the exterior band next to the set,
-  :class:`SetInverse`), loose while the set still moves and at the full tolerance once it has
-  settled, or by a dense LU where that costs less than the GMRES iterations of the last solve (sets
-  of ≤ ``DENSE_MAX`` points).  Points with p < 0 leave C first; penetrating points join once none
-  leaves, until C no longer changes. Converged means both the set and the linear solves converged;
-  otherwise the result says so.  It starts from the elastic contact with Re E*, or — where the loss
-  modulus matters at the contact's scales and that set is far too large — from the same problem
-  solved on the grid half as fine; where the loss only displaces it (a measure between
-  ``LOSS_SHIFT`` and ``LOSS_DOMINANCE``), the Newton ladder below finds the set at once.  When the
-  count of points with tension or penetration stops falling (a cycle: measured for an SLS with E∞/E0
-  = 1000 at vτ/a ≈ 3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact
-  set and the active set finishes from it; where the half grid's set already cycled, the Newton
+  Polonsky–Keer stalls on it): on each trial contact set C the bordered system
+  [K_CC −1; 1ᵀ 0][p_C; c] = [h_C; load] is solved — by GMRES with FFT mat-vecs (on a zero-padded
+  sub-window twice the set's extent, exact: :class:`SetKernel`), preconditioned by the
+  whole-window inverse |q|E*/2 (exact in full contact; where that crawls, corrected by the
+  exterior band next to the set, :class:`SetInverse`), loose while the set still moves and at the
+  full tolerance once it has settled, or by a dense LU where that costs less than the GMRES
+  iterations of the last solve (sets of ≤ ``DENSE_MAX`` points).  Points with p < 0 leave C first;
+  penetrating points join once none leaves, until C no longer changes. Converged means both the
+  set and the linear solves converged; otherwise the result says so.  It starts from the elastic
+  contact with Re E*, or — where the loss modulus matters at the contact's scales and that set is
+  far too large — from the same problem solved on the grid half as fine; where the loss only
+  displaces it (a measure between ``LOSS_SHIFT`` and ``LOSS_DOMINANCE``), the Newton iteration
+  below finds the set at once, from the coarsest grid up (the Newton ladder).  When the count of
+  points with tension or penetration stops falling (a cycle: measured for an SLS with E∞/E0 = 1000
+  at vτ/a ≈ 3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact set
+  and the active set finishes from it; where the half grid's set already cycled, the Newton
   iteration runs at once.
 
 :func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
