@@ -501,6 +501,7 @@ def polonsky_keer(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol
         p = np.where(allowed, 1.0, 0.0)
     p *= W / p.sum()
     t = np.zeros_like(p)
+    scale = max(float(np.ptp(h)), 1e-300)
     G_old, delta = 1.0, 0.0
     err, converged, k = np.inf, False, 0
     while k < max_iterations:
@@ -515,7 +516,11 @@ def polonsky_keer(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol
         r = kernel(t)
         r = r - r[on].mean()
         den = float(np.sum(r[on] * t[on]))
-        tau = float(np.sum(g[on] * t[on]) / den) if den != 0 else 0.0
+        # a vanishing gradient on the set is convergence, not a step: its rounding-level
+        # denominator (−4e-71 on a 2-column stripe contact of a y-invariant sinusoid) made a
+        # step of 1e30 and emptied the set
+        flat = G <= (1e-12 * scale) ** 2 * max(int(on.sum()), 1)
+        tau = float(np.sum(g[on] * t[on]) / den) if den > 0 and not flat else 0.0
         p_old = p
         p = np.where(on, p - tau * t, 0.0)
         p = np.clip(p, 0.0, None)
@@ -857,6 +862,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     else:
         direct = newton = False
     C = allowed & (p0 > 0)
+    if not C.any():  # a start without contact (a failed start): the highest allowed points
+        C = allowed & (h >= np.max(np.where(allowed, h, -np.inf)))
+        p0 = np.where(C, mean_pressure_Pa * N / max(int(C.sum()), 1), 0.0)
     iters, residual, krylov_ok = 0, 0.0, True
     # with a rescue to hand, a set whose GMRES solves crawl goes to it early (the largest
     # converging case measured, E∞/E0 = 1000 at vτ/a = 1e-4 on 256², used 168); without, all

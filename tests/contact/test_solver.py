@@ -190,6 +190,23 @@ def test_hard_cases_have_a_clear_diagnosis():
     assert not capped.converged and "did not reach" in capped.warnings[0]
 
 
+@pytest.mark.parametrize("v_tau_over_a", [1.0, 1e3])
+def test_a_stripe_contact_on_a_glassy_solid_stays_stable(v_tau_over_a):
+    """A y-invariant sinusoid on the stiff SLS sliding fast (nearly glassy, E∞ = 1000 E0):
+    the contact is a two-column stripe on which the Polonsky–Keer gradient vanishes to
+    rounding — its step must stop there, not divide by that rounding (it emptied the set and
+    the active set then failed on an empty system).  The pressure is y-invariant like the
+    surface and carries the load."""
+    s = sinusoid(1e-3, 128, 2e-6, 1e-3, ndim=2)
+    m, v, pbar = sls(1000), v_tau_over_a * 0.25e-3 / TAU, 3e3
+    pk = polonsky_keer(s, Kernel(s, m, v).symmetric(), pbar, tol=1e-8)
+    assert pk.converged and pk.contact.sum() > 0
+    sol = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert sol.converged, sol.warnings
+    assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
+    assert np.max(np.ptp(sol.pressure_Pa, axis=0)) < 1e-6 * sol.pressure_Pa.max()
+
+
 def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
     """Where the loss dominates at the contact's scale (E∞/E0 = 1000, vτ/a = 1e-2) the Re E*
     start is several times too large; the start from the half grid reaches the same contact
