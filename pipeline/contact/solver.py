@@ -52,6 +52,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 from scipy import fft as sfft
+from scipy.linalg import solve_triangular
 from scipy.sparse.linalg import LinearOperator, gmres
 
 from pipeline.contact.surfaces import Surface
@@ -352,11 +353,18 @@ class SetInverse:
     (K + diag λ) on mask ∪ soft.  By the same identity, with O the band and the soft points,
     the soft points' 1/λ joins the diagonal of H_OO (λ → ∞ is a point outside, λ → 0 one of
     C): the edge rows of a Newton system (:func:`_newton_gmres`).
+
+    ``single``: the band's LU in single precision, half the time of a 700-point LU and of its
+    solves (4.9 against 8.6 ms, 0.10 against 0.22 ms).  Only for a flexible Krylov method
+    (:func:`_gmres`) at tolerances well above 1e-7: SciPy's left-preconditioned GMRES stalls
+    on the rounding of such an inverse before 1e-8 (measured on a many-spot contact).
     """
 
     def __init__(self, kernel: Kernel, mask: NDArray[np.bool_], band: bool = True,
-                 soft: tuple[NDArray[np.bool_], NDArray] | None = None) -> None:
+                 soft: tuple[NDArray[np.bool_], NDArray] | None = None,
+                 single: bool = False) -> None:
         self.kernel, self.shape = kernel, kernel.shape
+        self.precision = np.float32 if single else np.float64
         self.soft = soft if soft is not None and soft[0].any() else None
         core = mask if self.soft is None else mask | self.soft[0]
         self.idx = np.flatnonzero(core.ravel())
@@ -406,7 +414,7 @@ class SetInverse:
         for i in self.pieces:
             block = _block(h_real, self.bidx[i], self.bidx[i])
             block[np.arange(i.size), np.arange(i.size)] += diag[i]
-            self.lu.append(lu_factor(block, check_finite=False))
+            self.lu.append(lu_factor(block.astype(self.precision), check_finite=False))
 
     def _window(self, grown: NDArray[np.bool_]) -> None:
         """The periodic sub-window on which H is applied, and H's symbol there."""
@@ -452,7 +460,7 @@ class SetInverse:
         f[:] = 0.0
         for i, lu in zip(self.pieces, self.lu, strict=True):
             b = self.bidx[i]
-            f[b] = lu_solve(lu, y[b], check_finite=False)
+            f[b] = lu_solve(lu, y[b].astype(self.precision), check_finite=False)
         return y[self.cidx] - self._H(f)[self.cidx]
 
 
@@ -469,6 +477,70 @@ def _bordered(kernel: Kernel, idx: NDArray, load_row: float,
     A[n, :n] = load_row
     A[n, n] = 0.0
     return A
+
+
+def _gmres(matvec, psolve, b: NDArray, x0: NDArray | None = None, rtol: float = 1e-8,
+           restart: int = 100, maxiter: int = 1000) -> tuple[NDArray, int, bool]:
+    """Flexible GMRES(``restart``) with right preconditioning, for A x = b.
+
+    Right-preconditioned, its residual is the true one, so it stops where ‖b − A x‖ ≤ rtol ‖b‖
+    and not earlier or later (SciPy's ``gmres`` preconditions from the left and tests that
+    residual, then the true one: on the Newton systems its solves overshot a forcing of 0.1
+    to 0.003–0.06, 20 iterations a step against 13 to the forcing itself).  Flexible (the
+    preconditioned vectors are kept), it stays exact where the preconditioner is applied in
+    single precision.  Classical Gram–Schmidt, twice: one matrix product per pass instead of
+    a Python loop over the basis.
+
+    Returns
+    -------
+    x, the iterations (mat-vecs), and whether the tolerance was met.
+    """
+    n = b.size
+    target = rtol * float(np.linalg.norm(b))
+    x = np.zeros(n) if x0 is None else np.array(x0, dtype=float)
+    r = b - matvec(x) if x.any() else b.copy()
+    m = max(1, min(restart, n))
+    V, Z = np.empty((m + 1, n)), np.empty((m, n))
+    its = 0
+    while True:
+        beta = float(np.linalg.norm(r))
+        if beta <= target or its >= maxiter:
+            return x, its, beta <= target
+        V[0] = r / beta
+        R = np.zeros((m, m))  # the triangular factor of the rotated Hessenberg matrix
+        g = np.zeros(m + 1)
+        g[0] = beta
+        rot = np.zeros((m, 2))
+        k = 0
+        for j in range(m):
+            Z[j] = psolve(V[j])
+            w = matvec(Z[j])
+            basis = V[:j + 1]
+            h = basis @ w
+            w -= h @ basis
+            h2 = basis @ w
+            w -= h2 @ basis
+            h += h2
+            hn = float(np.linalg.norm(w))
+            for i in range(j):  # the earlier Givens rotations
+                c, s = rot[i]
+                h[i], h[i + 1] = c * h[i] + s * h[i + 1], c * h[i + 1] - s * h[i]
+            rho = math.hypot(h[j], hn)
+            if rho == 0.0:  # a breakdown: A Z[j] lies in the basis, and adds nothing
+                break
+            c, s = h[j] / rho, hn / rho
+            rot[j] = c, s
+            h[j] = rho
+            R[:j + 1, j] = h
+            g[j + 1], g[j] = -s * g[j], c * g[j]
+            its, k = its + 1, j + 1
+            if abs(g[j + 1]) <= target or hn == 0.0 or its >= maxiter:
+                break
+            V[j + 1] = w / hn
+        if k == 0:
+            return x, its, False
+        x += solve_triangular(R[:k, :k], g[:k], check_finite=False) @ Z[:k]
+        r = b - matvec(x)
 
 
 def _finish(kernel, surface, p, solver, t0, it, outer, residual, converged, warnings):
@@ -585,6 +657,9 @@ PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton r
 MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
 SETTLE = 1e-2  # rms φ (of the load) below which a settled Newton set goes to the active set
+# the Newton systems' relative residual, at most (measured, E∞/E0 = 1000 at vτ/a = 3e-4 on
+# 256²: 0.1 took 9 steps instead of 8, 0.03 8 steps of 16 iterations)
+NEWTON_FORCING = 0.03
 
 
 def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
@@ -688,7 +763,8 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
     soft = np.zeros(N, dtype=bool)
     soft[idx[srow]] = True
     # the soft points' λ in flat order (idx is sorted, so idx[srow] is)
-    inverse = SetInverse(kernel, mask.reshape(shape), soft=(soft.reshape(shape), lam[srow]))
+    inverse = SetInverse(kernel, mask.reshape(shape), soft=(soft.reshape(shape), lam[srow]),
+                         single=True)
     diag_B = da[iB] + db[iB] * k0 / kappa
 
     on = np.zeros(N, dtype=bool)
@@ -711,17 +787,9 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
         x[n] = -rm
         return x
 
-    count = [0]
-
-    def cb(_):
-        count[0] += 1
-
-    A = LinearOperator((n + 1, n + 1), matvec=mv, dtype=float)
-    M = LinearOperator((n + 1, n + 1), matvec=pre, dtype=float)
     restart = int(min(n + 1, 150))
-    d, _ = gmres(A, rhs, rtol=rtol, restart=restart, maxiter=10, M=M, callback=cb,
-                 callback_type="pr_norm")
-    return d, count[0]
+    d, its, _ = _gmres(mv, pre, rhs, rtol=rtol, restart=restart, maxiter=10 * restart)
+    return d, its
 
 
 def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
@@ -791,7 +859,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
             d = np.linalg.solve(A, rhs)
         else:  # inexact Newton: the forcing term follows the residual
             d, its = _newton_gmres(kernel, idx, dai, dbi, kappa, float(k_real.flat[0]), rhs,
-                                   rtol=min(0.1, max(res, 1e-6)))
+                                   rtol=min(NEWTON_FORCING, max(res, 1e-6)))
             krylov += its
         dp = np.zeros(N)
         dp[idx] = d[:n]

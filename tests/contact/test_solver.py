@@ -306,12 +306,13 @@ def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
     g -= g.mean()
     monkeypatch.setattr(contact_solver, "BAND_WIDTH", 40)
     monkeypatch.setattr(contact_solver, "BAND_MAX", 10**9)
-    inverse = contact_solver.SetInverse(k, C)
-    assert inverse.bidx.size == (~C).sum()
     f = np.zeros(C.shape)
-    f[C] = inverse(g)
-    u = k(f)[C]
-    assert np.max(np.abs(u - u.mean() - g)) < 1e-10 * np.max(np.abs(g))
+    for single, bound in ((False, 1e-10), (True, 1e-4)):  # the LU in double, single precision
+        inverse = contact_solver.SetInverse(k, C, single=single)
+        assert inverse.bidx.size == (~C).sum()
+        f[C] = inverse(g)
+        u = k(f)[C]
+        assert np.max(np.abs(u - u.mean() - g)) < bound * np.max(np.abs(g)), single
     # without the band the restriction of H is far from the inverse on such a set
     f[C] = contact_solver.SetInverse(k, C, band=False)(g)
     u = k(f)[C]
