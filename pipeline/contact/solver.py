@@ -186,11 +186,11 @@ class Kernel:
 
 
 DENSE_MAX = 1500  # contact sets up to this size may be solved by a dense LU (_dense_is_cheaper)
-NEWTON_DENSE_MAX = 800  # Newton systems up to this size: dense LU (GMRES is cheaper beyond)
+NEWTON_DENSE_MAX = 400  # Newton systems up to this size: dense LU (GMRES is cheaper beyond)
 BAND_WIDTH = 2  # cells of the exterior band that corrects the set's inverse (SetInverse)
 BAND_MAX = 1500  # band points beyond which the band narrows (its LU costs ~ points³)
 BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
-CROP_MARGIN = 16  # cells of H's sub-window beyond the band (SetInverse)
+CROP_MARGIN = 8  # cells of H's sub-window beyond the band (SetInverse)
 SOFT_MAX = 30.0  # Newton edge rows with λ below this × K(0) join the set's inverse
 
 
@@ -656,7 +656,8 @@ KRYLOV_BUDGET = 500  # GMRES iterations of all the set's solves before the rescu
 PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
 MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
 COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
-SETTLE = 1e-2  # rms φ (of the load) below which a settled Newton set goes to the active set
+SETTLE = 5e-2  # rms φ (of the load) below which a settled Newton set goes to the active set
+SETTLE_CHANGE = 1e-3  # a set settles when a step changes at most this fraction of its points
 # the Newton systems' relative residual, at most (measured, E∞/E0 = 1000 at vτ/a = 3e-4 on
 # 256²: 0.1 took 9 steps instead of 8, 0.03 8 steps of 16 iterations)
 NEWTON_FORCING = 0.03
@@ -679,7 +680,8 @@ def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         return active_set(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov)
     p0 = coarse_start if coarse_start is not None else \
         polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
-    fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0)
+    fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0,
+                             finish=False)
     return fin
 
 
@@ -805,8 +807,9 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     of the Newton system; the rest is solved densely from the real-space kernel up to
     ``NEWTON_DENSE_MAX`` points, by preconditioned GMRES (:func:`_newton_gmres`) beyond.  Used to
     find the contact set, which the active set then finishes exactly: with ``settle``, it
-    stops once rms φ is below ``settle`` (of the load) and a step left the set {p > w}
-    unchanged (measured: the set is then exact, 3 of 11 steps earlier).
+    stops once rms φ is below ``settle`` (of the load) and a step changed at most a fraction
+    ``SETTLE_CHANGE`` of the set {p > w} (measured: the set is then exact, or a few points
+    off that the finish's first update corrects, 3–4 of 11 steps earlier).
 
     Returns
     -------
@@ -836,12 +839,14 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
         if res < tol:
             why = "converged"
             break
-        # the set {p > w} is what the active set needs: once a step leaves it unchanged near
-        # the solution, the remaining (linearly converging) steps only refine the pressures
-        # that the active set's exact solve gives anyway
+        # the set {p > w} is what the active set needs: once a step leaves it (nearly)
+        # unchanged near the solution, the remaining (linearly converging) steps only refine
+        # the pressures that the active set's exact solve gives anyway (E∞/E0 = 1000 at
+        # vτ/a = 3e-4 on 256²: the step that moved the last 2 of 4500 points, and the one
+        # that confirmed it, cost more than the finish's correction)
         was, support = support, allowed & (p > w)
         if settle is not None and res < settle and was is not None \
-                and np.array_equal(was, support):
+                and np.count_nonzero(was != support) <= SETTLE_CHANGE * support.sum():
             why = "set settled"
             break
         rs = np.where(r > 0, r, 1.0)
@@ -883,13 +888,16 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
 
 def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
                    max_outer: int, max_krylov: int, p0: NDArray,
-                   half: ContactSolution | None = None):
+                   half: ContactSolution | None = None, finish: bool = True):
     """The contact set by :func:`fischer_burmeister`, finished by the active set.
 
     The Newton system grows with its start's support, so it starts from the (itself
     rescued, if need be) solution on the half grid — ``half`` when the start already solved
     it — where the grid allows, else from ``p0``.  Returns the finishing active set's
-    solution and the Newton record (steps, Krylov iterations, residual, why it stopped)."""
+    solution and the Newton record (steps, Krylov iterations, residual, why it stopped).
+    Without ``finish`` (a coarse level of the Newton ladder, whose solution is only the next
+    level's start) the Newton iterate itself, converged where its set settled."""
+    t0 = time.perf_counter()
     if half is None:
         half = _half_grid(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
                           newton=True)
@@ -901,6 +909,9 @@ def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, to
     # the Newton iterate's support as the start; tiny pressures are noise of the smoothed
     # complementarity, not contact
     start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
+    if not finish:
+        return _finish(kernel, surface, start, "fischer-burmeister", t0, steps + krylov, 0, res,
+                       why in ("converged", "set settled"), []), steps, krylov, res, why
     fin = active_set(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0=start,
                      rescue=False)
     return fin, steps, krylov, res, why

@@ -454,8 +454,9 @@ def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
     k = Kernel(s, m, v)
     monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)  # GMRES on the whole set
     start = ref.contact.astype(float)
+    monkeypatch.setattr(contact_solver, "CROP_MARGIN", n)  # H on the whole window
+    assert contact_solver.SetInverse(k, ref.contact).sub_shape == [n, n]
     banded = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
-    assert contact_solver.SetInverse(k, ref.contact).sub_shape == [n, n]  # too small to crop
     # H on a sub-window 4 cells beyond the band: as good a preconditioner
     monkeypatch.setattr(contact_solver, "CROP_MARGIN", 4)
     assert contact_solver.SetInverse(k, ref.contact).sub_shape[0] <= n // 2
