@@ -288,6 +288,30 @@ def _periodic_label(mask: NDArray[np.bool_]) -> tuple[NDArray, int]:
     return dense[labels], int(dense.max())
 
 
+def _tiled(labels: NDArray, limit: int) -> NDArray:
+    """Labelled pieces (0: none) with those of more than ``limit`` points cut along square
+    tiles of the window, halved until every cut piece fits (or the tiles reach 4 cells); the
+    labels renumbered 1 … count.  A ring along a long contact edge falls into arcs."""
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    big = sizes > limit
+    if not big.any():
+        return labels
+    shape = labels.shape
+    cells = np.indices(shape)
+    side = max(shape) // 2
+    while True:
+        per_axis = [-(-m // side) for m in shape]
+        tile = np.ravel_multi_index(tuple(c // side for c in cells), per_axis)
+        cut = np.where(big[labels], labels * math.prod(per_axis) + tile + sizes.size, labels)
+        # renumbered, 0 (no piece) first
+        cut = np.unique(np.concatenate([[0], cut.ravel()]), return_inverse=True)[1][1:]
+        cut = cut.reshape(shape)
+        if np.bincount(cut.ravel())[1:].max() <= limit or side <= 4:
+            return cut
+        side //= 2
+
+
 class SetKernel:
     """The kernel between the points of a set C: u_C = K_CC p_C, exactly, by FFT on a sub-window.
 
@@ -387,17 +411,15 @@ class SetInverse:
             return
         # the band in pieces, one per contact spot (a connected piece of the set with its
         # band), each with its own dense LU: H between spots, a few cells or more apart, is
-        # left out (block Jacobi); the widest band whose pieces all fit BAND_MAX, else the
-        # one-cell band's pieces that fit
-        for ring in reversed(rings):
-            labels, count = _periodic_label(ring | mask)
-            labels[~ring] = 0
-            sizes = np.bincount(labels.ravel(), minlength=count + 1)[1:]
-            if count and sizes.max() <= BAND_MAX:
-                break
+        # left out (block Jacobi); a piece beyond BAND_MAX (a long edge) is cut into tiles
+        ring = rings[-1]
+        labels, _ = _periodic_label(ring | mask)
+        labels[~ring] = 0
+        labels = _tiled(labels, BAND_MAX)
+        sizes = np.bincount(labels.ravel())[1:]
         keep = np.flatnonzero((sizes > 0) & (sizes <= BAND_MAX)) + 1
         if keep.size == 0:
-            return  # no piece small enough (a set with a very long edge): H_CC alone
+            return
         flat = labels.ravel()
         bidx = np.flatnonzero(np.isin(flat, keep))
         self._window(grown)
@@ -650,8 +672,16 @@ def _prolonged(p: NDArray) -> NDArray:
     return np.repeat(out, 2, axis=0) if p.ndim == 2 else out
 
 
-LOSS_DOMINANCE = 1.25  # above: the loss matters at the contact's scales, start coarse
+# above: the loss matters at the contact's scales, start from the half grid's active set
+# (measured: a sphere on E∞/E0 = 1000 at vτ/a = 1e-3, 1.28, is 5–15 % faster by the Newton
+# ladder; an asperity field at 10 µm/s, 1.49, 2× faster by the half grid's active set)
+LOSS_DOMINANCE = 1.3
 LOSS_SHIFT = 1.02  # above (up to LOSS_DOMINANCE): the loss displaces the set, Newton ladder
+# the same from LARGE_GRID points on, where even a slightly displaced set takes the active set
+# many updates (E∞/E0 = 1000 at vτ/a = 1e-4, measure 1.007: 10 updates on 256², a cycle after
+# 8 on 512², 3.0 s against 1.2 s by the ladder; on 128², 6 updates and faster than the ladder)
+LOSS_SHIFT_LARGE = 1.005
+LARGE_GRID = 256 * 256
 KRYLOV_BUDGET = 500  # GMRES iterations of all the set's solves before the rescue
 PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
 MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
@@ -705,7 +735,8 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     so a loss-dominated start never solves the fine grid's; otherwise the fine grid's
     Polonsky–Keer starts from it (half the iterations).
 
-    Where the loss matters moderately (``LOSS_SHIFT`` < measure ≤ ``LOSS_DOMINANCE``) the
+    Where the loss matters moderately (``LOSS_SHIFT`` < measure ≤ ``LOSS_DOMINANCE``, from
+    ``LOSS_SHIFT_LARGE`` on grids of ``LARGE_GRID`` points or more) the
     Re E* set is a little too large and displaced (the loss moves the contact forward); the
     active set shrinks such a set a fringe per update and, on a stiff solid, cycles (E∞/E0 =
     1000 at vτ/a = 3e-4: 10 updates on 128², a misplaced start on 256²).  The Newton ladder —
@@ -715,6 +746,7 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     vτ/a = 0.1 and 1 1.2–1.7× faster; at 0.03, 1.6× slower on 128²).
     """
     pk_tol = max(tol, 1e-3)
+    shift = LOSS_SHIFT_LARGE if surface.height_m.size >= LARGE_GRID else LOSS_SHIFT
     guess = None
     n = surface.x_m.size
     if not kernel.real and n % 2 == 0 and n // 2 >= COARSE_MIN:
@@ -726,7 +758,7 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
             half = _half_grid(surface, kernel, mean_pressure_Pa, tol)
             return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), half, \
                 False
-        if loss > LOSS_SHIFT:
+        if loss > shift:
             half = _half_grid(surface, kernel, mean_pressure_Pa, tol, newton=True,
                               coarse_start=p_c)
             if half is not None and half.converged:
@@ -735,7 +767,7 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
         guess = _prolonged(p_c)
     p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol,
                          p0=guess).pressure_Pa
-    newton = not kernel.real and LOSS_SHIFT < loss_dominance(kernel, p_re) <= LOSS_DOMINANCE
+    newton = not kernel.real and shift < loss_dominance(kernel, p_re) <= LOSS_DOMINANCE
     return p_re, None, newton
 
 

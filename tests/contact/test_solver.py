@@ -267,7 +267,7 @@ def test_a_misplaced_start_goes_to_newton_at_once(monkeypatch):
     assert slow.converged and slow.outer_iterations > 10
     assert np.max(np.abs(sol.pressure_Pa - slow.pressure_Pa)) < 1e-6 * slow.pressure_Pa.max()
     monkeypatch.undo()
-    s, pbar, m, v = _sls_sphere(128, 1e-4)
+    s, pbar, m, v = _sls_sphere(128, 1.0)
     settles = solve_contact(s, m, pbar, v, tol=1e-8)
     assert settles.converged and settles.solver == "active-set gmres"
 
