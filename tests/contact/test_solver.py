@@ -385,6 +385,67 @@ def test_band_pieces_precondition_a_many_spot_contact(monkeypatch):
     assert not plain.converged and plain.warnings
 
 
+def test_a_long_band_is_cut_into_arcs_that_keep_it_whole(monkeypatch):
+    """A band beyond BAND_MAX (a long contact edge: 512² at the loss peak, whose first Newton
+    system without a band took 246 GMRES iterations, 32 with its arcs) is cut along tiles
+    into arcs that each fit, none dropped; those arcs precondition the stiff set's solve
+    nearly as well as the whole band's LU (E∞/E0 = 1000 at vτ/a = 1e-3, 128²)."""
+    X, Y = np.meshgrid(np.arange(512), np.arange(512))
+    r = np.hypot(X - 256, Y - 256)
+    ring = (r > 100) & (r < 103)
+    labels, count = contact_solver._periodic_label(ring)
+    cut = contact_solver._tiled(labels, 500)
+    sizes = np.bincount(cut.ravel())[1:]
+    assert count == 1 and sizes.size == 4 and sizes.max() <= 500
+    assert np.array_equal(cut > 0, ring)  # every point kept, the outside left at 0
+    assert contact_solver._tiled(labels, 5000) is labels  # a piece that fits stays whole
+    s, pbar, m, v = _sls_sphere(128, 1e-3)
+    ref = solve_contact(s, m, pbar, v, tol=1e-8)
+    k = Kernel(s, m, v)
+    monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)  # GMRES on the whole set
+    start = ref.contact.astype(float)
+    whole = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    monkeypatch.setattr(contact_solver, "BAND_MAX", 100)
+    inverse = contact_solver.SetInverse(k, ref.contact)
+    assert len(inverse.pieces) >= 3 and max(i.size for i in inverse.pieces) <= 100
+    band = sum(i.size for i in inverse.pieces)
+    monkeypatch.setattr(contact_solver, "BAND_MAX", 10**9)
+    assert band == contact_solver.SetInverse(k, ref.contact).bidx.size
+    monkeypatch.setattr(contact_solver, "BAND_MAX", 100)
+    arcs = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)
+    plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    assert whole.converged and arcs.converged and plain.converged
+    # measured: 38, 54 and 166 iterations
+    assert arcs.iterations < 2 * whole.iterations and 2 * arcs.iterations < plain.iterations, \
+        (whole.iterations, arcs.iterations, plain.iterations)
+    assert np.max(np.abs(arcs.pressure_Pa - ref.pressure_Pa)) < 1e-6 * ref.pressure_Pa.max()
+
+
+def test_flexible_gmres_stops_at_the_true_residual():
+    """Right-preconditioned flexible GMRES on a non-normal system: the true residual meets the
+    tolerance (not merely the preconditioned one), also with restarts and with a
+    preconditioner applied in single precision (not a fixed linear map); an iteration cap
+    is reported as not converged."""
+    rng = np.random.default_rng(3)
+    n = 400
+    A = np.diag(np.linspace(1.0, 100.0, n)) + 0.5 * rng.normal(size=(n, n))  # 50 iterations
+    b = rng.normal(size=n)
+    exact = np.linalg.solve(A, b)
+    Af = np.linalg.inv(A).astype(np.float32)
+    # the diagonal's inverse without and with restarts (187 iterations), a single-precision
+    # inverse
+    for psolve, restart in ((lambda r: r / np.diag(A), 300), (lambda r: r / np.diag(A), 20),
+                            (lambda r: (Af @ r.astype(np.float32)).astype(float), 50)):
+        x, its, ok = contact_solver._gmres(lambda z: A @ z, psolve, b, rtol=1e-10,
+                                           restart=restart, maxiter=3000)
+        assert ok and np.linalg.norm(A @ x - b) <= 1e-10 * np.linalg.norm(b), its
+        assert np.max(np.abs(x - exact)) < 1e-6 * np.max(np.abs(exact))
+    x, its, ok = contact_solver._gmres(lambda z: A @ z, lambda r: r, b, rtol=1e-10,
+                                       restart=20, maxiter=7)
+    assert not ok and its == 7
+
+
 @pytest.mark.parametrize("shape", [(96,), (64, 64), (48, 80)])
 def test_dense_block_is_the_periodic_kernel_between_the_points(shape):
     """_block's extended-grid gather equals k((x_i − x_j) mod n) entry by entry, for a compact
