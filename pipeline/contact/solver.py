@@ -178,6 +178,15 @@ class Kernel:
             self._real_space = sfft.irfftn(self.hat, self.shape, workers=self.workers)
         return self._real_space
 
+    def sub_inverse_hat(self, m: int) -> NDArray:
+        """The inverse's symbol |q| E*/2 on a periodic m × m sub-window of the same cells
+        (kept: a Newton iteration asks for the same few sizes at every step)."""
+        cache = self.__dict__.setdefault("_sub_inverse_hat", {})
+        if m not in cache:
+            Q, _, E = _moving_modulus(m, self.dx_m, 2, self.material, self.velocity_m_s)
+            cache[m] = np.where(Q > 0, 0.5 * Q * (E.real if self.real else E), 0.0)
+        return cache[m]
+
     @property
     def inverse_hat(self) -> NDArray:
         if getattr(self, "_inverse_hat", None) is None:
@@ -277,12 +286,12 @@ def _periodic_label(mask: NDArray[np.bool_]) -> tuple[NDArray, int]:
         last = np.take(labels, -1, axis=axis)
         for shift in ((-1, 0, 1) if mask.ndim == 2 else (0,)):
             other = np.roll(last, shift) if mask.ndim == 2 else last
-            for a, b in zip(np.atleast_1d(first).ravel(), np.atleast_1d(other).ravel(),
-                            strict=True):
-                if a and b:
-                    ra, rb = root(a), root(b)
-                    if ra != rb:
-                        parent[max(ra, rb)] = min(ra, rb)
+            a, b = np.atleast_1d(first).ravel(), np.atleast_1d(other).ravel()
+            both = (a > 0) & (b > 0)  # the pieces that touch across this edge, once each
+            for a_i, b_i in np.unique(np.stack([a[both], b[both]], axis=1), axis=0):
+                ra, rb = root(a_i), root(b_i)
+                if ra != rb:
+                    parent[max(ra, rb)] = min(ra, rb)
     roots = np.array([root(i) for i in range(count + 1)])
     _, dense = np.unique(roots, return_inverse=True)  # renumber 0 (background), 1, 2 …
     return dense[labels], int(dense.max())
@@ -452,9 +461,7 @@ class SetInverse:
             return  # no gain over the whole window
         self.origin = [(start + length // 2 - m // 2) % n for start, length in extents]
         self.sub_shape = [m, m]
-        Q, _, E = _moving_modulus(m, self.kernel.dx_m, 2, self.kernel.material,
-                                  self.kernel.velocity_m_s)
-        self.inv_hat = np.where(Q > 0, 0.5 * Q * E, 0.0)
+        self.inv_hat = self.kernel.sub_inverse_hat(m)
 
     def _local(self, flat: NDArray) -> NDArray:
         """Flat indices of the sub-window for flat indices of the window."""
@@ -685,7 +692,9 @@ LARGE_GRID = 256 * 256
 KRYLOV_BUDGET = 500  # GMRES iterations of all the set's solves before the rescue
 PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
 MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
-COARSE_MIN = 64  # the coarse-grid start recurses down to grids of this size
+# the coarse-grid start recurses down to grids of this size (with 64, the loss-peak speeds
+# on 128² were 10–25 % slower: the 64² level's Newton took 7 steps from its Re E* start)
+COARSE_MIN = 32
 SETTLE = 5e-2  # rms φ (of the load) below which a settled Newton set goes to the active set
 SETTLE_CHANGE = 1e-3  # a set settles when a step changes at most this fraction of its points
 # the Newton systems' relative residual, at most (measured, E∞/E0 = 1000 at vτ/a = 3e-4 on

@@ -253,11 +253,12 @@ def test_loss_dominated_band_is_rescued_by_newton():
 
 
 def test_a_misplaced_start_goes_to_newton_at_once(monkeypatch):
-    """E∞/E0 = 1000 at vτ/a = 3e-3 on 64² (too coarse for a half grid): shrinking the Re E*
+    """E∞/E0 = 1000 at vτ/a = 3e-3 on 64² (without a half grid): shrinking the Re E*
     start's set raises the penetrating points from 2 to 28, so the set is misplaced; the
     Newton rescue takes over after 2 updates instead of after the active set has cycled
     through 17, and finds the same contact.  A speed where the set settles keeps to the
     active set."""
+    monkeypatch.setattr(contact_solver, "COARSE_MIN", 64)  # no half grid for 64²
     s, pbar, m, v = _sls_sphere(64, 3e-3)
     sol = solve_contact(s, m, pbar, v, tol=1e-8)
     assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
