@@ -33,13 +33,16 @@ Two solvers:
   points with tension or penetration stops falling (a cycle: measured for an SLS with E∞/E0 = 1000
   at vτ/a ≈ 3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact set
   and the active set finishes from it; where the half grid's set already cycled, the Newton
-  iteration runs at once.
+  iteration runs at once.  Its linear systems go to a flexible right-preconditioned GMRES
+  (:func:`_gmres`, solved to the forcing on the true residual), their band's LU in single
+  precision.
 
 :func:`solve_contact` uses the active set (faster, also on elastic problems) with Polonsky–Keer
 as the elastic fallback and for 1-D elastic profiles.
 
-Float64, rfft with ``scipy.fft`` workers; the memory is a few N² arrays plus at most ~200 MB of
-Krylov vectors and the band's LU (≤ ``BAND_MAX``² doubles, 18 MB).
+Float64 (but for that preconditioner's LU), rfft with ``scipy.fft`` workers; the memory is a
+few N² arrays plus at most ~200 MB of Krylov vectors and the band's LUs (pieces of ≤
+``BAND_MAX`` points, 18 MB each).
 """
 
 from __future__ import annotations
@@ -689,7 +692,9 @@ LOSS_SHIFT = 1.02  # above (up to LOSS_DOMINANCE): the loss displaces the set, N
 # 8 on 512², 3.0 s against 1.2 s by the ladder; on 128², 6 updates and faster than the ladder)
 LOSS_SHIFT_LARGE = 1.005
 LARGE_GRID = 256 * 256
-KRYLOV_BUDGET = 500  # GMRES iterations of all the set's solves before the rescue
+# GMRES iterations of all the set's solves before the rescue (500: caps on a plane at 0.1 µm/s
+# crawled through 13 updates in 2.2 s before the rescue found the set in 1.2 s)
+KRYLOV_BUDGET = 250
 PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
 MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
 # the coarse-grid start recurses down to grids of this size (with 64, the loss-peak speeds
