@@ -835,8 +835,9 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
         x[n] = -rm
         return x
 
-    restart = int(min(n + 1, 150))
-    d, its, _ = _gmres(mv, pre, rhs, rtol=rtol, restart=restart, maxiter=10 * restart)
+    # flexible GMRES keeps two sets of `restart` vectors of the system's size: ~200 MB at most
+    restart = int(min(n + 1, 150, max(30, 1.25e7 // (n + 1))))
+    d, its, _ = _gmres(mv, pre, rhs, rtol=rtol, restart=restart, maxiter=1500)
     return d, its
 
 
