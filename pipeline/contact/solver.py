@@ -724,8 +724,11 @@ def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         return active_set(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov)
     p0 = coarse_start if coarse_start is not None else \
         polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
+    # the coarse level's own exact finish pays where the next level is costly: from 256² on
+    # (512² at vτ/a = 3e-4: 7 fine Newton steps instead of 9, 12 % faster; on 128² and 256²
+    # the finish of their coarser levels cost 5–10 %)
     fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0,
-                             finish=False)
+                             finish=coarse.height_m.size >= LARGE_GRID)
     return fin
 
 
@@ -942,8 +945,9 @@ def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, to
     rescued, if need be) solution on the half grid — ``half`` when the start already solved
     it — where the grid allows, else from ``p0``.  Returns the finishing active set's
     solution and the Newton record (steps, Krylov iterations, residual, why it stopped).
-    Without ``finish`` (a coarse level of the Newton ladder, whose solution is only the next
-    level's start) the Newton iterate itself, converged where its set settled."""
+    Without ``finish`` (a coarse level of the Newton ladder below ``LARGE_GRID``, whose
+    solution is only the next level's start) the Newton iterate itself, converged where its
+    set settled."""
     t0 = time.perf_counter()
     if half is None:
         half = _half_grid(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
