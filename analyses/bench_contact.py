@@ -9,7 +9,9 @@ four speeds around its loss peak.  Last, the hard rough case: caps on a plane (c
 caps only, and the rubber reaching the plane) on the SLS with E∞/E0 = 1000 at 0.1 µm/s … 1 mm/s.
 
 Run:  OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=2 python3 analyses/bench_contact.py [--parts ...]
-(``--parts elastic viscoelastic rough``, all by default).
+(``--parts elastic viscoelastic rough``, all by default; ``--grids``, ``--speeds`` pick the
+viscoelastic runs, ``--repeat K`` alternates each with its elastic solve K times and reports
+the median ratio: ``--parts viscoelastic --speeds 3e-4 1e-3 --repeat 7``).
 Writes analyses/out/bench_contact.json (the parts run) and prints a table.
 """
 
@@ -43,15 +45,32 @@ def timed(fn, repeats):
     return out, statistics.median(ts)
 
 
-def against_elastic(label, surface, material, pbar, velocity, E_relaxed):
+def against_elastic(label, surface, material, pbar, velocity, E_relaxed, repeat=1):
     """One viscoelastic solve (tol 1e-8) and the elastic one with the relaxed modulus on the
-    same surface, timed just before it (median of 3: the shared machine's load drifts)."""
-    _, t_el = timed(lambda: solve_contact(surface, elastic(E_relaxed, 0.5), pbar, tol=1e-8), 3)
-    sol, t = timed(lambda: solve_contact(surface, material, pbar, velocity, tol=1e-8), 1)
-    print(f"{label}  {t:6.2f} s = {t / t_el:5.1f}× elastic  converged {sol.converged}  "
+    same surface, timed just before it (median of 3: the shared machine's load drifts).  With
+    ``repeat`` > 1 the two alternate that many times; the ratio is the median of the pairs'."""
+    def el():
+        return solve_contact(surface, elastic(E_relaxed, 0.5), pbar, tol=1e-8)
+
+    def ve():
+        return solve_contact(surface, material, pbar, velocity, tol=1e-8)
+
+    if repeat <= 1:
+        _, t_el = timed(el, 3)
+        sol, t = timed(ve, 1)
+        ratio = t / t_el
+    else:
+        pairs = []
+        for _ in range(repeat):
+            _, te = timed(el, 1)
+            sol, tv = timed(ve, 1)
+            pairs.append((te, tv, tv / te))
+        t_el, t, ratio = (statistics.median(c) for c in zip(*pairs, strict=True))
+    print(f"{label}  {t:6.2f} s = {ratio:5.1f}× elastic  converged {sol.converged}  "
           f"({sol.outer_iterations} set updates, {sol.iterations} GMRES; {sol.solver})",
           flush=True)
-    return {"time_s": t, "elastic_time_s": t_el, "converged": sol.converged,
+    return {"time_s": t, "elastic_time_s": t_el, "ratio": ratio, "repeat": repeat,
+            "converged": sol.converged,
             "iterations": sol.iterations, "updates": sol.outer_iterations,
             "solver": sol.solver, "contact_fraction": sol.contact_fraction,
             "warnings": sol.warnings}
@@ -74,7 +93,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--parts", nargs="+", choices=("elastic", "viscoelastic", "rough"),
                         default=["elastic", "viscoelastic", "rough"])
-    parts = parser.parse_args().parts
+    parser.add_argument("--grids", nargs="+", type=int, default=[256, 128, 512],
+                        help="the viscoelastic part's grids")
+    parser.add_argument("--speeds", nargs="+", type=float, default=None,
+                        help="the viscoelastic part's vτ/a (default: all of each grid's)")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="alternate the elastic and viscoelastic solves this many times and "
+                             "report the median ratio")
+    args = parser.parse_args()
+    parts = args.parts
     try:
         import tamaas  # noqa: F401
         have = True
@@ -133,13 +160,17 @@ def main() -> None:
     speeds = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 1.0, 10.0, 1e2, 1e3, 1e4)
     grids = [(256, (10, 1000), speeds), (128, (10, 1000), speeds), (512, (1000,), speeds[:4])]
     for n, ratios, vrs in grids if "viscoelastic" in parts else []:
+        if n not in args.grids:
+            continue
         s = sphere(L, n, R)
         for ratio in ratios:
             m = Prony(G0, (G0 * (ratio - 1),), (tau,))
             for vr in vrs:
+                if args.speeds is not None and not any(np.isclose(vr, args.speeds)):
+                    continue
                 visco.append({"grid": n, "ratio": ratio, "v_tau_over_a": vr,
                               **against_elastic(f"{n}² SLS E∞/E0 = {ratio:4d}  vτ/a = {vr:7.0e}",
-                                                s, m, pb, vr * a / tau, 3 * G0)})
+                                                s, m, pb, vr * a / tau, 3 * G0, args.repeat)})
     # the hard rough case: silica-like caps on a plane, the stiff SLS, slow to fast sliding
     rough = []
     m = Prony(G0, (G0 * 999,), (tau,))
