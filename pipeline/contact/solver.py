@@ -200,7 +200,7 @@ class Kernel:
 DENSE_MAX = 1500  # contact sets up to this size may be solved by a dense LU (_dense_is_cheaper)
 NEWTON_DENSE_MAX = 400  # Newton systems up to this size: dense LU (GMRES is cheaper beyond)
 BAND_WIDTH = 2  # cells of the exterior band that corrects the set's inverse (SetInverse)
-BAND_MAX = 1500  # band points beyond which the band narrows (its LU costs ~ points³)
+BAND_MAX = 1500  # points of a band piece beyond which it is cut into tiles (its LU costs ~ points³)
 BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
 CROP_MARGIN = 8  # cells of H's sub-window beyond the band (SetInverse)
 SOFT_MAX = 30.0  # Newton edge rows with λ below this × K(0) join the set's inverse
