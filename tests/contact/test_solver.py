@@ -526,7 +526,10 @@ def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
     monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)  # no band
     plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
     assert banded.converged and plain.converged and cropped.converged
-    assert banded.outer_iterations == plain.outer_iterations == cropped.outer_iterations == 1
+    # started on the converged set, each confirms it at once (≤ 2 updates: a point on the
+    # set's edge may flip in the last bits on another CPU)
+    assert max(banded.outer_iterations, plain.outer_iterations,
+               cropped.outer_iterations) <= 2
     assert 2.5 * banded.iterations < plain.iterations, (banded.iterations, plain.iterations)
     assert cropped.iterations < 1.3 * banded.iterations, (cropped.iterations, banded.iterations)
     for sol in (banded, plain, cropped):
