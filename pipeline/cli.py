@@ -2,7 +2,8 @@
 
 A thin layer over the library: parse arguments, call one function, report.  Exit codes:
 0 success, 2 bad input (a one-line ``error:`` message on stderr, no traceback), 1 internal
-error (with a traceback, to report as a bug).
+error (with a traceback, to report as a bug) or, for ``sweep``, a point that failed (each
+named on stderr, its traceback in its ``point.json``).
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
     scene = load_scene(args.scene)
-    rec = run_scene(scene, args.out, force=args.force, progress=_progress(args))
+    rec = run_scene(scene, args.out, force=args.force, progress=_progress(args),
+                    max_memory=args.max_memory)
     for st in rec.stages:
         how = "cached" if st["cached"] else f"{st['wall_time_s']:.2f} s"
         print(f"{st['stage']:>12}: {how}", file=sys.stderr)
@@ -34,6 +36,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
+    from pipeline.run import check_memory
     from pipeline.scene import load_scene
     from pipeline.synth import synthesize
 
@@ -41,6 +44,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
+    check_memory(scene, args.max_memory, ("synth",))
     res = synthesize(scene, out, progress=_progress(args))
     for name in sorted(res.files):
         print(out / name)
@@ -77,23 +81,25 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
 def _cmd_invert(args: argparse.Namespace) -> int:
     from pipeline.displacement import DisplacementField
-    from pipeline.forcelog import read_force_log
     from pipeline.inversion import invert_scene
+    from pipeline.run import check_memory, read_checked_log
     from pipeline.scene import load_scene
 
     scene = load_scene(args.scene)
+    check_memory(scene, args.max_memory, ("invert",))
     disp = Path(args.displacement)
     if not disp.is_file():
         raise InputError(f"{disp}: displacement field not found")
     field = DisplacementField.load(disp)
     log_path = Path(args.force_log) if args.force_log else scene.input_path("force_log")
-    log = read_force_log(log_path) if log_path is not None else None
+    log, log_warnings = (read_checked_log(scene, log_path) if log_path is not None
+                         else (None, []))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
-    stress = invert_scene(scene, field, log)
+    stress = invert_scene(scene, field, log, field_source=str(disp))
     stress.write(out, effects=scene.resolved_effects())
-    for w in stress.info["warnings"]:
+    for w in log_warnings + stress.info["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     print(out / "stress.npz")
     return 0
@@ -101,11 +107,13 @@ def _cmd_invert(args: argparse.Namespace) -> int:
 
 def _cmd_contact(args: argparse.Namespace) -> int:
     from pipeline.contact.model import run_contact, write_contact
+    from pipeline.run import check_memory
     from pipeline.scene import load_scene
 
     scene = load_scene(args.scene)
     if scene.contact is None:
         raise InputError(f"{scene.path}: no [contact] table: not a contact-model scene")
+    check_memory(scene, args.max_memory, ("contact",))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
@@ -136,15 +144,17 @@ def _cmd_report(args: argparse.Namespace) -> int:
 def _cmd_sweep(args: argparse.Namespace) -> int:
     from pipeline.sweep import run_sweep
 
-    rows = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers)
+    rows = run_sweep(args.sweep, args.out, scheduler=args.scheduler, workers=args.workers,
+                     processes=not args.in_process)
     failed = [r for r in rows if r["status"] != "ok"]
     cached = sum(1 for r in rows if r.get("cached"))
     print(f"{len(rows)} points: {len(rows) - len(failed)} ok ({cached} from an earlier run), "
           f"{len(failed)} failed", file=sys.stderr)
     for r in failed:
-        print(f"failed {r['id']}: {r['error']}", file=sys.stderr)
+        print(f"failed {r['id']}: {r['error']} (traceback in "
+              f"{Path(args.out) / 'points' / r['id'] / 'point.json'})", file=sys.stderr)
     print(Path(args.out) / "results.csv")
-    return 0
+    return 1 if failed else 0
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -181,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("scene", help="scene file (TOML)")
         sp.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+        sp.add_argument("--max-memory", metavar="SIZE",
+                        help="memory budget, e.g. 8GB (default: half the machine's memory, "
+                             "or $FRICTION_PIPELINE_MAX_MEMORY); a stage estimated over it "
+                             "stops before anything runs")
 
     r = sub.add_parser("run", help="run every stage the scene asks for into a run folder")
     common(r)
@@ -225,6 +239,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--out", required=True, help="output folder (resumes what it finds there)")
     w.add_argument("--scheduler", help="address of a Dask scheduler (default: a local cluster)")
     w.add_argument("--workers", type=int, default=2, help="local cluster workers (default 2)")
+    w.add_argument("--in-process", action="store_true",
+                   help="run the local cluster's workers as threads of this process (to debug "
+                        "a failing point)")
     w.set_defaults(func=_cmd_sweep)
 
     cp = sub.add_parser("compare", help="τ = τ_a + τ_v of the contact model against runs")

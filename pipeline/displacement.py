@@ -98,9 +98,29 @@ class DisplacementField:
         """Read ``displacement.npz``; raises InputError for a missing key or a bad array."""
         d = load_npz(path, required=FIELD_KEYS)
         shape = (d["y_m"].size, d["x_m"].size)
+        for k in FIELD_KEYS:
+            if not (np.issubdtype(d[k].dtype, np.floating) or
+                    np.issubdtype(d[k].dtype, np.integer)):
+                raise InputError(f"{path}: {k} has dtype {d[k].dtype}; expected real numbers "
+                                 "(metres, counts)")
         for k in ("ux_m", "uy_m", "sigma_m", "count"):
             if d[k].shape != shape:
                 raise InputError(f"{path}: {k} has shape {d[k].shape}, expected {shape}")
+        for k in ("x_m", "y_m"):
+            if d[k].ndim != 1 or d[k].size < 2 or not np.all(np.isfinite(d[k])) or \
+                    np.any(np.diff(d[k]) <= 0):
+                raise InputError(f"{path}: {k} must be finite, increasing cell centres (m)")
+        seen = d["count"] > 0
+        if not seen.any():
+            raise InputError(f"{path}: no cell holds data (count is 0 everywhere)")
+        for k in ("ux_m", "uy_m", "sigma_m"):
+            if not np.all(np.isfinite(d[k][seen])):
+                bad = int((~np.isfinite(d[k][seen])).sum())
+                raise InputError(f"{path}: {k} is not finite in {bad} cells that hold data")
+        if np.any(d["sigma_m"][seen] <= 0):
+            raise InputError(f"{path}: sigma_m is zero or negative in "
+                             f"{int((d['sigma_m'][seen] <= 0).sum())} cells that hold data; a "
+                             "measured displacement has a positive standard error")
         return cls(x_m=d["x_m"], y_m=d["y_m"], ux_m=d["ux_m"], uy_m=d["uy_m"],
                    sigma_m=d["sigma_m"], count=d["count"].astype(np.int64),
                    frame_offsets_m=d.get("frame_offsets_m", np.zeros((0, 2))),
@@ -509,6 +529,35 @@ def field_grid(cam: CameraGeometry, grid_m: float) -> tuple[NDArray, NDArray]:
     return xc, yc
 
 
+def check_plausible(fld: DisplacementField, *, pitch_m: float, contact_radius_m: float,
+                    source: str = "displacement field") -> None:
+    """Refuse a field whose magnitude no sliding contact of this scene can produce.
+
+    The lateral displacement of a rubber surface under a lens is of the order of the shear
+    strain (≲ 1) times the contact radius; markers move by one or two pitches.  A median
+    beyond max(3 pitches, 2 contact radii) is a unit error (a field in µm reads 10⁶× too large)
+    or not a displacement field; it is refused before an inversion turns it into stresses.
+
+    Raises
+    ------
+    InputError
+        Naming the file, the median and the bound.
+    """
+    seen = fld.mask
+    mag = float(np.median(np.hypot(fld.ux_m[seen], fld.uy_m[seen])))
+    bound = max(3.0 * pitch_m, 2.0 * contact_radius_m)
+    if mag > bound:
+        ratio = mag / bound
+        hint = " (10⁶×: a field in µm? the arrays must be in metres)" if ratio > 1e4 else ""
+        raise InputError(f"{source}: median lateral displacement {mag:.4g} m exceeds "
+                         f"{bound:.3g} m (3 marker pitches or 2 contact radii of the scene)"
+                         f"{hint}")
+    med_sd = float(np.median(fld.sigma_m[seen]))
+    if med_sd > bound:
+        raise InputError(f"{source}: median standard error {med_sd:.4g} m exceeds "
+                         f"{bound:.3g} m: not a displacement field in metres")
+
+
 def summary(fld: DisplacementField) -> dict[str, Any]:
     """Numbers for run.json."""
     m = fld.mask
@@ -543,7 +592,8 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
                 cam: CameraGeometry, pitch_m: float, velocity_m_s: float,
                 force_log: ForceLog | None = None, grid_m: float = 20e-6,
                 steady_tolerance: float = 0.002,
-                reference_source: str = "reference") -> FieldResult:
+                reference_source: str = "reference",
+                stack_source: str = "stack") -> FieldResult:
     """Index the markers, remove rigid motion, keep steady frames, grid the displacement.
 
     Parameters
@@ -563,10 +613,10 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
         Output cell size, m.
     steady_tolerance
         Relative band of the plateau that counts as steady sliding.
-    reference_source
-        Named in errors about the reference lattice.
+    reference_source, stack_source
+        Named in errors about the reference lattice and about the stack's frames.
     """
-    from pipeline.imaging.lattice import fit_lattice, index_stack
+    from pipeline.imaging.lattice import check_lattice_found, fit_lattice, index_stack
 
     ps = cam.pixel_size_m
     lat = fit_lattice(reference[["x_px", "y_px"]].to_numpy(), reference["sigma_px"].to_numpy(),
@@ -580,6 +630,7 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
     trans, source = rigid_translation(frame_times_s, force_log, positions, guess, lat.pitch_px)
     trans_px = trans / ps if source == "force_log" else trans
     index = index_stack(lat, positions, trans_px)
+    check_lattice_found(index, len(lat.i), stack_source)
     samples = marker_samples(markers, lat, index, trans_px, cam)
     spread = np.array([np.std(samples.ux_m[samples.frame == f]) if np.any(samples.frame == f)
                        else np.nan for f in range(n_frames)])

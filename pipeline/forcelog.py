@@ -22,6 +22,14 @@ from pipeline.errors import InputError
 
 COLUMNS = ("time_s", "normal_force_N", "tangential_force_N", "stage_position_m")
 
+# Plausibility bands of a force log against its scene (see check_force_log): a log within
+# LOAD_OK of the scene's load is silent, one within LOAD_WARN is a warning (a human judges:
+# the load set by hand and the load measured may differ), beyond is an error.
+LOAD_OK = 1.2
+LOAD_WARN = 2.0
+SPEED_OK = 1.25  # stage speed against [sliding] velocity_m_s: beyond is an error
+FRICTION_COEFFICIENT_MAX = 20.0  # F_T/F_N above this is a unit error, not rubber friction
+
 
 @dataclass(frozen=True)
 class ForceLog:
@@ -85,6 +93,99 @@ def read_force_log(path: str | Path) -> ForceLog:
         r = int(np.flatnonzero(dt <= 0)[0]) + 2
         raise InputError(f"{path}: time_s must increase strictly (data row {r})")
     return ForceLog(path=path, **out)
+
+
+def _unit_hint(ratio: float) -> str:
+    """'(a unit error: mN?)' when a ratio is within a factor 2 of a power of 1000."""
+    k = round(math.log10(ratio) / 3) if ratio > 0 else 0
+    if k != 0 and abs(math.log10(ratio) - 3 * k) < math.log10(2):
+        prefix = {1: "m (milli)", 2: "µ (micro)", -1: "k (kilo)", -2: "M (mega)"}.get(k, "")
+        return f" — 10^{3 * k}: a unit error (the column in {prefix}units?)"
+    return ""
+
+
+def check_force_log(log: ForceLog, *, normal_force_N: float, velocity_m_s: float,
+                    steady_tolerance: float, accept_transient: bool = False) -> list[str]:
+    """Check a force log against its scene before any number is computed from it.
+
+    Errors (a log no analysis can use as it is): a normal force or stage speed beyond a
+    factor LOAD_WARN / SPEED_OK of the scene's (with the power of 1000 named when it is a unit
+    error), a friction force that is not positive, a friction coefficient above
+    FRICTION_COEFFICIENT_MAX, and a record with no steady plateau (unless
+    ``accept_transient``: then a loud warning).  Warnings (a human must judge): a load
+    within LOAD_WARN but beyond LOAD_OK of the scene's, a doubtful plateau.
+
+    Parameters
+    ----------
+    log
+        The force log.
+    normal_force_N, velocity_m_s
+        The scene's load ([lens] normal_force_N) and sliding speed ([sliding] velocity_m_s).
+    steady_tolerance
+        The plateau band ([displacement] steady_tolerance), relative.
+    accept_transient
+        Accept a record without a steady plateau ([displacement] accept_transient).
+
+    Returns
+    -------
+    list of str
+        Warnings, for the stage's record and the run's summary.
+
+    Raises
+    ------
+    InputError
+        For the errors above, naming the file, the column and what was expected.
+    """
+    where = f"{log.path}"
+    n = len(log.time_s)
+    late = slice(n // 2, n)  # the second half of a record is where sliding is steady
+    fn = float(np.median(log.normal_force_N[late]))
+    ft = float(np.median(log.tangential_force_N[late]))
+    warnings: list[str] = []
+    if fn <= 0:
+        raise InputError(f"{where}: normal_force_N has median {fn:.4g} N over the second half "
+                         "of the record; a loaded contact has a positive normal force")
+    ratio = fn / normal_force_N
+    if not 1 / LOAD_WARN <= ratio <= LOAD_WARN:
+        raise InputError(f"{where}: normal_force_N is {fn:.4g} N, {ratio:.4g}× the scene's "
+                         f"[lens] normal_force_N = {normal_force_N:g} N"
+                         f"{_unit_hint(ratio)}")
+    if not 1 / LOAD_OK <= ratio <= LOAD_OK:
+        warnings.append(f"the log's normal force ({fn:.4g} N) differs from the scene's "
+                        f"[lens] normal_force_N ({normal_force_N:g} N) by "
+                        f"{100 * (ratio - 1):+.0f} %")
+    if ft <= 0:
+        raise InputError(f"{where}: tangential_force_N has median {ft:.4g} N; the column is the "
+                         "friction force and must be positive (flip its sign if the sensor "
+                         "counts the other way)")
+    if ft / fn > FRICTION_COEFFICIENT_MAX:
+        raise InputError(f"{where}: tangential_force_N / normal_force_N = {ft / fn:.4g}: not "
+                         f"a friction coefficient{_unit_hint(ft / fn)}; check the columns' "
+                         "units (N)")
+    t, x = log.time_s, log.stage_position_m
+    speed = float(np.polyfit(t - t[0], x, 1)[0])
+    sr = speed / velocity_m_s
+    if not 1 / SPEED_OK <= sr <= SPEED_OK:
+        what = ("the stage does not move" if abs(speed) < 1e-3 * velocity_m_s else
+                f"the stage moves at {speed:.4g} m/s, {sr:.4g}× the scene's [sliding] "
+                f"velocity_m_s = {velocity_m_s:g} m/s{_unit_hint(sr) if sr > 0 else ''}")
+        raise InputError(f"{where}: stage_position_m: {what}")
+    p = find_plateau(t, log.tangential_force_N, steady_tolerance)
+    transient = p.warning is not None and (p.warning.startswith("no steady plateau") or
+                                           p.warning.startswith("short plateau"))
+    if transient:
+        found = (f"the friction force goes from {log.tangential_force_N[0]:.4g} to "
+                 f"{log.tangential_force_N[-1]:.4g} N and stays within ±"
+                 f"{100 * steady_tolerance:g} % of its final level only from "
+                 f"{p.start_s:.4g} s of {t[0]:.4g}–{t[-1]:.4g} s")
+        if not accept_transient:
+            raise InputError(f"{where}: no steady sliding plateau: {found}; set "
+                             "[displacement] accept_transient = true to analyse the record "
+                             "anyway (the numbers are then not steady-state friction)")
+        warnings.append(f"accepted a transient ([displacement] accept_transient): {found}")
+    elif p.warning is not None:
+        warnings.append(p.warning)
+    return warnings
 
 
 @dataclass(frozen=True)

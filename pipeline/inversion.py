@@ -1004,6 +1004,36 @@ PRESET_METHODS: dict[str, dict] = {
 }
 
 
+def memory_estimate(scene):
+    """Peak working memory of :func:`invert_scene`, from the scene alone (an
+    :class:`~pipeline.budget.Estimate`).
+
+    The traction grid covers the camera field at the preset's cell (``[displacement]
+    grid_m`` × factor); the cell kernel holds 9 components per offset of that grid and the
+    FFT operator its transforms (counted as in the synthesis, 250 B per offset); with
+    ``finite_thickness`` the Hankel table grows as the field over the thickness.
+    """
+    import math
+
+    from pipeline.budget import Estimate
+    from pipeline.synth import HANKEL_BYTES, OFFSET_BYTES
+
+    cam, sub = scene.camera, scene.substrate
+    cell = scene.displacement.grid_m * PRESET_METHODS[scene.info.preset]["factor"]
+    nx = cam.width_px * cam.pixel_size_m / cell
+    ny = cam.height_px * cam.pixel_size_m / cell
+    parts = {"kernel": (2 * nx) * (2 * ny) * OFFSET_BYTES}
+    driver = (f"[displacement] grid_m = {scene.displacement.grid_m:g} over a field of "
+              f"{cam.width_px} × {cam.height_px} px")
+    if scene.has("finite_thickness"):
+        r_max = math.hypot(nx, ny) * cell
+        parts["hankel"] = max(2001.0, 200.0 * r_max / sub.thickness_m) * HANKEL_BYTES
+        if parts["hankel"] > parts["kernel"]:
+            driver = (f"[substrate] thickness_m = {sub.thickness_m:g} with finite_thickness "
+                      f"(a field of {r_max:.3g} m over the layer)")
+    return Estimate("invert", max(parts.values()), driver)
+
+
 @dataclass(frozen=True)
 class MeasuredLoad:
     """Forces the inversion uses: the normal load and the friction force on the rubber.
@@ -1043,7 +1073,8 @@ def measured_load(force_log, scene_normal_force_N: float, steady_tolerance: floa
     return MeasuredLoad(F_n, -F_t, sd, "force log", (p.start_s, p.end_s), p.warning)
 
 
-def invert_scene(scene, field, force_log=None) -> StressMap:
+def invert_scene(scene, field, force_log=None,
+                 field_source: str = "displacement field") -> StressMap:
     """The ``invert`` stage: a scene's displacement field into its stress maps.
 
     Parameters
@@ -1056,6 +1087,8 @@ def invert_scene(scene, field, force_log=None) -> StressMap:
     force_log : pipeline.forcelog.ForceLog, optional
         The measured loads; without one the scene's normal force is used and the net shear
         is left free.
+    field_source
+        Where the field comes from (its file), named when it is refused as implausible.
     """
     from pipeline.mechanics.hertz import hertz_sphere
 
@@ -1069,6 +1102,10 @@ def invert_scene(scene, field, force_log=None) -> StressMap:
         a = hertz_sphere(load.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
                          sub.poisson_ratio).radius_m
         a_src = f"Hertz radius at {load.normal_force_N:.4g} N ({load.source})"
+    from pipeline.displacement import check_plausible
+
+    check_plausible(field, pitch_m=scene.markers.pitch_m, contact_radius_m=a,
+                    source=field_source)
     use_force = st.use_force_log and load.friction_force_N is not None
     cfg = PRESET_METHODS[scene.info.preset]
     out = invert_displacement(
@@ -1096,5 +1133,5 @@ __all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad", "PRESET_METHODS",
            "PressureSolution", "ShearInversion",
            "ShearOperator", "StressMap", "bin_field", "contact_support", "fourier_shear",
            "invert_displacement", "invert_scene", "invert_shear", "krylov_tikhonov",
-           "measured_load", "pressure_from_lens",
+           "measured_load", "memory_estimate", "pressure_from_lens",
            "surface_kernel", "traction_grid"]

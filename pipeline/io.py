@@ -9,6 +9,8 @@ written with fixed zip timestamps so that the same arrays give the same bytes.
 from __future__ import annotations
 
 import contextlib
+import datetime
+import fcntl
 import hashlib
 import io
 import json
@@ -28,12 +30,31 @@ _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # fixed timestamp: same arrays, same bytes
 TMP_PREFIX = ".tmp-"
 
 
+def _umask() -> int:
+    """The process's umask (read by setting and restoring it)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def sha256_file(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
     """Hex SHA-256 of a file's content, read in chunks (bounded memory)."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         while block := f.read(chunk):
             h.update(block)
+    return h.hexdigest()
+
+
+def sha256_path(path: str | os.PathLike[str]) -> str:
+    """Hex SHA-256 of a file, or of a folder's files (names and contents, sorted, not
+    recursive: a folder of frames)."""
+    path = Path(path)
+    if not path.is_dir():
+        return sha256_file(path)
+    h = hashlib.sha256()
+    for p in sorted(q for q in path.iterdir() if q.is_file() and not q.name.startswith(".")):
+        h.update(p.name.encode() + b"\0" + sha256_file(p).encode())
     return h.hexdigest()
 
 
@@ -77,6 +98,8 @@ def atomic_write(path: str | os.PathLike[str], mode: str = "wb") -> Iterator[Any
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX + path.name + ".", dir=path.parent)
+    # mkstemp creates 0600; an output is an ordinary file (0644 under the usual umask)
+    os.chmod(tmp, 0o666 & ~_umask())
     try:
         kwargs = {} if "b" in mode else {"encoding": "utf-8", "newline": "\n"}
         with os.fdopen(fd, mode, **kwargs) as f:
@@ -137,8 +160,9 @@ def load_npz(path: str | os.PathLike[str], required: tuple[str, ...] = ()) -> di
             out = {k: z[k] for k in z.files}
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
-    except (OSError, ValueError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{path}: not a readable .npz archive ({exc})") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{path}: not a readable .npz archive "
+                         f"({exc or type(exc).__name__})") from None
     missing = [k for k in required if k not in out]
     if missing:
         raise InputError(f"{path}: missing array(s) {', '.join(missing)}")
@@ -186,6 +210,57 @@ class AtomicDir:
         finally:
             shutil.rmtree(self.tmp, ignore_errors=True)
             self.tmp = None
+
+
+LOCK_NAME = ".lock"
+
+
+class FolderLock:
+    """Hold a folder for one writer: a second one gets an InputError naming the holder.
+
+    An advisory ``flock`` on ``FOLDER/.lock``: the kernel drops it when its holder exits,
+    however it exits, so a lock left by a killed run is taken over without any clean-up.
+    The file records the holder (pid, host, start time) for the message.
+
+    Parameters
+    ----------
+    folder
+        The folder to hold; created if needed.
+    what
+        What holds it, for the message (``"run"``, ``"sweep"``).
+    """
+
+    def __init__(self, folder: str | os.PathLike[str], what: str = "run") -> None:
+        self.folder = Path(folder)
+        self.what = what
+        self._fd: int | None = None
+
+    def __enter__(self) -> FolderLock:
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.folder / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o666 & ~_umask())
+        except OSError as exc:
+            raise InputError(f"{self.folder}: cannot create or lock the folder "
+                             f"({exc.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 4096).decode("utf-8", "replace").strip() or "another process"
+            os.close(fd)
+            raise InputError(f"{self.folder}: in use by another {self.what} ({holder}); wait "
+                             "for it to finish or choose another --out") from None
+        os.ftruncate(fd, 0)
+        now = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+        os.write(fd, f"pid {os.getpid()} on {os.uname().nodename} since {now}\n".encode())
+        self._fd = fd
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if self._fd is not None:
+            os.ftruncate(self._fd, 0)
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
 
 
 def remove_stale_temporaries(folder: str | os.PathLike[str]) -> None:

@@ -27,11 +27,13 @@ from pipeline import __version__
 from pipeline.errors import InputError
 from pipeline.io import (
     AtomicDir,
+    FolderLock,
     canonical_json,
     dumps_json,
     remove_stale_temporaries,
     sha256_bytes,
     sha256_file,
+    sha256_path,
     write_text,
 )
 from pipeline.scene import Scene
@@ -48,7 +50,8 @@ class Stage:
 
     ``inputs(scene, run_dir)`` names the files the stage reads (hashed into its cache key);
     ``run(scene, folder, inputs, progress)`` writes ``outputs`` into ``folder`` and returns a
-    summary for run.json.
+    summary for run.json; ``memory(scene)`` estimates its peak working memory before anything
+    runs (:mod:`pipeline.budget`).
     """
 
     name: str
@@ -57,6 +60,7 @@ class Stage:
     settings: Callable[[Scene], dict[str, Any]]
     outputs: tuple[str, ...]
     run: Callable[[Scene, Path, dict[str, Path], bool], dict[str, Any]]
+    memory: Callable[[Scene], Any] | None = None  # Scene -> budget.Estimate, nothing allocated
 
 
 def _synth_settings(scene: Scene) -> dict[str, Any]:
@@ -136,6 +140,22 @@ def _check_frame_shape(scene: Scene, frame: np.ndarray, path: Path) -> None:
                          f"scene's [camera] says {want[0]} × {want[1]} (height × width)")
 
 
+def read_checked_log(scene: Scene, path: Path):
+    """Read a force log and check it against the scene (load, sign, speed, plateau).
+
+    Returns the :class:`~pipeline.forcelog.ForceLog` and its warnings; raises InputError for
+    a log no analysis can use (see :func:`pipeline.forcelog.check_force_log`).
+    """
+    from pipeline.forcelog import check_force_log, read_force_log
+
+    log = read_force_log(path)
+    warnings = check_force_log(log, normal_force_N=scene.lens.normal_force_N,
+                               velocity_m_s=scene.sliding.velocity_m_s,
+                               steady_tolerance=scene.displacement.steady_tolerance,
+                               accept_transient=scene.displacement.accept_transient)
+    return log, warnings
+
+
 def _displacement_settings(scene: Scene) -> dict[str, Any]:
     d = scene.section_dict("displacement", "camera", "markers", "sliding")
     d["first_frame_time_s"] = scene.inputs.first_frame_time_s if scene.inputs else 0.0
@@ -147,7 +167,6 @@ def _run_displacement(scene: Scene, out: Path, inputs: dict[str, Path],
     import pandas as pd
 
     from pipeline.displacement import build_field
-    from pipeline.forcelog import read_force_log
     from pipeline.imaging.camera import CameraGeometry
 
     markers = pd.read_csv(inputs["markers"])
@@ -155,11 +174,15 @@ def _run_displacement(scene: Scene, out: Path, inputs: dict[str, Path],
     n_frames = int(markers["frame"].max()) + 1
     t0 = scene.inputs.first_frame_time_s if scene.inputs else 0.0
     times = t0 + np.arange(n_frames) / scene.camera.frame_rate_Hz
-    log = read_force_log(inputs["force_log"]) if "force_log" in inputs else None
+    log, log_warnings = (read_checked_log(scene, inputs["force_log"]) if "force_log" in inputs
+                         else (None, []))
     res = build_field(markers, reference, times, CameraGeometry.from_scene(scene),
                       scene.markers.pitch_m, scene.sliding.velocity_m_s, log,
                       scene.displacement.grid_m, scene.displacement.steady_tolerance,
-                      reference_source=f"reference image (dots in {inputs['reference_markers']})")
+                      reference_source=f"reference image (dots in {inputs['reference_markers']})",
+                      stack_source=f"{_experiment_inputs(scene, out.parent).get('stack')} "
+                                   f"(dots in {inputs['markers']})")
+    res.info["force_log_warnings"] = log_warnings
     with AtomicDir(out) as tmp:
         res.field.save(tmp.path("displacement.npz"), effects=scene.resolved_effects())
         res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")
@@ -196,12 +219,11 @@ def _invert_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
 def _run_invert(scene: Scene, out: Path, inputs: dict[str, Path],
                 progress: bool) -> dict[str, Any]:
     from pipeline.displacement import DisplacementField
-    from pipeline.forcelog import read_force_log
     from pipeline.inversion import invert_scene
 
     field = DisplacementField.load(inputs["displacement"])
-    log = read_force_log(inputs["force_log"]) if "force_log" in inputs else None
-    stress = invert_scene(scene, field, log)
+    log = read_checked_log(scene, inputs["force_log"])[0] if "force_log" in inputs else None
+    stress = invert_scene(scene, field, log, field_source=str(inputs["displacement"]))
     stress.write(out, effects=scene.resolved_effects())
     return stress.info
 
@@ -221,7 +243,6 @@ def _friction_settings(scene: Scene) -> dict[str, Any]:
 
 def _run_friction(scene: Scene, out: Path, inputs: dict[str, Path],
                   progress: bool) -> dict[str, Any]:
-    from pipeline.forcelog import read_force_log
     from pipeline.friction import average_friction
     from pipeline.imaging.camera import CameraGeometry
     from pipeline.imaging.contact_area import measure_contact_area
@@ -233,7 +254,7 @@ def _run_friction(scene: Scene, out: Path, inputs: dict[str, Path],
                          "force_log): τ̄ = F_T/A is the measured force over the area")
     cam = CameraGeometry.from_scene(scene)
     stress = StressMap.load(inputs["stress"])
-    log = read_force_log(inputs["force_log"])
+    log = read_checked_log(scene, inputs["force_log"])[0]
     ref = open_stack(inputs["reference"]).first()
     cx, cy = (float(v) for v in cam.to_px(np.zeros(2)))  # the lens-frame origin, px
     stack = open_stack(inputs["stack"])
@@ -286,20 +307,61 @@ def _run_contact(scene: Scene, out: Path, inputs: dict[str, Path],
     return res.record
 
 
+def _synth_memory(scene: Scene):
+    from pipeline.synth import memory_estimate
+
+    return memory_estimate(scene)
+
+
+def _detect_memory(scene: Scene):
+    from pipeline.imaging.markers import memory_estimate
+
+    return memory_estimate(scene)
+
+
+def _invert_memory(scene: Scene):
+    from pipeline.inversion import memory_estimate
+
+    return memory_estimate(scene)
+
+
+def _contact_memory(scene: Scene):
+    from pipeline.contact.model import memory_estimate
+
+    return memory_estimate(scene)
+
+
 STAGES: tuple[Stage, ...] = (
     Stage("synth", lambda s: s.synth is not None, lambda s, d: {}, _synth_settings,
-          SYNTH_FILES, _run_synth),
+          SYNTH_FILES, _run_synth, _synth_memory),
     Stage("detect", _images, _experiment_inputs, _detect_settings,
-          ("markers.csv", "reference_markers.csv", "detect.json"), _run_detect),
+          ("markers.csv", "reference_markers.csv", "detect.json"), _run_detect,
+          _detect_memory),
     Stage("displacement", _images, _displacement_inputs, _displacement_settings,
           ("displacement.npz", "samples.csv", "displacement.json"), _run_displacement),
     Stage("invert", _images, _invert_inputs, _invert_settings,
-          ("stress.npz", "inversion.json"), _run_invert),
+          ("stress.npz", "inversion.json"), _run_invert, _invert_memory),
     Stage("friction", _images, _friction_inputs, _friction_settings, ("friction.json",),
           _run_friction),
     Stage("contact", lambda s: s.contact is not None, _contact_inputs, _contact_settings,
-          ("contact.json", "contact.npz"), _run_contact),
+          ("contact.json", "contact.npz"), _run_contact, _contact_memory),
 )
+
+
+def check_memory(scene: Scene, max_memory: str | float | None = None,
+                 stages: tuple[str, ...] | None = None) -> None:
+    """Estimate every applicable stage's peak memory from the scene; refuse one over budget.
+
+    Runs before any stage, so a unit typo fails in milliseconds instead of exhausting the
+    machine.  ``max_memory`` (bytes or ``"8GB"``) overrides the default budget
+    (:func:`pipeline.budget.budget_bytes`); ``stages`` restricts the check to those names.
+    """
+    from pipeline.budget import budget_bytes, check
+
+    est = [st.memory(scene) for st in STAGES
+           if st.memory is not None and st.applies(scene)
+           and (stages is None or st.name in stages)]
+    check(est, budget_bytes(max_memory), str(scene.path))
 
 
 @dataclass(frozen=True)
@@ -329,9 +391,27 @@ def input_hashes(scene: Scene) -> dict[str, str]:
         out["scene"] = sha256_file(scene.path)
     for key in ("stack", "reference", "force_log"):
         p = scene.input_path(key)
-        if p is not None and p.is_file():
-            out[key] = sha256_file(p)
+        if p is not None and p.exists():
+            out[key] = sha256_path(p)
     return out
+
+
+def scene_files(scene: Scene) -> dict[str, Path]:
+    """Every file a scene reads: its [inputs], its material CSV and its surface map."""
+    out = {k: p for k in ("stack", "reference", "force_log")
+           if (p := scene.input_path(k)) is not None}
+    return {**out, **_contact_inputs(scene, Path("."))}
+
+
+def scene_fingerprint(scene: Scene) -> str:
+    """Content hash of a resolved scene, of every file it reads and of the code: two scenes
+    with the same fingerprint give the same results (the sweep's key of a point)."""
+    d = scene.to_dict()
+    d.pop("path", None)
+    files = {k: sha256_path(p) if p.exists() else "missing"
+             for k, p in scene_files(scene).items()}
+    return sha256_bytes(canonical_json({"scene": d, "files": files, "version": __version__,
+                                        "code": code_hash()}).encode())
 
 
 @functools.cache
@@ -351,9 +431,9 @@ def stage_key(stage: Stage, scene: Scene, input_files: dict[str, Path]) -> str:
     content of its input files."""
     hashes = {}
     for k, p in input_files.items():
-        if not p.is_file():
+        if not p.exists():
             raise InputError(f"stage {stage.name}: input {k} not found: {p}")
-        hashes[k] = sha256_file(p)
+        hashes[k] = sha256_path(p)  # a stack may be a folder of frames
     return sha256_bytes(canonical_json({
         "stage": stage.name, "version": __version__, "code": code_hash(),
         "settings": stage.settings(scene),
@@ -380,7 +460,8 @@ def _cached(folder: Path, key: str) -> dict[str, Any] | None:
 
 
 def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
-              progress: bool | None = None, report: bool = True) -> RunRecord:
+              progress: bool | None = None, report: bool = True,
+              max_memory: str | float | None = None) -> RunRecord:
     """Run every stage that applies to ``scene`` into ``out_dir`` and write ``run.json``.
 
     Parameters
@@ -395,11 +476,41 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
         Progress bars on stderr; default: only when stderr is a terminal.
     report
         Write the lab-notebook report (``DIR/report/``) at the end.
+    max_memory
+        Memory budget (bytes, or a size such as ``"8GB"``); default a fraction of the
+        machine's memory.  A stage estimated over it stops the run before anything runs.
+
+    Raises
+    ------
+    InputError
+        A stage over the memory budget, the folder in use by another run or holding another
+        scene's run, or any stage's bad input.
     """
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise InputError(f"{out_dir}: exists and is not a folder")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    check_memory(scene, max_memory)
+    with FolderLock(out_dir, "run"):
+        _check_folder_owner(scene, out_dir, force)
+        return _run_locked(scene, out_dir, force, progress, report)
+
+
+def _check_folder_owner(scene: Scene, out_dir: Path, force: bool) -> None:
+    """Refuse to overwrite the run of another scene file (``force`` replaces it)."""
+    rec = out_dir / "run.json"
+    if force or not rec.is_file():
+        return
+    try:
+        old = json.loads(rec.read_text(encoding="utf-8"))["scene"]["path"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # not a readable record: nothing of value to protect
+    if str(old) != str(scene.path):
+        raise InputError(f"{out_dir}: holds the run of another scene ({old}); choose another "
+                         "--out, or pass --force to replace it")
+
+
+def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
+                report: bool) -> RunRecord:
     remove_stale_temporaries(out_dir)
     if progress is None:
         progress = sys.stderr.isatty()

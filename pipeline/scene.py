@@ -231,6 +231,9 @@ class DisplacementSettings:
     grid_m: float = spec("cell size of the displacement field", positive, "m", default=20e-6)
     steady_tolerance: float = spec("relative band around the friction plateau that counts as "
                                    "steady sliding", between(1e-4, 0.2), default=0.002)
+    accept_transient: bool = spec("analyse a force log with no steady plateau (the numbers "
+                                  "are then not steady-state friction; a loud warning)",
+                                  default=False)
 
 
 @dataclass(frozen=True)
@@ -534,6 +537,31 @@ def _resolve_effects(info: SceneInfo, tables: Any, root: Where) -> dict[str, Any
     }
 
 
+HERTZ_MAX_A_OVER_R = 0.3  # beyond, the lens is no paraboloid and strains are not small
+RUBBER_MODULUS_PA = (1e4, 1e9)  # soft gels to hard elastomers; outside, a unit error
+
+
+def _check_hertz(scene: Scene, root: Where) -> None:
+    """The lens model (Hertz, a ≪ R) must hold at the scene's load: a contact radius of a
+    good fraction of the lens radius is a unit error (a load in mN or kN, a modulus in MPa),
+    and would make the synthesis and inversion grids grow as a²."""
+    lens, sub = scene.lens, scene.substrate
+    if not RUBBER_MODULUS_PA[0] <= sub.youngs_modulus_Pa <= RUBBER_MODULUS_PA[1]:
+        raise root.child("substrate").error(
+            "youngs_modulus_Pa",
+            f"{sub.youngs_modulus_Pa:g} Pa is no rubber's modulus (elastomers: "
+            f"{RUBBER_MODULUS_PA[0]:g}–{RUBBER_MODULUS_PA[1]:g} Pa, PDMS about 1e6); the key "
+            "is in Pa (2.4 MPa is 2.4e6)")
+    a = (3 * lens.normal_force_N * lens.radius_m / (4 * sub.contact_modulus_Pa)) ** (1 / 3)
+    if a > HERTZ_MAX_A_OVER_R * lens.radius_m:
+        raise root.child("lens").error(
+            "normal_force_N",
+            f"{lens.normal_force_N:g} N on a lens of radius_m {lens.radius_m:g} and rubber of "
+            f"[substrate] youngs_modulus_Pa {sub.youngs_modulus_Pa:g} gives a Hertz contact "
+            f"radius of {a:.3g} m, {a / lens.radius_m:.2g} × the lens radius (the lens model "
+            f"needs a < {HERTZ_MAX_A_OVER_R} R); check the units: N, Pa, m")
+
+
 def _check_consistency(scene: Scene, root: Where) -> None:
     """Checks that involve more than one table."""
     if scene.contact is not None:
@@ -558,6 +586,7 @@ def _check_consistency(scene: Scene, root: Where) -> None:
             f"{scene.path}: a scene has either [synth] or [inputs], not both "
             "(a synthetic run writes its own inputs)"
         )
+    _check_hertz(scene, root)
     dot_px = scene.markers.diameter_m / scene.camera.pixel_size_m
     if dot_px < 1.0:
         raise root.child("markers").error(

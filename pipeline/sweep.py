@@ -13,8 +13,12 @@ A sweep file names a base scene and a grid of values for scene keys::
 
 Every point of the Cartesian product is a scene (validated before anything runs) run into
 ``OUT/points/<id>/`` by :func:`pipeline.run.run_scene`.  A finished point leaves ``point.json``
-and is not run again, so an interrupted sweep resumes where it stopped; a point that fails is
-recorded with its error and the others go on.  ``OUT/results.csv`` holds one row a point (its
+with its key, the content hash of its resolved scene, of every file the scene reads and of the
+code (:func:`pipeline.run.scene_fingerprint`): a point whose key is unchanged is not run again,
+so an interrupted sweep resumes where it stopped, and an edit of the base scene or of a file it
+reads reruns every point it touches.  A point that fails is recorded with its error and its
+traceback, the others go on, and it is retried on the next run; the command exits 1 while any
+point has failed.  ``OUT/results.csv`` holds one row a point (its
 parameters, outputs, status, error, wall time) and ``OUT/sweep.png`` the outputs against each
 swept parameter.  Points run on a Dask cluster: a local one by default (``--workers``), or
 ``--scheduler ADDRESS``.
@@ -28,6 +32,7 @@ import itertools
 import json
 import time
 import tomllib
+import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,6 +50,7 @@ class Point:
     values: dict
     data: dict
     base_path: str
+    key: str = ""  # scene_fingerprint of the point's resolved scene
 
 
 def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
@@ -56,6 +62,7 @@ def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
         Missing tables or keys, a grid key that is not ``table.key``, or a point whose scene is
         invalid (named with its values).
     """
+    from pipeline.run import scene_fingerprint
     from pipeline.scene import scene_from_dict
 
     path = Path(path)
@@ -75,7 +82,12 @@ def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
     base = (path.parent / sw["base"]).resolve()
     if not base.is_file():
         raise InputError(f"{path}: [sweep] base: scene file not found: {base}")
-    base_data = tomllib.loads(base.read_text(encoding="utf-8"))
+    try:
+        base_data = tomllib.loads(base.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{base}: the sweep's base scene is not valid TOML ({exc})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{base}: cannot read the sweep's base scene ({exc})") from None
     keys = list(sw["grid"])
     for k in keys:
         if k.count(".") != 1:
@@ -91,11 +103,11 @@ def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
             table, key = k.split(".")
             data.setdefault(table, {})[key] = v
         try:
-            scene_from_dict(data, base)
+            scene = scene_from_dict(data, base)
         except InputError as exc:
             raise InputError(f"{path}: the point {values} is not a valid scene: {exc}") from None
         pid = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
-        points.append(Point(pid, values, data, str(base)))
+        points.append(Point(pid, values, data, str(base), scene_fingerprint(scene)))
     outputs = tuple(sw.get("outputs", DEFAULT_OUTPUTS))
     return str(sw.get("name", path.stem)), points, outputs
 
@@ -107,7 +119,7 @@ def run_point(point: Point, out_dir: str) -> dict:
 
     folder = Path(out_dir) / "points" / point.id
     t0 = time.perf_counter()
-    row = {"id": point.id, **point.values}
+    row = {"id": point.id, **point.values, "key": point.key}
     try:
         rec = run_scene(scene_from_dict(point.data, point.base_path), folder, progress=False,
                         report=False)
@@ -115,9 +127,10 @@ def run_point(point: Point, out_dir: str) -> dict:
         for st in rec.stages:
             summary.update({k: v for k, v in st["summary"].items()
                             if isinstance(v, int | float | bool | str)})
-        row.update({"status": "ok", "error": "", "summary": summary})
+        row.update({"status": "ok", "error": "", "traceback": "", "summary": summary})
     except Exception as exc:  # noqa: BLE001 - a failing point is recorded, the sweep goes on
-        row.update({"status": "failed", "error": f"{type(exc).__name__}: {exc}", "summary": {}})
+        row.update({"status": "failed", "error": f"{type(exc).__name__}: {exc}",
+                    "traceback": traceback.format_exc(), "summary": {}})
     row["wall_time_s"] = time.perf_counter() - t0
     write_text(folder / "point.json", dumps_json(row))
     return row
@@ -135,17 +148,36 @@ def _client(scheduler: str | None, workers: int, processes: bool):
 
 def run_sweep(path: str | Path, out_dir: str | Path, scheduler: str | None = None,
               workers: int = 2, processes: bool = True) -> list[dict]:
-    """Run every unfinished point of a sweep on Dask; write results.csv and sweep.png."""
-    import pandas as pd
+    """Run every point of a sweep not finished with its current key, on Dask; write
+    results.csv and sweep.png.  The output folder is locked for the sweep's duration."""
+    from pipeline.io import FolderLock
 
     name, points, outputs = load_sweep(path)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    with FolderLock(out, "sweep"):
+        return _run_locked(name, points, outputs, out, scheduler, workers, processes)
+
+
+def _finished(point: Point, out: Path) -> dict | None:
+    """The record of a point that finished with its current key, else None (to run)."""
+    done = out / "points" / point.id / "point.json"
+    try:
+        row = json.loads(done.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if row.get("status") != "ok" or row.get("key") != point.key:
+        return None  # failed (retry) or stale (the scene or a file it reads changed)
+    return row
+
+
+def _run_locked(name: str, points: list[Point], outputs: tuple[str, ...], out: Path,
+                scheduler: str | None, workers: int, processes: bool) -> list[dict]:
+    import pandas as pd
+
     rows, todo = [], []
     for p in points:
-        done = out / "points" / p.id / "point.json"
-        if done.is_file():
-            row = json.loads(done.read_text(encoding="utf-8"))
+        row = _finished(p, out)
+        if row is not None:
             row["cached"] = True
             rows.append(row)
         else:
@@ -166,7 +198,7 @@ def run_sweep(path: str | Path, out_dir: str | Path, scheduler: str | None = Non
                 cluster.close()
     flat = []
     for r in rows:
-        f = {k: v for k, v in r.items() if k != "summary"}
+        f = {k: v for k, v in r.items() if k not in ("summary", "traceback")}
         f.update({o: r["summary"].get(o) for o in outputs})
         flat.append(f)
     order = {p.id: i for i, p in enumerate(points)}

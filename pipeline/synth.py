@@ -26,7 +26,7 @@ import sys
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -42,6 +42,9 @@ from pipeline.io import AtomicDir, dumps_json, npz_bytes, sha256_file
 from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
 from pipeline.mechanics.hertz import HertzContact, hertz_sphere
 from pipeline.scene import Scene
+
+if TYPE_CHECKING:
+    from pipeline.budget import Estimate
 
 OUTPUT_FILES = ("stack.tif", "reference.tif", "force_log.csv", "truth.npz", "synth.json")
 FORCE_LOG_COLUMNS = ("time_s", "normal_force_N", "tangential_force_N", "stage_position_m")
@@ -466,6 +469,71 @@ class SynthResult:
     summary: dict[str, Any]
 
 
+def _grid_margin(scene: Scene, hz: HertzContact, tau_max_Pa: float) -> float:
+    """Margin of the displacement grid beyond the camera field, m: 1.5 × the largest lateral
+    displacement, at the contact centre: (1+ν)(2−ν)τa/E for uniform τ, plus the pressure's."""
+    sub, a = scene.substrate, hz.radius_m
+    nu, E = sub.poisson_ratio, sub.youngs_modulus_Pa
+    u_est = (1 + nu) * (2 - nu) * tau_max_Pa * a / E + (1 + nu) * (1 - 2 * nu) * \
+        hz.mean_pressure_Pa * a / E
+    return 1.5 * u_est + 10 * scene.camera.pixel_size_m + scene.markers.diameter_m
+
+
+# Bytes per point of the synthesis's largest arrays, counted from the code and checked with
+# /usr/bin/time on smooth_uniform (peak 380 MB, 250 MB over the interpreter):
+# sub-sampled tractions hold ~5 float arrays per sub-sample; the kernel 9 components and its
+# half-space temporaries per offset, the FFT convolution 3 complex arrays per padded offset.
+SUBSAMPLE_BYTES = 40
+OFFSET_BYTES = 250
+HANKEL_BYTES = 1500 * 8 * 5  # per wavenumber: the radial table × (kr, J0, J1, J2, product)
+
+
+def memory_estimate(scene: Scene) -> Estimate:
+    """Peak working memory of :func:`synthesize`, from the scene alone (nothing allocated).
+
+    The sizes that grow with a typo: the contact's sub-sampled traction box ((2a/grid·8)²,
+    a from the load, modulus and lens radius), the kernel offsets (field + margin + contact,
+    per grid cell), the truth maps and, with ``finite_thickness``, the Hankel table whose
+    wavenumbers scale as the field over the thickness.
+    """
+    from pipeline.budget import Estimate
+
+    syn, sub, cam = scene.synth, scene.substrate, scene.camera
+    assert syn is not None
+    hz = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
+                      sub.poisson_ratio)
+    a = hz.radius_m
+    if syn.shear_model == "amontons":
+        tau = (syn.friction_coefficient or 0.0) * hz.peak_pressure_Pa
+    else:
+        tau = syn.shear_stress_Pa * (1 + abs(syn.shear_gradient))
+    margin = _grid_margin(scene, hz, tau)
+    n_t = 2 * a / syn.grid_m + 2
+    fx = cam.width_px * cam.pixel_size_m + 2 * margin
+    fy = cam.height_px * cam.pixel_size_m + 2 * margin
+    off_x, off_y = fx / syn.grid_m + n_t, fy / syn.grid_m + n_t
+    truth = (cam.width_px * cam.pixel_size_m / syn.truth_grid_m * 8) * \
+        (cam.height_px * cam.pixel_size_m / syn.truth_grid_m * 8)
+    parts = {"traction": (n_t * 8) ** 2 * SUBSAMPLE_BYTES,
+             "kernel": off_x * off_y * OFFSET_BYTES,
+             "truth": truth * SUBSAMPLE_BYTES}
+    driver = (f"[lens] normal_force_N = {scene.lens.normal_force_N:g} with [substrate] "
+              f"youngs_modulus_Pa = {sub.youngs_modulus_Pa:g} (contact radius {a:.3g} m) on "
+              f"[synth] grid_m = {syn.grid_m:g}")
+    if scene.has("finite_thickness"):
+        r_max = math.hypot(off_x, off_y) * syn.grid_m / 2
+        n_k = max(2001.0, 200.0 * r_max / sub.thickness_m)
+        parts["hankel"] = n_k * HANKEL_BYTES
+        if parts["hankel"] > max(parts.values()) / 2:
+            driver = (f"[substrate] thickness_m = {sub.thickness_m:g} with finite_thickness "
+                      f"(a field of {r_max:.3g} m over the layer)")
+    if parts["truth"] >= max(parts.values()):
+        driver = f"[synth] truth_grid_m = {syn.truth_grid_m:g}"
+    # the parts are allocated one after another: the peak is the largest (smooth_uniform:
+    # 246 MB estimated, 250 MB measured)
+    return Estimate("synth", max(parts.values()), driver)
+
+
 def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, CameraGeometry, float]:
     """Tractions and displacement over the camera field plus a margin.
 
@@ -481,12 +549,9 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
             f"({a:.3g} m) with only {a / syn.grid_m:.1f} cells; use grid_m <= {a / 20:.2g}"
         )
     cam = CameraGeometry.from_scene(scene)
-    # the largest lateral displacement is at the contact centre: (1+ν)(2−ν)τa/E for uniform τ
     nu, E = sub.poisson_ratio, sub.youngs_modulus_Pa
     tau_max = float(np.max(np.abs(tr.shear_x_Pa))) if tr.shear_x_Pa.size else 0.0
-    u_est = (1 + nu) * (2 - nu) * tau_max * a / E + (1 + nu) * (1 - 2 * nu) * \
-        tr.contact.mean_pressure_Pa * a / E
-    margin = 1.5 * u_est + 10 * cam.pixel_size_m + scene.markers.diameter_m
+    margin = _grid_margin(scene, tr.contact, tau_max)
     x0, x1, y0, y1 = cam.field_m()
     xg = cell_centres(x0 - margin, x1 + margin, syn.grid_m)
     yg = cell_centres(y0 - margin, y1 + margin, syn.grid_m)

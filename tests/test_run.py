@@ -248,7 +248,7 @@ def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
     assert main(["invert", str(scene), "--displacement", str(tmp_path / "nan.npz"),
                  "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err
-    assert "no cell with data" in err and err.count("\n") == 1
+    assert "ux_m is not finite in 65536 cells that hold data" in err and err.count("\n") == 1
     assert not (tmp_path / "bad" / "stress.npz").exists()
     assert main(["invert", str(scene), "--displacement", str(tmp_path / "none.npz"),
                  "--out", str(tmp_path / "bad")]) == 2

@@ -63,6 +63,28 @@ class ContactResult:
     record: dict
 
 
+# Peak bytes per grid point of a contact solve, measured with /usr/bin/time on the shipped
+# asperity scene (viscoelastic, draft tolerance): 440 B at 256², 420 B at 512² over the
+# interpreter; 600 leaves room for the Newton path's bands.  The Newton GMRES bases are
+# bounded apart (solver: restart bounded to ~200 MB).
+POINT_BYTES = 600
+KRYLOV_BYTES = 200e6
+
+
+def memory_estimate(scene):
+    """Peak working memory of :func:`run_contact`, from the scene alone (an
+    :class:`~pipeline.budget.Estimate`): ``POINT_BYTES`` a grid point plus the Krylov bases
+    (the half-grid error estimate runs after, on a quarter of the points)."""
+    from pipeline.budget import Estimate
+
+    grid = scene.contact.grid or PRESET_GRID[scene.info.preset][0]
+    n = grid * grid if scene.surface.kind != "cylinder" and not (
+        scene.surface.kind == "sinusoid" and scene.surface.dimension == 1) else grid
+    how = "" if scene.contact.grid else f" (the {scene.info.preset} preset's)"
+    return Estimate("contact", POINT_BYTES * n + KRYLOV_BYTES,
+                    f"[contact] grid = {grid}{how}")
+
+
 def run_contact(scene) -> ContactResult:
     """Solve the scene's contact at its preset and estimate the error from half the grid."""
     t0 = time.perf_counter()
@@ -144,5 +166,5 @@ def write_contact(res: ContactResult, folder, effects: list) -> list[str]:
     return ["contact.json", "contact.npz"]
 
 
-__all__ = ["ContactResult", "PRESET_GRID", "run_contact", "scene_material", "scene_surface",
-           "write_contact"]
+__all__ = ["ContactResult", "POINT_BYTES", "PRESET_GRID", "memory_estimate", "run_contact",
+           "scene_material", "scene_surface", "write_contact"]

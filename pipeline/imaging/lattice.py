@@ -37,6 +37,11 @@ TRACK_RADIUS = 0.3  # pitches
 SEED_RADIUS = 0.15  # pitches: only clearly undisplaced dots seed
 LINK_TOLERANCE = 0.3  # pitches
 CONSISTENCY = 0.35  # pitches
+# A frame shows the marker lattice when at least this share of its dots index validly on the
+# reference lattice and they number at least this share of the reference's dots.  The shipped
+# samples index 0.91–1.0 of their dots (hard_low_snr the least); a frame of noise or of
+# false dots indexes a few by chance (a dot within 0.15 pitch of a site: ~7 % of the area).
+LATTICE_FOUND = 0.5
 
 
 @dataclass(frozen=True)
@@ -471,6 +476,32 @@ class StackIndex:
                                               for f, v in zip(self.frames, self.valid,
                                                               strict=True)))
         return out
+
+
+def check_lattice_found(index: StackIndex, reference_dots: int, source: str = "stack",
+                        min_fraction: float = LATTICE_FOUND) -> None:
+    """Refuse a stack whose frames do not show the marker lattice (noise, a dotless image,
+    false dots from compression artefacts): never a displacement field from them.
+
+    Raises
+    ------
+    InputError
+        ``"no marker lattice found in frame N"`` with the counts, for the first such frame
+        and how many there are.
+    """
+    bad = []
+    for f, (fi, v) in enumerate(zip(index.frames, index.valid, strict=True)):
+        n, k = len(fi.i), int(v.sum())
+        if n == 0 or k < min_fraction * n or k < min_fraction * reference_dots:
+            bad.append((f, k, n))
+    if bad:
+        f, k, n = bad[0]
+        raise InputError(
+            f"{source}: no marker lattice found in frame {f}: {k} of its {n} dots index on "
+            f"the reference lattice of {reference_dots} dots (needs {100 * min_fraction:.0f} "
+            f"% of both); {len(bad)} of {len(index.frames)} frames are so.  The dots found "
+            "are not the markers (noise, an empty frame, compression artefacts: raise "
+            "[detection] threshold_snr) or the frames are not of this scene's block")
 
 
 def static_dots(positions: list[NDArray], shifts_px: NDArray, radius_px: float = 0.75,

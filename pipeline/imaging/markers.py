@@ -401,6 +401,22 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
     return table, rejected
 
 
+# Float64 frames a detection holds at once (the frame, its background at two resolutions,
+# the matched filter, the noise map, the candidate masks, the fit windows): counted from
+# the code, rounded up.
+FRAME_COPIES = 16
+
+
+def memory_estimate(scene):
+    """Peak working memory of the detection of one frame (frames are read one at a time):
+    ``FRAME_COPIES`` float64 copies of a frame (an :class:`~pipeline.budget.Estimate`)."""
+    from pipeline.budget import Estimate
+
+    cam = scene.camera
+    return Estimate("detect", FRAME_COPIES * 8.0 * cam.width_px * cam.height_px,
+                    f"[camera] width_px × height_px = {cam.width_px} × {cam.height_px}")
+
+
 def detect_stack(frames: Iterable[NDArray], settings: DetectionSettings,
                  progress: bool | None = None, source: str = "stack",
                  expected_frames: int | None = None) -> tuple[pd.DataFrame, list[dict]]:
