@@ -31,8 +31,49 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(f"{st['stage']:>12}: {how}", file=sys.stderr)
     if not rec.stages:
         print("no stage of this version applies to this scene", file=sys.stderr)
+    for line in run_summary(rec.stages, Path(args.out)):
+        print(line, file=sys.stderr)
     print(rec.record_path)
     return 0
+
+
+def run_summary(stages: list[dict], out: Path) -> list[str]:
+    """The lines a run ends with on stderr: its headline numbers, every warning, the report.
+
+    Parameters
+    ----------
+    stages
+        The run's stage records (``RunRecord.stages``: name and summary of each).
+    out
+        The run folder.
+    """
+    by = {st["stage"]: st["summary"] for st in stages}
+    lines = []
+    if "friction" in by:
+        f = by["friction"]
+        lines.append(f"τ̄ = F_T/A = {f['tau_mean_Pa'] / 1e6:.4g} ± {f['tau_mean_sd_Pa'] / 1e6:.2g}"
+                     f" MPa (area: {f['area_source'].split(' (')[0]})")
+    if "invert" in by and "shear_pressure_law" in by["invert"]:
+        w = by["invert"]["shear_pressure_law"]
+        lines.append(f"local law τ = τ0 + α p: τ0 = {w['tau0_Pa'] / 1e6:.4g} ± "
+                     f"{w['tau0_sd_Pa'] / 1e6:.2g} MPa, α = {w['slope']:.3g} ± "
+                     f"{w['slope_sd']:.2g} (z = {w['z_uniform']:.1f} from a uniform shear, "
+                     f"{w['z_amontons']:.1f} from Amontons)")
+    if "contact" in by:
+        c = by["contact"]
+        lines.append(f"τ_v = {c['tau_v_Pa']:.4g} ± {c['error_estimate']['tau_v_Pa']:.2g} Pa, "
+                     f"contact fraction {c['contact_fraction']:.4g}, "
+                     f"{'converged' if c['converged'] else 'NOT converged'}")
+    for st in stages:
+        sm = st["summary"]
+        found = list(sm.get("warnings") or []) + list(sm.get("force_log_warnings") or [])
+        if sm.get("plateau_warning") and sm["plateau_warning"] not in found:
+            found.append(sm["plateau_warning"])
+        lines += [f"warning ({st['stage']}): {w}" for w in found]
+    report = out / "report" / "report.html"
+    if report.is_file():
+        lines.append(f"report: {report}")
+    return lines
 
 
 def _cmd_synth(args: argparse.Namespace) -> int:
@@ -75,6 +116,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
         raise InputError(f"{out.parent}: output folder does not exist")
     with atomic_write(out, "w") as f:
         table.to_csv(f, index=False, float_format="%.6f", lineterminator="\n")
+    if stack.lossy_warning():
+        print(f"warning: {stack.lossy_warning()}", file=sys.stderr)
     print(f"{len(table)} dots in {len(per_frame)} frames -> {out}", file=sys.stderr)
     return 0
 

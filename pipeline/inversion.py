@@ -950,8 +950,17 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         if sh.lam_rule == "gcv":
             warnings.append("the discrepancy principle cannot be met with the reported "
                             "uncertainty (σ too small or too large for this misfit): λ by GCV")
+        chi2n = sh.chi2 / sh.n_data
+        if not 1 / CHI2_FAR <= chi2n <= CHI2_FAR:
+            cause = ("the displacement σ is too small (errors shared along a marker's track, "
+                     "a lossy codec, fixed-pattern noise) or the elastic model misses the data "
+                     "(a wrong modulus, finite thickness, large strains)" if chi2n > 1 else
+                     "the displacement σ is too large (the maps are smoother than the data "
+                     "allow)")
+            warnings.append(f"χ²/n = {chi2n:.3g} is far from 1: {cause}; the maps' error bars "
+                            "and the friction law's z-scores are not to be trusted")
         info.update({"lambda": sh.lam, "lambda_rule": sh.lam_rule, "chi2": sh.chi2,
-                     "n_data": sh.n_data, "chi2_per_datum": sh.chi2 / sh.n_data,
+                     "n_data": sh.n_data, "chi2_per_datum": chi2n,
                      "iterations": sh.iterations, "converged": sh.converged,
                      "rigid_offset_m": sh.offset_m.tolist(),
                      "shear_wall_time_s": sh.wall_time_s})
@@ -996,6 +1005,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
 
 
 # --- the stage: a scene's field into stress maps --------------------------------------------
+
+# χ²/n of the shear maps beyond this factor from 1 is a loud warning: the discrepancy
+# principle puts it at 1 when the σ are right, GCV near 1 when they are roughly right.
+CHI2_FAR = 3.0
 
 PRESET_METHODS: dict[str, dict] = {
     "draft": {"method": "fourier", "factor": 2, "tol": 1e-3},

@@ -136,6 +136,11 @@ def read_prony_csv(path: str | Path, poisson_ratio: float = 0.5) -> Prony:
     inf = np.isinf(t)
     if inf.sum() > 1:
         raise InputError(f"{path}: more than one equilibrium (inf) row")
+    if inf.sum() == 0 or g[inf].sum() <= 0:
+        # without G∞ the model is a liquid: no static stiffness, a singular elastic solve
+        raise InputError(f"{path}: no equilibrium row with a positive modulus (a row "
+                         "'inf,G_inf' with relaxation_time_s = inf): a rubber is a solid, "
+                         "its relaxed shear modulus G∞ > 0")
     return Prony(float(g[inf].sum()), tuple(g[~inf]), tuple(t[~inf]), poisson_ratio,
                  source=str(path))
 

@@ -75,7 +75,8 @@ def _synth_settings(scene: Scene) -> dict[str, Any]:
 
 def _run_synth(scene: Scene, out: Path, inputs: dict[str, Path],
                progress: bool) -> dict[str, Any]:
-    return synthesize(scene, out, progress=progress).summary
+    # the displacement stage needs steady frames: say so before rendering a useless stack
+    return synthesize(scene, out, progress=progress, min_steady_frames=3).summary
 
 
 def _experiment_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
@@ -126,7 +127,8 @@ def _run_detect(scene: Scene, out: Path, inputs: dict[str, Path],
                    "reference_dots": int((ref_table["frame"] == 0).sum()),
                    "median_sigma_px": float(table["sigma_px"].median()),
                    "median_width_px": float(table["width_px"].median()),
-                   "rejected": rejected}
+                   "rejected": rejected,
+                   "warnings": [w for w in (stack.lossy_warning(),) if w]}
         with open(tmp.path("detect.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({"summary": summary, "per_frame": per_frame,
                                 "effects": scene.resolved_effects()}))

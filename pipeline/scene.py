@@ -266,7 +266,8 @@ class MaterialSettings:
     model of PHYSICS.md §5.
     """
 
-    equilibrium_shear_modulus_Pa: float | None = spec("G_∞", non_negative, "Pa", default=None)
+    equilibrium_shear_modulus_Pa: float | None = spec(
+        "G_∞, the relaxed modulus (> 0: a rubber is a solid)", positive, "Pa", default=None)
     shear_moduli_Pa: tuple[float, ...] = spec("Prony moduli G_i", unit="Pa", default=())
     relaxation_times_s: tuple[float, ...] = spec("Prony times τ_i", unit="s", default=())
     file: str | None = spec("Prony CSV, relative to the scene file", default=None)
@@ -562,6 +563,27 @@ def _check_hertz(scene: Scene, root: Where) -> None:
             f"needs a < {HERTZ_MAX_A_OVER_R} R); check the units: N, Pa, m")
 
 
+def _check_field_of_view(scene: Scene, root: Where) -> None:
+    """The camera must see a lattice (2 × 2 markers at least) and each marker in two
+    frames: else every later stage fails on a symptom (no dots, no indexed marker) that hides
+    the key the user mistyped."""
+    cam, pitch = scene.camera, scene.markers.pitch_m
+    w, h = cam.width_px * cam.pixel_size_m, cam.height_px * cam.pixel_size_m
+    if w < 1.5 * pitch or h < 1.5 * pitch:
+        raise root.child("markers").error(
+            "pitch_m",
+            f"{pitch:g} m: the camera sees {w:.3g} × {h:.3g} m ([camera] width_px, height_px "
+            "× pixel_size_m), not even 2 × 2 markers; check the units (metres)")
+    step = scene.sliding.velocity_m_s / cam.frame_rate_Hz
+    if step > 0.5 * w:
+        raise root.child("sliding").error(
+            "velocity_m_s",
+            f"{scene.sliding.velocity_m_s:g} m/s at [camera] frame_rate_Hz = "
+            f"{cam.frame_rate_Hz:g} moves the block {step:.3g} m a frame, more than half the "
+            f"field of view ({w:.3g} m): no marker is seen in two frames; check the units "
+            "(m/s)")
+
+
 def _check_consistency(scene: Scene, root: Where) -> None:
     """Checks that involve more than one table."""
     if scene.contact is not None:
@@ -587,6 +609,7 @@ def _check_consistency(scene: Scene, root: Where) -> None:
             "(a synthetic run writes its own inputs)"
         )
     _check_hertz(scene, root)
+    _check_field_of_view(scene, root)
     dot_px = scene.markers.diameter_m / scene.camera.pixel_size_m
     if dot_px < 1.0:
         raise root.child("markers").error(

@@ -563,7 +563,8 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
     return tr, field, cam, margin
 
 
-def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) -> SynthResult:
+def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
+               min_steady_frames: int = 0) -> SynthResult:
     """Simulate the scene and write its stack, reference, force log and ground truth.
 
     Parameters
@@ -574,6 +575,9 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) 
         Destination folder; files appear there only once all are complete.
     progress
         Show a progress bar; default: only when stderr is a terminal.
+    min_steady_frames
+        Refuse (before anything is rendered) a recording with fewer frames of full sliding:
+        the pipeline's run asks for 3, the displacement field's minimum.
 
     Returns
     -------
@@ -593,6 +597,15 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None) 
     u_max = float(np.max(np.hypot(field.from_shear[0], field.from_shear[1])))
     s0 = transient_length(scene, u_max)
     tl = timeline(scene, s0)
+    steady = int(np.sum(tl.shear_factor >= 1.0))
+    if steady < min_steady_frames:
+        fps, v = scene.camera.frame_rate_Hz, scene.sliding.velocity_m_s
+        need = int(math.ceil(s0 / v * fps)) + min_steady_frames + 1
+        raise InputError(
+            f"{scene.path}: [synth] n_frames = {syn.n_frames} holds {steady} frames of full "
+            f"sliding: the stage reaches it after {s0:.3g} m of travel ({s0 / v:.3g} s at "
+            f"[sliding] velocity_m_s = {v:g}); the pipeline needs {min_steady_frames}, so "
+            f"n_frames >= {need} at [camera] frame_rate_Hz = {fps:g}")
     splines = field.splines()
     bg_loaded = background_image(scene, cam, a, loaded=True)
     bg_ref = background_image(scene, cam, a, loaded=False)

@@ -92,6 +92,22 @@ def test_a_noise_stack_is_no_marker_lattice(tmp_path, recording, capsys):
     nothing_half_written(tmp_path / "r" / "displacement")
 
 
+def test_a_lossy_video_is_flagged(tmp_path, recording, capsys):
+    frames = _frames(recording)
+    h, w = frames[0].shape
+    vw = cv2.VideoWriter(str(tmp_path / "rec.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 10,
+                         (w, h), isColor=False)
+    for f in frames:
+        vw.write(f)
+    vw.release()
+    assert open_stack(tmp_path / "rec.avi").lossy
+    assert not open_stack(recording / "synth" / "stack.tif").lossy
+    assert main(["detect", str(tmp_path / "rec.avi"), "--out", str(tmp_path / "m.csv"),
+                 "--diameter-px", "2", "-q"]) == 0
+    assert "warning: " in capsys.readouterr().err and "MJPG is lossy" in \
+        open_stack(tmp_path / "rec.avi").lossy_warning()
+
+
 def test_run_reads_a_folder_of_png_frames_like_the_tiff(tmp_path, recording):
     folder = tmp_path / "frames"
     folder.mkdir()
@@ -202,14 +218,21 @@ def test_implausible_displacement_fields_are_refused(tmp_path, recording, capsys
 @pytest.mark.parametrize("changes, needles", [
     ({"substrate": {"youngs_modulus_Pa": 2.4}}, ("[substrate] youngs_modulus_Pa", "2.4e6")),
     ({"lens": {"normal_force_N": 1400.0}}, ("[lens] normal_force_N", "Hertz contact radius")),
+    ({"markers": {"pitch_m": 200.0}}, ("[markers] pitch_m", "not even 2 × 2 markers")),
+    ({"sliding": {"velocity_m_s": 1.0}}, ("[sliding] velocity_m_s", "no marker is seen in two")),
+    ({"synth": {"n_frames": 1}}, ("[synth] n_frames = 1", "n_frames >= 13")),
 ])
 def test_unit_typos_in_the_scene_are_refused_at_once(tmp_path, capsys, changes, needles):
-    scene = write_toml(tmp_path / "s.toml", scene_dict(**TINY, **changes))
+    d = scene_dict(**TINY)
+    for table, values in changes.items():
+        d[table].update(values)
+    scene = write_toml(tmp_path / "s.toml", d)
     t0 = time.perf_counter()
     assert main(["run", str(scene), "--out", str(tmp_path / "r"), "-q"]) == 2
     assert time.perf_counter() - t0 < 30  # refused from the scene, nothing simulated
     one_line_error(capsys, *needles)
-    assert not (tmp_path / "r").exists()
+    assert not (tmp_path / "r").exists() or not (tmp_path / "r" / "synth" / "stage.json").exists()
+    nothing_half_written(tmp_path / "r" / "synth")
 
 
 def test_a_nanometre_layer_stops_on_the_memory_budget_before_allocating(tmp_path, capsys):

@@ -94,3 +94,18 @@ def test_bad_dmta_data(tmp_path):
     (tmp_path / "apart.csv").write_text("\n".join(rows) + "\n")
     with pytest.raises(InputError, match="do not overlap"):
         master_curve(tmp_path / "apart.csv", 20.0)
+
+
+def test_a_prony_file_without_its_equilibrium_row_is_refused(tmp_path):
+    """Without G∞ the model is a liquid and the elastic solve is singular: a clear error,
+    not a LinAlgError traceback."""
+    from pipeline.errors import InputError
+    from pipeline.materials import read_prony_csv
+
+    p = tmp_path / "noinf.csv"
+    p.write_text("relaxation_time_s,shear_modulus_Pa\n1e-3,1e6\n1e-1,2e6\n")
+    with pytest.raises(InputError, match="no equilibrium row"):
+        read_prony_csv(p)
+    p.write_text("relaxation_time_s,shear_modulus_Pa\n1e-3,1e6\ninf,0\n")
+    with pytest.raises(InputError, match="G∞ > 0"):
+        read_prony_csv(p)

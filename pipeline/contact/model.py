@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.contact.friction import friction
+from pipeline.contact.friction import check_routes, friction
 from pipeline.contact.solver import ContactSolution, Kernel, solve_contact
 from pipeline.contact.surfaces import Surface, asperities, from_file, sinusoid, sphere
 from pipeline.errors import InputError
@@ -124,20 +124,30 @@ def run_contact(scene) -> ContactResult:
     t_coarse = time.perf_counter() - t1
     err_tau = abs(fr.tau_v_Pa - fr_c.tau_v_Pa)
     scale = max(abs(fr.tau_v_Pa), 1e-300)
+    routes = check_routes(fr, fr_c, p_mean)
+    routes_agree, gap, allowed = routes.agree, routes.gap_Pa, routes.allowed_Pa
     error = {"tau_v_Pa": err_tau, "tau_v_relative": err_tau / scale if fr.tau_v_Pa else None,
              "contact_fraction": abs(sol.contact_fraction - coarse.contact_fraction),
-             "friction_routes_spread": fr.spread,
-             "method": f"difference from the {grid // 2}-point grid, and the spread of the "
-                       "three friction routes", "coarse_wall_time_s": t_coarse}
+             "friction_routes_spread": fr.spread, "friction_routes_gap_Pa": gap,
+             "friction_routes_allowed_Pa": allowed, "friction_routes_agree": routes_agree,
+             "method": f"difference from the {grid // 2}-point grid; the slope route must "
+                       "agree with the dissipation within twice both routes' grid changes",
+             "coarse_wall_time_s": t_coarse}
     if surf.kind == "asperities" and surf.info["cap_radius_cells"] < 8:
         warnings.append(f"the caps' base radius spans {surf.info['cap_radius_cells']:.1f} grid "
                         "cells: ≈ 1 % accuracy needs a contact radius of ≥ 16 cells")
     if not sol.converged:
         warnings.append("the solver did not converge: " + "; ".join(sol.warnings))
+    if not routes_agree:
+        warnings.append(
+            f"the friction routes disagree: the slope route gives {fr.tau_slope_Pa:.4g} Pa, "
+            f"the dissipation {fr.tau_v_Pa:.4g} Pa, {gap:.3g} Pa apart where their grid "
+            f"changes allow {allowed:.3g} Pa; refine [contact] grid (τ_v is not converged)")
     warnings += [w for w in sol.warnings if w not in warnings and sol.converged]
     rec = {"tau_v_Pa": fr.tau_v_Pa, "friction": fr.to_dict(),
            "mean_pressure_Pa": sol.mean_pressure_Pa, "contact_fraction": sol.contact_fraction,
-           "approach_m": sol.approach_m, "converged": sol.converged,
+           "approach_m": sol.approach_m, "converged": sol.converged and routes_agree,
+           "solver_converged": sol.converged,
            "iterations": sol.iterations, "active_set_updates": sol.outer_iterations,
            "residual": sol.residual, "solver": sol.solver, "wall_time_s": t_main,
            "error_estimate": error, "grid": grid, "tolerance": tol, "window_m": L,

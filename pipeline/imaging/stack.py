@@ -97,6 +97,9 @@ def iter_tiff_stack(path: str | os.PathLike[str]) -> Iterator[NDArray]:
 
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".bmp", ".jpg", ".jpeg", ".pgm")
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".mj2", ".mpg", ".mpeg", ".wmv")
+# FourCCs of lossless video codecs (FFV1, HuffYUV, Lagarith, PNG, raw grey/RGB)
+LOSSLESS_FOURCC = frozenset({"FFV1", "HFYU", "FFVH", "LAGS", "MPNG", "PNG", "Y800", "GREY",
+                             "Y8", "RGBA", "RAW", "DIB", ""})
 
 
 def natural_key(name: str) -> list:
@@ -132,6 +135,26 @@ class Stack:
     kind: str
     n_frames: int
     files: tuple[Path, ...] = ()
+    codec: str = ""  # a video's FourCC
+
+    @property
+    def lossy(self) -> bool:
+        """Whether the frames went through a lossy codec (JPEG files, a non-lossless video)."""
+        if self.kind == "video":
+            return self.codec.strip().upper() not in LOSSLESS_FOURCC
+        if self.kind == "folder":
+            return any(f.suffix.lower() in (".jpg", ".jpeg") for f in self.files)
+        return False
+
+    def lossy_warning(self) -> str | None:
+        """A warning for a lossy stack, with what it did to a shipped sample; else None."""
+        if not self.lossy:
+            return None
+        what = f"codec {self.codec.strip() or '?'}" if self.kind == "video" else "JPEG frames"
+        return (f"{self.path}: {what} is lossy: block artefacts bias sub-pixel positions and "
+                "pass for dots (smooth_uniform's 2 px dots through OpenCV's MJPG: 353 "
+                "detections a frame for 163 markers, the markers rejected as contrast "
+                "outliers); record losslessly (TIFF, PNG, FFV1)")
 
     def __iter__(self) -> Iterator[NDArray]:
         if self.kind == "tiff":
@@ -180,9 +203,11 @@ def open_stack(path: str | os.PathLike[str]) -> Stack:
             if not cap.isOpened():
                 raise InputError(f"{path}: OpenCV cannot open this video")
             n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little")
         finally:
             cap.release()
-        return Stack(path=path, kind="video", n_frames=max(n, 0))
+        return Stack(path=path, kind="video", n_frames=max(n, 0),
+                     codec=fourcc.decode("ascii", "replace"))
     raise InputError(f"{path}: unknown stack type {suffix!r}; expected a TIFF, a video "
                      f"({', '.join(VIDEO_SUFFIXES)}) or a folder of images")
 

@@ -76,3 +76,59 @@ def test_contact_scene_errors(tmp_path, capsys):
                  str(tmp_path / "o")]) == 2
     assert "needs wavelength_m" in capsys.readouterr().err
     assert not (tmp_path / "o" / "contact.json").exists()
+
+
+CAPS = {
+    "scene": {"name": "caps", "seed": 1, "effects": ["viscoelastic", "asperity_interaction"],
+              "preset": "draft"},
+    "sliding": {"velocity_m_s": 1e-3},
+    "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
+    "surface": {"kind": "asperities", "density_per_m2": 29.5e12, "cap_radius_m": 38.5e-9,
+                "height_m": 30e-9, "height_sd_m": 5e-9},
+    "contact": {"mean_pressure_Pa": 0.3e6, "window_m": 1e-6},
+}
+
+
+def _caps(tmp_path, **changes):
+    d = json.loads(json.dumps(CAPS))
+    for k, v in changes.items():
+        d[k] = {**d.get(k, {}), **v}
+    run_scene(load_scene(write_toml(tmp_path / "c.toml", d)), tmp_path / "run")
+    return json.loads((tmp_path / "run" / "contact" / "contact.json").read_text())
+
+
+def test_a_slow_only_rubber_drags_a_little_and_never_pushes(tmp_path):
+    """Relaxation times of 100 and 1000 s: glassy at the caps' frequencies (ωτ ~ 1e7), so
+    G'' ≈ ΣG_i/(ωτ_i) and τ_v is a small positive number.  The slope route's sampling error
+    (−806 Pa here before it was centred and demoted to a check) must not be the result."""
+    out = _caps(tmp_path, material={"equilibrium_shear_modulus_Pa": 0.8e6,
+                                    "shear_moduli_Pa": [1e6, 2e6],
+                                    "relaxation_times_s": [1e2, 1e3]})
+    assert 0 < out["tau_v_Pa"] < 1.0  # measured 0.0113 Pa
+    assert out["error_estimate"]["tau_v_Pa"] < 0.1 * out["tau_v_Pa"]
+    assert out["converged"] and out["error_estimate"]["friction_routes_agree"]
+
+
+def test_full_contact_at_a_gigapascal_keeps_the_routes_together(tmp_path):
+    """Caps pressed into the base plane at 1 GPa: full contact.  The sampled slope's non-zero
+    mean times p̄ once read 2.4 MPa; the dissipation (24 kPa) is the number, and the slope
+    route agrees with it within both routes' grid changes."""
+    out = _caps(tmp_path, scene={"effects": ["viscoelastic", "asperity_interaction",
+                                             "base_plane_contact"]},
+                contact={"mean_pressure_Pa": 1e9})
+    fr = out["friction"]
+    assert out["contact_fraction"] == 1.0
+    assert fr["tau_v_Pa"] == pytest.approx(fr["tau_displacement_Pa"], rel=1e-9)
+    assert 1e4 < out["tau_v_Pa"] < 1e5  # measured 24 kPa on 128² (32 kPa on 512²)
+    assert out["error_estimate"]["friction_routes_agree"]
+
+
+def test_routes_that_disagree_beyond_their_grid_changes_are_not_converged():
+    from pipeline.contact.friction import Friction, check_routes
+
+    coarse = Friction(100.0, 101.0, 101.0, 0.01)
+    assert check_routes(Friction(104.0, 103.0, 103.0, 0.01), coarse, 1e6).agree
+    wrong = check_routes(Friction(150.0, 103.0, 103.0, 0.3), Friction(149.0, 101.0, 101.0, 0.3),
+                         1e6)
+    assert not wrong.agree and wrong.gap_Pa == pytest.approx(47.0)
+    assert wrong.allowed_Pa == pytest.approx(2 * (2.0 + 1.0) + 1e-3)
