@@ -353,6 +353,44 @@ def refine_offsets(s: Samples, n_frames: int, iterations: int = 3,
     return offsets, stats
 
 
+# The block's speed from the markers may differ from the stage sensor's by this fraction
+# before the log is refused; a calibrated stage is within 1 %.
+STAGE_SPEED_TOLERANCE = 0.03
+
+
+def check_stage_against_markers(offsets_m: NDArray, frame_times_s: NDArray,
+                                steady: NDArray[np.bool_], velocity_m_s: float,
+                                source: str) -> None:
+    """Refuse a force log whose stage moves at another speed than the markers.
+
+    With a force log the block's translation is the stage position; if the sensor's scale
+    is off (a wrong calibration, a column of another experiment), the markers drift against
+    it by a constant speed, which the per-frame rigid offsets (:func:`refine_offsets`) pick up
+    as a ramp.  A ramp beyond ``STAGE_SPEED_TOLERANCE`` of the sliding speed and 5 standard
+    errors of its fit is an error; stage jitter (random offsets) is not a ramp.
+
+    Raises
+    ------
+    InputError
+        Naming the log, both speeds and their ratio.
+    """
+    t, dx = np.asarray(frame_times_s, float)[steady], np.asarray(offsets_m)[steady, 0]
+    if t.size < 4 or not np.any(dx):
+        return
+    A = np.column_stack([np.ones_like(t), t - t.mean()])
+    coef, res, *_ = np.linalg.lstsq(A, dx, rcond=None)
+    dof = t.size - 2
+    sd = math.sqrt(float(res[0]) / dof / np.sum((t - t.mean()) ** 2)) if res.size else 0.0
+    drift = float(coef[1])
+    if abs(drift) > STAGE_SPEED_TOLERANCE * velocity_m_s and abs(drift) > 5 * sd:
+        raise InputError(
+            f"{source}: stage_position_m disagrees with the markers: over steady sliding the "
+            f"block moves {drift:+.3g} m/s against the stage sensor "
+            f"({100 * drift / velocity_m_s:+.1f} % of [sliding] velocity_m_s = "
+            f"{velocity_m_s:g} m/s); check the sensor's scale, the column's units and "
+            "[inputs] first_frame_time_s")
+
+
 # --- 5. gridding ----------------------------------------------------------------------------
 
 
@@ -647,6 +685,9 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
     xc, yc = field_grid(cam, grid_m)
     offsets, off_stats = refine_offsets(steady_samples, n_frames)
     offsets[~steady] = 0.0
+    if source == "force_log":
+        check_stage_against_markers(offsets, frame_times_s, steady, velocity_m_s,
+                                    str(force_log.path))
     fld = grid_field(steady_samples, xc, yc, offsets, steady)
     info = {
         "translation_source": source,

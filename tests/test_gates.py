@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import stat
 import time
@@ -133,6 +134,7 @@ def _log(recording):
     ("negative", ("tangential_force_N", "must be positive")),
     ("ramp", ("no steady sliding plateau", "accept_transient")),
     ("stage_mm", ("stage_position_m", "1000", "unit error")),
+    ("stage_10pc", ("stage_position_m disagrees with the markers", "% of [sliding]")),
 ])
 def test_implausible_force_logs_are_refused(tmp_path, recording, capsys, case, needles):
     log = _log(recording)
@@ -144,13 +146,18 @@ def test_implausible_force_logs_are_refused(tmp_path, recording, capsys, case, n
     elif case == "ramp":
         t = log["time_s"]
         log["tangential_force_N"] = 3.0 * t / t.iloc[-1]
-    else:
+    elif case == "stage_mm":
         log["stage_position_m"] *= 1e3
+    else:  # a sensor 10 % off: within the scene's speed band, but not the markers' motion
+        log["stage_position_m"] *= 1.1
     log.to_csv(tmp_path / "log.csv", index=False)
     scene = experiment(tmp_path, recording, log=tmp_path / "log.csv")
     assert main(["run", str(scene), "--out", str(tmp_path / "r"), "-q"]) == 2
-    one_line_error(capsys, "log.csv", *needles)
+    err = one_line_error(capsys, "log.csv", *needles)
     nothing_half_written(tmp_path / "r" / "displacement")
+    if case == "stage_10pc":  # the markers move at 1/1.1 of the sensor's speed: −9 %
+        pc = float(re.search(r"\(([-+0-9.]+) % of", err).group(1))
+        assert -13 < pc < -7
 
 
 def test_a_transient_is_analysed_only_when_accepted_and_then_loudly(tmp_path, recording):

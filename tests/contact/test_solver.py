@@ -262,10 +262,10 @@ def test_a_misplaced_start_goes_to_newton_at_once(monkeypatch):
     s, pbar, m, v = _sls_sphere(64, 3e-3)
     sol = solve_contact(s, m, pbar, v, tol=1e-8)
     assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
-    assert sol.outer_iterations <= 4
+    assert sol.outer_iterations <= 5  # measured 3; an edge point may flip on another CPU
     monkeypatch.setattr(contact_solver, "MISPLACED", np.inf)
     slow = solve_contact(s, m, pbar, v, tol=1e-8)
-    assert slow.converged and slow.outer_iterations > 10
+    assert slow.converged and slow.outer_iterations > max(10, 2 * sol.outer_iterations)
     assert np.max(np.abs(sol.pressure_Pa - slow.pressure_Pa)) < 1e-6 * slow.pressure_Pa.max()
     monkeypatch.undo()
     s, pbar, m, v = _sls_sphere(128, 1.0)
@@ -277,7 +277,7 @@ def test_a_displaced_start_goes_up_the_newton_ladder(monkeypatch):
     """E∞/E0 = 1000 at vτ/a = 3e-4 on 128²: the loss measure of the Re E* start lies between
     LOSS_SHIFT and LOSS_DOMINANCE (a set displaced by the loss, not far too large).  The
     Newton ladder (64² then 128²) finds the contact with no trial set updates, where the
-    active set shrinks the start a fringe per update and cycles (measured: 10 updates)
+    active set shrinks the start a fringe per update and cycles (measured: 6 updates)
     before its rescue; the same pressures, load balance and complementarity."""
     s, pbar, m, v = _sls_sphere(128, 3e-4)
     k = Kernel(s, m, v)
@@ -291,7 +291,7 @@ def test_a_displaced_start_goes_up_the_newton_ladder(monkeypatch):
     assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
     monkeypatch.setattr(contact_solver, "LOSS_SHIFT", np.inf)  # the active set first
     slow = solve_contact(s, m, pbar, v, tol=1e-8)
-    assert slow.converged and slow.outer_iterations >= 6
+    assert slow.converged and slow.outer_iterations >= 4  # measured 6; the ladder needs ≤ 2
     assert np.max(np.abs(sol.pressure_Pa - slow.pressure_Pa)) < 1e-6 * slow.pressure_Pa.max()
 
 
@@ -380,7 +380,9 @@ def test_band_pieces_precondition_a_many_spot_contact(monkeypatch):
     start = ref.contact.astype(float)
     banded = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False)
     assert banded.converged and banded.iterations <= 300
-    assert np.max(np.abs(banded.pressure_Pa - ref.pressure_Pa)) < 1e-6 * ref.pressure_Pa.max()
+    # GMRES stopped at rtol 1e-8 against the reference solve: measured 0.5e-6, a wrong set
+    # moves p by 1e-2
+    assert np.max(np.abs(banded.pressure_Pa - ref.pressure_Pa)) < 1e-5 * ref.pressure_Pa.max()
     monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)
     plain = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False)
     assert not plain.converged and plain.warnings

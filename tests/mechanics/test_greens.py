@@ -88,7 +88,7 @@ def test_layer_tangential_matches_trepat(nu):
         (3 - 4 * nu) * np.sinh(H) * np.cosh(H) + H)
     assert_allclose(g.par, (1 - nu) / gamma, rtol=1e-9)
     assert_allclose(g.perp, np.tanh(H), rtol=1e-12)
-    assert_allclose(g.z_par, -g.par_z, atol=1e-14)  # reciprocity
+    assert_allclose(g.z_par, -g.par_z, atol=1e-12 * np.abs(g.z_par).max())  # reciprocity
 
 
 def test_layer_limits_and_no_overflow(numerics):
