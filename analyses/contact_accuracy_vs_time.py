@@ -21,7 +21,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pipeline.contact.friction import friction  # noqa: E402
+from pipeline.contact.dissipation import friction  # noqa: E402
 from pipeline.contact.solver import Kernel, solve_contact  # noqa: E402
 from pipeline.contact.surfaces import asperities, sphere  # noqa: E402
 from pipeline.materials import Prony, default_pdms, elastic  # noqa: E402

@@ -30,7 +30,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pipeline.contact.friction import friction, power_law  # noqa: E402
+from pipeline.contact.dissipation import friction, power_law  # noqa: E402
 from pipeline.contact.model import PRESET_GRID  # noqa: E402
 from pipeline.contact.solver import Kernel, solve_contact  # noqa: E402
 from pipeline.contact.surfaces import asperities  # noqa: E402

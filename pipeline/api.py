@@ -1,7 +1,7 @@
 """The public API, in one explicit list (no star imports elsewhere)."""
 
 from pipeline.compare import compare
-from pipeline.contact.friction import friction as contact_friction
+from pipeline.contact.dissipation import friction as contact_friction
 from pipeline.contact.model import run_contact
 from pipeline.contact.solver import solve_contact
 from pipeline.displacement import DisplacementField, build_field, grid_field

@@ -70,7 +70,9 @@ def run_summary(stages: list[dict], out: Path) -> list[str]:
         if sm.get("plateau_warning") and sm["plateau_warning"] not in found:
             found.append(sm["plateau_warning"])
         lines += [f"warning ({st['stage']}): {w}" for w in found]
-    report = out / "report" / "report.html"
+    from pipeline.layout import RunLayout
+
+    report = RunLayout(out).report_html
     if report.is_file():
         lines.append(f"report: {report}")
     return lines
@@ -100,15 +102,12 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     if args.scene is not None:
         from pipeline.scene import load_scene
 
-        sc = load_scene(args.scene)
-        diameter = sc.markers.diameter_m / sc.camera.pixel_size_m
-        threshold = sc.detection.threshold_snr
+        settings = DetectionSettings.from_scene(load_scene(args.scene))
     else:
-        diameter, threshold = args.diameter_px, args.threshold_snr
-    if diameter <= 0:
-        raise InputError(f"--diameter-px must be > 0, got {diameter}")
+        if args.diameter_px <= 0:
+            raise InputError(f"--diameter-px must be > 0, got {args.diameter_px}")
+        settings = DetectionSettings(args.diameter_px, threshold_snr=args.threshold_snr)
     stack = open_stack(args.stack)
-    settings = DetectionSettings(diameter, threshold_snr=threshold)
     table, per_frame = detect_stack(stack, settings, _progress(args), str(args.stack),
                                     stack.n_frames)
     out = Path(args.out)
@@ -224,6 +223,9 @@ def _progress(args: argparse.Namespace) -> bool | None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``friction-pipeline``."""
+    from pipeline.scene import Detection
+
+    det = Detection()  # the defaults' one home: the scene's [detection] table
     p = argparse.ArgumentParser(
         prog="friction-pipeline",
         description="Friction of rubber on nano-asperity surfaces: images → stress maps → model.",
@@ -256,8 +258,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--scene", help="take the dot size and threshold from this scene")
     d.add_argument("--diameter-px", type=float, default=2.5,
                    help="expected dot diameter in pixels (default 2.5)")
-    d.add_argument("--threshold-snr", type=float, default=5.0,
-                   help="candidate threshold in units of the filtered noise (default 5)")
+    d.add_argument("--threshold-snr", type=float, default=det.threshold_snr,
+                   help="candidate threshold in units of the filtered noise (default "
+                        f"{det.threshold_snr:g}; with --scene, its [detection])")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_detect)
 

@@ -26,10 +26,11 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.io import AtomicDir, dumps_json
+from pipeline.layout import RunLayout
 
 
 def _friction(run: Path) -> dict:
-    f = run / "friction" / "friction.json"
+    f = RunLayout(run).file("friction", "friction.json")
     if not f.is_file():
         raise InputError(f"{run}: no friction/friction.json: run the scene first "
                          "(`friction-pipeline run SCENE --out RUN`)")
@@ -67,8 +68,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     tau_a, tau_a_sd = smooth["tau_mean_Pa"], smooth["tau_mean_sd_Pa"]
     contact_path = (root / c["contact"]).resolve()
     base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
-    v_smooth = json.loads((root / c["smooth"] / "run.json").read_text(encoding="utf-8"))[
-        "scene"]["sliding"]["velocity_m_s"]
+    v_smooth = RunLayout(root / c["smooth"]).read_record()["scene"]["sliding"]["velocity_m_s"]
     rows = [{"run": str(c["smooth"]), "density_per_m2": 0.0, "velocity_m_s": float(v_smooth),
              "tau_measured_Pa": tau_a,
              "tau_measured_sd_Pa": tau_a_sd, "mean_pressure_Pa": smooth["normal_force_N"]
@@ -77,8 +77,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     for run, phi in zip(c["rough"], c["densities_per_m2"], strict=True):
         fr = _friction(root / run)
         p_mean = fr["normal_force_N"] / fr["area_m2"]
-        v = json.loads((root / run / "run.json").read_text(encoding="utf-8"))["scene"][
-            "sliding"]["velocity_m_s"]
+        v = RunLayout(root / run).read_record()["scene"]["sliding"]["velocity_m_s"]
         data = json.loads(json.dumps(base))
         data["surface"]["density_per_m2"] = float(phi)
         data["contact"]["mean_pressure_Pa"] = float(p_mean)

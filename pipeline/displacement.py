@@ -91,6 +91,7 @@ class DisplacementField:
         save_npz(path, {"x_m": self.x_m, "y_m": self.y_m, "ux_m": self.ux_m,
                         "uy_m": self.uy_m, "sigma_m": self.sigma_m, "count": self.count,
                         "frame_offsets_m": self.frame_offsets_m, "steady": self.steady,
+                        "calibration": np.array(json.dumps(list(self.calibration))),
                         "effects": np.array(json.dumps(effects or []))})
 
     @classmethod
@@ -121,10 +122,15 @@ class DisplacementField:
             raise InputError(f"{path}: sigma_m is zero or negative in "
                              f"{int((d['sigma_m'][seen] <= 0).sum())} cells that hold data; a "
                              "measured displacement has a positive standard error")
+        try:
+            calibration = tuple(json.loads(str(d["calibration"]))) if "calibration" in d else ()
+        except ValueError:
+            raise InputError(f"{path}: calibration is not the JSON list it should be") from None
         return cls(x_m=d["x_m"], y_m=d["y_m"], ux_m=d["ux_m"], uy_m=d["uy_m"],
                    sigma_m=d["sigma_m"], count=d["count"].astype(np.int64),
                    frame_offsets_m=d.get("frame_offsets_m", np.zeros((0, 2))),
-                   steady=d.get("steady", np.zeros(0, bool)).astype(bool))
+                   steady=d.get("steady", np.zeros(0, bool)).astype(bool),
+                   calibration=calibration)
 
 
 # --- 1. rigid translation -------------------------------------------------------------------

@@ -273,3 +273,55 @@ def find_plateau(t_s: NDArray, y: NDArray, rel_tolerance: float = 0.01) -> Plate
     return Plateau(start_s=float(t_s[start]), end_s=float(t_s[-1]),
                    level=float(np.median(y[sel])), spread=spread, noise=noise, tolerance=tol,
                    warning=warning)
+
+
+@dataclass(frozen=True)
+class SteadyForces:
+    """The forces of steady sliding: the means over the friction force's plateau.
+
+    Attributes
+    ----------
+    normal_force_N, tangential_force_N
+        Mean normal and friction force (positive) over the window, N.
+    tangential_force_sd_N
+        Uncertainty of the mean friction force: the plateau's standard error ⊕ the sensor's
+        relative calibration uncertainty, N.
+    tangential_force_spread_N
+        Standard deviation of the friction force over the window (stick-slip shows here), N.
+    window_s
+        The steady window, s.
+    warning
+        The plateau's doubt, if any.
+    """
+
+    normal_force_N: float
+    tangential_force_N: float
+    tangential_force_sd_N: float
+    tangential_force_spread_N: float
+    window_s: tuple[float, float]
+    warning: str | None
+
+
+def steady_forces(log: ForceLog, steady_tolerance: float,
+                  relative_sd: float) -> SteadyForces:
+    """Mean forces over the plateau of the friction force, with the friction force's
+    uncertainty (the one home of this number: the inversion's force constraint and τ̄ = F_T/A
+    both read it).
+
+    Parameters
+    ----------
+    log
+        The force log.
+    steady_tolerance
+        Relative band of the plateau ([displacement] steady_tolerance).
+    relative_sd
+        Calibration uncertainty of the force sensor, relative ([inversion] force_relative_sd).
+    """
+    p = find_plateau(log.time_s, log.tangential_force_N, steady_tolerance)
+    sel = p.contains(log.time_s)
+    ft = log.tangential_force_N[sel]
+    F = float(ft.mean())
+    sd = float(np.hypot(p.noise / np.sqrt(max(int(sel.sum()), 1)), relative_sd * abs(F)))
+    return SteadyForces(float(log.normal_force_N[sel].mean()), F, sd, float(ft.std()),
+                        (p.start_s, p.end_s), p.warning)
+

@@ -186,17 +186,12 @@ def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: floa
     stress : pipeline.inversion.StressMap, optional
         The stress maps: their contact mask's area and mean shear are reported as checks.
     """
-    from pipeline.forcelog import find_plateau
+    from pipeline.forcelog import steady_forces
     from pipeline.mechanics.hertz import hertz_sphere
 
-    p = find_plateau(force_log.time_s, force_log.tangential_force_N, steady_tolerance)
-    sel = p.contains(force_log.time_s)
-    ft = force_log.tangential_force_N[sel]
-    fn = force_log.normal_force_N[sel]
-    F = float(ft.mean())
-    F_sd = float(np.hypot(p.noise / np.sqrt(max(sel.sum(), 1)), force_relative_sd * abs(F)))
-    N = float(fn.mean())
-    warnings = [p.warning] if p.warning else []
+    sf = steady_forces(force_log, steady_tolerance, force_relative_sd)
+    F, F_sd, N = sf.tangential_force_N, sf.tangential_force_sd_N, sf.normal_force_N
+    warnings = [sf.warning] if sf.warning else []
     hz = hertz_sphere(N, lens_radius_m, youngs_modulus_Pa, poisson_ratio)
     a_hz = float(np.pi * hz.radius_m**2)
     checks: dict = {"hertz_m2": a_hz, "hertz_radius_m": hz.radius_m}
@@ -223,7 +218,7 @@ def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: floa
                   "E taken as 5 % uncertain)")
     tau = F / A
     tau_sd = float(abs(tau) * np.hypot(F_sd / F, A_sd / A)) if F else float("nan")
-    return AverageFriction(F, F_sd, float(ft.std()), N, (p.start_s, p.end_s), float(A),
+    return AverageFriction(F, F_sd, sf.tangential_force_spread_N, N, sf.window_s, float(A),
                            float(A_sd), source, float(tau), tau_sd, checks, warnings)
 
 

@@ -1070,20 +1070,16 @@ def measured_load(force_log, scene_normal_force_N: float, steady_tolerance: floa
     uncertainty combines the standard error of the plateau mean and a relative calibration
     uncertainty.
     """
-    from pipeline.forcelog import find_plateau
+    from pipeline.forcelog import steady_forces
 
     if force_log is None:
         return MeasuredLoad(scene_normal_force_N, None, None, "scene")
-    p = find_plateau(force_log.time_s, force_log.tangential_force_N, steady_tolerance)
-    sel = p.contains(force_log.time_s)
-    n_s = int(sel.sum())
-    F_t = float(np.mean(force_log.tangential_force_N[sel]))
-    F_n = float(np.mean(force_log.normal_force_N[sel]))
-    if not F_n > 0:
+    f = steady_forces(force_log, steady_tolerance, relative_sd)
+    if not f.normal_force_N > 0:
         raise InputError(f"{force_log.path}: the normal force over steady sliding is "
-                         f"{F_n:g} N; expected a positive load")
-    sd = float(np.hypot(p.noise / np.sqrt(max(n_s, 1)), relative_sd * abs(F_t)))
-    return MeasuredLoad(F_n, -F_t, sd, "force log", (p.start_s, p.end_s), p.warning)
+                         f"{f.normal_force_N:g} N; expected a positive load")
+    return MeasuredLoad(f.normal_force_N, -f.tangential_force_N, f.tangential_force_sd_N,
+                        "force log", f.window_s, f.warning)
 
 
 def invert_scene(scene, field, force_log=None,

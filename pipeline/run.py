@@ -36,8 +36,8 @@ from pipeline.io import (
     sha256_path,
     write_text,
 )
+from pipeline.layout import STAGE_FILES, RunLayout
 from pipeline.scene import Scene
-from pipeline.synth import OUTPUT_FILES as SYNTH_FILES
 from pipeline.synth import synthesize
 
 PACKAGES = ("numpy", "scipy", "pandas", "matplotlib", "opencv-python-headless", "scikit-fem",
@@ -81,12 +81,7 @@ def _run_synth(scene: Scene, out: Path, inputs: dict[str, Path],
 
 def _experiment_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
     """Stack, reference and force log: the synth stage's outputs or the scene's [inputs]."""
-    if scene.synth is not None:
-        d = run_dir / "synth"
-        return {"stack": d / "stack.tif", "reference": d / "reference.tif",
-                "force_log": d / "force_log.csv"}
-    out = {k: scene.input_path(k) for k in ("stack", "reference", "force_log")}
-    return {k: v for k, v in out.items() if v is not None}
+    return RunLayout(run_dir).experiment_inputs(scene)
 
 
 def _detect_settings(scene: Scene) -> dict[str, Any]:
@@ -102,11 +97,7 @@ def _run_detect(scene: Scene, out: Path, inputs: dict[str, Path],
     if "reference" not in inputs:
         raise InputError(f"{scene.path}: [inputs] reference is required: the displacement "
                          "field is measured against an image of the unloaded block")
-    d = scene.detection
-    settings = DetectionSettings(scene.markers.diameter_m / scene.camera.pixel_size_m,
-                                 threshold_snr=d.threshold_snr,
-                                 width_tolerance=d.width_tolerance,
-                                 contrast_tolerance=d.contrast_tolerance)
+    settings = DetectionSettings.from_scene(scene)
     stack = open_stack(inputs["stack"])
     _check_frame_shape(scene, stack.first(), inputs["stack"])
     table, per_frame = detect_stack(stack, settings, progress, str(inputs["stack"]),
@@ -194,8 +185,9 @@ def _run_displacement(scene: Scene, out: Path, inputs: dict[str, Path],
 
 
 def _displacement_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
-    d = run_dir / "detect"
-    out = {"markers": d / "markers.csv", "reference_markers": d / "reference_markers.csv"}
+    lay = RunLayout(run_dir)
+    out = {"markers": lay.file("detect", "markers.csv"),
+           "reference_markers": lay.file("detect", "reference_markers.csv")}
     log = _experiment_inputs(scene, run_dir).get("force_log")
     if log is not None:
         out["force_log"] = log
@@ -211,7 +203,7 @@ def _invert_settings(scene: Scene) -> dict[str, Any]:
 
 
 def _invert_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
-    out = {"displacement": run_dir / "displacement" / "displacement.npz"}
+    out = {"displacement": RunLayout(run_dir).file("displacement", "displacement.npz")}
     log = _experiment_inputs(scene, run_dir).get("force_log")
     if log is not None:
         out["force_log"] = log
@@ -232,7 +224,7 @@ def _run_invert(scene: Scene, out: Path, inputs: dict[str, Path],
 
 def _friction_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
     out = dict(_experiment_inputs(scene, run_dir))
-    out["stress"] = run_dir / "invert" / "stress.npz"
+    out["stress"] = RunLayout(run_dir).file("invert", "stress.npz")
     return out
 
 
@@ -335,18 +327,18 @@ def _contact_memory(scene: Scene):
 
 STAGES: tuple[Stage, ...] = (
     Stage("synth", lambda s: s.synth is not None, lambda s, d: {}, _synth_settings,
-          SYNTH_FILES, _run_synth, _synth_memory),
+          STAGE_FILES["synth"], _run_synth, _synth_memory),
     Stage("detect", _images, _experiment_inputs, _detect_settings,
-          ("markers.csv", "reference_markers.csv", "detect.json"), _run_detect,
+          STAGE_FILES["detect"], _run_detect,
           _detect_memory),
     Stage("displacement", _images, _displacement_inputs, _displacement_settings,
-          ("displacement.npz", "samples.csv", "displacement.json"), _run_displacement),
+          STAGE_FILES["displacement"], _run_displacement),
     Stage("invert", _images, _invert_inputs, _invert_settings,
-          ("stress.npz", "inversion.json"), _run_invert, _invert_memory),
-    Stage("friction", _images, _friction_inputs, _friction_settings, ("friction.json",),
+          STAGE_FILES["invert"], _run_invert, _invert_memory),
+    Stage("friction", _images, _friction_inputs, _friction_settings, STAGE_FILES["friction"],
           _run_friction),
     Stage("contact", lambda s: s.contact is not None, _contact_inputs, _contact_settings,
-          ("contact.json", "contact.npz"), _run_contact, _contact_memory),
+          STAGE_FILES["contact"], _run_contact, _contact_memory),
 )
 
 
@@ -443,9 +435,10 @@ def stage_key(stage: Stage, scene: Scene, input_files: dict[str, Path]) -> str:
     }).encode())
 
 
-def _cached(folder: Path, key: str) -> dict[str, Any] | None:
-    """The stage record if the folder holds intact outputs for ``key``, else ``None``."""
-    rec_path = folder / "stage.json"
+def _cached(rec_path: Path, key: str) -> dict[str, Any] | None:
+    """The stage record ``rec_path`` (``stage.json``) if its folder holds intact outputs for
+    ``key``, else ``None``."""
+    folder = rec_path.parent
     if not rec_path.is_file():
         return None
     try:
@@ -499,7 +492,7 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
 
 def _check_folder_owner(scene: Scene, out_dir: Path, force: bool) -> None:
     """Refuse to overwrite the run of another scene file (``force`` replaces it)."""
-    rec = out_dir / "run.json"
+    rec = RunLayout(out_dir).record
     if force or not rec.is_file():
         return
     try:
@@ -513,6 +506,7 @@ def _check_folder_owner(scene: Scene, out_dir: Path, force: bool) -> None:
 
 def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
                 report: bool) -> RunRecord:
+    layout = RunLayout(out_dir)
     remove_stale_temporaries(out_dir)
     if progress is None:
         progress = sys.stderr.isatty()
@@ -522,18 +516,18 @@ def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
     for stage in STAGES:
         if not stage.applies(scene):
             continue
-        folder = out_dir / stage.name
+        folder = layout.stage(stage.name)
         remove_stale_temporaries(folder)
         files = stage.inputs(scene, out_dir)
         key = stage_key(stage, scene, files)
         t0 = time.perf_counter()
-        cached = None if force else _cached(folder, key)
+        cached = None if force else _cached(layout.stage_record(stage.name), key)
         if cached is not None:
             summary, cached_flag = cached["summary"], True
         else:
             summary = stage.run(scene, folder, files, progress)
             files = {n: sha256_file(folder / n) for n in stage.outputs}
-            write_text(folder / "stage.json", dumps_json(
+            write_text(layout.stage_record(stage.name), dumps_json(
                 {"stage": stage.name, "key": key, "files": files, "summary": summary}))
             cached_flag = False
         records.append({
@@ -554,7 +548,7 @@ def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
         "platform": {"machine": platform.machine(), "system": platform.system(),
                      "processor": platform.processor()},
     }
-    path = out_dir / "run.json"
+    path = layout.record
     write_text(path, dumps_json(record))
     if report and records:
         from pipeline.report.notebook import write_report

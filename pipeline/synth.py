@@ -35,10 +35,12 @@ from tqdm import tqdm
 
 from pipeline import __version__
 from pipeline.errors import InputError, InternalError
+from pipeline.forcelog import COLUMNS as FORCE_LOG_COLUMNS
 from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.render import SpotModel, add_noise, quantize, render_spots
 from pipeline.imaging.stack import write_tiff_stack
 from pipeline.io import AtomicDir, dumps_json, npz_bytes, sha256_file
+from pipeline.layout import STAGE_FILES
 from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
 from pipeline.mechanics.hertz import HertzContact, hertz_sphere
 from pipeline.scene import Scene
@@ -46,8 +48,7 @@ from pipeline.scene import Scene
 if TYPE_CHECKING:
     from pipeline.budget import Estimate
 
-OUTPUT_FILES = ("stack.tif", "reference.tif", "force_log.csv", "truth.npz", "synth.json")
-FORCE_LOG_COLUMNS = ("time_s", "normal_force_N", "tangential_force_N", "stage_position_m")
+OUTPUT_FILES = STAGE_FILES["synth"]  # the run folder layout names them
 
 
 def rng_for(seed: int, stream: str, *index: int) -> np.random.Generator:
@@ -670,7 +671,7 @@ def _write_force_log(path: Path, scene: Scene, tr: TractionField, s0: float) -> 
         fn = fn + rng.normal(0, sd, t.size)
         ft = ft + rng.normal(0, sd, t.size)
     with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(",".join(FORCE_LOG_COLUMNS) + "\n")
+        f.write(",".join(FORCE_LOG_COLUMNS) + "\n")  # the reader's columns, in order
         for row in zip(t, fn, ft, stage, strict=True):
             f.write(",".join(f"{v:.9g}" for v in row) + "\n")
 

@@ -117,6 +117,10 @@ def test_field_save_load_and_bad_file(tmp_path):
     back = DisplacementField.load(p)
     np.testing.assert_array_equal(back.count, res.field.count)
     assert np.isnan(back.ux_m[~back.mask]).all()  # empty cells stay NaN, never filled
+    # nothing is lost on the round trip (the error calibration once was)
+    assert back.calibration == res.field.calibration and len(back.calibration) == 2
+    for k in ("x_m", "y_m", "ux_m", "uy_m", "sigma_m", "frame_offsets_m", "steady"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(res.field, k), err_msg=k)
     save_npz(tmp_path / "bad.npz", {"x_m": np.zeros(3)})
     with pytest.raises(InputError, match="missing array"):
         DisplacementField.load(tmp_path / "bad.npz")

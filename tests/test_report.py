@@ -28,7 +28,7 @@ def report(tmp_path_factory):
 def test_every_section_and_figure(report):
     page = (report / "report.html").read_text(encoding="utf-8")
     md = (report / "report.md").read_text(encoding="utf-8")
-    for name in SECTIONS:
+    for name, _ in SECTIONS:
         assert f"## {name}" in md and f">{name}</h2>" in page
     imgs = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
     assert len(imgs) >= 5  # detection, displacement, stress, profiles, τ–p

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.contact.friction import check_routes, friction
+from pipeline.contact.dissipation import check_routes, friction
 from pipeline.contact.solver import ContactSolution, Kernel, solve_contact
 from pipeline.contact.surfaces import Surface, asperities, from_file, sinusoid, sphere
 from pipeline.errors import InputError

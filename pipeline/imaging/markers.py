@@ -37,6 +37,10 @@ from scipy import special
 from tqdm import tqdm
 
 from pipeline.errors import InputError
+from pipeline.scene import Detection
+
+# the defaults have one home, the scene's [detection] table (its docs and ranges)
+_SCENE_DEFAULTS = Detection()
 
 COLUMNS = ("frame", "x_px", "y_px", "sigma_px", "sigma_x_px", "sigma_y_px", "amplitude",
            "width_px", "background", "contrast", "chi2")
@@ -66,11 +70,20 @@ class DetectionSettings:
 
     dot_diameter_px: float
     width_px: float | None = None
-    threshold_snr: float = 5.0
+    threshold_snr: float = _SCENE_DEFAULTS.threshold_snr
     window_px: int | None = None
     max_iterations: int = 10
-    width_tolerance: float = 0.35
-    contrast_tolerance: float = 0.5
+    width_tolerance: float = _SCENE_DEFAULTS.width_tolerance
+    contrast_tolerance: float = _SCENE_DEFAULTS.contrast_tolerance
+
+    @classmethod
+    def from_scene(cls, scene) -> DetectionSettings:
+        """The settings a scene asks for: its dot size in pixels and its ``[detection]``
+        table (the one place ``run`` and ``detect --scene`` both read)."""
+        d = scene.detection
+        return cls(scene.markers.diameter_m / scene.camera.pixel_size_m,
+                   threshold_snr=d.threshold_snr, width_tolerance=d.width_tolerance,
+                   contrast_tolerance=d.contrast_tolerance)
 
     @property
     def expected_width_px(self) -> float:

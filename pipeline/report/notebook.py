@@ -2,7 +2,8 @@
 
 The report reads what the stages wrote (run.json, each stage's JSON, npz and CSV) and never
 recomputes a result: it is a view.  Figures are also saved as PNG and SVG beside the report in
-``RUN_DIR/report/``.
+``RUN_DIR/report/``.  Its sections are :data:`SECTIONS`, a list of (title, function): a new
+section is one function and one entry.
 """
 
 from __future__ import annotations
@@ -11,16 +12,15 @@ import base64
 import html
 import io
 import json
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from pipeline.errors import InputError
 from pipeline.io import AtomicDir, load_npz
-
-SECTIONS = ("Scene and effects", "Inputs and provenance", "Detection", "Displacement field",
-            "Stress maps", "Local friction law", "Friction", "Contact model",
-            "Model versus experiment", "Cost and error of each number", "Software")
+from pipeline.layout import RunLayout
 
 
 def _fmt(v) -> str:
@@ -83,6 +83,187 @@ def _kv(d: dict, skip=()) -> list[list]:
     return [[k, v] for k, v in d.items() if k not in skip and not isinstance(v, dict)]
 
 
+@dataclass(frozen=True)
+class _Run:
+    """What every section reads: the run folder's layout, run.json and its stages by name."""
+
+    layout: RunLayout
+    record: dict[str, Any]
+    stages: dict[str, dict[str, Any]]
+
+    @property
+    def scene(self) -> dict[str, Any]:
+        return self.record["scene"]
+
+
+def _scene_and_effects(doc: _Doc, run: _Run) -> None:
+    for name, sect in run.scene.items():
+        if name == "material" and "contact" not in run.stages:
+            continue  # only the contact model reads [material]
+        if isinstance(sect, dict) and _kv(sect):
+            doc.text(f"[{name}]")
+            doc.table(["key", "value"], _kv(sect))
+    doc.table(["effect", "kind", "parameters"],
+              [[e["name"], e["kind"], json.dumps(e["params"])] for e in run.record["effects"]]
+              or [["(none)", "", ""]])
+
+
+def _inputs_and_provenance(doc: _Doc, run: _Run) -> None:
+    doc.table(["input", "sha256"], [[k, v] for k, v in run.record["inputs"].items()])
+    rows = []
+    for st in run.record["stages"]:
+        rec = _json(run.layout.stage_record(st["stage"])) or {}
+        for f, h in rec.get("files", {}).items():
+            rows.append([f"{st['stage']}/{f}", h])
+    doc.table(["output", "sha256"], rows)
+
+
+def _detection(doc: _Doc, run: _Run) -> None:
+    if "detect" not in run.stages:
+        doc.text("Not run (no images in this scene).")
+        return
+    import pandas as pd
+
+    from pipeline.imaging.stack import open_stack
+    from pipeline.report import figures as F
+
+    doc.table(["quantity", "value"], _kv(run.stages["detect"]["summary"]))
+    stack = run.layout.recorded_inputs(run.record).get("stack")
+    m = pd.read_csv(run.layout.file("detect", "markers.csv"))
+    m0 = m[m["frame"] == 0]
+    if stack is not None and stack.exists():
+        doc.figure("detection", F.detection_overlay(open_stack(stack).first(),
+                                                    m0["x_px"].to_numpy(),
+                                                    m0["y_px"].to_numpy(),
+                                                    m["sigma_px"].to_numpy()),
+                   "Frame 0 with its detected dots; localisation sd of every dot.")
+
+
+def _displacement_field(doc: _Doc, run: _Run) -> None:
+    if "displacement" not in run.stages:
+        doc.text("Not run.")
+        return
+    from pipeline.report import figures as F
+
+    d = load_npz(run.layout.file("displacement", "displacement.npz"))
+    doc.table(["quantity", "value"], _kv(run.stages["displacement"]["summary"],
+                                         skip=("effects",)))
+    doc.figure("displacement", F.displacement_maps(d["x_m"], d["y_m"], d["ux_m"],
+                                                   d["uy_m"], d["sigma_m"]),
+               f"Steady lateral displacement and its standard error; "
+               f"{100 * float(np.mean(d['count'] > 0)):.1f} % of the cells hold data.")
+
+
+def _stress_maps(doc: _Doc, run: _Run) -> None:
+    if "invert" not in run.stages:
+        doc.text("Not run.")
+        return
+    from pipeline.report import figures as F
+
+    st = load_npz(run.layout.file("invert", "stress.npz"))
+    info = run.stages["invert"]["summary"]
+    doc.table(["quantity", "value"], _kv(info, skip=("effects", "shear_pressure_law")))
+    for w in info.get("warnings", []):
+        doc.text(f"Warning: {w}")
+    doc.figure("stress", F.stress_maps(st["x_m"], st["y_m"], st["shear_x_Pa"],
+                                       st["pressure_Pa"], st["shear_x_sd_Pa"],
+                                       st["contact_mask"]),
+               "Shear on the rubber, pressure, and the shear's posterior sd; the contact "
+               "outlined.")
+    doc.figure("profiles", F.stress_profiles(st["x_m"], st["y_m"], st["shear_x_Pa"],
+                                             st["shear_x_sd_Pa"], st["pressure_Pa"]),
+               "Profiles through the contact centre with ±2 posterior sd.")
+
+
+def _local_friction_law(doc: _Doc, run: _Run) -> None:
+    law = run.stages.get("invert", {}).get("summary", {}).get("shear_pressure_law")
+    if not law:
+        doc.text("Not computed.")
+        return
+    from pipeline.report import figures as F
+
+    st = load_npz(run.layout.file("invert", "stress.npz"))
+    doc.table(["quantity", "value"], _kv(law))
+    X, Y = np.meshgrid(st["x_m"], st["y_m"])
+    mask = (np.hypot(X, Y) <= law["region_radius_m"]) & (st["pressure_Pa"] > 0)
+    doc.figure("tau_p", F.shear_pressure_scatter(st["shear_x_Pa"], st["pressure_Pa"], mask,
+                                                 law),
+               f"Local shear against local pressure over r < {law['region_radius_m']:.3g} m; "
+               f"{law['z_uniform']:.1f} sd from a pressure-independent shear, "
+               f"{law['z_amontons']:.1f} sd from Amontons' law.")
+
+
+def _friction(doc: _Doc, run: _Run) -> None:
+    if "friction" not in run.stages:
+        doc.text("Not run.")
+        return
+    fr = run.stages["friction"]["summary"]
+    doc.text(f"τ̄ = F_T/A = {fr['tau_mean_Pa'] / 1e6:.4f} ± {fr['tau_mean_sd_Pa'] / 1e6:.4f} "
+             f"MPa; F_T = {fr['tangential_force_N']:.4f} ± {fr['tangential_force_sd_N']:.2g}"
+             f" N over {fr['window_s'][0]:.3g}–{fr['window_s'][1]:.3g} s; A = "
+             f"{fr['area_m2'] * 1e6:.4f} mm² from {fr['area_source']}.")
+    doc.table(["check", "value"], [[k, v] for k, v in fr["checks"].items()])
+    for w in fr.get("warnings", []):
+        doc.text(f"Warning: {w}")
+
+
+def _contact_model(doc: _Doc, run: _Run) -> None:
+    if "contact" not in run.stages:
+        doc.text("Not run (no [contact] in this scene).")
+        return
+    from pipeline.report import figures as F
+
+    c = run.stages["contact"]["summary"]
+    state = "converged" if c["converged"] else "NOT converged"
+    doc.text(f"τ_v = {c['tau_v_Pa']:.4g} Pa ± {c['error_estimate']['tau_v_Pa']:.2g} "
+             f"({c['error_estimate']['method']}); contact fraction "
+             f"{c['contact_fraction']:.4g}; {state} in {c['iterations']} iterations, "
+             f"{c['wall_time_s']:.2f} s.")
+    doc.table(["quantity", "value"], _kv(c, skip=("material", "surface")))
+    z = load_npz(run.layout.file("contact", "contact.npz"))
+    doc.figure("contact", F.contact_maps(z["x_m"], z["y_m"], z["height_m"], z["pressure_Pa"]),
+               "The rigid surface and the contact pressure.")
+    for w in c.get("warnings", []):
+        doc.text(f"Warning: {w}")
+
+
+def _model_versus_experiment(doc: _Doc, run: _Run) -> None:
+    doc.text("A comparison spans runs (a smooth lens and lenses with particles), so it is not "
+             "part of one run: `friction-pipeline compare COMPARISON.toml --out DIR` sets "
+             "τ = τ_a + τ_v from the contact model beside the runs' τ̄ and their slopes dτ/dφ.")
+
+
+def _cost_and_error(doc: _Doc, run: _Run) -> None:
+    rows = []
+    for s in run.record["stages"]:
+        summ = s["summary"]
+        err = summ.get("error_estimate") or summ.get("chi2_per_datum") or \
+            summ.get("tau_mean_sd_Pa") or ""
+        rows.append([s["stage"], "cached" if s["cached"] else "computed", s["wall_time_s"],
+                     json.dumps(err) if isinstance(err, dict) else err])
+    doc.table(["stage", "state", "wall time (s)", "error estimate"], rows)
+
+
+def _software(doc: _Doc, run: _Run) -> None:
+    doc.table(["package", "version"], [[k, v] for k, v in run.record["versions"].items()])
+    doc.table(["platform", "value"], [[k, v] for k, v in run.record["platform"].items()])
+
+
+SECTIONS: tuple[tuple[str, Callable[[_Doc, _Run], None]], ...] = (
+    ("Scene and effects", _scene_and_effects),
+    ("Inputs and provenance", _inputs_and_provenance),
+    ("Detection", _detection),
+    ("Displacement field", _displacement_field),
+    ("Stress maps", _stress_maps),
+    ("Local friction law", _local_friction_law),
+    ("Friction", _friction),
+    ("Contact model", _contact_model),
+    ("Model versus experiment", _model_versus_experiment),
+    ("Cost and error of each number", _cost_and_error),
+    ("Software", _software),
+)
+
+
 def write_report(run_dir: str | Path) -> tuple[Path, Path]:
     """Write ``report.html``, ``report.md`` and the figures into ``RUN_DIR/report/``.
 
@@ -91,155 +272,16 @@ def write_report(run_dir: str | Path) -> tuple[Path, Path]:
     InputError
         ``run_dir`` holds no run.json.
     """
-    from pipeline.report import figures as F
-
-    run_dir = Path(run_dir)
-    record = _json(run_dir / "run.json")
-    if record is None:
-        raise InputError(f"{run_dir}: no run.json: not a run folder (run `friction-pipeline "
-                         "run SCENE --out DIR` first)")
-    stages = {s["stage"]: s for s in record["stages"]}
-    scene = record["scene"]
+    layout = RunLayout(Path(run_dir))
+    record = layout.read_record()
+    run = _Run(layout, record, {s["stage"]: s for s in record["stages"]})
+    scene = run.scene
     doc = _Doc(f"Run report — {scene['scene']['name']}")
-    doc.text(f"Run folder {run_dir.resolve()}; total {record['total_wall_time_s']:.2f} s; "
+    doc.text(f"Run folder {layout.root.resolve()}; total {record['total_wall_time_s']:.2f} s; "
              f"preset {scene['scene'].get('preset')}; seed {scene['scene']['seed']}.")
-
-    doc.section(SECTIONS[0])
-    for name, sect in scene.items():
-        if name == "material" and "contact" not in stages:
-            continue  # only the contact model reads [material]
-        if isinstance(sect, dict) and _kv(sect):
-            doc.text(f"[{name}]")
-            doc.table(["key", "value"], _kv(sect))
-    doc.table(["effect", "kind", "parameters"],
-              [[e["name"], e["kind"], json.dumps(e["params"])] for e in record["effects"]]
-              or [["(none)", "", ""]])
-
-    doc.section(SECTIONS[1])
-    doc.table(["input", "sha256"], [[k, v] for k, v in record["inputs"].items()])
-    rows = []
-    for st in record["stages"]:
-        rec = _json(run_dir / st["stage"] / "stage.json") or {}
-        for f, h in rec.get("files", {}).items():
-            rows.append([f"{st['stage']}/{f}", h])
-    doc.table(["output", "sha256"], rows)
-
-    doc.section(SECTIONS[2])
-    if "detect" in stages:
-        import pandas as pd
-
-        from pipeline.imaging.stack import open_stack
-
-        s = stages["detect"]["summary"]
-        doc.table(["quantity", "value"], _kv(s))
-        stack = run_dir / "synth" / "stack.tif"
-        if not stack.is_file() and scene.get("inputs"):
-            stack = Path(scene["path"]).parent / scene["inputs"]["stack"]
-        m = pd.read_csv(run_dir / "detect" / "markers.csv")
-        m0 = m[m["frame"] == 0]
-        if stack.exists():
-            doc.figure("detection", F.detection_overlay(open_stack(stack).first(),
-                                                        m0["x_px"].to_numpy(),
-                                                        m0["y_px"].to_numpy(),
-                                                        m["sigma_px"].to_numpy()),
-                       "Frame 0 with its detected dots; localisation sd of every dot.")
-    else:
-        doc.text("Not run (no images in this scene).")
-
-    doc.section(SECTIONS[3])
-    if "displacement" in stages:
-        d = load_npz(run_dir / "displacement" / "displacement.npz")
-        info = stages["displacement"]["summary"]
-        doc.table(["quantity", "value"], _kv(info, skip=("effects",)))
-        doc.figure("displacement", F.displacement_maps(d["x_m"], d["y_m"], d["ux_m"],
-                                                       d["uy_m"], d["sigma_m"]),
-                   f"Steady lateral displacement and its standard error; "
-                   f"{100 * float(np.mean(d['count'] > 0)):.1f} % of the cells hold data.")
-    else:
-        doc.text("Not run.")
-
-    doc.section(SECTIONS[4])
-    law = None
-    if "invert" in stages:
-        st = load_npz(run_dir / "invert" / "stress.npz")
-        info = stages["invert"]["summary"]
-        law = info.get("shear_pressure_law")
-        doc.table(["quantity", "value"], _kv(info, skip=("effects", "shear_pressure_law")))
-        for w in info.get("warnings", []):
-            doc.text(f"Warning: {w}")
-        doc.figure("stress", F.stress_maps(st["x_m"], st["y_m"], st["shear_x_Pa"],
-                                           st["pressure_Pa"], st["shear_x_sd_Pa"],
-                                           st["contact_mask"]),
-                   "Shear on the rubber, pressure, and the shear's posterior sd; the contact "
-                   "outlined.")
-        doc.figure("profiles", F.stress_profiles(st["x_m"], st["y_m"], st["shear_x_Pa"],
-                                                 st["shear_x_sd_Pa"], st["pressure_Pa"]),
-                   "Profiles through the contact centre with ±2 posterior sd.")
-    else:
-        doc.text("Not run.")
-
-    doc.section(SECTIONS[5])
-    if law:
-        doc.table(["quantity", "value"], _kv(law))
-        X, Y = np.meshgrid(st["x_m"], st["y_m"])
-        mask = (np.hypot(X, Y) <= law["region_radius_m"]) & (st["pressure_Pa"] > 0)
-        doc.figure("tau_p", F.shear_pressure_scatter(st["shear_x_Pa"], st["pressure_Pa"], mask,
-                                                     law),
-                   f"Local shear against local pressure over r < {law['region_radius_m']:.3g} m; "
-                   f"{law['z_uniform']:.1f} sd from a pressure-independent shear, "
-                   f"{law['z_amontons']:.1f} sd from Amontons' law.")
-    else:
-        doc.text("Not computed.")
-
-    doc.section(SECTIONS[6])
-    if "friction" in stages:
-        fr = stages["friction"]["summary"]
-        doc.text(f"τ̄ = F_T/A = {fr['tau_mean_Pa'] / 1e6:.4f} ± {fr['tau_mean_sd_Pa'] / 1e6:.4f} "
-                 f"MPa; F_T = {fr['tangential_force_N']:.4f} ± {fr['tangential_force_sd_N']:.2g}"
-                 f" N over {fr['window_s'][0]:.3g}–{fr['window_s'][1]:.3g} s; A = "
-                 f"{fr['area_m2'] * 1e6:.4f} mm² from {fr['area_source']}.")
-        doc.table(["check", "value"], [[k, v] for k, v in fr["checks"].items()])
-        for w in fr.get("warnings", []):
-            doc.text(f"Warning: {w}")
-    else:
-        doc.text("Not run.")
-
-    doc.section(SECTIONS[7])
-    if "contact" in stages:
-        c = stages["contact"]["summary"]
-        state = "converged" if c["converged"] else "NOT converged"
-        doc.text(f"τ_v = {c['tau_v_Pa']:.4g} Pa ± {c['error_estimate']['tau_v_Pa']:.2g} "
-                 f"({c['error_estimate']['method']}); contact fraction "
-                 f"{c['contact_fraction']:.4g}; {state} in {c['iterations']} iterations, "
-                 f"{c['wall_time_s']:.2f} s.")
-        doc.table(["quantity", "value"], _kv(c, skip=("material", "surface")))
-        z = load_npz(run_dir / "contact" / "contact.npz")
-        doc.figure("contact", F.contact_maps(z["x_m"], z["y_m"], z["height_m"],
-                                             z["pressure_Pa"]),
-                   "The rigid surface and the contact pressure.")
-        for w in c.get("warnings", []):
-            doc.text(f"Warning: {w}")
-    else:
-        doc.text("Not run (no [contact] in this scene).")
-
-    doc.section(SECTIONS[8])
-    doc.text("A comparison spans runs (a smooth lens and lenses with particles), so it is not "
-             "part of one run: `friction-pipeline compare COMPARISON.toml --out DIR` sets "
-             "τ = τ_a + τ_v from the contact model beside the runs' τ̄ and their slopes dτ/dφ.")
-
-    doc.section(SECTIONS[9])
-    rows = []
-    for s in record["stages"]:
-        summ = s["summary"]
-        err = summ.get("error_estimate") or summ.get("chi2_per_datum") or \
-            summ.get("tau_mean_sd_Pa") or ""
-        rows.append([s["stage"], "cached" if s["cached"] else "computed", s["wall_time_s"],
-                     json.dumps(err) if isinstance(err, dict) else err])
-    doc.table(["stage", "state", "wall time (s)", "error estimate"], rows)
-
-    doc.section(SECTIONS[10])
-    doc.table(["package", "version"], [[k, v] for k, v in record["versions"].items()])
-    doc.table(["platform", "value"], [[k, v] for k, v in record["platform"].items()])
+    for title, write in SECTIONS:
+        doc.section(title)
+        write(doc, run)
 
     style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
              "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #ccc;"
@@ -248,14 +290,13 @@ def write_report(run_dir: str | Path) -> tuple[Path, Path]:
     page = ("<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>"
             f"{html.escape(scene['scene']['name'])}</title><style>{style}</style></head><body>"
             + "\n".join(doc.html) + "</body></html>")
-    out = run_dir / "report"
-    with AtomicDir(out) as tmp:
+    with AtomicDir(layout.report_dir) as tmp:
         for name, (png, svg) in doc.figures.items():
             tmp.path(f"figure_{name}.png").write_bytes(png)
             tmp.path(f"figure_{name}.svg").write_bytes(svg)
-        tmp.path("report.html").write_text(page, encoding="utf-8")
-        tmp.path("report.md").write_text("\n".join(doc.md) + "\n", encoding="utf-8")
-    return out / "report.html", out / "report.md"
+        tmp.path(layout.report_html.name).write_text(page, encoding="utf-8")
+        tmp.path(layout.report_md.name).write_text("\n".join(doc.md) + "\n", encoding="utf-8")
+    return layout.report_html, layout.report_md
 
 
 __all__ = ["SECTIONS", "write_report"]

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.contact import solver as contact_solver
-from pipeline.contact.friction import friction
+from pipeline.contact.dissipation import friction
 from pipeline.contact.solver import Kernel, active_set, loss_dominance, polonsky_keer, solve_contact
 from pipeline.contact.surfaces import asperities, sinusoid, sphere
 from pipeline.errors import InputError

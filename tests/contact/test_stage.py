@@ -124,7 +124,7 @@ def test_full_contact_at_a_gigapascal_keeps_the_routes_together(tmp_path):
 
 
 def test_routes_that_disagree_beyond_their_grid_changes_are_not_converged():
-    from pipeline.contact.friction import Friction, check_routes
+    from pipeline.contact.dissipation import Friction, check_routes
 
     coarse = Friction(100.0, 101.0, 101.0, 0.01)
     assert check_routes(Friction(104.0, 103.0, 103.0, 0.01), coarse, 1e6).agree

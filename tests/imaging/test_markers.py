@@ -136,3 +136,21 @@ def test_frame_without_dots_is_an_input_error():
         img = quantize(render_spots(np.full((100, 100), 180.0), [[50.3, 50.6]],
                                     SpotModel(2.0, 0.7, 0.6)), 8)
         detect_stack([img, flat], DetectionSettings(2.0), progress=False, source="s.tif")
+
+
+def test_run_and_detect_read_the_same_settings_from_a_scene(tmp_path):
+    """One home for the detection settings: `detect --scene` once took only the threshold."""
+    from pipeline.imaging.markers import DetectionSettings
+    from pipeline.scene import load_scene
+    from tests.conftest import scene_dict, write_toml
+
+    sc = load_scene(write_toml(tmp_path / "s.toml", scene_dict(
+        detection={"threshold_snr": 7.0, "width_tolerance": 0.2, "contrast_tolerance": 0.9})))
+    s = DetectionSettings.from_scene(sc)
+    assert (s.threshold_snr, s.width_tolerance, s.contrast_tolerance) == (7.0, 0.2, 0.9)
+    assert s.dot_diameter_px == pytest.approx(20e-6 / 10e-6)
+    default = DetectionSettings(2.0)
+    scene_default = load_scene(write_toml(tmp_path / "d.toml", scene_dict())).detection
+    assert (default.threshold_snr, default.width_tolerance, default.contrast_tolerance) == (
+        scene_default.threshold_snr, scene_default.width_tolerance,
+        scene_default.contrast_tolerance)
