@@ -23,12 +23,14 @@ Two solvers:
   whole-window inverse |q|E*/2 (exact in full contact; where that crawls, corrected by the
   exterior band next to the set, :class:`SetInverse`), loose while the set still moves and at the
   full tolerance once it has settled, or by a dense LU where that costs less than the GMRES
-  iterations of the last solve (sets of ≤ ``DENSE_MAX`` points).  Points with p < 0 leave C first;
+  iterations of the last solve (sets of ≤ ``options.dense_max`` points).  Points with p < 0
+  leave C first;
   penetrating points join once none leaves, until C no longer changes. Converged means both the
   set and the linear solves converged; otherwise the result says so.  It starts from the elastic
   contact with Re E*, or — where the loss modulus matters at the contact's scales and that set is
   far too large — from the same problem solved on the grid half as fine; where the loss only
-  displaces it (a measure between ``LOSS_SHIFT`` and ``LOSS_DOMINANCE``), the Newton iteration
+  displaces it (a measure between ``options.loss_shift`` and ``options.loss_dominance``), the
+  Newton iteration
   below finds the set at once, from the coarsest grid up (the Newton ladder).  When the count of
   points with tension or penetration stops falling (a cycle: measured for an SLS with E∞/E0 = 1000
   at vτ/a ≈ 3e-4 … 2e-3) a Fischer–Burmeister semismooth Newton iteration finds the contact set
@@ -42,7 +44,7 @@ as the elastic fallback and for 1-D elastic profiles.
 
 Float64 (but for that preconditioner's LU), rfft with ``scipy.fft`` workers; the memory is a
 few N² arrays plus at most ~200 MB of Krylov vectors and the band's LUs (pieces of ≤
-``BAND_MAX`` points, 18 MB each).
+``options.band_max`` points, 18 MB each).
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ from scipy import fft as sfft
 from scipy.linalg import solve_triangular
 from scipy.sparse.linalg import LinearOperator, gmres
 
+from pipeline.contact.options import DEFAULT_OPTIONS, SolverOptions
 from pipeline.contact.surfaces import Surface
 from pipeline.materials import Prony
 
@@ -197,29 +200,16 @@ class Kernel:
         return self._inverse_hat
 
 
-DENSE_MAX = 1500  # contact sets up to this size may be solved by a dense LU (_dense_is_cheaper)
-NEWTON_DENSE_MAX = 400  # Newton systems up to this size: dense LU (GMRES is cheaper beyond)
-BAND_WIDTH = 2  # cells of the exterior band that corrects the set's inverse (SetInverse)
-BAND_MAX = 1500  # points of a band piece beyond which it is cut into tiles (its LU costs ~ points³)
-BAND_AFTER = 100  # GMRES iterations of one set's solve that switch the band on
-CROP_MARGIN = 8  # cells of H's sub-window beyond the band (SetInverse)
-SOFT_MAX = 30.0  # Newton edge rows with λ below this × K(0) join the set's inverse
 
 
-# the dense solve of n points against one GMRES iteration on N grid points (measured here,
-# numpy 2.4 / OpenBLAS, one thread: 1.7 ms against 0.13 ms at n = 253, N = 64²; 82 ms against
-# 0.39 ms at n = 1373, N = 128²; 26 ms against 1.07 ms at n = 901, N = 256²)
-DENSE_COST = 0.046  # seconds of a dense LU per n³, in units of an iteration's per N log₂N
-ITERATION_OVERHEAD = 1.3e5  # an iteration's fixed cost (Python, GMRES), in the same units
-FIRST_ITERATIONS = 30  # GMRES iterations expected of a set's first solve
 
 
-def _dense_is_cheaper(n: int, N: int, iterations: int) -> bool:
+def _dense_is_cheaper(n: int, N: int, iterations: int, options: SolverOptions) -> bool:
     """Whether a dense LU of an n-point set costs less than ``iterations`` GMRES iterations
     on an N-point grid (a mild kernel needs ~10 iterations on a sphere's 1400 points at 128²,
     where the dense LU costs as much as 200)."""
-    work = iterations * (N * math.log2(max(N, 2)) + ITERATION_OVERHEAD)
-    return n <= DENSE_MAX and DENSE_COST * float(n) ** 3 < work
+    work = iterations * (N * math.log2(max(N, 2)) + options.iteration_overhead)
+    return n <= options.dense_max and options.dense_cost * float(n) ** 3 < work
 
 
 def _block(k: NDArray, rows: NDArray, cols: NDArray) -> NDArray:
@@ -374,13 +364,13 @@ class SetInverse:
     The restriction of the whole-window inverse H = |q|E*/2 to C is exact only in full
     contact; the missing part is the coupling through the points outside C.  By the block
     inverse identity, (K_CC)⁻¹ = H_CC − H_CO (H_OO)⁻¹ H_OC exactly, O being every point
-    outside C; this keeps the term for the ``BAND_WIDTH`` cells of O next to C (H decays like
-    1/r³), with a dense LU of H on each connected piece of that band (one per contact spot).
-    On a stiff moving-frame kernel (an SLS with E∞/E0 = 1000 near vτ/a = 1e-3) it takes
-    GMRES on the converged contact set (256²) from 370 to 45 iterations with a 2-cell band
+    outside C; this keeps the term for the ``options.band_width`` cells of O next to C (H
+    decays like 1/r³), with a dense LU of H on each connected piece of that band (one per
+    contact spot).  On a stiff moving-frame kernel (an SLS with E∞/E0 = 1000 near vτ/a = 1e-3)
+    it takes GMRES on the converged contact set (256²) from 370 to 45 iterations with a 2-cell band
     (57 with 1 cell, 49 with 3, whose LU costs 3× more); it is used where the kernel is
     complex (an elastic set needs ~5 iterations without it).  With the band, H is applied on
-    a periodic sub-window around the set (``CROP_MARGIN`` cells beyond the band; H is
+    a periodic sub-window around the set (``self.options.crop_margin`` cells beyond the band; H is
     short-ranged, unlike K), a quarter of the window or less for a compact contact.  One
     application: two FFT pairs (of the sub-window) and the band's triangular solves.
 
@@ -398,8 +388,8 @@ class SetInverse:
 
     def __init__(self, kernel: Kernel, mask: NDArray[np.bool_], band: bool = True,
                  soft: tuple[NDArray[np.bool_], NDArray] | None = None,
-                 single: bool = False) -> None:
-        self.kernel, self.shape = kernel, kernel.shape
+                 single: bool = False, options: SolverOptions = DEFAULT_OPTIONS) -> None:
+        self.kernel, self.shape, self.options = kernel, kernel.shape, options
         self.precision = np.float32 if single else np.float64
         self.soft = soft if soft is not None and soft[0].any() else None
         core = mask if self.soft is None else mask | self.soft[0]
@@ -412,7 +402,8 @@ class SetInverse:
         from scipy.linalg import lu_factor
 
         grown, rings = mask.copy(), []
-        for _ in range(BAND_WIDTH):  # periodic dilation, one cell (4 neighbours) at a time
+        # periodic dilation, one cell (4 neighbours) at a time
+        for _ in range(self.options.band_width):
             grown = grown | np.logical_or.reduce(
                 [np.roll(grown, s, axis=a) for a in range(grown.ndim) for s in (1, -1)])
             rings.append(grown & ~mask)
@@ -423,13 +414,13 @@ class SetInverse:
             return
         # the band in pieces, one per contact spot (a connected piece of the set with its
         # band), each with its own dense LU: H between spots, a few cells or more apart, is
-        # left out (block Jacobi); a piece beyond BAND_MAX (a long edge) is cut into tiles
+        # left out (block Jacobi); a piece beyond options.band_max (a long edge) is cut into tiles
         ring = rings[-1]
         labels, _ = _periodic_label(ring | mask)
         labels[~ring] = 0
-        labels = _tiled(labels, BAND_MAX)
+        labels = _tiled(labels, self.options.band_max)
         sizes = np.bincount(labels.ravel())[1:]
-        keep = np.flatnonzero((sizes > 0) & (sizes <= BAND_MAX)) + 1
+        keep = np.flatnonzero((sizes > 0) & (sizes <= self.options.band_max)) + 1
         if keep.size == 0:
             return
         flat = labels.ravel()
@@ -458,7 +449,7 @@ class SetInverse:
         if grown.ndim != 2 or self.shape[0] != n:
             return
         extents = [_circular_extent(np.any(grown, axis=1 - a)) for a in (0, 1)]
-        m = sfft.next_fast_len(max(e[1] for e in extents) + 2 * CROP_MARGIN, real=True)
+        m = sfft.next_fast_len(max(e[1] for e in extents) + 2 * self.options.crop_margin, real=True)
         m += m % 2
         if 2 * m > n:
             return  # no gain over the whole window
@@ -682,58 +673,39 @@ def _prolonged(p: NDArray) -> NDArray:
     return np.repeat(out, 2, axis=0) if p.ndim == 2 else out
 
 
-# above: the loss matters at the contact's scales, start from the half grid's active set
-# (measured: a sphere on E∞/E0 = 1000 at vτ/a = 1e-3, 1.28, is 5–15 % faster by the Newton
-# ladder; an asperity field at 10 µm/s, 1.49, 2× faster by the half grid's active set)
-LOSS_DOMINANCE = 1.3
-LOSS_SHIFT = 1.02  # above (up to LOSS_DOMINANCE): the loss displaces the set, Newton ladder
-# the same from LARGE_GRID points on, where even a slightly displaced set takes the active set
-# many updates (E∞/E0 = 1000 at vτ/a = 1e-4, measure 1.007: 10 updates on 256², a cycle after
-# 8 on 512², 3.0 s against 1.2 s by the ladder; on 128², 6 updates and faster than the ladder)
-LOSS_SHIFT_LARGE = 1.005
-LARGE_GRID = 256 * 256
-# GMRES iterations of all the set's solves before the rescue (500: caps on a plane at 0.1 µm/s
-# crawled through 13 updates in 2.2 s before the rescue found the set in 1.2 s)
-KRYLOV_BUDGET = 250
-PATIENCE = 3  # set updates without fewer wrong points: cycling, so the Newton rescue
-MISPLACED = 4  # growth of the penetrating points over the first leave step: a misplaced start
-# the coarse-grid start recurses down to grids of this size (with 64, the loss-peak speeds
-# on 128² were 10–25 % slower: the 64² level's Newton took 7 steps from its Re E* start)
-COARSE_MIN = 32
-SETTLE = 5e-2  # rms φ (of the load) below which a settled Newton set goes to the active set
-SETTLE_CHANGE = 1e-3  # a set settles when a step changes at most this fraction of its points
-# the Newton systems' relative residual, at most (measured, E∞/E0 = 1000 at vτ/a = 3e-4 on
-# 256²: 0.1 took 9 steps instead of 8, 0.03 8 steps of 16 iterations)
-NEWTON_FORCING = 0.03
 
 
 def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
                max_outer: int = 60, max_krylov: int = 3000, newton: bool = False,
-               coarse_start: NDArray | None = None) -> ContactSolution | None:
+               coarse_start: NDArray | None = None,
+               options: SolverOptions = DEFAULT_OPTIONS) -> ContactSolution | None:
     """The same problem on the grid half as fine (:func:`_coarsened`) at a loose tolerance,
-    or None where the grid is odd or would fall below ``COARSE_MIN``.  ``newton``: straight
+    or None where the grid is odd or would fall below ``options.coarse_min``.  ``newton``: straight
     to the Newton rescue there (the fine grid's set cycled, so the half grid's would too),
     from ``coarse_start`` (the half grid's Re E* contact) when it is at hand."""
     n = surface.x_m.size
-    if n % 2 or n // 2 < COARSE_MIN:
+    if n % 2 or n // 2 < options.coarse_min:
         return None
     coarse = _coarsened(surface)
     ck = Kernel(coarse, kernel.material, kernel.velocity_m_s)
     tol = max(tol, 1e-4)
     if not newton:
-        return active_set(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov)
+        return active_set(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov,
+                          options=options)
     p0 = coarse_start if coarse_start is not None else \
         polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
     # the coarse level's own exact finish pays where the next level is costly: from 256² on
     # (512² at vτ/a = 3e-4: 7 fine Newton steps instead of 9, 12 % faster; on 128² and 256²
     # the finish of their coarser levels cost 5–10 %)
     fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0,
-                             finish=coarse.height_m.size >= LARGE_GRID)
+                             finish=coarse.height_m.size >= options.large_grid,
+                             options=options)
     return fin
 
 
 def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
-           tol: float) -> tuple[NDArray, ContactSolution | None, bool]:
+           tol: float, options: SolverOptions = DEFAULT_OPTIONS
+           ) -> tuple[NDArray, ContactSolution | None, bool]:
     """A starting pressure for the active set, the half-grid solution when it was used, and
     whether the contact set is better found by the Newton ladder at once.
 
@@ -743,7 +715,8 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     loss modulus matters at the contact's own scale (near the loss peak) that set is far too
     large — up to 11× the area for an SLS with E∞/E0 = 1000 — and the active set would shrink
     it by a fringe per update (24 updates).  That is detected by :func:`loss_dominance` of
-    that start exceeding ``LOSS_DOMINANCE``; the start is then the viscoelastic solution on the
+    that start exceeding ``options.loss_dominance``; the start is then the viscoelastic solution on
+    the
     grid half as fine (recursively, at a loose tolerance), which is off by about a coarse
     cell along the edge.
 
@@ -752,8 +725,9 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     so a loss-dominated start never solves the fine grid's; otherwise the fine grid's
     Polonsky–Keer starts from it (half the iterations).
 
-    Where the loss matters moderately (``LOSS_SHIFT`` < measure ≤ ``LOSS_DOMINANCE``, from
-    ``LOSS_SHIFT_LARGE`` on grids of ``LARGE_GRID`` points or more) the
+    Where the loss matters moderately (``options.loss_shift`` < measure ≤
+    ``options.loss_dominance``, from
+    ``options.loss_shift_large`` on grids of ``options.large_grid`` points or more) the
     Re E* set is a little too large and displaced (the loss moves the contact forward); the
     active set shrinks such a set a fringe per update and, on a stiff solid, cycles (E∞/E0 =
     1000 at vτ/a = 3e-4: 10 updates on 128², a misplaced start on 256²).  The Newton ladder —
@@ -763,50 +737,52 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     vτ/a = 0.1 and 1 1.2–1.7× faster; at 0.03, 1.6× slower on 128²).
     """
     pk_tol = max(tol, 1e-3)
-    shift = LOSS_SHIFT_LARGE if surface.height_m.size >= LARGE_GRID else LOSS_SHIFT
+    shift = (options.loss_shift_large if surface.height_m.size >= options.large_grid
+             else options.loss_shift)
     guess = None
     n = surface.x_m.size
-    if not kernel.real and n % 2 == 0 and n // 2 >= COARSE_MIN:
+    if not kernel.real and n % 2 == 0 and n // 2 >= options.coarse_min:
         coarse = _coarsened(surface)
         ck = Kernel(coarse, kernel.material, kernel.velocity_m_s)
         p_c = polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
         loss = loss_dominance(ck, p_c)
-        if loss > LOSS_DOMINANCE:
-            half = _half_grid(surface, kernel, mean_pressure_Pa, tol)
+        if loss > options.loss_dominance:
+            half = _half_grid(surface, kernel, mean_pressure_Pa, tol, options=options)
             return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), half, \
                 False
         if loss > shift:
             half = _half_grid(surface, kernel, mean_pressure_Pa, tol, newton=True,
-                              coarse_start=p_c)
+                              coarse_start=p_c, options=options)
             if half is not None and half.converged:
                 return np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0), \
                     half, True
         guess = _prolonged(p_c)
     p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol,
                          p0=guess).pressure_Pa
-    newton = not kernel.real and shift < loss_dominance(kernel, p_re) <= LOSS_DOMINANCE
+    newton = not kernel.real and shift < loss_dominance(kernel, p_re) <= options.loss_dominance
     return p_re, None, newton
 
 
 def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa: float,
-                  k0: float, rhs: NDArray, rtol: float) -> tuple[NDArray, int]:
+                  k0: float, rhs: NDArray, rtol: float,
+                  options: SolverOptions = DEFAULT_OPTIONS) -> tuple[NDArray, int]:
     """GMRES on the Fischer–Burmeister Newton system [da + db K/κ, −db/κ; 1ᵀ/N, 0] over the
     points idx.  Scaled by κ/db, a row is the kernel plus λ = κ da/db ≥ 0 on the diagonal.
     Preconditioner: the rows with λ < K(0) (the contact's interior, where the kernel
-    dominates) count as λ = 0, those with λ up to ``SOFT_MAX`` K(0) (the edge, where
+    dominates) count as λ = 0, those with λ up to ``options.soft_max`` K(0) (the edge, where
     complementarity is mixed) keep their λ, and together they get the inverse of
     (K + diag λ) on their points (:class:`SetInverse` with soft points: on the 1e-3 and 3e-4
     sets of an SLS with E∞/E0 = 1000 on 256², 20 % fewer iterations than with the edge rows
     on their diagonal, half as many on the first step).  The rest (nearly out of contact,
     λ → ∞) get their diagonal da + db K(0)/κ.  Soft rows from 0.1 K(0) take 256²'s 1e-3
     solve from 153 to 99 iterations but 512²'s from 221 to 444 (its longer edge's band then
-    outgrows ``BAND_MAX``); beyond 30 K(0) the truncated band cannot cancel the rows' large
+    outgrows ``options.band_max``); beyond 30 K(0) the truncated band cannot cancel the rows' large
     scaled residuals (with 1e6 a many-spot contact took 800 iterations a step, not 35)."""
     shape = kernel.shape
     N, n = int(np.prod(shape)), idx.size
     lam = kappa * da / db  # ≥ 0: da, db ≤ 0, db < 0 on idx
     krow = lam < k0
-    srow = ~krow & (lam < SOFT_MAX * k0)
+    srow = ~krow & (lam < options.soft_max * k0)
     iC = np.flatnonzero(krow | srow)  # the rows of the set's inverse
     iK, iB = np.flatnonzero(krow), np.flatnonzero(~krow & ~srow)
     mask = np.zeros(N, dtype=bool)
@@ -815,7 +791,7 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
     soft[idx[srow]] = True
     # the soft points' λ in flat order (idx is sorted, so idx[srow] is)
     inverse = SetInverse(kernel, mask.reshape(shape), soft=(soft.reshape(shape), lam[srow]),
-                         single=True)
+                         single=True, options=options)
     diag_B = da[iB] + db[iB] * k0 / kappa
 
     on = np.zeros(N, dtype=bool)
@@ -846,7 +822,9 @@ def _newton_gmres(kernel: Kernel, idx: NDArray, da: NDArray, db: NDArray, kappa:
 
 def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
                        p0: NDArray, tol: float = 1e-6, max_newton: int = 80,
-                       settle: float | None = None) -> tuple[NDArray, int, int, float, str]:
+                       settle: float | None = None,
+                       options: SolverOptions = DEFAULT_OPTIONS
+                       ) -> tuple[NDArray, int, int, float, str]:
     """Semismooth Newton on the Fischer–Burmeister form of the contact problem.
 
     Complementarity p ≥ 0, w ≥ 0, p·w = 0 (w = gap/κ, κ the median compliance, so that w is
@@ -855,10 +833,11 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
     convergent for this problem (the compliance has a positive-definite symmetric part, so it
     is a P-matrix), where active-set updates can cycle.  Points with p = 0 and w > 0 drop out
     of the Newton system; the rest is solved densely from the real-space kernel up to
-    ``NEWTON_DENSE_MAX`` points, by preconditioned GMRES (:func:`_newton_gmres`) beyond.  Used to
+    ``options.newton_dense_max`` points, by preconditioned GMRES (:func:`_newton_gmres`) beyond.
+    Used to
     find the contact set, which the active set then finishes exactly: with ``settle``, it
     stops once rms φ is below ``settle`` (of the load) and a step changed at most a fraction
-    ``SETTLE_CHANGE`` of the set {p > w} (measured: the set is then exact, or a few points
+    ``options.settle_change`` of the set {p > w} (measured: the set is then exact, or a few points
     off that the finish's first update corrects, 3–4 of 11 steps earlier).
 
     Returns
@@ -896,7 +875,7 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
         # that confirmed it, cost more than the finish's correction)
         was, support = support, allowed & (p > w)
         if settle is not None and res < settle and was is not None \
-                and np.count_nonzero(was != support) <= SETTLE_CHANGE * support.sum():
+                and np.count_nonzero(was != support) <= options.settle_change * support.sum():
             why = "set settled"
             break
         rs = np.where(r > 0, r, 1.0)
@@ -907,14 +886,15 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
         n = idx.size
         dai, dbi = da.ravel()[idx], db.ravel()[idx]
         rhs = np.concatenate([-phi.ravel()[idx], [mean_pressure_Pa - p.mean()]])
-        if n <= NEWTON_DENSE_MAX:
+        if n <= options.newton_dense_max:
             A = _bordered(kernel, idx, 1.0 / N, k_real)
             A[:n] *= dbi[:, None] / kappa
             A[np.arange(n), np.arange(n)] += dai
             d = np.linalg.solve(A, rhs)
         else:  # inexact Newton: the forcing term follows the residual
             d, its = _newton_gmres(kernel, idx, dai, dbi, kappa, float(k_real.flat[0]), rhs,
-                                   rtol=min(NEWTON_FORCING, max(res, 1e-6)))
+                                   rtol=min(options.newton_forcing, max(res, 1e-6)),
+                                   options=options)
             krylov += its
         dp = np.zeros(N)
         dp[idx] = d[:n]
@@ -938,25 +918,27 @@ def fischer_burmeister(surface: Surface, kernel: Kernel, mean_pressure_Pa: float
 
 def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float,
                    max_outer: int, max_krylov: int, p0: NDArray,
-                   half: ContactSolution | None = None, finish: bool = True):
+                   half: ContactSolution | None = None, finish: bool = True,
+                   options: SolverOptions = DEFAULT_OPTIONS):
     """The contact set by :func:`fischer_burmeister`, finished by the active set.
 
     The Newton system grows with its start's support, so it starts from the (itself
     rescued, if need be) solution on the half grid — ``half`` when the start already solved
     it — where the grid allows, else from ``p0``.  Returns the finishing active set's
     solution and the Newton record (steps, Krylov iterations, residual, why it stopped).
-    Without ``finish`` (a coarse level of the Newton ladder below ``LARGE_GRID``, whose
+    Without ``finish`` (a coarse level of the Newton ladder below ``options.large_grid``, whose
     solution is only the next level's start) the Newton iterate itself, converged where its
     set settled."""
     t0 = time.perf_counter()
     if half is None:
         half = _half_grid(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov,
-                          newton=True)
+                          newton=True, options=options)
     fb_start = p0
     if half is not None and half.converged:
         fb_start = np.where(surface.contact_allowed, _prolonged(half.pressure_Pa), 0.0)
     p_fb, steps, krylov, res, why = fischer_burmeister(surface, kernel, mean_pressure_Pa,
-                                                       fb_start, settle=SETTLE)
+                                                       fb_start, settle=options.settle,
+                                                       options=options)
     # the Newton iterate's support as the start; tiny pressures are noise of the smoothed
     # complementarity, not contact
     start = np.where(p_fb > 1e-6 * p_fb.max(), p_fb, 0.0)
@@ -964,13 +946,14 @@ def _newton_rescue(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, to
         return _finish(kernel, surface, start, "fischer-burmeister", t0, steps + krylov, 0, res,
                        why in ("converged", "set settled"), []), steps, krylov, res, why
     fin = active_set(surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0=start,
-                     rescue=False)
+                     rescue=False, options=options)
     return fin, steps, krylov, res, why
 
 
 def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: float = 1e-8,
                max_outer: int = 60, max_krylov: int = 3000,
-               p0: NDArray | None = None, rescue: bool = True) -> ContactSolution:
+               p0: NDArray | None = None, rescue: bool = True,
+               options: SolverOptions = DEFAULT_OPTIONS) -> ContactSolution:
     """Contact for a non-symmetric (moving-frame viscoelastic) operator: active set + GMRES.
 
     Should the set not settle on a non-symmetric kernel (``rescue``), the contact set is found
@@ -984,7 +967,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     N = h.size
     half = None
     if p0 is None or not np.any(p0 > 0):
-        p0, half, newton = _start(surface, kernel, mean_pressure_Pa, tol)
+        p0, half, newton = _start(surface, kernel, mean_pressure_Pa, tol, options=options)
         # a half grid whose own set cycled predicts the same here: straight to the Newton
         # rescue, as where the start's set is displaced by the loss (the Newton ladder)
         direct = rescue and (newton or (half is not None
@@ -998,9 +981,9 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     iters, residual, krylov_ok = 0, 0.0, True
     # with a rescue to hand, a set whose GMRES solves crawl goes to it early (the largest
     # converging case measured, E∞/E0 = 1000 at vτ/a = 1e-4 on 256², used 168); without, all
-    budget = KRYLOV_BUDGET if rescue and not kernel.real else 3 * max_krylov
+    budget = options.krylov_budget if rescue and not kernel.real else 3 * max_krylov
     z_prev = None
-    last_iterations = FIRST_ITERATIONS
+    last_iterations = options.first_iterations
     p = np.zeros(h.shape)
     history: list[int] = []
     best_wrong, best_at, stalled = 1 << 62, 0, False
@@ -1028,8 +1011,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             return np.concatenate([K_C(z[:n]) - z[n], [kappa * z[:n].sum() / N]])
 
         # dense where its LU costs less than the GMRES iterations the last solve took
-        dense = _dense_is_cheaper(n, N, last_iterations)
-        inverse = [None if dense else SetInverse(kernel, C, band=banded)]
+        dense = _dense_is_cheaper(n, N, last_iterations, options)
+        inverse = [None if dense else SetInverse(kernel, C, band=banded, options=options)]
 
         def pre(r, n=n, inverse=inverse):
             # the exact inverse of the bordered operator in full contact: the mean-free part
@@ -1064,21 +1047,21 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             rtol = tol if loose is None else loose
             for _ in range(4):  # GMRES tests the preconditioned residual: check the true one
                 # the band costs an LU per set and two more FFTs per iteration: a complex
-                # kernel tries the plain inverse for BAND_AFTER iterations first
+                # kernel tries the plain inverse for options.band_after iterations first
                 plain = not banded and not kernel.real
                 cap = max(1, min(max_krylov, budget - iters - count[0]) // restart)
                 before = count[0]
                 z, info = gmres(A, rhs, x0=z, rtol=rtol,
-                                restart=min(restart, BAND_AFTER) if plain else restart,
+                                restart=min(restart, options.band_after) if plain else restart,
                                 maxiter=1 if plain else cap, M=M, callback=cb,
                                 callback_type="pr_norm")
                 residual = float(np.linalg.norm(mv(z) - rhs) / np.linalg.norm(rhs))
                 if residual <= 10 * rtol:
                     break
                 if plain:
-                    if count[0] - before >= BAND_AFTER:  # it crawls (a stiff set): the band
+                    if count[0] - before >= options.band_after:  # it crawls (a stiff set): the band
                         banded = True  # from here on
-                        inverse[0] = SetInverse(kernel, C)
+                        inverse[0] = SetInverse(kernel, C, options=options)
                 elif info > 0:  # the iteration cap spent
                     break
             iters += count[0]
@@ -1109,17 +1092,17 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         # a start set that is misplaced, not merely too large: shrinking it (the first leave
         # step) pushes penetration elsewhere, several times more of it; leave-first updates
         # move such a set a fringe at a time and end up cycling (measured over 52 runs: the
-        # growth, in units of MISPLACED × the first count + 0.5 % of the set, is ≤ 0.4 where
+        # growth, in units of options.misplaced × the first count + 0.5 % of the set, is ≤ 0.4 where
         # the set settled and 1.6–3.1 where it cycled)
         if (rescue and not kernel.real and outer == 2 and first_join and leave.any()
-                and n_join >= MISPLACED * first_join + 0.005 * C.sum()):
+                and n_join >= options.misplaced * first_join + 0.005 * C.sum()):
             stalled = misplaced = True
             break
         if outer == 1 and leave.any():
             first_join = n_join
         if wrong < best_wrong:
             best_wrong, best_at = wrong, outer
-        elif outer - best_at >= PATIENCE:  # cycling: the count of wrong points stopped falling
+        elif outer - best_at >= options.patience:  # cycling: the wrong points stopped falling
             stalled = True
             break
         # points with tension leave first; penetrating points join only once none leaves
@@ -1142,7 +1125,7 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
             why = (f"the start's set is misplaced: shrinking it raised the penetrating points "
                    f"from {first_join} to {n_join} (sizes {history})")
         elif stalled:
-            why = (f"the contact set cycles: {PATIENCE} updates without fewer wrong points "
+            why = (f"the contact set cycles: {options.patience} updates without fewer wrong points "
                    f"(sizes {history[-4:]}; best {best_wrong} points with tension or "
                    f"penetration)")
         else:
@@ -1157,7 +1140,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
     p = np.clip(p, 0.0, None)
     if not converged and rescue and not kernel.real:
         fin, steps, fb_krylov, fb_res, fb_why = _newton_rescue(
-            surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0, half)
+            surface, kernel, mean_pressure_Pa, tol, max_outer, max_krylov, p0, half,
+            options=options)
         note = (f"after {fin.outer_iterations} set updates from {steps} Fischer–Burmeister "
                 f"Newton steps (rms φ {fb_res:.1e} of the load, {fb_why})")
         return replace(fin, solver="active-set gmres + fischer-burmeister",
@@ -1172,7 +1156,8 @@ def active_set(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
 
 def solve_contact(surface: Surface, material: Prony, mean_pressure_Pa: float,
                   velocity_m_s: float = 0.0, tol: float = 1e-8,
-                  p0: NDArray | None = None, method: str = "auto") -> ContactSolution:
+                  p0: NDArray | None = None, method: str = "auto",
+                  options: SolverOptions = DEFAULT_OPTIONS) -> ContactSolution:
     """Load-controlled contact.
 
     ``method="auto"``: the active-set GMRES solver (its preconditioner, the whole-window
@@ -1210,7 +1195,7 @@ def solve_contact(surface: Surface, material: Prony, mean_pressure_Pa: float,
 
             raise InputError("Polonsky–Keer needs a real modulus (elastic, or no sliding)")
         return polonsky_keer(surface, kernel, mean_pressure_Pa, tol, p0=p0)
-    sol = active_set(surface, kernel, mean_pressure_Pa, tol, p0=p0)
+    sol = active_set(surface, kernel, mean_pressure_Pa, tol, p0=p0, options=options)
     if not sol.converged and kernel.real and method == "auto":  # the robust elastic fallback
         pk = polonsky_keer(surface, kernel, mean_pressure_Pa, tol, p0=sol.pressure_Pa)
         pk.warnings.insert(0, "active set did not converge; Polonsky–Keer took over")

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from pipeline.contact import solver as contact_solver
 from pipeline.contact.dissipation import friction
+from pipeline.contact.options import DEFAULT_OPTIONS
 from pipeline.contact.solver import Kernel, active_set, loss_dominance, polonsky_keer, solve_contact
 from pipeline.contact.surfaces import asperities, sinusoid, sphere
 from pipeline.errors import InputError
@@ -207,23 +209,24 @@ def test_a_stripe_contact_on_a_glassy_solid_stays_stable(v_tau_over_a):
     assert np.max(np.ptp(sol.pressure_Pa, axis=0)) < 1e-6 * sol.pressure_Pa.max()
 
 
-def test_coarse_grid_start_near_the_loss_peak(monkeypatch):
+def test_coarse_grid_start_near_the_loss_peak():
     """Where the loss dominates at the contact's scale (E∞/E0 = 1000, vτ/a = 1e-2) the Re E*
     start is several times too large; the start from the half grid reaches the same contact
     in fewer set updates."""
+    opt = DEFAULT_OPTIONS
     s, pbar, m, v = _sls_sphere(128, 1e-2)
     k = Kernel(s, m, v)
     start = polonsky_keer(s, k.symmetric(), pbar, tol=1e-3).pressure_Pa
-    assert loss_dominance(k, start) > contact_solver.LOSS_DOMINANCE
+    assert loss_dominance(k, start) > opt.loss_dominance
     # the test is made on the half grid's Re E* contact: the measure is the fine grid's
     half = contact_solver._coarsened(s)
     kh = Kernel(half, m, v)
     half_start = polonsky_keer(half, kh.symmetric(), pbar, tol=1e-3).pressure_Pa
     assert loss_dominance(kh, half_start) == pytest.approx(loss_dominance(k, start), rel=0.01)
-    coarse = solve_contact(s, m, pbar, v, tol=1e-8)
-    monkeypatch.setattr(contact_solver, "LOSS_DOMINANCE", np.inf)  # force the Re E* start
-    monkeypatch.setattr(contact_solver, "LOSS_SHIFT", np.inf)  # and the active set on it
-    fine = solve_contact(s, m, pbar, v, tol=1e-8)
+    coarse = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
+    opt = replace(opt, loss_dominance=np.inf)  # force the Re E* start
+    opt = replace(opt, loss_shift=np.inf)  # and the active set on it
+    fine = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert coarse.converged and fine.converged
     assert np.max(np.abs(coarse.pressure_Pa - fine.pressure_Pa)) < 1e-6 * fine.pressure_Pa.max()
     assert coarse.outer_iterations < fine.outer_iterations
@@ -252,89 +255,93 @@ def test_loss_dominated_band_is_rescued_by_newton():
     assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
 
 
-def test_a_misplaced_start_goes_to_newton_at_once(monkeypatch):
+def test_a_misplaced_start_goes_to_newton_at_once():
     """E∞/E0 = 1000 at vτ/a = 3e-3 on 64² (without a half grid): shrinking the Re E*
     start's set raises the penetrating points from 2 to 28, so the set is misplaced; the
     Newton rescue takes over after 2 updates instead of after the active set has cycled
     through 17, and finds the same contact.  A speed where the set settles keeps to the
     active set."""
-    monkeypatch.setattr(contact_solver, "COARSE_MIN", 64)  # no half grid for 64²
+    opt = DEFAULT_OPTIONS
+    opt = replace(opt, coarse_min=64)  # no half grid for 64²
     s, pbar, m, v = _sls_sphere(64, 3e-3)
-    sol = solve_contact(s, m, pbar, v, tol=1e-8)
+    sol = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
     assert sol.outer_iterations <= 5  # measured 3; an edge point may flip on another CPU
-    monkeypatch.setattr(contact_solver, "MISPLACED", np.inf)
-    slow = solve_contact(s, m, pbar, v, tol=1e-8)
+    opt = replace(opt, misplaced=np.inf)
+    slow = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert slow.converged and slow.outer_iterations > max(10, 2 * sol.outer_iterations)
     assert np.max(np.abs(sol.pressure_Pa - slow.pressure_Pa)) < 1e-6 * slow.pressure_Pa.max()
-    monkeypatch.undo()
+    opt = DEFAULT_OPTIONS
     s, pbar, m, v = _sls_sphere(128, 1.0)
-    settles = solve_contact(s, m, pbar, v, tol=1e-8)
+    settles = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert settles.converged and settles.solver == "active-set gmres"
 
 
-def test_a_displaced_start_goes_up_the_newton_ladder(monkeypatch):
+def test_a_displaced_start_goes_up_the_newton_ladder():
     """E∞/E0 = 1000 at vτ/a = 3e-4 on 128²: the loss measure of the Re E* start lies between
     LOSS_SHIFT and LOSS_DOMINANCE (a set displaced by the loss, not far too large).  The
     Newton ladder (64² then 128²) finds the contact with no trial set updates, where the
     active set shrinks the start a fringe per update and cycles (measured: 6 updates)
     before its rescue; the same pressures, load balance and complementarity."""
+    opt = DEFAULT_OPTIONS
     s, pbar, m, v = _sls_sphere(128, 3e-4)
     k = Kernel(s, m, v)
     start = polonsky_keer(s, k.symmetric(), pbar, tol=1e-3).pressure_Pa
-    assert contact_solver.LOSS_SHIFT < loss_dominance(k, start) <= contact_solver.LOSS_DOMINANCE
-    sol = solve_contact(s, m, pbar, v, tol=1e-8)
+    assert opt.loss_shift < loss_dominance(k, start) <= opt.loss_dominance
+    sol = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
     assert sol.outer_iterations <= 2  # the finish only
     assert sol.pressure_Pa.mean() == pytest.approx(pbar, rel=1e-6)
     assert np.all(sol.gap_m[~sol.contact] > -1e-8 * np.ptp(s.height_m))
     assert np.max(np.abs(sol.gap_m[sol.contact])) < 1e-6 * np.ptp(s.height_m)
-    monkeypatch.setattr(contact_solver, "LOSS_SHIFT", np.inf)  # the active set first
-    slow = solve_contact(s, m, pbar, v, tol=1e-8)
+    opt = replace(opt, loss_shift=np.inf)  # the active set first
+    slow = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert slow.converged and slow.outer_iterations >= 4  # measured 6; the ladder needs ≤ 2
     assert np.max(np.abs(sol.pressure_Pa - slow.pressure_Pa)) < 1e-6 * slow.pressure_Pa.max()
 
 
-def test_set_inverse_is_the_block_inverse_identity(monkeypatch):
+def test_set_inverse_is_the_block_inverse_identity():
     """(K_CC)⁻¹ = H_CC − H_CO (H_OO)⁻¹ H_OC with H = K⁻¹ the whole window's inverse: with the
     band grown over the whole exterior the set's inverse is exact (up to the mean, which the
     load row fixes), on a stiff non-symmetric kernel; an elastic kernel gets no band."""
+    opt = DEFAULT_OPTIONS
     s = sphere(1e-3, 32, 10e-3)
     k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
     X, Y = np.meshgrid(s.x_m, s.y_m)
     C = np.hypot(X, Y) < 0.25e-3
     g = np.random.default_rng(0).normal(size=C.sum())
     g -= g.mean()
-    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 40)
-    monkeypatch.setattr(contact_solver, "BAND_MAX", 10**9)
+    opt = replace(opt, band_width=40)
+    opt = replace(opt, band_max=10**9)
     f = np.zeros(C.shape)
     for single, bound in ((False, 1e-10), (True, 1e-4)):  # the LU in double, single precision
-        inverse = contact_solver.SetInverse(k, C, single=single)
+        inverse = contact_solver.SetInverse(k, C, single=single, options=opt)
         assert inverse.bidx.size == (~C).sum()
         f[C] = inverse(g)
         u = k(f)[C]
         assert np.max(np.abs(u - u.mean() - g)) < bound * np.max(np.abs(g)), single
     # without the band the restriction of H is far from the inverse on such a set
-    f[C] = contact_solver.SetInverse(k, C, band=False)(g)
+    f[C] = contact_solver.SetInverse(k, C, band=False, options=opt)(g)
     u = k(f)[C]
     assert np.max(np.abs(u - u.mean() - g)) > 0.3 * np.max(np.abs(g))
-    assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C).lu is None
+    assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C, options=opt).lu is None
 
 
-def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance(monkeypatch):
+def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance():
     """Soft points carry a compliance λ on the diagonal (the edge rows of a Newton system):
     with the band grown over the whole exterior, the set's inverse is exactly that of
     (K + diag λ) on the set and the soft points (up to the mean), on a stiff non-symmetric
     kernel; λ from K(0) to the cut-off SOFT_MAX K(0)."""
+    opt = DEFAULT_OPTIONS
     s = sphere(1e-3, 32, 10e-3)
     k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
     X, Y = np.meshgrid(s.x_m, s.y_m)
     r = np.hypot(X, Y)
     C, soft = r < 0.2e-3, (r >= 0.2e-3) & (r < 0.26e-3)
-    lam = float(k.real_space.flat[0]) * np.geomspace(1.0, contact_solver.SOFT_MAX, soft.sum())
-    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 40)
-    monkeypatch.setattr(contact_solver, "BAND_MAX", 10**9)
-    inverse = contact_solver.SetInverse(k, C, soft=(soft, lam))
+    lam = float(k.real_space.flat[0]) * np.geomspace(1.0, opt.soft_max, soft.sum())
+    opt = replace(opt, band_width=40)
+    opt = replace(opt, band_max=10**9)
+    inverse = contact_solver.SetInverse(k, C, soft=(soft, lam), options=opt)
     core = C | soft
     assert inverse.bidx.size == (~C).sum()  # the exterior and the soft points
     g = np.random.default_rng(1).normal(size=core.sum())
@@ -346,7 +353,7 @@ def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance(monkeypatc
     u = (k(f) + lam_map * f)[core]
     assert np.max(np.abs(u - u.mean() - g)) < 1e-9 * np.max(np.abs(g))
     # the soft points counted as contact (λ = 0) give a different, worse inverse
-    f[core] = contact_solver.SetInverse(k, core)(g)
+    f[core] = contact_solver.SetInverse(k, core, options=opt)(g)
     u = (k(f) + lam_map * f)[core]
     assert np.max(np.abs(u - u.mean() - g)) > 0.05 * np.max(np.abs(g))
 
@@ -356,43 +363,46 @@ def test_dense_solves_only_where_cheaper_than_the_krylov_iterations():
     128² (about 10 iterations; the LU costs as much as 200) goes to GMRES, a small set on 64²
     to the LU, and a 1000-point set whose last solve crawled through 300 iterations to the
     LU too; nothing beyond DENSE_MAX."""
-    assert not contact_solver._dense_is_cheaper(1400, 128**2, 10)
-    assert contact_solver._dense_is_cheaper(250, 64**2, contact_solver.FIRST_ITERATIONS)
-    assert contact_solver._dense_is_cheaper(1000, 64**2, 300)
-    assert not contact_solver._dense_is_cheaper(contact_solver.DENSE_MAX + 1, 512**2, 10**6)
+    opt = DEFAULT_OPTIONS
+    assert not contact_solver._dense_is_cheaper(1400, 128**2, 10, opt)
+    assert contact_solver._dense_is_cheaper(250, 64**2, opt.first_iterations, opt)
+    assert contact_solver._dense_is_cheaper(1000, 64**2, 300, opt)
+    assert not contact_solver._dense_is_cheaper(opt.dense_max + 1, 512**2, 10**6, opt)
 
 
-def test_band_pieces_precondition_a_many_spot_contact(monkeypatch):
+def test_band_pieces_precondition_a_many_spot_contact():
     """Caps on a plane, the rubber reaching the plane, E∞/E0 = 1000 at 0.1 µm/s: the set is
     some forty spots whose trial pressures the plain inverse cannot precondition (GMRES does
     not converge in 900 iterations); the band, one dense LU per spot's ring, converges in
     ≤ 300 (measured 80).  Even where the whole band exceeds BAND_MAX its pieces are kept."""
+    opt = DEFAULT_OPTIONS
     s = asperities(1e-6, 128, 30e12, 40e-9, 30e-9, 5e-9, seed=1, caps_only=False)
     m, v, pbar = sls(1000), 1e-7, 0.3e6
-    ref = solve_contact(s, m, pbar, v, tol=1e-8)
+    ref = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert ref.converged
     k = Kernel(s, m, v)
-    inverse = contact_solver.SetInverse(k, ref.contact)
+    inverse = contact_solver.SetInverse(k, ref.contact, options=opt)
     assert len(inverse.pieces) > 20 and inverse.bidx.size > 1000
-    monkeypatch.setattr(contact_solver, "BAND_MAX", 1000)  # smaller than the whole band
-    assert contact_solver.SetInverse(k, ref.contact).bidx.size > 1000
-    monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)
+    opt = replace(opt, band_max=1000)  # smaller than the whole band
+    assert contact_solver.SetInverse(k, ref.contact, options=opt).bidx.size > 1000
+    opt = replace(opt, dense_max=0)
     start = ref.contact.astype(float)
-    banded = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False)
+    banded = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False, options=opt)
     assert banded.converged and banded.iterations <= 300
     # GMRES stopped at rtol 1e-8 against the reference solve: measured 0.5e-6, a wrong set
     # moves p by 1e-2
     assert np.max(np.abs(banded.pressure_Pa - ref.pressure_Pa)) < 1e-5 * ref.pressure_Pa.max()
-    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)
-    plain = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False)
+    opt = replace(opt, band_width=0)
+    plain = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False, options=opt)
     assert not plain.converged and plain.warnings
 
 
-def test_a_long_band_is_cut_into_arcs_that_keep_it_whole(monkeypatch):
+def test_a_long_band_is_cut_into_arcs_that_keep_it_whole():
     """A band beyond BAND_MAX (a long contact edge: 512² at the loss peak, whose first Newton
     system without a band took 246 GMRES iterations, 32 with its arcs) is cut along tiles
     into arcs that each fit, none dropped; those arcs precondition the stiff set's solve
     nearly as well as the whole band's LU (E∞/E0 = 1000 at vτ/a = 1e-3, 128²)."""
+    opt = DEFAULT_OPTIONS
     X, Y = np.meshgrid(np.arange(512), np.arange(512))
     r = np.hypot(X - 256, Y - 256)
     ring = (r > 100) & (r < 103)
@@ -403,21 +413,21 @@ def test_a_long_band_is_cut_into_arcs_that_keep_it_whole(monkeypatch):
     assert np.array_equal(cut > 0, ring)  # every point kept, the outside left at 0
     assert contact_solver._tiled(labels, 5000) is labels  # a piece that fits stays whole
     s, pbar, m, v = _sls_sphere(128, 1e-3)
-    ref = solve_contact(s, m, pbar, v, tol=1e-8)
+    ref = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     k = Kernel(s, m, v)
-    monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)  # GMRES on the whole set
+    opt = replace(opt, dense_max=0)  # GMRES on the whole set
     start = ref.contact.astype(float)
-    whole = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
-    monkeypatch.setattr(contact_solver, "BAND_MAX", 100)
-    inverse = contact_solver.SetInverse(k, ref.contact)
+    whole = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
+    opt = replace(opt, band_max=100)
+    inverse = contact_solver.SetInverse(k, ref.contact, options=opt)
     assert len(inverse.pieces) >= 3 and max(i.size for i in inverse.pieces) <= 100
     band = sum(i.size for i in inverse.pieces)
-    monkeypatch.setattr(contact_solver, "BAND_MAX", 10**9)
-    assert band == contact_solver.SetInverse(k, ref.contact).bidx.size
-    monkeypatch.setattr(contact_solver, "BAND_MAX", 100)
-    arcs = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
-    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)
-    plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    opt = replace(opt, band_max=10**9)
+    assert band == contact_solver.SetInverse(k, ref.contact, options=opt).bidx.size
+    opt = replace(opt, band_max=100)
+    arcs = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
+    opt = replace(opt, band_width=0)
+    plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
     assert whole.converged and arcs.converged and plain.converged
     # measured: 38, 54 and 166 iterations
     assert arcs.iterations < 2 * whole.iterations and 2 * arcs.iterations < plain.iterations, \
@@ -483,9 +493,10 @@ def test_set_kernel_on_a_sub_window_is_exact():
         assert np.max(np.abs(K_C(p) - u)) < 1e-12 * np.max(np.abs(u))
 
 
-def test_cropped_set_inverse_is_translation_invariant(monkeypatch):
+def test_cropped_set_inverse_is_translation_invariant():
     """H's sub-window follows the set across the periodic window's edge: the same set shifted
     by half the window (so that it wraps) gets the same preconditioned pressures."""
+    opt = DEFAULT_OPTIONS
     assert contact_solver._circular_extent(np.array([1, 0, 0, 0, 1, 1], bool)) == (4, 3)
     labels, count = contact_solver._periodic_label(np.array([1, 1, 0, 0, 1, 0, 1], bool))
     assert count == 2 and labels[0] == labels[1] == labels[6] != labels[4]
@@ -494,13 +505,13 @@ def test_cropped_set_inverse_is_translation_invariant(monkeypatch):
     k = Kernel(s, sls(1000), 1e-3 * (1e-3 / 6) / TAU)
     X, Y = np.meshgrid(s.x_m, s.y_m)
     C = np.hypot(X, Y) < 0.12e-3
-    monkeypatch.setattr(contact_solver, "CROP_MARGIN", 4)
+    opt = replace(opt, crop_margin=4)
     g = np.zeros(C.shape)
     g[C] = np.random.default_rng(1).normal(size=C.sum())
     out = []
     for shift in (0, n // 2):
         Cs, gs = np.roll(C, shift, axis=(0, 1)), np.roll(g, shift, axis=(0, 1))
-        inverse = contact_solver.SetInverse(k, Cs)
+        inverse = contact_solver.SetInverse(k, Cs, options=opt)
         assert inverse.sub_shape[0] < n
         f = np.zeros(C.shape)
         f[Cs] = inverse(gs[Cs])
@@ -508,25 +519,26 @@ def test_cropped_set_inverse_is_translation_invariant(monkeypatch):
     assert np.max(np.abs(out[1] - out[0])) < 1e-9 * np.max(np.abs(out[0]))
 
 
-def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
+def test_band_cuts_the_krylov_work_on_a_loss_dominated_set():
     """E∞/E0 = 1000 at vτ/a = 1e-3, the converged contact set solved by GMRES from a uniform
     pressure: the exterior band takes the iterations down more than 2.5× (measured 166 → 44)
     to the same pressure, also with H on a cropped sub-window."""
+    opt = DEFAULT_OPTIONS
     n = 128
     s, pbar, m, v = _sls_sphere(n, 1e-3)
-    ref = solve_contact(s, m, pbar, v, tol=1e-8)
+    ref = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     k = Kernel(s, m, v)
-    monkeypatch.setattr(contact_solver, "DENSE_MAX", 0)  # GMRES on the whole set
+    opt = replace(opt, dense_max=0)  # GMRES on the whole set
     start = ref.contact.astype(float)
-    monkeypatch.setattr(contact_solver, "CROP_MARGIN", n)  # H on the whole window
-    assert contact_solver.SetInverse(k, ref.contact).sub_shape == [n, n]
-    banded = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    opt = replace(opt, crop_margin=n)  # H on the whole window
+    assert contact_solver.SetInverse(k, ref.contact, options=opt).sub_shape == [n, n]
+    banded = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
     # H on a sub-window 4 cells beyond the band: as good a preconditioner
-    monkeypatch.setattr(contact_solver, "CROP_MARGIN", 4)
-    assert contact_solver.SetInverse(k, ref.contact).sub_shape[0] <= n // 2
-    cropped = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
-    monkeypatch.setattr(contact_solver, "BAND_WIDTH", 0)  # no band
-    plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False)
+    opt = replace(opt, crop_margin=4)
+    assert contact_solver.SetInverse(k, ref.contact, options=opt).sub_shape[0] <= n // 2
+    cropped = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
+    opt = replace(opt, band_width=0)  # no band
+    plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
     assert banded.converged and plain.converged and cropped.converged
     # started on the converged set, each confirms it at once (≤ 2 updates: a point on the
     # set's edge may flip in the last bits on another CPU)
@@ -538,24 +550,26 @@ def test_band_cuts_the_krylov_work_on_a_loss_dominated_set(monkeypatch):
         assert np.max(np.abs(sol.pressure_Pa - ref.pressure_Pa)) < 1e-6 * ref.pressure_Pa.max()
 
 
-@pytest.mark.parametrize("dense_max", [contact_solver.NEWTON_DENSE_MAX, 0])  # dense, GMRES
-def test_fischer_burmeister_newton_solves_hertz(monkeypatch, dense_max):
+@pytest.mark.parametrize("dense_max", [DEFAULT_OPTIONS.newton_dense_max, 0])  # dense, GMRES
+def test_fischer_burmeister_newton_solves_hertz(dense_max):
     """On a symmetric (elastic) problem the Newton iteration reaches the active set's contact
     (to its line search's floor) from a uniform pressure on a disc 1.5 × (too large) or
     0.6 × (too small) the Hertz radius."""
+    opt = DEFAULT_OPTIONS
     s, W, pbar, R = _hertz_case(64)
     k = Kernel(s, elastic(E, NU), 0.0)
-    ref = active_set(s, k, pbar, tol=1e-10)
-    monkeypatch.setattr(contact_solver, "NEWTON_DENSE_MAX", dense_max)
+    ref = active_set(s, k, pbar, tol=1e-10, options=opt)
+    opt = replace(opt, newton_dense_max=dense_max)
     X, Y = np.meshgrid(s.x_m, s.y_m)
     a = hertz_sphere(W, R, E, NU).radius_m
     for f in (1.5, 0.6):
         p, steps, _, res, why = contact_solver.fischer_burmeister(
-            s, k, pbar, (np.hypot(X, Y) < f * a).astype(float), tol=1e-9)
+            s, k, pbar, (np.hypot(X, Y) < f * a).astype(float), tol=1e-9, options=opt)
         assert why in ("converged", "line search") and res < 1e-4 and steps < 60, (why, res)
         assert np.max(np.abs(p - ref.pressure_Pa)) < 1e-3 * ref.pressure_Pa.max()
         # its support is the contact set: the active set confirms it in one or two updates
-        fin = active_set(s, k, pbar, tol=1e-10, p0=np.where(p > 1e-6 * p.max(), p, 0.0))
+        fin = active_set(s, k, pbar, tol=1e-10, p0=np.where(p > 1e-6 * p.max(), p, 0.0),
+                         options=opt)
         assert fin.converged and fin.outer_iterations <= 2
         assert np.max(np.abs(fin.pressure_Pa - ref.pressure_Pa)) < 1e-8 * ref.pressure_Pa.max()
 
