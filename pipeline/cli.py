@@ -51,7 +51,7 @@ def run_summary(stages: list[dict], out: Path) -> list[str]:
     lines = []
     if "friction" in by:
         f = by["friction"]
-        lines.append(f"τ̄ = F_T/A = {f['tau_mean_Pa'] / 1e6:.4g} ± {f['tau_mean_sd_Pa'] / 1e6:.2g}"
+        lines.append(f"τ̄ = F_T/A = {f['tau_mean_Pa'] / 1e6:.3f} ± {f['tau_mean_sd_Pa'] / 1e6:.3f}"
                      f" MPa (area: {f['area_source'].split(' (')[0]})")
     if "invert" in by and "shear_pressure_law" in by["invert"]:
         w = by["invert"]["shear_pressure_law"]

@@ -393,8 +393,9 @@ def check_stage_against_markers(offsets_m: NDArray, frame_times_s: NDArray,
             f"{source}: stage_position_m disagrees with the markers: over steady sliding the "
             f"block moves {drift:+.3g} m/s against the stage sensor "
             f"({100 * drift / velocity_m_s:+.1f} % of [sliding] velocity_m_s = "
-            f"{velocity_m_s:g} m/s); check the sensor's scale, the column's units and "
-            "[inputs] first_frame_time_s")
+            f"{velocity_m_s:g} m/s); check the sensor's scale and the column's units, "
+            "[camera] pixel_size_m (the markers' metres) and frame_rate_Hz, and [inputs] "
+            "first_frame_time_s")
 
 
 # --- 5. gridding ----------------------------------------------------------------------------
@@ -683,8 +684,13 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
     steady, plateau, steady_source = steady_frames(frame_times_s, force_log, spread,
                                                    steady_tolerance)
     if steady.sum() == 0:
-        raise InputError("no frame lies in steady sliding; the stack ends before the "
-                         f"plateau ({plateau.warning or 'no plateau'})")
+        where = str(force_log.path) if force_log is not None else stack_source
+        raise InputError(
+            f"{where}: no frame lies in steady sliding: the frames span "
+            f"{frame_times_s[0]:.4g}–{frame_times_s[-1]:.4g} s ([camera] frame_rate_Hz, "
+            f"[inputs] first_frame_time_s), steady sliding is {plateau.start_s:.4g}–"
+            f"{plateau.end_s:.4g} s ({plateau.warning or 'the plateau of the friction force'})"
+            "; the stack ends before it or the clocks disagree")
     keep = steady[samples.frame]
     steady_samples = Samples(**{k: getattr(samples, k)[keep] for k in
                                 ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")})

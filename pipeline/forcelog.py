@@ -84,7 +84,7 @@ def read_force_log(path: str | Path) -> ForceLog:
         bad = np.flatnonzero(~np.isfinite(v))
         if bad.size:
             raise InputError(f"{path}: column {c}, data row {bad[0] + 1}: "
-                             f"{df[c].iloc[bad[0]]!r} is not a finite number")
+                             f"'{df[c].iloc[bad[0]]}' is not a finite number")
         out[c] = v
     if len(df) < 3:
         raise InputError(f"{path}: {len(df)} rows; a force log needs at least 3")

@@ -951,14 +951,15 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             warnings.append("the discrepancy principle cannot be met with the reported "
                             "uncertainty (σ too small or too large for this misfit): λ by GCV")
         chi2n = sh.chi2 / sh.n_data
-        if not 1 / CHI2_FAR <= chi2n <= CHI2_FAR:
-            cause = ("the displacement σ is too small (errors shared along a marker's track, "
-                     "a lossy codec, fixed-pattern noise) or the elastic model misses the data "
-                     "(a wrong modulus, finite thickness, large strains)" if chi2n > 1 else
-                     "the displacement σ is too large (the maps are smoother than the data "
-                     "allow)")
-            warnings.append(f"χ²/n = {chi2n:.3g} is far from 1: {cause}; the maps' error bars "
-                            "and the friction law's z-scores are not to be trusted")
+        # only the high side speaks: a small χ² is also what an underdetermined fit gives
+        # (fewer data than traction cells: a tiny field), whatever the σ
+        if chi2n > CHI2_FAR:
+            warnings.append(
+                f"χ²/n = {chi2n:.3g} is far above 1: the displacement σ is too small (errors "
+                "shared along a marker's track, a lossy codec, fixed-pattern noise) or the "
+                "elastic model misses the data (a wrong modulus, finite thickness, large "
+                "strains); the maps' error bars and the friction law's z-scores are not to be "
+                "trusted")
         info.update({"lambda": sh.lam, "lambda_rule": sh.lam_rule, "chi2": sh.chi2,
                      "n_data": sh.n_data, "chi2_per_datum": chi2n,
                      "iterations": sh.iterations, "converged": sh.converged,
@@ -1006,8 +1007,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
 
 # --- the stage: a scene's field into stress maps --------------------------------------------
 
-# χ²/n of the shear maps beyond this factor from 1 is a loud warning: the discrepancy
-# principle puts it at 1 when the σ are right, GCV near 1 when they are roughly right.
+# χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
+# 1 when the σ are right, GCV near 1 when they are roughly right.
 CHI2_FAR = 3.0
 
 PRESET_METHODS: dict[str, dict] = {
@@ -1115,6 +1116,8 @@ def invert_scene(scene, field, force_log=None,
 
     check_plausible(field, pitch_m=scene.markers.pitch_m, contact_radius_m=a,
                     source=field_source)
+    if load.friction_force_N is not None:
+        _check_field_sign(field, a, load, field_source)
     use_force = st.use_force_log and load.friction_force_N is not None
     cfg = PRESET_METHODS[scene.info.preset]
     out = invert_displacement(
@@ -1134,8 +1137,55 @@ def invert_scene(scene, field, force_log=None,
                  "force_constraint": use_force})
     if load.warning:
         info["warnings"] = [*info["warnings"], f"force log: {load.warning}"]
+    if load.friction_force_N is not None:
+        _check_force_balance(info, load, field_source)
     return StressMap(**{**{k: getattr(out, k) for k in (*STRESS_KEYS, "support_mask")},
                         "info": info})
+
+
+def _check_field_sign(field, contact_radius_m: float, load: MeasuredLoad,
+                      source: str) -> None:
+    """With a force log the field is measured against the stage (the rigid block), so under
+    the lens the rubber's surface is dragged along the friction force: u_x has its sign.  A
+    median u_x inside the contact of the other sign, beyond 5 median standard errors, is a
+    flipped field (an error: the maps would be the mirror of the truth)."""
+    X, Y = np.meshgrid(field.x_m, field.y_m)
+    inside = field.mask & (np.hypot(X, Y) < contact_radius_m)
+    if inside.sum() < 5:
+        return
+    ux = float(np.median(field.ux_m[inside]))
+    sd = float(np.median(field.sigma_m[inside]))
+    if ux * load.friction_force_N < 0 and abs(ux) > 5 * sd:
+        raise InputError(
+            f"{source}: inside the contact the median u_x is {ux:+.3g} m, against the force "
+            f"log's friction force on the rubber ({load.friction_force_N:+.4g} N): the field's "
+            "sign is flipped (u is the marker's image position minus its reference, lens "
+            "frame, the rubber sliding towards +x)")
+
+
+def _check_force_balance(info: dict, load: MeasuredLoad, source: str) -> None:
+    """The maps' net shear against the force log's friction force.
+
+    The draft path restores the measured force by a uniform correction, so the field's own
+    force is the maps' minus that correction.  Opposite signs beyond 5 sd are a flipped field
+    (an error: every map would be the mirror of the truth); a disagreement beyond 5 sd and
+    10 % is a loud warning (the modulus, the contact or the field's calibration is off).
+    """
+    F_maps = float(info["friction_force_N"][0])
+    F_field = F_maps - float((info.get("force_correction_N") or [0.0])[0])
+    F_log, sd = float(load.friction_force_N), float(load.friction_force_sd_N)
+    if F_field * F_log < 0 and abs(F_field) > 5 * sd:
+        raise InputError(
+            f"{source}: the field's shear pushes the rubber with {F_field:+.4g} N where the "
+            f"force log's friction force is {F_log:+.4g} ± {sd:.2g} N: the field's sign is "
+            "flipped (u is the marker's image position minus its reference, lens frame, the "
+            "rubber sliding towards +x)")
+    if abs(F_field - F_log) > max(5 * sd, 0.1 * abs(F_log)):
+        info["warnings"] = [*info["warnings"], (
+            f"the field's net shear ({F_field:+.4g} N) disagrees with the force log's "
+            f"friction force ({F_log:+.4g} ± {sd:.2g} N) by "
+            f"{100 * (F_field / F_log - 1):+.0f} %: check [substrate] youngs_modulus_Pa, the "
+            "contact and the field's calibration")]
 
 
 __all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad", "PRESET_METHODS",

@@ -540,6 +540,8 @@ def _resolve_effects(info: SceneInfo, tables: Any, root: Where) -> dict[str, Any
 
 HERTZ_MAX_A_OVER_R = 0.3  # beyond, the lens is no paraboloid and strains are not small
 RUBBER_MODULUS_PA = (1e4, 1e9)  # soft gels to hard elastomers; outside, a unit error
+FIELD_MAX_CONTACT = 2.5  # a contact radius beyond this × the field: the images see no edge
+BLOCK_MAX_M = 1.0  # a thicker block is a unit error
 
 
 def _check_hertz(scene: Scene, root: Where) -> None:
@@ -547,12 +549,6 @@ def _check_hertz(scene: Scene, root: Where) -> None:
     good fraction of the lens radius is a unit error (a load in mN or kN, a modulus in MPa),
     and would make the synthesis and inversion grids grow as a²."""
     lens, sub = scene.lens, scene.substrate
-    if not RUBBER_MODULUS_PA[0] <= sub.youngs_modulus_Pa <= RUBBER_MODULUS_PA[1]:
-        raise root.child("substrate").error(
-            "youngs_modulus_Pa",
-            f"{sub.youngs_modulus_Pa:g} Pa is no rubber's modulus (elastomers: "
-            f"{RUBBER_MODULUS_PA[0]:g}–{RUBBER_MODULUS_PA[1]:g} Pa, PDMS about 1e6); the key "
-            "is in Pa (2.4 MPa is 2.4e6)")
     a = (3 * lens.normal_force_N * lens.radius_m / (4 * sub.contact_modulus_Pa)) ** (1 / 3)
     if a > HERTZ_MAX_A_OVER_R * lens.radius_m:
         raise root.child("lens").error(
@@ -561,6 +557,37 @@ def _check_hertz(scene: Scene, root: Where) -> None:
             f"[substrate] youngs_modulus_Pa {sub.youngs_modulus_Pa:g} gives a Hertz contact "
             f"radius of {a:.3g} m, {a / lens.radius_m:.2g} × the lens radius (the lens model "
             f"needs a < {HERTZ_MAX_A_OVER_R} R); check the units: N, Pa, m")
+    pitch = scene.markers.pitch_m
+    if a < pitch:
+        raise root.child("lens").error(
+            "normal_force_N",
+            f"{lens.normal_force_N:g} N gives a Hertz contact radius of {a:.3g} m, under one "
+            f"[markers] pitch_m ({pitch:g} m): no displacement field can resolve the contact; "
+            "check the units (N, Pa, m)")
+    cam = scene.camera
+    field = max(cam.width_px, cam.height_px) * cam.pixel_size_m
+    if a > FIELD_MAX_CONTACT * field:
+        raise root.child("lens").error(
+            "radius_m",
+            f"{lens.radius_m:g} m with [lens] normal_force_N {lens.normal_force_N:g} gives a "
+            f"Hertz contact radius of {a:.3g} m, {a / field:.2g} × the camera's field "
+            f"({field:.3g} m): the images would hold only the contact's interior; check the "
+            "units (m, N, Pa)")
+
+
+def _check_modulus(scene: Scene, root: Where) -> None:
+    """A rubber's modulus, in Pa: 2.4 for 2.4 MPa is a unit error every later number hides."""
+    sub = scene.substrate
+    if not RUBBER_MODULUS_PA[0] <= sub.youngs_modulus_Pa <= RUBBER_MODULUS_PA[1]:
+        raise root.child("substrate").error(
+            "youngs_modulus_Pa",
+            f"{sub.youngs_modulus_Pa:g} Pa is no rubber's modulus (elastomers: "
+            f"{RUBBER_MODULUS_PA[0]:g}–{RUBBER_MODULUS_PA[1]:g} Pa, PDMS about 1e6); the key "
+            "is in Pa (2.4 MPa is 2.4e6)")
+    if scene.has("finite_thickness") and sub.thickness_m > BLOCK_MAX_M:
+        raise root.child("substrate").error(
+            "thickness_m", f"{sub.thickness_m:g} m: no rubber block is thicker than "
+            f"{BLOCK_MAX_M:g} m; the key is in metres (15 mm is 15e-3)")
 
 
 def _check_field_of_view(scene: Scene, root: Where) -> None:
@@ -586,6 +613,7 @@ def _check_field_of_view(scene: Scene, root: Where) -> None:
 
 def _check_consistency(scene: Scene, root: Where) -> None:
     """Checks that involve more than one table."""
+    _check_modulus(scene, root)
     if scene.contact is not None:
         if scene.synth is not None or scene.inputs is not None:
             raise InputError(f"{scene.path}: a contact-model scene ([contact]) has neither "
@@ -608,15 +636,15 @@ def _check_consistency(scene: Scene, root: Where) -> None:
             f"{scene.path}: a scene has either [synth] or [inputs], not both "
             "(a synthetic run writes its own inputs)"
         )
+    _check_field_of_view(scene, root)  # first: a pitch the camera cannot see names the pitch
     _check_hertz(scene, root)
-    _check_field_of_view(scene, root)
     dot_px = scene.markers.diameter_m / scene.camera.pixel_size_m
     if dot_px < 1.0:
         raise root.child("markers").error(
             "diameter_m",
-            f"dots of {scene.markers.diameter_m:g} m are {dot_px:.2f} px with pixel_size_m "
-            f"{scene.camera.pixel_size_m:g}: markers under one pixel cannot be localised "
-            "(check the units: metres)",
+            f"dots of {scene.markers.diameter_m:g} m are {dot_px:.2f} px with [camera] "
+            f"pixel_size_m {scene.camera.pixel_size_m:g}: markers under one pixel cannot be "
+            "localised (check both keys' units: metres)",
         )
     if scene.inputs is not None:
         for key in ("stack", "reference", "force_log"):

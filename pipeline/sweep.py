@@ -196,6 +196,18 @@ def _run_locked(name: str, points: list[Point], outputs: tuple[str, ...], out: P
             client.close()
             if cluster is not None:
                 cluster.close()
+    done = [r for r in rows if r["status"] == "ok"]
+    known = set().union(*(r["summary"] for r in done)) if done else set()
+    unknown = [o for o in outputs if done and o not in known]
+    if unknown and tuple(outputs) != DEFAULT_OUTPUTS:  # the defaults cover every scene kind
+        import difflib
+
+        hints = {o: difflib.get_close_matches(o, sorted(known), n=1) for o in unknown}
+        raise InputError(
+            f"[sweep] outputs: {', '.join(repr(o) for o in unknown)} in no point's summary"
+            + "".join(f" (did you mean {h[0]!r}?)" for h in hints.values() if h)
+            + f"; the points are kept in {out / 'points'}, a rerun with the key fixed "
+            "tabulates them at once")
     flat = []
     for r in rows:
         f = {k: v for k, v in r.items() if k not in ("summary", "traceback")}

@@ -219,6 +219,20 @@ def test_implausible_displacement_fields_are_refused(tmp_path, recording, capsys
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_a_sign_flipped_field_is_refused_by_the_force_log(tmp_path, recording, capsys):
+    """The field's net shear must push the rubber the way the force log says."""
+    d = _field(recording)
+    for k in ("ux_m", "uy_m"):
+        d[k] = -d[k]
+    save_npz(tmp_path / "flip.npz", d)
+    scene = write_toml(tmp_path / "s.toml", scene_dict(**TINY))
+    assert main(["invert", str(scene), "--displacement", str(tmp_path / "flip.npz"),
+                 "--force-log", str(recording / "synth" / "force_log.csv"),
+                 "--out", str(tmp_path / "inv")]) == 2
+    one_line_error(capsys, "flip.npz", "sign is flipped")
+    assert not (tmp_path / "inv").exists()
+
+
 # --- scene keys with the wrong units --------------------------------------------------------
 
 
@@ -228,6 +242,11 @@ def test_implausible_displacement_fields_are_refused(tmp_path, recording, capsys
     ({"markers": {"pitch_m": 200.0}}, ("[markers] pitch_m", "not even 2 × 2 markers")),
     ({"sliding": {"velocity_m_s": 1.0}}, ("[sliding] velocity_m_s", "no marker is seen in two")),
     ({"synth": {"n_frames": 1}}, ("[synth] n_frames = 1", "n_frames >= 13")),
+    ({"lens": {"normal_force_N": 0.0014}}, ("[lens] normal_force_N", "under one [markers]")),
+    ({"lens": {"radius_m": 9.4}}, ("[lens] radius_m", "× the camera's field")),
+    ({"scene": {"effects": ["finite_thickness"]}, "substrate": {"thickness_m": 1.5e7}},
+     ("[substrate] thickness_m", "no rubber block")),
+    ({"camera": {"pixel_size_m": 10.0}}, ("pixel_size_m", "check both keys' units")),
 ])
 def test_unit_typos_in_the_scene_are_refused_at_once(tmp_path, capsys, changes, needles):
     d = scene_dict(**TINY)
@@ -261,6 +280,20 @@ CONTACT = {
     "surface": {"kind": "sphere", "radius_m": 1e-3},
     "contact": {"mean_pressure_Pa": 1e5, "window_m": 2e-4},
 }
+
+
+def test_a_contact_scene_checks_its_modulus_and_flags_an_unresolved_contact(tmp_path, capsys):
+    bad = write_toml(tmp_path / "e.toml", {**CONTACT, "substrate": {
+        "youngs_modulus_Pa": 2.4, "poisson_ratio": 0.5}})
+    assert main(["run", str(bad), "--out", str(tmp_path / "r")]) == 2
+    one_line_error(capsys, "[substrate] youngs_modulus_Pa", "2.4e6")
+    # a load of 0.1 Pa (in MPa?) touches a handful of points: never "converged"
+    tiny = write_toml(tmp_path / "p.toml", {**CONTACT, "contact": {**CONTACT["contact"],
+                                                                 "mean_pressure_Pa": 0.1}})
+    run_scene(load_scene(tiny), tmp_path / "p")
+    out = json.loads((tmp_path / "p" / "contact" / "contact.json").read_text())
+    assert out["contact_points"] < 16 and not out["converged"]
+    assert any("not resolved" in w for w in out["warnings"])
 
 
 def test_a_contact_grid_of_8192_stops_on_the_memory_budget(tmp_path, capsys):
@@ -379,6 +412,15 @@ def test_a_failed_point_fails_the_sweep_and_is_retried(tmp_path, monkeypatch, ca
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "2 ok (1 from an earlier run), 0 failed" in err
+
+
+def test_a_misspelt_sweep_output_is_named_with_its_likely_key(tmp_path, capsys):
+    path = _sweep(tmp_path, pressures=(1e5,))
+    path.write_text(path.read_text().replace('"tau_v_Pa"', '"tau_v_pa"'))
+    assert main(["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "1",
+                 "--in-process"]) == 2
+    one_line_error(capsys, "'tau_v_pa' in no point's summary", "did you mean 'tau_v_Pa'")
+    assert not (tmp_path / "out" / "results.csv").exists()
 
 
 def test_a_base_scene_with_a_toml_error_is_exit_2(tmp_path, capsys):

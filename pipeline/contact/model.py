@@ -68,6 +68,7 @@ class ContactResult:
 # interpreter; 600 leaves room for the Newton path's bands.  The Newton GMRES bases are
 # bounded apart (solver: restart bounded to ~200 MB).
 POINT_BYTES = 600
+RESOLVED_POINTS = 16  # grid points in contact below which a contact is not resolved
 KRYLOV_BYTES = 200e6
 
 
@@ -138,6 +139,12 @@ def run_contact(scene) -> ContactResult:
                         "cells: ≈ 1 % accuracy needs a contact radius of ≥ 16 cells")
     if not sol.converged:
         warnings.append("the solver did not converge: " + "; ".join(sol.warnings))
+    n_contact = int(np.count_nonzero(sol.contact))
+    resolved = n_contact >= RESOLVED_POINTS
+    if not resolved:
+        warnings.append(f"only {n_contact} grid points are in contact: the contact is not "
+                        "resolved and τ_v means nothing (check [contact] mean_pressure_Pa's "
+                        "units, Pa, or refine [contact] grid)")
     if not routes_agree:
         warnings.append(
             f"the friction routes disagree: the slope route gives {fr.tau_slope_Pa:.4g} Pa, "
@@ -146,7 +153,9 @@ def run_contact(scene) -> ContactResult:
     warnings += [w for w in sol.warnings if w not in warnings and sol.converged]
     rec = {"tau_v_Pa": fr.tau_v_Pa, "friction": fr.to_dict(),
            "mean_pressure_Pa": sol.mean_pressure_Pa, "contact_fraction": sol.contact_fraction,
-           "approach_m": sol.approach_m, "converged": sol.converged and routes_agree,
+           "approach_m": sol.approach_m,
+           "converged": sol.converged and routes_agree and resolved,
+           "contact_points": n_contact,
            "solver_converged": sol.converged,
            "iterations": sol.iterations, "active_set_updates": sol.outer_iterations,
            "residual": sol.residual, "solver": sol.solver, "wall_time_s": t_main,

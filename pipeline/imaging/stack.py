@@ -150,7 +150,8 @@ class Stack:
         """A warning for a lossy stack, with what it did to a shipped sample; else None."""
         if not self.lossy:
             return None
-        what = f"codec {self.codec.strip() or '?'}" if self.kind == "video" else "JPEG frames"
+        what = (f"codec {self.codec.strip() or '?'}" if self.kind == "video"
+                else "JPEG compression")
         return (f"{self.path}: {what} is lossy: block artefacts bias sub-pixel positions and "
                 "pass for dots (smooth_uniform's 2 px dots through OpenCV's MJPG: 353 "
                 "detections a frame for 163 markers, the markers rejected as contrast "
