@@ -644,7 +644,7 @@ def _check_consistency(scene: Scene, root: Where) -> None:
             "diameter_m",
             f"dots of {scene.markers.diameter_m:g} m are {dot_px:.2f} px with [camera] "
             f"pixel_size_m {scene.camera.pixel_size_m:g}: markers under one pixel cannot be "
-            "localised (check both keys' units: metres)",
+            "localised (check the units of both keys: metres)",
         )
     if scene.inputs is not None:
         for key in ("stack", "reference", "force_log"):

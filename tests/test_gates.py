@@ -246,7 +246,7 @@ def test_a_sign_flipped_field_is_refused_by_the_force_log(tmp_path, recording, c
     ({"lens": {"radius_m": 9.4}}, ("[lens] radius_m", "× the camera's field")),
     ({"scene": {"effects": ["finite_thickness"]}, "substrate": {"thickness_m": 1.5e7}},
      ("[substrate] thickness_m", "no rubber block")),
-    ({"camera": {"pixel_size_m": 10.0}}, ("pixel_size_m", "check both keys' units")),
+    ({"camera": {"pixel_size_m": 10.0}}, ("pixel_size_m", "check the units of both keys")),
 ])
 def test_unit_typos_in_the_scene_are_refused_at_once(tmp_path, capsys, changes, needles):
     d = scene_dict(**TINY)

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from pipeline.contact import linalg, newton, operators
 from pipeline.contact import solver as contact_solver
 from pipeline.contact.dissipation import friction
 from pipeline.contact.options import DEFAULT_OPTIONS
@@ -315,16 +316,16 @@ def test_set_inverse_is_the_block_inverse_identity():
     opt = replace(opt, band_max=10**9)
     f = np.zeros(C.shape)
     for single, bound in ((False, 1e-10), (True, 1e-4)):  # the LU in double, single precision
-        inverse = contact_solver.SetInverse(k, C, single=single, options=opt)
+        inverse = operators.SetInverse(k, C, single=single, options=opt)
         assert inverse.bidx.size == (~C).sum()
         f[C] = inverse(g)
         u = k(f)[C]
         assert np.max(np.abs(u - u.mean() - g)) < bound * np.max(np.abs(g)), single
     # without the band the restriction of H is far from the inverse on such a set
-    f[C] = contact_solver.SetInverse(k, C, band=False, options=opt)(g)
+    f[C] = operators.SetInverse(k, C, band=False, options=opt)(g)
     u = k(f)[C]
     assert np.max(np.abs(u - u.mean() - g)) > 0.3 * np.max(np.abs(g))
-    assert contact_solver.SetInverse(Kernel(s, elastic(E, NU), 0.0), C, options=opt).lu is None
+    assert operators.SetInverse(Kernel(s, elastic(E, NU), 0.0), C, options=opt).lu is None
 
 
 def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance():
@@ -341,7 +342,7 @@ def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance():
     lam = float(k.real_space.flat[0]) * np.geomspace(1.0, opt.soft_max, soft.sum())
     opt = replace(opt, band_width=40)
     opt = replace(opt, band_max=10**9)
-    inverse = contact_solver.SetInverse(k, C, soft=(soft, lam), options=opt)
+    inverse = operators.SetInverse(k, C, soft=(soft, lam), options=opt)
     core = C | soft
     assert inverse.bidx.size == (~C).sum()  # the exterior and the soft points
     g = np.random.default_rng(1).normal(size=core.sum())
@@ -353,7 +354,7 @@ def test_set_inverse_with_soft_points_inverts_k_plus_their_compliance():
     u = (k(f) + lam_map * f)[core]
     assert np.max(np.abs(u - u.mean() - g)) < 1e-9 * np.max(np.abs(g))
     # the soft points counted as contact (λ = 0) give a different, worse inverse
-    f[core] = contact_solver.SetInverse(k, core, options=opt)(g)
+    f[core] = operators.SetInverse(k, core, options=opt)(g)
     u = (k(f) + lam_map * f)[core]
     assert np.max(np.abs(u - u.mean() - g)) > 0.05 * np.max(np.abs(g))
 
@@ -381,10 +382,10 @@ def test_band_pieces_precondition_a_many_spot_contact():
     ref = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert ref.converged
     k = Kernel(s, m, v)
-    inverse = contact_solver.SetInverse(k, ref.contact, options=opt)
+    inverse = operators.SetInverse(k, ref.contact, options=opt)
     assert len(inverse.pieces) > 20 and inverse.bidx.size > 1000
     opt = replace(opt, band_max=1000)  # smaller than the whole band
-    assert contact_solver.SetInverse(k, ref.contact, options=opt).bidx.size > 1000
+    assert operators.SetInverse(k, ref.contact, options=opt).bidx.size > 1000
     opt = replace(opt, dense_max=0)
     start = ref.contact.astype(float)
     banded = active_set(s, k, pbar, tol=1e-8, max_krylov=300, p0=start, rescue=False, options=opt)
@@ -406,12 +407,12 @@ def test_a_long_band_is_cut_into_arcs_that_keep_it_whole():
     X, Y = np.meshgrid(np.arange(512), np.arange(512))
     r = np.hypot(X - 256, Y - 256)
     ring = (r > 100) & (r < 103)
-    labels, count = contact_solver._periodic_label(ring)
-    cut = contact_solver._tiled(labels, 500)
+    labels, count = operators._periodic_label(ring)
+    cut = operators._tiled(labels, 500)
     sizes = np.bincount(cut.ravel())[1:]
     assert count == 1 and sizes.size == 4 and sizes.max() <= 500
     assert np.array_equal(cut > 0, ring)  # every point kept, the outside left at 0
-    assert contact_solver._tiled(labels, 5000) is labels  # a piece that fits stays whole
+    assert operators._tiled(labels, 5000) is labels  # a piece that fits stays whole
     s, pbar, m, v = _sls_sphere(128, 1e-3)
     ref = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     k = Kernel(s, m, v)
@@ -419,11 +420,11 @@ def test_a_long_band_is_cut_into_arcs_that_keep_it_whole():
     start = ref.contact.astype(float)
     whole = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
     opt = replace(opt, band_max=100)
-    inverse = contact_solver.SetInverse(k, ref.contact, options=opt)
+    inverse = operators.SetInverse(k, ref.contact, options=opt)
     assert len(inverse.pieces) >= 3 and max(i.size for i in inverse.pieces) <= 100
     band = sum(i.size for i in inverse.pieces)
     opt = replace(opt, band_max=10**9)
-    assert band == contact_solver.SetInverse(k, ref.contact, options=opt).bidx.size
+    assert band == operators.SetInverse(k, ref.contact, options=opt).bidx.size
     opt = replace(opt, band_max=100)
     arcs = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
     opt = replace(opt, band_width=0)
@@ -450,11 +451,11 @@ def test_flexible_gmres_stops_at_the_true_residual():
     # inverse
     for psolve, restart in ((lambda r: r / np.diag(A), 300), (lambda r: r / np.diag(A), 20),
                             (lambda r: (Af @ r.astype(np.float32)).astype(float), 50)):
-        x, its, ok = contact_solver._gmres(lambda z: A @ z, psolve, b, rtol=1e-10,
+        x, its, ok = linalg._gmres(lambda z: A @ z, psolve, b, rtol=1e-10,
                                            restart=restart, maxiter=3000)
         assert ok and np.linalg.norm(A @ x - b) <= 1e-10 * np.linalg.norm(b), its
         assert np.max(np.abs(x - exact)) < 1e-6 * np.max(np.abs(exact))
-    x, its, ok = contact_solver._gmres(lambda z: A @ z, lambda r: r, b, rtol=1e-10,
+    x, its, ok = linalg._gmres(lambda z: A @ z, lambda r: r, b, rtol=1e-10,
                                        restart=20, maxiter=7)
     assert not ok and its == 7
 
@@ -472,7 +473,7 @@ def test_dense_block_is_the_periodic_kernel_between_the_points(shape):
         cols = rows[::2]
         ri, ci = np.unravel_index(rows, shape), np.unravel_index(cols, shape)
         offset = tuple(np.subtract.outer(r, c) % m for r, c, m in zip(ri, ci, shape, strict=True))
-        np.testing.assert_array_equal(contact_solver._block(k, rows, cols), k[offset])
+        np.testing.assert_array_equal(operators._block(k, rows, cols), k[offset])
 
 
 def test_set_kernel_on_a_sub_window_is_exact():
@@ -484,7 +485,7 @@ def test_set_kernel_on_a_sub_window_is_exact():
     X, Y = np.meshgrid(s.x_m, s.y_m)
     for shift in (0, n // 3, n // 2):
         C = np.roll(np.hypot(X, Y) < 0.15e-3, shift, axis=(0, 1))
-        K_C = contact_solver.SetKernel(k, C)
+        K_C = operators.SetKernel(k, C)
         assert K_C.sub is not None and K_C.sub[0] < n
         p = np.random.default_rng(shift).normal(size=C.sum())
         f = np.zeros(C.shape)
@@ -497,8 +498,8 @@ def test_cropped_set_inverse_is_translation_invariant():
     """H's sub-window follows the set across the periodic window's edge: the same set shifted
     by half the window (so that it wraps) gets the same preconditioned pressures."""
     opt = DEFAULT_OPTIONS
-    assert contact_solver._circular_extent(np.array([1, 0, 0, 0, 1, 1], bool)) == (4, 3)
-    labels, count = contact_solver._periodic_label(np.array([1, 1, 0, 0, 1, 0, 1], bool))
+    assert operators._circular_extent(np.array([1, 0, 0, 0, 1, 1], bool)) == (4, 3)
+    labels, count = operators._periodic_label(np.array([1, 1, 0, 0, 1, 0, 1], bool))
     assert count == 2 and labels[0] == labels[1] == labels[6] != labels[4]
     n = 64
     s = sphere(1e-3, n, 10e-3)
@@ -511,7 +512,7 @@ def test_cropped_set_inverse_is_translation_invariant():
     out = []
     for shift in (0, n // 2):
         Cs, gs = np.roll(C, shift, axis=(0, 1)), np.roll(g, shift, axis=(0, 1))
-        inverse = contact_solver.SetInverse(k, Cs, options=opt)
+        inverse = operators.SetInverse(k, Cs, options=opt)
         assert inverse.sub_shape[0] < n
         f = np.zeros(C.shape)
         f[Cs] = inverse(gs[Cs])
@@ -531,11 +532,11 @@ def test_band_cuts_the_krylov_work_on_a_loss_dominated_set():
     opt = replace(opt, dense_max=0)  # GMRES on the whole set
     start = ref.contact.astype(float)
     opt = replace(opt, crop_margin=n)  # H on the whole window
-    assert contact_solver.SetInverse(k, ref.contact, options=opt).sub_shape == [n, n]
+    assert operators.SetInverse(k, ref.contact, options=opt).sub_shape == [n, n]
     banded = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
     # H on a sub-window 4 cells beyond the band: as good a preconditioner
     opt = replace(opt, crop_margin=4)
-    assert contact_solver.SetInverse(k, ref.contact, options=opt).sub_shape[0] <= n // 2
+    assert operators.SetInverse(k, ref.contact, options=opt).sub_shape[0] <= n // 2
     cropped = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
     opt = replace(opt, band_width=0)  # no band
     plain = active_set(s, k, pbar, tol=1e-8, p0=start, rescue=False, options=opt)
@@ -563,7 +564,7 @@ def test_fischer_burmeister_newton_solves_hertz(dense_max):
     X, Y = np.meshgrid(s.x_m, s.y_m)
     a = hertz_sphere(W, R, E, NU).radius_m
     for f in (1.5, 0.6):
-        p, steps, _, res, why = contact_solver.fischer_burmeister(
+        p, steps, _, res, why = newton.fischer_burmeister(
             s, k, pbar, (np.hypot(X, Y) < f * a).astype(float), tol=1e-9, options=opt)
         assert why in ("converged", "line search") and res < 1e-4 and steps < 60, (why, res)
         assert np.max(np.abs(p - ref.pressure_Pa)) < 1e-3 * ref.pressure_Pa.max()
