@@ -283,9 +283,8 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     active set shrinks such a set a fringe per update and, on a stiff solid, cycles (E∞/E0 =
     1000 at vτ/a = 3e-4: 10 updates on 128², a misplaced start on 256²).  The Newton ladder —
     Fischer–Burmeister on the coarsest grid from its Re E* contact, on each finer one from
-    the prolonged solution, the active set finishing — is then the start (measured against
-    the active set: 3e-4 on 256² 0.80 → 0.53 s and on 128² 0.57 → 0.15 s; E∞/E0 = 10 at
-    vτ/a = 0.1 and 1 1.2–1.7× faster; at 0.03, 1.6× slower on 128²).
+    the prolonged solution, the active set finishing — is then the start (its timings
+    against the active set: README, "Contact model").
     """
     pk_tol = max(tol, 1e-3)
     shift = (options.loss_shift_large if surface.height_m.size >= options.large_grid
