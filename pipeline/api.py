@@ -3,10 +3,19 @@
 from pipeline.compare import compare
 from pipeline.contact.dissipation import friction as contact_friction
 from pipeline.contact.model import run_contact
+from pipeline.contact.options import DEFAULT_OPTIONS, SolverOptions
 from pipeline.contact.solver import solve_contact
 from pipeline.displacement import DisplacementField, build_field, grid_field
 from pipeline.errors import InputError
-from pipeline.forcelog import ForceLog, Plateau, find_plateau, read_force_log
+from pipeline.forcelog import (
+    ForceLog,
+    Plateau,
+    SteadyForces,
+    check_force_log,
+    find_plateau,
+    read_force_log,
+    steady_forces,
+)
 from pipeline.friction import average_friction, shear_pressure_law
 from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.crlb import crlb_px
@@ -23,6 +32,7 @@ from pipeline.inversion import (
     pressure_from_lens,
 )
 from pipeline.io import load_npz, save_npz
+from pipeline.layout import RunLayout
 from pipeline.materials import Prony, default_pdms, fit_prony, master_curve
 from pipeline.mechanics.greens import (
     fourier_tensor,
@@ -38,6 +48,12 @@ from pipeline.sweep import run_sweep
 from pipeline.synth import Lattice, surface_displacement, synthesize, traction_field
 
 __all__ = [
+    "DEFAULT_OPTIONS",
+    "RunLayout",
+    "SolverOptions",
+    "SteadyForces",
+    "check_force_log",
+    "steady_forces",
     "average_friction",
     "build_field",
     "CameraGeometry",
