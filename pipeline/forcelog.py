@@ -95,10 +95,12 @@ def read_force_log(path: str | Path) -> ForceLog:
     return ForceLog(path=path, **out)
 
 
-def _unit_hint(ratio: float) -> str:
-    """'(a unit error: mN?)' when a ratio is within a factor 2 of a power of 1000."""
+def _unit_hint(ratio: float, columns: str = "the column") -> str:
+    """' — 10^3: a unit error (...)' when a ratio is within a factor 2 of a power of 1000."""
     k = round(math.log10(ratio) / 3) if ratio > 0 else 0
     if k != 0 and abs(math.log10(ratio) - 3 * k) < math.log10(2):
+        if columns != "the column":
+            return f" — 10^{3 * k}: a unit error (check the units of {columns})"
         prefix = {1: "m (milli)", 2: "µ (micro)", -1: "k (kilo)", -2: "M (mega)"}.get(k, "")
         return f" — 10^{3 * k}: a unit error (the column in {prefix}units?)"
     return ""
@@ -166,9 +168,14 @@ def check_force_log(log: ForceLog, *, normal_force_N: float, velocity_m_s: float
     speed = float(np.polyfit(t - t[0], x, 1)[0])
     sr = speed / velocity_m_s
     if not 1 / SPEED_OK <= sr <= SPEED_OK:
-        what = ("the stage does not move" if abs(speed) < 1e-3 * velocity_m_s else
+        moved = float(np.ptp(x))
+        # "does not move" only when it really does not: a time column in ms also gives a
+        # speed 1000× too small, from a stage that does move
+        what = ("the stage does not move" if moved <= 1e-3 * velocity_m_s * float(np.ptp(t))
+                and moved < 1e-9 else
                 f"the stage moves at {speed:.4g} m/s, {sr:.4g}× the scene's [sliding] "
-                f"velocity_m_s = {velocity_m_s:g} m/s{_unit_hint(sr) if sr > 0 else ''}")
+                f"velocity_m_s = {velocity_m_s:g} m/s"
+                f"{_unit_hint(sr, 'time_s and stage_position_m') if sr > 0 else ''}")
         raise InputError(f"{where}: stage_position_m: {what}")
     p = find_plateau(t, log.tangential_force_N, steady_tolerance)
     transient = p.warning is not None and (p.warning.startswith("no steady plateau") or

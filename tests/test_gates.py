@@ -134,6 +134,7 @@ def _log(recording):
     ("negative", ("tangential_force_N", "must be positive")),
     ("ramp", ("no steady sliding plateau", "accept_transient")),
     ("stage_mm", ("stage_position_m", "1000", "unit error")),
+    ("time_ms", ("stage moves at", "10^-3", "time_s and stage_position_m")),
     ("stage_10pc", ("stage_position_m disagrees with the markers", "% of [sliding]")),
 ])
 def test_implausible_force_logs_are_refused(tmp_path, recording, capsys, case, needles):
@@ -148,6 +149,8 @@ def test_implausible_force_logs_are_refused(tmp_path, recording, capsys, case, n
         log["tangential_force_N"] = 3.0 * t / t.iloc[-1]
     elif case == "stage_mm":
         log["stage_position_m"] *= 1e3
+    elif case == "time_ms":
+        log["time_s"] *= 1e3
     else:  # a sensor 10 % off: within the scene's speed band, but not the markers' motion
         log["stage_position_m"] *= 1.1
     log.to_csv(tmp_path / "log.csv", index=False)
