@@ -1,6 +1,6 @@
 """The seed's PDMS block as a finite-element model against the analytic operators.
 
-Block 60 × 30 × 15 mm (PHYSICS.md §1), base bonded, E = 2.4 MPa, ν = 0.5; a uniform shear of
+Block 60 × 30 × 15 mm (docs/physics.md §1), base bonded, E = 2.4 MPa, ν = 0.5; a uniform shear of
 0.4 MPa and the Hertz pressure of 1.4 N on the contact (a = 1.46 mm).  The FE surface
 displacement over the field of view (|x|, |y| ≤ 2.5 mm) is set against
 

@@ -7,8 +7,8 @@
    against the seed's ≈ 5e-8 N.
 3. τ_v/φ against the caps' height (and so h/R) at fixed cap radius.
 
-Caps: R = 38.5 nm, height 30 ± 5 nm (the seed's ambiguities: PHYSICS.md §6), default PDMS
-model (PHYSICS.md §5).  Several random placements a point; each figure states its preset
+Caps: R = 38.5 nm, height 30 ± 5 nm (the seed's ambiguities: docs/physics.md §6), default PDMS
+model (docs/physics.md §5).  Several random placements a point; each figure states its preset
 (grid, tolerance) and run time.
 
 Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/seed_model_figures.py [--preset draft|standard]

@@ -8,7 +8,7 @@ Sources of a model: the scene (``[material] equilibrium_shear_modulus_Pa``,
 ``shear_moduli_Pa``, ``relaxation_times_s``), a Prony CSV (``relaxation_time_s,
 shear_modulus_Pa``, the equilibrium term on a row with ``inf``), or DMTA isotherms turned into a
 master curve (:func:`master_curve`) and fitted (:func:`fit_prony`).  The default PDMS model of
-PHYSICS.md §5 is :func:`default_pdms` (also ``data_samples/pdms_default_prony.csv``).
+docs/physics.md §5 is :func:`default_pdms` (also ``data_samples/pdms_default_prony.csv``).
 """
 
 from __future__ import annotations
@@ -105,13 +105,14 @@ def elastic(youngs_modulus_Pa: float, poisson_ratio: float = 0.5) -> Prony:
 
 
 def default_pdms() -> Prony:
-    """The plausible PDMS model of PHYSICS.md §5 (an estimate, not a fit): G_∞ = 0.60 MPa, one
+    """The plausible PDMS model of docs/physics.md §5 (an estimate, not a fit): G_∞ = 0.60 MPa, one
     term per decade τ = 10² … 10⁻⁸ s with G_i = 9.0e3 · 10^(0.22 k) Pa for τ = 10^−k s, and
     glassy terms 2e8 Pa (1e-11 s) and 5e8 Pa (1e-12 s)."""
     ks = np.arange(-2, 9)
     times = [10.0 ** (-k) for k in ks] + [1e-11, 1e-12]
     moduli = [9.0e3 * 10 ** (0.22 * k) for k in ks] + [2e8, 5e8]
-    return Prony(0.60e6, tuple(moduli), tuple(times), 0.5, source="default PDMS (PHYSICS.md §5)")
+    return Prony(0.60e6, tuple(moduli), tuple(times), 0.5,
+                 source="default PDMS (docs/physics.md §5)")
 
 
 def read_prony_csv(path: str | Path, poisson_ratio: float = 0.5) -> Prony:

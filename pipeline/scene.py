@@ -263,7 +263,7 @@ class MaterialSettings:
 
     Either a Prony series here, or ``file`` (a Prony CSV: ``relaxation_time_s,
     shear_modulus_Pa``, the equilibrium term on an ``inf`` row), or nothing: the default PDMS
-    model of PHYSICS.md §5.
+    model of docs/physics.md §5.
     """
 
     equilibrium_shear_modulus_Pa: float | None = spec(

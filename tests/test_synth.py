@@ -26,7 +26,7 @@ def _tr_scene(nu=0.5, model="uniform", **synth):
 
 @pytest.mark.parametrize("nu", [0.5, 0.3, 0.0])
 def test_uniform_shear_on_disc_centre_displacement(nu, numerics):
-    """u_x(0) = (1+ν)(2−ν)τa/E for uniform τ on a disc (PHYSICS.md §2), within 1 %."""
+    """u_x(0) = (1+ν)(2−ν)τa/E for uniform τ on a disc (docs/physics.md §2), within 1 %."""
     s = _tr_scene(nu, grid_m=10e-6)
     tr = traction_field(s, 10e-6)
     a, tau, E = tr.contact.radius_m, 0.4e6, s.substrate.youngs_modulus_Pa

@@ -1,6 +1,6 @@
 """Surface Green's tensors of an elastic half-space and of a layer bonded to a rigid base.
 
-Conventions (PHYSICS.md §2): traction components (t_x, t_y, p) act on the surface of the
+Conventions (docs/physics.md §2): traction components (t_x, t_y, p) act on the surface of the
 rubber, p > 0 pressing into it; displacements (u_x, u_y, u_z) with u_z > 0 into the body
 (indentation).  Fourier convention ũ(k) = ∫ u(x) e^{-ik·x} dx, and in Fourier space
 ũ_i = G_ij(k) t̃_j.  Shear modulus μ = E / (2(1 + ν)); every formula is regular at ν = 0.5.
@@ -136,7 +136,7 @@ def fourier_tensor(
     -------
     ndarray
         ũ_i = G_ij t̃_j with i, j over (x, y, z).  At k = 0: the half-space entries are set to
-        0 (the mean is undefined; periodic FFT inversions lose it, see PHYSICS.md §2), the
+        0 (the mean is undefined; periodic FFT inversions lose it, see docs/physics.md §2), the
         layer's are the exact limits h/μ (tangential) and h/(λ + 2μ) (normal).
     """
     kx, ky = np.broadcast_arrays(np.asarray(kx, float), np.asarray(ky, float))

@@ -12,7 +12,7 @@ block with the matching symmetry planes:
 
 Discretisation: Taylor–Hood P2–P1 tetrahedra (displacement and pressure fields), which stays
 free of volumetric locking up to and including ν = 0.5 — linear tetrahedra give 10–20 % of
-the displacement at ν = 0.4999 (PHYSICS.md §2).  The mesh is a tensor product of graded axes:
+the displacement at ν = 0.4999 (docs/physics.md §2).  The mesh is a tensor product of graded axes:
 a uniform ``fine_cell_m`` over the field of view, growing geometrically to the block's sides
 and base.  One sparse LU factorisation (SciPy's SuperLU) serves every load of a symmetry.
 

@@ -1,4 +1,4 @@
-"""The contact solvers against the oracles of PHYSICS.md §4."""
+"""The contact solvers against the oracles of docs/physics.md §4."""
 
 from __future__ import annotations
 
@@ -580,7 +580,7 @@ def test_prescribed_hertz_pressure_dissipation_matches_the_quadrature():
     route against the continuous quadrature ∫ d²q/(2π)² |p̃(q)|² (2q_x/|q|)(−Im 1/E*) with the
     analytic transform p̃(q) = 2π p0 a² (sin qa − qa cos qa)/(qa)³ (Persson's structure).
     The periodic window misses the wavelengths longer than itself: −24 % at L = 10a, −1.4 %
-    at L = 40a (PHYSICS.md §3: −12 % at 16a)."""
+    at L = 40a (docs/physics.md §3: −12 % at 16a)."""
     from pipeline.contact.solver import ContactSolution
 
     a, p0 = 1e-4, 1e5

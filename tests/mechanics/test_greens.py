@@ -19,7 +19,7 @@ E = 2.4e6
 
 
 def point_kernel(x, y, nu):
-    """Boussinesq–Cerruti point-force surface kernel (PHYSICS.md §2), 3×3."""
+    """Boussinesq–Cerruti point-force surface kernel (docs/physics.md §2), 3×3."""
     r = np.hypot(x, y)
     ct, cn, cc = (1 + nu) / (np.pi * E), (1 - nu**2) / (np.pi * E), \
         (1 + nu) * (1 - 2 * nu) / (2 * np.pi * E)
@@ -105,7 +105,7 @@ def test_layer_limits_and_no_overflow(numerics):
 
 
 def test_layer_coupling_survives_incompressibility():
-    # PHYSICS.md §2: on a finite layer, normal–tangential coupling does not vanish at ν = 0.5
+    # docs/physics.md §2: on a finite layer, normal–tangential coupling does not vanish at ν = 0.5
     H = np.geomspace(0.05, 20, 400)
     c = layer_modes(H, 0.5).par_z.imag
     assert np.max(np.abs(c)) > 0.05
