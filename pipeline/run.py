@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import functools
 import hashlib
+import importlib
 import json
 import platform
 import sys
@@ -301,28 +302,17 @@ def _run_contact(scene: Scene, out: Path, inputs: dict[str, Path],
     return res.record
 
 
-def _synth_memory(scene: Scene):
-    from pipeline.synth import memory_estimate
-
-    return memory_estimate(scene)
-
-
-def _detect_memory(scene: Scene):
-    from pipeline.imaging.markers import memory_estimate
-
-    return memory_estimate(scene)
+def _memory_of(module: str) -> Callable[[Scene], Any]:
+    """A stage's ``memory_estimate(scene)``, its module imported only when it is asked."""
+    def estimate(scene: Scene):
+        return importlib.import_module(module).memory_estimate(scene)
+    return estimate
 
 
-def _invert_memory(scene: Scene):
-    from pipeline.inversion import memory_estimate
-
-    return memory_estimate(scene)
-
-
-def _contact_memory(scene: Scene):
-    from pipeline.contact.model import memory_estimate
-
-    return memory_estimate(scene)
+_synth_memory = _memory_of("pipeline.synth")
+_detect_memory = _memory_of("pipeline.imaging.markers")
+_invert_memory = _memory_of("pipeline.inversion")
+_contact_memory = _memory_of("pipeline.contact.model")
 
 
 STAGES: tuple[Stage, ...] = (
