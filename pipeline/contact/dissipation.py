@@ -26,7 +26,8 @@ from numpy.typing import NDArray
 from scipy import fft as sfft
 from scipy import stats
 
-from pipeline.contact.solver import ContactSolution, Kernel
+from pipeline.contact.operators import Kernel
+from pipeline.contact.solution import ContactSolution
 from pipeline.contact.surfaces import Surface
 
 

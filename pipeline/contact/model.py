@@ -16,7 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from pipeline.contact.dissipation import check_routes, friction
-from pipeline.contact.solver import ContactSolution, Kernel, solve_contact
+from pipeline.contact.operators import Kernel
+from pipeline.contact.solution import ContactSolution
+from pipeline.contact.solver import solve_contact
 from pipeline.contact.surfaces import Surface, asperities, from_file, sinusoid, sphere
 from pipeline.errors import InputError
 from pipeline.materials import Prony, default_pdms, elastic, read_prony_csv

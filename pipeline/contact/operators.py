@@ -5,7 +5,8 @@ window by FFTs; :class:`SetKernel` applies it exactly on a contact set (on a zer
 sub-window twice the set's extent); :class:`SetInverse` approximates the inverse of the set's
 operator by the whole window's inverse corrected on the exterior band next to the set (the
 block inverse identity, exact with the whole exterior); :func:`_bordered` assembles the dense
-bordered system of a small set.  The solvers (:mod:`pipeline.contact.solver`,
+bordered system of a small set; :func:`loss_dominance` measures how far from symmetric the
+kernel is where a pressure map lives.  The solvers (:mod:`pipeline.contact.solver`,
 :mod:`pipeline.contact.newton`) compose them.
 """
 
@@ -383,6 +384,17 @@ class SetInverse:
             b = self.bidx[i]
             f[b] = lu_solve(lu, y[b].astype(self.precision), check_finite=False)
         return y[self.cidx] - self._H(f)[self.cidx]
+
+def loss_dominance(kernel: Kernel, pressure_Pa: NDArray) -> float:
+    """How much the loss modulus matters where a pressure map lives: the elastic energy of
+    the pressure with the storage modulus Re E* over that with |E*|, each mode weighted by
+    |p̃(q)|²/|q|.  1 for an elastic or slow/fast (relaxed/glassy) contact; large where
+    E'' ≫ E' at the contact's scales."""
+    P2 = np.abs(sfft.rfftn(pressure_Pa, workers=kernel.workers)) ** 2
+    w = np.where(kernel.q > 0, P2 / np.where(kernel.q > 0, kernel.q, 1.0), 0.0)
+    den = float(np.sum(w / np.abs(kernel.modulus)))
+    return float(np.sum(w / kernel.modulus.real)) / den if den > 0 else 1.0
+
 
 def _bordered(kernel: Kernel, idx: NDArray, load_row: float,
               k: NDArray | None = None) -> NDArray:

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from pipeline.contact import active_set as contact_active_set
 from pipeline.contact import linalg, newton, operators
 from pipeline.contact import solver as contact_solver
 from pipeline.contact.dissipation import friction
@@ -268,6 +269,12 @@ def test_a_misplaced_start_goes_to_newton_at_once():
     sol = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert sol.converged and "fischer-burmeister" in sol.solver, sol.warnings
     assert sol.outer_iterations <= 5  # measured 3; an edge point may flip on another CPU
+    # the search itself only reports it: the status says what the strategy does next
+    k = Kernel(s, m, v)
+    start = polonsky_keer(s, k.symmetric(), pbar, tol=1e-3).pressure_Pa
+    search = contact_active_set.search_set(s, k, pbar, 1e-8, start, options=opt)
+    assert search.status == "misplaced start" and not search.converged
+    assert search.outer_iterations == 2 and "misplaced" in search.diagnosis
     opt = replace(opt, misplaced=np.inf)
     slow = solve_contact(s, m, pbar, v, tol=1e-8, options=opt)
     assert slow.converged and slow.outer_iterations > max(10, 2 * sol.outer_iterations)
@@ -365,10 +372,10 @@ def test_dense_solves_only_where_cheaper_than_the_krylov_iterations():
     to the LU, and a 1000-point set whose last solve crawled through 300 iterations to the
     LU too; nothing beyond DENSE_MAX."""
     opt = DEFAULT_OPTIONS
-    assert not contact_solver._dense_is_cheaper(1400, 128**2, 10, opt)
-    assert contact_solver._dense_is_cheaper(250, 64**2, opt.first_iterations, opt)
-    assert contact_solver._dense_is_cheaper(1000, 64**2, 300, opt)
-    assert not contact_solver._dense_is_cheaper(opt.dense_max + 1, 512**2, 10**6, opt)
+    assert not contact_active_set._dense_is_cheaper(1400, 128**2, 10, opt)
+    assert contact_active_set._dense_is_cheaper(250, 64**2, opt.first_iterations, opt)
+    assert contact_active_set._dense_is_cheaper(1000, 64**2, 300, opt)
+    assert not contact_active_set._dense_is_cheaper(opt.dense_max + 1, 512**2, 10**6, opt)
 
 
 def test_band_pieces_precondition_a_many_spot_contact():
