@@ -5,8 +5,12 @@ simulates an effect only when it is in that list, so an effect the scene does no
 nothing.  An effect's parameters go in an optional table ``[effect.<name>]`` (defaults below).
 The resolved list (names and parameters) is written into every output.
 
-Names that the project knows but no stage implements yet are rejected with that explanation
-rather than silently ignored.
+Each effect declares where it acts (:data:`SITES`: the timeline, the marker sites, the
+background, the optics, the sensor noise, the force log, the layer model, the contact model);
+the stages that implement it follow from that.  A stage applies, at each of its places, the
+named effects that act there (:func:`acting_on`); the synthetic stage's functions for them are
+registered by name in :data:`pipeline.synth.EFFECTS`.  Names that the project knows but no
+stage implements yet are rejected with that explanation rather than silently ignored.
 """
 
 from __future__ import annotations
@@ -107,38 +111,86 @@ class ForceNoise:
                        default=0.003)
 
 
+#: Where an effect acts, the stages that own that place, and what it is.  An effect's
+#: ``acts_on`` names its places; the stages that implement it follow from them.
+SITES: dict[str, tuple[tuple[str, ...], str]] = {
+    "timeline": (("synth",), "the block's translation in each frame"),
+    "sites": (("synth",), "which lattice sites carry a marker"),
+    "background": (("synth",), "the image behind the dots"),
+    "optics": (("synth",), "the point-spread function of the dots"),
+    "noise": (("synth",), "the sensor's noise on each frame"),
+    "force_log": (("synth",), "the force readings"),
+    "layer": (("synth", "invert"), "the elastic model of the block (forward and inverse)"),
+    "contact": (("contact",), "the contact model"),
+}
+
+
 @dataclass(frozen=True)
 class Effect:
-    """One entry of the catalogue."""
+    """One entry of the catalogue.
+
+    Attributes
+    ----------
+    name, kind, description
+        ``kind`` is "physical", "imaging" or "measurement".
+    params
+        The dataclass of its ``[effect.NAME]`` table.
+    acts_on
+        Keys of :data:`SITES`: where the effect acts.  Empty for an effect the project knows
+        but does not implement yet (a scene naming it is rejected).
+    """
 
     name: str
-    kind: str  # "physical", "imaging" or "measurement"
+    kind: str
     description: str
     params: type
-    implemented_in: tuple[str, ...]
+    acts_on: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        unknown = set(self.acts_on) - set(SITES)
+        if unknown:
+            raise ValueError(f"effect {self.name!r} acts on unknown places {sorted(unknown)}")
+
+    @property
+    def implemented_in(self) -> tuple[str, ...]:
+        """The stages that simulate or account for the effect, from where it acts."""
+        stages: list[str] = []
+        for site in self.acts_on:
+            stages += [st for st in SITES[site][0] if st not in stages]
+        return tuple(stages)
 
 
+# In the order the effects act where several share a place (the background: illumination,
+# then contact shading, then dust; the noise: shot, then read, from one random stream).
 CATALOGUE: dict[str, Effect] = {
     e.name: e
     for e in (
         Effect("viscoelastic", "physical", "complex modulus in the contact model", NoParameters,
                ("contact",)),
         Effect("finite_thickness", "physical", FiniteThickness.__doc__, FiniteThickness,
-               ("synth", "invert")),
+               ("layer",)),
         Effect("base_plane_contact", "physical", "contact of the rubber with the base plane "
                "between asperities", NoParameters, ("contact",)),
         Effect("asperity_interaction", "physical", "elastic interaction between asperities",
                NoParameters, ("contact",)),
         Effect("large_strain", "physical", "geometrically non-linear elasticity", NoParameters,
                ()),
-        Effect("shot_noise", "imaging", ShotNoise.__doc__, ShotNoise, ("synth",)),
-        Effect("read_noise", "imaging", ReadNoise.__doc__, ReadNoise, ("synth",)),
-        Effect("blur", "imaging", Blur.__doc__, Blur, ("synth",)),
-        Effect("illumination", "imaging", Illumination.__doc__, Illumination, ("synth",)),
-        Effect("missing_markers", "imaging", MissingMarkers.__doc__, MissingMarkers, ("synth",)),
-        Effect("dust", "imaging", Dust.__doc__, Dust, ("synth",)),
-        Effect("stage_jitter", "imaging", StageJitter.__doc__, StageJitter, ("synth",)),
-        Effect("contact_shading", "imaging", ContactShading.__doc__, ContactShading, ("synth",)),
-        Effect("force_noise", "measurement", ForceNoise.__doc__, ForceNoise, ("synth",)),
+        Effect("shot_noise", "imaging", ShotNoise.__doc__, ShotNoise, ("noise",)),
+        Effect("read_noise", "imaging", ReadNoise.__doc__, ReadNoise, ("noise",)),
+        Effect("blur", "imaging", Blur.__doc__, Blur, ("optics",)),
+        Effect("illumination", "imaging", Illumination.__doc__, Illumination, ("background",)),
+        Effect("missing_markers", "imaging", MissingMarkers.__doc__, MissingMarkers, ("sites",)),
+        Effect("contact_shading", "imaging", ContactShading.__doc__, ContactShading,
+               ("background",)),
+        Effect("dust", "imaging", Dust.__doc__, Dust, ("background",)),
+        Effect("stage_jitter", "imaging", StageJitter.__doc__, StageJitter, ("timeline",)),
+        Effect("force_noise", "measurement", ForceNoise.__doc__, ForceNoise, ("force_log",)),
     )
 }
+
+
+def acting_on(site: str, names: tuple[str, ...] | list[str]) -> list[str]:
+    """Of the effects ``names``, those that act on ``site``, in catalogue order."""
+    if site not in SITES:
+        raise KeyError(f"{site!r} is not a place effects act on (known: {', '.join(SITES)})")
+    return [n for n in CATALOGUE if n in names and site in CATALOGUE[n].acts_on]

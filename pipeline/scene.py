@@ -49,7 +49,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
-from pipeline.effects import CATALOGUE
+from pipeline.effects import CATALOGUE, acting_on
 from pipeline.errors import InputError
 from pipeline.schema import (
     Where,
@@ -387,6 +387,11 @@ class Scene:
         if effect not in CATALOGUE:
             raise KeyError(f"{effect!r} is not an effect of the catalogue")
         return effect in self.info.effects
+
+    def effects_at(self, site: str) -> list[str]:
+        """The effects the scene calls for that act on ``site`` (a key of
+        :data:`pipeline.effects.SITES`), in the order they act."""
+        return acting_on(site, self.info.effects)
 
     def params(self, effect: str) -> Any:
         """Parameters of an effect the scene calls for."""

@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import sys
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -344,9 +345,8 @@ def timeline(scene: Scene, transient_length_m: float) -> Timeline:
     t = np.arange(syn.n_frames) / scene.camera.frame_rate_Hz
     stage = scene.sliding.velocity_m_s * t
     trans = np.stack([stage, np.zeros_like(stage)], axis=1)
-    if scene.has("stage_jitter"):
-        sd = scene.params("stage_jitter").sd_m
-        trans = trans + rng_for(scene.seed, "stage_jitter").normal(0.0, sd, trans.shape)
+    for name in scene.effects_at("timeline"):
+        trans = EFFECTS[name](scene, scene.params(name), trans)
     return Timeline(time_s=t, stage_position_m=stage, translation_m=trans,
                     shear_factor=shear_buildup(stage, transient_length_m))
 
@@ -382,9 +382,8 @@ def marker_tracks(
     tx, ty = translation_m
     # sites whose translated reference position lies on the displacement grid
     i, j = lattice.sites_in(gx0 - tx, gx1 - tx, gy0 - ty, gy1 - ty)
-    if scene.has("missing_markers"):
-        frac = scene.params("missing_markers").fraction
-        keep = _uniform_hash(scene.seed, "missing_markers", i, j) >= frac
+    for name in scene.effects_at("sites"):
+        keep = EFFECTS[name](scene, scene.params(name), i, j)
         i, j = i[keep], j[keep]
     ref = lattice.positions(i, j) + np.array([tx, ty])
     u = np.zeros_like(ref)
@@ -399,7 +398,102 @@ def marker_tracks(
     return MarkerTrack(i=i[seen], j=j[seen], ref_m=ref[seen], u_m=u[seen], xy_px=xy[seen])
 
 
-# --- 4. imaging effects ---------------------------------------------------------------------
+# --- 4. effects, by where they act ---------------------------------------------------------
+#
+# An imaging or measurement effect is one function here, registered under its catalogue name;
+# where it acts is its catalogue entry's ``acts_on`` (pipeline/effects.py), and each place
+# applies the named effects that act there, in catalogue order.  A function's signature is
+# its place's: after (scene, params),
+#   timeline    (translation_m (n, 2))                       → translation_m
+#   sites       (i, j)                                        → mask of the sites kept
+#   background  (bg, cam, xx_px, yy_px, contact_radius_m, loaded) → bg
+#   optics      (sigma_px)                                    → sigma_px
+#   noise       (image, rng)                                  → image
+#   force_log   (normal_N, friction_N)                        → (normal_N, friction_N)
+
+#: Effect name → the function that simulates it at its place.
+EFFECTS: dict[str, Callable[..., Any]] = {}
+
+
+def _effect(name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
+    def register(f: Callable[..., Any]) -> Callable[..., Any]:
+        EFFECTS[name] = f
+        return f
+    return register
+
+
+@_effect("stage_jitter")
+def _stage_jitter(scene: Scene, q: Any, trans: NDArray) -> NDArray:
+    return trans + rng_for(scene.seed, "stage_jitter").normal(0.0, q.sd_m, trans.shape)
+
+
+@_effect("missing_markers")
+def _missing_markers(scene: Scene, q: Any, i: NDArray, j: NDArray) -> NDArray[np.bool_]:
+    return _uniform_hash(scene.seed, "missing_markers", i, j) >= q.fraction
+
+
+@_effect("illumination")
+def _illumination(scene: Scene, q: Any, bg: NDArray, cam: CameraGeometry, xx: NDArray,
+                  yy: NDArray, contact_radius_m: float, loaded: bool) -> NDArray:
+    H, W = bg.shape
+    ang = math.radians(q.angle_deg)
+    u = ((xx - (W - 1) / 2) * math.cos(ang) + (yy - (H - 1) / 2) * math.sin(ang)) / W
+    rho2 = ((xx - (W - 1) / 2) ** 2 + (yy - (H - 1) / 2) ** 2) / (((W - 1) / 2) ** 2
+                                                                  + ((H - 1) / 2) ** 2)
+    bg *= (1.0 + q.gradient * u) * (1.0 - q.vignetting * rho2)
+    return bg
+
+
+@_effect("contact_shading")
+def _contact_shading(scene: Scene, q: Any, bg: NDArray, cam: CameraGeometry, xx: NDArray,
+                     yy: NDArray, contact_radius_m: float, loaded: bool) -> NDArray:
+    if not loaded:  # the reference frame has no contact
+        return bg
+    H, W = bg.shape
+    X = (xx - (W - 1) / 2) * cam.pixel_size_m + cam.center_m[0]
+    Y = (yy - (H - 1) / 2) * cam.pixel_size_m + cam.center_m[1]
+    bg *= 1.0 + q.contrast * _smooth_step(np.hypot(X, Y), contact_radius_m, q.edge_width_m)
+    return bg
+
+
+@_effect("dust")
+def _dust(scene: Scene, q: Any, bg: NDArray, cam: CameraGeometry, xx: NDArray, yy: NDArray,
+          contact_radius_m: float, loaded: bool) -> NDArray:
+    H, W = bg.shape
+    rng = rng_for(scene.seed, "dust")
+    sigma = _blur_sigma(scene)
+    for _ in range(q.count):
+        d_px = math.exp(rng.uniform(math.log(q.min_diameter_m), math.log(q.max_diameter_m)))
+        d_px /= cam.pixel_size_m
+        c = q.contrast * rng.uniform(0.5, 1.0)
+        pos = rng.uniform([0, 0], [W - 1, H - 1])
+        bg = render_spots(bg, pos[None, :], SpotModel(d_px, sigma, c), 4)
+    return bg
+
+
+@_effect("blur")
+def _blur(scene: Scene, q: Any, sigma_px: float) -> float:
+    return math.hypot(sigma_px, q.sigma_px)
+
+
+@_effect("shot_noise")
+def _shot_noise(scene: Scene, q: Any, img: NDArray, rng: np.random.Generator) -> NDArray:
+    return add_noise(img, rng, 2.0**scene.camera.bit_depth - 1,
+                     full_well_electrons=q.full_well_electrons)
+
+
+@_effect("read_noise")
+def _read_noise(scene: Scene, q: Any, img: NDArray, rng: np.random.Generator) -> NDArray:
+    return add_noise(img, rng, 2.0**scene.camera.bit_depth - 1, read_noise_DN=q.sd_DN)
+
+
+@_effect("force_noise")
+def _force_noise(scene: Scene, q: Any, fn: NDArray, ft: NDArray) -> tuple[NDArray, NDArray]:
+    rng = rng_for(scene.seed, "force_noise")
+    fn = fn + rng.normal(0, q.sd_N, fn.size)
+    ft = ft + rng.normal(0, q.sd_N, ft.size)
+    return fn, ft
+
 
 
 def _smooth_step(r: NDArray, edge: float, width: float) -> NDArray:
@@ -414,35 +508,15 @@ def background_image(scene: Scene, cam: CameraGeometry, contact_radius_m: float,
     H, W = cam.height_px, cam.width_px
     yy, xx = np.mgrid[0:H, 0:W].astype(float)
     bg = np.full((H, W), scene.camera.background_level * full)
-    if scene.has("illumination"):
-        q = scene.params("illumination")
-        ang = math.radians(q.angle_deg)
-        u = ((xx - (W - 1) / 2) * math.cos(ang) + (yy - (H - 1) / 2) * math.sin(ang)) / W
-        rho2 = ((xx - (W - 1) / 2) ** 2 + (yy - (H - 1) / 2) ** 2) / (((W - 1) / 2) ** 2
-                                                                      + ((H - 1) / 2) ** 2)
-        bg *= (1.0 + q.gradient * u) * (1.0 - q.vignetting * rho2)
-    if scene.has("contact_shading") and loaded:
-        q = scene.params("contact_shading")
-        X = (xx - (W - 1) / 2) * cam.pixel_size_m + cam.center_m[0]
-        Y = (yy - (H - 1) / 2) * cam.pixel_size_m + cam.center_m[1]
-        bg *= 1.0 + q.contrast * _smooth_step(np.hypot(X, Y), contact_radius_m, q.edge_width_m)
-    if scene.has("dust"):
-        q = scene.params("dust")
-        rng = rng_for(scene.seed, "dust")
-        sigma = _blur_sigma(scene)
-        for _ in range(q.count):
-            d_px = math.exp(rng.uniform(math.log(q.min_diameter_m), math.log(q.max_diameter_m)))
-            d_px /= cam.pixel_size_m
-            c = q.contrast * rng.uniform(0.5, 1.0)
-            pos = rng.uniform([0, 0], [W - 1, H - 1])
-            bg = render_spots(bg, pos[None, :], SpotModel(d_px, sigma, c), 4)
+    for name in scene.effects_at("background"):
+        bg = EFFECTS[name](scene, scene.params(name), bg, cam, xx, yy, contact_radius_m, loaded)
     return bg
 
 
 def _blur_sigma(scene: Scene) -> float:
     s = scene.camera.psf_sigma_px
-    if scene.has("blur"):
-        s = math.hypot(s, scene.params("blur").sigma_px)
+    for name in scene.effects_at("optics"):
+        s = EFFECTS[name](scene, scene.params(name), s)
     return s
 
 
@@ -450,11 +524,11 @@ def render_frame(scene: Scene, background: NDArray, spot: SpotModel, xy_px: NDAr
                  stream: str, index: int) -> NDArray:
     """One quantised frame: dots on the background, then the noise effects named."""
     img = render_spots(background, xy_px, spot, scene.synth.supersampling)
-    shot = scene.params("shot_noise").full_well_electrons if scene.has("shot_noise") else None
-    read = scene.params("read_noise").sd_DN if scene.has("read_noise") else None
-    if shot is not None or read is not None:
-        img = add_noise(img, rng_for(scene.seed, stream, index),
-                        2.0**scene.camera.bit_depth - 1, shot, read)
+    noise = scene.effects_at("noise")
+    if noise:
+        rng = rng_for(scene.seed, stream, index)  # one stream per frame, the effects in turn
+        for name in noise:
+            img = EFFECTS[name](scene, scene.params(name), img, rng)
     return quantize(img, scene.camera.bit_depth)
 
 
@@ -665,11 +739,8 @@ def _write_force_log(path: Path, scene: Scene, tr: TractionField, s0: float) -> 
     stage = scene.sliding.velocity_m_s * t
     ft = tr.friction_force_N * shear_buildup(stage, s0)
     fn = np.full_like(t, scene.lens.normal_force_N)
-    if scene.has("force_noise"):
-        sd = scene.params("force_noise").sd_N
-        rng = rng_for(scene.seed, "force_noise")
-        fn = fn + rng.normal(0, sd, t.size)
-        ft = ft + rng.normal(0, sd, t.size)
+    for name in scene.effects_at("force_log"):
+        fn, ft = EFFECTS[name](scene, scene.params(name), fn, ft)
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write(",".join(FORCE_LOG_COLUMNS) + "\n")  # the reader's columns, in order
         for row in zip(t, fn, ft, stage, strict=True):
