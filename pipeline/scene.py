@@ -49,6 +49,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from pipeline.contact.surfaces import KINDS as SURFACE_KINDS
 from pipeline.effects import CATALOGUE, acting_on
 from pipeline.errors import InputError
 from pipeline.schema import (
@@ -291,11 +292,11 @@ class SurfaceSettings:
     ``sinusoid`` (``amplitude_m``, ``wavelength_m``, ``dimension`` 1 or 2), ``asperities``
     (``density_per_m2``, ``cap_radius_m``, ``height_m``, ``height_sd_m``; spherical caps on a
     flat plane, contact on the caps only unless the ``base_plane_contact`` effect is named),
-    ``file`` (``path``: a square .npy or .csv height map spanning the window).
+    ``file`` (``path``: a square .npy or .csv height map spanning the window).  The keys each
+    kind needs are its entry's in :data:`pipeline.contact.surfaces.KINDS`.
     """
 
-    kind: str = spec("surface kind", one_of("sphere", "cylinder", "sinusoid", "asperities",
-                                            "file"))
+    kind: str = spec("surface kind", one_of(*SURFACE_KINDS))
     radius_m: float | None = spec("sphere or cylinder radius", positive, "m", default=None)
     amplitude_m: float | None = spec("sinusoid amplitude Δ", positive, "m", default=None)
     wavelength_m: float | None = spec("sinusoid wavelength λ", positive, "m", default=None)
@@ -308,11 +309,7 @@ class SurfaceSettings:
     path: str | None = spec("height map (kind file), relative to the scene file", default=None)
 
     def __post_init__(self) -> None:
-        need = {"sphere": ("radius_m",), "cylinder": ("radius_m",),
-                "sinusoid": ("amplitude_m", "wavelength_m"),
-                "asperities": ("density_per_m2", "cap_radius_m", "height_m"),
-                "file": ("path",)}[self.kind]
-        missing = [k for k in need if getattr(self, k) is None]
+        missing = [k for k in SURFACE_KINDS[self.kind].keys if getattr(self, k) is None]
         if missing:
             raise ValueError(f"kind {self.kind!r} needs {', '.join(missing)}")
 

@@ -19,7 +19,7 @@ from pipeline.contact.dissipation import check_routes, friction
 from pipeline.contact.operators import Kernel
 from pipeline.contact.solution import ContactSolution
 from pipeline.contact.solver import solve_contact
-from pipeline.contact.surfaces import Surface, asperities, from_file, sinusoid, sphere
+from pipeline.contact.surfaces import KINDS, Surface
 from pipeline.errors import InputError
 from pipeline.materials import Prony, default_pdms, elastic, read_prony_csv
 
@@ -42,18 +42,11 @@ def scene_material(scene) -> Prony:
 
 
 def scene_surface(scene, n: int) -> Surface:
-    """The scene's rigid surface on an n-point grid."""
-    s, L = scene.surface, scene.contact.window_m
-    if s.kind == "sphere":
-        return sphere(L, n, s.radius_m, ndim=s.dimension)
-    if s.kind == "cylinder":
-        return sphere(L, n, s.radius_m, ndim=1)
-    if s.kind == "sinusoid":
-        return sinusoid(L, n, s.amplitude_m, s.wavelength_m, ndim=s.dimension)
-    if s.kind == "asperities":
-        return asperities(L, n, s.density_per_m2, s.cap_radius_m, s.height_m, s.height_sd_m,
-                          seed=scene.seed, caps_only=not scene.has("base_plane_contact"))
-    return from_file(scene.path.parent / s.path, L, n)
+    """The scene's rigid surface on an n-point grid (its kind's builder, :data:`KINDS`)."""
+    s = scene.surface
+    return KINDS[s.kind].build(s, scene.contact.window_m, n, seed=scene.seed,
+                               caps_only=not scene.has("base_plane_contact"),
+                               folder=scene.path.parent)
 
 
 @dataclass(frozen=True)
@@ -81,8 +74,7 @@ def memory_estimate(scene):
     from pipeline.budget import Estimate
 
     grid = scene.contact.grid or PRESET_GRID[scene.info.preset][0]
-    n = grid * grid if scene.surface.kind != "cylinder" and not (
-        scene.surface.kind == "sinusoid" and scene.surface.dimension == 1) else grid
+    n = grid if KINDS[scene.surface.kind].profile(scene.surface) else grid * grid
     how = "" if scene.contact.grid else f" (the {scene.info.preset} preset's)"
     return Estimate("contact", POINT_BYTES * n + KRYLOV_BYTES,
                     f"[contact] grid = {grid}{how}")

@@ -9,7 +9,10 @@ contact may happen (everything, or the caps only: the "suspended state").
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -201,3 +204,48 @@ def from_file(path, window_m: float, n: int | None = None) -> Surface:
 
 
 __all__ = ["Surface", "asperities", "from_file", "sinusoid", "sphere"]
+
+
+@dataclass(frozen=True)
+class SurfaceKind:
+    """One kind of ``[surface]``: the keys it needs and how it is built.
+
+    Attributes
+    ----------
+    name
+        The value of ``[surface] kind``.
+    keys
+        The ``[surface]`` keys the kind needs (the scene refuses it without them).
+    build
+        ``build(settings, window_m, n, seed=..., caps_only=..., folder=...)`` → :class:`Surface`
+        on an n-point grid (n × n in 2-D); ``seed`` draws random placements, ``caps_only``
+        is the suspended state (no ``base_plane_contact``), ``folder`` the scene's folder for
+        relative paths.
+    profile
+        Whether the settings give a 1-D profile (n points, not n²).
+    """
+
+    name: str
+    keys: tuple[str, ...]
+    build: Callable[..., Surface]
+    profile: Callable[[Any], bool] = lambda s: False
+
+
+#: Every surface kind, read by the scene (its keys) and the contact stage (its builder).
+KINDS: dict[str, SurfaceKind] = {k.name: k for k in (
+    SurfaceKind("sphere", ("radius_m",),
+                lambda s, L, n, **_: sphere(L, n, s.radius_m, ndim=s.dimension),
+                lambda s: s.dimension == 1),
+    SurfaceKind("cylinder", ("radius_m",),
+                lambda s, L, n, **_: sphere(L, n, s.radius_m, ndim=1), lambda s: True),
+    SurfaceKind("sinusoid", ("amplitude_m", "wavelength_m"),
+                lambda s, L, n, **_: sinusoid(L, n, s.amplitude_m, s.wavelength_m,
+                                              ndim=s.dimension),
+                lambda s: s.dimension == 1),
+    SurfaceKind("asperities", ("density_per_m2", "cap_radius_m", "height_m"),
+                lambda s, L, n, seed, caps_only, **_: asperities(
+                    L, n, s.density_per_m2, s.cap_radius_m, s.height_m, s.height_sd_m,
+                    seed=seed, caps_only=caps_only)),
+    SurfaceKind("file", ("path",),
+                lambda s, L, n, folder, **_: from_file(Path(folder) / s.path, L, n)),
+)}

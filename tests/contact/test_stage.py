@@ -132,3 +132,36 @@ def test_routes_that_disagree_beyond_their_grid_changes_are_not_converged():
                          1e6)
     assert not wrong.agree and wrong.gap_Pa == pytest.approx(47.0)
     assert wrong.allowed_Pa == pytest.approx(2 * (2.0 + 1.0) + 1e-3)
+
+
+def test_every_surface_kind_builds_from_its_own_keys(tmp_path):
+    """The scene's required keys and the stage's builder come from one table (KINDS): each
+    kind loads with its keys, is refused without each one, and builds a surface whose
+    dimension the memory estimate counts (a 1-D sphere is n points, not n²)."""
+    from pipeline.contact import model
+    from pipeline.contact.surfaces import KINDS
+
+    np.save(tmp_path / "h.npy", np.zeros((16, 16)))
+    values = {"radius_m": 5e-3, "amplitude_m": 1e-6, "wavelength_m": 1e-3,
+              "density_per_m2": 3e13, "cap_radius_m": 4e-8, "height_m": 3e-8,
+              "path": "h.npy"}
+    for name, kind in KINDS.items():
+        d = json.loads(json.dumps(SINUS))
+        d["scene"]["effects"] = ["viscoelastic", "asperity_interaction"]
+        d["surface"] = {"kind": name, **{k: values[k] for k in kind.keys}}
+        if name == "asperities":
+            d["contact"]["window_m"] = 1e-6
+        scene = load_scene(write_toml(tmp_path / f"{name}.toml", d))
+        surf = model.scene_surface(scene, 16)
+        assert surf.height_m.size == (16 if kind.profile(scene.surface) else 256), name
+        for key in kind.keys:
+            bad = json.loads(json.dumps(d))
+            del bad["surface"][key]
+            assert main(["contact", str(write_toml(tmp_path / "bad.toml", bad)), "--out",
+                         str(tmp_path / "o")]) == 2
+    d = json.loads(json.dumps(SINUS))
+    d["surface"] = {"kind": "sphere", "radius_m": 5e-3, "dimension": 1}
+    profile = model.memory_estimate(load_scene(write_toml(tmp_path / "s1.toml", d))).bytes
+    d["surface"]["dimension"] = 2
+    disc = model.memory_estimate(load_scene(write_toml(tmp_path / "s2.toml", d))).bytes
+    assert disc - profile == model.POINT_BYTES * (128**2 - 128)
