@@ -22,9 +22,8 @@ Steps (each a function):
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -37,9 +36,7 @@ from pipeline.errors import InputError
 from pipeline.forcelog import ForceLog, Plateau, find_plateau
 from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.lattice import LatticeFit, StackIndex, site_key
-from pipeline.io import load_npz, save_npz
-
-FIELD_KEYS = ("x_m", "y_m", "ux_m", "uy_m", "sigma_m", "count")
+from pipeline.records import column, load_record, save_record
 
 
 @dataclass(frozen=True)
@@ -65,15 +62,23 @@ class DisplacementField:
         (localisation, gradient correction) after calibration on repeatedly seen cells.
     """
 
-    x_m: NDArray[np.float64]
-    y_m: NDArray[np.float64]
-    ux_m: NDArray[np.float64]
-    uy_m: NDArray[np.float64]
-    sigma_m: NDArray[np.float64]
-    count: NDArray[np.int64]
-    frame_offsets_m: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
-    steady: NDArray[np.bool_] = field(default_factory=lambda: np.zeros(0, bool))
-    calibration: tuple[dict[str, float], ...] = ()
+    x_m: NDArray[np.float64] = column("m", "cell centres along x (sliding)", "x_m")
+    y_m: NDArray[np.float64] = column("m", "cell centres along y", "y_m")
+    ux_m: NDArray[np.float64] = column("m", "mean lateral displacement along x per cell, NaN "
+                                       "where empty", "y_m,x_m")
+    uy_m: NDArray[np.float64] = column("m", "mean lateral displacement along y per cell, NaN "
+                                       "where empty", "y_m,x_m")
+    sigma_m: NDArray[np.float64] = column("m", "standard error of each cell's mean, per "
+                                          "component, NaN where empty", "y_m,x_m")
+    count: NDArray[np.int64] = column("1", "samples per cell", "y_m,x_m", kind="int")
+    frame_offsets_m: NDArray[np.float64] = column(
+        "m", "per-frame rigid offsets found by refine_offsets", "frame,2",
+        default_factory=lambda: np.zeros((0, 2)))
+    steady: NDArray[np.bool_] = column("", "which frames were accumulated", "frame",
+                                       kind="bool", default_factory=lambda: np.zeros(0, bool))
+    calibration: tuple[dict[str, float], ...] = column(
+        "1", "per component, the scale factors applied to the a priori sample variances",
+        kind="json", default=())
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -86,30 +91,17 @@ class DisplacementField:
         return float(self.mask.mean())
 
     def save(self, path, effects: list | None = None) -> None:
-        """Write ``displacement.npz`` (deterministic, atomic), with the resolved effects of
-        the scene as a JSON string under ``effects``."""
-        save_npz(path, {"x_m": self.x_m, "y_m": self.y_m, "ux_m": self.ux_m,
-                        "uy_m": self.uy_m, "sigma_m": self.sigma_m, "count": self.count,
-                        "frame_offsets_m": self.frame_offsets_m, "steady": self.steady,
-                        "calibration": np.array(json.dumps(list(self.calibration))),
-                        "effects": np.array(json.dumps(effects or []))})
+        """Write ``displacement.npz`` (deterministic, atomic; each column described in the
+        file), with the resolved effects of the scene under ``effects``."""
+        save_record(self, path, effects=effects or [])
 
     @classmethod
     def load(cls, path) -> DisplacementField:
-        """Read ``displacement.npz``; raises InputError for a missing key or a bad array."""
-        d = load_npz(path, required=FIELD_KEYS)
-        shape = (d["y_m"].size, d["x_m"].size)
-        for k in FIELD_KEYS:
-            if not (np.issubdtype(d[k].dtype, np.floating) or
-                    np.issubdtype(d[k].dtype, np.integer)):
-                raise InputError(f"{path}: {k} has dtype {d[k].dtype}; expected real numbers "
-                                 "(metres, counts)")
-        for k in ("ux_m", "uy_m", "sigma_m", "count"):
-            if d[k].shape != shape:
-                raise InputError(f"{path}: {k} has shape {d[k].shape}, expected {shape}")
+        """Read ``displacement.npz``; raises InputError for a missing column, a bad array or
+        values no measurement gives (empty field, non-finite data, σ ≤ 0)."""
+        d = load_record(cls, path)
         for k in ("x_m", "y_m"):
-            if d[k].ndim != 1 or d[k].size < 2 or not np.all(np.isfinite(d[k])) or \
-                    np.any(np.diff(d[k]) <= 0):
+            if d[k].size < 2 or not np.all(np.isfinite(d[k])) or np.any(np.diff(d[k]) <= 0):
                 raise InputError(f"{path}: {k} must be finite, increasing cell centres (m)")
         seen = d["count"] > 0
         if not seen.any():
@@ -122,15 +114,8 @@ class DisplacementField:
             raise InputError(f"{path}: sigma_m is zero or negative in "
                              f"{int((d['sigma_m'][seen] <= 0).sum())} cells that hold data; a "
                              "measured displacement has a positive standard error")
-        try:
-            calibration = tuple(json.loads(str(d["calibration"]))) if "calibration" in d else ()
-        except ValueError:
-            raise InputError(f"{path}: calibration is not the JSON list it should be") from None
-        return cls(x_m=d["x_m"], y_m=d["y_m"], ux_m=d["ux_m"], uy_m=d["uy_m"],
-                   sigma_m=d["sigma_m"], count=d["count"].astype(np.int64),
-                   frame_offsets_m=d.get("frame_offsets_m", np.zeros((0, 2))),
-                   steady=d.get("steady", np.zeros(0, bool)).astype(bool),
-                   calibration=calibration)
+        d["calibration"] = tuple(d.get("calibration", ()))
+        return cls(**d)
 
 
 # --- 1. rigid translation -------------------------------------------------------------------

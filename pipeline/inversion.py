@@ -26,7 +26,6 @@ periodic inversions corrected by the force log when one is given.
 from __future__ import annotations
 
 import functools
-import json
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -44,6 +43,7 @@ from pipeline.mechanics.greens import (
     halfspace_cell_kernel,
     layer_correction_kernel,
 )
+from pipeline.records import column, columns, load_record, save_record
 
 
 @functools.lru_cache(maxsize=4)
@@ -779,37 +779,34 @@ def pressure_from_lens(x_m: NDArray, y_m: NDArray, contact: NDArray[np.bool_],
                             min_pressure_Pa=float(p.min()))
 
 
-STRESS_KEYS = ("x_m", "y_m", "shear_x_Pa", "shear_y_Pa", "pressure_Pa", "shear_x_sd_Pa",
-               "shear_y_sd_Pa", "contact_mask")
-
-
 @dataclass(frozen=True)
 class StressMap:
     """Shear and pressure maps on the traction grid, SI (the ``stress.npz`` contents).
 
     Shear is the traction the lens exerts on the rubber: negative ``shear_x_Pa`` for rubber
     sliding towards +x.  ``info`` holds what run.json records: λ and its rule, χ², iterations,
-    convergence, times, forces and warnings.
+    convergence, times, forces and warnings (``inversion.json``, not the npz).
     """
 
-    x_m: NDArray
-    y_m: NDArray
-    shear_x_Pa: NDArray
-    shear_y_Pa: NDArray
-    pressure_Pa: NDArray
-    shear_x_sd_Pa: NDArray
-    shear_y_sd_Pa: NDArray
-    contact_mask: NDArray
-    support_mask: NDArray
+    x_m: NDArray = column("m", "traction cell centres along x (sliding)", "x_m")
+    y_m: NDArray = column("m", "traction cell centres along y", "y_m")
+    shear_x_Pa: NDArray = column("Pa", "shear traction of the lens on the rubber along x",
+                                 "y_m,x_m")
+    shear_y_Pa: NDArray = column("Pa", "shear traction along y", "y_m,x_m")
+    pressure_Pa: NDArray = column("Pa", "contact pressure (compressive positive)", "y_m,x_m")
+    shear_x_sd_Pa: NDArray = column("Pa", "posterior standard deviation of shear_x_Pa",
+                                    "y_m,x_m")
+    shear_y_sd_Pa: NDArray = column("Pa", "posterior standard deviation of shear_y_Pa",
+                                    "y_m,x_m")
+    contact_mask: NDArray = column("", "cells inside the contact", "y_m,x_m", kind="bool")
+    support_mask: NDArray = column("", "cells where traction was solved for (the contact "
+                                   "and its margin); the covariance's cell order", "y_m,x_m",
+                                   kind="bool")
     info: dict = field(default_factory=dict)
 
     def save(self, path, effects: list | None = None) -> None:
-        """Write ``stress.npz`` (deterministic, atomic)."""
-        from pipeline.io import save_npz
-
-        save_npz(path, {**{k: getattr(self, k) for k in STRESS_KEYS},
-                        "support_mask": self.support_mask,
-                        "effects": np.array(json.dumps(effects or []))})
+        """Write ``stress.npz`` (deterministic, atomic; each column described in the file)."""
+        save_record(self, path, effects=effects or [])
 
     def write(self, folder, effects: list | None = None) -> list[str]:
         """Publish ``stress.npz`` and ``inversion.json`` (the info) into ``folder`` together
@@ -824,12 +821,8 @@ class StressMap:
 
     @classmethod
     def load(cls, path) -> StressMap:
-        """Read ``stress.npz``; InputError for a missing key."""
-        from pipeline.io import load_npz
-
-        d = load_npz(path, required=STRESS_KEYS)
-        return cls(**{k: d[k] for k in STRESS_KEYS},
-                   support_mask=d.get("support_mask", d["contact_mask"]).astype(bool))
+        """Read ``stress.npz``; InputError for a missing column or a bad array."""
+        return cls(**load_record(cls, path))
 
 
 def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float,
@@ -1139,7 +1132,7 @@ def invert_scene(scene, field, force_log=None,
         info["warnings"] = [*info["warnings"], f"force log: {load.warning}"]
     if load.friction_force_N is not None:
         _check_force_balance(info, load, field_source)
-    return StressMap(**{**{k: getattr(out, k) for k in (*STRESS_KEYS, "support_mask")},
+    return StressMap(**{**{k: getattr(out, k) for k in columns(StressMap)},
                         "info": info})
 
 

@@ -169,15 +169,21 @@ def test_experiment_scene_runs_detect_and_displacement(tmp_path):
     assert [st["stage"] for st in rec.stages] == ["detect", "displacement", "invert",
                                                   "friction"]
     fld = DisplacementField.load(tmp_path / "exp" / "displacement" / "displacement.npz")
-    from pipeline.inversion import STRESS_KEYS, StressMap
+    from pipeline.inversion import StressMap
     from pipeline.io import load_npz
+    from pipeline.records import columns
 
     t = load_npz(SAMPLES / "smooth_uniform" / "truth.npz")
     e = (fld.ux_m - t["ux_m"])[fld.mask]
     assert fld.coverage > 0.05 and np.sqrt(np.mean(e**2)) < 1e-6
-    # the stress maps: every key, shear against the rubber's motion, the logged force kept
+    # the stress maps: every column, described in the file; shear against the rubber's
+    # motion, the logged force kept
     path = tmp_path / "exp" / "invert" / "stress.npz"
-    assert set(STRESS_KEYS) <= set(load_npz(path))
+    stored = load_npz(path)
+    assert set(columns(StressMap)) <= set(stored)
+    described = json.loads(str(stored["columns"]))
+    assert described["shear_x_sd_Pa"]["unit"] == "Pa"
+    assert described["contact_mask"]["axes"] == "y_m,x_m"
     st = StressMap.load(path)
     inside = st.contact_mask
     assert np.median(st.shear_x_Pa[inside]) == pytest.approx(-0.4e6, rel=0.1)

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pipeline.contact.dissipation import check_routes, friction
 from pipeline.contact.operators import Kernel
@@ -22,6 +23,7 @@ from pipeline.contact.solver import solve_contact
 from pipeline.contact.surfaces import KINDS, Surface
 from pipeline.errors import InputError
 from pipeline.materials import Prony, default_pdms, elastic, read_prony_csv
+from pipeline.records import column, load_record, save_record
 
 PRESET_GRID = {"draft": (128, 1e-6), "standard": (256, 1e-8), "fine": (512, 1e-10)}
 
@@ -164,20 +166,50 @@ def run_contact(scene) -> ContactResult:
     return ContactResult(sol, surf, rec)
 
 
+@dataclass(frozen=True)
+class ContactMaps:
+    """The maps of a contact solve (the ``contact.npz`` contents), SI.  Maps are [y, x] on a
+    2-D window, [x] on a 1-D profile (whose ``y_m`` is empty)."""
+
+    x_m: NDArray = column("m", "grid cell centres along x (sliding)", "x_m")
+    y_m: NDArray = column("m", "grid cell centres along y; empty for a 1-D profile", "y_m")
+    height_m: NDArray = column("m", "rigid surface height, positive towards the rubber")
+    pressure_Pa: NDArray = column("Pa", "contact pressure")
+    gap_m: NDArray = column("m", "gap between the rubber and the surface (0 in contact)")
+    contact: NDArray = column("", "points in contact (p > 0)", kind="bool")
+
+    @classmethod
+    def of(cls, res: ContactResult) -> ContactMaps:
+        s = res.surface
+        return cls(s.x_m, s.y_m if s.y_m is not None else np.zeros(0), s.height_m,
+                   res.solution.pressure_Pa, res.solution.gap_m, res.solution.contact)
+
+    def save(self, path) -> None:
+        """Write ``contact.npz`` (deterministic, atomic; each column described in the file)."""
+        save_record(self, path)
+
+    @classmethod
+    def load(cls, path) -> ContactMaps:
+        """Read ``contact.npz``; InputError for a missing column or maps off the grid."""
+        d = load_record(cls, path)
+        shape = (d["y_m"].size, d["x_m"].size) if d["y_m"].size else (d["x_m"].size,)
+        for k in ("height_m", "pressure_Pa", "gap_m", "contact"):
+            if d[k].shape != shape:
+                raise InputError(f"{path}: {k} has shape {d[k].shape}, expected {shape} (the "
+                                 "grid of x_m and y_m)")
+        return cls(**d)
+
+
 def write_contact(res: ContactResult, folder, effects: list) -> list[str]:
     """``contact.json`` and ``contact.npz`` (height, pressure, gap maps, grid), atomically."""
-    from pipeline.io import AtomicDir, dumps_json, save_npz
+    from pipeline.io import AtomicDir, dumps_json
 
-    s = res.surface
     with AtomicDir(folder) as tmp:
-        save_npz(tmp.path("contact.npz"), {
-            "x_m": s.x_m, "y_m": s.y_m if s.y_m is not None else np.zeros(0),
-            "height_m": s.height_m, "pressure_Pa": res.solution.pressure_Pa,
-            "gap_m": res.solution.gap_m, "contact": res.solution.contact})
+        ContactMaps.of(res).save(tmp.path("contact.npz"))
         with open(tmp.path("contact.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({**res.record, "effects": effects}))
     return ["contact.json", "contact.npz"]
 
 
-__all__ = ["ContactResult", "POINT_BYTES", "PRESET_GRID", "memory_estimate", "run_contact",
-           "scene_material", "scene_surface", "write_contact"]
+__all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "PRESET_GRID", "memory_estimate",
+           "run_contact", "scene_material", "scene_surface", "write_contact"]

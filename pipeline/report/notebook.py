@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.io import AtomicDir, load_npz
+from pipeline.io import AtomicDir
 from pipeline.layout import RunLayout
 
 
@@ -143,35 +143,35 @@ def _displacement_field(doc: _Doc, run: _Run) -> None:
     if "displacement" not in run.stages:
         doc.text("Not run.")
         return
+    from pipeline.displacement import DisplacementField
     from pipeline.report import figures as F
 
-    d = load_npz(run.layout.file("displacement", "displacement.npz"))
+    d = DisplacementField.load(run.layout.file("displacement", "displacement.npz"))
     doc.table(["quantity", "value"], _kv(run.stages["displacement"]["summary"],
                                          skip=("effects",)))
-    doc.figure("displacement", F.displacement_maps(d["x_m"], d["y_m"], d["ux_m"],
-                                                   d["uy_m"], d["sigma_m"]),
+    doc.figure("displacement", F.displacement_maps(d.x_m, d.y_m, d.ux_m, d.uy_m, d.sigma_m),
                f"Steady lateral displacement and its standard error; "
-               f"{100 * float(np.mean(d['count'] > 0)):.1f} % of the cells hold data.")
+               f"{100 * d.coverage:.1f} % of the cells hold data.")
 
 
 def _stress_maps(doc: _Doc, run: _Run) -> None:
     if "invert" not in run.stages:
         doc.text("Not run.")
         return
+    from pipeline.inversion import StressMap
     from pipeline.report import figures as F
 
-    st = load_npz(run.layout.file("invert", "stress.npz"))
+    st = StressMap.load(run.layout.file("invert", "stress.npz"))
     info = run.stages["invert"]["summary"]
     doc.table(["quantity", "value"], _kv(info, skip=("effects", "shear_pressure_law")))
     for w in info.get("warnings", []):
         doc.text(f"Warning: {w}")
-    doc.figure("stress", F.stress_maps(st["x_m"], st["y_m"], st["shear_x_Pa"],
-                                       st["pressure_Pa"], st["shear_x_sd_Pa"],
-                                       st["contact_mask"]),
+    doc.figure("stress", F.stress_maps(st.x_m, st.y_m, st.shear_x_Pa, st.pressure_Pa,
+                                       st.shear_x_sd_Pa, st.contact_mask),
                "Shear on the rubber, pressure, and the shear's posterior sd; the contact "
                "outlined.")
-    doc.figure("profiles", F.stress_profiles(st["x_m"], st["y_m"], st["shear_x_Pa"],
-                                             st["shear_x_sd_Pa"], st["pressure_Pa"]),
+    doc.figure("profiles", F.stress_profiles(st.x_m, st.y_m, st.shear_x_Pa, st.shear_x_sd_Pa,
+                                             st.pressure_Pa),
                "Profiles through the contact centre with ±2 posterior sd.")
 
 
@@ -180,14 +180,14 @@ def _local_friction_law(doc: _Doc, run: _Run) -> None:
     if not law:
         doc.text("Not computed.")
         return
+    from pipeline.inversion import StressMap
     from pipeline.report import figures as F
 
-    st = load_npz(run.layout.file("invert", "stress.npz"))
+    st = StressMap.load(run.layout.file("invert", "stress.npz"))
     doc.table(["quantity", "value"], _kv(law))
-    X, Y = np.meshgrid(st["x_m"], st["y_m"])
-    mask = (np.hypot(X, Y) <= law["region_radius_m"]) & (st["pressure_Pa"] > 0)
-    doc.figure("tau_p", F.shear_pressure_scatter(st["shear_x_Pa"], st["pressure_Pa"], mask,
-                                                 law),
+    X, Y = np.meshgrid(st.x_m, st.y_m)
+    mask = (np.hypot(X, Y) <= law["region_radius_m"]) & (st.pressure_Pa > 0)
+    doc.figure("tau_p", F.shear_pressure_scatter(st.shear_x_Pa, st.pressure_Pa, mask, law),
                f"Local shear against local pressure over r < {law['region_radius_m']:.3g} m; "
                f"{law['z_uniform']:.1f} sd from a pressure-independent shear, "
                f"{law['z_amontons']:.1f} sd from Amontons' law.")
@@ -220,8 +220,10 @@ def _contact_model(doc: _Doc, run: _Run) -> None:
              f"{c['contact_fraction']:.4g}; {state} in {c['iterations']} iterations, "
              f"{c['wall_time_s']:.2f} s.")
     doc.table(["quantity", "value"], _kv(c, skip=("material", "surface")))
-    z = load_npz(run.layout.file("contact", "contact.npz"))
-    doc.figure("contact", F.contact_maps(z["x_m"], z["y_m"], z["height_m"], z["pressure_Pa"]),
+    from pipeline.contact.model import ContactMaps
+
+    z = ContactMaps.load(run.layout.file("contact", "contact.npz"))
+    doc.figure("contact", F.contact_maps(z.x_m, z.y_m, z.height_m, z.pressure_Pa),
                "The rigid surface and the contact pressure.")
     for w in c.get("warnings", []):
         doc.text(f"Warning: {w}")

@@ -1,0 +1,156 @@
+"""Self-describing result files: a result type declares its columns once, with their units.
+
+A result dataclass (:class:`~pipeline.displacement.DisplacementField`,
+:class:`~pipeline.inversion.StressMap`, :class:`~pipeline.contact.model.ContactMaps`) marks
+each array it stores with :func:`column` — unit, meaning, axes, kind.  :func:`save_record`
+writes those arrays and, under ``columns``, a JSON table of what each one is, so a reader
+needs no code to know that ``sigma_m`` is a standard error in metres on the [y, x] grid;
+:func:`load_record` reads them back from the same declarations, checking presence, kind and
+shape.  A new column is one line in the dataclass; nothing is lost on a round trip.
+
+Axes are named by the 1-D coordinate columns that give their lengths (``"y_m,x_m"``: a map on
+the grid), by a number (``"frame,2"``: one row per frame, two components), or by a free name
+that every column using it must agree on (``frame``).  Kinds: ``float``, ``int``, ``bool``
+and ``json`` (a JSON document stored as a string: lists of dicts, settings).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.io import load_npz, save_npz
+
+KINDS = ("float", "int", "bool", "json")
+
+
+@dataclass(frozen=True)
+class Column:
+    """What one stored array is.
+
+    Attributes
+    ----------
+    unit
+        SI unit ("m", "Pa", "1" for a pure number, "" for flags and JSON).
+    description
+        Its meaning, one line.
+    axes
+        Comma-separated axes (see the module docstring); "" for a scalar or JSON.
+    kind
+        One of :data:`KINDS`.
+    required
+        Whether a file without it is refused (else the field's default is used).
+    """
+
+    unit: str
+    description: str
+    axes: str = ""
+    kind: str = "float"
+    required: bool = True
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ValueError(f"column kind {self.kind!r} is not one of {KINDS}")
+
+
+def column(unit: str, description: str, axes: str = "", kind: str = "float",
+           **default: Any) -> Any:
+    """A dataclass field stored as one array of a result file.
+
+    ``default=`` or ``default_factory=`` make the column optional on load (files written
+    before it existed read with the default).
+    """
+    meta = {"column": Column(unit, description, axes, kind, required=not default)}
+    return field(metadata=meta, **default)
+
+
+def columns(cls: type) -> dict[str, Column]:
+    """The declared columns of a result dataclass, in declaration order."""
+    return {f.name: f.metadata["column"] for f in dataclasses.fields(cls)
+            if "column" in f.metadata}
+
+
+def describe(cls: type) -> dict[str, dict[str, str]]:
+    """The columns as plain data (what a file stores under ``columns``)."""
+    return {name: {"unit": c.unit, "description": c.description, "axes": c.axes,
+                   "kind": c.kind} for name, c in columns(cls).items()}
+
+
+def save_record(obj: Any, path: str | Path, **extra: Any) -> None:
+    """Write a result's columns, their description and ``extra`` JSON documents (e.g. the
+    scene's resolved effects) to a deterministic ``.npz``, atomically."""
+    arrays: dict[str, Any] = {}
+    for name, c in columns(type(obj)).items():
+        value = getattr(obj, name)
+        arrays[name] = np.array(json.dumps(value)) if c.kind == "json" else np.asarray(value)
+    for name, value in extra.items():
+        arrays[name] = np.array(json.dumps(value))
+    arrays["columns"] = np.array(json.dumps(describe(type(obj))))
+    save_npz(path, arrays)
+
+
+_DTYPES = {"float": (np.floating, np.integer), "int": (np.integer,), "bool": (np.bool_,
+                                                                             np.integer)}
+
+
+def load_record(cls: type, path: str | Path) -> dict[str, Any]:
+    """Read the columns of ``cls`` from ``path``, checked against their declarations.
+
+    Returns the field values (missing optional columns left out, so the dataclass's default
+    applies).  Raises :class:`~pipeline.errors.InputError` naming the file and column for a
+    missing column, a wrong kind (text where numbers belong, a float mask), a shape that
+    does not match its axes, or a JSON column that does not parse.
+    """
+    cols = columns(cls)
+    d = load_npz(path, required=tuple(n for n, c in cols.items() if c.required))
+    out: dict[str, Any] = {}
+    for name, c in cols.items():
+        if name not in d:
+            continue
+        a = d[name]
+        if c.kind == "json":
+            try:
+                out[name] = json.loads(str(a))
+            except ValueError:
+                raise InputError(f"{path}: {name} is not the JSON document it should be "
+                                 f"({c.description})") from None
+            continue
+        if not any(np.issubdtype(a.dtype, t) for t in _DTYPES[c.kind]):
+            raise InputError(f"{path}: {name} has dtype {a.dtype}; expected {c.kind} values "
+                             f"({c.description}, {c.unit or 'no unit'})")
+        out[name] = a.astype(bool) if c.kind == "bool" else \
+            a.astype(np.int64) if c.kind == "int" else a
+    _check_axes(cols, out, path)
+    return out
+
+
+def _check_axes(cols: dict[str, Column], values: dict[str, Any], path: str | Path) -> None:
+    sizes: dict[str, int] = {}
+    for name, c in cols.items():  # coordinate axes first: their lengths name the others'
+        if name in values and c.axes == name:
+            if values[name].ndim != 1:
+                raise InputError(f"{path}: {name} must be 1-D ({c.description})")
+            sizes[name] = values[name].size
+    for name, c in cols.items():
+        if name not in values or c.kind == "json" or not c.axes or c.axes == name:
+            continue
+        axes = c.axes.split(",")
+        a = values[name]
+        if a.ndim != len(axes):
+            raise InputError(f"{path}: {name} has {a.ndim} dimension(s), expected "
+                             f"{len(axes)} ({c.axes})")
+        for axis, n in zip(axes, a.shape, strict=True):
+            want = int(axis) if axis.isdigit() else sizes.setdefault(axis, n)
+            if n != want:
+                expected = tuple(int(x) if x.isdigit() else sizes[x] for x in axes)
+                raise InputError(f"{path}: {name} has shape {a.shape}, expected {expected} "
+                                 f"on axes ({c.axes})")
+
+
+__all__ = ["Column", "column", "columns", "describe", "load_record", "save_record"]
