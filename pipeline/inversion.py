@@ -237,27 +237,62 @@ def _residual2(lam: float, s: NDArray, g: NDArray, floor: float) -> float:
     return float(np.sum((lam / (s * s + lam) * g) ** 2) + floor)
 
 
+def choose_lambda(misfit: Callable[[float], float], gcv: Callable[[float], float],
+                  target: float | None, log_lo: float, log_hi: float, *,
+                  misfit_hi: float | None = None, grid_points: int = 181,
+                  xtol: float = 1e-4) -> tuple[float, str]:
+    """The regularisation weight λ: Morozov's discrepancy principle where it can be met,
+    else generalised cross-validation — one rule for every inversion path.
+
+    Parameters
+    ----------
+    misfit, gcv
+        The squared data misfit and the GCV function of ln λ.
+    target
+        The misfit the noise predicts (n σ²); ``None``: GCV.
+    log_lo, log_hi
+        The range of ln λ searched.
+    misfit_hi
+        The misfit at the strongest regularisation (default ``misfit(log_hi)``): the
+        discrepancy is attainable when misfit(lo) < target < misfit_hi.
+    grid_points, xtol
+        GCV's coarse grid over the range (then a bounded refinement between the grid
+        neighbours of its minimum, to 1e-3 in ln λ), and the discrepancy root's tolerance in
+        ln λ.
+
+    Returns
+    -------
+    lam, rule
+        λ and ``"discrepancy"`` or ``"gcv"``.
+    """
+    hi_value = misfit(log_hi) if misfit_hi is None else misfit_hi
+    if target is not None and misfit(log_lo) < target < hi_value:
+        root = optimize.brentq(lambda ll: np.log(misfit(ll) / target), log_lo, log_hi,
+                               xtol=xtol)
+        return float(np.exp(root)), "discrepancy"
+    grid = np.linspace(log_lo, log_hi, grid_points)
+    i = int(np.argmin([gcv(v) for v in grid]))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    res = optimize.minimize_scalar(gcv, bounds=(a, b), method="bounded",
+                                   options={"xatol": 1e-3})
+    return float(np.exp(res.x)), "gcv"
+
+
 def _choose_lambda(s: NDArray, g: NDArray, floor: float, beta0: float, target: float | None,
                    m: int) -> tuple[float, str]:
-    """λ on the projected problem: discrepancy χ²(λ) = target when attainable, else GCV."""
+    """λ on the projected problem (:func:`choose_lambda`; the misfit at λ → ∞ is β0²)."""
     s2max = float(s[0] ** 2)
-    lo, hi = 1e-14 * s2max, 1e4 * s2max
-    if target is not None and _residual2(lo, s, g, floor) < target < beta0**2:
-        f = lambda ll: np.log(_residual2(np.exp(ll), s, g, floor) / target)  # noqa: E731
-        return float(np.exp(optimize.brentq(f, np.log(lo), np.log(hi), xtol=1e-4))), \
-            "discrepancy"
+
+    def misfit(ll):
+        return _residual2(np.exp(ll), s, g, floor)
 
     def gcv(ll):
         lam = np.exp(ll)
         dof = m - np.sum(s * s / (s * s + lam))
         return _residual2(lam, s, g, floor) / max(dof, 1e-12) ** 2
 
-    grid = np.linspace(np.log(lo), np.log(hi), 181)
-    i = int(np.argmin([gcv(v) for v in grid]))
-    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-    res = optimize.minimize_scalar(gcv, bounds=(a, b), method="bounded",
-                                   options={"xatol": 1e-3})
-    return float(np.exp(res.x)), "gcv"
+    return choose_lambda(misfit, gcv, target, np.log(1e-14 * s2max), np.log(1e4 * s2max),
+                         misfit_hi=beta0**2)
 
 
 def _reorthogonalise(w: NDArray, Q: NDArray) -> NDArray:
@@ -645,19 +680,10 @@ def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigm
         return lam / (g2 + lam)
 
     scale = float(np.max(g2))
-    lo, hi = np.log(scale) + np.log(1e-12), np.log(scale)
     s2 = float(np.nanmedian(bs**2))  # noise variance of a traction-grid cell
-    target = m * s2
-    if misfit(lo) < target < misfit(hi):  # discrepancy principle, as the accurate path
-        lam = float(np.exp(optimize.brentq(lambda v: np.log(misfit(v) / target), lo, hi,
-                                           xtol=1e-3)))
-        rule = "discrepancy"
-    else:
-        grid = np.linspace(lo, hi, 97)
-        i = int(np.argmin([gcv(v) for v in grid]))
-        r = optimize.minimize_scalar(gcv, bounds=(grid[max(i - 1, 0)], grid[min(i + 1, 96)]),
-                                     method="bounded", options={"xatol": 1e-3})
-        lam, rule = float(np.exp(r.x)), "gcv"
+    # the discrepancy principle as the accurate path; GCV on a coarser grid where unmet
+    lam, rule = choose_lambda(misfit, gcv, m * s2, np.log(scale) + np.log(1e-12),
+                              np.log(scale), grid_points=97, xtol=1e-3)
     t_par, t_perp = g_par * u_par / (g_par**2 + lam), g_perp * u_perp / (g_perp**2 + lam)
     Tx, Ty = cx * t_par - cy * t_perp, cy * t_par + cx * t_perp
     tx = sfft.irfft2(Tx, (ny, nx), norm="ortho")

@@ -9,6 +9,7 @@ import pytest
 from pipeline.errors import InputError
 from pipeline.inversion import (
     ShearOperator,
+    choose_lambda,
     contact_support,
     invert_displacement,
     invert_shear,
@@ -263,3 +264,30 @@ def test_finite_layer_with_pressure_coupling():
                                max_iterations=150, **kw)
     assert _l2(layer, t, 1) < 0.12
     assert _l2(half, t, 1) > 1.5 * _l2(layer, t, 1)
+
+
+def test_one_lambda_rule_for_every_path():
+    """Diagonal Tikhonov (singular values s, data g = s·x + noise of sd σ): the discrepancy
+    λ makes the misfit n σ² exactly; with a target no λ reaches (σ → 0) the rule says GCV
+    and its λ minimises the GCV function on the range."""
+    rng = np.random.default_rng(5)
+    n, sd = 200, 0.01
+    s = np.logspace(0, -4, n)
+    g = s * rng.normal(0, 1, n) + rng.normal(0, sd, n)
+
+    def misfit(ll):
+        lam = np.exp(ll)
+        return float(np.sum((lam / (s * s + lam) * g) ** 2))
+
+    def gcv(ll):
+        lam = np.exp(ll)
+        return misfit(ll) / (n - np.sum(s * s / (s * s + lam))) ** 2
+
+    lam, rule = choose_lambda(misfit, gcv, n * sd**2, np.log(1e-14), np.log(1e4))
+    assert rule == "discrepancy"
+    assert misfit(np.log(lam)) == pytest.approx(n * sd**2, rel=1e-3)
+    lam, rule = choose_lambda(misfit, gcv, 1e-30, np.log(1e-14), np.log(1e4))
+    grid = np.linspace(np.log(1e-14), np.log(1e4), 2001)
+    assert rule == "gcv"
+    assert gcv(np.log(lam)) <= min(gcv(v) for v in grid) * (1 + 1e-3)
+    assert choose_lambda(misfit, gcv, None, np.log(1e-14), np.log(1e4))[1] == "gcv"
