@@ -33,14 +33,12 @@ import numpy as np
 
 from pipeline.inversion import invert_displacement, traction_grid
 from pipeline.io import load_npz
+from pipeline.presets import PRESETS
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "analyses" / "out"
 LENS = {"lens_radius_m": 9.4e-3, "normal_force_N": 1.4, "youngs_modulus_Pa": 2.4e6,
         "poisson_ratio": 0.5}
-PRESETS = {"draft": {"method": "fourier", "factor": 2},
-           "standard": {"method": "krylov", "factor": 2},
-           "fine": {"method": "krylov", "factor": 1, "tol": 1e-4}}
 
 
 def blocks(a, f):
@@ -91,7 +89,8 @@ def timed(fn, repeats=3):
 
 def ours(field, truth, preset, force):
     a, F = float(truth["contact_radius_m"]), -float(truth["friction_force_N"])
-    kw = dict(PRESETS[preset])
+    p = PRESETS[preset]  # the package's own presets
+    kw = {"method": p.inversion_method, "factor": p.traction_factor, "tol": p.inversion_tol}
     st, t = timed(lambda: invert_displacement(
         truth["x_m"], truth["y_m"], *field, contact_radius_m=a,
         friction_force_N=(F, None) if force else None, friction_force_sd_N=0.003,

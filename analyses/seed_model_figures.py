@@ -31,10 +31,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from pipeline.contact.dissipation import friction, power_law  # noqa: E402
-from pipeline.contact.model import PRESET_GRID  # noqa: E402
 from pipeline.contact.solver import Kernel, solve_contact  # noqa: E402
 from pipeline.contact.surfaces import asperities  # noqa: E402
 from pipeline.materials import default_pdms  # noqa: E402
+from pipeline.presets import PRESETS  # noqa: E402
 
 OUT = Path(__file__).resolve().parent.parent / "analyses" / "out"
 R, H, H_SD, V, L = 38.5e-9, 30e-9, 5e-9, 1e-3, 1.0e-6
@@ -60,7 +60,7 @@ def mean_over_seeds(**kw):
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--preset", default="standard", choices=list(PRESET_GRID))
+    ap.add_argument("--preset", default="standard", choices=list(PRESETS))
     ap.add_argument("--material", help="a Prony CSV (relaxation_time_s, shear_modulus_Pa) "
                                        "instead of the default PDMS model")
     args = ap.parse_args()
@@ -71,7 +71,7 @@ def main() -> None:
 
         MATERIAL = read_prony_csv(args.material)
         tag = "_" + Path(args.material).stem
-    n, tol = PRESET_GRID[args.preset]
+    n, tol = PRESETS[args.preset].contact_grid, PRESETS[args.preset].contact_tol
     label = (f"preset {args.preset} ({n}², tol {tol:g}), {len(SEEDS)} seeds a point, "
              f"{Path(MATERIAL.source).name}")
     OUT.mkdir(parents=True, exist_ok=True)

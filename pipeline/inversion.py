@@ -43,6 +43,7 @@ from pipeline.mechanics.greens import (
     halfspace_cell_kernel,
     layer_correction_kernel,
 )
+from pipeline.presets import PRESETS
 from pipeline.records import column, columns, load_record, save_record
 
 
@@ -1030,13 +1031,6 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
 # 1 when the σ are right, GCV near 1 when they are roughly right.
 CHI2_FAR = 3.0
 
-PRESET_METHODS: dict[str, dict] = {
-    "draft": {"method": "fourier", "factor": 2, "tol": 1e-3},
-    "standard": {"method": "krylov", "factor": 2, "tol": 1e-3},
-    "fine": {"method": "krylov", "factor": 1, "tol": 1e-4},
-}
-
-
 def memory_estimate(scene):
     """Peak working memory of :func:`invert_scene`, from the scene alone (an
     :class:`~pipeline.budget.Estimate`).
@@ -1052,7 +1046,7 @@ def memory_estimate(scene):
     from pipeline.synth import HANKEL_BYTES, OFFSET_BYTES
 
     cam, sub = scene.camera, scene.substrate
-    cell = scene.displacement.grid_m * PRESET_METHODS[scene.info.preset]["factor"]
+    cell = scene.displacement.grid_m * PRESETS[scene.info.preset].traction_factor
     nx = cam.width_px * cam.pixel_size_m / cell
     ny = cam.height_px * cam.pixel_size_m / cell
     parts = {"kernel": (2 * nx) * (2 * ny) * OFFSET_BYTES}
@@ -1138,15 +1132,17 @@ def invert_scene(scene, field, force_log=None,
     if load.friction_force_N is not None:
         _check_field_sign(field, a, load, field_source)
     use_force = st.use_force_log and load.friction_force_N is not None
-    cfg = PRESET_METHODS[scene.info.preset]
+    cfg = PRESETS[scene.info.preset]
     out = invert_displacement(
         field.x_m, field.y_m, field.ux_m, field.uy_m, field.sigma_m,
         lens_radius_m=scene.lens.radius_m, normal_force_N=load.normal_force_N,
         youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
-        contact_radius_m=a, margin_m=st.margin_m, factor=cfg["factor"], method=cfg["method"],
+        contact_radius_m=a, margin_m=st.margin_m, factor=cfg.traction_factor,
+        method=cfg.inversion_method,
         thickness_m=sub.thickness_m if scene.has("finite_thickness") else None,
         friction_force_N=(load.friction_force_N, None) if use_force else None,
-        friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01, tol=cfg["tol"])
+        friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
+        tol=cfg.inversion_tol)
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "normal_force_N": load.normal_force_N, "load_source": load.source,
@@ -1207,7 +1203,7 @@ def _check_force_balance(info: dict, load: MeasuredLoad, source: str) -> None:
             "contact and the field's calibration")]
 
 
-__all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad", "PRESET_METHODS",
+__all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad",
            "PressureSolution", "ShearInversion",
            "ShearOperator", "StressMap", "bin_field", "contact_support", "fourier_shear",
            "invert_displacement", "invert_scene", "invert_shear", "krylov_tikhonov",

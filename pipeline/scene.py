@@ -52,6 +52,7 @@ from typing import Any
 from pipeline.contact.surfaces import KINDS as SURFACE_KINDS
 from pipeline.effects import CATALOGUE, acting_on
 from pipeline.errors import InputError
+from pipeline.presets import PRESETS
 from pipeline.schema import (
     Where,
     between,
@@ -62,8 +63,6 @@ from pipeline.schema import (
     spec,
     to_dict,
 )
-
-PRESETS = ("draft", "standard", "fine")
 
 
 @dataclass(frozen=True)
@@ -241,10 +240,10 @@ class DisplacementSettings:
 class InversionSettings:
     """``[inversion]``: from the displacement field to shear and pressure maps.
 
-    The accuracy preset (``[scene] preset``) picks the method: ``draft`` Fourier division on
-    traction cells of 2 × 2 displacement cells; ``standard`` the aperiodic Krylov–Tikhonov solve
-    on the same cells; ``fine`` the same solve on the displacement cells themselves with a
-    10× tighter stopping rule.
+    The accuracy preset (``[scene] preset``, :data:`pipeline.presets.PRESETS`) picks the
+    method: ``draft`` Fourier division on traction cells of 2 × 2 displacement cells;
+    ``standard`` the aperiodic Krylov–Tikhonov solve on the same cells; ``fine`` the same solve
+    on the displacement cells themselves with a 10× tighter stopping rule.
     """
 
     contact_radius_m: float | None = spec(
@@ -317,7 +316,8 @@ class SurfaceSettings:
 @dataclass(frozen=True)
 class ContactSettings:
     """``[contact]``: load and numerics of the contact model.  ``grid`` and ``tolerance``
-    default to the preset: draft 128 / 1e-6, standard 256 / 1e-8, fine 512 / 1e-10."""
+    default to the preset's (:data:`pipeline.presets.PRESETS`: draft 128 / 1e-6, standard
+    256 / 1e-8, fine 512 / 1e-10)."""
 
     mean_pressure_Pa: float = spec("load per nominal area", positive, "Pa")
     window_m: float = spec("side of the periodic window", positive, "m")

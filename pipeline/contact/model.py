@@ -23,9 +23,8 @@ from pipeline.contact.solver import solve_contact
 from pipeline.contact.surfaces import KINDS, Surface
 from pipeline.errors import InputError
 from pipeline.materials import Prony, default_pdms, elastic, read_prony_csv
+from pipeline.presets import PRESETS
 from pipeline.records import column, load_record, save_record
-
-PRESET_GRID = {"draft": (128, 1e-6), "standard": (256, 1e-8), "fine": (512, 1e-10)}
 
 
 def scene_material(scene) -> Prony:
@@ -75,7 +74,7 @@ def memory_estimate(scene):
     (the half-grid error estimate runs after, on a quarter of the points)."""
     from pipeline.budget import Estimate
 
-    grid = scene.contact.grid or PRESET_GRID[scene.info.preset][0]
+    grid = scene.contact.grid or PRESETS[scene.info.preset].contact_grid
     n = grid if KINDS[scene.surface.kind].profile(scene.surface) else grid * grid
     how = "" if scene.contact.grid else f" (the {scene.info.preset} preset's)"
     return Estimate("contact", POINT_BYTES * n + KRYLOV_BYTES,
@@ -85,9 +84,9 @@ def memory_estimate(scene):
 def run_contact(scene) -> ContactResult:
     """Solve the scene's contact at its preset and estimate the error from half the grid."""
     t0 = time.perf_counter()
-    grid, tol = PRESET_GRID[scene.info.preset]
-    grid = scene.contact.grid or grid
-    tol = scene.contact.tolerance or tol
+    preset = PRESETS[scene.info.preset]
+    grid = scene.contact.grid or preset.contact_grid
+    tol = scene.contact.tolerance or preset.contact_tol
     material = scene_material(scene)
     v = scene.sliding.velocity_m_s if scene.has("viscoelastic") else 0.0
     p_mean = scene.contact.mean_pressure_Pa
@@ -211,5 +210,5 @@ def write_contact(res: ContactResult, folder, effects: list) -> list[str]:
     return ["contact.json", "contact.npz"]
 
 
-__all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "PRESET_GRID", "memory_estimate",
+__all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "memory_estimate",
            "run_contact", "scene_material", "scene_surface", "write_contact"]
