@@ -38,11 +38,7 @@ from scipy.sparse.linalg import LinearOperator, cg
 
 from pipeline.errors import InputError
 from pipeline.friction import shear_pressure_law
-from pipeline.mechanics.greens import (
-    fourier_tensor,
-    halfspace_cell_kernel,
-    layer_correction_kernel,
-)
+from pipeline.mechanics.greens import cell_kernel, fourier_tensor
 from pipeline.presets import PRESETS
 from pipeline.records import column, columns, load_record, save_record
 
@@ -59,10 +55,7 @@ def surface_kernel(shape: tuple[int, int], cell_m: float, youngs_modulus_Pa: flo
     oy = cell_m * np.arange(-(ny - 1), ny)
     ox = cell_m * np.arange(-(nx - 1), nx)
     OX, OY = np.meshgrid(ox, oy)
-    K = halfspace_cell_kernel(OX, OY, cell_m, youngs_modulus_Pa, poisson_ratio)
-    if thickness_m is not None:
-        K += layer_correction_kernel(OX, OY, youngs_modulus_Pa, poisson_ratio,
-                                     thickness_m) * cell_m**2
+    K = cell_kernel(OX, OY, cell_m, youngs_modulus_Pa, poisson_ratio, thickness_m)
     K.flags.writeable = False
     return K
 

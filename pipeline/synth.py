@@ -42,7 +42,7 @@ from pipeline.imaging.render import SpotModel, add_noise, quantize, render_spots
 from pipeline.imaging.stack import write_tiff_stack
 from pipeline.io import AtomicDir, dumps_json, npz_bytes, sha256_file
 from pipeline.layout import STAGE_FILES
-from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
+from pipeline.mechanics.greens import cell_kernel
 from pipeline.mechanics.hertz import HertzContact, hertz_sphere
 from pipeline.scene import Scene
 
@@ -247,10 +247,7 @@ def surface_displacement(
     ox = (x_m[0] - xs[-1]) + d * np.arange(x_m.size + xs.size - 1)
     oy = (y_m[0] - ys[-1]) + d * np.arange(y_m.size + ys.size - 1)
     OX, OY = np.meshgrid(ox, oy)
-    K = halfspace_cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio)
-    if thickness_m is not None:
-        K += layer_correction_kernel(OX, OY, youngs_modulus_Pa, poisson_ratio,
-                                     thickness_m) * d * d
+    K = cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio, thickness_m)
     del OX, OY
 
     def conv(kernel: NDArray, load: NDArray) -> NDArray:

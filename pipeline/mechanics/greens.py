@@ -329,3 +329,28 @@ def layer_correction_kernel(
     D[0, 2], D[1, 2] = -cphi * at["h1_c"], -sphi * at["h1_c"]
     D[2, 0], D[2, 1] = cphi * at["h1_c"], sphi * at["h1_c"]
     return D
+
+
+def cell_kernel(
+    dx_m: ArrayLike,
+    dy_m: ArrayLike,
+    cell_m: float,
+    youngs_modulus_Pa: float,
+    poisson_ratio: float,
+    thickness_m: float | None = None,
+) -> NDArray[np.float64]:
+    """The block's response to a uniformly loaded square cell: the exact half-space cell
+    integrals (:func:`halfspace_cell_kernel`) plus, for a bonded layer of ``thickness_m``, its
+    smooth correction (:func:`layer_correction_kernel`) times the cell's area.  The one kernel
+    of the synthesis, the inversion and the layer model's analytic reference.
+
+    Returns
+    -------
+    ndarray, shape (3, 3, *offsets.shape)
+        u_i (m) per unit traction j (Pa) on the cell.
+    """
+    K = halfspace_cell_kernel(dx_m, dy_m, cell_m, youngs_modulus_Pa, poisson_ratio)
+    if thickness_m is not None:
+        K += layer_correction_kernel(dx_m, dy_m, youngs_modulus_Pa, poisson_ratio,
+                                     thickness_m) * cell_m**2
+    return K

@@ -232,7 +232,7 @@ def analytic_response(x_m: NDArray, y_m: NDArray, block: Block, *, shear_x: Load
     cell integrals of the half-space kernel over cells of ``cell_m`` covering |x|, |y| ≤
     ``extent_m``, plus the bonded-layer correction of an infinite layer of the block's
     thickness when ``layer``."""
-    from pipeline.mechanics.greens import halfspace_cell_kernel, layer_correction_kernel
+    from pipeline.mechanics.greens import cell_kernel
 
     n = int(np.ceil(extent_m / cell_m))
     c = (np.arange(-n, n) + 0.5) * cell_m
@@ -245,9 +245,7 @@ def analytic_response(x_m: NDArray, y_m: NDArray, block: Block, *, shear_x: Load
     E, nu, h = block.youngs_modulus_Pa, block.poisson_ratio, block.thickness_m
     DX = X.ravel()[:, None] - cx[None, :]  # (points, cells): one kernel call for all
     DY = Y.ravel()[:, None] - cy[None, :]
-    K = halfspace_cell_kernel(DX, DY, cell_m, E, nu)[:, col]
-    if layer:
-        K = K + layer_correction_kernel(DX, DY, E, nu, h)[:, col] * cell_m**2
+    K = cell_kernel(DX, DY, cell_m, E, nu, h if layer else None)[:, col]
     out = K @ q
     return out.reshape(3, *X.shape)
 
