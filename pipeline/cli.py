@@ -313,6 +313,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a full disk, a quota, a vanished mount: not a bug, not the input
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"error: {where}{exc.strerror or exc} while reading or writing files; nothing "
+              "half-written was published (check the disk space and permissions)",
+              file=sys.stderr)
+        return 1
     except Exception:
         traceback.print_exc()
         print("internal error: this is a bug in friction-pipeline; please report it with the "

@@ -132,6 +132,7 @@ def run_point(point: Point, out_dir: str) -> dict:
         row.update({"status": "failed", "error": f"{type(exc).__name__}: {exc}",
                     "traceback": traceback.format_exc(), "summary": {}})
     row["wall_time_s"] = time.perf_counter() - t0
+    folder.mkdir(parents=True, exist_ok=True)  # a point refused before any stage has none yet
     write_text(folder / "point.json", dumps_json(row))
     return row
 

@@ -393,25 +393,23 @@ def test_a_sweep_reruns_the_points_whose_base_scene_changed(tmp_path):
 
 
 def test_a_failed_point_fails_the_sweep_and_is_retried(tmp_path, monkeypatch, capsys):
-    import pipeline.contact.model as model
-
-    real = model.run_contact
-
-    def flaky(scene):
-        if scene.contact.mean_pressure_Pa == 2e5:
-            raise RuntimeError("solver exploded")
-        return real(scene)
-
-    monkeypatch.setattr(model, "run_contact", flaky)
-    path = _sweep(tmp_path)
+    """A point over the memory budget fails the sweep (exit 1, its traceback kept); with the
+    budget raised, the next run retries it and keeps the point that had succeeded."""
+    write_toml(tmp_path / "base.toml", CONTACT)
+    path = tmp_path / "s.toml"
+    path.write_text('[sweep]\nbase = "base.toml"\noutputs = ["tau_v_Pa"]\n'
+                    '[sweep.grid]\n"contact.grid" = [32, 128]\n')
+    # 600 B a point + 200 MB of Krylov bases: 32² (200.6 MB) fits, 128² (209.8 MB) does not
+    monkeypatch.setenv("FRICTION_PIPELINE_MAX_MEMORY", "205 MB")
     args = ["sweep", str(path), "--out", str(tmp_path / "out"), "--workers", "1", "--in-process"]
     assert main(args) == 1
     err = capsys.readouterr().err
-    assert "1 failed" in err and "solver exploded" in err
+    assert "1 failed" in err and "over the memory budget" in err
     rec = [json.loads(p.read_text()) for p in (tmp_path / "out" / "points").glob("*/point.json")]
     failed = [r for r in rec if r["status"] == "failed"]
     assert len(failed) == 1 and "Traceback" in failed[0]["traceback"]
-    monkeypatch.setattr(model, "run_contact", real)
+    assert failed[0]["contact.grid"] == 128
+    monkeypatch.setenv("FRICTION_PIPELINE_MAX_MEMORY", "1 GB")
     assert main(args) == 0
     err = capsys.readouterr().err
     assert "2 ok (1 from an earlier run), 0 failed" in err

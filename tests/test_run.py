@@ -10,7 +10,6 @@ import sys
 import numpy as np
 import pytest
 
-import pipeline.synth as synth_mod
 from pipeline.cli import main
 from pipeline.io import TMP_PREFIX, AtomicDir
 from pipeline.run import run_scene
@@ -85,24 +84,27 @@ def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     assert run_scene(load_scene(scene_file), out, force=True).stages[0]["cached"] is False
 
 
-def test_interrupted_stage_leaves_no_partial_output(tmp_path, scene_file, monkeypatch):
-    calls = {"n": 0}
-    real = synth_mod._write_force_log
+def test_interrupted_stage_leaves_no_partial_output(tmp_path, scene_file):
+    """A write that fails half-way (here the file-size limit, as a full disk or a quota
+    would) publishes nothing: neither the part of the stack written before, nor
+    temporaries, nor run.json; the message says what happened, and the next run starts
+    afresh."""
+    import resource
 
-    def boom(*args, **kwargs):
-        calls["n"] += 1
-        real(*args, **kwargs)
-        raise KeyboardInterrupt("power cut")
-
-    monkeypatch.setattr(synth_mod, "_write_force_log", boom)
     out = tmp_path / "run"
-    with pytest.raises(KeyboardInterrupt):
-        run_scene(load_scene(scene_file), out)
-    assert calls["n"] == 1
-    folder = out / "synth"
-    assert not any(folder.iterdir())  # neither the stack written before, nor temporaries
+
+    def limit():  # the stack (~300 kB) crosses it, the rest of the tiny scene's files not
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(scene_file),
+                           "--out", str(out), "--quiet"], capture_output=True, text=True,
+                          preexec_fn=limit, env=env, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert "File too large" in proc.stderr and "nothing half-written" in proc.stderr
+    assert "bug" not in proc.stderr
+    assert not any((out / "synth").iterdir())
     assert not (out / "run.json").exists()
-    monkeypatch.setattr(synth_mod, "_write_force_log", real)
     rec = run_scene(load_scene(scene_file), out)
     assert rec.stages[0]["cached"] is False
 

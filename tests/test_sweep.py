@@ -55,22 +55,29 @@ def test_sweep_runs_every_point_and_resumes(tmp_path):
     assert len(pd.read_csv(tmp_path / "out" / "results.csv")) == 3
 
 
+def _grid_sweep(tmp_path, grids):
+    write_toml(tmp_path / "base.toml", BASE)
+    (tmp_path / "g.toml").write_text(
+        '[sweep]\nname = "grid"\nbase = "base.toml"\noutputs = ["tau_v_Pa"]\n'
+        f'[sweep.grid]\n"contact.grid" = {list(grids)}\n')
+    return tmp_path / "g.toml"
+
+
+# a contact solve is estimated at 600 B a point plus 200 MB of Krylov bases: this budget
+# admits the 1-D profiles of 64 and 256 points and refuses that of 8192
+BUDGET_BELOW_8192 = str(200e6 + 600 * 1024)
+
+
 def test_a_failing_point_is_recorded_and_the_rest_go_on(tmp_path, monkeypatch):
-    import pipeline.contact.model as model
-
-    real = model.run_contact
-
-    def flaky(scene):
-        if scene.sliding.velocity_m_s == 1.0:
-            raise RuntimeError("solver exploded")
-        return real(scene)
-
-    monkeypatch.setattr(model, "run_contact", flaky)
-    rows = run_sweep(_sweep(tmp_path, [0.1, 1.0, 10.0]), tmp_path / "out", workers=1,
+    """A point that fails for real (over this machine's memory budget) is a row with its
+    error; the other points run."""
+    monkeypatch.setenv("FRICTION_PIPELINE_MAX_MEMORY", BUDGET_BELOW_8192)
+    rows = run_sweep(_grid_sweep(tmp_path, [64, 8192, 256]), tmp_path / "out", workers=1,
                      processes=False)
-    status = {r["sliding.velocity_m_s"]: r for r in rows}
-    assert status[1.0]["status"] == "failed" and "solver exploded" in status[1.0]["error"]
-    assert status[0.1]["status"] == status[10.0]["status"] == "ok"
+    status = {r["contact.grid"]: r for r in rows}
+    assert status[8192]["status"] == "failed"
+    assert "over the memory budget" in status[8192]["error"]
+    assert status[64]["status"] == status[256]["status"] == "ok"
     rec = json.loads(next((tmp_path / "out" / "points").glob("*/point.json")).read_text())
     assert "status" in rec
 
