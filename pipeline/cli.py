@@ -123,8 +123,9 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
 def _cmd_invert(args: argparse.Namespace) -> int:
     from pipeline.displacement import DisplacementField
+    from pipeline.forcelog import read_checked_log
     from pipeline.inversion import invert_scene
-    from pipeline.run import check_memory, read_checked_log
+    from pipeline.run import check_memory
     from pipeline.scene import load_scene
 
     scene = load_scene(args.scene)

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -704,3 +705,56 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
     }
     return FieldResult(field=fld, samples=samples, lattice=lat, index=index, plateau=plateau,
                        info=info)
+
+
+# --- the displacement stage: its adapter for pipeline.run (settings, inputs, run) -----------------
+
+
+def stage_settings(scene) -> dict[str, Any]:
+    """What the field depends on: ``[displacement]``, the camera, the markers, the speed and
+    the first frame's time."""
+    d = scene.section_dict("displacement", "camera", "markers", "sliding")
+    d["first_frame_time_s"] = scene.inputs.first_frame_time_s if scene.inputs else 0.0
+    return d
+
+
+def stage_inputs(scene, run_dir: Path) -> dict[str, Path]:
+    """The detected dots and, where there is one, the force log."""
+    from pipeline.layout import RunLayout
+
+    lay = RunLayout(run_dir)
+    out = {"markers": lay.file("detect", "markers.csv"),
+           "reference_markers": lay.file("detect", "reference_markers.csv")}
+    log = lay.experiment_inputs(scene).get("force_log")
+    if log is not None:
+        out["force_log"] = log
+    return out
+
+
+def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict[str, Any]:
+    """Index, de-translate and accumulate the dots into ``displacement.npz``, with
+    ``samples.csv`` and ``displacement.json``."""
+    from pipeline.forcelog import read_checked_log
+    from pipeline.io import AtomicDir, dumps_json
+    from pipeline.layout import RunLayout
+
+    markers = pd.read_csv(inputs["markers"])
+    reference = pd.read_csv(inputs["reference_markers"])
+    n_frames = int(markers["frame"].max()) + 1
+    t0 = scene.inputs.first_frame_time_s if scene.inputs else 0.0
+    times = t0 + np.arange(n_frames) / scene.camera.frame_rate_Hz
+    log, log_warnings = (read_checked_log(scene, inputs["force_log"]) if "force_log" in inputs
+                         else (None, []))
+    stack = RunLayout(out.parent).experiment_inputs(scene).get("stack")
+    res = build_field(markers, reference, times, CameraGeometry.from_scene(scene),
+                      scene.markers.pitch_m, scene.sliding.velocity_m_s, log,
+                      scene.displacement.grid_m, scene.displacement.steady_tolerance,
+                      reference_source=f"reference image (dots in {inputs['reference_markers']})",
+                      stack_source=f"{stack} (dots in {inputs['markers']})")
+    res.info["force_log_warnings"] = log_warnings
+    with AtomicDir(out) as tmp:
+        res.field.save(tmp.path("displacement.npz"), effects=scene.resolved_effects())
+        res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")
+        with open(tmp.path("displacement.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json({**res.info, "effects": scene.resolved_effects()}))
+    return res.info

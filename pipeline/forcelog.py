@@ -332,3 +332,16 @@ def steady_forces(log: ForceLog, steady_tolerance: float,
     return SteadyForces(float(log.normal_force_N[sel].mean()), F, sd, float(ft.std()),
                         (p.start_s, p.end_s), p.warning)
 
+
+def read_checked_log(scene, path: Path) -> tuple[ForceLog, list[str]]:
+    """Read a force log and check it against the scene (load, sign, speed, plateau).
+
+    Returns the :class:`ForceLog` and its warnings; raises InputError for a log no analysis
+    can use (see :func:`check_force_log`).
+    """
+    log = read_force_log(path)
+    warnings = check_force_log(log, normal_force_N=scene.lens.normal_force_N,
+                               velocity_m_s=scene.sliding.velocity_m_s,
+                               steady_tolerance=scene.displacement.steady_tolerance,
+                               accept_transient=scene.displacement.accept_transient)
+    return log, warnings

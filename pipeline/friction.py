@@ -222,4 +222,61 @@ def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: floa
                            float(A_sd), source, float(tau), tau_sd, checks, warnings)
 
 
+# --- the friction stage: its adapter for pipeline.run (settings, inputs, run) ---------------------
+
+
+def stage_settings(scene) -> dict:
+    """What τ̄ depends on: the lens, the block, the camera, the markers, the plateau's
+    tolerance and the force's relative sd."""
+    d = scene.section_dict("lens", "substrate", "camera", "markers")
+    d["steady_tolerance"] = scene.displacement.steady_tolerance
+    d["force_relative_sd"] = scene.inversion.force_relative_sd
+    return d
+
+
+def stage_inputs(scene, run_dir) -> dict:
+    """The recording (stack, reference, force log) and the stress maps."""
+    from pipeline.layout import RunLayout
+
+    lay = RunLayout(run_dir)
+    return {**lay.experiment_inputs(scene), "stress": lay.file("invert", "stress.npz")}
+
+
+def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
+    """τ̄ = F_T/A with the contact area from the images; ``friction.json``."""
+    from pipeline.errors import InputError
+    from pipeline.forcelog import read_checked_log
+    from pipeline.imaging.camera import CameraGeometry
+    from pipeline.imaging.contact_area import measure_contact_area
+    from pipeline.imaging.stack import open_stack
+    from pipeline.inversion import StressMap
+    from pipeline.io import AtomicDir, dumps_json
+
+    if "force_log" not in inputs:
+        raise InputError(f"{scene.path}: the friction stage needs a force log ([inputs] "
+                         "force_log): τ̄ = F_T/A is the measured force over the area")
+    cam = CameraGeometry.from_scene(scene)
+    stress = StressMap.load(inputs["stress"])
+    log = read_checked_log(scene, inputs["force_log"])[0]
+    ref = open_stack(inputs["reference"]).first()
+    cx, cy = (float(v) for v in cam.to_px(np.zeros(2)))  # the lens-frame origin, px
+    stack = open_stack(inputs["stack"])
+    area = measure_contact_area(iter(stack), ref, cam.pixel_size_m,
+                                (cx, cy), scene.markers.diameter_m / cam.pixel_size_m,
+                                guess_radius_m=float(np.sqrt(stress.contact_mask.sum() / np.pi)
+                                                     * (stress.x_m[1] - stress.x_m[0])),
+                                n_frames=stack.n_frames)
+    res = average_friction(log, lens_radius_m=scene.lens.radius_m,
+                           youngs_modulus_Pa=scene.substrate.youngs_modulus_Pa,
+                           poisson_ratio=scene.substrate.poisson_ratio,
+                           steady_tolerance=scene.displacement.steady_tolerance,
+                           force_relative_sd=scene.inversion.force_relative_sd,
+                           image_area=area, stress=stress)
+    summary = {**res.to_dict(), "image_contact": area.to_dict()}
+    with AtomicDir(out) as tmp:
+        with open(tmp.path("friction.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json({**summary, "effects": scene.resolved_effects()}))
+    return summary
+
+
 __all__ = ["AverageFriction", "LocalFrictionLaw", "average_friction", "shear_pressure_law"]

@@ -1196,6 +1196,43 @@ def _check_force_balance(info: dict, load: MeasuredLoad, source: str) -> None:
             "contact and the field's calibration")]
 
 
+# --- the invert stage: its adapter for pipeline.run (settings, inputs, run) -----------------------
+
+
+def stage_settings(scene) -> dict:
+    """What the maps depend on: ``[inversion]``, the lens, the block, the preset, the
+    plateau's tolerance and whether the block is a layer."""
+    d = scene.section_dict("inversion", "lens", "substrate")
+    d["preset"] = scene.info.preset
+    d["steady_tolerance"] = scene.displacement.steady_tolerance
+    d["finite_thickness"] = scene.has("finite_thickness")
+    return d
+
+
+def stage_inputs(scene, run_dir) -> dict:
+    """The displacement field and, where there is one, the force log."""
+    from pipeline.layout import RunLayout
+
+    lay = RunLayout(run_dir)
+    out = {"displacement": lay.file("displacement", "displacement.npz")}
+    log = lay.experiment_inputs(scene).get("force_log")
+    if log is not None:
+        out["force_log"] = log
+    return out
+
+
+def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
+    """Invert the field into ``stress.npz`` and ``inversion.json``."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.forcelog import read_checked_log
+
+    field = DisplacementField.load(inputs["displacement"])
+    log = read_checked_log(scene, inputs["force_log"])[0] if "force_log" in inputs else None
+    stress = invert_scene(scene, field, log, field_source=str(inputs["displacement"]))
+    stress.write(out, effects=scene.resolved_effects())
+    return stress.info
+
+
 __all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad",
            "PressureSolution", "ShearInversion",
            "ShearOperator", "StressMap", "bin_field", "contact_support", "fourier_shear",

@@ -783,3 +783,29 @@ def _truth_arrays(scene: Scene, field: DisplacementGrid, tl: Timeline,
         "reference_x_px": ref.xy_px[:, 0], "reference_y_px": ref.xy_px[:, 1],
         "effects": np.array(dumps_json(scene.resolved_effects())),
     }
+
+
+# --- the synth stage: its adapter for pipeline.run (settings, inputs, run) ------------------------
+
+
+def stage_settings(scene: Scene) -> dict[str, Any]:
+    """What the synthetic recording depends on: the scene but for the analysis tables."""
+    d = scene.to_dict()
+    for k in ("path", "detection", "displacement", "inversion", "inputs", "material", "surface",
+              "contact"):
+        d.pop(k, None)
+    d["scene"].pop("description", None)
+    d["scene"].pop("preset", None)  # synth has no accuracy preset
+    return d
+
+
+def stage_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
+    """The synthesis reads no file."""
+    return {}
+
+
+def run_stage(scene: Scene, out: Path, inputs: dict[str, Path],
+              progress: bool) -> dict[str, Any]:
+    """Render the recording into ``out``; its summary."""
+    # the displacement stage needs steady frames: say so before rendering a useless stack
+    return synthesize(scene, out, progress=progress, min_steady_frames=3).summary

@@ -170,7 +170,7 @@ def test_a_transient_is_analysed_only_when_accepted_and_then_loudly(tmp_path, re
     log.to_csv(tmp_path / "log.csv", index=False)
     scene = experiment(tmp_path, recording, log=tmp_path / "log.csv",
                        displacement={"accept_transient": True})
-    from pipeline.run import read_checked_log
+    from pipeline.forcelog import read_checked_log
 
     _, warnings = read_checked_log(load_scene(scene), tmp_path / "log.csv")
     assert len(warnings) == 1 and warnings[0].startswith("accepted a transient")
@@ -180,7 +180,7 @@ def test_a_load_within_a_factor_two_is_a_warning_not_an_error(tmp_path, recordin
     log = _log(recording)
     log["normal_force_N"] *= 1.5
     log.to_csv(tmp_path / "log.csv", index=False)
-    from pipeline.run import read_checked_log
+    from pipeline.forcelog import read_checked_log
 
     _, warnings = read_checked_log(load_scene(experiment(tmp_path, recording)),
                                    tmp_path / "log.csv")

@@ -210,5 +210,35 @@ def write_contact(res: ContactResult, folder, effects: list) -> list[str]:
     return ["contact.json", "contact.npz"]
 
 
+# --- the contact stage: its adapter for pipeline.run (settings, inputs, run) ----------------------
+
+
+def stage_settings(scene) -> dict:
+    """What the contact depends on: the surface, the load and numerics, the rubber, the
+    speed, the preset, the seed (asperity placement) and the effects."""
+    d = scene.section_dict("surface", "contact", "material", "substrate", "sliding")
+    d["preset"] = scene.info.preset
+    d["seed"] = scene.seed
+    d["effects"] = list(scene.effects)
+    return d
+
+
+def stage_inputs(scene, run_dir) -> dict:
+    """The material CSV and the height map, where the scene names them."""
+    out = {}
+    if scene.material.file is not None:
+        out["material"] = (scene.path.parent / scene.material.file).resolve()
+    if scene.surface is not None and scene.surface.path is not None:
+        out["surface"] = (scene.path.parent / scene.surface.path).resolve()
+    return out
+
+
+def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
+    """Solve the contact; ``contact.json`` and ``contact.npz``."""
+    res = run_contact(scene)
+    write_contact(res, out, scene.resolved_effects())
+    return res.record
+
+
 __all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "memory_estimate",
            "run_contact", "scene_material", "scene_surface", "write_contact"]

@@ -28,6 +28,8 @@ import math
 import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -460,3 +462,57 @@ def detect_stack(frames: Iterable[NDArray], settings: DetectionSettings,
     if not tables:
         raise InputError(f"{source}: the stack has no frames")
     return pd.concat(tables, ignore_index=True), per_frame
+
+
+# --- the detect stage: its adapter for pipeline.run (settings, inputs, run) -----------------------
+
+
+def stage_settings(scene) -> dict[str, Any]:
+    """What the detection depends on: ``[detection]`` and the dots' size in pixels."""
+    return {"detection": scene.section_dict("detection")["detection"],
+            "dot_diameter_px": scene.markers.diameter_m / scene.camera.pixel_size_m}
+
+
+def stage_inputs(scene, run_dir: Path) -> dict[str, Path]:
+    """Stack, reference and force log: the synth stage's outputs or the scene's [inputs]."""
+    from pipeline.layout import RunLayout
+
+    return RunLayout(run_dir).experiment_inputs(scene)
+
+
+def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict[str, Any]:
+    """Detect the dots of every frame and of the reference; ``markers.csv``,
+    ``reference_markers.csv`` and ``detect.json`` into ``out``."""
+    from pipeline.imaging.stack import check_frame_shape, open_stack
+    from pipeline.io import AtomicDir, dumps_json
+
+    if "reference" not in inputs:
+        raise InputError(f"{scene.path}: [inputs] reference is required: the displacement "
+                         "field is measured against an image of the unloaded block")
+    settings = DetectionSettings.from_scene(scene)
+    stack = open_stack(inputs["stack"])
+    check_frame_shape(scene, stack.first(), inputs["stack"])
+    table, per_frame = detect_stack(stack, settings, progress, str(inputs["stack"]),
+                                    stack.n_frames)
+    ref = open_stack(inputs["reference"])
+    check_frame_shape(scene, ref.first(), inputs["reference"])
+    ref_table, _ = detect_stack(ref, settings, False, str(inputs["reference"]), ref.n_frames)
+    with AtomicDir(out) as tmp:
+        table.to_csv(tmp.path("markers.csv"), index=False, float_format="%.6f")
+        ref_table[ref_table["frame"] == 0].to_csv(tmp.path("reference_markers.csv"),
+                                                  index=False, float_format="%.6f")
+        rejected: dict[str, int] = {}
+        for rec in per_frame:
+            for k, v in rec["rejected"].items():
+                rejected[k] = rejected.get(k, 0) + v
+        summary = {"frames": len(per_frame), "dots": int(len(table)),
+                   "dots_per_frame_median": float(np.median([r["dots"] for r in per_frame])),
+                   "reference_dots": int((ref_table["frame"] == 0).sum()),
+                   "median_sigma_px": float(table["sigma_px"].median()),
+                   "median_width_px": float(table["width_px"].median()),
+                   "rejected": rejected,
+                   "warnings": [w for w in (stack.lossy_warning(),) if w]}
+        with open(tmp.path("detect.json"), "w", encoding="utf-8") as f:
+            f.write(dumps_json({"summary": summary, "per_frame": per_frame,
+                                "effects": scene.resolved_effects()}))
+    return summary

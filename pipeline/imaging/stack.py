@@ -250,3 +250,11 @@ def _iter_video(path: Path) -> Iterator[NDArray]:
             raise InputError(f"{path}: the video has no readable frame")
     finally:
         cap.release()
+
+
+def check_frame_shape(scene, frame: NDArray, path: Path) -> None:
+    """Refuse frames whose size is not the scene's ``[camera]`` (InputError naming both)."""
+    want = (scene.camera.height_px, scene.camera.width_px)
+    if frame.shape != want:
+        raise InputError(f"{path}: frames are {frame.shape[0]} × {frame.shape[1]} px, the "
+                         f"scene's [camera] says {want[0]} × {want[1]} (height × width)")
