@@ -735,11 +735,12 @@ def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict
     """Index, de-translate and accumulate the dots into ``displacement.npz``, with
     ``samples.csv`` and ``displacement.json``."""
     from pipeline.forcelog import read_checked_log
+    from pipeline.imaging.markers import read_markers
     from pipeline.io import AtomicDir, dumps_json
     from pipeline.layout import RunLayout
 
-    markers = pd.read_csv(inputs["markers"])
-    reference = pd.read_csv(inputs["reference_markers"])
+    markers = read_markers(inputs["markers"])
+    reference = read_markers(inputs["reference_markers"])
     n_frames = int(markers["frame"].max()) + 1
     t0 = scene.inputs.first_frame_time_s if scene.inputs else 0.0
     times = t0 + np.arange(n_frames) / scene.camera.frame_rate_Hz

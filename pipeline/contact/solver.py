@@ -107,9 +107,8 @@ def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
                           options=options)
     p0 = coarse_start if coarse_start is not None else \
         polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
-    # the coarse level's own exact finish pays where the next level is costly: from 256² on
-    # (512² at vτ/a = 3e-4: 7 fine Newton steps instead of 9, 12 % faster; on 128² and 256²
-    # the finish of their coarser levels cost 5–10 %)
+    # the coarse level's own exact finish pays only where the next level is costly
+    # (options.large_grid; measured in the README, "Contact model")
     fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0,
                              finish=coarse.height_m.size >= options.large_grid,
                              options=options)

@@ -44,8 +44,24 @@ from pipeline.scene import Detection
 # the defaults have one home, the scene's [detection] table (its docs and ranges)
 _SCENE_DEFAULTS = Detection()
 
-COLUMNS = ("frame", "x_px", "y_px", "sigma_px", "sigma_x_px", "sigma_y_px", "amplitude",
-           "width_px", "background", "contrast", "chi2")
+#: The marker table's columns (``markers.csv``): unit and meaning, written into detect.json
+#: so the table describes itself; :func:`read_markers` checks them on the way back in.
+MARKER_COLUMNS: dict[str, tuple[str, str]] = {
+    "frame": ("1", "frame index in the stack, from 0"),
+    "x_px": ("px", "dot centre along the image columns (pixel centres at integers)"),
+    "y_px": ("px", "dot centre along the image rows"),
+    "sigma_px": ("px", "localisation sd, the rms of sigma_x_px and sigma_y_px"),
+    "sigma_x_px": ("px", "localisation sd along x, from the fit's curvature"),
+    "sigma_y_px": ("px", "localisation sd along y"),
+    "amplitude": ("DN", "depth of the dot below the background"),
+    "width_px": ("px", "Gaussian sigma of the fitted dot profile"),
+    "background": ("DN", "local background level"),
+    "contrast": ("1", "amplitude over the local noise sd"),
+    "chi2": ("1", "reduced chi-square of the dot's fit"),
+}
+COLUMNS = tuple(MARKER_COLUMNS)
+# what the displacement stage needs of a table
+REQUIRED_COLUMNS = ("frame", "x_px", "y_px", "sigma_px")
 _SQRT2 = math.sqrt(2.0)
 
 
@@ -464,6 +480,38 @@ def detect_stack(frames: Iterable[NDArray], settings: DetectionSettings,
     return pd.concat(tables, ignore_index=True), per_frame
 
 
+def read_markers(path: Path) -> pd.DataFrame:
+    """Read a marker table (``markers.csv``), checking the columns the analysis needs.
+
+    Raises
+    ------
+    InputError
+        Naming the file and column: a missing file or column, a non-numeric or non-finite
+        value, a negative localisation sd.
+    """
+    try:
+        table = pd.read_csv(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not a marker table ({exc})") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in table.columns]
+    if missing:
+        raise InputError(f"{path}: missing column(s) {', '.join(missing)} (a marker table has "
+                         f"{', '.join(REQUIRED_COLUMNS)}, …)")
+    for c in REQUIRED_COLUMNS:
+        v = pd.to_numeric(table[c], errors="coerce").to_numpy(float)
+        bad = ~np.isfinite(v)
+        if bad.any():
+            raise InputError(f"{path}: column {c} ({MARKER_COLUMNS[c][1]}, "
+                             f"{MARKER_COLUMNS[c][0]}) is not a finite number in row "
+                             f"{int(np.flatnonzero(bad)[0]) + 2}")
+    if (table["sigma_px"] < 0).any():
+        raise InputError(f"{path}: column sigma_px has negative values; a localisation sd "
+                         "is ≥ 0")
+    return table
+
+
 # --- the detect stage: its adapter for pipeline.run (settings, inputs, run) -----------------------
 
 
@@ -514,5 +562,7 @@ def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict
                    "warnings": [w for w in (stack.lossy_warning(),) if w]}
         with open(tmp.path("detect.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({"summary": summary, "per_frame": per_frame,
+                                "columns": {k: {"unit": u, "description": d}
+                                            for k, (u, d) in MARKER_COLUMNS.items()},
                                 "effects": scene.resolved_effects()}))
     return summary

@@ -122,14 +122,14 @@ def _detection(doc: _Doc, run: _Run) -> None:
     if "detect" not in run.stages:
         doc.text("Not run (no images in this scene).")
         return
-    import pandas as pd
 
+    from pipeline.imaging.markers import read_markers
     from pipeline.imaging.stack import open_stack
     from pipeline.report import figures as F
 
     doc.table(["quantity", "value"], _kv(run.stages["detect"]["summary"]))
     stack = run.layout.recorded_inputs(run.record).get("stack")
-    m = pd.read_csv(run.layout.file("detect", "markers.csv"))
+    m = read_markers(run.layout.file("detect", "markers.csv"))
     m0 = m[m["frame"] == 0]
     if stack is not None and stack.exists():
         doc.figure("detection", F.detection_overlay(open_stack(stack).first(),

@@ -154,3 +154,28 @@ def test_run_and_detect_read_the_same_settings_from_a_scene(tmp_path):
     assert (default.threshold_snr, default.width_tolerance, default.contrast_tolerance) == (
         scene_default.threshold_snr, scene_default.width_tolerance,
         scene_default.contrast_tolerance)
+
+
+def test_a_marker_table_describes_itself_and_is_checked_on_the_way_in(tmp_path):
+    """Every column the detector writes has a unit and a meaning; a table missing one the
+    analysis needs, or holding text or NaN where numbers belong, is refused naming the file,
+    the column and the row."""
+    import pandas as pd
+
+    from pipeline.errors import InputError
+    from pipeline.imaging.markers import COLUMNS, MARKER_COLUMNS, REQUIRED_COLUMNS, read_markers
+
+    assert set(REQUIRED_COLUMNS) <= set(COLUMNS) == set(MARKER_COLUMNS)
+    assert all(unit and text for unit, text in MARKER_COLUMNS.values())
+    good = pd.DataFrame({"frame": [0, 0, 1], "x_px": [1.0, 2.0, 3.0], "y_px": [1.0, 1.0, 1.0],
+                         "sigma_px": [0.01, 0.02, 0.01]})
+    good.to_csv(tmp_path / "m.csv", index=False)
+    assert read_markers(tmp_path / "m.csv").equals(good)
+    for change, needle in ((lambda d: d.drop(columns="sigma_px"), "missing column(s) sigma_px"),
+                           (lambda d: d.assign(x_px=["1", "a", "3"]), "column x_px"),
+                           (lambda d: d.assign(y_px=[1.0, float("nan"), 1.0]), "in row 3"),
+                           (lambda d: d.assign(sigma_px=[0.01, -1.0, 0.01]), "negative")):
+        change(good).to_csv(tmp_path / "bad.csv", index=False)
+        with pytest.raises(InputError, match="bad.csv") as e:
+            read_markers(tmp_path / "bad.csv")
+        assert needle in str(e.value)
