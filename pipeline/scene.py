@@ -289,8 +289,9 @@ class SurfaceSettings:
 
     Kinds and their keys: ``sphere`` (``radius_m``), ``cylinder`` (1-D, ``radius_m``),
     ``sinusoid`` (``amplitude_m``, ``wavelength_m``, ``dimension`` 1 or 2), ``asperities``
-    (``density_per_m2``, ``cap_radius_m``, ``height_m``, ``height_sd_m``; spherical caps on a
-    flat plane, contact on the caps only unless the ``base_plane_contact`` effect is named),
+    (``density_per_m2``, ``height_m``, ``height_sd_m`` and one of ``cap_radius_m`` or
+    ``base_radius_m``; spherical caps on a flat plane — a top above R is a hemisphere on a
+    stem — contact on the caps only unless the ``base_plane_contact`` effect is named),
     ``file`` (``path``: a square .npy or .csv height map spanning the window).  The keys each
     kind needs are its entry's in :data:`pipeline.contact.surfaces.KINDS`.
     """
@@ -302,13 +303,24 @@ class SurfaceSettings:
     dimension: int = spec("1 (a profile, plane strain) or 2", between(1, 2), default=2)
     density_per_m2: float | None = spec("asperities per area", positive, "1/m²", default=None)
     cap_radius_m: float | None = spec("sphere radius of each cap", positive, "m", default=None)
+    base_radius_m: float | None = spec("base radius of each cap (the fixed-base protocol: R "
+                                       "follows from each cap's height)", positive, "m",
+                                       default=None)
     height_m: float | None = spec("mean cap height above the plane", positive, "m",
                                   default=None)
     height_sd_m: float = spec("sd of the cap heights", non_negative, "m", default=0.0)
     path: str | None = spec("height map (kind file), relative to the scene file", default=None)
 
     def __post_init__(self) -> None:
-        missing = [k for k in SURFACE_KINDS[self.kind].keys if getattr(self, k) is None]
+        kind = SURFACE_KINDS[self.kind]
+        missing = [k for k in kind.keys if getattr(self, k) is None]
+        for group in kind.one_of:
+            given = [k for k in group if getattr(self, k) is not None]
+            if len(given) > 1:
+                raise ValueError(f"kind {self.kind!r} takes one of {' and '.join(group)}, "
+                                 "not both")
+            if not given:
+                missing.append(" or ".join(group))
         if missing:
             raise ValueError(f"kind {self.kind!r} needs {', '.join(missing)}")
 

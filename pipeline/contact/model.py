@@ -42,6 +42,29 @@ def scene_material(scene) -> Prony:
     return default_pdms()
 
 
+def contact_areas(surface: Surface, solution: ContactSolution) -> dict[str, float]:
+    """The contact's areas over the nominal (window) area, and the suspended state's check.
+
+    ``true_contact_fraction`` is the intimate contact: the curved area in contact, each point
+    weighted by its ``area_factor`` (1/cos of the inclination; projected = true on a flat);
+    with a base plane, ``true_contact_fraction_caps`` and ``_base`` split it, and where the
+    rubber may not touch the plane (the suspended state) ``max_base_penetration_m`` is how far
+    it sinks below it (0: valid).
+    """
+    on = solution.contact
+    factor = surface.area_factor if surface.area_factor is not None else np.ones(on.shape)
+    N = on.size
+    out = {"true_contact_fraction": float(np.sum(factor[on])) / N}
+    if surface.raised is not None:
+        caps = surface.raised
+        out["true_contact_fraction_caps"] = float(np.sum(factor[on & caps])) / N
+        out["true_contact_fraction_base"] = float(np.sum(factor[on & ~caps])) / N
+        plane = ~caps & ~surface.contact_allowed
+        if plane.any():
+            out["max_base_penetration_m"] = max(0.0, float(-np.min(solution.gap_m[plane])))
+    return out
+
+
 def scene_surface(scene, n: int) -> Surface:
     """The scene's rigid surface on an n-point grid (its kind's builder, :data:`KINDS`)."""
     s = scene.surface
@@ -146,7 +169,19 @@ def run_contact(scene) -> ContactResult:
             f"the dissipation {fr.tau_v_Pa:.4g} Pa, {gap:.3g} Pa apart where their grid "
             f"changes allow {allowed:.3g} Pa; refine [contact] grid (τ_v is not converged)")
     warnings += [w for w in sol.warnings if w not in warnings and sol.converged]
-    rec = {"tau_v_Pa": fr.tau_v_Pa, "friction": fr.to_dict(),
+    areas = contact_areas(surf, sol)
+    penetration = areas.pop("max_base_penetration_m", None)
+    # beyond the solver's own penetration tolerance (tol × the height range), tenfold
+    suspended_ok = penetration is None or \
+        penetration <= 10 * tol * float(np.ptp(surf.height_m))
+    if not suspended_ok:
+        warnings.append(
+            f"the rubber sinks {penetration:.3g} m through the base plane between the caps: "
+            "this is not the suspended state the scene asks for (contact on the caps only); "
+            "lower the load, or name 'base_plane_contact' to let the rubber touch the plane")
+    rec = {**areas, "max_base_penetration_m": penetration,
+           "suspended_state_valid": None if penetration is None else suspended_ok,
+           "tau_v_Pa": fr.tau_v_Pa, "friction": fr.to_dict(),
            "mean_pressure_Pa": sol.mean_pressure_Pa, "contact_fraction": sol.contact_fraction,
            "approach_m": sol.approach_m,
            "converged": sol.converged and routes_agree and resolved,
@@ -240,5 +275,5 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
     return res.record
 
 
-__all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "memory_estimate",
+__all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "contact_areas", "memory_estimate",
            "run_contact", "scene_material", "scene_surface", "write_contact"]

@@ -34,6 +34,12 @@ class Surface:
         Where the rubber may touch the surface.
     kind
         The surface's kind; ``info`` holds what was drawn (asperity count, heights ...).
+    area_factor
+        True (curved) area per projected area at each point, from the geometry: 1/cos of the
+        surface's inclination (``None``: flat, 1 everywhere).  The intimate contact area is
+        the sum of it over the points in contact.
+    raised
+        The points on an asperity, the rest being the base plane (``None``: no base plane).
     """
 
     x_m: NDArray
@@ -43,6 +49,8 @@ class Surface:
     contact_allowed: NDArray[np.bool_]
     kind: str
     info: dict = field(default_factory=dict)
+    area_factor: NDArray | None = None
+    raised: NDArray[np.bool_] | None = None
 
     @property
     def ndim(self) -> int:
@@ -71,13 +79,32 @@ def _mesh(window_m: float, n: int, ndim: int):
 
 def _cap(dx: NDArray, dy: NDArray | None, radius_m: float, top_m: float):
     """A sphere of ``radius_m`` whose top is at ``top_m`` above the base plane: height above the
-    plane (≥ 0 where the sphere is above it) and its exact x-slope."""
+    plane (> 0 where the sphere is above it), its exact x-slope and its true area per projected
+    area R/√(R² − r²).  A top above R is a hemisphere on a vertical stem of radius R (seen from
+    above, the height falls from top − R to the plane at r = R; the slope is vertical there).
+    Its 1-D form (``dy`` None) is the cylinder's."""
     r2 = dx * dx + (0.0 if dy is None else dy * dy)
     inside = r2 < radius_m**2
     root = np.sqrt(np.where(inside, radius_m**2 - r2, 1.0))
     h = np.where(inside, root - (radius_m - top_m), -np.inf)
     slope = np.where(inside, -dx / root, 0.0)
-    return h, slope
+    factor = np.where(inside, radius_m / root, 1.0)
+    return h, slope, factor
+
+
+def cap_radius(base_radius_m: float | NDArray, height_m: float | NDArray) -> NDArray:
+    """The sphere radius R of a cap of base radius b and height h (the fixed-base protocol):
+    (b² + h²)/(2h) up to the hemisphere (h = b); a taller cap is a hemisphere of radius b on a
+    stem (R = b)."""
+    b, h = np.asarray(base_radius_m, float), np.asarray(height_m, float)
+    return np.where(h <= b, (b * b + h * h) / (2 * h), b)
+
+
+def base_radius(cap_radius_m: float | NDArray, height_m: float | NDArray) -> NDArray:
+    """The base radius of a cap of sphere radius R and height h: √(2Rh − h²) up to the
+    hemisphere, R for a taller cap (a hemisphere on a stem)."""
+    R, h = np.asarray(cap_radius_m, float), np.asarray(height_m, float)
+    return np.where(h <= R, np.sqrt(np.clip(2 * R * h - h * h, 0, None)), R)
 
 
 def sphere(window_m: float, n: int, radius_m: float, ndim: int = 2) -> Surface:
@@ -87,9 +114,9 @@ def sphere(window_m: float, n: int, radius_m: float, ndim: int = 2) -> Surface:
         raise InputError(f"the sphere radius {radius_m:g} m must exceed half the window "
                          f"({window_m / 2:g} m)")
     x, y, X, Y = _mesh(window_m, n, ndim)
-    h, s = _cap(X, Y, radius_m, 0.0)
+    h, s, factor = _cap(X, Y, radius_m, 0.0)
     return Surface(x, y, h, s, np.ones(h.shape, bool), "sphere" if ndim == 2 else "cylinder",
-                   {"radius_m": radius_m})
+                   {"radius_m": radius_m}, area_factor=factor)
 
 
 def sinusoid(window_m: float, n: int, amplitude_m: float, wavelength_m: float,
@@ -102,40 +129,57 @@ def sinusoid(window_m: float, n: int, amplitude_m: float, wavelength_m: float,
     x, y, X, _ = _mesh(window_m, n, ndim)
     k = 2 * math.pi / wavelength_m
     h = amplitude_m * np.cos(k * X)
-    return Surface(x, y, h, -amplitude_m * k * np.sin(k * X), np.ones(h.shape, bool), "sinusoid",
-                   {"amplitude_m": amplitude_m, "wavelength_m": wavelength_m})
+    slope = -amplitude_m * k * np.sin(k * X)
+    return Surface(x, y, h, slope, np.ones(h.shape, bool), "sinusoid",
+                   {"amplitude_m": amplitude_m, "wavelength_m": wavelength_m},
+                   area_factor=np.sqrt(1 + slope * slope))
 
 
-def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: float,
+def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: float | None,
                height_m: float, height_sd_m: float = 0.0, seed: int = 0,
-               caps_only: bool = True, max_tries: int = 200000) -> Surface:
+               caps_only: bool = True, max_tries: int = 200000,
+               base_radius_m: float | None = None) -> Surface:
     """Spherical caps on a flat base plane, placed at random without overlap (periodic).
 
     Parameters
     ----------
     density_per_m2
         Caps per unit area (the window holds round(density × window²) of them).
-    cap_radius_m, height_m, height_sd_m
-        Sphere radius R of every cap; the caps' heights above the plane, normal with this
-        mean and sd, clipped to (0, R] (a cap is at most a hemisphere).
+    cap_radius_m, base_radius_m
+        Exactly one: the sphere radius R of every cap (a cap of height h then has the base
+        radius :func:`base_radius`), or the base radius b of every cap, R following from its
+        height (:func:`cap_radius`: the fixed-base protocol).
+    height_m, height_sd_m
+        The caps' tops above the plane, normal with this mean and sd, clipped at 0 (a cap
+        drawn at or below the plane is absent: the realised density counts the rest).  A top
+        above R is a hemisphere on a vertical stem.
     caps_only
         Contact only on the caps (the suspended state); else anywhere, the plane included.
 
     Raises
     ------
     InputError
-        Caps that cannot be placed without overlap at this density.
+        Caps that cannot be placed without overlap at this density; neither or both radii.
     """
-    if not 0 < height_m <= cap_radius_m:
-        raise InputError(f"asperity height {height_m:g} m must be in (0, cap_radius_m = "
-                         f"{cap_radius_m:g} m]")
+    if (cap_radius_m is None) == (base_radius_m is None):
+        raise InputError("asperities need exactly one of cap_radius_m (the sphere radius) "
+                         "and base_radius_m (the fixed-base protocol)")
+    if not height_m > 0:
+        raise InputError(f"asperity height {height_m:g} m must be > 0")
     rng = np.random.default_rng(seed)
-    count = int(round(density_per_m2 * window_m**2))
-    if count < 1:
+    drawn = int(round(density_per_m2 * window_m**2))
+    if drawn < 1:
         raise InputError(f"density {density_per_m2:g} /m² puts no asperity in a window of "
                          f"{window_m:g} m; enlarge [contact] window_m")
-    tops = np.clip(rng.normal(height_m, height_sd_m, count), 0.05 * height_m, cap_radius_m)
-    base = np.sqrt(2 * cap_radius_m * tops - tops**2)  # base radius of each cap
+    tops = np.clip(rng.normal(height_m, height_sd_m, drawn), 0.0, None)
+    tops = tops[tops > 0]  # a cap at or below the plane does not protrude
+    count = tops.size
+    if count < 1:
+        raise InputError(f"every asperity drawn lies at or below the base plane (height "
+                         f"{height_m:g} ± {height_sd_m:g} m)")
+    radii = (np.full(count, float(cap_radius_m)) if cap_radius_m is not None
+             else cap_radius(base_radius_m, tops))
+    base = base_radius(radii, tops)
     centres: list[tuple[float, float]] = []
     tries = 0
     for i in range(count):
@@ -160,21 +204,28 @@ def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: flo
     x, y, X, Y = _mesh(window_m, n, 2)
     h = np.zeros(X.shape)
     slope = np.zeros(X.shape)
+    factor = np.ones(X.shape)
     on_cap = np.zeros(X.shape, bool)
-    for (cx, cy), top in zip(centres, tops, strict=True):
+    for (cx, cy), top, R in zip(centres, tops, radii, strict=True):
         ddx = (X - cx + window_m / 2) % window_m - window_m / 2
         ddy = (Y - cy + window_m / 2) % window_m - window_m / 2
-        hc, sc = _cap(ddx, ddy, cap_radius_m, top)
+        hc, sc, fc = _cap(ddx, ddy, R, top)
         cap = hc > 0
         h = np.where(cap, hc, h)
         slope = np.where(cap, sc, slope)
+        factor = np.where(cap, fc, factor)
         on_cap |= cap
     return Surface(x, y, h, slope, on_cap if caps_only else np.ones(h.shape, bool),
                    "asperities",
                    {"count": count, "centres_m": centres, "tops_m": tops.tolist(),
-                    "density_per_m2": count / window_m**2, "cap_radius_m": cap_radius_m,
+                    "density_per_m2": count / window_m**2,
+                    "requested_density_per_m2": density_per_m2,
+                    "cap_radius_m": float(np.mean(radii)),
+                    "base_radius_m": float(np.mean(base)),
+                    "protocol": "fixed base" if base_radius_m is not None else "fixed radius",
                     "caps_only": caps_only,
-                    "cap_radius_cells": float(np.mean(base)) / (window_m / n)})
+                    "cap_radius_cells": float(np.mean(base)) / (window_m / n)},
+                   area_factor=factor, raised=on_cap)
 
 
 def from_file(path, window_m: float, n: int | None = None) -> Surface:
@@ -200,10 +251,13 @@ def from_file(path, window_m: float, n: int | None = None) -> Surface:
     x = _grid(window_m, m)
     d = window_m / m
     slope = (np.roll(h, -1, axis=1) - np.roll(h, 1, axis=1)) / (2 * d)
-    return Surface(x, x.copy(), h, slope, np.ones(h.shape, bool), "file", {"path": str(path)})
+    slope_y = (np.roll(h, -1, axis=0) - np.roll(h, 1, axis=0)) / (2 * d)
+    return Surface(x, x.copy(), h, slope, np.ones(h.shape, bool), "file", {"path": str(path)},
+                   area_factor=np.sqrt(1 + slope**2 + slope_y**2))
 
 
-__all__ = ["Surface", "asperities", "from_file", "sinusoid", "sphere"]
+__all__ = ["KINDS", "Surface", "SurfaceKind", "asperities", "base_radius", "cap_radius",
+           "from_file", "sinusoid", "sphere"]
 
 
 @dataclass(frozen=True)
@@ -223,12 +277,16 @@ class SurfaceKind:
         relative paths.
     profile
         Whether the settings give a 1-D profile (n points, not n²).
+    one_of
+        Groups of keys of which exactly one must be given (e.g. a cap's sphere radius or its
+        base radius).
     """
 
     name: str
     keys: tuple[str, ...]
     build: Callable[..., Surface]
     profile: Callable[[Any], bool] = lambda s: False
+    one_of: tuple[tuple[str, ...], ...] = ()
 
 
 #: Every surface kind, read by the scene (its keys) and the contact stage (its builder).
@@ -242,10 +300,11 @@ KINDS: dict[str, SurfaceKind] = {k.name: k for k in (
                 lambda s, L, n, **_: sinusoid(L, n, s.amplitude_m, s.wavelength_m,
                                               ndim=s.dimension),
                 lambda s: s.dimension == 1),
-    SurfaceKind("asperities", ("density_per_m2", "cap_radius_m", "height_m"),
+    SurfaceKind("asperities", ("density_per_m2", "height_m"),
                 lambda s, L, n, seed, caps_only, **_: asperities(
                     L, n, s.density_per_m2, s.cap_radius_m, s.height_m, s.height_sd_m,
-                    seed=seed, caps_only=caps_only)),
+                    seed=seed, caps_only=caps_only, base_radius_m=s.base_radius_m),
+                one_of=(("cap_radius_m", "base_radius_m"),)),
     SurfaceKind("file", ("path",),
                 lambda s, L, n, folder, **_: from_file(Path(folder) / s.path, L, n)),
 )}

@@ -144,19 +144,25 @@ def test_every_surface_kind_builds_from_its_own_keys(tmp_path):
     np.save(tmp_path / "h.npy", np.zeros((16, 16)))
     values = {"radius_m": 5e-3, "amplitude_m": 1e-6, "wavelength_m": 1e-3,
               "density_per_m2": 3e13, "cap_radius_m": 4e-8, "height_m": 3e-8,
-              "path": "h.npy"}
+              "base_radius_m": 3.5e-8, "path": "h.npy"}
     for name, kind in KINDS.items():
         d = json.loads(json.dumps(SINUS))
         d["scene"]["effects"] = ["viscoelastic", "asperity_interaction"]
-        d["surface"] = {"kind": name, **{k: values[k] for k in kind.keys}}
+        d["surface"] = {"kind": name, **{k: values[k] for k in kind.keys},
+                        **{group[0]: values[group[0]] for group in kind.one_of}}
         if name == "asperities":
             d["contact"]["window_m"] = 1e-6
         scene = load_scene(write_toml(tmp_path / f"{name}.toml", d))
         surf = model.scene_surface(scene, 16)
         assert surf.height_m.size == (16 if kind.profile(scene.surface) else 256), name
-        for key in kind.keys:
+        for key in kind.keys + tuple(group[0] for group in kind.one_of):
             bad = json.loads(json.dumps(d))
             del bad["surface"][key]
+            assert main(["contact", str(write_toml(tmp_path / "bad.toml", bad)), "--out",
+                         str(tmp_path / "o")]) == 2
+        for group in kind.one_of:  # both of an either-or pair is refused too
+            bad = json.loads(json.dumps(d))
+            bad["surface"].update({k: values[k] for k in group})
             assert main(["contact", str(write_toml(tmp_path / "bad.toml", bad)), "--out",
                          str(tmp_path / "o")]) == 2
     d = json.loads(json.dumps(SINUS))
