@@ -65,6 +65,42 @@ def contact_areas(surface: Surface, solution: ContactSolution) -> dict[str, floa
     return out
 
 
+def scaling_estimate(surface: Surface, solution: ContactSolution, material: Prony,
+                     velocity_m_s: float) -> dict[str, float] | None:
+    """The seed paper's scaling beside the computed τ_v (docs/physics.md §3), for caps.
+
+    Each cap's contact radius a_i = √(A_i/π) from its points in contact; τ_v ≈ Σ_i E″(v/a_i)
+    a_i⁴/R_i² over the window's area (E″ = 2(1 + ν)G″ the loss part of Young's modulus at the
+    angular frequency v/a_i), and the intimate-contact limit φ G″(v/R) R² (the paper's G″R²
+    per asperity).  None for a surface without caps.
+    """
+    info = surface.info
+    if surface.kind != "asperities" or surface.raised is None:
+        return None
+    L = surface.window_m
+    X, Y = np.meshgrid(surface.x_m, surface.y_m)
+    dA = surface.dx_m**2
+    nu = material.poisson_ratio
+    radii = np.asarray(info["radii_m"])
+    base = np.asarray(info["base_radii_m"])
+    total, a_all, loss_R = 0.0, [], []
+    for (cx, cy), R, b in zip(info["centres_m"], radii, base, strict=True):
+        ddx = (X - cx + L / 2) % L - L / 2
+        ddy = (Y - cy + L / 2) % L - L / 2
+        mine = solution.contact & surface.raised & (ddx * ddx + ddy * ddy < b * b)
+        a = math.sqrt(np.count_nonzero(mine) * dA / math.pi)
+        a_all.append(a)
+        w_R = abs(velocity_m_s) / R
+        loss_R.append(float(material.shear_modulus(w_R).imag) * R * R)
+        if a > 0:
+            E2 = 2 * (1 + nu) * float(material.shear_modulus(abs(velocity_m_s) / a).imag)
+            total += E2 * a**4 / R**2
+    return {"tau_v_Pa": total / L**2, "intimate_limit_tau_v_Pa": float(np.sum(loss_R)) / L**2,
+            "mean_contact_radius_m": float(np.mean(a_all)),
+            "caps_in_contact": int(np.count_nonzero(np.asarray(a_all) > 0)),
+            "frequency": "v/a (rad/s) for E'', v/R for the intimate limit's G''"}
+
+
 def scene_surface(scene, n: int) -> Surface:
     """The scene's rigid surface on an n-point grid (its kind's builder, :data:`KINDS`)."""
     s = scene.surface
@@ -180,6 +216,7 @@ def run_contact(scene) -> ContactResult:
             "this is not the suspended state the scene asks for (contact on the caps only); "
             "lower the load, or name 'base_plane_contact' to let the rubber touch the plane")
     rec = {**areas, "max_base_penetration_m": penetration,
+           "scaling": scaling_estimate(surf, sol, material, v),
            "suspended_state_valid": None if penetration is None else suspended_ok,
            "tau_v_Pa": fr.tau_v_Pa, "friction": fr.to_dict(),
            "mean_pressure_Pa": sol.mean_pressure_Pa, "contact_fraction": sol.contact_fraction,
@@ -192,7 +229,8 @@ def run_contact(scene) -> ContactResult:
            "error_estimate": error, "grid": grid, "tolerance": tol, "window_m": L,
            "preset": scene.info.preset, "velocity_m_s": v, "material": material.to_dict(),
            "surface": {"kind": surf.kind, **{k: val for k, val in surf.info.items()
-                                             if k not in ("centres_m", "tops_m")}},
+                                             if k not in ("centres_m", "tops_m", "radii_m",
+                                                          "base_radii_m")}},
            "warnings": warnings, "total_wall_time_s": time.perf_counter() - t0}
     if not np.isfinite(fr.tau_v_Pa):
         raise InputError("the contact solve gave a non-finite friction: see the warnings "
@@ -276,4 +314,5 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
 
 
 __all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "contact_areas", "memory_estimate",
+           "scaling_estimate",
            "run_contact", "scene_material", "scene_surface", "write_contact"]

@@ -223,6 +223,7 @@ def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: flo
                     "cap_radius_m": float(np.mean(radii)),
                     "base_radius_m": float(np.mean(base)),
                     "protocol": "fixed base" if base_radius_m is not None else "fixed radius",
+                    "radii_m": radii.tolist(), "base_radii_m": base.tolist(),
                     "caps_only": caps_only,
                     "cap_radius_cells": float(np.mean(base)) / (window_m / n)},
                    area_factor=factor, raised=on_cap)

@@ -110,3 +110,31 @@ def test_the_suspended_state_flags_a_rubber_sunk_through_the_plane(tmp_path, pre
     caps, base = out["true_contact_fraction_caps"], out["true_contact_fraction_base"]
     assert base == 0.0 and caps == pytest.approx(out["true_contact_fraction"])
     assert caps > out["contact_fraction"]  # the curved area exceeds the projected one
+
+
+def test_the_scaling_estimate_counts_each_cap_by_its_own_contact():
+    """A contact disc of radius a on one cap of three: the scaling finds that cap alone,
+    its radius from the disc's area, and τ_v ≈ φ-weighted E″(v/a) a⁴/R² with E″ = 3G″."""
+    from pipeline.contact.model import scaling_estimate
+    from pipeline.contact.operators import Kernel
+    from pipeline.contact.solution import solution_from_pressure
+    from pipeline.materials import Prony
+
+    L, R = 1e-6, 60e-9
+    s = asperities(L, 256, 3 / L**2, R, 40e-9, seed=4)
+    (cx, cy) = s.info["centres_m"][1]
+    X, Y = np.meshgrid(s.x_m, s.y_m)
+    r = np.hypot((X - cx + L / 2) % L - L / 2, (Y - cy + L / 2) % L - L / 2)
+    a = 20e-9
+    m, v = Prony(1e6, (9e6,), (1e-6,)), 1e-2
+    sol = solution_from_pressure(Kernel(s, m, v), s, np.where(r < a, 1e5, 0.0),
+                                 "test", 0.0, 0, 0, 0.0, True, [])
+    est = scaling_estimate(s, sol, m, v)
+    a_grid = math.sqrt(np.count_nonzero(r < a) * s.dx_m**2 / math.pi)
+    assert est["caps_in_contact"] == 1 and a_grid == pytest.approx(a, rel=0.02)
+    assert est["mean_contact_radius_m"] == pytest.approx(a_grid / 3)
+    loss = 3 * float(m.shear_modulus(v / a_grid).imag)
+    assert est["tau_v_Pa"] == pytest.approx(loss * a_grid**4 / R**2 / L**2, rel=1e-12)
+    assert est["intimate_limit_tau_v_Pa"] == pytest.approx(
+        3 * float(m.shear_modulus(v / R).imag) * R**2 / L**2, rel=1e-12)
+    assert scaling_estimate(sinusoid(L, 64, 1e-9, L), sol, m, v) is None
