@@ -47,29 +47,27 @@ def run_summary(stages: list[dict], out: Path) -> list[str]:
     out
         The run folder.
     """
-    by = {st["stage"]: st["summary"] for st in stages}
+    from pipeline.run import stage_named
+
+    by = {st["stage"]: stage_named(st["stage"]).summary(st["summary"]) for st in stages}
     lines = []
     if "friction" in by:
         f = by["friction"]
-        lines.append(f"τ̄ = F_T/A = {f['tau_mean_Pa'] / 1e6:.3f} ± {f['tau_mean_sd_Pa'] / 1e6:.3f}"
-                     f" MPa (area: {f['area_source'].split(' (')[0]})")
-    if "invert" in by and "shear_pressure_law" in by["invert"]:
-        w = by["invert"]["shear_pressure_law"]
+        lines.append(f"τ̄ = F_T/A = {f.tau_mean_Pa / 1e6:.3f} ± {f.tau_mean_sd_Pa / 1e6:.3f}"
+                     f" MPa (area: {f.area_source.split(' (')[0]})")
+    if "invert" in by and by["invert"].shear_pressure_law:
+        w = by["invert"].shear_pressure_law
         lines.append(f"local law τ = τ0 + α p: τ0 = {w['tau0_Pa'] / 1e6:.4g} ± "
                      f"{w['tau0_sd_Pa'] / 1e6:.2g} MPa, α = {w['slope']:.3g} ± "
                      f"{w['slope_sd']:.2g} (z = {w['z_uniform']:.1f} from a uniform shear, "
                      f"{w['z_amontons']:.1f} from Amontons)")
     if "contact" in by:
         c = by["contact"]
-        lines.append(f"τ_v = {c['tau_v_Pa']:.4g} ± {c['error_estimate']['tau_v_Pa']:.2g} Pa, "
-                     f"contact fraction {c['contact_fraction']:.4g}, "
-                     f"{'converged' if c['converged'] else 'NOT converged'}")
-    for st in stages:
-        sm = st["summary"]
-        found = list(sm.get("warnings") or []) + list(sm.get("force_log_warnings") or [])
-        if sm.get("plateau_warning") and sm["plateau_warning"] not in found:
-            found.append(sm["plateau_warning"])
-        lines += [f"warning ({st['stage']}): {w}" for w in found]
+        lines.append(f"τ_v = {c.tau_v_Pa:.4g} ± {c.error_estimate['tau_v_Pa']:.2g} Pa, "
+                     f"contact fraction {c.contact_fraction:.4g}, "
+                     f"{'converged' if c.converged else 'NOT converged'}")
+    for name, sm in by.items():
+        lines += [f"warning ({name}): {w}" for w in sm.warnings]
     from pipeline.layout import RunLayout
 
     report = RunLayout(out).report_html

@@ -23,9 +23,9 @@ Steps (each a function):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pandas as pd
@@ -37,7 +37,7 @@ from pipeline.errors import InputError
 from pipeline.forcelog import ForceLog, Plateau, find_plateau
 from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.lattice import LatticeFit, StackIndex, site_key
-from pipeline.records import column, load_record, save_record
+from pipeline.records import StageSummary, column, load_record, save_record
 
 
 @dataclass(frozen=True)
@@ -710,6 +710,34 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
 # --- the displacement stage: its adapter for pipeline.run (settings, inputs, run) -----------------
 
 
+@dataclass(frozen=True, kw_only=True)
+class DisplacementSummary(StageSummary):
+    """The displacement stage's record: coverage, precision, the steady window's source."""
+
+    stage: ClassVar[str] = "displacement"
+    coverage: float
+    cells_with_data: int
+    steady_frames: int
+    median_sigma_m: float
+    translation_source: str
+    plateau_warning: str | None = None
+    force_log_warnings: list = field(default_factory=list)
+
+    @property
+    def warnings(self) -> list[str]:
+        found = list(self.force_log_warnings)
+        if self.plateau_warning and self.plateau_warning not in found:
+            found.append(self.plateau_warning)
+        return found
+
+    @property
+    def error(self) -> Any:
+        return {"median_sigma_m": self.median_sigma_m}
+
+
+SUMMARY = DisplacementSummary
+
+
 def stage_settings(scene) -> dict[str, Any]:
     """What the field depends on: ``[displacement]``, the camera, the markers, the speed and
     the first frame's time."""
@@ -731,7 +759,8 @@ def stage_inputs(scene, run_dir: Path) -> dict[str, Path]:
     return out
 
 
-def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict[str, Any]:
+def run_stage(scene, out: Path, inputs: dict[str, Path],
+              progress: bool) -> DisplacementSummary:
     """Index, de-translate and accumulate the dots into ``displacement.npz``, with
     ``samples.csv`` and ``displacement.json``."""
     from pipeline.forcelog import read_checked_log
@@ -758,4 +787,4 @@ def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict
         res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")
         with open(tmp.path("displacement.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({**res.info, "effects": scene.resolved_effects()}))
-    return res.info
+    return DisplacementSummary.from_dict(res.info)

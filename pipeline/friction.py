@@ -15,9 +15,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
+
+from pipeline.records import StageSummary
 
 
 @dataclass(frozen=True)
@@ -225,6 +228,28 @@ def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: floa
 # --- the friction stage: its adapter for pipeline.run (settings, inputs, run) ---------------------
 
 
+@dataclass(frozen=True, kw_only=True)
+class FrictionSummary(StageSummary):
+    """The friction stage's record: τ̄ = F_T/A with its sd, the force, the area and checks."""
+
+    stage: ClassVar[str] = "friction"
+    tau_mean_Pa: float
+    tau_mean_sd_Pa: float
+    tangential_force_N: float
+    tangential_force_sd_N: float
+    window_s: list
+    area_m2: float
+    area_source: str
+    checks: dict
+
+    @property
+    def error(self) -> Any:
+        return {"tau_mean_sd_Pa": self.tau_mean_sd_Pa}
+
+
+SUMMARY = FrictionSummary
+
+
 def stage_settings(scene) -> dict:
     """What τ̄ depends on: the lens, the block, the camera, the markers, the plateau's
     tolerance and the force's relative sd."""
@@ -242,7 +267,7 @@ def stage_inputs(scene, run_dir) -> dict:
     return {**lay.experiment_inputs(scene), "stress": lay.file("invert", "stress.npz")}
 
 
-def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
+def run_stage(scene, out, inputs: dict, progress: bool) -> FrictionSummary:
     """τ̄ = F_T/A with the contact area from the images; ``friction.json``."""
     from pipeline.errors import InputError
     from pipeline.forcelog import read_checked_log
@@ -276,7 +301,7 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
     with AtomicDir(out) as tmp:
         with open(tmp.path("friction.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({**summary, "effects": scene.resolved_effects()}))
-    return summary
+    return FrictionSummary.from_dict(summary)
 
 
 __all__ = ["AverageFriction", "LocalFrictionLaw", "average_friction", "shear_pressure_law"]

@@ -29,6 +29,7 @@ import functools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,7 +41,7 @@ from pipeline.errors import InputError
 from pipeline.friction import shear_pressure_law
 from pipeline.mechanics.greens import cell_kernel, fourier_tensor
 from pipeline.presets import PRESETS
-from pipeline.records import column, columns, load_record, save_record
+from pipeline.records import StageSummary, column, columns, load_record, save_record
 
 
 @functools.lru_cache(maxsize=4)
@@ -1199,6 +1200,27 @@ def _check_force_balance(info: dict, load: MeasuredLoad, source: str) -> None:
 # --- the invert stage: its adapter for pipeline.run (settings, inputs, run) -----------------------
 
 
+@dataclass(frozen=True, kw_only=True)
+class InvertSummary(StageSummary):
+    """The invert stage's record: the method, the λ rule, the fit, the local law."""
+
+    stage: ClassVar[str] = "invert"
+    method: str
+    lambda_rule: str
+    chi2_per_datum: float
+    converged: bool
+    iterations: int
+    contact_radius_m: float
+    shear_pressure_law: dict | None = None
+
+    @property
+    def error(self) -> Any:
+        return {"chi2_per_datum": self.chi2_per_datum}
+
+
+SUMMARY = InvertSummary
+
+
 def stage_settings(scene) -> dict:
     """What the maps depend on: ``[inversion]``, the lens, the block, the preset, the
     plateau's tolerance and whether the block is a layer."""
@@ -1221,7 +1243,7 @@ def stage_inputs(scene, run_dir) -> dict:
     return out
 
 
-def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
+def run_stage(scene, out, inputs: dict, progress: bool) -> InvertSummary:
     """Invert the field into ``stress.npz`` and ``inversion.json``."""
     from pipeline.displacement import DisplacementField
     from pipeline.forcelog import read_checked_log
@@ -1230,7 +1252,7 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
     log = read_checked_log(scene, inputs["force_log"])[0] if "force_log" in inputs else None
     stress = invert_scene(scene, field, log, field_source=str(inputs["displacement"]))
     stress.write(out, effects=scene.resolved_effects())
-    return stress.info
+    return InvertSummary.from_dict(stress.info)
 
 
 __all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad",

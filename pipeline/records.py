@@ -1,4 +1,5 @@
-"""Self-describing result files: a result type declares its columns once, with their units.
+"""Self-describing results: result files declare their columns once, with their units, and
+stage summaries declare the numbers their readers rely on.
 
 A result dataclass (:class:`~pipeline.displacement.DisplacementField`,
 :class:`~pipeline.inversion.StressMap`, :class:`~pipeline.contact.model.ContactMaps`) marks
@@ -7,6 +8,11 @@ writes those arrays and, under ``columns``, a JSON table of what each one is, so
 needs no code to know that ``sigma_m`` is a standard error in metres on the [y, x] grid;
 :func:`load_record` reads them back from the same declarations, checking presence, kind and
 shape.  A new column is one line in the dataclass; nothing is lost on a round trip.
+
+A stage's summary (what run.json records of it) is a :class:`StageSummary` subclass in the
+stage's module (``SUMMARY``): its fields are the numbers the report, the command line and
+the sweeps read — checked when the stage writes them and when a reader loads them — and
+``details`` keeps the rest of the record as written.
 
 Axes are named by the 1-D coordinate columns that give their lengths (``"y_m,x_m"``: a map on
 the grid), by a number (``"frame,2"``: one row per frame, two components), or by a free name
@@ -20,7 +26,7 @@ import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
@@ -153,4 +159,54 @@ def _check_axes(cols: dict[str, Column], values: dict[str, Any], path: str | Pat
                                  f"on axes ({c.axes})")
 
 
-__all__ = ["Column", "column", "columns", "describe", "load_record", "save_record"]
+S = TypeVar("S", bound="StageSummary")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StageSummary:
+    """What a stage tells run.json: typed fields its readers use, and the whole record.
+
+    Attributes
+    ----------
+    details
+        Every key the stage recorded (the declared fields included), as JSON-ready data.
+    """
+
+    stage: ClassVar[str] = ""
+    details: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @classmethod
+    def from_dict(cls: type[S], d: dict[str, Any], where: str = "run.json") -> S:
+        """The typed summary of a recorded one; InputError naming the missing field."""
+        if not isinstance(d, dict):
+            raise InputError(f"{where}: the {cls.stage} stage's summary is not a table")
+        names = [f for f in dataclasses.fields(cls) if f.name != "details"]
+        missing = [f.name for f in names if f.name not in d
+                   and f.default is dataclasses.MISSING
+                   and f.default_factory is dataclasses.MISSING]
+        if missing:
+            raise InputError(f"{where}: the {cls.stage} stage's summary lacks "
+                             f"{', '.join(missing)} (written by another version? rerun with "
+                             "--force)")
+        return cls(**{f.name: d[f.name] for f in names if f.name in d}, details=dict(d))
+
+    def to_dict(self) -> dict[str, Any]:
+        """The record for run.json: the details with the declared fields over them."""
+        out = dict(self.details)
+        out.update({f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                    if f.name != "details"})
+        return out
+
+    @property
+    def warnings(self) -> list[str]:
+        """Every warning the stage raised (its own and its inputs')."""
+        return list(self.details.get("warnings") or [])
+
+    @property
+    def error(self) -> Any:
+        """The stage's own error estimate of its headline number, "" where it has none."""
+        return ""
+
+
+__all__ = ["Column", "StageSummary", "column", "columns", "describe", "load_record",
+           "save_record"]

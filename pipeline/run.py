@@ -35,6 +35,7 @@ from pipeline.io import (
     write_text,
 )
 from pipeline.layout import STAGE_FILES, RunLayout
+from pipeline.records import StageSummary
 from pipeline.scene import Scene
 
 PACKAGES = ("numpy", "scipy", "pandas", "matplotlib", "opencv-python-headless", "scikit-fem",
@@ -49,7 +50,8 @@ class Stage:
     beside its domain code: ``stage_settings(scene)`` (what its result depends on, hashed
     into its cache key), ``stage_inputs(scene, run_dir)`` (the files it reads, hashed too),
     ``run_stage(scene, folder, inputs, progress)`` (writes :attr:`outputs` into ``folder``
-    and returns a summary for run.json) and, where its memory can be large,
+    and returns its ``SUMMARY``, a :class:`~pipeline.records.StageSummary`, for run.json)
+    and, where its memory can be large,
     ``memory_estimate(scene)`` (:mod:`pipeline.budget`; nothing allocated).
     """
 
@@ -71,8 +73,12 @@ class Stage:
         return self._module().stage_inputs(scene, run_dir)
 
     def run(self, scene: Scene, folder: Path, inputs: dict[str, Path],
-            progress: bool) -> dict[str, Any]:
+            progress: bool) -> StageSummary:
         return self._module().run_stage(scene, folder, inputs, progress)
+
+    def summary(self, recorded: dict[str, Any], where: str = "run.json") -> StageSummary:
+        """The typed summary of a recorded one (InputError naming a missing field)."""
+        return self._module().SUMMARY.from_dict(recorded, where)
 
     def memory(self, scene: Scene) -> Any | None:
         """The stage's :class:`~pipeline.budget.Estimate`, or None where it has none."""
@@ -118,6 +124,21 @@ class RunRecord:
     out_dir: Path
     stages: list[dict[str, Any]]
     record_path: Path
+
+    def summary(self, name: str) -> StageSummary:
+        """The typed summary of stage ``name`` (KeyError where it did not run)."""
+        for st in self.stages:
+            if st["stage"] == name:
+                return stage_named(name).summary(st["summary"], str(self.record_path))
+        raise KeyError(f"stage {name!r} did not run")
+
+
+def stage_named(name: str) -> Stage:
+    """The stage called ``name``."""
+    for st in STAGES:
+        if st.name == name:
+            return st
+    raise KeyError(f"no stage {name!r} (stages: {', '.join(st.name for st in STAGES)})")
 
 
 def package_versions() -> dict[str, str]:
@@ -278,9 +299,13 @@ def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
         t0 = time.perf_counter()
         cached = None if force else _cached(layout.stage_record(stage.name), key)
         if cached is not None:
-            summary, cached_flag = cached["summary"], True
-        else:
-            summary = stage.run(scene, folder, files, progress)
+            try:  # a record of another version, lacking a field its readers need, reruns
+                summary = stage.summary(cached["summary"]).to_dict()
+                cached_flag = True
+            except InputError:
+                cached = None
+        if cached is None:
+            summary = stage.run(scene, folder, files, progress).to_dict()
             files = {n: sha256_file(folder / n) for n in stage.outputs}
             write_text(layout.stage_record(stage.name), dumps_json(
                 {"stage": stage.name, "key": key, "files": files, "summary": summary}))

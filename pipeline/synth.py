@@ -27,7 +27,7 @@ import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +44,7 @@ from pipeline.io import AtomicDir, dumps_json, npz_bytes, sha256_file
 from pipeline.layout import STAGE_FILES
 from pipeline.mechanics.greens import cell_kernel
 from pipeline.mechanics.hertz import HertzContact, hertz_sphere
+from pipeline.records import StageSummary
 from pipeline.scene import Scene
 
 if TYPE_CHECKING:
@@ -788,6 +789,21 @@ def _truth_arrays(scene: Scene, field: DisplacementGrid, tl: Timeline,
 # --- the synth stage: its adapter for pipeline.run (settings, inputs, run) ------------------------
 
 
+@dataclass(frozen=True, kw_only=True)
+class SynthSummary(StageSummary):
+    """The synth stage's record: the recording's size and the truth's headline numbers."""
+
+    stage: ClassVar[str] = "synth"
+    n_frames: int
+    contact_radius_m: float
+    normal_force_N: float
+    friction_force_N: float
+    markers_per_frame_mean: float
+
+
+SUMMARY = SynthSummary
+
+
 def stage_settings(scene: Scene) -> dict[str, Any]:
     """What the synthetic recording depends on: the scene but for the analysis tables."""
     d = scene.to_dict()
@@ -805,7 +821,8 @@ def stage_inputs(scene: Scene, run_dir: Path) -> dict[str, Path]:
 
 
 def run_stage(scene: Scene, out: Path, inputs: dict[str, Path],
-              progress: bool) -> dict[str, Any]:
+              progress: bool) -> SynthSummary:
     """Render the recording into ``out``; its summary."""
     # the displacement stage needs steady frames: say so before rendering a useless stack
-    return synthesize(scene, out, progress=progress, min_steady_frames=3).summary
+    return SynthSummary.from_dict(
+        synthesize(scene, out, progress=progress, min_steady_frames=3).summary)

@@ -84,6 +84,31 @@ def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     assert run_scene(load_scene(scene_file), out, force=True).stages[0]["cached"] is False
 
 
+def test_stage_summaries_are_typed_and_a_stale_one_reruns_its_stage(tmp_path, scene_file):
+    """Each stage's summary is its SUMMARY type: the numbers readers use are fields, checked
+    on the way in; a recorded summary lacking one (another version's) reruns the stage
+    instead of breaking the report."""
+    from pipeline.errors import InputError
+    from pipeline.friction import FrictionSummary
+
+    out = tmp_path / "run"
+    rec = run_scene(load_scene(scene_file), out, report=False)
+    fr = rec.summary("friction")
+    assert isinstance(fr, FrictionSummary) and fr.tau_mean_Pa > 0
+    assert fr.error == {"tau_mean_sd_Pa": fr.tau_mean_sd_Pa}
+    assert rec.summary("detect").dots > 0 and rec.summary("displacement").coverage > 0
+    with pytest.raises(InputError, match="lacks tau_mean_Pa"):
+        FrictionSummary.from_dict({k: v for k, v in fr.to_dict().items()
+                                   if k != "tau_mean_Pa"})
+    record = out / "friction" / "stage.json"
+    d = json.loads(record.read_text())
+    del d["summary"]["area_source"]
+    record.write_text(json.dumps(d))
+    again = run_scene(load_scene(scene_file), out, report=False)
+    assert [st["cached"] for st in again.stages] == [True, True, True, True, False]
+    assert again.summary("friction").area_source == fr.area_source
+
+
 def test_interrupted_stage_leaves_no_partial_output(tmp_path, scene_file):
     """A write that fails half-way (here the file-size limit, as a full disk or a quota
     would) publishes nothing: neither the part of the stack written before, nor

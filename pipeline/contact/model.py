@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +25,7 @@ from pipeline.contact.surfaces import KINDS, Surface
 from pipeline.errors import InputError
 from pipeline.materials import Prony, default_pdms, elastic, read_prony_csv
 from pipeline.presets import PRESETS
-from pipeline.records import column, load_record, save_record
+from pipeline.records import StageSummary, column, load_record, save_record
 
 
 def scene_material(scene) -> Prony:
@@ -286,6 +287,28 @@ def write_contact(res: ContactResult, folder, effects: list) -> list[str]:
 # --- the contact stage: its adapter for pipeline.run (settings, inputs, run) ----------------------
 
 
+@dataclass(frozen=True, kw_only=True)
+class ContactSummary(StageSummary):
+    """The contact stage's record: τ_v with its error, the contact's areas, convergence."""
+
+    stage: ClassVar[str] = "contact"
+    tau_v_Pa: float
+    error_estimate: dict
+    contact_fraction: float
+    true_contact_fraction: float
+    converged: bool
+    iterations: int
+    wall_time_s: float
+    max_base_penetration_m: float | None = None
+
+    @property
+    def error(self) -> Any:
+        return self.error_estimate
+
+
+SUMMARY = ContactSummary
+
+
 def stage_settings(scene) -> dict:
     """What the contact depends on: the surface, the load and numerics, the rubber, the
     speed, the preset, the seed (asperity placement) and the effects."""
@@ -306,11 +329,11 @@ def stage_inputs(scene, run_dir) -> dict:
     return out
 
 
-def run_stage(scene, out, inputs: dict, progress: bool) -> dict:
+def run_stage(scene, out, inputs: dict, progress: bool) -> ContactSummary:
     """Solve the contact; ``contact.json`` and ``contact.npz``."""
     res = run_contact(scene)
     write_contact(res, out, scene.resolved_effects())
-    return res.record
+    return ContactSummary.from_dict(res.record)
 
 
 __all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "contact_areas", "memory_estimate",

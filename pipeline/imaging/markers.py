@@ -29,7 +29,7 @@ import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -39,6 +39,7 @@ from scipy import special
 from tqdm import tqdm
 
 from pipeline.errors import InputError
+from pipeline.records import StageSummary
 from pipeline.scene import Detection
 
 # the defaults have one home, the scene's [detection] table (its docs and ranges)
@@ -515,6 +516,27 @@ def read_markers(path: Path) -> pd.DataFrame:
 # --- the detect stage: its adapter for pipeline.run (settings, inputs, run) -----------------------
 
 
+@dataclass(frozen=True, kw_only=True)
+class DetectSummary(StageSummary):
+    """The detect stage's record: how many dots, how precisely, what was rejected."""
+
+    stage: ClassVar[str] = "detect"
+    frames: int
+    dots: int
+    dots_per_frame_median: float
+    reference_dots: int
+    median_sigma_px: float
+    median_width_px: float
+    rejected: dict
+
+    @property
+    def error(self) -> Any:
+        return {"median_sigma_px": self.median_sigma_px}
+
+
+SUMMARY = DetectSummary
+
+
 def stage_settings(scene) -> dict[str, Any]:
     """What the detection depends on: ``[detection]`` and the dots' size in pixels."""
     return {"detection": scene.section_dict("detection")["detection"],
@@ -528,7 +550,7 @@ def stage_inputs(scene, run_dir: Path) -> dict[str, Path]:
     return RunLayout(run_dir).experiment_inputs(scene)
 
 
-def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict[str, Any]:
+def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> DetectSummary:
     """Detect the dots of every frame and of the reference; ``markers.csv``,
     ``reference_markers.csv`` and ``detect.json`` into ``out``."""
     from pipeline.imaging.stack import check_frame_shape, open_stack
@@ -565,4 +587,4 @@ def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> dict
                                 "columns": {k: {"unit": u, "description": d}
                                             for k, (u, d) in MARKER_COLUMNS.items()},
                                 "effects": scene.resolved_effects()}))
-    return summary
+    return DetectSummary.from_dict(summary)

@@ -95,6 +95,13 @@ class _Run:
     def scene(self) -> dict[str, Any]:
         return self.record["scene"]
 
+    def summary(self, name: str) -> Any:
+        """The typed summary of stage ``name`` (a :class:`~pipeline.records.StageSummary`)."""
+        from pipeline.run import stage_named
+
+        return stage_named(name).summary(self.stages[name]["summary"],
+                                         str(self.layout.record))
+
 
 def _scene_and_effects(doc: _Doc, run: _Run) -> None:
     for name, sect in run.scene.items():
@@ -127,7 +134,7 @@ def _detection(doc: _Doc, run: _Run) -> None:
     from pipeline.imaging.stack import open_stack
     from pipeline.report import figures as F
 
-    doc.table(["quantity", "value"], _kv(run.stages["detect"]["summary"]))
+    doc.table(["quantity", "value"], _kv(run.summary("detect").to_dict()))
     stack = run.layout.recorded_inputs(run.record).get("stack")
     m = read_markers(run.layout.file("detect", "markers.csv"))
     m0 = m[m["frame"] == 0]
@@ -147,7 +154,7 @@ def _displacement_field(doc: _Doc, run: _Run) -> None:
     from pipeline.report import figures as F
 
     d = DisplacementField.load(run.layout.file("displacement", "displacement.npz"))
-    doc.table(["quantity", "value"], _kv(run.stages["displacement"]["summary"],
+    doc.table(["quantity", "value"], _kv(run.summary("displacement").to_dict(),
                                          skip=("effects",)))
     doc.figure("displacement", F.displacement_maps(d.x_m, d.y_m, d.ux_m, d.uy_m, d.sigma_m),
                f"Steady lateral displacement and its standard error; "
@@ -162,9 +169,9 @@ def _stress_maps(doc: _Doc, run: _Run) -> None:
     from pipeline.report import figures as F
 
     st = StressMap.load(run.layout.file("invert", "stress.npz"))
-    info = run.stages["invert"]["summary"]
-    doc.table(["quantity", "value"], _kv(info, skip=("effects", "shear_pressure_law")))
-    for w in info.get("warnings", []):
+    info = run.summary("invert")
+    doc.table(["quantity", "value"], _kv(info.to_dict(), skip=("effects", "shear_pressure_law")))
+    for w in info.warnings:
         doc.text(f"Warning: {w}")
     doc.figure("stress", F.stress_maps(st.x_m, st.y_m, st.shear_x_Pa, st.pressure_Pa,
                                        st.shear_x_sd_Pa, st.contact_mask),
@@ -176,7 +183,7 @@ def _stress_maps(doc: _Doc, run: _Run) -> None:
 
 
 def _local_friction_law(doc: _Doc, run: _Run) -> None:
-    law = run.stages.get("invert", {}).get("summary", {}).get("shear_pressure_law")
+    law = run.summary("invert").shear_pressure_law if "invert" in run.stages else None
     if not law:
         doc.text("Not computed.")
         return
@@ -197,13 +204,13 @@ def _friction(doc: _Doc, run: _Run) -> None:
     if "friction" not in run.stages:
         doc.text("Not run.")
         return
-    fr = run.stages["friction"]["summary"]
-    doc.text(f"τ̄ = F_T/A = {fr['tau_mean_Pa'] / 1e6:.4f} ± {fr['tau_mean_sd_Pa'] / 1e6:.4f} "
-             f"MPa; F_T = {fr['tangential_force_N']:.4f} ± {fr['tangential_force_sd_N']:.2g}"
-             f" N over {fr['window_s'][0]:.3g}–{fr['window_s'][1]:.3g} s; A = "
-             f"{fr['area_m2'] * 1e6:.4f} mm² from {fr['area_source']}.")
-    doc.table(["check", "value"], [[k, v] for k, v in fr["checks"].items()])
-    for w in fr.get("warnings", []):
+    fr = run.summary("friction")
+    doc.text(f"τ̄ = F_T/A = {fr.tau_mean_Pa / 1e6:.4f} ± {fr.tau_mean_sd_Pa / 1e6:.4f} "
+             f"MPa; F_T = {fr.tangential_force_N:.4f} ± {fr.tangential_force_sd_N:.2g}"
+             f" N over {fr.window_s[0]:.3g}–{fr.window_s[1]:.3g} s; A = "
+             f"{fr.area_m2 * 1e6:.4f} mm² from {fr.area_source}.")
+    doc.table(["check", "value"], [[k, v] for k, v in fr.checks.items()])
+    for w in fr.warnings:
         doc.text(f"Warning: {w}")
 
 
@@ -213,19 +220,19 @@ def _contact_model(doc: _Doc, run: _Run) -> None:
         return
     from pipeline.report import figures as F
 
-    c = run.stages["contact"]["summary"]
-    state = "converged" if c["converged"] else "NOT converged"
-    doc.text(f"τ_v = {c['tau_v_Pa']:.4g} Pa ± {c['error_estimate']['tau_v_Pa']:.2g} "
-             f"({c['error_estimate']['method']}); contact fraction "
-             f"{c['contact_fraction']:.4g}; {state} in {c['iterations']} iterations, "
-             f"{c['wall_time_s']:.2f} s.")
-    doc.table(["quantity", "value"], _kv(c, skip=("material", "surface")))
+    c = run.summary("contact")
+    state = "converged" if c.converged else "NOT converged"
+    doc.text(f"τ_v = {c.tau_v_Pa:.4g} Pa ± {c.error_estimate['tau_v_Pa']:.2g} "
+             f"({c.error_estimate['method']}); contact fraction {c.contact_fraction:.4g} "
+             f"(true, curved: {c.true_contact_fraction:.4g}); {state} in {c.iterations} "
+             f"iterations, {c.wall_time_s:.2f} s.")
+    doc.table(["quantity", "value"], _kv(c.to_dict(), skip=("material", "surface")))
     from pipeline.contact.model import ContactMaps
 
     z = ContactMaps.load(run.layout.file("contact", "contact.npz"))
     doc.figure("contact", F.contact_maps(z.x_m, z.y_m, z.height_m, z.pressure_Pa),
                "The rigid surface and the contact pressure.")
-    for w in c.get("warnings", []):
+    for w in c.warnings:
         doc.text(f"Warning: {w}")
 
 
@@ -238,9 +245,7 @@ def _model_versus_experiment(doc: _Doc, run: _Run) -> None:
 def _cost_and_error(doc: _Doc, run: _Run) -> None:
     rows = []
     for s in run.record["stages"]:
-        summ = s["summary"]
-        err = summ.get("error_estimate") or summ.get("chi2_per_datum") or \
-            summ.get("tau_mean_sd_Pa") or ""
+        err = run.summary(s["stage"]).error
         rows.append([s["stage"], "cached" if s["cached"] else "computed", s["wall_time_s"],
                      json.dumps(err) if isinstance(err, dict) else err])
     doc.table(["stage", "state", "wall time (s)", "error estimate"], rows)
