@@ -9,9 +9,12 @@ A comparison file lists finished runs::
     densities_per_m2 = [7.3e12, 29.5e12]         # their particle densities
     contact = "contact_asperities.toml"          # the asperity model (caps, material, window)
 
-For every rough run the contact model is solved at that run's particle density, its sliding
-speed and the mean pressure measured in it (F_N / A from its friction stage), giving τ_v; the
-model's τ = τ_a + τ_v is set beside the run's τ̄ = F_T/A, and the slopes dτ/dφ of experiment
+For every rough run the contact model is solved at that run's particle density and its
+sliding speed, at the pressures of a Hertz distribution whose mean is the one measured in it
+(F_N / A from its friction stage; :func:`~pipeline.contact.model.hertz_average`, 4 solves),
+giving τ_v averaged over the lens contact — with τ_v at the mean pressure beside it, the
+realised density and whether the suspended state held; the model's τ = τ_a + τ_v is set
+beside the run's τ̄ = F_T/A, and the slopes dτ/dφ of experiment
 and model (straight lines through the smooth lens at φ = 0 and the rough runs) are compared,
 as in the seed's figures.  Paths are relative to the comparison file.
 """
@@ -50,7 +53,7 @@ def _slope(phi, tau, sd):
 def compare(path: str | Path, out_dir: str | Path) -> dict:
     """Run the comparison described in ``path`` into ``out_dir`` (compare.json, compare.csv,
     compare.png)."""
-    from pipeline.contact.model import run_contact
+    from pipeline.contact.model import hertz_average, run_contact
     from pipeline.scene import scene_from_dict
 
     path = Path(path)
@@ -78,17 +81,34 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
         fr = _friction(root / run)
         p_mean = fr["normal_force_N"] / fr["area_m2"]
         v = RunLayout(root / run).read_record()["scene"]["sliding"]["velocity_m_s"]
-        data = json.loads(json.dumps(base))
-        data["surface"]["density_per_m2"] = float(phi)
-        data["contact"]["mean_pressure_Pa"] = float(p_mean)
-        data["sliding"]["velocity_m_s"] = float(v)  # the run's own speed
-        res = run_contact(scene_from_dict(data, contact_path))
-        tv = res.record["tau_v_Pa"]
+        solved: list[dict] = []
+
+        def tau_v(p, phi=phi, v=v, solved=solved):
+            data = json.loads(json.dumps(base))
+            data["surface"]["density_per_m2"] = float(phi)
+            data["contact"]["mean_pressure_Pa"] = float(p)
+            data["sliding"]["velocity_m_s"] = float(v)  # the run's own speed
+            rec = run_contact(scene_from_dict(data, contact_path)).record
+            solved.append(rec)
+            return rec["tau_v_Pa"]
+
+        # the lens presses with a Hertz distribution, not its mean: τ_v is averaged over it
+        tv, points = hertz_average(tau_v, p_mean)
+        at_mean = tau_v(p_mean)
+        # the nodes' own grid errors, weighted as the nodes are (the last solve is p̄'s)
+        err = sum(w * r["error_estimate"]["tau_v_Pa"]
+                  for (_, w), r in zip(points, solved[:-1], strict=True))
         rows.append({"run": str(run), "density_per_m2": float(phi), "velocity_m_s": float(v),
                      "tau_measured_Pa": fr["tau_mean_Pa"],
                      "tau_measured_sd_Pa": fr["tau_mean_sd_Pa"], "mean_pressure_Pa": p_mean,
-                     "tau_v_Pa": tv, "tau_v_error_Pa": res.record["error_estimate"]["tau_v_Pa"],
-                     "tau_model_Pa": tau_a + tv, "contact_converged": res.record["converged"]})
+                     "tau_v_Pa": tv, "tau_v_error_Pa": err,
+                     "tau_v_at_mean_pressure_Pa": at_mean,
+                     "hertz_nodes_Pa": [p for p, _ in points],
+                     "realised_density_per_m2": solved[-1]["surface"]["density_per_m2"],
+                     "suspended_state_valid": all(r.get("suspended_state_valid") is not False
+                                                  for r in solved),
+                     "tau_model_Pa": tau_a + tv,
+                     "contact_converged": all(r["converged"] for r in solved)})
     # the density slope is taken over runs at the smooth run's speed when speeds differ
     same = [i for i, r in enumerate(rows) if r["velocity_m_s"] == rows[0]["velocity_m_s"]]
     if len(same) < 2:

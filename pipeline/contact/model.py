@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -100,6 +101,37 @@ def scaling_estimate(surface: Surface, solution: ContactSolution, material: Pron
             "mean_contact_radius_m": float(np.mean(a_all)),
             "caps_in_contact": int(np.count_nonzero(np.asarray(a_all) > 0)),
             "frequency": "v/a (rad/s) for E'', v/R for the intimate limit's G''"}
+
+
+def hertz_average(tau_v: Callable[[float], float], mean_pressure_Pa: float,
+                  nodes: int = 4) -> tuple[float, list[tuple[float, float]]]:
+    """τ_v averaged over a Hertz pressure distribution of mean ``mean_pressure_Pa``.
+
+    A lens contact of radius a carries p(r) = p0 √(1 − r²/a²) with p0 = 3/2 p̄, so the
+    area average of a local law is (1/πa²) ∫ τ_v(p(r)) 2πr dr = ∫₀¹ τ_v(p0 s) 2s ds
+    (s = p/p0).  Gauss–Legendre in s with the weight 2s: a power law τ_v ∝ p^1.43 is
+    integrated to 2e-5 with 4 nodes (3 nodes: 1.4e-4).
+
+    Parameters
+    ----------
+    tau_v
+        The model's τ_v (Pa) at a local pressure (Pa).
+    mean_pressure_Pa
+        p̄ = F_N/A of the lens contact, Pa.
+    nodes
+        Quadrature nodes (solves).
+
+    Returns
+    -------
+    average, points
+        The average, Pa, and the (pressure, weight) of every node (weights sum to 1).
+    """
+    x, w = np.polynomial.legendre.leggauss(nodes)
+    s, w = (x + 1) / 2, w / 2
+    p0 = 1.5 * mean_pressure_Pa
+    weights = 2 * s * w
+    points = [(float(p0 * si), float(wi)) for si, wi in zip(s, weights, strict=True)]
+    return float(sum(wi * tau_v(p) for p, wi in points)), points
 
 
 def scene_surface(scene, n: int) -> Surface:
@@ -336,6 +368,6 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> ContactSummary:
     return ContactSummary.from_dict(res.record)
 
 
-__all__ = ["ContactMaps", "ContactResult", "POINT_BYTES", "contact_areas", "memory_estimate",
-           "scaling_estimate",
-           "run_contact", "scene_material", "scene_surface", "write_contact"]
+__all__ = ["ContactMaps", "ContactResult", "ContactSummary", "POINT_BYTES", "contact_areas",
+           "hertz_average", "memory_estimate", "run_contact", "scaling_estimate",
+           "scene_material", "scene_surface", "write_contact"]

@@ -138,3 +138,22 @@ def test_the_scaling_estimate_counts_each_cap_by_its_own_contact():
     assert est["intimate_limit_tau_v_Pa"] == pytest.approx(
         3 * float(m.shear_modulus(v / R).imag) * R**2 / L**2, rel=1e-12)
     assert scaling_estimate(sinusoid(L, 64, 1e-9, L), sol, m, v) is None
+
+
+def test_the_hertz_average_is_the_area_average_over_the_lens_contact():
+    """(1/πa²)∫ τ_v(p0√(1 − r²/a²)) 2πr dr, p0 = 3/2 p̄, by direct quadrature over r for a
+    law that is not a power law; 4 Gauss nodes agree to 1e-4, and a constant law is itself."""
+    from pipeline.contact.model import hertz_average
+
+    def law(p):
+        return 3.0 * p**1.43 / (1 + p / 2e5)
+
+    p_mean, a = 2.1e5, 1.4e-3
+    p0 = 1.5 * p_mean
+    direct = integrate.quad(lambda r: law(p0 * math.sqrt(1 - (r / a) ** 2)) * 2 * math.pi * r,
+                            0, a, limit=200)[0] / (math.pi * a * a)
+    avg, points = hertz_average(law, p_mean)
+    assert avg == pytest.approx(direct, rel=1e-4)
+    assert sum(w for _, w in points) == pytest.approx(1.0)
+    assert sum(w * p for p, w in points) == pytest.approx(p_mean, rel=1e-12)  # the load
+    assert hertz_average(lambda p: 7.0, p_mean)[0] == pytest.approx(7.0)
