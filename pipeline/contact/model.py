@@ -44,6 +44,24 @@ def scene_material(scene) -> Prony:
     return default_pdms()
 
 
+# The Prony set's relaxed Young's modulus may differ this much from the scene's E silently
+MODULUS_MISMATCH = 0.10
+
+
+def material_mismatch(material: Prony, youngs_modulus_Pa: float) -> str | None:
+    """A warning where the viscoelastic model's relaxed Young's modulus 2(1 + ν)G∞ and the
+    scene's ``[substrate] youngs_modulus_Pa`` differ by more than :data:`MODULUS_MISMATCH`
+    (the contact model uses the Prony set; the scene's E is then another rubber's)."""
+    relaxed = 2 * (1 + material.poisson_ratio) * material.equilibrium_Pa
+    rel = relaxed / youngs_modulus_Pa - 1
+    if abs(rel) <= MODULUS_MISMATCH:
+        return None
+    return (f"the rubber's viscoelastic model ({material.source}) has a relaxed Young's "
+            f"modulus 2(1+ν)G∞ = {relaxed:.3g} Pa, {100 * rel:+.0f} % from [substrate] "
+            f"youngs_modulus_Pa = {youngs_modulus_Pa:.3g} Pa: the contact model uses the "
+            "model's; fit it to this rubber or correct the scene's E")
+
+
 def contact_areas(surface: Surface, solution: ContactSolution) -> dict[str, float]:
     """The contact's areas over the nominal (window) area, and the suspended state's check.
 
@@ -184,6 +202,10 @@ def run_contact(scene) -> ContactResult:
     p_mean = scene.contact.mean_pressure_Pa
     warnings = []
     L = scene.contact.window_m
+    modulus_gap = material_mismatch(material, scene.substrate.youngs_modulus_Pa) \
+        if scene.has("viscoelastic") else None
+    if modulus_gap is not None:
+        warnings.append(modulus_gap)
     if v:
         # the window's lowest frequency 2πv/L: relaxation times beyond 1/ω_L dissipate at
         # wavelengths the window cannot hold; warn when they carry > 10 % of G'' at ω_L

@@ -171,3 +171,23 @@ def test_every_surface_kind_builds_from_its_own_keys(tmp_path):
     d["surface"]["dimension"] = 2
     disc = model.memory_estimate(load_scene(write_toml(tmp_path / "s2.toml", d))).bytes
     assert disc - profile == model.POINT_BYTES * (128**2 - 128)
+
+
+def test_a_viscoelastic_model_that_is_another_rubber_is_said(tmp_path):
+    """The contact model uses the Prony set; a scene E its relaxed modulus 2(1+ν)G∞ misses by
+    more than 10 % is another rubber's (the shipped default PDMS: 1.8 MPa against 2.4 MPa)."""
+    from pipeline.contact.model import material_mismatch
+    from pipeline.materials import Prony
+
+    m = Prony(1e6, (9e6,), (1e-3,))
+    assert material_mismatch(m, 3e6) is None and material_mismatch(m, 3.2e6) is None
+    msg = material_mismatch(m, 2.4e6)
+    assert "+25 %" in msg and "youngs_modulus_Pa" in msg
+    d = json.loads(json.dumps(SINUS))
+    run_scene(load_scene(write_toml(tmp_path / "s.toml", d)), tmp_path / "a")
+    out = json.loads((tmp_path / "a" / "contact" / "contact.json").read_text())
+    assert not any("relaxed Young's modulus" in w for w in out["warnings"])
+    d["substrate"]["youngs_modulus_Pa"] = 2.0e6
+    run_scene(load_scene(write_toml(tmp_path / "t.toml", d)), tmp_path / "b")
+    out = json.loads((tmp_path / "b" / "contact" / "contact.json").read_text())
+    assert any("relaxed Young's modulus" in w for w in out["warnings"])
