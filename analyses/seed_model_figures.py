@@ -175,11 +175,12 @@ def main() -> None:
                            caps_only=False) for h in heights]
     per = np.array([r[0] for r in res]) / 30e12
     ok = [r[3] for r in res]
-    # the seed's protocol: a fixed base radius (that of the R = 38.5 nm hemisphere), R from h
+    # the seed's protocol: "the base diameter of the particles is kept constant and equal to
+    # 38.5 nm", R from h, up to the hemisphere (h = b)
     from pipeline.contact.surfaces import cap_radius
 
-    b = R
-    h_base = np.array([10, 20, 30, 38.5]) * 1e-9
+    b = 38.5e-9 / 2
+    h_base = np.array([4, 8, 12, 16, 19.25]) * 1e-9
     res_b = [mean_over_seeds(density=30e12, pressure=0.3e6, n=n, tol=tol, height=h, base=b,
                              caps_only=False) for h in h_base]
     per_b = np.array([r[0] for r in res_b]) / 30e12
@@ -193,7 +194,7 @@ def main() -> None:
                      "wall_time_s": time.perf_counter() - t0}
     fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
     ax.plot(heights / R, per, "o-", label=f"fixed R = {R * 1e9:.1f} nm")
-    ax.plot(hr_b, per_b, "s-", label=f"fixed base radius {b * 1e9:.1f} nm (the seed's)")
+    ax.plot(hr_b, per_b, "s-", label=f"fixed base diameter {2 * b * 1e9:.1f} nm (the seed's)")
     ax.legend(fontsize=7)
     ax.set_xlabel("h / R")
     ax.set_ylabel("τ_v / φ (N)")

@@ -107,6 +107,15 @@ def base_radius(cap_radius_m: float | NDArray, height_m: float | NDArray) -> NDA
     return np.where(h <= R, np.sqrt(np.clip(2 * R * h - h * h, 0, None)), R)
 
 
+def intimate_area_increase(cap_radius_m: NDArray, height_m: NDArray) -> float:
+    """The area the caps add to the plane when the rubber covers them entirely (the seed's
+    "maximum increase in the intimate contact area"), m²: per cap its curved area — 2πRh for a
+    cap, 2πR² plus the stem's wall 2πR(h − R) above a hemisphere — less its base πb²."""
+    R, h = np.asarray(cap_radius_m, float), np.asarray(height_m, float)
+    curved = 2 * np.pi * R * np.minimum(h, R) + 2 * np.pi * R * np.clip(h - R, 0, None)
+    return float(np.sum(curved - np.pi * base_radius(R, h) ** 2))
+
+
 def sphere(window_m: float, n: int, radius_m: float, ndim: int = 2) -> Surface:
     """A sphere (exact, not a paraboloid) with its apex at h = 0 at the window's centre; a
     cylinder along y when ``ndim`` = 1."""
@@ -201,6 +210,7 @@ def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: flo
             if ok:
                 centres.append((float(c[0]), float(c[1])))
                 break
+    L2 = window_m**2
     x, y, X, Y = _mesh(window_m, n, 2)
     h = np.zeros(X.shape)
     slope = np.zeros(X.shape)
@@ -224,6 +234,7 @@ def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: flo
                     "base_radius_m": float(np.mean(base)),
                     "protocol": "fixed base" if base_radius_m is not None else "fixed radius",
                     "radii_m": radii.tolist(), "base_radii_m": base.tolist(),
+                    "intimate_area_increase_max": intimate_area_increase(radii, tops) / L2,
                     "caps_only": caps_only,
                     "cap_radius_cells": float(np.mean(base)) / (window_m / n)},
                    area_factor=factor, raised=on_cap)

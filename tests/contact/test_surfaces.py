@@ -157,3 +157,17 @@ def test_the_hertz_average_is_the_area_average_over_the_lens_contact():
     assert sum(w for _, w in points) == pytest.approx(1.0)
     assert sum(w * p for p, w in points) == pytest.approx(p_mean, rel=1e-12)  # the load
     assert hertz_average(lambda p: 7.0, p_mean)[0] == pytest.approx(7.0)
+
+
+def test_the_most_the_caps_add_to_the_intimate_area_is_the_seeds_15_percent():
+    """Hemispheres fully covered add πR² each (2πR² curved over πR² projected): at 30 µm⁻²
+    and R = 38.5 nm, +14 % — the seed's "at most 15 %"; a cap of height h adds 2πRh − πb² =
+    πh² (a spherical cap's curved area less its base), a stem its wall."""
+    R = 38.5e-9
+    hemi = asperities(1e-6, 64, 30e12, R, R, seed=1)
+    assert hemi.info["intimate_area_increase_max"] == pytest.approx(30 * np.pi * R**2 / 1e-12)
+    low = asperities(1e-6, 64, 30e12, R, 20e-9, seed=1)
+    assert low.info["intimate_area_increase_max"] == pytest.approx(30 * np.pi * 20e-9**2 / 1e-12)
+    tall = asperities(1e-6, 64, 4e12, R, 2 * R, seed=1)
+    assert tall.info["intimate_area_increase_max"] == pytest.approx(
+        4 * (np.pi * R**2 + 2 * np.pi * R * R) / 1e-12)
