@@ -8,13 +8,17 @@ A comparison file lists finished runs::
     rough = ["runs/rough_a", "runs/rough_b"]     # lenses with particles
     densities_per_m2 = [7.3e12, 29.5e12]         # their particle densities
     contact = "contact_asperities.toml"          # the asperity model (caps, material, window)
+    placements = 3                               # random cap placements a point (optional)
 
 For every rough run the contact model is solved at that run's particle density and its
 sliding speed, at the pressures of a Hertz distribution whose mean is the one measured in it
 (F_N / A from its friction stage; :func:`~pipeline.contact.model.hertz_average`, 4 solves),
 giving τ_v averaged over the lens contact — with τ_v at the mean pressure beside it, the
-realised density and whether the suspended state held; the model's τ = τ_a + τ_v is set
-beside the run's τ̄ = F_T/A, and the slopes dτ/dφ of experiment
+realised density and whether the suspended state held.  Each point is solved for
+``placements`` random placements of the caps (seeds ``seed``, ``seed`` + 1, …): τ_v is their
+mean, and its uncertainty combines their standard error with the grid's error estimate.  The
+model's τ = τ_a + τ_v is set beside the run's τ̄ = F_T/A, and Δτ = τ̄ − τ_a (the measured
+viscoelastic part) beside τ_v, and the slopes dτ/dφ of experiment
 and model (straight lines through the smooth lens at φ = 0 and the rough runs) are compared,
 as in the seed's figures.  Paths are relative to the comparison file.
 """
@@ -66,6 +70,10 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     if len(c["rough"]) != len(c["densities_per_m2"]):
         raise InputError(f"{path}: {len(c['rough'])} rough runs but "
                          f"{len(c['densities_per_m2'])} densities")
+    placements = c.get("placements", 3)
+    if not isinstance(placements, int) or isinstance(placements, bool) or placements < 1:
+        raise InputError(f"{path}: [compare] placements must be a whole number ≥ 1, got "
+                         f"{placements!r}")
     root = path.parent
     smooth = _friction(root / c["smooth"])
     tau_a, tau_a_sd = smooth["tau_mean_Pa"], smooth["tau_mean_sd_Pa"]
@@ -73,7 +81,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
     v_smooth = RunLayout(root / c["smooth"]).read_record()["scene"]["sliding"]["velocity_m_s"]
     rows = [{"run": str(c["smooth"]), "density_per_m2": 0.0, "velocity_m_s": float(v_smooth),
-             "tau_measured_Pa": tau_a,
+             "tau_measured_Pa": tau_a, "delta_tau_measured_Pa": 0.0,
              "tau_measured_sd_Pa": tau_a_sd, "mean_pressure_Pa": smooth["normal_force_N"]
              / smooth["area_m2"], "tau_v_Pa": 0.0, "tau_v_error_Pa": 0.0,
              "tau_model_Pa": tau_a}]
@@ -84,24 +92,38 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
         solved: list[dict] = []
 
         def tau_v(p, phi=phi, v=v, solved=solved):
-            data = json.loads(json.dumps(base))
-            data["surface"]["density_per_m2"] = float(phi)
-            data["contact"]["mean_pressure_Pa"] = float(p)
-            data["sliding"]["velocity_m_s"] = float(v)  # the run's own speed
-            rec = run_contact(scene_from_dict(data, contact_path)).record
-            solved.append(rec)
-            return rec["tau_v_Pa"]
+            """τ_v at pressure p, the mean over the placements; their records kept."""
+            taus = []
+            for k in range(placements):
+                data = json.loads(json.dumps(base))
+                data["surface"]["density_per_m2"] = float(phi)
+                data["contact"]["mean_pressure_Pa"] = float(p)
+                data["sliding"]["velocity_m_s"] = float(v)  # the run's own speed
+                data.setdefault("scene", {})["seed"] = int(base["scene"].get("seed", 0)) + k
+                rec = run_contact(scene_from_dict(data, contact_path)).record
+                solved.append(rec)
+                taus.append(rec["tau_v_Pa"])
+            return float(np.mean(taus))
 
         # the lens presses with a Hertz distribution, not its mean: τ_v is averaged over it
         tv, points = hertz_average(tau_v, p_mean)
+        nodes = [solved[i * placements:(i + 1) * placements] for i in range(len(points))]
         at_mean = tau_v(p_mean)
-        # the nodes' own grid errors, weighted as the nodes are (the last solve is p̄'s)
-        err = sum(w * r["error_estimate"]["tau_v_Pa"]
-                  for (_, w), r in zip(points, solved[:-1], strict=True))
+        # the placements' spread (standard error of their mean) and the grid's error, each
+        # weighted as the nodes are, added in quadrature
+        per_node = [[r["tau_v_Pa"] for r in recs] for recs in nodes]
+        sem = sum(w * (float(np.std(t, ddof=1)) / np.sqrt(len(t)) if len(t) > 1 else 0.0)
+                  for (_, w), t in zip(points, per_node, strict=True))
+        grid = sum(w * float(np.mean([r["error_estimate"]["tau_v_Pa"] for r in recs]))
+                   for (_, w), recs in zip(points, nodes, strict=True))
+        err = float(np.hypot(sem, grid))
         rows.append({"run": str(run), "density_per_m2": float(phi), "velocity_m_s": float(v),
                      "tau_measured_Pa": fr["tau_mean_Pa"],
                      "tau_measured_sd_Pa": fr["tau_mean_sd_Pa"], "mean_pressure_Pa": p_mean,
+                     "delta_tau_measured_Pa": fr["tau_mean_Pa"] - tau_a,
                      "tau_v_Pa": tv, "tau_v_error_Pa": err,
+                     "tau_v_placement_sem_Pa": sem, "tau_v_grid_error_Pa": grid,
+                     "placements": placements,
                      "tau_v_at_mean_pressure_Pa": at_mean,
                      "hertz_nodes_Pa": [p for p, _ in points],
                      "realised_density_per_m2": solved[-1]["surface"]["density_per_m2"],

@@ -20,7 +20,8 @@ def test_compare_smooth_and_rough_runs(tmp_path, capsys):
         shutil.copy(SAMPLES / f, tmp_path / f)
     (tmp_path / "c.toml").write_text(
         '[compare]\nsmooth = "smooth_uniform"\nrough = ["rough_gradient"]\n'
-        'densities_per_m2 = [29.5e12]\ncontact = "contact_asperities.toml"\n')
+        'densities_per_m2 = [29.5e12]\ncontact = "contact_asperities.toml"\n'
+        'placements = 2\n')
     s = compare(tmp_path / "c.toml", tmp_path / "out")
     smooth, rough = s["rows"]
     assert s["tau_a_Pa"] == smooth["tau_measured_Pa"] == pytest.approx(0.4e6, rel=0.05)
@@ -40,6 +41,12 @@ def test_compare_smooth_and_rough_runs(tmp_path, capsys):
     assert rough["suspended_state_valid"] is False
     assert isinstance(rough["contact_converged"], bool)
     assert rough["realised_density_per_m2"] == pytest.approx(30e12)
+    # the model's uncertainty: two placements' spread and the grid's error, in quadrature
+    assert rough["placements"] == 2 and rough["tau_v_placement_sem_Pa"] > 0
+    assert rough["tau_v_error_Pa"] == pytest.approx(
+        (rough["tau_v_placement_sem_Pa"] ** 2 + rough["tau_v_grid_error_Pa"] ** 2) ** 0.5)
+    assert rough["delta_tau_measured_Pa"] == pytest.approx(
+        rough["tau_measured_Pa"] - s["tau_a_Pa"])
     # two points: the slopes are the differences over the density
     assert s["slope_measured_N"] == pytest.approx(
         (rough["tau_measured_Pa"] - smooth["tau_measured_Pa"]) / 29.5e12, rel=1e-9)
@@ -50,3 +57,7 @@ def test_compare_smooth_and_rough_runs(tmp_path, capsys):
         'contact = "contact_asperities.toml"\n')
     assert main(["compare", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "no friction/friction.json" in capsys.readouterr().err
+    (tmp_path / "bad.toml").write_text((tmp_path / "c.toml").read_text().replace(
+        "placements = 2", "placements = 0.5"))
+    assert main(["compare", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")]) == 2
+    assert "placements must be a whole number" in capsys.readouterr().err
