@@ -4,7 +4,8 @@ A comparison file lists finished runs::
 
     [compare]
     name = "density"
-    smooth = "runs/smooth_uniform"              # τ_a: the smooth lens's τ̄
+    smooth = "runs/smooth_uniform"              # τ_a: the smooth lens's τ̄ (or a list of
+                                                #   runs at several speeds: τ_a(v))
     rough = ["runs/rough_a", "runs/rough_b"]     # lenses with particles
     densities_per_m2 = [7.3e12, 29.5e12]         # their particle densities
     contact = "contact_asperities.toml"          # the asperity model (caps, material, window)
@@ -75,16 +76,35 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
         raise InputError(f"{path}: [compare] placements must be a whole number ≥ 1, got "
                          f"{placements!r}")
     root = path.parent
-    smooth = _friction(root / c["smooth"])
-    tau_a, tau_a_sd = smooth["tau_mean_Pa"], smooth["tau_mean_sd_Pa"]
     contact_path = (root / c["contact"]).resolve()
     base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
-    v_smooth = RunLayout(root / c["smooth"]).read_record()["scene"]["sliding"]["velocity_m_s"]
-    rows = [{"run": str(c["smooth"]), "density_per_m2": 0.0, "velocity_m_s": float(v_smooth),
-             "tau_measured_Pa": tau_a, "delta_tau_measured_Pa": 0.0,
-             "tau_measured_sd_Pa": tau_a_sd, "mean_pressure_Pa": smooth["normal_force_N"]
-             / smooth["area_m2"], "tau_v_Pa": 0.0, "tau_v_error_Pa": 0.0,
-             "tau_model_Pa": tau_a}]
+    # τ_a(v): the smooth lens's τ̄ at each of its speeds (one run: the same at every speed)
+    smooth_runs = [c["smooth"]] if isinstance(c["smooth"], str) else list(c["smooth"])
+    rows = []
+    for run in smooth_runs:
+        sm = _friction(root / run)
+        v_s = RunLayout(root / run).read_record()["scene"]["sliding"]["velocity_m_s"]
+        rows.append({"run": str(run), "density_per_m2": 0.0, "velocity_m_s": float(v_s),
+                     "tau_measured_Pa": sm["tau_mean_Pa"], "delta_tau_measured_Pa": 0.0,
+                     "tau_measured_sd_Pa": sm["tau_mean_sd_Pa"],
+                     "mean_pressure_Pa": sm["normal_force_N"] / sm["area_m2"],
+                     "tau_v_Pa": 0.0, "tau_v_error_Pa": 0.0,
+                     "tau_model_Pa": sm["tau_mean_Pa"]})
+    if len({r["velocity_m_s"] for r in rows}) != len(rows):
+        raise InputError(f"{path}: two smooth runs at the same speed; give one per speed")
+    tau_a, tau_a_sd = rows[0]["tau_measured_Pa"], rows[0]["tau_measured_sd_Pa"]
+
+    def tau_a_at(v: float) -> tuple[float, bool]:
+        """τ_a at speed v: linear in log v between the smooth runs, held beyond them (then
+        flagged as extrapolated)."""
+        vs = np.array([r["velocity_m_s"] for r in rows[:len(smooth_runs)]])
+        ts = np.array([r["tau_measured_Pa"] for r in rows[:len(smooth_runs)]])
+        order = np.argsort(vs)
+        inside = bool(vs.min() <= v <= vs.max())
+        if vs.size == 1:
+            return float(ts[0]), v != vs[0]
+        return float(np.interp(np.log(v), np.log(vs[order]), ts[order])), not inside
+
     for run, phi in zip(c["rough"], c["densities_per_m2"], strict=True):
         fr = _friction(root / run)
         p_mean = fr["normal_force_N"] / fr["area_m2"]
@@ -120,7 +140,8 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
         rows.append({"run": str(run), "density_per_m2": float(phi), "velocity_m_s": float(v),
                      "tau_measured_Pa": fr["tau_mean_Pa"],
                      "tau_measured_sd_Pa": fr["tau_mean_sd_Pa"], "mean_pressure_Pa": p_mean,
-                     "delta_tau_measured_Pa": fr["tau_mean_Pa"] - tau_a,
+                     "tau_a_Pa": tau_a_at(v)[0], "tau_a_extrapolated": tau_a_at(v)[1],
+                     "delta_tau_measured_Pa": fr["tau_mean_Pa"] - tau_a_at(v)[0],
                      "tau_v_Pa": tv, "tau_v_error_Pa": err,
                      "tau_v_placement_sem_Pa": sem, "tau_v_grid_error_Pa": grid,
                      "placements": placements,
@@ -129,7 +150,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                      "realised_density_per_m2": solved[-1]["surface"]["density_per_m2"],
                      "suspended_state_valid": all(r.get("suspended_state_valid") is not False
                                                   for r in solved),
-                     "tau_model_Pa": tau_a + tv,
+                     "tau_model_Pa": tau_a_at(v)[0] + tv,
                      "contact_converged": all(r["converged"] for r in solved)})
     # the density slope is taken over runs at the smooth run's speed when speeds differ
     same = [i for i, r in enumerate(rows) if r["velocity_m_s"] == rows[0]["velocity_m_s"]]
@@ -152,8 +173,10 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     import matplotlib.pyplot as plt
     import pandas as pd
 
-    speeds = [r["velocity_m_s"] for r in rows]
-    by_speed = len(set(speeds[1:])) > 1
+    n_smooth = len(smooth_runs)
+    rough_rows, smooth_rows = rows[n_smooth:], rows[:n_smooth]
+    speeds = [r["velocity_m_s"] for r in rough_rows]
+    by_speed = len(set(speeds)) > 1 or n_smooth > 1
     fig, axes = plt.subplots(1, 2 if by_speed else 1, figsize=(11 if by_speed else 5.5, 4),
                              constrained_layout=True, squeeze=False)
     ax = axes[0][0]
@@ -166,13 +189,18 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     ax.set_xlabel("particle density (µm⁻²)")
     ax.set_ylabel("shear stress (MPa)")
     ax.legend(fontsize=7)
-    if by_speed:  # rough runs at several speeds: τ̄(v) and the model's τ(v)
+    if by_speed:  # against speed: τ_a(v) of the smooth lens, Δτ(v) measured and τ_v(v)
         b = axes[0][1]
-        rr = rows[1:]
-        b.errorbar(speeds[1:], [r["tau_measured_Pa"] / 1e6 for r in rr],
-                   yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rr], fmt="o",
-                   label="measured τ̄")
-        b.plot(speeds[1:], [r["tau_model_Pa"] / 1e6 for r in rr], "s--", label="τ_a + τ_v")
+        b.errorbar([r["velocity_m_s"] for r in smooth_rows],
+                   [r["tau_measured_Pa"] / 1e6 for r in smooth_rows],
+                   yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in smooth_rows], fmt="^",
+                   label="τ_a(v), smooth lens")
+        b.errorbar(speeds, [r["delta_tau_measured_Pa"] / 1e6 for r in rough_rows],
+                   yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rough_rows], fmt="o",
+                   label="Δτ = τ̄ − τ_a(v), measured")
+        b.errorbar(speeds, [r["tau_v_Pa"] / 1e6 for r in rough_rows],
+                   yerr=[2 * r["tau_v_error_Pa"] / 1e6 for r in rough_rows], fmt="s",
+                   label="τ_v, model")
         b.set_xscale("log")
         b.set_xlabel("sliding speed (m/s)")
         b.set_ylabel("shear stress (MPa)")

@@ -61,3 +61,51 @@ def test_compare_smooth_and_rough_runs(tmp_path, capsys):
         "placements = 2", "placements = 0.5"))
     assert main(["compare", str(tmp_path / "bad.toml"), "--out", str(tmp_path / "o")]) == 2
     assert "placements must be a whole number" in capsys.readouterr().err
+
+
+def test_tau_a_follows_the_smooth_lens_speed_by_speed(tmp_path):
+    """Smooth runs at 1 and 10 mm/s give τ_a(v), linear in log v: a rough run at √10 mm/s
+    takes the mean of the two, flagged as inside the measured range; Δτ = τ̄ − τ_a(v)."""
+    import json
+
+    run_scene(_as_experiment("smooth_uniform", tmp_path), tmp_path / "s1", report=False)
+    shutil.copytree(tmp_path / "s1", tmp_path / "s10")
+    for name, v, tau in (("s10", 1e-2, 0.5e6), ("r", 10 ** -2.5, None)):
+        if name == "r":
+            shutil.copytree(tmp_path / "s1", tmp_path / "r")
+        rec = json.loads((tmp_path / name / "run.json").read_text())
+        rec["scene"]["sliding"]["velocity_m_s"] = v
+        (tmp_path / name / "run.json").write_text(json.dumps(rec))
+        if tau is not None:
+            f = tmp_path / name / "friction" / "friction.json"
+            fr = json.loads(f.read_text())
+            fr["tau_mean_Pa"] = tau
+            f.write_text(json.dumps(fr))
+    for f in ("contact_asperities.toml", "pdms_default_prony.csv"):
+        shutil.copy(SAMPLES / f, tmp_path / f)
+    (tmp_path / "c.toml").write_text(
+        '[compare]\nsmooth = ["s1", "s10"]\nrough = ["r"]\ndensities_per_m2 = [29.5e12]\n'
+        'contact = "contact_asperities.toml"\nplacements = 1\n')
+    s = compare(tmp_path / "c.toml", tmp_path / "out")
+    s1, s10, rough = s["rows"]
+    assert rough["tau_a_Pa"] == pytest.approx(0.5 * (s1["tau_measured_Pa"] + 0.5e6))
+    assert rough["tau_a_extrapolated"] is False
+    assert rough["delta_tau_measured_Pa"] == pytest.approx(
+        rough["tau_measured_Pa"] - rough["tau_a_Pa"])
+    assert rough["tau_model_Pa"] == pytest.approx(rough["tau_a_Pa"] + rough["tau_v_Pa"])
+    assert (tmp_path / "out" / "compare.png").is_file()
+
+
+def test_the_shipped_comparison_names_its_runs_and_its_model(capsys):
+    """data_samples/compare_samples.toml: its model scene ships beside it; without the runs
+    it says which run is missing and how to make it (exit 2, nothing written)."""
+    import tomllib
+
+    c = tomllib.loads((SAMPLES / "compare_samples.toml").read_text())["compare"]
+    assert (SAMPLES / c["contact"]).is_file() and len(c["rough"]) == len(c["densities_per_m2"])
+    if (SAMPLES / c["smooth"] / "friction" / "friction.json").is_file():
+        pytest.skip("the sample runs exist here")
+    assert main(["compare", str(SAMPLES / "compare_samples.toml"), "--out",
+                 str(SAMPLES / "runs" / "compare-test")]) == 2
+    assert "run the scene first" in capsys.readouterr().err
+    assert not (SAMPLES / "runs" / "compare-test").exists()
