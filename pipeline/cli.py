@@ -208,6 +208,27 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_seed_figures(args: argparse.Namespace) -> int:
+    from pipeline.seed_figures import GEOMETRIES, Study, write_seed_figures
+
+    R, h, sd = GEOMETRIES[args.geometry]
+    kw = {}
+    if args.material:
+        from pipeline.materials import read_prony_csv
+
+        kw["material"] = read_prony_csv(args.material)
+    if args.placements < 1:
+        raise InputError(f"--placements must be ≥ 1, got {args.placements}")
+    res = write_seed_figures(args.out, Study(cap_radius_m=R, height_m=h, height_sd_m=sd,
+                                             preset=args.preset, placements=args.placements,
+                                             **kw))
+    for r in res["verdicts"]:
+        print(f"{r['quantity']}: paper {r['paper']}, here {r['project']} — {r['verdict']}",
+              file=sys.stderr)
+    print(Path(args.out) / "seed.md")
+    return 0
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from pipeline.scene import load_scene
 
@@ -293,6 +314,16 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("comparison", help="comparison file (TOML: [compare] smooth, rough, ...)")
     cp.add_argument("--out", required=True, help="output folder (compare.json/csv/png)")
     cp.set_defaults(func=_cmd_compare)
+    sf = sub.add_parser("seed-figures", help="the seed paper's model figures, with its "
+                                             "numbers beside this project's")
+    sf.add_argument("--out", required=True, help="output folder (seed_*.png, seed.json, "
+                                                 "seed.md)")
+    sf.add_argument("--preset", default="standard", choices=("draft", "standard", "fine"))
+    sf.add_argument("--geometry", default="paper", choices=("paper", "shipped"),
+                    help="the paper's caps (55 ± 10 nm) or the shipped scene's (30 ± 5 nm)")
+    sf.add_argument("--placements", type=int, default=3, help="cap placements a point")
+    sf.add_argument("--material", help="a Prony CSV instead of the default PDMS model")
+    sf.set_defaults(func=_cmd_seed_figures)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")
     common(v)
