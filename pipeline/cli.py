@@ -204,6 +204,17 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     s = compare(args.comparison, args.out)
     print(f"τ_a = {s['tau_a_Pa'] / 1e6:.4g} MPa; dτ/dφ measured {s['slope_measured_N']:.3g} ± "
           f"{s['slope_measured_sd_N']:.2g} N, model {s['slope_model_N']:.3g} N", file=sys.stderr)
+    for r in s["rows"]:
+        if r.get("contact_converged") is False:
+            print(f"warning ({r['run']}): the contact model did not converge at every Hertz "
+                  "node (see compare.json; refine [contact] grid)", file=sys.stderr)
+        if r.get("suspended_state_valid") is False:
+            print(f"warning ({r['run']}): the rubber sinks through the base plane between the "
+                  "caps: the suspended state modelled does not hold at this pressure "
+                  "(name base_plane_contact in the contact scene)", file=sys.stderr)
+        if r.get("tau_a_extrapolated"):
+            print(f"warning ({r['run']}): its speed lies outside the smooth runs': τ_a is "
+                  "extrapolated", file=sys.stderr)
     print(Path(args.out) / "compare.json")
     return 0
 

@@ -64,10 +64,23 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: comparison file not found")
-    c = tomllib.loads(path.read_text(encoding="utf-8")).get("compare")
+    try:
+        c = tomllib.loads(path.read_text(encoding="utf-8")).get("compare")
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
     need = ("smooth", "rough", "densities_per_m2", "contact")
     if not isinstance(c, dict) or any(k not in c for k in need):
         raise InputError(f"{path}: needs [compare] with {', '.join(need)}")
+    if not isinstance(c["rough"], list) or not all(isinstance(r, str) for r in c["rough"]):
+        raise InputError(f"{path}: [compare] rough must be a list of run folders, e.g. "
+                         '["runs/rough_a"]')
+    if not isinstance(c["smooth"], str | list):
+        raise InputError(f"{path}: [compare] smooth must be a run folder or a list of them")
+    dens = c["densities_per_m2"]
+    if not isinstance(dens, list) or not all(
+            isinstance(d, int | float) and not isinstance(d, bool) and d > 0 for d in dens):
+        raise InputError(f"{path}: [compare] densities_per_m2 must be a list of positive "
+                         "numbers (particles per m², e.g. 29.5e12)")
     if len(c["rough"]) != len(c["densities_per_m2"]):
         raise InputError(f"{path}: {len(c['rough'])} rough runs but "
                          f"{len(c['densities_per_m2'])} densities")
@@ -77,7 +90,16 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                          f"{placements!r}")
     root = path.parent
     contact_path = (root / c["contact"]).resolve()
-    base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
+    if not contact_path.is_file():
+        raise InputError(f"{path}: [compare] contact: {contact_path} not found")
+    try:
+        base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{contact_path}: not valid TOML ({exc})") from None
+    if base.get("surface", {}).get("kind") != "asperities" or "contact" not in base:
+        raise InputError(f"{path}: [compare] contact must be a contact-model scene of "
+                         f"asperities ([surface] kind = \"asperities\", [contact]); "
+                         f"{contact_path.name} is not")
     # τ_a(v): the smooth lens's τ̄ at each of its speeds (one run: the same at every speed)
     smooth_runs = [c["smooth"]] if isinstance(c["smooth"], str) else list(c["smooth"])
     rows = []

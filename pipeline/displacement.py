@@ -115,7 +115,13 @@ class DisplacementField:
             raise InputError(f"{path}: sigma_m is zero or negative in "
                              f"{int((d['sigma_m'][seen] <= 0).sum())} cells that hold data; a "
                              "measured displacement has a positive standard error")
-        d["calibration"] = tuple(d.get("calibration", ()))
+        cal = d.get("calibration", [])
+        if not isinstance(cal, list) or not all(
+                isinstance(c, dict) and all(isinstance(v, int | float) for v in c.values())
+                for c in cal):
+            raise InputError(f"{path}: calibration must be a list of tables of scale factors "
+                             f"(one per component), got {cal!r}")
+        d["calibration"] = tuple(cal)
         return cls(**d)
 
 
@@ -787,4 +793,4 @@ def run_stage(scene, out: Path, inputs: dict[str, Path],
         res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")
         with open(tmp.path("displacement.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({**res.info, "effects": scene.resolved_effects()}))
-    return DisplacementSummary.from_dict(res.info)
+    return DisplacementSummary.produced(res.info)

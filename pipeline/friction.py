@@ -301,7 +301,7 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> FrictionSummary:
     with AtomicDir(out) as tmp:
         with open(tmp.path("friction.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({**summary, "effects": scene.resolved_effects()}))
-    return FrictionSummary.from_dict(summary)
+    return FrictionSummary.produced(summary)
 
 
 __all__ = ["AverageFriction", "LocalFrictionLaw", "average_friction", "shear_pressure_law"]

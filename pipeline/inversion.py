@@ -842,8 +842,15 @@ class StressMap:
 
     @classmethod
     def load(cls, path) -> StressMap:
-        """Read ``stress.npz``; InputError for a missing column or a bad array."""
-        return cls(**load_record(cls, path))
+        """Read ``stress.npz``; InputError for a missing column, a bad array, or a map that
+        is not finite where traction was solved for."""
+        d = load_record(cls, path)
+        for k in ("shear_x_Pa", "shear_y_Pa", "pressure_Pa", "shear_x_sd_Pa", "shear_y_sd_Pa"):
+            bad = ~np.isfinite(d[k][d["support_mask"]])
+            if bad.any():
+                raise InputError(f"{path}: {k} is not finite in {int(bad.sum())} cells of the "
+                                 "support (a stress map holds numbers where it was solved)")
+        return cls(**d)
 
 
 def contact_support(x_m: NDArray, y_m: NDArray, radius_m: float, margin_m: float,
@@ -1207,14 +1214,16 @@ class InvertSummary(StageSummary):
     stage: ClassVar[str] = "invert"
     method: str
     lambda_rule: str
-    chi2_per_datum: float
     converged: bool
     iterations: int
     contact_radius_m: float
+    chi2_per_datum: float | None = None  # the Krylov path's; the draft Fourier path has none
     shear_pressure_law: dict | None = None
 
     @property
     def error(self) -> Any:
+        if self.chi2_per_datum is None:
+            return {"lambda_rule": self.lambda_rule}
         return {"chi2_per_datum": self.chi2_per_datum}
 
 
@@ -1252,7 +1261,7 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> InvertSummary:
     log = read_checked_log(scene, inputs["force_log"])[0] if "force_log" in inputs else None
     stress = invert_scene(scene, field, log, field_source=str(inputs["displacement"]))
     stress.write(out, effects=scene.resolved_effects())
-    return InvertSummary.from_dict(stress.info)
+    return InvertSummary.produced(stress.info)
 
 
 __all__ = ["FourierShear", "KrylovTikhonov", "MeasuredLoad",

@@ -24,13 +24,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.errors import InputError, InternalError
 from pipeline.io import load_npz, save_npz
 
 KINDS = ("float", "int", "bool", "json")
@@ -115,6 +117,19 @@ def load_record(cls: type, path: str | Path) -> dict[str, Any]:
     """
     cols = columns(cls)
     d = load_npz(path, required=tuple(n for n, c in cols.items() if c.required))
+    if "columns" in d:  # the file's own description must be this version's (units above all)
+        try:
+            stored = json.loads(str(d["columns"]))
+        except ValueError:
+            raise InputError(f"{path}: its columns description is not JSON") from None
+        if not isinstance(stored, dict):
+            raise InputError(f"{path}: its columns description is not a table")
+        for name, c in cols.items():
+            unit = stored.get(name, {}).get("unit", c.unit) if isinstance(
+                stored.get(name), dict) else c.unit
+            if unit != c.unit:
+                raise InputError(f"{path}: declares {name} in {unit!r}; this version reads "
+                                 f"it in {c.unit!r} ({c.description}): convert the file")
     out: dict[str, Any] = {}
     for name, c in cols.items():
         if name not in d:
@@ -130,6 +145,9 @@ def load_record(cls: type, path: str | Path) -> dict[str, Any]:
         if not any(np.issubdtype(a.dtype, t) for t in _DTYPES[c.kind]):
             raise InputError(f"{path}: {name} has dtype {a.dtype}; expected {c.kind} values "
                              f"({c.description}, {c.unit or 'no unit'})")
+        if c.kind == "bool" and a.dtype != np.bool_ and not np.isin(a, (0, 1)).all():
+            raise InputError(f"{path}: {name} holds values other than 0 and 1; it is a mask "
+                             f"({c.description})")
         out[name] = a.astype(bool) if c.kind == "bool" else \
             a.astype(np.int64) if c.kind == "int" else a
     _check_axes(cols, out, path)
@@ -162,6 +180,27 @@ def _check_axes(cols: dict[str, Column], values: dict[str, Any], path: str | Pat
 S = TypeVar("S", bound="StageSummary")
 
 
+def _is_a(value: Any, hint: Any) -> bool:
+    """Whether a JSON value fits a summary field's annotation (float takes an int, not a
+    bool; X | None takes None)."""
+    args = typing.get_args(hint)
+    if args and type(None) in args:
+        return value is None or any(_is_a(value, a) for a in args if a is not type(None))
+    origin = typing.get_origin(hint) or hint
+    if origin is float:
+        return isinstance(value, int | float) and not isinstance(value, bool) and \
+            math.isfinite(value)
+    if origin is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if origin is bool:
+        return isinstance(value, bool)
+    if origin in (list, tuple):
+        return isinstance(value, list | tuple)
+    if isinstance(origin, type):
+        return isinstance(value, origin)
+    return True
+
+
 @dataclass(frozen=True, kw_only=True)
 class StageSummary:
     """What a stage tells run.json: typed fields its readers use, and the whole record.
@@ -177,18 +216,47 @@ class StageSummary:
 
     @classmethod
     def from_dict(cls: type[S], d: dict[str, Any], where: str = "run.json") -> S:
-        """The typed summary of a recorded one; InputError naming the missing field."""
+        """The typed summary of a recorded one; InputError naming a missing field or one
+        whose value is not of its declared type (a record of another version, or edited)."""
+        problem = cls._problem(d)
+        if problem:
+            raise InputError(f"{where}: the {cls.stage} stage's summary {problem} (a record "
+                             "of another version, or edited: rerun the scene with "
+                             "`friction-pipeline run SCENE --out DIR --force`)")
+        return cls._build(d)
+
+    @classmethod
+    def produced(cls: type[S], d: dict[str, Any]) -> S:
+        """The typed summary a stage has just computed; a missing or mistyped field is a bug
+        of that stage (InternalError), not the user's."""
+        problem = cls._problem(d)
+        if problem:
+            raise InternalError(f"the {cls.stage} stage produced a summary that {problem}")
+        return cls._build(d)
+
+    @classmethod
+    def _build(cls: type[S], d: dict[str, Any]) -> S:
+        names = [f.name for f in dataclasses.fields(cls) if f.name != "details"]
+        return cls(**{n: d[n] for n in names if n in d}, details=dict(d))
+
+    @classmethod
+    def _problem(cls, d: Any) -> str:
+        """What is wrong with a recorded summary, "" when nothing."""
         if not isinstance(d, dict):
-            raise InputError(f"{where}: the {cls.stage} stage's summary is not a table")
-        names = [f for f in dataclasses.fields(cls) if f.name != "details"]
-        missing = [f.name for f in names if f.name not in d
-                   and f.default is dataclasses.MISSING
-                   and f.default_factory is dataclasses.MISSING]
-        if missing:
-            raise InputError(f"{where}: the {cls.stage} stage's summary lacks "
-                             f"{', '.join(missing)} (written by another version? rerun with "
-                             "--force)")
-        return cls(**{f.name: d[f.name] for f in names if f.name in d}, details=dict(d))
+            return "is not a table"
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.name == "details":
+                continue
+            if f.name not in d:
+                if f.default is dataclasses.MISSING and \
+                        f.default_factory is dataclasses.MISSING:
+                    return f"lacks {f.name}"
+                continue
+            if not _is_a(d[f.name], hints[f.name]):
+                return (f"has {f.name} = {d[f.name]!r}, not a "
+                        f"{getattr(hints[f.name], '__name__', hints[f.name])}")
+        return ""
 
     def to_dict(self) -> dict[str, Any]:
         """The record for run.json: the details with the declared fields over them."""

@@ -625,9 +625,29 @@ def _check_field_of_view(scene: Scene, root: Where) -> None:
             "(m/s)")
 
 
+def _check_effects_apply(scene: Scene, root: Where) -> None:
+    """An effect the scene names must act in a stage the scene runs: a contact scene naming
+    ``blur``, or an experiment naming ``shot_noise`` (nothing is simulated), would record an
+    effect nothing applied."""
+    runs = set()
+    if scene.synth is not None:
+        runs.add("synth")
+    if scene.camera is not None and (scene.synth is not None or scene.inputs is not None):
+        runs.add("invert")
+    if scene.contact is not None:
+        runs.add("contact")
+    for name in scene.effects:
+        where = CATALOGUE[name].implemented_in
+        if runs and not set(where) & runs:
+            raise root.child("scene").error(
+                "effects", f"effect {name!r} acts in the {' and '.join(where)} stage(s), which "
+                f"this scene does not run (it runs {', '.join(sorted(runs))}): remove it")
+
+
 def _check_consistency(scene: Scene, root: Where) -> None:
     """Checks that involve more than one table."""
     _check_modulus(scene, root)
+    _check_effects_apply(scene, root)
     if scene.contact is not None:
         if scene.synth is not None or scene.inputs is not None:
             raise InputError(f"{scene.path}: a contact-model scene ([contact]) has neither "

@@ -824,5 +824,5 @@ def run_stage(scene: Scene, out: Path, inputs: dict[str, Path],
               progress: bool) -> SynthSummary:
     """Render the recording into ``out``; its summary."""
     # the displacement stage needs steady frames: say so before rendering a useless stack
-    return SynthSummary.from_dict(
+    return SynthSummary.produced(
         synthesize(scene, out, progress=progress, min_steady_frames=3).summary)

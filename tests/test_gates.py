@@ -20,6 +20,7 @@ import pandas as pd
 import pytest
 
 from pipeline.cli import main
+from pipeline.errors import InputError
 from pipeline.imaging.stack import open_stack, write_tiff_stack
 from pipeline.io import TMP_PREFIX, FolderLock, load_npz, save_npz
 from pipeline.run import run_scene
@@ -438,3 +439,78 @@ def test_the_recording_itself_passes_every_gate(recording):
     disp = next(s for s in rec["stages"] if s["stage"] == "displacement")["summary"]
     assert disp["force_log_warnings"] == [] and disp["steady_frames"] >= 3
     shutil.rmtree(recording / "report", ignore_errors=True)
+
+
+# --- found by an adversarial review (2026-12-17) --------------------------------------------
+
+
+def test_an_effect_no_stage_of_the_scene_applies_is_refused(tmp_path, capsys):
+    """A contact scene naming blur, or an experiment naming shot noise, would record an
+    effect nothing simulated."""
+    d = json.loads(json.dumps(CONTACT))
+    d["scene"]["effects"] = ["blur"]
+    assert main(["validate", str(write_toml(tmp_path / "c.toml", d))]) == 2
+    one_line_error(capsys, "'blur'", "does not run")
+
+
+def test_contact_surfaces_that_cannot_be_what_they_say(tmp_path, capsys):
+    """A height map at a grid it cannot be averaged to; a cap wider than the window; caps
+    drawn below the plane (a warning with the realised density)."""
+    from pipeline.contact.surfaces import asperities, from_file
+
+    np.save(tmp_path / "h.npy", np.random.default_rng(0).normal(0, 1e-9, (64, 64)))
+    assert from_file(tmp_path / "h.npy", 1e-6, 32).height_m.shape == (32, 32)  # half grid
+    with pytest.raises(InputError, match="multiple of the grid"):
+        from_file(tmp_path / "h.npy", 1e-6, 48)
+    with pytest.raises(InputError, match="reaches across"):
+        asperities(1e-6, 64, 1e12, None, 0.5e-6, base_radius_m=0.6e-6)
+    s = asperities(1e-6, 64, 30e12, 38.5e-9, 10e-9, 20e-9, seed=1)
+    assert s.info["below_plane"] > 0 and s.info["count"] + s.info["below_plane"] == 30
+
+
+def test_result_files_with_values_no_measurement_gives(tmp_path, recording):
+    """A calibration that is not a list of scale tables; a stress map with NaN where it was
+    solved."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.inversion import StressMap
+
+    d = _field(recording)
+    d["calibration"] = np.array("42")
+    save_npz(tmp_path / "d.npz", d)
+    with pytest.raises(InputError, match="calibration must be a list"):
+        DisplacementField.load(tmp_path / "d.npz")
+    st = dict(load_npz(recording / "invert" / "stress.npz"))
+    st["pressure_Pa"] = np.full_like(st["pressure_Pa"], np.nan)
+    save_npz(tmp_path / "s.npz", st)
+    with pytest.raises(InputError, match="pressure_Pa is not finite"):
+        StressMap.load(tmp_path / "s.npz")
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('smooth = "s"\nrough = ["r"]\ndensities_per_m2 = ["lots"]\ncontact = "c.toml"\n',
+     "positive numbers"),
+    ('smooth = "s"\nrough = "r"\ndensities_per_m2 = [1e12]\ncontact = "c.toml"\n',
+     "list of run folders"),
+    ('smooth = "s"\nrough = ["r"\n', "not valid TOML"),
+])
+def test_a_bad_comparison_file_is_one_line(tmp_path, capsys, text, needle):
+    (tmp_path / "cmp.toml").write_text("[compare]\n" + text)
+    assert main(["compare", str(tmp_path / "cmp.toml"), "--out", str(tmp_path / "o")]) == 2
+    one_line_error(capsys, needle)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (lambda r: r.pop("stages"), "lacks 'stages'"),
+    (lambda r: r["stages"].append({"stage": "bogus", "summary": {}, "cached": False,
+                                    "wall_time_s": 0}), "unknown stage 'bogus'"),
+    (lambda r: r["stages"].__setitem__(0, "x"), "not a list of stage records"),
+])
+def test_an_edited_run_record_is_one_line_for_the_report(tmp_path, recording, capsys, edit,
+                                                         needle):
+    run = tmp_path / "run"
+    shutil.copytree(recording, run)
+    rec = json.loads((run / "run.json").read_text())
+    edit(rec)
+    (run / "run.json").write_text(json.dumps(rec))
+    assert main(["report", str(run)]) == 2
+    one_line_error(capsys, needle)

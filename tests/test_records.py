@@ -56,6 +56,10 @@ def test_a_declared_column_round_trips_with_its_description(tmp_path):
     (lambda d: d.update(flags=np.ones(4)), "expected bool values"),
     (lambda d: d.update(note=np.array("{not json")), "not the JSON document"),
     (lambda d: d.update(x_m=np.ones((2, 2))), "must be 1-D"),
+    (lambda d: d.update(flags=np.array([0, 7, 1, 1])), "other than 0 and 1"),
+    (lambda d: d.update(columns=np.array(json.dumps({"x_m": {"unit": "mm"}}))),
+     "declares x_m in 'mm'"),
+    (lambda d: d.update(columns=np.array("{garbled")), "not JSON"),
 ])
 def test_a_file_that_does_not_match_its_declaration_is_refused(tmp_path, change, needle):
     d = {"x_m": np.arange(4.0), "speed_m_s": np.ones(4), "flags": np.ones(4, bool),

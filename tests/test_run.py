@@ -109,6 +109,29 @@ def test_stage_summaries_are_typed_and_a_stale_one_reruns_its_stage(tmp_path, sc
     assert again.summary("friction").area_source == fr.area_source
 
 
+def test_every_preset_runs_an_image_scene_to_the_end(tmp_path, scene_file):
+    """draft (the Fourier inversion, which has no χ²) and fine complete every stage, and
+    their summaries load; a stage whose summary lacks a field is a bug said as such."""
+    from pipeline.errors import InternalError
+    from pipeline.inversion import InvertSummary
+
+    for preset in ("draft", "fine"):
+        scene_file.write_text(scene_file.read_text().replace(
+            'preset = "standard"', f'preset = "{preset}"'))
+        if f'preset = "{preset}"' not in scene_file.read_text():
+            scene_file.write_text(scene_file.read_text().replace(
+                "[scene]\n", f'[scene]\npreset = "{preset}"\n', 1))
+        rec = run_scene(load_scene(scene_file), tmp_path / preset, report=False)
+        assert [st["stage"] for st in rec.stages][-1] == "friction"
+        inv = rec.summary("invert")
+        assert inv.method == ("fourier" if preset == "draft" else "krylov")
+        assert inv.error
+        scene_file.write_text(scene_file.read_text().replace(
+            f'preset = "{preset}"', 'preset = "standard"'))
+    with pytest.raises(InternalError, match="lacks method"):
+        InvertSummary.produced({"lambda_rule": "gcv"})
+
+
 def test_interrupted_stage_leaves_no_partial_output(tmp_path, scene_file):
     """A write that fails half-way (here the file-size limit, as a full disk or a quota
     would) publishes nothing: neither the part of the stack written before, nor

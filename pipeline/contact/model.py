@@ -243,6 +243,13 @@ def run_contact(scene) -> ContactResult:
              "method": f"difference from the {grid // 2}-point grid; the slope route must "
                        "agree with the dissipation within twice both routes' grid changes",
              "coarse_wall_time_s": t_coarse}
+    if surf.kind == "asperities" and surf.info.get("below_plane"):
+        drawn = surf.info["below_plane"] + surf.info["count"]
+        warnings.append(f"{surf.info['below_plane']} of the {drawn} caps drawn lie at or "
+                        "below the base plane (height_m ± height_sd_m) and are absent: the "
+                        "realised density is "
+                        f"{surf.info['density_per_m2']:.3g} /m², not the requested "
+                        f"{surf.info['requested_density_per_m2']:.3g}")
     if surf.kind == "asperities" and surf.info["cap_radius_cells"] < 8:
         warnings.append(f"the caps' base radius spans {surf.info['cap_radius_cells']:.1f} grid "
                         "cells: ≈ 1 % accuracy needs a contact radius of ≥ 16 cells")
@@ -387,7 +394,7 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> ContactSummary:
     """Solve the contact; ``contact.json`` and ``contact.npz``."""
     res = run_contact(scene)
     write_contact(res, out, scene.resolved_effects())
-    return ContactSummary.from_dict(res.record)
+    return ContactSummary.produced(res.record)
 
 
 __all__ = ["ContactMaps", "ContactResult", "ContactSummary", "POINT_BYTES", "contact_areas",

@@ -189,6 +189,10 @@ def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: flo
     radii = (np.full(count, float(cap_radius_m)) if cap_radius_m is not None
              else cap_radius(base_radius_m, tops))
     base = base_radius(radii, tops)
+    if 2 * base.max() >= window_m:
+        raise InputError(f"a cap's base diameter ({2 * base.max():g} m) reaches across the "
+                         f"{window_m:g} m window: it would overlap its own periodic image; "
+                         "enlarge [contact] window_m or give smaller caps")
     centres: list[tuple[float, float]] = []
     tries = 0
     for i in range(count):
@@ -230,6 +234,7 @@ def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: flo
                    {"count": count, "centres_m": centres, "tops_m": tops.tolist(),
                     "density_per_m2": count / window_m**2,
                     "requested_density_per_m2": density_per_m2,
+                    "below_plane": drawn - count,
                     "cap_radius_m": float(np.mean(radii)),
                     "base_radius_m": float(np.mean(base)),
                     "protocol": "fixed base" if base_radius_m is not None else "fixed radius",
@@ -258,7 +263,13 @@ def from_file(path, window_m: float, n: int | None = None) -> Surface:
     if not np.isfinite(h).all():
         raise InputError(f"{path}: the height map holds NaN or inf")
     if n is not None and n != h.shape[0]:
-        raise InputError(f"{path}: the map is {h.shape[0]}² but [contact] grid = {n}")
+        m = h.shape[0]
+        if n > m or m % n:
+            raise InputError(f"{path}: the map is {m}² but the contact grid is {n}² (set "
+                             f"[contact] grid = {m}, or give a map whose side is a multiple "
+                             "of the grid's: the error estimate solves the half grid too)")
+        f = m // n  # a coarser grid (the half-grid error estimate): the map's block means
+        h = h.reshape(n, f, n, f).mean(axis=(1, 3))
     m = h.shape[0]
     x = _grid(window_m, m)
     d = window_m / m

@@ -507,9 +507,17 @@ def read_markers(path: Path) -> pd.DataFrame:
             raise InputError(f"{path}: column {c} ({MARKER_COLUMNS[c][1]}, "
                              f"{MARKER_COLUMNS[c][0]}) is not a finite number in row "
                              f"{int(np.flatnonzero(bad)[0]) + 2}")
-    if (table["sigma_px"] < 0).any():
-        raise InputError(f"{path}: column sigma_px has negative values; a localisation sd "
-                         "is ≥ 0")
+    if len(table) == 0:
+        raise InputError(f"{path}: the marker table has no rows (no dot detected)")
+    if (table["sigma_px"] <= 0).any():
+        raise InputError(f"{path}: column sigma_px has values ≤ 0 in row "
+                         f"{int(np.flatnonzero(table['sigma_px'] <= 0)[0]) + 2}; a measured "
+                         "localisation sd is > 0")
+    frame = table["frame"].to_numpy(float)
+    if np.any(frame < 0) or np.any(frame != np.round(frame)):
+        bad = int(np.flatnonzero((frame < 0) | (frame != np.round(frame)))[0])
+        raise InputError(f"{path}: column frame holds {frame[bad]:g} in row {bad + 2}; frames "
+                         "are whole numbers from 0")
     return table
 
 
@@ -587,4 +595,4 @@ def run_stage(scene, out: Path, inputs: dict[str, Path], progress: bool) -> Dete
                                 "columns": {k: {"unit": u, "description": d}
                                             for k, (u, d) in MARKER_COLUMNS.items()},
                                 "effects": scene.resolved_effects()}))
-    return DetectSummary.from_dict(summary)
+    return DetectSummary.produced(summary)

@@ -271,6 +271,35 @@ SECTIONS: tuple[tuple[str, Callable[[_Doc, _Run], None]], ...] = (
 )
 
 
+def _check_record(record: Any, path: Path) -> None:
+    """A run.json the report can read: InputError naming what is missing (an edited file,
+    or another version's)."""
+    from pipeline.errors import InputError
+    from pipeline.run import stage_named
+
+    def bad(what: str) -> InputError:
+        return InputError(f"{path}: {what}; not a run record this version can report "
+                          "(rerun the scene with `friction-pipeline run SCENE --out DIR`)")
+
+    if not isinstance(record, dict):
+        raise bad("the file is not a table")
+    for key in ("scene", "stages", "versions", "platform", "total_wall_time_s"):
+        if key not in record:
+            raise bad(f"it lacks {key!r}")
+    if not isinstance(record["stages"], list) or not all(
+            isinstance(st, dict) and {"stage", "summary", "cached", "wall_time_s"} <= set(st)
+            for st in record["stages"]):
+        raise bad("its stages are not a list of stage records (stage, summary, cached, "
+                  "wall_time_s)")
+    for st in record["stages"]:
+        try:
+            stage_named(st["stage"])
+        except KeyError:
+            raise bad(f"it names an unknown stage {st['stage']!r}") from None
+    if not isinstance(record["scene"], dict) or "scene" not in record["scene"]:
+        raise bad("its scene is not a resolved scene")
+
+
 def write_report(run_dir: str | Path) -> tuple[Path, Path]:
     """Write ``report.html``, ``report.md`` and the figures into ``RUN_DIR/report/``.
 
@@ -281,6 +310,7 @@ def write_report(run_dir: str | Path) -> tuple[Path, Path]:
     """
     layout = RunLayout(Path(run_dir))
     record = layout.read_record()
+    _check_record(record, layout.record)
     run = _Run(layout, record, {s["stage"]: s for s in record["stages"]})
     scene = run.scene
     doc = _Doc(f"Run report — {scene['scene']['name']}")

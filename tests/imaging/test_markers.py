@@ -174,7 +174,9 @@ def test_a_marker_table_describes_itself_and_is_checked_on_the_way_in(tmp_path):
     for change, needle in ((lambda d: d.drop(columns="sigma_px"), "missing column(s) sigma_px"),
                            (lambda d: d.assign(x_px=["1", "a", "3"]), "column x_px"),
                            (lambda d: d.assign(y_px=[1.0, float("nan"), 1.0]), "in row 3"),
-                           (lambda d: d.assign(sigma_px=[0.01, -1.0, 0.01]), "negative")):
+                           (lambda d: d.assign(sigma_px=[0.01, -1.0, 0.01]), "≤ 0"),
+                           (lambda d: d.assign(frame=[0, 0.5, 1]), "whole numbers"),
+                           (lambda d: d.iloc[0:0], "no rows")):
         change(good).to_csv(tmp_path / "bad.csv", index=False)
         with pytest.raises(InputError, match="bad.csv") as e:
             read_markers(tmp_path / "bad.csv")
