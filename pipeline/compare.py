@@ -27,13 +27,12 @@ as in the seed's figures.  Paths are relative to the comparison file.
 from __future__ import annotations
 
 import json
-import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from pipeline.errors import InputError
-from pipeline.io import AtomicDir, dumps_json
+from pipeline.io import AtomicDir, dumps_json, read_toml
 from pipeline.layout import RunLayout
 
 
@@ -62,12 +61,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     from pipeline.scene import scene_from_dict
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: comparison file not found")
-    try:
-        c = tomllib.loads(path.read_text(encoding="utf-8")).get("compare")
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    c = read_toml(path, "comparison file").get("compare")
     need = ("smooth", "rough", "densities_per_m2", "contact")
     if not isinstance(c, dict) or any(k not in c for k in need):
         raise InputError(f"{path}: needs [compare] with {', '.join(need)}")
@@ -90,12 +84,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                          f"{placements!r}")
     root = path.parent
     contact_path = (root / c["contact"]).resolve()
-    if not contact_path.is_file():
-        raise InputError(f"{path}: [compare] contact: {contact_path} not found")
-    try:
-        base = tomllib.loads(contact_path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{contact_path}: not valid TOML ({exc})") from None
+    base = read_toml(contact_path, "[compare] contact scene")
     if base.get("surface", {}).get("kind") != "asperities" or "contact" not in base:
         raise InputError(f"{path}: [compare] contact must be a contact-model scene of "
                          f"asperities ([surface] kind = \"asperities\", [contact]); "

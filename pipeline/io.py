@@ -169,6 +169,21 @@ def load_npz(path: str | os.PathLike[str], required: tuple[str, ...] = ()) -> di
     return out
 
 
+def read_toml(path: str | os.PathLike[str], what: str = "file") -> dict[str, Any]:
+    """A TOML file as a dict; InputError for a missing file or invalid TOML (naming it)."""
+    import tomllib
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: {what} not found")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not a text file") from None
+
+
 class AtomicDir:
     """Collect a stage's output files in a hidden temporary folder; publish them all at once.
 

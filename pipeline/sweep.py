@@ -31,13 +31,12 @@ import hashlib
 import itertools
 import json
 import time
-import tomllib
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.errors import InputError
-from pipeline.io import dumps_json, write_text
+from pipeline.io import dumps_json, read_toml, write_text
 
 DEFAULT_OUTPUTS = ("tau_v_Pa", "contact_fraction", "converged", "tau_mean_Pa")
 
@@ -66,12 +65,7 @@ def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
     from pipeline.scene import scene_from_dict
 
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: sweep file not found")
-    try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    doc = read_toml(path, "sweep file")
     sw = doc.get("sweep")
     if not isinstance(sw, dict) or "base" not in sw or not isinstance(sw.get("grid"), dict):
         raise InputError(f"{path}: needs [sweep] with base = \"SCENE.toml\" and a [sweep.grid]")
@@ -82,12 +76,7 @@ def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
     base = (path.parent / sw["base"]).resolve()
     if not base.is_file():
         raise InputError(f"{path}: [sweep] base: scene file not found: {base}")
-    try:
-        base_data = tomllib.loads(base.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(f"{base}: the sweep's base scene is not valid TOML ({exc})") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{base}: cannot read the sweep's base scene ({exc})") from None
+    base_data = read_toml(base, "the sweep's base scene")
     keys = list(sw["grid"])
     for k in keys:
         if k.count(".") != 1:
