@@ -116,7 +116,8 @@ def scaling_estimate(surface: Surface, solution: ContactSolution, material: Pron
             E2 = 2 * (1 + nu) * float(material.shear_modulus(abs(velocity_m_s) / a).imag)
             total += E2 * a**4 / R**2
     return {"tau_v_Pa": total / L**2, "intimate_limit_tau_v_Pa": float(np.sum(loss_R)) / L**2,
-            "mean_contact_radius_m": float(np.mean(a_all)),
+            "mean_contact_radius_m": float(np.mean([a for a in a_all if a > 0]))
+            if any(a > 0 for a in a_all) else 0.0,  # over the caps in contact
             "caps_in_contact": int(np.count_nonzero(np.asarray(a_all) > 0)),
             "frequency": "v/a (rad/s) for E'', v/R for the intimate limit's G''"}
 

@@ -132,7 +132,7 @@ def test_the_scaling_estimate_counts_each_cap_by_its_own_contact():
     est = scaling_estimate(s, sol, m, v)
     a_grid = math.sqrt(np.count_nonzero(r < a) * s.dx_m**2 / math.pi)
     assert est["caps_in_contact"] == 1 and a_grid == pytest.approx(a, rel=0.02)
-    assert est["mean_contact_radius_m"] == pytest.approx(a_grid / 3)
+    assert est["mean_contact_radius_m"] == pytest.approx(a_grid)  # over the caps touching
     loss = 3 * float(m.shear_modulus(v / a_grid).imag)
     assert est["tau_v_Pa"] == pytest.approx(loss * a_grid**4 / R**2 / L**2, rel=1e-12)
     assert est["intimate_limit_tau_v_Pa"] == pytest.approx(
