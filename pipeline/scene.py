@@ -40,6 +40,7 @@ Paths in ``[inputs]`` are relative to the scene file.  :func:`load_scene` raises
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 import tomllib
@@ -313,6 +314,12 @@ class SurfaceSettings:
 
     def __post_init__(self) -> None:
         kind = SURFACE_KINDS[self.kind]
+        defaults = {f.name: f.default for f in dataclasses.fields(self)}
+        extra = sorted(k for k, d in defaults.items()
+                       if k not in kind.allowed and getattr(self, k) != d)
+        if extra:
+            raise ValueError(f"kind {self.kind!r} does not take {', '.join(extra)} (its keys: "
+                             f"{', '.join(sorted(kind.allowed - {'kind'}))})")
         missing = [k for k in kind.keys if getattr(self, k) is None]
         for group in kind.one_of:
             given = [k for k in group if getattr(self, k) is not None]

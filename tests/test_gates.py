@@ -514,3 +514,19 @@ def test_an_edited_run_record_is_one_line_for_the_report(tmp_path, recording, ca
     (run / "run.json").write_text(json.dumps(rec))
     assert main(["report", str(run)]) == 2
     one_line_error(capsys, needle)
+
+
+def test_surface_keys_that_do_not_belong_to_the_kind_and_jammed_caps(tmp_path, capsys):
+    """A key the kind does not take (a profile of asperities, a cap radius on a sphere) is
+    refused, not ignored; caps covering more than random placement can reach are refused at
+    once instead of after minutes of search."""
+    from pipeline.contact.surfaces import asperities
+
+    d = json.loads(json.dumps(CONTACT))
+    d["surface"] = {"kind": "sphere", "radius_m": 1e-3, "cap_radius_m": 1e-8}
+    assert main(["validate", str(write_toml(tmp_path / "a.toml", d))]) == 2
+    one_line_error(capsys, "does not take cap_radius_m")
+    t0 = time.perf_counter()
+    with pytest.raises(InputError, match="jams near"):
+        asperities(1e-6, 64, 400e12, None, 20e-9, base_radius_m=25e-9)
+    assert time.perf_counter() - t0 < 5

@@ -65,6 +65,12 @@ class Surface:
         return self.dx_m * self.x_m.size
 
 
+# Random sequential placement of equal discs jams at a covered fraction of 0.547 (Feder,
+# J. Theor. Biol. 87 (1980) 237); beyond it no placement exists, and near it the search
+# takes minutes before failing
+RANDOM_PACKING = 0.54
+
+
 def _grid(window_m: float, n: int) -> NDArray:
     return (np.arange(n) - n / 2 + 0.5) * (window_m / n)
 
@@ -193,6 +199,11 @@ def asperities(window_m: float, n: int, density_per_m2: float, cap_radius_m: flo
         raise InputError(f"a cap's base diameter ({2 * base.max():g} m) reaches across the "
                          f"{window_m:g} m window: it would overlap its own periodic image; "
                          "enlarge [contact] window_m or give smaller caps")
+    coverage = float(np.sum(np.pi * base**2)) / window_m**2
+    if coverage > RANDOM_PACKING:
+        raise InputError(f"{count} caps of mean base radius {np.mean(base):g} m cover "
+                         f"{coverage:.2f} of the window: random placement without overlap "
+                         f"jams near {RANDOM_PACKING} (lower density_per_m2 or the caps' size)")
     centres: list[tuple[float, float]] = []
     tries = 0
     for i in range(count):
@@ -303,6 +314,9 @@ class SurfaceKind:
     one_of
         Groups of keys of which exactly one must be given (e.g. a cap's sphere radius or its
         base radius).
+    optional
+        Keys the kind may take beyond those (the scene refuses any other ``[surface]`` key
+        given for it).
     """
 
     name: str
@@ -310,24 +324,29 @@ class SurfaceKind:
     build: Callable[..., Surface]
     profile: Callable[[Any], bool] = lambda s: False
     one_of: tuple[tuple[str, ...], ...] = ()
+    optional: tuple[str, ...] = ()
+
+    @property
+    def allowed(self) -> set[str]:
+        return {"kind", *self.keys, *self.optional, *(k for g in self.one_of for k in g)}
 
 
 #: Every surface kind, read by the scene (its keys) and the contact stage (its builder).
 KINDS: dict[str, SurfaceKind] = {k.name: k for k in (
     SurfaceKind("sphere", ("radius_m",),
                 lambda s, L, n, **_: sphere(L, n, s.radius_m, ndim=s.dimension),
-                lambda s: s.dimension == 1),
+                lambda s: s.dimension == 1, optional=("dimension",)),
     SurfaceKind("cylinder", ("radius_m",),
                 lambda s, L, n, **_: sphere(L, n, s.radius_m, ndim=1), lambda s: True),
     SurfaceKind("sinusoid", ("amplitude_m", "wavelength_m"),
                 lambda s, L, n, **_: sinusoid(L, n, s.amplitude_m, s.wavelength_m,
                                               ndim=s.dimension),
-                lambda s: s.dimension == 1),
+                lambda s: s.dimension == 1, optional=("dimension",)),
     SurfaceKind("asperities", ("density_per_m2", "height_m"),
                 lambda s, L, n, seed, caps_only, **_: asperities(
                     L, n, s.density_per_m2, s.cap_radius_m, s.height_m, s.height_sd_m,
                     seed=seed, caps_only=caps_only, base_radius_m=s.base_radius_m),
-                one_of=(("cap_radius_m", "base_radius_m"),)),
+                one_of=(("cap_radius_m", "base_radius_m"),), optional=("height_sd_m",)),
     SurfaceKind("file", ("path",),
                 lambda s, L, n, folder, **_: from_file(Path(folder) / s.path, L, n)),
 )}
