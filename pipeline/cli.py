@@ -220,19 +220,36 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _cmd_seed_figures(args: argparse.Namespace) -> int:
+    from pipeline import seed_experiments as sx
     from pipeline.seed_figures import GEOMETRIES, Study, write_seed_figures
 
-    R, h, sd = GEOMETRIES[args.geometry]
-    kw = {}
-    if args.material:
-        from pipeline.materials import read_prony_csv
-
-        kw["material"] = read_prony_csv(args.material)
     if args.placements < 1:
         raise InputError(f"--placements must be ≥ 1, got {args.placements}")
-    res = write_seed_figures(args.out, Study(cap_radius_m=R, height_m=h, height_sd_m=sd,
-                                             preset=args.preset, placements=args.placements,
-                                             **kw))
+    if args.workers < 1:
+        raise InputError(f"--workers must be ≥ 1, got {args.workers}")
+    study = None
+    if args.part in ("all", "model"):
+        R, h, sd = GEOMETRIES[args.geometry]
+        kw = {}
+        if args.material:
+            from pipeline.materials import read_prony_csv
+
+            kw["material"] = read_prony_csv(args.material)
+        study = Study(cap_radius_m=R, height_m=h, height_sd_m=sd, preset=args.preset,
+                      placements=args.placements, **kw)
+    experiments = None
+    if args.part in ("all", "experiments"):
+        series = Path(args.series) if args.series else sx.default_series_dir()
+        runs = Path(args.runs) if args.runs else Path(args.out) / "runs" / args.preset
+        experiments = sx.run_series(series, runs, args.preset, workers=args.workers)
+        failed = sx.failures(experiments)
+        if failed:
+            for f in failed:
+                print(f"failed: {f}", file=sys.stderr)
+            print("the experimental figures need every point; a rerun retries the failed ones",
+                  file=sys.stderr)
+            return 1
+    res = write_seed_figures(args.out, study, experiments)
     for r in res["verdicts"]:
         print(f"{r['quantity']}: paper {r['paper']}, here {r['project']} — {r['verdict']}",
               file=sys.stderr)
@@ -334,6 +351,14 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the paper's caps (55 ± 10 nm) or the shipped scene's (30 ± 5 nm)")
     sf.add_argument("--placements", type=int, default=3, help="cap placements a point")
     sf.add_argument("--material", help="a Prony CSV instead of the default PDMS model")
+    sf.add_argument("--part", default="all", choices=("all", "model", "experiments"),
+                    help="the model figures, the experimental series, or both (default)")
+    sf.add_argument("--series", help="folder of the series' sweep files (density.toml, "
+                                     "load.toml, velocity.toml; default: the shipped "
+                                     "data_samples/seed_series)")
+    sf.add_argument("--runs", help="where the series' runs go (default OUT/runs/PRESET; "
+                                   "finished points are reused)")
+    sf.add_argument("--workers", type=int, default=2, help="Dask workers for the series")
     sf.set_defaults(func=_cmd_seed_figures)
 
     v = sub.add_parser("validate", help="check a scene and print it resolved (SI, defaults)")

@@ -295,6 +295,9 @@ class SteadyForces:
         relative calibration uncertainty, N.
     tangential_force_spread_N
         Standard deviation of the friction force over the window (stick-slip shows here), N.
+    tangential_force_se_N
+        The plateau's standard error alone: the part of the uncertainty that is independent
+        between two experiments on one sensor (the calibration is common to them), N.
     window_s
         The steady window, s.
     warning
@@ -307,6 +310,7 @@ class SteadyForces:
     tangential_force_spread_N: float
     window_s: tuple[float, float]
     warning: str | None
+    tangential_force_se_N: float = 0.0
 
 
 def steady_forces(log: ForceLog, steady_tolerance: float,
@@ -328,9 +332,10 @@ def steady_forces(log: ForceLog, steady_tolerance: float,
     sel = p.contains(log.time_s)
     ft = log.tangential_force_N[sel]
     F = float(ft.mean())
-    sd = float(np.hypot(p.noise / np.sqrt(max(int(sel.sum()), 1)), relative_sd * abs(F)))
+    se = float(p.noise / np.sqrt(max(int(sel.sum()), 1)))
+    sd = float(np.hypot(se, relative_sd * abs(F)))
     return SteadyForces(float(log.normal_force_N[sel].mean()), F, sd, float(ft.std()),
-                        (p.start_s, p.end_s), p.warning)
+                        (p.start_s, p.end_s), p.warning, se)
 
 
 def read_checked_log(scene, path: Path) -> tuple[ForceLog, list[str]]:

@@ -144,6 +144,12 @@ class AverageFriction:
         The contact area, its uncertainty and where it comes from.
     tau_mean_Pa, tau_mean_sd_Pa
         τ̄ and its uncertainty.
+    tau_mean_independent_sd_Pa
+        The part of ``tau_mean_sd_Pa`` independent between experiments on one rubber and
+        sensor: the force's standard error, and the area's error where the area is measured in
+        the images.  The rest — the sensor's calibration and, for a Hertz area, the modulus —
+        is common to them: it cancels in a ratio of two such experiments at one load and
+        scales a series as a whole.
     checks
         Other estimates of the area (m²): ``images``, ``hertz``, ``pressure_map``; and τ̄ from
         the shear map (mean of −shear_x over the contact), Pa.
@@ -163,6 +169,7 @@ class AverageFriction:
     tau_mean_sd_Pa: float
     checks: dict
     warnings: list
+    tau_mean_independent_sd_Pa: float = 0.0
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -221,8 +228,12 @@ def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: floa
                   "E taken as 5 % uncertain)")
     tau = F / A
     tau_sd = float(abs(tau) * np.hypot(F_sd / F, A_sd / A)) if F else float("nan")
+    # a measured area is this experiment's own; Hertz's shares its modulus with the series
+    own_area = A_sd / A if image_area is not None and image_area.visible else 0.0
+    tau_ind = (float(abs(tau) * np.hypot(sf.tangential_force_se_N / F, own_area)) if F
+               else float("nan"))
     return AverageFriction(F, F_sd, sf.tangential_force_spread_N, N, sf.window_s, float(A),
-                           float(A_sd), source, float(tau), tau_sd, checks, warnings)
+                           float(A_sd), source, float(tau), tau_sd, checks, warnings, tau_ind)
 
 
 # --- the friction stage: its adapter for pipeline.run (settings, inputs, run) ---------------------
@@ -235,6 +246,7 @@ class FrictionSummary(StageSummary):
     stage: ClassVar[str] = "friction"
     tau_mean_Pa: float
     tau_mean_sd_Pa: float
+    tau_mean_independent_sd_Pa: float
     tangential_force_N: float
     tangential_force_sd_N: float
     window_s: list

@@ -83,6 +83,10 @@ class Lens:
 
     radius_m: float = spec("radius of curvature", positive, "m")
     normal_force_N: float = spec("imposed normal force", positive, "N")
+    particle_density_per_m2: float | None = spec(
+        "nano-asperities per area on the lens, 0 for a smooth lens: a record of which lens was "
+        "used (the image stages do not read it; series and comparisons do)", non_negative,
+        "1/m²", default=None)
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,11 @@ beside the project's (docs/physics.md §6):
 3. τ_v/φ against the caps' height at a fixed R and against h/R at the paper's fixed base
    diameter (38.5 nm), in partial contact.
 
-Each figure states its preset, placements and wall time.  The experimental figures (series of
-synthetic experiments through the image pipeline) are not part of it yet.
+Each figure states its preset, placements and wall time.  The experimental figures (the
+paper's Figs. 3-5 from series of synthetic experiments through the image pipeline) are drawn by
+:mod:`pipeline.seed_experiments` into the same folder and table; with both, the
+partial-contact figure carries the experiment's τ̄(φ) − τ̄(0) beside the model, as the paper's
+Fig. 8 does.
 """
 
 from __future__ import annotations
@@ -212,101 +215,153 @@ def verdicts(sus: dict, par: dict, hei: dict) -> list[dict[str, Any]]:
     return rows
 
 
-def write_seed_figures(out_dir: str | Path, study: Study) -> dict[str, Any]:
-    """Compute the three studies and write ``seed_suspended.png``, ``seed_partial.png``,
-    ``seed_height.png``, ``seed.json`` and ``seed.md`` (the paper → project → verdict table)
-    into ``out_dir``, atomically."""
+def write_seed_figures(out_dir: str | Path, study: Study | None,
+                       experiments: dict[str, dict] | None = None) -> dict[str, Any]:
+    """Compute the model studies (``study``) and draw the experimental series (``experiments``,
+    from :func:`pipeline.seed_experiments.run_series`), either or both, and write their
+    figures, ``seed.json`` and ``seed.md`` (the paper → project → verdict table) into
+    ``out_dir``, atomically.
+
+    Model figures: ``seed_suspended.png``, ``seed_partial.png`` (with the series' Δτ(φ) where
+    both are drawn), ``seed_height.png``; experimental ones: ``seed_exp_density.png``,
+    ``seed_exp_profiles.png``, ``seed_exp_velocity.png``.
+    """
+    from pipeline import seed_experiments as sx
+    from pipeline.io import AtomicDir, dumps_json
+
+    if study is None and experiments is None:
+        raise ValueError("nothing to draw: give a study, experiments or both")
+    t0 = time.perf_counter()
+    result: dict[str, Any] = {"verdicts": []}
+    md_head, times = [], []
+    exp = sx.studies(experiments) if experiments is not None else None
+    with AtomicDir(out_dir) as tmp:
+        if study is not None:
+            sus, par, hei = suspended(study), partial(study), heights(study)
+            label = _draw_model(Path(tmp.path("")), study, sus, par, hei,
+                                exp[0] if exp else None)
+            n, tol = study.grid
+            result.update({"study": {"preset": study.preset, "grid": n, "tolerance": tol,
+                                     "placements": study.placements,
+                                     "cap_radius_m": study.cap_radius_m,
+                                     "height_m": study.height_m,
+                                     "height_sd_m": study.height_sd_m,
+                                     "material": study.material.to_dict()},
+                           "suspended": {k: v for k, v in sus.items() if k != "inset"},
+                           "partial": par, "height": hei})
+            result["verdicts"] += verdicts(sus, par, hei)
+            md_head.append(label)
+            times.append(f"suspended {sus['wall_time_s']:.0f} s, partial "
+                         f"{par['wall_time_s']:.0f} s, heights {hei['wall_time_s']:.0f} s")
+        if exp is not None:
+            den, load, vel = exp
+            preset = next(iter(experiments.values()))["points"][0]["data"]["scene"]["preset"]
+            sx.draw(Path(tmp.path("")), den, load, vel, experiments, preset,
+                    result.get("partial"))
+            slope = result["partial"]["slope_N"] if "partial" in result else None
+            result["verdicts"] += sx.verdicts(den, load, vel, slope)
+            result["experiments"] = {
+                "preset": preset, "label": sx.TRUTH_LABEL, "density": den, "load": load,
+                "velocity": vel,
+                "series_time_s": {k: v["points_time_s"] for k, v in experiments.items()}}
+            md_head.append(f"Experimental series at preset {preset} ({sx.TRUTH_LABEL}).")
+            times.append(", ".join(f"{k} series {v['points_time_s']:.0f} s of runs"
+                                   for k, v in experiments.items()))
+        result["wall_time_s"] = time.perf_counter() - t0
+        tmp.path("seed.json").write_text(dumps_json(result), encoding="utf-8")
+        md = ["# The seed's figures with this project's solver and pipeline", ""]
+        for h in md_head:
+            md += [h, ""]
+        md += ["| quantity | paper | this project | verdict |", "| --- | --- | --- | --- |"]
+        md += [f"| {r['quantity']} | {r['paper']} | {r['project']} | {r['verdict']} |"
+               for r in result["verdicts"]]
+        md += ["", "Wall time: " + "; ".join(times) + ".", ""]
+        tmp.path("seed.md").write_text("\n".join(md), encoding="utf-8")
+    return result
+
+
+def _draw_model(out: Path, study: Study, sus: dict, par: dict, hei: dict,
+                den: dict | None) -> str:
+    """The three model figures; ``den`` (the density series) adds the measured Δτ(φ) to the
+    partial-contact figure.  Returns the figures' common label."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from pipeline.io import AtomicDir, dumps_json
-
-    t0 = time.perf_counter()
     n, tol = study.grid
     label = (f"preset {study.preset} ({n}², tol {tol:g}), {study.placements} placements a "
              f"point, caps R = {study.cap_radius_m * 1e9:.1f} nm, h = "
              f"{study.height_m * 1e9:.0f} ± {study.height_sd_m * 1e9:.0f} nm")
-    sus, par, hei = suspended(study), partial(study), heights(study)
-    rows = verdicts(sus, par, hei)
-    with AtomicDir(out_dir) as tmp:
-        fig, ax = plt.subplots(figsize=(5.5, 4.2), constrained_layout=True)
-        p = np.array(sus["pressures_Pa"])
-        for k, v in sus["table"].items():
-            ok = np.array(v["valid"])
-            taus = np.array(v["tau_v_Pa"])
-            fit = (f"p^{v['exponent_p']:.2f} [{v['exponent_p_ci95'][0]:.2f}, "
-                   f"{v['exponent_p_ci95'][1]:.2f}]" if v["exponent_p"] is not None
-                   else "< 3 valid points")
-            line = ax.errorbar(p[ok] / 1e6, taus[ok] / 1e3, yerr=np.array(v["sem_Pa"])[ok] / 1e3,
-                               marker="o", label=f"φ = {k} µm⁻²: {fit}")
-            ax.plot(p[~ok] / 1e6, taus[~ok] / 1e3, "o", mfc="none", color=line[0].get_color())
-        ref = sus["table"][next(iter(sus["table"]))]["tau_v_Pa"][0]
-        ax.plot(p / 1e6, ref * (p / p[0]) ** (4 / 3) / 1e3, "k:", label="scaling p^{4/3}")
-        ax.set_xscale("log")
+    fig, ax = plt.subplots(figsize=(5.5, 4.2), constrained_layout=True)
+    p = np.array(sus["pressures_Pa"])
+    for k, v in sus["table"].items():
+        ok = np.array(v["valid"])
+        taus = np.array(v["tau_v_Pa"])
+        fit = (f"p^{v['exponent_p']:.2f} [{v['exponent_p_ci95'][0]:.2f}, "
+               f"{v['exponent_p_ci95'][1]:.2f}]" if v["exponent_p"] is not None
+               else "< 3 valid points")
+        line = ax.errorbar(p[ok] / 1e6, taus[ok] / 1e3, yerr=np.array(v["sem_Pa"])[ok] / 1e3,
+                           marker="o", label=f"φ = {k} µm⁻²: {fit}")
+        ax.plot(p[~ok] / 1e6, taus[~ok] / 1e3, "o", mfc="none", color=line[0].get_color())
+    ref = sus["table"][next(iter(sus["table"]))]["tau_v_Pa"][0]
+    ax.plot(p / 1e6, ref * (p / p[0]) ** (4 / 3) / 1e3, "k:", label="scaling p^{4/3}")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("mean pressure (MPa)")
+    ax.set_ylabel("τ_v (kPa)")
+    ax.set_title(f"suspended state (hollow: rubber through the base plane)\n{label}, "
+                 f"{sus['wall_time_s']:.0f} s", fontsize=7)
+    ax.legend(fontsize=6, loc="lower right")
+    if sus["inset"] is not None:
+        x, pmap = sus["inset"]
+        ins = ax.inset_axes([0.04, 0.6, 0.35, 0.35])
+        ins.imshow(pmap > 0, cmap="gray_r", extent=[x[0] * 1e6, x[-1] * 1e6] * 2,
+                   origin="lower")
+        ins.set_title(f"contact, {study.window_m * 1e6:g} µm window", fontsize=5)
+        ins.tick_params(labelsize=4)
+    fig.savefig(out / "seed_suspended.png", dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
+    d = np.array(par["densities_per_m2"])
+    ax.errorbar(d / 1e12, np.array(par["tau_v_Pa"]) / 1e3,
+                yerr=np.array(par["sem_Pa"]) / 1e3, marker="o", label="this model")
+    ax.plot(d / 1e12, (par["slope_N"] * d + par["intercept_Pa"]) / 1e3, "--",
+            label=f"slope {par['slope_N']:.2g} N (paper 5e-8 N)")
+    ax.plot(d / 1e12, par["scaling_slope_N"] * d / 1e3, ":",
+            label=f"scaling G″R²φ: {par['scaling_slope_N']:.2g} N")
+    if den is not None and "delta_tau_Pa" in den:
+        # the paper's Fig. 8: the model's τ_v beside the experiment's τ̄(φ) − τ̄(0)
+        e = np.array(den["densities_per_m2"]) > 0
+        ax.errorbar(np.array(den["densities_per_m2"])[e] / 1e12,
+                    np.array(den["delta_tau_Pa"])[e] / 1e3,
+                    yerr=2 * np.array(den["delta_tau_sd_Pa"])[e] / 1e3, fmt="ks", capsize=3,
+                    label="experiment τ̄ − τ̄(smooth), ±2 sd (synthetic: truth from the "
+                          "paper's trends)")
         ax.set_yscale("log")
-        ax.set_xlabel("mean pressure (MPa)")
-        ax.set_ylabel("τ_v (kPa)")
-        ax.set_title(f"suspended state (hollow: rubber through the base plane)\n{label}, "
-                     f"{sus['wall_time_s']:.0f} s", fontsize=7)
-        ax.legend(fontsize=6, loc="lower right")
-        if sus["inset"] is not None:
-            x, pmap = sus["inset"]
-            ins = ax.inset_axes([0.04, 0.6, 0.35, 0.35])
-            ins.imshow(pmap > 0, cmap="gray_r", extent=[x[0] * 1e6, x[-1] * 1e6] * 2,
-                       origin="lower")
-            ins.set_title(f"contact, {study.window_m * 1e6:g} µm window", fontsize=5)
-            ins.tick_params(labelsize=4)
-        fig.savefig(tmp.path("seed_suspended.png"), dpi=120)
-        plt.close(fig)
+    ax.set_xlabel("density (µm⁻²)")
+    ax.set_ylabel("τ_v (kPa)")
+    ax.set_title(f"partial contact, p = {par['pressure_Pa'] / 1e6:g} MPa\n{label}, "
+                 f"{par['wall_time_s']:.0f} s", fontsize=7)
+    ax.legend(fontsize=6)
+    fig.savefig(out / "seed_partial.png", dpi=120)
+    plt.close(fig)
 
-        fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
-        d = np.array(par["densities_per_m2"])
-        ax.errorbar(d / 1e12, np.array(par["tau_v_Pa"]) / 1e3,
-                    yerr=np.array(par["sem_Pa"]) / 1e3, marker="o", label="this model")
-        ax.plot(d / 1e12, (par["slope_N"] * d + par["intercept_Pa"]) / 1e3, "--",
-                label=f"slope {par['slope_N']:.2g} N (paper 5e-8 N)")
-        ax.plot(d / 1e12, par["scaling_slope_N"] * d / 1e3, ":",
-                label=f"scaling G″R²φ: {par['scaling_slope_N']:.2g} N")
-        ax.set_xlabel("density (µm⁻²)")
-        ax.set_ylabel("τ_v (kPa)")
-        ax.set_title(f"partial contact, p = {par['pressure_Pa'] / 1e6:g} MPa\n{label}, "
-                     f"{par['wall_time_s']:.0f} s", fontsize=7)
-        ax.legend(fontsize=6)
-        fig.savefig(tmp.path("seed_partial.png"), dpi=120)
-        plt.close(fig)
-
-        fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
-        fr, fb = hei["fixed_R"], hei["fixed_base"]
-        ax.plot(fr["h_over_R"], fr["tau_v_per_density_N"], "o-",
-                label=f"fixed R = {study.cap_radius_m * 1e9:.1f} nm")
-        ax.plot(fb["h_over_R"], fb["tau_v_per_density_N"], "s-",
-                label=f"fixed base diameter {fb['base_diameter_m'] * 1e9:.1f} nm (the paper's)")
-        ax.set_xlabel("h / R")
-        ax.set_ylabel("τ_v / φ (N)")
-        ax.set_title(f"φ = {hei['density_per_m2'] / 1e12:g} µm⁻², partial contact\n{label}, "
-                     f"{hei['wall_time_s']:.0f} s", fontsize=7)
-        ax.legend(fontsize=6)
-        fig.savefig(tmp.path("seed_height.png"), dpi=120)
-        plt.close(fig)
-
-        result = {"study": {"preset": study.preset, "grid": n, "tolerance": tol,
-                            "placements": study.placements, "cap_radius_m": study.cap_radius_m,
-                            "height_m": study.height_m, "height_sd_m": study.height_sd_m,
-                            "material": study.material.to_dict()},
-                  "suspended": {k: v for k, v in sus.items() if k != "inset"},
-                  "partial": par, "height": hei, "verdicts": rows,
-                  "wall_time_s": time.perf_counter() - t0}
-        tmp.path("seed.json").write_text(dumps_json(result), encoding="utf-8")
-        md = ["# The seed's model figures with this project's solver", "", label, "",
-              "| quantity | paper | this project | verdict |", "| --- | --- | --- | --- |"]
-        md += [f"| {r['quantity']} | {r['paper']} | {r['project']} | {r['verdict']} |"
-               for r in rows]
-        md += ["", f"Wall time: suspended {sus['wall_time_s']:.0f} s, partial "
-               f"{par['wall_time_s']:.0f} s, heights {hei['wall_time_s']:.0f} s.", ""]
-        tmp.path("seed.md").write_text("\n".join(md), encoding="utf-8")
-    return result
+    fig, ax = plt.subplots(figsize=(5, 4), constrained_layout=True)
+    fr, fb = hei["fixed_R"], hei["fixed_base"]
+    ax.plot(fr["h_over_R"], fr["tau_v_per_density_N"], "o-",
+            label=f"fixed R = {study.cap_radius_m * 1e9:.1f} nm")
+    ax.plot(fb["h_over_R"], fb["tau_v_per_density_N"], "s-",
+            label=f"fixed base diameter {fb['base_diameter_m'] * 1e9:.1f} nm (the paper's)")
+    ax.set_xlabel("h / R")
+    ax.set_ylabel("τ_v / φ (N)")
+    ax.set_title(f"φ = {hei['density_per_m2'] / 1e12:g} µm⁻², partial contact\n{label}, "
+                 f"{hei['wall_time_s']:.0f} s", fontsize=7)
+    ax.legend(fontsize=6)
+    fig.savefig(out / "seed_height.png", dpi=120)
+    plt.close(fig)
+    return label
 
 
 __all__ = ["GEOMETRIES", "PAPER", "Study", "heights", "partial", "suspended", "verdicts",

@@ -11,7 +11,16 @@ A sweep file names a base scene and a grid of values for scene keys::
     "surface.density_per_m2" = [10e12, 20e12, 30e12]
     "scene.seed" = [1, 2, 3]
 
-Every point of the Cartesian product is a scene (validated before anything runs) run into
+    [sweep.zip]                             # optional: lists of one length, varied together
+    "sliding.velocity_m_s" = [1e-5, 1e-3]
+    "camera.frame_rate_Hz" = [0.1, 10.0]
+
+    [sweep.set]                             # optional: one value for every point
+    "scene.preset" = "draft"
+
+The points are the Cartesian product of the grid's lists and of the zip (one axis whose
+entries take the zip's lists together: a velocity series whose frame rate follows the speed).
+Every point is a scene (validated before anything runs) run into
 ``OUT/points/<id>/`` by :func:`pipeline.run.run_scene`.  A finished point leaves ``point.json``
 with its key, the content hash of its resolved scene, of every file the scene reads and of the
 code (:func:`pipeline.run.scene_fingerprint`): a point whose key is unchanged is not run again,
@@ -52,14 +61,32 @@ class Point:
     key: str = ""  # scene_fingerprint of the point's resolved scene
 
 
-def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
+def _table_key(path: Path, where: str, k: str) -> tuple[str, str]:
+    if not isinstance(k, str) or k.count(".") != 1:
+        raise InputError(f"{path}: [{where}] key {k!r} must be TABLE.KEY, e.g. "
+                         "\"contact.mean_pressure_Pa\"")
+    table, key = k.split(".")
+    return table, key
+
+
+def load_sweep(path: str | Path, overrides: dict | None = None
+               ) -> tuple[str, list[Point], tuple[str, ...]]:
     """Read a sweep file and validate every point's scene.
+
+    Parameters
+    ----------
+    path
+        The sweep file (TOML).
+    overrides
+        ``{"table.key": value}`` set in every point after the file's ``[sweep.set]`` (a
+        caller's choice, e.g. the preset); part of each point's key.
 
     Raises
     ------
     InputError
-        Missing tables or keys, a grid key that is not ``table.key``, or a point whose scene is
-        invalid (named with its values).
+        Missing tables or keys, a grid, zip or set key that is not ``table.key``, zip lists of
+        unequal lengths, a key both swept and set, or a point whose scene is invalid (named with
+        its values).
     """
     from pipeline.run import scene_fingerprint
     from pipeline.scene import scene_from_dict
@@ -67,34 +94,55 @@ def load_sweep(path: str | Path) -> tuple[str, list[Point], tuple[str, ...]]:
     path = Path(path)
     doc = read_toml(path, "sweep file")
     sw = doc.get("sweep")
-    if not isinstance(sw, dict) or "base" not in sw or not isinstance(sw.get("grid"), dict):
-        raise InputError(f"{path}: needs [sweep] with base = \"SCENE.toml\" and a [sweep.grid]")
-    unknown = set(sw) - {"name", "base", "grid", "outputs"}
+    if (not isinstance(sw, dict) or "base" not in sw
+            or not isinstance(sw.get("grid", {}), dict) or not (sw.get("grid") or sw.get("zip"))):
+        raise InputError(f"{path}: needs [sweep] with base = \"SCENE.toml\" and a [sweep.grid] "
+                         "or a [sweep.zip]")
+    sw.setdefault("grid", {})
+    unknown = set(sw) - {"name", "base", "grid", "zip", "set", "outputs"}
     if unknown:
         raise InputError(f"{path}: [sweep] unknown key(s) {sorted(unknown)} (valid: name, base, "
-                         "grid, outputs)")
+                         "grid, zip, set, outputs)")
+    zipped, fixed = sw.get("zip", {}), {**sw.get("set", {}), **(overrides or {})}
+    if not isinstance(zipped, dict) or not isinstance(sw.get("set", {}), dict):
+        raise InputError(f"{path}: [sweep.zip] and [sweep.set] must be tables of "
+                         "\"TABLE.KEY\" = values")
     base = (path.parent / sw["base"]).resolve()
     if not base.is_file():
         raise InputError(f"{path}: [sweep] base: scene file not found: {base}")
     base_data = read_toml(base, "the sweep's base scene")
     keys = list(sw["grid"])
-    for k in keys:
-        if k.count(".") != 1:
-            raise InputError(f"{path}: [sweep.grid] key {k!r} must be TABLE.KEY, e.g. "
-                             "\"contact.mean_pressure_Pa\"")
-        if not isinstance(sw["grid"][k], list) or not sw["grid"][k]:
-            raise InputError(f"{path}: [sweep.grid] {k!r} must be a non-empty list of values")
+    for where, t in (("sweep.grid", sw["grid"]), ("sweep.zip", zipped)):
+        for k in t:
+            _table_key(path, where, k)
+            if not isinstance(t[k], list) or not t[k]:
+                raise InputError(f"{path}: [{where}] {k!r} must be a non-empty list of values")
+    for k in fixed:
+        _table_key(path, "sweep.set", k)
+    lengths = {k: len(v) for k, v in zipped.items()}
+    if len(set(lengths.values())) > 1:
+        raise InputError(f"{path}: [sweep.zip] lists vary together and need one length; got "
+                         + ", ".join(f"{k}: {n}" for k, n in lengths.items()))
+    both = (set(keys) & set(zipped)) | ((set(keys) | set(zipped)) & set(fixed))
+    if both:
+        raise InputError(f"{path}: key(s) {sorted(both)} both swept and set (give each once)")
+    axes = [[dict(zip(keys, combo, strict=True))
+             for combo in itertools.product(*(sw["grid"][k] for k in keys))]]
+    if zipped:
+        n = next(iter(lengths.values()))
+        axes.append([{k: v[i] for k, v in zipped.items()} for i in range(n)])
     points = []
-    for combo in itertools.product(*(sw["grid"][k] for k in keys)):
-        values = dict(zip(keys, combo, strict=True))
+    for parts in itertools.product(*axes):
+        values = {k: v for part in parts for k, v in part.items()}
         data = copy.deepcopy(base_data)
-        for k, v in values.items():
+        for k, v in {**values, **fixed}.items():
             table, key = k.split(".")
             data.setdefault(table, {})[key] = v
         try:
             scene = scene_from_dict(data, base)
         except InputError as exc:
             raise InputError(f"{path}: the point {values} is not a valid scene: {exc}") from None
+        # the id names the swept values only; the key (below) covers what is set as well
         pid = hashlib.sha256(json.dumps(values, sort_keys=True).encode()).hexdigest()[:12]
         points.append(Point(pid, values, data, str(base), scene_fingerprint(scene)))
     outputs = tuple(sw.get("outputs", DEFAULT_OUTPUTS))
@@ -137,12 +185,14 @@ def _client(scheduler: str | None, workers: int, processes: bool):
 
 
 def run_sweep(path: str | Path, out_dir: str | Path, scheduler: str | None = None,
-              workers: int = 2, processes: bool = True) -> list[dict]:
+              workers: int = 2, processes: bool = True,
+              overrides: dict | None = None) -> list[dict]:
     """Run every point of a sweep not finished with its current key, on Dask; write
-    results.csv and sweep.png.  The output folder is locked for the sweep's duration."""
+    results.csv and sweep.png.  The output folder is locked for the sweep's duration.
+    ``overrides`` are set in every point (see :func:`load_sweep`)."""
     from pipeline.io import FolderLock
 
-    name, points, outputs = load_sweep(path)
+    name, points, outputs = load_sweep(path, overrides)
     out = Path(out_dir)
     with FolderLock(out, "sweep"):
         return _run_locked(name, points, outputs, out, scheduler, workers, processes)

@@ -92,3 +92,40 @@ def test_bad_sweeps_are_input_errors(tmp_path, capsys):
     assert main(["sweep", str(path), "--out", str(tmp_path / "o")]) == 2
     assert "is not a valid scene" in capsys.readouterr().err
     assert not (tmp_path / "o" / "results.csv").exists()
+
+
+def test_zip_varies_together_and_set_applies_to_every_point(tmp_path):
+    """[sweep.zip] is one axis (not a product), crossed with the grid; [sweep.set] and the
+    caller's overrides reach every point's scene and its key, not its id."""
+    write_toml(tmp_path / "base.toml", BASE)
+    path = tmp_path / "z.toml"
+    path.write_text(
+        '[sweep]\nbase = "base.toml"\n'
+        '[sweep.grid]\n"surface.amplitude_m" = [1e-6, 2e-6]\n'
+        '[sweep.zip]\n"sliding.velocity_m_s" = [0.1, 1.0, 10.0]\n"scene.seed" = [1, 2, 3]\n'
+        '[sweep.set]\n"contact.grid" = 32\n')
+    _, points, _ = load_sweep(path)
+    assert len(points) == 6
+    pairs = {(p.values["sliding.velocity_m_s"], p.values["scene.seed"]) for p in points}
+    assert pairs == {(0.1, 1), (1.0, 2), (10.0, 3)}
+    assert all(p.data["contact"]["grid"] == 32 and "contact.grid" not in p.values
+               for p in points)
+    _, over, _ = load_sweep(path, {"scene.preset": "standard"})
+    assert [p.id for p in over] == [p.id for p in points]
+    assert all(a.key != b.key for a, b in zip(points, over, strict=True))
+    rows = run_sweep(path, tmp_path / "out", workers=1, processes=False)
+    for r in rows:
+        assert r["tau_v_Pa"] == pytest.approx(
+            _exact(r["sliding.velocity_m_s"], r["surface.amplitude_m"]), rel=1e-6)
+
+
+@pytest.mark.parametrize("extra, match", [
+    ('[sweep.zip]\n"scene.seed" = [1, 2]\n"contact.grid" = [32]\n', "need one length"),
+    ('[sweep.set]\n"sliding.velocity_m_s" = 2.0\n', "both swept and set"),
+    ('[sweep.set]\nseed = 2\n', "TABLE.KEY"),
+])
+def test_bad_zip_and_set_are_input_errors(tmp_path, extra, match):
+    path = _sweep(tmp_path, [0.1])
+    path.write_text(path.read_text() + extra)
+    with pytest.raises(InputError, match=match):
+        load_sweep(path)
