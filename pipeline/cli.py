@@ -227,6 +227,9 @@ def _cmd_seed_figures(args: argparse.Namespace) -> int:
         raise InputError(f"--placements must be ≥ 1, got {args.placements}")
     if args.workers < 1:
         raise InputError(f"--workers must be ≥ 1, got {args.workers}")
+    if args.part == "model" and (args.series or args.runs):
+        raise InputError("--series and --runs are for the experimental series: drop them, or "
+                         "use --part experiments or all")
     study = None
     if args.part in ("all", "model"):
         R, h, sd = GEOMETRIES[args.geometry]

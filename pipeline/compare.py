@@ -206,12 +206,16 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                    [r["tau_measured_Pa"] / 1e6 for r in smooth_rows],
                    yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in smooth_rows], fmt="^",
                    label="τ_a(v), smooth lens")
-        b.errorbar(speeds, [r["delta_tau_measured_Pa"] / 1e6 for r in rough_rows],
-                   yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rough_rows], fmt="o",
-                   label="Δτ = τ̄ − τ_a(v), measured")
-        b.errorbar(speeds, [r["tau_v_Pa"] / 1e6 for r in rough_rows],
-                   yerr=[2 * r["tau_v_error_Pa"] / 1e6 for r in rough_rows], fmt="s",
-                   label="τ_v, model")
+        for phi_k in sorted({r["density_per_m2"] for r in rough_rows}):
+            rr = [r for r in rough_rows if r["density_per_m2"] == phi_k]
+            v_k = [r["velocity_m_s"] for r in rr]
+            line = b.errorbar(v_k, [r["delta_tau_measured_Pa"] / 1e6 for r in rr],
+                              yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rr], fmt="o",
+                              label=f"Δτ = τ̄ − τ_a(v), measured, {phi_k / 1e12:g} µm⁻²")
+            b.errorbar(v_k, [r["tau_v_Pa"] / 1e6 for r in rr],
+                       yerr=[2 * r["tau_v_error_Pa"] / 1e6 for r in rr], fmt="s",
+                       mfc="none", color=line[0].get_color(),
+                       label=f"τ_v, model, {phi_k / 1e12:g} µm⁻²")
         b.set_xscale("log")
         b.set_xlabel("sliding speed (m/s)")
         b.set_ylabel("shear stress (MPa)")

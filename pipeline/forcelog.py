@@ -295,9 +295,10 @@ class SteadyForces:
         relative calibration uncertainty, N.
     tangential_force_spread_N
         Standard deviation of the friction force over the window (stick-slip shows here), N.
-    tangential_force_se_N
-        The plateau's standard error alone: the part of the uncertainty that is independent
-        between two experiments on one sensor (the calibration is common to them), N.
+    tangential_force_se_N, normal_force_se_N
+        The plateau's standard errors alone: the part of the uncertainty that is independent
+        between two experiments on one sensor (the calibration is common to them), N; NaN
+        where not computed.
     window_s
         The steady window, s.
     warning
@@ -310,7 +311,8 @@ class SteadyForces:
     tangential_force_spread_N: float
     window_s: tuple[float, float]
     warning: str | None
-    tangential_force_se_N: float = 0.0
+    tangential_force_se_N: float = float("nan")
+    normal_force_se_N: float = float("nan")
 
 
 def steady_forces(log: ForceLog, steady_tolerance: float,
@@ -332,10 +334,13 @@ def steady_forces(log: ForceLog, steady_tolerance: float,
     sel = p.contains(log.time_s)
     ft = log.tangential_force_N[sel]
     F = float(ft.mean())
-    se = float(p.noise / np.sqrt(max(int(sel.sum()), 1)))
+    n = max(int(sel.sum()), 1)
+    se = float(p.noise / np.sqrt(n))
     sd = float(np.hypot(se, relative_sd * abs(F)))
-    return SteadyForces(float(log.normal_force_N[sel].mean()), F, sd, float(ft.std()),
-                        (p.start_s, p.end_s), p.warning, se)
+    fn = log.normal_force_N[sel]
+    se_n = float(fn.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+    return SteadyForces(float(fn.mean()), F, sd, float(ft.std()),
+                        (p.start_s, p.end_s), p.warning, se, se_n)
 
 
 def read_checked_log(scene, path: Path) -> tuple[ForceLog, list[str]]:

@@ -146,10 +146,11 @@ class AverageFriction:
         τ̄ and its uncertainty.
     tau_mean_independent_sd_Pa
         The part of ``tau_mean_sd_Pa`` independent between experiments on one rubber and
-        sensor: the force's standard error, and the area's error where the area is measured in
-        the images.  The rest — the sensor's calibration and, for a Hertz area, the modulus —
-        is common to them: it cancels in a ratio of two such experiments at one load and
-        scales a series as a whole.
+        sensor: the friction force's standard error, and the area's error — measured in the
+        images, or for a Hertz area the error of the measured load it is computed at.  The
+        rest — the sensor's calibration and, for a Hertz area, the modulus — is common to
+        them: it cancels in a ratio of two such experiments at one load and scales a series
+        as a whole.
     checks
         Other estimates of the area (m²): ``images``, ``hertz``, ``pressure_map``; and τ̄ from
         the shear map (mean of −shear_x over the contact), Pa.
@@ -169,7 +170,7 @@ class AverageFriction:
     tau_mean_sd_Pa: float
     checks: dict
     warnings: list
-    tau_mean_independent_sd_Pa: float = 0.0
+    tau_mean_independent_sd_Pa: float = float("nan")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -227,9 +228,16 @@ def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: floa
         source = ("Hertz at the measured load (the contact is not visible in the images; "
                   "E taken as 5 % uncertain)")
     tau = F / A
-    tau_sd = float(abs(tau) * np.hypot(F_sd / F, A_sd / A)) if F else float("nan")
-    # a measured area is this experiment's own; Hertz's shares its modulus with the series
-    own_area = A_sd / A if image_area is not None and image_area.visible else 0.0
+    # a measured area's error is this experiment's own; Hertz's modulus error is shared with
+    # the series, but its load is this run's measured mean, whose noise is its own
+    # (A ∝ N^(2/3))
+    if image_area is not None and image_area.visible:
+        load_term, own_area = 0.0, A_sd / A
+    else:
+        se_n = sf.normal_force_se_N if np.isfinite(sf.normal_force_se_N) else 0.0
+        load_term = own_area = (2 / 3) * se_n / N
+    rel = np.sqrt((F_sd / F) ** 2 + (A_sd / A) ** 2 + load_term**2) if F else np.nan
+    tau_sd = float(abs(tau) * rel)
     tau_ind = (float(abs(tau) * np.hypot(sf.tangential_force_se_N / F, own_area)) if F
                else float("nan"))
     return AverageFriction(F, F_sd, sf.tangential_force_spread_N, N, sf.window_s, float(A),
@@ -246,13 +254,14 @@ class FrictionSummary(StageSummary):
     stage: ClassVar[str] = "friction"
     tau_mean_Pa: float
     tau_mean_sd_Pa: float
-    tau_mean_independent_sd_Pa: float
     tangential_force_N: float
     tangential_force_sd_N: float
     window_s: list
     area_m2: float
     area_source: str
     checks: dict
+    # runs made before it was recorded lack it: NaN, not a claim of zero
+    tau_mean_independent_sd_Pa: float = float("nan")
 
     @property
     def error(self) -> Any:

@@ -29,8 +29,6 @@ from pipeline.errors import InputError
 
 #: The series a figure set needs, by name (a sweep file ``<name>.toml`` each).
 SERIES = ("density", "load", "velocity")
-#: What the seed reports of its experiments (docs/physics.md §6).
-PAPER = {"ratio_at_30": 2.0, "model_over_experiment_slope": 3.0}
 TRUTH_LABEL = "synthetic: truth set from the paper's trends"
 
 
@@ -48,10 +46,6 @@ class Line:
     slope_sd: float
     intercept_sd: float
     chi2_per_dof: float
-
-    @property
-    def slope_ci95(self) -> tuple[float, float]:
-        return (self.slope - 1.96 * self.slope_sd, self.slope + 1.96 * self.slope_sd)
 
 
 def fit_line(x, y, sd) -> Line:
@@ -128,21 +122,51 @@ def _summary(folder: Path) -> dict[str, Any]:
     return {st["stage"]: st["summary"] for st in rec["stages"]}
 
 
-def _ok(series: dict) -> list[dict]:
-    return [p for p in series["points"] if p["status"] == "ok"]
+#: What a series' points must state (TABLE, KEY), in their scene data.
+NEEDS = (("lens", "particle_density_per_m2"), ("lens", "normal_force_N"),
+         ("sliding", "velocity_m_s"), ("synth", "shear_stress_Pa"))
+
+
+def _ok(series: dict, name: str = "series") -> list[dict]:
+    """The finished points, each checked to state what the studies read."""
+    pts = [p for p in series["points"] if p["status"] == "ok"]
+    for p in pts:
+        for table, key in NEEDS:
+            if p["data"].get(table, {}).get(key) is None:
+                raise InputError(f"the {name} series' point {p['values']} does not state "
+                                 f"[{table}] {key} (a synthetic series sets its lens, load, "
+                                 "speed and true shear in every point)")
+    return pts
 
 
 def _tau(p: dict) -> tuple[float, float, float]:
     """τ̄, its sd, and the part of the sd independent between the series' points."""
     f = p["summary"]["friction"]
     return (float(f["tau_mean_Pa"]), float(f["tau_mean_sd_Pa"]),
-            float(f["tau_mean_independent_sd_Pa"]))
+            float(f.get("tau_mean_independent_sd_Pa", float("nan"))))
 
 
-def _common(tau: np.ndarray) -> float:
-    """The relative sd common to a series' points (calibration, modulus): the largest over
-    the points of √(sd² − independent²)/τ."""
-    return float(np.max(np.sqrt(np.maximum(tau[:, 1] ** 2 - tau[:, 2] ** 2, 0)) / tau[:, 0]))
+def _taus(pts: list[dict]) -> tuple[np.ndarray, float]:
+    """(τ̄, sd, independent sd) of each point, and the relative sd common to them.
+
+    The common part (calibration, modulus) is shared only where every point's area has one
+    source and every point recorded its independent part; otherwise each point's whole sd is
+    taken as its own (nothing cancels).
+    """
+    tau = np.array([_tau(p) for p in pts])
+    sources = {p["summary"]["friction"].get("area_source") for p in pts}
+    if len(sources) != 1 or not np.all(np.isfinite(tau[:, 2])):
+        tau[:, 2] = tau[:, 1]
+        return tau, 0.0
+    common = np.sqrt(np.maximum(tau[:, 1] ** 2 - tau[:, 2] ** 2, 0)) / tau[:, 0]
+    return tau, float(np.max(common))
+
+
+def _fit(name: str, x, y, sd) -> Line:
+    try:
+        return fit_line(x, y, sd)
+    except ValueError as exc:
+        raise InputError(f"the {name} series: {exc}") from None
 
 
 def _truth(p: dict) -> float:
@@ -151,16 +175,16 @@ def _truth(p: dict) -> float:
 
 def density_study(series: dict) -> dict[str, Any]:
     """τ̄(φ): the measured points, their weighted line and the truth's, and τ̄(φ)/τ̄(0)."""
-    pts = sorted(_ok(series), key=lambda p: p["data"]["lens"]["particle_density_per_m2"])
+    pts = sorted(_ok(series, "density"),
+                 key=lambda p: p["data"]["lens"]["particle_density_per_m2"])
     if len(pts) < 2:
         raise InputError("the density series needs ≥ 2 finished points")
     phi = np.array([p["data"]["lens"]["particle_density_per_m2"] for p in pts])
-    tau = np.array([_tau(p) for p in pts])
+    tau, common = _taus(pts)
     truth = np.array([_truth(p) for p in pts])
     # the fit weighs the points by their independent errors; the common part scales the
     # series as a whole and is added to the slope's error after
-    common = _common(tau)
-    fit = fit_line(phi, tau[:, 0], tau[:, 2])
+    fit = _fit("density", phi, tau[:, 0], tau[:, 2])
     true_slope = float(np.polyfit(phi, truth, 1)[0])
     slope_sd = float(np.hypot(fit.slope_sd, common * fit.slope))
     res = {"densities_per_m2": phi.tolist(), "tau_mean_Pa": tau[:, 0].tolist(),
@@ -169,16 +193,19 @@ def density_study(series: dict) -> dict[str, Any]:
            "slope_N": fit.slope, "slope_sd_N": slope_sd,
            "slope_ci95_N": [fit.slope - 1.96 * slope_sd, fit.slope + 1.96 * slope_sd],
            "intercept_Pa": fit.intercept, "chi2_per_dof": fit.chi2_per_dof,
-           "truth_slope_N": true_slope}
+           "truth_slope_N": true_slope,
+           "velocity_m_s": sorted({float(p["data"]["sliding"]["velocity_m_s"]) for p in pts}),
+           "normal_force_N": sorted({float(p["data"]["lens"]["normal_force_N"]) for p in pts})}
     if phi[0] == 0.0:
-        # one rubber, one load: the common part cancels in the ratio
+        # one rubber, one load: the common part cancels in the ratio (the smooth lens's
+        # own entry is exact: 1 and 0)
         r = tau[:, 0] / tau[0, 0]
         rel = np.hypot(tau[:, 2] / tau[:, 0], tau[0, 2] / tau[0, 0])
         d = tau[:, 0] - tau[0, 0]
-        res.update({"ratio_to_smooth": r.tolist(), "ratio_sd": (r * rel).tolist(),
-                    "delta_tau_Pa": d.tolist(),
-                    "delta_tau_sd_Pa": np.hypot(np.hypot(tau[:, 2], tau[0, 2]),
-                                                common * d).tolist()})
+        r_sd, d_sd = r * rel, np.hypot(np.hypot(tau[:, 2], tau[0, 2]), common * d)
+        r_sd[0] = d_sd[0] = 0.0
+        res.update({"ratio_to_smooth": r.tolist(), "ratio_sd": r_sd.tolist(),
+                    "delta_tau_Pa": d.tolist(), "delta_tau_sd_Pa": d_sd.tolist()})
     return res
 
 
@@ -197,7 +224,7 @@ def load_study(series: dict) -> dict[str, Any]:
     truth's, the local law τ = τ0 + α p of the inversion and the gradient along sliding."""
     from pipeline.inversion import StressMap
 
-    pts = sorted(_ok(series), key=lambda p: p["data"]["lens"]["normal_force_N"])
+    pts = sorted(_ok(series, "load"), key=lambda p: p["data"]["lens"]["normal_force_N"])
     if not pts:
         raise InputError("the load series has no finished point")
     rows = []
@@ -211,6 +238,7 @@ def load_study(series: dict) -> dict[str, Any]:
         law = inv.get("shear_pressure_law") or {}
         t, s, _ = _tau(p)
         rows.append({"normal_force_N": float(p["data"]["lens"]["normal_force_N"]),
+                     "density_per_m2": float(p["data"]["lens"]["particle_density_per_m2"]),
                      "contact_radius_m": a, "x_m": st.x_m.tolist(),
                      "tau_Pa": (-st.shear_x_Pa[iy]).tolist(),
                      "tau_sd_Pa": st.shear_x_sd_Pa[iy].tolist(),
@@ -227,19 +255,19 @@ def load_study(series: dict) -> dict[str, Any]:
 def velocity_study(series: dict) -> dict[str, Any]:
     """τ̄(v) of the smooth and the rough lens, Δτ(v), and their slopes in ln v."""
     by = {}
-    for p in _ok(series):
+    for p in _ok(series, "velocity"):
         by.setdefault(float(p["data"]["lens"]["particle_density_per_m2"]), []).append(p)
     if 0.0 not in by or len(by) != 2:
         raise InputError("the velocity series needs a smooth lens (density 0) and one rough "
                          f"lens; it has densities {sorted(by)}")
     rough_phi = max(by)
-    res: dict[str, Any] = {"rough_density_per_m2": rough_phi}
+    res: dict[str, Any] = {"rough_density_per_m2": rough_phi, "normal_force_N": sorted(
+        {float(p["data"]["lens"]["normal_force_N"]) for q in by.values() for p in q})}
     for key, phi in (("smooth", 0.0), ("rough", rough_phi)):
         pts = sorted(by[phi], key=lambda p: p["data"]["sliding"]["velocity_m_s"])
         v = np.array([p["data"]["sliding"]["velocity_m_s"] for p in pts])
-        tau = np.array([_tau(p) for p in pts])
-        fit = fit_line(np.log(v), tau[:, 0], tau[:, 2]) if v.size >= 2 else None
-        common = _common(tau)
+        tau, common = _taus(pts)
+        fit = _fit("velocity", np.log(v), tau[:, 0], tau[:, 2]) if v.size >= 2 else None
         res[key] = {"velocity_m_s": v.tolist(), "tau_mean_Pa": tau[:, 0].tolist(),
                     "tau_mean_sd_Pa": tau[:, 1].tolist(),
                     "tau_mean_independent_sd_Pa": tau[:, 2].tolist(),
@@ -257,7 +285,7 @@ def velocity_study(series: dict) -> dict[str, Any]:
                        np.array(res["smooth"]["tau_mean_independent_sd_Pa"])[i])
         c = max(res["rough"]["common_relative_sd"], res["smooth"]["common_relative_sd"])
         dt = np.array(res["rough"]["truth_Pa"])[j] - np.array(res["smooth"]["truth_Pa"])[i]
-        fit = fit_line(np.log(common), d, ind)
+        fit = _fit("velocity", np.log(common), d, ind)
         res["difference"] = {"velocity_m_s": common, "delta_tau_Pa": d.tolist(),
                              "delta_tau_sd_Pa": np.hypot(ind, c * d).tolist(),
                              "truth_Pa": dt.tolist(), "per_ln_v_Pa": fit.slope,
@@ -310,9 +338,16 @@ def verdicts(den: dict, load: dict, vel: dict, model_slope_N: float | None) -> l
 
 
 def _recovered(value: float, sd: float, truth: float) -> str:
-    z = (value - truth) / sd if sd > 0 else math.inf
+    if not sd > 0:
+        return "equal to the truth (no error estimate)" if value == truth else \
+            "no error estimate to judge by"
+    z = (value - truth) / sd
     return (f"recovered: {z:+.1f} sd from the truth" if abs(z) <= 2 else
             f"not recovered: {z:+.1f} sd from the truth")
+
+
+def _list(values, scale: float = 1.0) -> str:
+    return ", ".join(f"{v * scale:g}" for v in values)
 
 
 def draw(out: Path, den: dict, load: dict, vel: dict, series: dict, preset: str,
@@ -343,7 +378,8 @@ def draw(out: Path, den: dict, load: dict, vel: dict, series: dict, preset: str,
                 label=f"τ_a + model τ_v (partial contact): {model['slope_N']:.2g} N")
     ax.set_xlabel("particle density φ (µm⁻²)")
     ax.set_ylabel("τ̄ (MPa)")
-    ax.set_title(title("density", "τ̄ against φ, v = 1 mm/s, F_N = 1.4 N"), fontsize=7)
+    ax.set_title(title("density", f"τ̄ against φ, v = {_list(den['velocity_m_s'], 1e3)} mm/s, "
+                                  f"F_N = {_list(den['normal_force_N'])} N"), fontsize=7)
     ax.legend(fontsize=6)
     fig.savefig(out / "seed_exp_density.png", dpi=120)
     plt.close(fig)
@@ -371,8 +407,9 @@ def draw(out: Path, den: dict, load: dict, vel: dict, series: dict, preset: str,
     axes[1].set_xlabel("x / a (along sliding)")
     axes[1].set_ylabel("p (MPa)")
     axes[1].legend(fontsize=6)
-    fig.suptitle(title("load", "profiles through the centre on the 29.5 µm⁻² lens"),
-                 fontsize=7)
+    lenses = sorted({L["density_per_m2"] for L in load["loads"]})
+    fig.suptitle(title("load", f"profiles through the centre, lens "
+                               f"{_list(lenses, 1e-12)} µm⁻²"), fontsize=7)
     fig.savefig(out / "seed_exp_profiles.png", dpi=120)
     plt.close(fig)
 
@@ -395,11 +432,112 @@ def draw(out: Path, den: dict, load: dict, vel: dict, series: dict, preset: str,
     ax.set_xscale("log")
     ax.set_xlabel("v (mm/s)")
     ax.set_ylabel("τ̄ (MPa), ±2 sd; dotted: truth")
-    ax.set_title(title("velocity", "τ̄(v), F_N = 1.4 N"), fontsize=7)
+    ax.set_title(title("velocity", f"τ̄(v), F_N = {_list(vel['normal_force_N'])} N"),
+                 fontsize=7)
     ax.legend(fontsize=6)
     fig.savefig(out / "seed_exp_velocity.png", dpi=120)
     plt.close(fig)
     return ["seed_exp_density.png", "seed_exp_profiles.png", "seed_exp_velocity.png"]
+
+
+def _lens(p: dict) -> float:
+    return float(p["data"]["lens"]["particle_density_per_m2"])
+
+
+def _speed(p: dict) -> float:
+    return float(p["data"]["sliding"]["velocity_m_s"])
+
+
+def comparison_runs(experiments: dict[str, dict]) -> tuple[list[dict], list[dict]]:
+    """The smooth and rough points a comparison takes from the series.
+
+    τ_a: the density series' smooth run first (:func:`pipeline.compare.compare` takes the
+    density slope at the first smooth run's speed), then the velocity series' smooth runs at
+    the other speeds; rough: the density series' lenses, then the velocity series'.
+
+    Raises
+    ------
+    InputError
+        The density series has no smooth lens (φ = 0).
+    """
+    den = _ok(experiments["density"], "density")
+    vel = _ok(experiments["velocity"], "velocity")
+    first = [p for p in den if _lens(p) == 0.0]
+    if not first:
+        raise InputError("the comparison needs the density series' smooth lens (φ = 0)")
+    smooth = first[:1] + sorted((p for p in vel if _lens(p) == 0.0
+                                 and _speed(p) != _speed(first[0])), key=_speed)
+    rough = [p for p in den if _lens(p) > 0] + [p for p in vel if _lens(p) > 0]
+    return smooth, rough
+
+
+def compare_with_model(experiments: dict[str, dict], study, folder: str | Path) -> dict:
+    """The paper's comparison on the series: :func:`pipeline.compare.compare` of the smooth
+    runs (τ_a(v): the density series' smooth run first, so that the density slope is taken at
+    its speed, then the velocity series' at the other speeds)
+    against the rough runs of the density and velocity series, with the ``study``'s caps,
+    material, preset and placements in *partial contact* (the state the paper compares in).
+
+    Writes ``contact.toml``, ``material.csv`` and ``compare.toml`` (absolute run paths) and
+    the comparison's outputs (``compare.json``, ``compare.csv``, ``compare.png``) into
+    ``folder``; returns the comparison's summary with its wall time.
+    """
+    import json
+
+    from pipeline.compare import compare
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    study.material.save_csv(folder / "material.csv")
+    nu = float(study.material.poisson_ratio)
+    smooth, rough = comparison_runs(experiments)
+    # the series' own modulus: where the model's relaxed one differs, compare says so
+    E = float(smooth[0]["data"]["substrate"]["youngs_modulus_Pa"])
+    (folder / "contact.toml").write_text(
+        "# The asperity model of the comparison: the seed-figures study's caps, material and\n"
+        "# preset, in partial contact (the rubber may touch the base plane), as the paper\n"
+        "# compares.\n"
+        f'[scene]\nname = "seed_partial_contact"\nseed = 1\npreset = "{study.preset}"\n'
+        'effects = ["viscoelastic", "asperity_interaction", "base_plane_contact"]\n\n'
+        f"[sliding]\nvelocity_m_s = {float(study.velocity_m_s)!r}\n\n"
+        f"[substrate]\nyoungs_modulus_Pa = {E!r}\npoisson_ratio = {nu!r}\n\n"
+        '[material]\nfile = "material.csv"\n\n'
+        f'[surface]\nkind = "asperities"\ndensity_per_m2 = 30e12\n'
+        f"cap_radius_m = {float(study.cap_radius_m)!r}\nheight_m = {float(study.height_m)!r}\n"
+        f"height_sd_m = {float(study.height_sd_m)!r}\n\n"
+        f"[contact]\nmean_pressure_Pa = 0.3e6\nwindow_m = {float(study.window_m)!r}\n",
+        encoding="utf-8")
+
+    (folder / "compare.toml").write_text(
+        '[compare]\nname = "seed_series"\n'
+        f"smooth = {json.dumps([p['folder'] for p in smooth])}\n"
+        f"rough = {json.dumps([p['folder'] for p in rough])}\n"
+        f"densities_per_m2 = {json.dumps([_lens(p) for p in rough])}\n"
+        f'contact = "contact.toml"\nplacements = {study.placements}\n', encoding="utf-8")
+    t0 = time.perf_counter()
+    res = compare(folder / "compare.toml", folder)
+    res["wall_time_s"] = time.perf_counter() - t0
+    return res
+
+
+def comparison_verdicts(cmp: dict) -> list[dict]:
+    """The comparison's model-to-experiment numbers, as the paper states them."""
+    rows = [{"quantity": "compare (partial contact, Hertz-averaged): model dτ/dφ over the "
+                         "measured",
+             "paper": "≈ 3", "project": f"{cmp['ratio_model_to_measured']:.3g} (model "
+                                        f"{cmp['slope_model_N']:.3g} N, measured "
+                                        f"{cmp['slope_measured_N']:.3g} N)",
+             "verdict": "the model is weaker than the (synthetic) experiment"
+                        if cmp["ratio_model_to_measured"] < 1 else "the model is stronger"}]
+    rough = [r for r in cmp["rows"] if r["density_per_m2"] > 0]
+    bad = [r for r in rough if r.get("suspended_state_valid") is False
+           or r.get("contact_converged") is False]
+    if bad:
+        rows.append({"quantity": "compare: rough runs whose model did not converge or keep "
+                                 "its state at every Hertz node",
+                     "paper": "—", "project": f"{len(bad)} of {len(rough)}",
+                     "verdict": "read those τ_v with care"})
+    return rows
 
 
 def failures(series: dict[str, dict]) -> list[str]:
@@ -414,6 +552,8 @@ def studies(series: dict[str, dict]) -> tuple[dict, dict, dict]:
         velocity_study(series["velocity"])
 
 
-__all__ = ["PAPER", "SERIES", "TRUTH_LABEL", "Line", "default_series_dir", "density_study",
+__all__ = ["SERIES", "TRUTH_LABEL", "Line", "compare_with_model", "comparison_runs",
+           "comparison_verdicts",
+           "default_series_dir", "density_study",
            "draw", "failures", "fit_line", "gradient_along_sliding", "load_study",
            "run_series", "studies", "velocity_study", "verdicts"]

@@ -224,7 +224,9 @@ def write_seed_figures(out_dir: str | Path, study: Study | None,
 
     Model figures: ``seed_suspended.png``, ``seed_partial.png`` (with the series' Δτ(φ) where
     both are drawn), ``seed_height.png``; experimental ones: ``seed_exp_density.png``,
-    ``seed_exp_profiles.png``, ``seed_exp_velocity.png``.
+    ``seed_exp_profiles.png``, ``seed_exp_velocity.png``.  With both, the series are
+    compared with the model in partial contact (:func:`pipeline.seed_experiments.
+    compare_with_model`, into ``out_dir/compare``).
     """
     from pipeline import seed_experiments as sx
     from pipeline.io import AtomicDir, dumps_json
@@ -250,7 +252,7 @@ def write_seed_figures(out_dir: str | Path, study: Study | None,
                            "suspended": {k: v for k, v in sus.items() if k != "inset"},
                            "partial": par, "height": hei})
             result["verdicts"] += verdicts(sus, par, hei)
-            md_head.append(label)
+            md_head.append(label.replace("\n", " "))
             times.append(f"suspended {sus['wall_time_s']:.0f} s, partial "
                          f"{par['wall_time_s']:.0f} s, heights {hei['wall_time_s']:.0f} s")
         if exp is not None:
@@ -260,6 +262,11 @@ def write_seed_figures(out_dir: str | Path, study: Study | None,
                     result.get("partial"))
             slope = result["partial"]["slope_N"] if "partial" in result else None
             result["verdicts"] += sx.verdicts(den, load, vel, slope)
+            if study is not None:
+                cmp = sx.compare_with_model(experiments, study, Path(out_dir) / "compare")
+                result["comparison"] = {k: v for k, v in cmp.items() if k != "rows"}
+                result["verdicts"] += sx.comparison_verdicts(cmp)
+                times.append(f"comparison {cmp['wall_time_s']:.0f} s")
             result["experiments"] = {
                 "preset": preset, "label": sx.TRUTH_LABEL, "density": den, "load": load,
                 "velocity": vel,
@@ -291,7 +298,7 @@ def _draw_model(out: Path, study: Study, sus: dict, par: dict, hei: dict,
 
     n, tol = study.grid
     label = (f"preset {study.preset} ({n}², tol {tol:g}), {study.placements} placements a "
-             f"point, caps R = {study.cap_radius_m * 1e9:.1f} nm, h = "
+             f"point,\ncaps R = {study.cap_radius_m * 1e9:.1f} nm, h = "
              f"{study.height_m * 1e9:.0f} ± {study.height_sd_m * 1e9:.0f} nm")
     fig, ax = plt.subplots(figsize=(5.5, 4.2), constrained_layout=True)
     p = np.array(sus["pressures_Pa"])

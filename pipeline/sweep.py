@@ -103,10 +103,11 @@ def load_sweep(path: str | Path, overrides: dict | None = None
     if unknown:
         raise InputError(f"{path}: [sweep] unknown key(s) {sorted(unknown)} (valid: name, base, "
                          "grid, zip, set, outputs)")
-    zipped, fixed = sw.get("zip", {}), {**sw.get("set", {}), **(overrides or {})}
-    if not isinstance(zipped, dict) or not isinstance(sw.get("set", {}), dict):
+    zipped, fixed_file = sw.get("zip", {}), sw.get("set", {})
+    if not isinstance(zipped, dict) or not isinstance(fixed_file, dict):
         raise InputError(f"{path}: [sweep.zip] and [sweep.set] must be tables of "
                          "\"TABLE.KEY\" = values")
+    fixed = {**fixed_file, **(overrides or {})}
     base = (path.parent / sw["base"]).resolve()
     if not base.is_file():
         raise InputError(f"{path}: [sweep] base: scene file not found: {base}")
@@ -123,9 +124,13 @@ def load_sweep(path: str | Path, overrides: dict | None = None
     if len(set(lengths.values())) > 1:
         raise InputError(f"{path}: [sweep.zip] lists vary together and need one length; got "
                          + ", ".join(f"{k}: {n}" for k, n in lengths.items()))
-    both = (set(keys) & set(zipped)) | ((set(keys) | set(zipped)) & set(fixed))
+    both = (set(keys) & set(zipped)) | ((set(keys) | set(zipped)) & set(fixed_file))
     if both:
         raise InputError(f"{path}: key(s) {sorted(both)} both swept and set (give each once)")
+    clash = (set(keys) | set(zipped)) & set(overrides or {})
+    if clash:
+        raise InputError(f"{path}: the sweep varies {sorted(clash)}, which the command sets "
+                         "for every point (drop them from the sweep file or from the command)")
     axes = [[dict(zip(keys, combo, strict=True))
              for combo in itertools.product(*(sw["grid"][k] for k in keys))]]
     if zipped:

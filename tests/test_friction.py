@@ -85,9 +85,10 @@ def test_contact_area_from_the_shading():
 
 
 def test_the_part_of_tau_that_is_independent_between_experiments():
-    """A plateau of 2 N with 0.01 N of white noise over 2000 samples, 1 % calibration, a
-    Hertz area (E 5 % uncertain): τ̄'s sd holds all three; its independent part only the
-    plateau's standard error, 0.01/√n relative to F, which a ratio of two runs carries."""
+    """A plateau of 2 N with 0.01 N of white noise and a load of 1.4 N with 0.02 N over 2000
+    samples, 1 % calibration, a Hertz area (E 5 % uncertain): τ̄'s sd holds all of them; its
+    independent part only the plateau's standard errors — of F, and of the load the Hertz area
+    is computed at (A ∝ N^(2/3)) — which a ratio of two runs carries."""
     from pipeline.forcelog import ForceLog
     from pipeline.friction import average_friction
     from pipeline.mechanics.hertz import hertz_sphere
@@ -95,13 +96,14 @@ def test_the_part_of_tau_that_is_independent_between_experiments():
     rng = np.random.default_rng(3)
     t = np.linspace(0.0, 20.0, 4000)
     ft = 2.0 * np.minimum(t / 2.0, 1.0) + rng.normal(0, 0.01, t.size)
-    log = ForceLog(Path("log.csv"), t, np.full(t.size, 1.4), ft, 1e-3 * t)
+    fn = 1.4 + rng.normal(0, 0.02, t.size)
+    log = ForceLog(Path("log.csv"), t, fn, ft, 1e-3 * t)
     res = average_friction(log, lens_radius_m=9.4e-3, youngs_modulus_Pa=2.4e6,
                            poisson_ratio=0.5, force_relative_sd=0.01)
     area = np.pi * hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5).radius_m ** 2
-    assert res.tau_mean_Pa == pytest.approx(2.0 / area, rel=1e-3)
+    assert res.tau_mean_Pa == pytest.approx(2.0 / area, rel=2e-3)
     n = np.sum((t >= res.window_s[0]) & (t <= res.window_s[1]))
-    expected = res.tau_mean_Pa * 0.01 / np.sqrt(n) / 2.0
+    expected = res.tau_mean_Pa * np.hypot(0.01 / 2.0, (2 / 3) * 0.02 / 1.4) / np.sqrt(n)
     assert res.tau_mean_independent_sd_Pa == pytest.approx(expected, rel=0.3)
     assert res.tau_mean_sd_Pa == pytest.approx(res.tau_mean_Pa * np.hypot(0.01, 0.033),
                                                rel=0.02)

@@ -12,6 +12,7 @@ import pytest
 
 from pipeline import seed_experiments as sx
 from pipeline.cli import main
+from pipeline.errors import InputError
 from pipeline.sweep import load_sweep
 from tests.conftest import SAMPLES
 
@@ -42,6 +43,7 @@ def _point(phi, v, tau, sd, ind, truth):
             "data": {"lens": {"particle_density_per_m2": phi, "normal_force_N": 1.4},
                      "sliding": {"velocity_m_s": v}, "synth": {"shear_stress_Pa": truth}},
             "summary": {"friction": {"tau_mean_Pa": tau, "tau_mean_sd_Pa": sd,
+                                     "area_source": "Hertz",
                                      "tau_mean_independent_sd_Pa": ind}}}
 
 
@@ -72,7 +74,7 @@ def test_a_series_common_error_cancels_in_its_ratio_and_scales_its_slope():
     assert all("not recovered" not in r["verdict"] for r in rows[:-1])
     assert "weaker" in rows[-1]["verdict"]
     # a series with one lens only is refused with what it has
-    with pytest.raises(Exception, match="smooth lens"):
+    with pytest.raises(InputError, match="smooth lens"):
         sx.velocity_study({"points": vel_pts[3:]})
 
 
@@ -115,18 +117,26 @@ def _small_series(tmp_path):
 
 
 def test_the_experimental_figures_on_a_small_series_at_draft(tmp_path, capsys):
-    """Through the whole image pipeline: the figures and the table are written, τ̄ is
-    recovered to its error bars at every point, the ratio at 29.5 µm⁻² is the truth's, a
-    rerun reuses every run, and a missing series file is an input error."""
+    """Through the whole image pipeline and the model: the figures, the comparison and the
+    table are written, τ̄ is recovered to its error bars at every point, the ratio at
+    29.5 µm⁻² is the truth's, a rerun reuses every run, and a missing series file is an input
+    error."""
     series = _small_series(tmp_path / "series")
     out = tmp_path / "fig"
-    argv = ["seed-figures", "--part", "experiments", "--series", str(series), "--out", str(out),
-            "--preset", "draft"]
+    argv = ["seed-figures", "--series", str(series), "--out", str(out), "--preset", "draft",
+            "--placements", "1"]
     assert main(argv) == 0
     for f in ("seed_exp_density.png", "seed_exp_profiles.png", "seed_exp_velocity.png",
-              "seed.json", "seed.md"):
+              "seed_partial.png", "seed.json", "seed.md", "compare/compare.json"):
         assert (out / f).stat().st_size > 0, f
-    res = json.loads((out / "seed.json").read_text())["experiments"]
+    full = json.loads((out / "seed.json").read_text())
+    # the model in partial contact against the series: the model's slope is far weaker (the
+    # gap the README explains), and the comparison's measured slope is the density series'
+    cmp = full["comparison"]
+    assert 0 < cmp["ratio_model_to_measured"] < 0.5
+    assert cmp["slope_measured_N"] == pytest.approx(full["experiments"]["density"]["slope_N"],
+                                                    rel=0.05)
+    res = full["experiments"]
     den = res["density"]
     for t, s, truth in zip(den["tau_mean_Pa"], den["tau_mean_sd_Pa"], den["truth_Pa"],
                            strict=True):
@@ -143,3 +153,36 @@ def test_the_experimental_figures_on_a_small_series_at_draft(tmp_path, capsys):
     (series / "load.toml").unlink()
     assert main(argv) == 2
     assert "load series' sweep file is missing" in capsys.readouterr().err
+
+
+def test_the_comparison_takes_the_density_series_smooth_run_first():
+    """compare takes the density slope at its first smooth run's speed: that must be the
+    density series' own smooth lens, not the slowest run of the velocity series."""
+    den = {"points": [_point(0.0, 1e-3, 4e5, 1e4, 40, 4e5),
+                      _point(29.5e12, 1e-3, 8e5, 2e4, 80, 8e5)]}
+    vel = {"points": [_point(phi, v, 4e5, 1e4, 40, 4e5) for phi in (0.0, 6.7e12)
+                      for v in (1e-5, 1e-3, 1e-4)]}
+    smooth, rough = sx.comparison_runs({"density": den, "velocity": vel})
+    assert [(sx._lens(p), sx._speed(p)) for p in smooth] == [(0.0, 1e-3), (0.0, 1e-5),
+                                                             (0.0, 1e-4)]
+    assert smooth[0] is den["points"][0]
+    assert [sx._lens(p) for p in rough] == [29.5e12] + [6.7e12] * 3
+    with pytest.raises(InputError, match="smooth lens"):
+        sx.comparison_runs({"density": {"points": den["points"][1:]}, "velocity": vel})
+
+
+def test_nothing_cancels_when_the_areas_have_different_sources():
+    """A run whose area was measured in the images shares no modulus error with a Hertz run:
+    its whole sd is its own, and so is the ratio's."""
+    pts = [_point(0.0, 1e-3, 4e5, 4e5 * 0.033, 40, 4e5),
+           _point(30e12, 1e-3, 8e5, 8e5 * 0.033, 80, 8e5)]
+    pts[1]["summary"]["friction"]["area_source"] = "images (contact shading)"
+    den = sx.density_study({"points": pts})
+    assert den["common_relative_sd"] == 0.0
+    assert den["ratio_sd"][-1] == pytest.approx(2.0 * math.hypot(0.033, 0.033), rel=1e-6)
+    assert den["ratio_sd"][0] == 0.0
+    # a point that does not state its lens is refused with the series' name
+    del pts[0]["data"]["lens"]["particle_density_per_m2"]
+    with pytest.raises(InputError, match="density series.*particle_density_per_m2"):
+        sx.density_study({"points": pts})
+    assert sx._recovered(1.0, 0.0, 1.0).startswith("equal to the truth")

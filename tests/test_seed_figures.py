@@ -12,7 +12,7 @@ def test_the_seed_figure_command_on_draft(tmp_path, capsys):
     show: τ_v grows with the pressure and with the caps' height at a fixed base, the
     partial-contact slope is positive, fits use only valid points."""
     out = tmp_path / "seed"
-    assert main(["seed-figures", "--out", str(out), "--preset", "draft",
+    assert main(["seed-figures", "--part", "model", "--out", str(out), "--preset", "draft",
                  "--placements", "1"]) == 0
     for f in ("seed_suspended.png", "seed_partial.png", "seed_height.png", "seed.json",
               "seed.md"):
@@ -32,4 +32,5 @@ def test_the_seed_figure_command_on_draft(tmp_path, capsys):
     table = (out / "seed.md").read_text()
     assert "| partial contact: dτ_v/dφ (N) | 5e-08 |" in table
     assert "partial contact" in capsys.readouterr().err
-    assert main(["seed-figures", "--out", str(tmp_path / "x"), "--placements", "0"]) == 2
+    assert main(["seed-figures", "--part", "model", "--out", str(tmp_path / "x"),
+                 "--placements", "0"]) == 2

@@ -129,3 +129,12 @@ def test_bad_zip_and_set_are_input_errors(tmp_path, extra, match):
     path.write_text(path.read_text() + extra)
     with pytest.raises(InputError, match=match):
         load_sweep(path)
+
+
+def test_a_set_that_is_not_a_table_and_a_command_override_of_a_swept_key(tmp_path):
+    path = _sweep(tmp_path, [0.1])
+    path.write_text(path.read_text().replace("[sweep.grid]", 'set = [1, 2]\n[sweep.grid]'))
+    with pytest.raises(InputError, match="must be tables"):
+        load_sweep(path)
+    with pytest.raises(InputError, match="which the command sets"):
+        load_sweep(_sweep(tmp_path, [0.1]), {"sliding.velocity_m_s": 1.0})
