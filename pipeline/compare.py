@@ -21,7 +21,10 @@ mean, and its uncertainty combines their standard error with the grid's error es
 model's τ = τ_a + τ_v is set beside the run's τ̄ = F_T/A, and Δτ = τ̄ − τ_a (the measured
 viscoelastic part) beside τ_v, and the slopes dτ/dφ of experiment
 and model (straight lines through the smooth lens at φ = 0 and the rough runs) are compared,
-as in the seed's figures.  Paths are relative to the comparison file.
+as in the seed's figures.  The measured line weighs each run by its own error
+(``tau_mean_independent_sd_Pa``); the error common to the runs — the sensor's calibration and
+the modulus behind a Hertz area — scales the slope and is added to its sd afterwards.  Paths
+are relative to the comparison file.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
     """Run the comparison described in ``path`` into ``out_dir`` (compare.json, compare.csv,
     compare.png)."""
     from pipeline.contact.model import hertz_average, run_contact
+    from pipeline.friction import series_errors
     from pipeline.scene import scene_from_dict
 
     path = Path(path)
@@ -91,9 +95,10 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                          f"{contact_path.name} is not")
     # τ_a(v): the smooth lens's τ̄ at each of its speeds (one run: the same at every speed)
     smooth_runs = [c["smooth"]] if isinstance(c["smooth"], str) else list(c["smooth"])
-    rows = []
+    rows, records = [], []  # records: each row's friction.json, for the series' errors
     for run in smooth_runs:
         sm = _friction(root / run)
+        records.append(sm)
         v_s = RunLayout(root / run).read_record()["scene"]["sliding"]["velocity_m_s"]
         rows.append({"run": str(run), "density_per_m2": 0.0, "velocity_m_s": float(v_s),
                      "tau_measured_Pa": sm["tau_mean_Pa"], "delta_tau_measured_Pa": 0.0,
@@ -118,6 +123,7 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
 
     for run, phi in zip(c["rough"], c["densities_per_m2"], strict=True):
         fr = _friction(root / run)
+        records.append(fr)
         p_mean = fr["normal_force_N"] / fr["area_m2"]
         v = RunLayout(root / run).read_record()["scene"]["sliding"]["velocity_m_s"]
         solved: list[dict] = []
@@ -169,13 +175,17 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
         same = list(range(len(rows)))
     rows_s = [rows[i] for i in same]
     phi = [r["density_per_m2"] for r in rows_s]
-    s_exp, s_exp_sd = _slope(phi, [r["tau_measured_Pa"] for r in rows_s],
-                             [r["tau_measured_sd_Pa"] for r in rows_s])
+    # weighed by each run's own error; the part common to the runs (calibration, modulus)
+    # scales the slope as a whole and is added after (pipeline.friction.series_errors)
+    tau_e, common = series_errors([records[i] for i in same])
+    s_exp, s_fit_sd = _slope(phi, tau_e[:, 0], tau_e[:, 2])
+    s_exp_sd = float(np.hypot(s_fit_sd, common * s_exp))
     s_mod, s_mod_sd = _slope(phi, [r["tau_model_Pa"] for r in rows_s],
                              [max(r["tau_v_error_Pa"], 1e-6 * abs(r["tau_model_Pa"]))
                               for r in rows_s])
     summary = {"name": c.get("name", path.stem), "tau_a_Pa": tau_a, "tau_a_sd_Pa": tau_a_sd,
                "slope_measured_N": s_exp, "slope_measured_sd_N": s_exp_sd,
+               "measured_common_relative_sd": common,
                "slope_model_N": s_mod, "slope_model_sd_N": s_mod_sd,
                "ratio_model_to_measured": s_mod / s_exp if s_exp else None, "rows": rows}
     import matplotlib

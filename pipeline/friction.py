@@ -244,6 +244,37 @@ def average_friction(force_log, *, lens_radius_m: float, youngs_modulus_Pa: floa
                            float(A_sd), source, float(tau), tau_sd, checks, warnings, tau_ind)
 
 
+def series_errors(friction_records: list[dict]) -> tuple[np.ndarray, float]:
+    """Split the sds of a series of τ̄ into each run's own part and the part common to all.
+
+    Parameters
+    ----------
+    friction_records
+        Each run's friction record (``friction.json`` or its summary): ``tau_mean_Pa``,
+        ``tau_mean_sd_Pa``, ``tau_mean_independent_sd_Pa``, ``area_source``.
+
+    Returns
+    -------
+    tau : ndarray (n, 3)
+        τ̄, its sd and its independent sd, Pa, per run.
+    common_relative_sd : float
+        The relative sd common to the runs (calibration, the modulus behind a Hertz area): it
+        scales the series as a whole, so it adds to a fitted slope as ``common × slope`` and
+        cancels in a ratio.  0 where nothing can be taken as shared — the runs' areas have
+        different sources, or a run lacks its independent part (made before it was recorded)
+        —, and then each run's whole sd is its own.
+    """
+    tau = np.array([(float(f["tau_mean_Pa"]), float(f["tau_mean_sd_Pa"]),
+                     float(f.get("tau_mean_independent_sd_Pa", np.nan)))
+                    for f in friction_records])
+    sources = {f.get("area_source") for f in friction_records}
+    if len(sources) != 1 or not np.all(np.isfinite(tau[:, 2])):
+        tau[:, 2] = tau[:, 1]
+        return tau, 0.0
+    common = np.sqrt(np.maximum(tau[:, 1] ** 2 - tau[:, 2] ** 2, 0.0)) / np.abs(tau[:, 0])
+    return tau, float(np.max(common))
+
+
 # --- the friction stage: its adapter for pipeline.run (settings, inputs, run) ---------------------
 
 
@@ -325,4 +356,5 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> FrictionSummary:
     return FrictionSummary.produced(summary)
 
 
-__all__ = ["AverageFriction", "LocalFrictionLaw", "average_friction", "shear_pressure_law"]
+__all__ = ["AverageFriction", "LocalFrictionLaw", "average_friction", "series_errors",
+           "shear_pressure_law"]

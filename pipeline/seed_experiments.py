@@ -139,27 +139,12 @@ def _ok(series: dict, name: str = "series") -> list[dict]:
     return pts
 
 
-def _tau(p: dict) -> tuple[float, float, float]:
-    """τ̄, its sd, and the part of the sd independent between the series' points."""
-    f = p["summary"]["friction"]
-    return (float(f["tau_mean_Pa"]), float(f["tau_mean_sd_Pa"]),
-            float(f.get("tau_mean_independent_sd_Pa", float("nan"))))
-
-
 def _taus(pts: list[dict]) -> tuple[np.ndarray, float]:
-    """(τ̄, sd, independent sd) of each point, and the relative sd common to them.
+    """(τ̄, sd, independent sd) of each point and their common relative sd
+    (:func:`pipeline.friction.series_errors`)."""
+    from pipeline.friction import series_errors
 
-    The common part (calibration, modulus) is shared only where every point's area has one
-    source and every point recorded its independent part; otherwise each point's whole sd is
-    taken as its own (nothing cancels).
-    """
-    tau = np.array([_tau(p) for p in pts])
-    sources = {p["summary"]["friction"].get("area_source") for p in pts}
-    if len(sources) != 1 or not np.all(np.isfinite(tau[:, 2])):
-        tau[:, 2] = tau[:, 1]
-        return tau, 0.0
-    common = np.sqrt(np.maximum(tau[:, 1] ** 2 - tau[:, 2] ** 2, 0)) / tau[:, 0]
-    return tau, float(np.max(common))
+    return series_errors([p["summary"]["friction"] for p in pts])
 
 
 def _fit(name: str, x, y, sd) -> Line:
@@ -236,7 +221,8 @@ def load_study(series: dict) -> dict[str, Any]:
         g, tau0 = gradient_along_sliding(st, a)
         syn = p["data"]["synth"]
         law = inv.get("shear_pressure_law") or {}
-        t, s, _ = _tau(p)
+        f = p["summary"]["friction"]
+        t, s = float(f["tau_mean_Pa"]), float(f["tau_mean_sd_Pa"])
         rows.append({"normal_force_N": float(p["data"]["lens"]["normal_force_N"]),
                      "density_per_m2": float(p["data"]["lens"]["particle_density_per_m2"]),
                      "contact_radius_m": a, "x_m": st.x_m.tolist(),

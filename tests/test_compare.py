@@ -51,6 +51,11 @@ def test_compare_smooth_and_rough_runs(tmp_path, capsys):
     assert s["slope_measured_N"] == pytest.approx(
         (rough["tau_measured_Pa"] - smooth["tau_measured_Pa"]) / 29.5e12, rel=1e-9)
     assert s["slope_model_N"] == pytest.approx(rough["tau_v_Pa"] / 29.5e12, rel=1e-9)
+    # the runs share the sensor's calibration and the Hertz area's modulus: that common part
+    # scales the slope; the runs' own errors (standard errors, 1e-4 of τ̄) barely add to it
+    assert 0.03 < s["measured_common_relative_sd"] < 0.04
+    assert s["slope_measured_sd_N"] == pytest.approx(
+        s["measured_common_relative_sd"] * s["slope_measured_N"], rel=0.01)
     assert (tmp_path / "out" / "compare.png").is_file()
     (tmp_path / "bad.toml").write_text(
         '[compare]\nsmooth = "nowhere"\nrough = []\ndensities_per_m2 = []\n'

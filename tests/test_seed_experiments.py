@@ -148,10 +148,11 @@ def test_the_experimental_figures_on_a_small_series_at_draft(tmp_path, capsys):
     capsys.readouterr()
     done = {f: f.stat().st_mtime_ns for f in (out / "runs").glob("*/*/points/*/point.json")}
     assert len(done) == 5
-    assert main(argv) == 0  # every point reused, none rerun
+    again = [*argv, "--part", "experiments"]
+    assert main(again) == 0  # every point reused, none rerun
     assert {f: f.stat().st_mtime_ns for f in done} == done
     (series / "load.toml").unlink()
-    assert main(argv) == 2
+    assert main(again) == 2
     assert "load series' sweep file is missing" in capsys.readouterr().err
 
 

@@ -67,6 +67,13 @@ class SolverOptions:
         A Newton set settles when a step changes at most this fraction of its points.
     newton_forcing
         The Newton systems' relative residual, at most (0.1 took 9 steps instead of 8).
+    start_iterations
+        Iterations of a Polonsky–Keer *start* (the storage-modulus contact at tol 1e-3 that
+        the active set or the Newton ladder begins from).  In partial contact on caps with
+        vertical stems it can stall: re-admitted points reset its conjugacy every step, and
+        10 000 iterations bought nothing — from the 1000th iterate (and from the 300th) the
+        active set reached the same solution bit for bit (the seed's caps at 6.7 µm⁻², 62 kPa,
+        128²: 37 s → 5.4 s).  Converging starts take 10–40 iterations.
     """
 
     dense_max: int = 1500
@@ -90,6 +97,7 @@ class SolverOptions:
     settle: float = 5e-2
     settle_change: float = 1e-3
     newton_forcing: float = 0.03
+    start_iterations: int = 1000
 
 
 DEFAULT_OPTIONS = SolverOptions()

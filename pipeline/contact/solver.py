@@ -106,7 +106,8 @@ def _half_grid(surface: Surface, kernel: Kernel, mean_pressure_Pa: float, tol: f
         return active_set(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov,
                           options=options)
     p0 = coarse_start if coarse_start is not None else \
-        polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3).pressure_Pa
+        polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=1e-3,
+                      max_iterations=options.start_iterations).pressure_Pa
     # the coarse level's own exact finish pays only where the next level is costly
     # (options.large_grid; measured in the README, "Contact model")
     fin, *_ = _newton_rescue(coarse, ck, mean_pressure_Pa, tol, max_outer, max_krylov, p0,
@@ -155,7 +156,8 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
     if not kernel.real and n % 2 == 0 and n // 2 >= options.coarse_min:
         coarse = _coarsened(surface)
         ck = Kernel(coarse, kernel.material, kernel.velocity_m_s)
-        p_c = polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=pk_tol).pressure_Pa
+        p_c = polonsky_keer(coarse, ck.symmetric(), mean_pressure_Pa, tol=pk_tol,
+                            max_iterations=options.start_iterations).pressure_Pa
         loss = loss_dominance(ck, p_c)
         if loss > options.loss_dominance:
             half = _half_grid(surface, kernel, mean_pressure_Pa, tol, options=options)
@@ -169,7 +171,7 @@ def _start(surface: Surface, kernel: Kernel, mean_pressure_Pa: float,
                     half, True
         guess = _prolonged(p_c)
     p_re = polonsky_keer(surface, kernel.symmetric(), mean_pressure_Pa, tol=pk_tol,
-                         p0=guess).pressure_Pa
+                         p0=guess, max_iterations=options.start_iterations).pressure_Pa
     newton = not kernel.real and shift < loss_dominance(kernel, p_re) <= options.loss_dominance
     return p_re, None, newton
 
