@@ -206,8 +206,10 @@ def _cmd_compare(args: argparse.Namespace) -> int:
           f"{s['slope_measured_sd_N']:.2g} N, model {s['slope_model_N']:.3g} N", file=sys.stderr)
     for r in s["rows"]:
         if r.get("contact_converged") is False:
+            where = "; ".join(f"{u['pressure_Pa'] / 1e3:.3g} kPa, seed {u['seed']}: {u['why']}"
+                              for u in r.get("contact_unconverged", []))
             print(f"warning ({r['run']}): the contact model did not converge at every Hertz "
-                  "node (see compare.json; refine [contact] grid)", file=sys.stderr)
+                  f"node ({where}; refine [contact] grid)", file=sys.stderr)
         if r.get("suspended_state_valid") is False:
             print(f"warning ({r['run']}): the rubber sinks through the base plane between the "
                   "caps: the suspended state modelled does not hold at this pressure "

@@ -57,6 +57,24 @@ def _slope(phi, tau, sd):
     return float(coef[1]), float(np.sqrt(cov[1, 1]))
 
 
+def _unconverged(solved: list[dict]) -> list[dict]:
+    """The contact solves of one row that are not converged: pressure (Pa), seed, why."""
+    from pipeline.contact.model import RESOLVED_POINTS
+
+    out = []
+    for r in solved:
+        if r["converged"]:
+            continue
+        why = [w for w, bad in (("solver", not r["solver_converged"]),
+                                ("friction routes disagree",
+                                 not r["error_estimate"]["friction_routes_agree"]),
+                                ("contact not resolved", r["contact_points"] < RESOLVED_POINTS))
+               if bad]
+        out.append({"pressure_Pa": r["mean_pressure_Pa"], "seed": r["placement_seed"],
+                    "why": ", ".join(why)})
+    return out
+
+
 def compare(path: str | Path, out_dir: str | Path) -> dict:
     """Run the comparison described in ``path`` into ``out_dir`` (compare.json, compare.csv,
     compare.png)."""
@@ -136,9 +154,10 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                 data["surface"]["density_per_m2"] = float(phi)
                 data["contact"]["mean_pressure_Pa"] = float(p)
                 data["sliding"]["velocity_m_s"] = float(v)  # the run's own speed
-                data.setdefault("scene", {})["seed"] = int(base["scene"].get("seed", 0)) + k
+                seed = int(base["scene"].get("seed", 0)) + k
+                data.setdefault("scene", {})["seed"] = seed
                 rec = run_contact(scene_from_dict(data, contact_path)).record
-                solved.append(rec)
+                solved.append({**rec, "placement_seed": seed})
                 taus.append(rec["tau_v_Pa"])
             return float(np.mean(taus))
 
@@ -168,7 +187,8 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                      "suspended_state_valid": all(r.get("suspended_state_valid") is not False
                                                   for r in solved),
                      "tau_model_Pa": tau_a_at(v)[0] + tv,
-                     "contact_converged": all(r["converged"] for r in solved)})
+                     "contact_converged": all(r["converged"] for r in solved),
+                     "contact_unconverged": _unconverged(solved)})
     # the density slope is taken over runs at the smooth run's speed when speeds differ
     same = [i for i, r in enumerate(rows) if r["velocity_m_s"] == rows[0]["velocity_m_s"]]
     if len(same) < 2:
