@@ -96,7 +96,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("synth", "pipeline.synth", lambda s: s.synth is not None),
     Stage("detect", "pipeline.imaging.markers", _images),
     Stage("displacement", "pipeline.displacement", _images),
-    Stage("invert", "pipeline.inversion", _images),
+    Stage("invert", "pipeline.inversion.stage", _images),
     Stage("friction", "pipeline.friction", _images),
     Stage("contact", "pipeline.contact.model", lambda s: s.contact is not None),
 )

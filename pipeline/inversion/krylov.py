@@ -1,0 +1,230 @@
+"""Tikhonov regularisation by hybrid Golub–Kahan bidiagonalisation: one Krylov basis serves every
+λ, chosen on the small projected problem (the discrepancy principle, GCV where it cannot be met),
+and the same basis gives the posterior covariance.  :func:`choose_lambda` is the one λ rule of
+every inversion path (Krylov and Fourier)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize
+
+
+@dataclass(frozen=True)
+class KrylovTikhonov:
+    """Result of :func:`krylov_tikhonov`.
+
+    Attributes
+    ----------
+    x
+        Solution at the chosen λ.
+    lam
+        λ (absolute: the penalty is λ‖x‖²).
+    rule
+        ``"given"``, ``"discrepancy"`` or ``"gcv"`` (discrepancy unattainable).
+    residual2
+        ‖A x − b‖².
+    iterations
+        Golub–Kahan steps (each one A and one Aᵀ product).
+    converged
+        Whether the relative change of x between two checks fell below the tolerance.
+    s_max
+        Largest singular value of A seen (λ / s_max² is the scale-free weight).
+    posterior_var
+        diag((AᵀA + λI)⁻¹) (``None`` unless asked for).
+    """
+
+    x: NDArray
+    lam: float
+    rule: str
+    residual2: float
+    iterations: int
+    converged: bool
+    s_max: float
+    posterior_var: NDArray | None = None
+    basis: tuple[NDArray, NDArray] | None = None  # (W = Qᵀ V_kᵀ, s): for covariance()
+
+    def covariance(self, L: NDArray) -> NDArray:
+        """L C Lᵀ for the rows of L (r × n), with C ≈ (AᵀA + λI)⁻¹ from the Krylov basis:
+        the posterior covariance of r linear functionals of x."""
+        if self.basis is None:
+            raise ValueError("no Krylov basis kept")
+        W, s = self.basis
+        WL = W @ L.T
+        d = s * s / (self.lam * (s * s + self.lam))
+        return L @ L.T / self.lam - WL.T @ (d[:, None] * WL)
+
+
+def _projected(B: NDArray, beta0: float):
+    P, s, Qt = np.linalg.svd(B, full_matrices=False)
+    g = beta0 * P[0]
+    floor = max(beta0**2 - float(g @ g), 0.0)  # the part of b outside the Krylov range
+    return s, Qt, g, floor
+
+
+def _residual2(lam: float, s: NDArray, g: NDArray, floor: float) -> float:
+    return float(np.sum((lam / (s * s + lam) * g) ** 2) + floor)
+
+
+def choose_lambda(misfit: Callable[[float], float], gcv: Callable[[float], float],
+                  target: float | None, log_lo: float, log_hi: float, *,
+                  misfit_hi: float | None = None, grid_points: int = 181,
+                  xtol: float = 1e-4) -> tuple[float, str]:
+    """The regularisation weight λ: Morozov's discrepancy principle where it can be met,
+    else generalised cross-validation — one rule for every inversion path.
+
+    Parameters
+    ----------
+    misfit, gcv
+        The squared data misfit and the GCV function of ln λ.
+    target
+        The misfit the noise predicts (n σ²); ``None``: GCV.
+    log_lo, log_hi
+        The range of ln λ searched.
+    misfit_hi
+        The misfit at the strongest regularisation (default ``misfit(log_hi)``): the
+        discrepancy is attainable when misfit(lo) < target < misfit_hi.
+    grid_points, xtol
+        GCV's coarse grid over the range (then a bounded refinement between the grid
+        neighbours of its minimum, to 1e-3 in ln λ), and the discrepancy root's tolerance in
+        ln λ.
+
+    Returns
+    -------
+    lam, rule
+        λ and ``"discrepancy"`` or ``"gcv"``.
+    """
+    hi_value = misfit(log_hi) if misfit_hi is None else misfit_hi
+    if target is not None and misfit(log_lo) < target < hi_value:
+        root = optimize.brentq(lambda ll: np.log(misfit(ll) / target), log_lo, log_hi,
+                               xtol=xtol)
+        return float(np.exp(root)), "discrepancy"
+    grid = np.linspace(log_lo, log_hi, grid_points)
+    i = int(np.argmin([gcv(v) for v in grid]))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    res = optimize.minimize_scalar(gcv, bounds=(a, b), method="bounded",
+                                   options={"xatol": 1e-3})
+    return float(np.exp(res.x)), "gcv"
+
+
+def _choose_lambda(s: NDArray, g: NDArray, floor: float, beta0: float, target: float | None,
+                   m: int) -> tuple[float, str]:
+    """λ on the projected problem (:func:`choose_lambda`; the misfit at λ → ∞ is β0²)."""
+    s2max = float(s[0] ** 2)
+
+    def misfit(ll):
+        return _residual2(np.exp(ll), s, g, floor)
+
+    def gcv(ll):
+        lam = np.exp(ll)
+        dof = m - np.sum(s * s / (s * s + lam))
+        return _residual2(lam, s, g, floor) / max(dof, 1e-12) ** 2
+
+    return choose_lambda(misfit, gcv, target, np.log(1e-14 * s2max), np.log(1e4 * s2max),
+                         misfit_hi=beta0**2)
+
+
+def _reorthogonalise(w: NDArray, Q: NDArray) -> NDArray:
+    """w minus its components on the orthonormal rows of Q: Gram–Schmidt, repeated once when
+    cancellation took more than half the norm ("twice is enough", Kahan–Parlett)."""
+    norm0 = np.linalg.norm(w)
+    w = w - Q.T @ (Q @ w)
+    if np.linalg.norm(w) < 0.7 * norm0:
+        w = w - Q.T @ (Q @ w)
+    return w
+
+
+def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDArray], NDArray],
+                    b: NDArray, n: int, *, lam: float | None = None,
+                    target: float | None = None, tol: float = 1e-3,
+                    max_iterations: int = 600, check_every: int = 10,
+                    posterior: bool = False) -> KrylovTikhonov:
+    """min ‖A x − b‖² + λ‖x‖² by Golub–Kahan bidiagonalisation (hybrid LSQR).
+
+    Parameters
+    ----------
+    matvec, rmatvec
+        x ↦ A x and y ↦ Aᵀ y.
+    b
+        Data (already weighted: the noise is unit).
+    n
+        Number of unknowns.
+    lam
+        A fixed, scale-free λ / s_max²; ``None`` chooses λ on the projected problem at every
+        check.
+    target
+        Discrepancy target for ‖A x − b‖² (the number of data); ``None``: GCV.
+    tol
+        Stop when ‖x_k − x_{k−check}‖ ≤ tol ‖x_k‖ (and λ has settled).
+    max_iterations, check_every
+        Iteration cap and how often the projected problem is solved.
+    posterior
+        Also return diag((AᵀA + λI)⁻¹) from the Krylov basis.
+    """
+    m = b.size
+    beta0 = float(np.linalg.norm(b))
+    if beta0 == 0.0:
+        return KrylovTikhonov(np.zeros(n), 0.0, "zero data", 0.0, 0,
+                              True, 0.0, np.full(n, np.inf) if posterior else None)
+    kmax = int(min(max_iterations, n, m))
+    U = np.empty((kmax + 1, m))
+    V = np.empty((kmax, n))
+    alpha = np.zeros(kmax)
+    beta = np.zeros(kmax + 1)
+    U[0] = b / beta0
+    v = rmatvec(U[0])
+    alpha[0] = np.linalg.norm(v)
+    V[0] = v / alpha[0]
+    def projected(k):
+        B = np.zeros((k + 1, k))
+        B[np.arange(k), np.arange(k)] = alpha[:k]
+        B[np.arange(1, k + 1), np.arange(k)] = beta[1:k + 1]
+        s, Qt, g, floor = _projected(B, beta0)
+        if lam is None:
+            lam_k, rule = _choose_lambda(s, g, floor, beta0, target, m)
+        else:  # scale-free: relative to the largest singular value, which settles first
+            lam_k, rule = lam * float(s[0]) ** 2, "given"
+        y = Qt.T @ (s * g / (s * s + lam_k))
+        return V[:k].T @ y, lam_k, rule, _residual2(lam_k, s, g, floor), s, Qt
+
+    x_prev, lam_prev = None, None
+    converged = False
+    k = 0
+    while True:
+        k += 1
+        u = _reorthogonalise(matvec(V[k - 1]) - alpha[k - 1] * U[k - 1], U[:k])
+        beta[k] = np.linalg.norm(u)
+        breakdown = beta[k] <= 1e-13 * beta0  # b lies in the Krylov range: exact
+        if not breakdown:
+            U[k] = u / beta[k]
+        if k % check_every == 0 or breakdown or k == kmax:
+            result = projected(k)
+            x, lam_k = result[0], result[1]
+            if x_prev is not None:
+                dx = np.linalg.norm(x - x_prev) / max(np.linalg.norm(x), 1e-300)
+                settled = abs(np.log(lam_k / lam_prev)) < 0.05
+                converged = dx <= tol and settled
+            x_prev, lam_prev = x, lam_k
+            if converged or breakdown or k == kmax:
+                converged = converged or breakdown
+                break
+        v = _reorthogonalise(rmatvec(U[k]) - beta[k] * V[k - 1], V[:k])
+        alpha[k] = np.linalg.norm(v)
+        if alpha[k] <= 1e-13 * alpha[0]:  # Aᵀ r vanishes: the Krylov space is exact
+            result, converged = projected(k), True
+            break
+        V[k] = v / alpha[k]
+    x, lam_k, rule, r2, s, Qt = result
+    var, basis = None, None
+    if posterior:
+        # C ≈ V Q diag(1/(s²+λ)) Qᵀ Vᵀ + (I − V Vᵀ)/λ
+        W = Qt @ V[:k]
+        var = 1.0 / lam_k - ((s * s / (lam_k * (s * s + lam_k)))[:, None] * W * W).sum(axis=0)
+        var = np.clip(var, 0.0, None)
+        basis = (W, s)
+    return KrylovTikhonov(x=x, lam=float(lam_k), rule=rule, residual2=float(r2), iterations=k,
+                          converged=bool(converged), s_max=float(s[0]), posterior_var=var,
+                          basis=basis)

@@ -1,0 +1,221 @@
+"""The stress maps and their files: pressure from the lens, then shear from the lateral field
+(:func:`invert_displacement`), into a :class:`StressMap` (``stress.npz`` + ``inversion.json``)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import InputError
+from pipeline.friction import shear_pressure_law
+from pipeline.inversion.fourier import fourier_shear
+from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
+from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
+from pipeline.inversion.shear import _data_mask, invert_shear
+from pipeline.records import column, load_record, save_record
+
+# χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
+# 1 when the σ are right, GCV near 1 when they are roughly right.
+CHI2_FAR = 3.0
+
+
+@dataclass(frozen=True)
+class StressMap:
+    """Shear and pressure maps on the traction grid, SI (the ``stress.npz`` contents).
+
+    Shear is the traction the lens exerts on the rubber: negative ``shear_x_Pa`` for rubber
+    sliding towards +x.  ``info`` holds what run.json records: λ and its rule, χ², iterations,
+    convergence, times, forces and warnings (``inversion.json``, not the npz).
+    """
+
+    x_m: NDArray = column("m", "traction cell centres along x (sliding)", "x_m")
+    y_m: NDArray = column("m", "traction cell centres along y", "y_m")
+    shear_x_Pa: NDArray = column("Pa", "shear traction of the lens on the rubber along x",
+                                 "y_m,x_m")
+    shear_y_Pa: NDArray = column("Pa", "shear traction along y", "y_m,x_m")
+    pressure_Pa: NDArray = column("Pa", "contact pressure (compressive positive)", "y_m,x_m")
+    shear_x_sd_Pa: NDArray = column("Pa", "posterior standard deviation of shear_x_Pa",
+                                    "y_m,x_m")
+    shear_y_sd_Pa: NDArray = column("Pa", "posterior standard deviation of shear_y_Pa",
+                                    "y_m,x_m")
+    contact_mask: NDArray = column("", "cells inside the contact", "y_m,x_m", kind="bool")
+    support_mask: NDArray = column("", "cells where traction was solved for (the contact "
+                                   "and its margin); the covariance's cell order", "y_m,x_m",
+                                   kind="bool")
+    info: dict = field(default_factory=dict)
+
+    def save(self, path, effects: list | None = None) -> None:
+        """Write ``stress.npz`` (deterministic, atomic; each column described in the file)."""
+        save_record(self, path, effects=effects or [])
+
+    def write(self, folder, effects: list | None = None) -> list[str]:
+        """Publish ``stress.npz`` and ``inversion.json`` (the info) into ``folder`` together
+        (atomic: both or neither); returns their names."""
+        from pipeline.io import AtomicDir, dumps_json
+
+        with AtomicDir(folder) as tmp:
+            self.save(tmp.path("stress.npz"), effects=effects)
+            with open(tmp.path("inversion.json"), "w", encoding="utf-8") as f:
+                f.write(dumps_json({**self.info, "effects": effects or []}))
+        return ["stress.npz", "inversion.json"]
+
+    @classmethod
+    def load(cls, path) -> StressMap:
+        """Read ``stress.npz``; InputError for a missing column, a bad array, or a map that
+        is not finite where traction was solved for."""
+        d = load_record(cls, path)
+        for k in ("shear_x_Pa", "shear_y_Pa", "pressure_Pa", "shear_x_sd_Pa", "shear_y_sd_Pa"):
+            bad = ~np.isfinite(d[k][d["support_mask"]])
+            if bad.any():
+                raise InputError(f"{path}: {k} is not finite in {int(bad.sum())} cells of the "
+                                 "support (a stress map holds numbers where it was solved)")
+        return cls(**d)
+
+
+def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
+                        sigma_m: NDArray, *, lens_radius_m: float, normal_force_N: float,
+                        youngs_modulus_Pa: float, poisson_ratio: float,
+                        contact_radius_m: float, margin_m: float = 100e-6, factor: int = 2,
+                        method: str = "krylov", thickness_m: float | None = None,
+                        friction_force_N: tuple[float | None, float | None] | None = None,
+                        friction_force_sd_N: float = 0.01, tol: float = 1e-3,
+                        max_iterations: int = 600) -> StressMap:
+    """Pressure from the lens, then shear from the lateral field: the stress maps.
+
+    1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
+       :func:`pressure_from_lens` with the measured load, on the traction grid.
+    2. The lateral displacement that pressure causes (zero on an incompressible half-space,
+       not on a finite layer or a compressible rubber) is subtracted from the field.
+    3. Shear on the contact plus ``margin_m``: :func:`invert_shear` (``method="krylov"``,
+       aperiodic, with posterior sd) or :func:`fourier_shear` (``"fourier"``, the draft).
+
+    Parameters
+    ----------
+    x_m, y_m, ux_m, uy_m, sigma_m
+        The displacement field (``displacement.npz``), m.
+    lens_radius_m, normal_force_N
+        Lens radius (m) and load (N).
+    youngs_modulus_Pa, poisson_ratio, thickness_m
+        The rubber; ``thickness_m`` for a bonded layer, ``None`` for a half-space.
+    contact_radius_m, margin_m
+        Contact radius and the margin of the traction support beyond it, m.
+    factor
+        Traction cell size in displacement cells.
+    friction_force_N, friction_force_sd_N
+        The force log's (F_x, F_y) on the rubber and its uncertainty, N; ``None``: free.
+    tol, max_iterations
+        Stopping rule of the Krylov solve.
+
+    Raises
+    ------
+    InputError
+        A field of NaNs, an empty contact, a non-positive load.
+    """
+    t0 = time.perf_counter()
+    if method not in ("krylov", "fourier"):
+        raise ValueError(f"method must be 'krylov' or 'fourier', got {method!r}")
+    if not _data_mask(ux_m, uy_m, sigma_m).any():
+        raise InputError("the displacement field has no cell with data (all NaN)")
+    xc, yc = traction_grid(x_m, y_m, factor)
+    contact = contact_support(xc, yc, contact_radius_m, 0.0)
+    support = contact_support(xc, yc, contact_radius_m, margin_m)
+    if not contact.any():
+        raise InputError(f"no grid cell lies inside the contact radius {contact_radius_m:g} m")
+    warnings = []
+    if support[0].any() or support[-1].any() or support[:, 0].any() or support[:, -1].any():
+        warnings.append("the contact (plus margin) touches the edge of the field: tractions "
+                        "there are poorly constrained and the friction force may be biased")
+    pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
+                              youngs_modulus_Pa, poisson_ratio, thickness_m=thickness_m)
+    if pres.min_pressure_Pa < 0:
+        warnings.append(f"negative pressure ({pres.min_pressure_Pa:.3g} Pa) at the contact edge:"
+                        " the contact radius is larger than the lens can press with this load")
+    coupled = thickness_m is not None or poisson_ratio < 0.5
+    info: dict = {"method": method, "traction_cell_m": float(xc[1] - xc[0]),
+                  "operator": "half-space" if thickness_m is None
+                  else f"bonded layer h={thickness_m:g} m",
+                  "pressure_shear_coupling": coupled}
+    if method == "krylov":
+        t1 = time.perf_counter()
+        op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
+                           thickness_m)
+        info["operator_build_s"] = time.perf_counter() - t1
+        ux0, uy0 = ux_m, uy_m
+        # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and the
+        # shear moves it vertically, so pressure and shear are solved in turn; the coupling is
+        # weak (∝ 1 − 2ν, or through the layer's base): on a 3 mm layer at ν = 0.45 the second
+        # pass changes the shear by 1e-5 of its norm
+        for _ in range(2 if coupled else 1):
+            if coupled:
+                fp = op.from_pressure(pres.pressure_Pa[support])
+                ux_m, uy_m = ux0 - fp[0], uy0 - fp[1]
+            sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N, friction_force_sd_N,
+                              tol=tol, max_iterations=max_iterations)
+            if coupled:
+                uz = _uz_from_shear(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, youngs_modulus_Pa,
+                                    poisson_ratio, thickness_m)
+                pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
+                                          youngs_modulus_Pa, poisson_ratio,
+                                          thickness_m=thickness_m, uz_other_m=uz)
+        if not sh.converged:
+            warnings.append(f"the Krylov solve did not settle within {sh.iterations} "
+                            "iterations: the maps are the last iterate")
+        if sh.lam_rule == "gcv":
+            warnings.append("the discrepancy principle cannot be met with the reported "
+                            "uncertainty (σ too small or too large for this misfit): λ by GCV")
+        chi2n = sh.chi2 / sh.n_data
+        # only the high side speaks: a small χ² is also what an underdetermined fit gives
+        # (fewer data than traction cells: a tiny field), whatever the σ
+        if chi2n > CHI2_FAR:
+            warnings.append(
+                f"χ²/n = {chi2n:.3g} is far above 1: the displacement σ is too small (errors "
+                "shared along a marker's track, a lossy codec, fixed-pattern noise) or the "
+                "elastic model misses the data (a wrong modulus, finite thickness, large "
+                "strains); the maps' error bars and the friction law's z-scores are not to be "
+                "trusted")
+        info.update({"lambda": sh.lam, "lambda_rule": sh.lam_rule, "chi2": sh.chi2,
+                     "n_data": sh.n_data, "chi2_per_datum": chi2n,
+                     "iterations": sh.iterations, "converged": sh.converged,
+                     "rigid_offset_m": sh.offset_m.tolist(),
+                     "shear_wall_time_s": sh.wall_time_s})
+        tx, ty, sdx, sdy, F = (sh.shear_x_Pa, sh.shear_y_Pa, sh.shear_x_sd_Pa,
+                               sh.shear_y_sd_Pa, sh.friction_force_N)
+        law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
+                                 covariance=lambda L: sh.covariance(L), support_mask=support)
+    else:
+        if coupled:
+            cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,
+                                    thickness_m)
+            fine = [np.repeat(np.repeat(c, factor, 0), factor, 1) for c in cpl]
+            pad = [np.zeros_like(ux_m) for _ in range(2)]
+            for c in range(2):
+                pad[c][:fine[c].shape[0], :fine[c].shape[1]] = fine[c]
+            ux_m, uy_m = ux_m - pad[0], uy_m - pad[1]
+        fs = fourier_shear(x_m, y_m, ux_m, uy_m, sigma_m, support, factor, youngs_modulus_Pa,
+                           poisson_ratio, thickness_m, friction_force_N)
+        if friction_force_N is None:
+            warnings.append("draft (Fourier) shear without a force log: periodic inversions "
+                            "lose part of the net friction force")
+        info.update({"lambda": fs.lam, "lambda_rule": fs.lam_rule, "iterations": 0,
+                     "converged": True, "filled_fraction": fs.filled_fraction,
+                     "force_correction_N": fs.force_correction_N.tolist(),
+                     "shear_wall_time_s": fs.wall_time_s})
+        tx, ty, sdx, sdy, F = (fs.shear_x_Pa, fs.shear_y_Pa, fs.shear_x_sd_Pa,
+                               fs.shear_y_sd_Pa, fs.friction_force_N)
+        law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
+                                 shear_sd_Pa=sdx)
+    info.update({
+        "friction_force_N": np.asarray(F).tolist(),
+        "friction_force_constraint_N": None if friction_force_N is None
+        else list(friction_force_N),
+        "indentation_m": pres.indentation_m, "contact_radius_m": contact_radius_m,
+        "support_margin_m": margin_m, "min_pressure_Pa": pres.min_pressure_Pa,
+        "shear_pressure_law": law.to_dict(),
+        "wall_time_s": time.perf_counter() - t0, "warnings": warnings,
+    })
+    return StressMap(x_m=xc, y_m=yc, shear_x_Pa=tx, shear_y_Pa=ty,
+                     pressure_Pa=pres.pressure_Pa, shear_x_sd_Pa=sdx, shear_y_sd_Pa=sdy,
+                     contact_mask=contact, support_mask=support, info=info)

@@ -1,0 +1,178 @@
+"""The shear solve: a (possibly sparse) lateral displacement field into shear tractions on the
+support, by Krylov–Tikhonov in the standard form of a prior (:mod:`.priors`), with the force
+log's friction force as two more observations and the field's rigid offset eliminated exactly."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pipeline.errors import InputError
+from pipeline.inversion.krylov import KrylovTikhonov, krylov_tikhonov
+from pipeline.inversion.operators import ShearOperator
+
+
+@dataclass(frozen=True)
+class ShearInversion:
+    """Result of :func:`invert_shear`, on the operator's traction grid.
+
+    Attributes
+    ----------
+    x_m, y_m
+        Traction cell centres, m.
+    shear_x_Pa, shear_y_Pa
+        Tractions, 2-D [y, x], Pa (zero off the support).
+    shear_x_sd_Pa, shear_y_sd_Pa
+        Posterior standard deviations, Pa (zero off the support, where no traction is
+        allowed; NaN everywhere when not asked for).
+    offset_m
+        Fitted rigid offset (2,), m.
+    lam
+        Regularisation weight, scale-free: λ / s_max² (s_max the largest singular value of
+        the weighted operator).
+    lam_rule
+        How λ was chosen: ``given``, ``discrepancy`` or ``gcv``.
+    chi2, n_data
+        Misfit Σ((K t + c − u)/σ)² over the data and the number of data.
+    friction_force_N
+        (F_x, F_y) = Σ t dA, N.
+    iterations, converged
+        Golub–Kahan steps and whether the solution settled within the tolerance.
+    wall_time_s
+        Time of the whole inversion, s.
+    """
+
+    x_m: NDArray
+    y_m: NDArray
+    shear_x_Pa: NDArray
+    shear_y_Pa: NDArray
+    shear_x_sd_Pa: NDArray
+    shear_y_sd_Pa: NDArray
+    offset_m: NDArray
+    lam: float
+    lam_rule: str
+    chi2: float
+    n_data: int
+    friction_force_N: NDArray
+    iterations: int
+    converged: bool
+    wall_time_s: float
+    krylov: KrylovTikhonov | None = None
+
+    def covariance(self, Lx: NDArray, Ly: NDArray | None = None) -> NDArray:
+        """Posterior covariance of linear functionals Lx·t_x + Ly·t_y of the tractions, where
+        the rows of ``Lx``, ``Ly`` (r × support cells, in the support's order) weight the
+        support cells; r × r, Pa²."""
+        if self.krylov is None or self.krylov.basis is None:
+            raise ValueError("the inversion kept no posterior")
+        Ly = np.zeros_like(Lx) if Ly is None else Ly
+        return self.krylov.covariance(np.hstack([Lx, Ly]))
+
+
+def _data_mask(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> NDArray[np.bool_]:
+    return np.isfinite(ux_m) & np.isfinite(uy_m) & np.isfinite(sigma_m) & (sigma_m > 0)
+
+
+def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperator,
+                 friction_force_N: tuple[float | None, float | None] | None = None,
+                 friction_force_sd_N: float = 0.01, lam: float | None = None,
+                 tol: float = 1e-3, max_iterations: int = 600,
+                 posterior: bool = True) -> ShearInversion:
+    """Tikhonov inversion of a (possibly sparse) displacement field into shear tractions.
+
+    Parameters
+    ----------
+    ux_m, uy_m, sigma_m
+        Displacement field and its standard error on the operator's displacement grid,
+        2-D [y, x], m; NaN cells carry no data.
+    op
+        The forward operator (grids and support).
+    friction_force_N
+        Measured (F_x, F_y) acting on the rubber, N, to constrain the net traction; ``None``
+        (or a ``None`` component): not measured.
+    friction_force_sd_N
+        Its uncertainty, N.
+    lam
+        Scale-free regularisation weight λ / s_max²; ``None``: the discrepancy principle
+        (χ² = number of data − 2 offsets), GCV when that cannot be met.
+    tol
+        Relative change of the solution between checks at which the Krylov iteration stops.
+    max_iterations
+        Cap on the Golub–Kahan steps (one forward and one adjoint operator each).
+    posterior
+        Standard-deviation maps from the Krylov basis (nearly free).
+
+    Raises
+    ------
+    InputError
+        No data, or an empty support.
+    """
+    t0 = time.perf_counter()
+    data = _data_mask(ux_m, uy_m, sigma_m)
+    nd = int(data.sum())
+    if nd == 0:
+        raise InputError("the displacement field has no cell with data")
+    if op.n == 0:
+        raise InputError("the traction support is empty (no contact cell)")
+    if ux_m.shape != op.shape:
+        raise ValueError(f"field shape {ux_m.shape} does not match the operator {op.shape}")
+    n = op.n
+    sw = 1.0 / sigma_m[data]
+    q = sw / np.linalg.norm(sw)  # the weighted offset direction, eliminated exactly
+    dA = op.traction_cell_m**2
+    # rows of the force constraint: the components that were measured
+    fc = [] if friction_force_N is None else [c for c in range(2)
+                                              if friction_force_N[c] is not None]
+    has_force = bool(fc)
+    sf = 1.0 / friction_force_sd_N if has_force else 0.0
+
+    def project(r):
+        return r - q * (q @ r)
+
+    def matvec(z):
+        U = op.apply(z.reshape(2, n))
+        out = [project(sw * U[0][data]), project(sw * U[1][data])]
+        if has_force:
+            out.append(sf * dA * z.reshape(2, n).sum(axis=1)[fc])
+        return np.concatenate(out)
+
+    def rmatvec(r):
+        G = np.zeros((2, *op.shape))
+        G[0][data] = sw * project(r[:nd])
+        G[1][data] = sw * project(r[nd:2 * nd])
+        out = op.adjoint(G)
+        if has_force:
+            out[fc] += (sf * dA * r[2 * nd:])[:, None]
+        return out.ravel()
+
+    b = [project(sw * ux_m[data]), project(sw * uy_m[data])]
+    if has_force:
+        b.append(sf * np.array([friction_force_N[c] for c in fc], float))
+    b = np.concatenate(b)
+    res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - 2), lam=lam,
+                          tol=tol, max_iterations=max_iterations, posterior=posterior)
+    t = res.x.reshape(2, n)
+    U = op.apply(t)
+    w = sw * sw
+    offset = np.array([np.sum(w * (ux_m[data] - U[0][data])),
+                       np.sum(w * (uy_m[data] - U[1][data]))]) / w.sum()
+    chi2 = float(np.sum(w * (U[0][data] + offset[0] - ux_m[data]) ** 2)
+                 + np.sum(w * (U[1][data] + offset[1] - uy_m[data]) ** 2))
+    shape = op.support.shape
+    tx, ty = np.zeros(shape), np.zeros(shape)
+    tx[op.support], ty[op.support] = t[0], t[1]
+    sdx, sdy = np.full(shape, np.nan), np.full(shape, np.nan)
+    if res.posterior_var is not None:
+        sd = np.sqrt(res.posterior_var).reshape(2, n)
+        sdx[:], sdy[:] = 0.0, 0.0
+        sdx[op.support], sdy[op.support] = sd[0], sd[1]
+    return ShearInversion(
+        x_m=op.x_m, y_m=op.y_m, shear_x_Pa=tx, shear_y_Pa=ty, shear_x_sd_Pa=sdx,
+        shear_y_sd_Pa=sdy, offset_m=offset, lam=res.lam / max(res.s_max, 1e-300) ** 2,
+        lam_rule=res.rule,
+        chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
+        iterations=res.iterations, converged=res.converged,
+        wall_time_s=time.perf_counter() - t0, krylov=res)

@@ -1,0 +1,246 @@
+"""The ``invert`` stage: a scene's displacement field (and force log) into its stress maps — the
+measured load, the plausibility checks, and the adapter :mod:`pipeline.run` calls."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from pipeline.errors import InputError
+from pipeline.inversion.maps import StressMap, invert_displacement
+from pipeline.presets import PRESETS
+from pipeline.records import StageSummary, columns
+
+
+def memory_estimate(scene):
+    """Peak working memory of :func:`invert_scene`, from the scene alone (an
+    :class:`~pipeline.budget.Estimate`).
+
+    The traction grid covers the camera field at the preset's cell (``[displacement]
+    grid_m`` × factor); the cell kernel holds 9 components per offset of that grid and the
+    FFT operator its transforms (counted as in the synthesis, 250 B per offset); with
+    ``finite_thickness`` the Hankel table grows as the field over the thickness.
+    """
+    import math
+
+    from pipeline.budget import Estimate
+    from pipeline.synth import HANKEL_BYTES, OFFSET_BYTES
+
+    cam, sub = scene.camera, scene.substrate
+    cell = scene.displacement.grid_m * PRESETS[scene.info.preset].traction_factor
+    nx = cam.width_px * cam.pixel_size_m / cell
+    ny = cam.height_px * cam.pixel_size_m / cell
+    parts = {"kernel": (2 * nx) * (2 * ny) * OFFSET_BYTES}
+    driver = (f"[displacement] grid_m = {scene.displacement.grid_m:g} over a field of "
+              f"{cam.width_px} × {cam.height_px} px")
+    if scene.has("finite_thickness"):
+        r_max = math.hypot(nx, ny) * cell
+        parts["hankel"] = max(2001.0, 200.0 * r_max / sub.thickness_m) * HANKEL_BYTES
+        if parts["hankel"] > parts["kernel"]:
+            driver = (f"[substrate] thickness_m = {sub.thickness_m:g} with finite_thickness "
+                      f"(a field of {r_max:.3g} m over the layer)")
+    return Estimate("invert", max(parts.values()), driver)
+
+
+@dataclass(frozen=True)
+class MeasuredLoad:
+    """Forces the inversion uses: the normal load and the friction force on the rubber.
+
+    ``source`` says where they come from: ``force log`` (the steady plateau) or ``scene``
+    (``[lens] normal_force_N``; no friction force)."""
+
+    normal_force_N: float
+    friction_force_N: float | None
+    friction_force_sd_N: float | None
+    source: str
+    window_s: tuple[float, float] | None = None
+    warning: str | None = None
+
+
+def measured_load(force_log, scene_normal_force_N: float, steady_tolerance: float,
+                  relative_sd: float) -> MeasuredLoad:
+    """The loads of steady sliding from a force log (or the scene's load without one).
+
+    The friction force acting on the rubber is −F_T x̂ (the rubber moves towards +x); its
+    uncertainty combines the standard error of the plateau mean and a relative calibration
+    uncertainty.
+    """
+    from pipeline.forcelog import steady_forces
+
+    if force_log is None:
+        return MeasuredLoad(scene_normal_force_N, None, None, "scene")
+    f = steady_forces(force_log, steady_tolerance, relative_sd)
+    if not f.normal_force_N > 0:
+        raise InputError(f"{force_log.path}: the normal force over steady sliding is "
+                         f"{f.normal_force_N:g} N; expected a positive load")
+    return MeasuredLoad(f.normal_force_N, -f.tangential_force_N, f.tangential_force_sd_N,
+                        "force log", f.window_s, f.warning)
+
+
+def invert_scene(scene, field, force_log=None,
+                 field_source: str = "displacement field") -> StressMap:
+    """The ``invert`` stage: a scene's displacement field into its stress maps.
+
+    Parameters
+    ----------
+    scene : pipeline.scene.Scene
+        Lens, rubber, effects (``finite_thickness`` selects the bonded-layer operator), the
+        accuracy preset and the ``[inversion]`` settings.
+    field : pipeline.displacement.DisplacementField
+        The steady displacement field.
+    force_log : pipeline.forcelog.ForceLog, optional
+        The measured loads; without one the scene's normal force is used and the net shear
+        is left free.
+    field_source
+        Where the field comes from (its file), named when it is refused as implausible.
+    """
+    from pipeline.mechanics.hertz import hertz_sphere
+
+    st = scene.inversion
+    sub = scene.substrate
+    load = measured_load(force_log, scene.lens.normal_force_N,
+                         scene.displacement.steady_tolerance, st.force_relative_sd)
+    if st.contact_radius_m is not None:
+        a, a_src = st.contact_radius_m, "[inversion] contact_radius_m"
+    else:
+        a = hertz_sphere(load.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
+                         sub.poisson_ratio).radius_m
+        a_src = f"Hertz radius at {load.normal_force_N:.4g} N ({load.source})"
+    from pipeline.displacement import check_plausible
+
+    check_plausible(field, pitch_m=scene.markers.pitch_m, contact_radius_m=a,
+                    source=field_source)
+    if load.friction_force_N is not None:
+        _check_field_sign(field, a, load, field_source)
+    use_force = st.use_force_log and load.friction_force_N is not None
+    cfg = PRESETS[scene.info.preset]
+    out = invert_displacement(
+        field.x_m, field.y_m, field.ux_m, field.uy_m, field.sigma_m,
+        lens_radius_m=scene.lens.radius_m, normal_force_N=load.normal_force_N,
+        youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
+        contact_radius_m=a, margin_m=st.margin_m, factor=cfg.traction_factor,
+        method=cfg.inversion_method,
+        thickness_m=sub.thickness_m if scene.has("finite_thickness") else None,
+        friction_force_N=(load.friction_force_N, None) if use_force else None,
+        friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
+        tol=cfg.inversion_tol)
+    info = dict(out.info)
+    info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
+                 "normal_force_N": load.normal_force_N, "load_source": load.source,
+                 "steady_window_s": load.window_s,
+                 "measured_friction_force_N": load.friction_force_N,
+                 "measured_friction_force_sd_N": load.friction_force_sd_N,
+                 "force_constraint": use_force})
+    if load.warning:
+        info["warnings"] = [*info["warnings"], f"force log: {load.warning}"]
+    if load.friction_force_N is not None:
+        _check_force_balance(info, load, field_source)
+    return StressMap(**{**{k: getattr(out, k) for k in columns(StressMap)},
+                        "info": info})
+
+
+def _check_field_sign(field, contact_radius_m: float, load: MeasuredLoad,
+                      source: str) -> None:
+    """With a force log the field is measured against the stage (the rigid block), so under
+    the lens the rubber's surface is dragged along the friction force: u_x has its sign.  A
+    median u_x inside the contact of the other sign, beyond 5 median standard errors, is a
+    flipped field (an error: the maps would be the mirror of the truth)."""
+    X, Y = np.meshgrid(field.x_m, field.y_m)
+    inside = field.mask & (np.hypot(X, Y) < contact_radius_m)
+    if inside.sum() < 5:
+        return
+    ux = float(np.median(field.ux_m[inside]))
+    sd = float(np.median(field.sigma_m[inside]))
+    if ux * load.friction_force_N < 0 and abs(ux) > 5 * sd:
+        raise InputError(
+            f"{source}: inside the contact the median u_x is {ux:+.3g} m, against the force "
+            f"log's friction force on the rubber ({load.friction_force_N:+.4g} N): the field's "
+            "sign is flipped (u is the marker's image position minus its reference, lens "
+            "frame, the rubber sliding towards +x)")
+
+
+def _check_force_balance(info: dict, load: MeasuredLoad, source: str) -> None:
+    """The maps' net shear against the force log's friction force.
+
+    The draft path restores the measured force by a uniform correction, so the field's own
+    force is the maps' minus that correction.  Opposite signs beyond 5 sd are a flipped field
+    (an error: every map would be the mirror of the truth); a disagreement beyond 5 sd and
+    10 % is a loud warning (the modulus, the contact or the field's calibration is off).
+    """
+    F_maps = float(info["friction_force_N"][0])
+    F_field = F_maps - float((info.get("force_correction_N") or [0.0])[0])
+    F_log, sd = float(load.friction_force_N), float(load.friction_force_sd_N)
+    if F_field * F_log < 0 and abs(F_field) > 5 * sd:
+        raise InputError(
+            f"{source}: the field's shear pushes the rubber with {F_field:+.4g} N where the "
+            f"force log's friction force is {F_log:+.4g} ± {sd:.2g} N: the field's sign is "
+            "flipped (u is the marker's image position minus its reference, lens frame, the "
+            "rubber sliding towards +x)")
+    if abs(F_field - F_log) > max(5 * sd, 0.1 * abs(F_log)):
+        info["warnings"] = [*info["warnings"], (
+            f"the field's net shear ({F_field:+.4g} N) disagrees with the force log's "
+            f"friction force ({F_log:+.4g} ± {sd:.2g} N) by "
+            f"{100 * (F_field / F_log - 1):+.0f} %: check [substrate] youngs_modulus_Pa, the "
+            "contact and the field's calibration")]
+
+
+# --- the invert stage: its adapter for pipeline.run (settings, inputs, run) -----------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class InvertSummary(StageSummary):
+    """The invert stage's record: the method, the λ rule, the fit, the local law."""
+
+    stage: ClassVar[str] = "invert"
+    method: str
+    lambda_rule: str
+    converged: bool
+    iterations: int
+    contact_radius_m: float
+    chi2_per_datum: float | None = None  # the Krylov path's; the draft Fourier path has none
+    shear_pressure_law: dict | None = None
+
+    @property
+    def error(self) -> Any:
+        if self.chi2_per_datum is None:
+            return {"lambda_rule": self.lambda_rule}
+        return {"chi2_per_datum": self.chi2_per_datum}
+
+
+SUMMARY = InvertSummary
+
+
+def stage_settings(scene) -> dict:
+    """What the maps depend on: ``[inversion]``, the lens, the block, the preset, the
+    plateau's tolerance and whether the block is a layer."""
+    d = scene.section_dict("inversion", "lens", "substrate")
+    d["preset"] = scene.info.preset
+    d["steady_tolerance"] = scene.displacement.steady_tolerance
+    d["finite_thickness"] = scene.has("finite_thickness")
+    return d
+
+
+def stage_inputs(scene, run_dir) -> dict:
+    """The displacement field and, where there is one, the force log."""
+    from pipeline.layout import RunLayout
+
+    lay = RunLayout(run_dir)
+    out = {"displacement": lay.file("displacement", "displacement.npz")}
+    log = lay.experiment_inputs(scene).get("force_log")
+    if log is not None:
+        out["force_log"] = log
+    return out
+
+
+def run_stage(scene, out, inputs: dict, progress: bool) -> InvertSummary:
+    """Invert the field into ``stress.npz`` and ``inversion.json``."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.forcelog import read_checked_log
+
+    field = DisplacementField.load(inputs["displacement"])
+    log = read_checked_log(scene, inputs["force_log"])[0] if "force_log" in inputs else None
+    stress = invert_scene(scene, field, log, field_source=str(inputs["displacement"]))
+    stress.write(out, effects=scene.resolved_effects())
+    return InvertSummary.produced(stress.info)
