@@ -260,6 +260,15 @@ class InversionSettings:
                                default=True)
     force_relative_sd: float = spec("relative uncertainty of the friction force (calibration)",
                                     between(1e-5, 0.5), default=0.005)
+    prior: str = spec(
+        "the shear's prior inside the contact (Krylov path): 'smooth', correlated over "
+        "correlation_length_m (no stripes between marker tracks), or 'identity', each traction "
+        "cell independent (zeroth-order Tikhonov)", one_of("identity", "smooth"),
+        default="smooth")
+    correlation_length_m: float | None = spec(
+        "the smooth prior's correlation length (the finest detail the maps resolve inside the "
+        "contact); default: a quarter of the marker pitch (tracks lie a pitch apart)",
+        positive, "m", default=None)
 
 
 @dataclass(frozen=True)

@@ -40,10 +40,11 @@ def test_compare_smooth_and_rough_runs(tmp_path, capsys):
     # is the conjunction over the nodes)
     assert rough["suspended_state_valid"] is False
     assert isinstance(rough["contact_converged"], bool)
-    # the solves that are not converged are named, with their pressure, seed and reason
+    # the solves that are not converged are named, with their pressure, seed (the scene's 1,
+    # then 1 + 1) and reason
     bad = rough["contact_unconverged"]
     assert (len(bad) == 0) == rough["contact_converged"]
-    assert all(b["why"] and b["pressure_Pa"] > 0 and b["seed"] in (1, 2) for b in bad)  # seeds 1, 1 + 1
+    assert all(b["why"] and b["pressure_Pa"] > 0 and b["seed"] in (1, 2) for b in bad)
     assert rough["realised_density_per_m2"] == pytest.approx(30e12)
     # the model's uncertainty: two placements' spread and the grid's error, in quadrature
     assert rough["placements"] == 2 and rough["tau_v_placement_sem_Pa"] > 0

@@ -237,7 +237,10 @@ def test_experiment_scene_runs_detect_and_displacement(tmp_path):
     st = StressMap.load(path)
     inside = st.contact_mask
     assert np.median(st.shear_x_Pa[inside]) == pytest.approx(-0.4e6, rel=0.1)
-    assert np.all(st.shear_x_sd_Pa[inside] > 0) and np.isfinite(st.shear_x_sd_Pa).all()
+    # the sd is estimated on the support and NaN off it (not "known to be zero")
+    assert np.all(st.shear_x_sd_Pa[inside] > 0)
+    assert np.isfinite(st.shear_x_sd_Pa[st.support_mask]).all()
+    assert np.isnan(st.shear_x_sd_Pa[~st.support_mask]).all()
     info = rec.stages[2]["summary"]
     assert info["force_constraint"] and info["lambda_rule"] == "discrepancy"
     assert info["friction_force_N"][0] == pytest.approx(-float(t["friction_force_N"]), rel=0.02)

@@ -158,7 +158,7 @@ def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigm
         ty = np.where(support, ty + corr[1] / a, 0.0)
         F = F + corr
     return FourierShear(x_m=xc, y_m=yc, shear_x_Pa=tx, shear_y_Pa=ty,
-                        shear_x_sd_Pa=np.where(support, np.sqrt(var_x), 0.0),
-                        shear_y_sd_Pa=np.where(support, np.sqrt(var_y), 0.0),
+                        shear_x_sd_Pa=np.where(support, np.sqrt(var_x), np.nan),
+                        shear_y_sd_Pa=np.where(support, np.sqrt(var_y), np.nan),
                         lam=lam / scale, lam_rule=rule, friction_force_N=F, force_correction_N=corr,
                         filled_fraction=filled, wall_time_s=time.perf_counter() - t0)

@@ -57,6 +57,22 @@ class KrylovTikhonov:
         d = s * s / (self.lam * (s * s + self.lam))
         return L @ L.T / self.lam - WL.T @ (d[:, None] * WL)
 
+    def preconditioner(self) -> Callable[[NDArray], NDArray]:
+        """v ↦ M⁻¹ v ≈ (AᵀA + λI)⁻¹ v from the Krylov basis, for :func:`quadratic_forms`:
+        exact on the basis's Ritz directions, 1/(λ + s_min²) on the rest (s_min the smallest
+        Ritz value: the directions the basis has not met lie below it).  It turns the creep
+        of plain CG (hundreds of steps, ~5 % short) into a few tens of steps."""
+        if self.basis is None:
+            raise ValueError("no Krylov basis kept")
+        W, s = self.basis
+        lam, rest = self.lam, self.lam + float(s[-1]) ** 2
+
+        def apply(v: NDArray) -> NDArray:
+            Wv = W @ v
+            return W.T @ (Wv / (s * s + lam)) + (v - W.T @ Wv) / rest
+
+        return apply
+
 
 def _projected(B: NDArray, beta0: float):
     P, s, Qt = np.linalg.svd(B, full_matrices=False)
@@ -67,6 +83,74 @@ def _projected(B: NDArray, beta0: float):
 
 def _residual2(lam: float, s: NDArray, g: NDArray, floor: float) -> float:
     return float(np.sum((lam / (s * s + lam) * g) ** 2) + floor)
+
+
+def quadratic_forms(normal: Callable[[NDArray], NDArray], lam: float, G: NDArray, *,
+                    rtol: float = 1e-3, max_iterations: int = 3000,
+                    precondition: Callable[[NDArray], NDArray] | None = None
+                    ) -> tuple[NDArray, bool]:
+    """G (AᵀA + λI)⁻¹ Gᵀ for a few rows G (r × n), by conjugate gradients: exact posterior
+    covariances of r linear functionals.
+
+    The Krylov basis of :func:`krylov_tikhonov` is built from the data and keeps the prior's
+    1/λ in every direction it has not met; a functional spread over many cells (a mean, a
+    fitted slope) under a correlated prior has most of its prior variance in such directions
+    and its posterior sd comes out several times too large.  CG on (AᵀA + λI) y = g started
+    from each row converges where that row needs it: gᵀy_k grows monotonically to gᵀ(AᵀA +
+    λI)⁻¹g (a lower bound at every step, the Krylov value an upper one).
+
+    Parameters
+    ----------
+    normal
+        x ↦ AᵀA x.
+    lam
+        λ (absolute, as in :class:`KrylovTikhonov`).
+    G
+        The functionals' rows (r × n).
+    precondition
+        v ↦ M⁻¹ v, symmetric positive definite (:meth:`KrylovTikhonov.preconditioner`).
+    rtol
+        Stop a row when the steps still to come are estimated to add less than ``rtol`` of
+        its quadratic form (the last ten steps' geometric decay, summed to infinity: CG on an
+        ill-conditioned system creeps, and a bare last-step test stops ~5 % short).
+    max_iterations
+        Cap on the CG steps of each row (one ``normal`` each).
+
+    Returns
+    -------
+    C, converged
+        The r × r covariance and whether every row met ``rtol``.
+    """
+    G = np.atleast_2d(np.asarray(G, float))
+    Y = np.zeros_like(G)
+    ok = True
+    for i, g in enumerate(G):
+        if not np.any(g):
+            continue
+        y, r = np.zeros_like(g), g.copy()
+        h = r if precondition is None else precondition(r)
+        p, rr, q = h.copy(), float(r @ h), 0.0
+        steps: list[float] = []
+        for k in range(max_iterations):
+            Ap = normal(p) + lam * p
+            alpha = rr / float(p @ Ap)
+            y += alpha * p
+            r -= alpha * Ap
+            steps.append(alpha * rr)  # gᵀy_k grows by α‖r‖² > 0 a step
+            q += steps[-1]
+            h = r if precondition is None else precondition(r)
+            rr_new = float(r @ h)
+            if k >= 10:
+                rho = min((steps[-1] / steps[-11]) ** 0.1, 0.999)
+                if steps[-1] * rho / (1.0 - rho) <= rtol * q:
+                    break
+            p = h + (rr_new / rr) * p
+            rr = rr_new
+        else:
+            ok = False
+        Y[i] = y
+    C = G @ Y.T
+    return 0.5 * (C + C.T), ok
 
 
 def choose_lambda(misfit: Callable[[float], float], gcv: Callable[[float], float],
@@ -141,7 +225,8 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
                     b: NDArray, n: int, *, lam: float | None = None,
                     target: float | None = None, tol: float = 1e-3,
                     max_iterations: int = 600, check_every: int = 10,
-                    posterior: bool = False) -> KrylovTikhonov:
+                    posterior: bool = False,
+                    observe: Callable[[NDArray], NDArray] | None = None) -> KrylovTikhonov:
     """min ‖A x − b‖² + λ‖x‖² by Golub–Kahan bidiagonalisation (hybrid LSQR).
 
     Parameters
@@ -163,6 +248,10 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
         Iteration cap and how often the projected problem is solved.
     posterior
         Also return diag((AᵀA + λI)⁻¹) from the Krylov basis.
+    observe
+        What the stopping rule watches, x ↦ y (default: x itself): in the standard form of a
+        prior, t = S x, the tractions — the coefficients x may keep changing along directions
+        S all but erases.
     """
     m = b.size
     beta0 = float(np.linalg.norm(b))
@@ -203,11 +292,12 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
         if k % check_every == 0 or breakdown or k == kmax:
             result = projected(k)
             x, lam_k = result[0], result[1]
+            y = x if observe is None else observe(x)
             if x_prev is not None:
-                dx = np.linalg.norm(x - x_prev) / max(np.linalg.norm(x), 1e-300)
+                dx = np.linalg.norm(y - x_prev) / max(np.linalg.norm(y), 1e-300)
                 settled = abs(np.log(lam_k / lam_prev)) < 0.05
                 converged = dx <= tol and settled
-            x_prev, lam_prev = x, lam_k
+            x_prev, lam_prev = y, lam_k
             if converged or breakdown or k == kmax:
                 converged = converged or breakdown
                 break

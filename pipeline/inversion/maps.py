@@ -14,6 +14,7 @@ from pipeline.friction import shear_pressure_law
 from pipeline.inversion.fourier import fourier_shear
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
+from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import _data_mask, invert_shear
 from pipeline.records import column, load_record, save_record
 
@@ -82,7 +83,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         method: str = "krylov", thickness_m: float | None = None,
                         friction_force_N: tuple[float | None, float | None] | None = None,
                         friction_force_sd_N: float = 0.01, tol: float = 1e-3,
-                        max_iterations: int = 600) -> StressMap:
+                        max_iterations: int = 600, prior: str = "identity",
+                        correlation_length_m: float | None = None) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -108,6 +110,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         The force log's (F_x, F_y) on the rubber and its uncertainty, N; ``None``: free.
     tol, max_iterations
         Stopping rule of the Krylov solve.
+    prior, correlation_length_m
+        The shear's prior on the Krylov path (:func:`~pipeline.inversion.priors.make_prior`):
+        ``"identity"`` (each traction cell independent) or ``"smooth"`` (correlated over
+        ``correlation_length_m`` inside the contact, m).  The draft path has none.
 
     Raises
     ------
@@ -142,6 +148,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         t1 = time.perf_counter()
         op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
                            thickness_m)
+        pr = make_prior(prior, support, contact, op.traction_cell_m, correlation_length_m)
+        info.update(pr.to_dict())
         info["operator_build_s"] = time.perf_counter() - t1
         ux0, uy0 = ux_m, uy_m
         # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and the
@@ -153,7 +161,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 fp = op.from_pressure(pres.pressure_Pa[support])
                 ux_m, uy_m = ux0 - fp[0], uy0 - fp[1]
             sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N, friction_force_sd_N,
-                              tol=tol, max_iterations=max_iterations)
+                              tol=tol, max_iterations=max_iterations, prior=pr)
             if coupled:
                 uz = _uz_from_shear(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, youngs_modulus_Pa,
                                     poisson_ratio, thickness_m)

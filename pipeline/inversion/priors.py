@@ -19,12 +19,28 @@ the tractions' prior covariance is S Sᵀ/λ and their posterior S (SᵀAᵀAS +
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
 PRIORS = ("identity", "smooth")  # the names [inversion] prior takes
+
+
+class Prior(Protocol):
+    """What the shear solve needs of a prior: x = S z, Sᵀ, and diag(S Sᵀ)."""
+
+    n: int
+    name: str
+
+    def apply(self, z: NDArray) -> NDArray: ...
+
+    def adjoint(self, x: NDArray) -> NDArray: ...
+
+    def variance(self) -> NDArray: ...
+
+    def to_dict(self) -> dict: ...
 
 
 @dataclass(frozen=True)

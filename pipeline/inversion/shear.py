@@ -5,14 +5,16 @@ log's friction force as two more observations and the field's rigid offset elimi
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import InputError
-from pipeline.inversion.krylov import KrylovTikhonov, krylov_tikhonov
+from pipeline.inversion.krylov import KrylovTikhonov, krylov_tikhonov, quadratic_forms
 from pipeline.inversion.operators import ShearOperator
+from pipeline.inversion.priors import IdentityPrior, Prior
 
 
 @dataclass(frozen=True)
@@ -26,8 +28,9 @@ class ShearInversion:
     shear_x_Pa, shear_y_Pa
         Tractions, 2-D [y, x], Pa (zero off the support).
     shear_x_sd_Pa, shear_y_sd_Pa
-        Posterior standard deviations, Pa (zero off the support, where no traction is
-        allowed; NaN everywhere when not asked for).
+        Posterior standard deviations per cell from the Krylov basis, Pa: an upper bound
+        (the prior's variance stays in the directions the basis has not met).  NaN off the
+        support, where nothing is estimated, and everywhere when not asked for.
     offset_m
         Fitted rigid offset (2,), m.
     lam
@@ -61,15 +64,28 @@ class ShearInversion:
     converged: bool
     wall_time_s: float
     krylov: KrylovTikhonov | None = None
+    prior: Prior | None = None
+    normal: Callable[[NDArray], NDArray] | None = field(default=None, repr=False)
 
     def covariance(self, Lx: NDArray, Ly: NDArray | None = None) -> NDArray:
         """Posterior covariance of linear functionals Lx·t_x + Ly·t_y of the tractions, where
         the rows of ``Lx``, ``Ly`` (r × support cells, in the support's order) weight the
-        support cells; r × r, Pa²."""
+        support cells; r × r, Pa².
+
+        Exact (conjugate gradients on the normal equations,
+        :func:`~pipeline.inversion.krylov.quadratic_forms`) when the solve kept its normal
+        operator, else the Krylov basis's upper bound."""
         if self.krylov is None or self.krylov.basis is None:
             raise ValueError("the inversion kept no posterior")
-        Ly = np.zeros_like(Lx) if Ly is None else Ly
-        return self.krylov.covariance(np.hstack([Lx, Ly]))
+        Lx = np.atleast_2d(np.asarray(Lx, float))
+        Ly = np.zeros_like(Lx) if Ly is None else np.atleast_2d(np.asarray(Ly, float))
+        # t = S z: a functional L of t is the functional L S = (Sᵀ Lᵀ)ᵀ of the coefficients
+        prior = self.prior or IdentityPrior(Lx.shape[1])
+        G = np.hstack([prior.adjoint(Lx), prior.adjoint(Ly)])
+        if self.normal is None:
+            return self.krylov.covariance(G)
+        return quadratic_forms(self.normal, self.krylov.lam, G,
+                               precondition=self.krylov.preconditioner())[0]
 
 
 def _data_mask(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> NDArray[np.bool_]:
@@ -80,8 +96,11 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
                  friction_force_N: tuple[float | None, float | None] | None = None,
                  friction_force_sd_N: float = 0.01, lam: float | None = None,
                  tol: float = 1e-3, max_iterations: int = 600,
-                 posterior: bool = True) -> ShearInversion:
+                 posterior: bool = True, prior: Prior | None = None) -> ShearInversion:
     """Tikhonov inversion of a (possibly sparse) displacement field into shear tractions.
+
+    Minimises χ²(t, c) + λ‖z‖² over t = S z (S the ``prior``, :mod:`.priors`) and the rigid
+    offsets c: the standard form, so λ's rule and the posterior hold for any prior.
 
     Parameters
     ----------
@@ -104,6 +123,9 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         Cap on the Golub–Kahan steps (one forward and one adjoint operator each).
     posterior
         Standard-deviation maps from the Krylov basis (nearly free).
+    prior
+        The tractions' prior (:func:`~pipeline.inversion.priors.make_prior`); ``None``: the
+        identity (zeroth-order Tikhonov).
 
     Raises
     ------
@@ -120,6 +142,9 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     if ux_m.shape != op.shape:
         raise ValueError(f"field shape {ux_m.shape} does not match the operator {op.shape}")
     n = op.n
+    prior = prior or IdentityPrior(n)
+    if prior.n != n:
+        raise ValueError(f"the prior has {prior.n} cells, the support {n}")
     sw = 1.0 / sigma_m[data]
     q = sw / np.linalg.norm(sw)  # the weighted offset direction, eliminated exactly
     dA = op.traction_cell_m**2
@@ -133,10 +158,11 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         return r - q * (q @ r)
 
     def matvec(z):
-        U = op.apply(z.reshape(2, n))
+        t = prior.apply(z.reshape(2, n))
+        U = op.apply(t)
         out = [project(sw * U[0][data]), project(sw * U[1][data])]
         if has_force:
-            out.append(sf * dA * z.reshape(2, n).sum(axis=1)[fc])
+            out.append(sf * dA * t.sum(axis=1)[fc])
         return np.concatenate(out)
 
     def rmatvec(r):
@@ -146,15 +172,16 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         out = op.adjoint(G)
         if has_force:
             out[fc] += (sf * dA * r[2 * nd:])[:, None]
-        return out.ravel()
+        return prior.adjoint(out).ravel()
 
     b = [project(sw * ux_m[data]), project(sw * uy_m[data])]
     if has_force:
         b.append(sf * np.array([friction_force_N[c] for c in fc], float))
     b = np.concatenate(b)
     res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - 2), lam=lam,
-                          tol=tol, max_iterations=max_iterations, posterior=posterior)
-    t = res.x.reshape(2, n)
+                          tol=tol, max_iterations=max_iterations, posterior=posterior,
+                          observe=lambda z: prior.apply(z.reshape(2, n)).ravel())
+    t = prior.apply(res.x.reshape(2, n))
     U = op.apply(t)
     w = sw * sw
     offset = np.array([np.sum(w * (ux_m[data] - U[0][data])),
@@ -164,10 +191,10 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     shape = op.support.shape
     tx, ty = np.zeros(shape), np.zeros(shape)
     tx[op.support], ty[op.support] = t[0], t[1]
+    # NaN off the support: nothing is estimated there (not "known to be zero")
     sdx, sdy = np.full(shape, np.nan), np.full(shape, np.nan)
     if res.posterior_var is not None:
-        sd = np.sqrt(res.posterior_var).reshape(2, n)
-        sdx[:], sdy[:] = 0.0, 0.0
+        sd = np.sqrt(posterior_variance(res, prior)).reshape(2, n)
         sdx[op.support], sdy[op.support] = sd[0], sd[1]
     return ShearInversion(
         x_m=op.x_m, y_m=op.y_m, shear_x_Pa=tx, shear_y_Pa=ty, shear_x_sd_Pa=sdx,
@@ -175,4 +202,24 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         lam_rule=res.rule,
         chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
         iterations=res.iterations, converged=res.converged,
-        wall_time_s=time.perf_counter() - t0, krylov=res)
+        wall_time_s=time.perf_counter() - t0, krylov=res, prior=prior,
+        normal=lambda z: rmatvec(matvec(z)))
+
+
+def posterior_variance(res: KrylovTikhonov, prior: Prior, chunk: int = 64) -> NDArray:
+    """diag of the tractions' posterior covariance S C_z Sᵀ (2n,), from the Krylov basis.
+
+    C_z ≈ I/λ − Wᵀ diag(s²/(λ(s² + λ))) W on the coefficients (exact on the Krylov subspace,
+    the prior outside it), so diag(S C_z Sᵀ) = diag(S Sᵀ)/λ − Σ_k d_k (S w_k)²: the prior's
+    variance less what the data explain, the rows of W mapped by S in chunks."""
+    if res.basis is None:  # zero data: nothing learnt, and no scale for the prior
+        return np.full(2 * prior.n, np.inf)
+    W, s = res.basis
+    lam = res.lam
+    d = s * s / (lam * (s * s + lam))
+    n = prior.n
+    explained = np.zeros(W.shape[1])
+    for i in range(0, W.shape[0], chunk):
+        SW = prior.apply(W[i:i + chunk].reshape(-1, n)).reshape(-1, 2 * n)
+        explained += (d[i:i + chunk, None] * SW * SW).sum(axis=0)
+    return np.clip(np.tile(prior.variance(), 2) / lam - explained, 0.0, None)

@@ -125,7 +125,8 @@ def invert_scene(scene, field, force_log=None,
         thickness_m=sub.thickness_m if scene.has("finite_thickness") else None,
         friction_force_N=(load.friction_force_N, None) if use_force else None,
         friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
-        tol=cfg.inversion_tol)
+        tol=cfg.inversion_tol, prior=st.prior,
+        correlation_length_m=correlation_length(scene))
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "normal_force_N": load.normal_force_N, "load_source": load.source,
@@ -139,6 +140,17 @@ def invert_scene(scene, field, force_log=None,
         _check_force_balance(info, load, field_source)
     return StressMap(**{**{k: getattr(out, k) for k in columns(StressMap)},
                         "info": info})
+
+
+def correlation_length(scene) -> float:
+    """The smooth prior's ℓ, m: ``[inversion] correlation_length_m``, or a quarter of the
+    marker pitch.  Marker tracks lie a pitch apart and the field has no data between them; at
+    pitch/4 the stripes between tracks go (0.7 % spread over r < 0.7a on smooth_uniform's own
+    images, 7 % with the identity prior), while at pitch/2 the sample's uniform shear reads
+    as a pressure-dependent one at 8 sd (README, "Benchmarks": the priors on the samples)."""
+    st = scene.inversion
+    return st.correlation_length_m if st.correlation_length_m is not None \
+        else 0.25 * scene.markers.pitch_m
 
 
 def _check_field_sign(field, contact_radius_m: float, load: MeasuredLoad,
