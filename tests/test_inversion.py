@@ -234,9 +234,37 @@ def test_pressure_from_lens_is_hertz_inside_the_hertz_contact():
         pressure_from_lens(x, x, c, 9.4e-3, 0.0, 2.4e6, 0.5)
 
 
+def _periodic_layer_field(fine, x, E, nu, h, n=1024):
+    """The surface displacement of a bonded layer under the tractions ``fine`` (a
+    TractionField on cells finer than the field's), from the periodic
+    Fourier Green's tensor (Trepat et al.'s closed form) in a box of n cells (20 mm), read
+    at the field's cell centres (the mean of the four fine cells around each): an independent
+    forward model — another representation of the layer, another grid — for the inversion's
+    real-space operator."""
+    from pipeline.mechanics.greens import fourier_tensor
+
+    cell = float(fine.x_m[1] - fine.x_m[0])
+    c = (np.arange(n) - n // 2 + 0.5) * cell
+    T = np.zeros((3, n, n))
+    i0 = int(round(fine.x_m[0] / cell - 0.5)) + n // 2
+    j0 = int(round(fine.y_m[0] / cell - 0.5)) + n // 2
+    T[0, j0:j0 + fine.y_m.size, i0:i0 + fine.x_m.size] = fine.shear_x_Pa
+    T[2, j0:j0 + fine.y_m.size, i0:i0 + fine.x_m.size] = fine.pressure_Pa
+    k = 2 * np.pi * np.fft.fftfreq(n, cell)
+    G = fourier_tensor(*np.meshgrid(k, k), E, nu, h)
+    u = np.real(np.fft.ifft2(np.einsum("ij...,j...->i...", G[:2], np.fft.fft2(T))))
+    f = int(round((x[1] - x[0]) / cell))
+    idx = np.searchsorted(c, x[0]) + f * np.arange(x.size)
+    return [0.25 * sum(uc[np.ix_(idx - dj, idx - di)] for dj in (0, 1) for di in (0, 1))
+            for uc in u]
+
+
 def test_finite_layer_with_pressure_coupling():
     """A compressible 3 mm layer: the pressure drags the surface inwards, so the coupling must be
-    removed and the layer's operator used; the half-space operator misreads it."""
+    removed and the layer's operator used; the half-space operator misreads it.  The data come
+    from the periodic Fourier layer on 20 µm cells, the inversion works on 40 µm cells with its
+    real-space kernel (measured: L2 0.071 and χ²/n 1.00 with the layer, 0.176 and 23 with the
+    half-space; the two forward models agree to 1.0 µm of 465 µm)."""
     from pipeline.scene import scene_from_dict
     from pipeline.synth import cell_centres, surface_displacement, traction_field
     from tests.conftest import scene_dict
@@ -245,7 +273,12 @@ def test_finite_layer_with_pressure_coupling():
                                     scene={"effects": ["finite_thickness"]}))
     tr = traction_field(sc, 40e-6)
     x = cell_centres(-2.56e-3, 2.56e-3, 40e-6)
-    fld = surface_displacement(tr, x, x, 2.4e6, 0.45, 3e-3).total()
+    fld = _periodic_layer_field(traction_field(sc, 20e-6), x, 2.4e6, 0.45, 3e-3)
+    # two implementations of the layer agree (up to the periodic box's uniform offset)
+    own = surface_displacement(tr, x, x, 2.4e6, 0.45, 3e-3).total()
+    for c in range(2):
+        diff = fld[c] - own[c]
+        assert np.abs(diff - np.median(diff)).max() < 0.005 * np.abs(own[0]).max()
     X, Y = np.meshgrid(x, x)
     # the truth on the field grid: the contact box's tractions placed on it
     sx = np.zeros(X.shape)
@@ -262,7 +295,9 @@ def test_finite_layer_with_pressure_coupling():
                                 factor=1, **kw)
     half = invert_displacement(x, x, ux, uy, sig, contact_radius_m=t["a"], factor=1,
                                max_iterations=150, **kw)
-    assert _l2(layer, t, 1) < 0.12
+    assert _l2(layer, t, 1) < 0.10
+    assert layer.info["chi2_per_datum"] == pytest.approx(1.0, abs=0.05)
+    assert layer.info["friction_force_N"][0] == pytest.approx(sx.sum() * 40e-6**2, rel=0.01)
     assert _l2(half, t, 1) > 1.5 * _l2(layer, t, 1)
 
 
