@@ -13,6 +13,9 @@ smooth_uniform's images (sparse, 7 % of the cells).  Metrics, inside the Hertz c
 - DTMB: mean |τ| in the background (outside a + 2 cells) over the mean true |τ| inside;
 - time: median wall time of 3 runs, s (shear inversion, pressure and operator set-up included).
 
+Each Krylov preset runs with the identity prior (zeroth-order Tikhonov, 3 repeats) and the
+smooth prior (ℓ = 100 µm, one run: its dense-field solves take a minute).
+
 pyTFM (optional, ``pip install --no-deps pyTFM openpiv``) gets its Gaussian filter chosen with
 the truth (the best of several widths): an upper bound on what it can do.
 
@@ -37,6 +40,8 @@ from pipeline.presets import PRESETS
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "analyses" / "out"
+SMOOTH_ELL_M = 100e-6  # the smooth prior's ℓ: a quarter of the samples' 400 µm pitch
+KRYLOV = [name for name, p in PRESETS.items() if p.inversion_method == "krylov"]
 LENS = {"lens_radius_m": 9.4e-3, "normal_force_N": 1.4, "youngs_modulus_Pa": 2.4e6,
         "poisson_ratio": 0.5}
 
@@ -87,14 +92,16 @@ def timed(fn, repeats=3):
     return out, statistics.median(ts)
 
 
-def ours(field, truth, preset, force):
+def ours(field, truth, preset, force, prior="identity"):
     a, F = float(truth["contact_radius_m"]), -float(truth["friction_force_N"])
     p = PRESETS[preset]  # the package's own presets
-    kw = {"method": p.inversion_method, "factor": p.traction_factor, "tol": p.inversion_tol}
+    kw = {"method": p.inversion_method, "factor": p.traction_factor, "tol": p.inversion_tol,
+          "prior": prior, "correlation_length_m": SMOOTH_ELL_M}
+    # the smooth prior's dense-field solves take a minute: one run each
     st, t = timed(lambda: invert_displacement(
         truth["x_m"], truth["y_m"], *field, contact_radius_m=a,
         friction_force_N=(F, None) if force else None, friction_force_sd_N=0.003,
-        **kw, **LENS))
+        **kw, **LENS), repeats=3 if prior == "identity" else 1)
     cell = float(st.x_m[1] - st.x_m[0])
     return metrics(st.x_m, st.y_m, st.shear_x_Pa, st.shear_y_Pa, truth, a, F, cell) | {
         "time_s": t, "lambda_rule": st.info["lambda_rule"], "iterations": st.info["iterations"]}
@@ -132,11 +139,13 @@ def main() -> None:
             shape = truth["ux_m"].shape
             field = (truth["ux_m"] + rng.normal(0, noise, shape),
                      truth["uy_m"] + rng.normal(0, noise, shape), np.full(shape, noise))
-            runs = [(p, True) for p in PRESETS] + [("standard", False)]
-            for preset, force in runs:
-                r = ours(field, truth, preset, force)
-                rows.append({"sample": sample, "noise_m": noise,
-                             "method": f"{preset}{'' if force else ' (no force log)'}", **r})
+            runs = ([(p, True, "identity") for p in PRESETS] + [("standard", False, "identity")]
+                    + [(p, True, "smooth") for p in KRYLOV])
+            for preset, force, prior in runs:
+                r = ours(field, truth, preset, force, prior)
+                rows.append({"sample": sample, "noise_m": noise, "prior": prior,
+                             "method": f"{preset}{'' if force else ' (no force log)'}"
+                             f"{' smooth' if prior == 'smooth' else ''}", **r})
             if have_pytfm:
                 rows.append({"sample": sample, "noise_m": noise,
                              "method": "pyTFM FTTC (best filter)", **pytfm(field, truth)})
@@ -152,12 +161,13 @@ def main() -> None:
     run_scene(load_scene(ROOT / "data_samples" / "smooth_uniform.toml"), run, progress=False)
     d = load_npz(run / "displacement" / "displacement.npz")
     truth = load_npz(ROOT / "data_samples" / "smooth_uniform" / "truth.npz")
-    for preset in PRESETS:
-        r = ours((d["ux_m"], d["uy_m"], d["sigma_m"]), truth, preset, True)
+    for preset, prior in [(p, "identity") for p in PRESETS] + [(p, "smooth") for p in KRYLOV]:
+        r = ours((d["ux_m"], d["uy_m"], d["sigma_m"]), truth, preset, True, prior)
         rows.append({"sample": "smooth_uniform (pipeline field)", "noise_m": None,
-                     "method": preset, **r})
-        print(f"pipeline field   {preset:28s} L2 {r['L2']:.3f}  force "
-              f"{100 * r['force_error']:+6.2f} %  {r['time_s']:.2f} s", flush=True)
+                     "prior": prior, "method": f"{preset} {prior}", **r})
+        print(f"pipeline field   {preset + ' ' + prior:28s} L2 {r['L2']:.3f}  force "
+              f"{100 * r['force_error']:+6.2f} %  edge {r['edge_um']:5.0f} µm  "
+              f"{r['time_s']:.2f} s", flush=True)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "bench_inversion.json").write_text(json.dumps(
         {"machine": platform.platform(), "python": sys.version.split()[0], "rows": rows},

@@ -22,17 +22,13 @@ from __future__ import annotations
 import json
 import platform
 import time
-from pathlib import Path
 
 import numpy as np
+from bench_inversion import LENS, OUT, ROOT, blocks  # the same lens, folders, 40 µm blocks
 
 from pipeline.inversion import invert_displacement
 from pipeline.io import load_npz
 
-ROOT = Path(__file__).resolve().parent.parent
-OUT = ROOT / "analyses" / "out"
-LENS = {"lens_radius_m": 9.4e-3, "normal_force_N": 1.4, "youngs_modulus_Pa": 2.4e6,
-        "poisson_ratio": 0.5}
 PITCH, TILT, HALF_WIDTH = 400e-6, 0.05, 15e-6
 PRIORS = (("identity", None), ("smooth", 100e-6), ("smooth", 200e-6))
 
@@ -40,11 +36,6 @@ PRIORS = (("identity", None), ("smooth", 100e-6), ("smooth", 200e-6))
 def across(X, Y):
     """Signed distance across the nearest track, m."""
     return np.mod(Y - X * np.tan(TILT) + PITCH / 2, PITCH) - PITCH / 2
-
-
-def blocks(a, f=2):
-    ny, nx = a.shape[0] // f, a.shape[1] // f
-    return a[:ny * f, :nx * f].reshape(ny, f, nx, f).mean(axis=(1, 3))
 
 
 def measure(st, t, a, F_true, edge):
@@ -55,8 +46,8 @@ def measure(st, t, a, F_true, edge):
     d = np.abs(across(Xc, Yc))
     on, off = core & (d < 40e-6), core & (d > 150e-6)
     level = np.median(tau[core])
-    truth = blocks(t["shear_x_Pa"])
-    inside = blocks(t["pressure_Pa"]) > 0
+    truth = blocks(t["shear_x_Pa"], 2)
+    inside = blocks(t["pressure_Pa"], 2) > 0
     out = {"ripple": float((tau[on].mean() - tau[off].mean()) / level),
            "L2": float(np.linalg.norm((st.shear_x_Pa - truth)[inside])
                        / np.linalg.norm(truth[inside])),

@@ -254,6 +254,10 @@ class InversionSettings:
     contact_radius_m: float | None = spec(
         "radius of the contact region (measured); default: the Hertz radius of the lens at the "
         "force log's normal force", positive, "m", default=None)
+    contact_center_m: tuple[float, float] | None = spec(
+        "lens-frame position of the lens apex relative to the field's frame (measured); "
+        "default: located from the displacement field's shear edge (standard and fine presets; "
+        "draft takes the field's origin)", unit="m", default=None)
     margin_m: float = spec("margin of the traction support beyond the contact radius",
                            non_negative, "m", default=100e-6)
     use_force_log: bool = spec("constrain the net shear by the friction force of the log",

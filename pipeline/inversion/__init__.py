@@ -30,12 +30,14 @@ The package, one module per concept:
 - :mod:`.shear` — the shear solve on a field (offsets, force rows, the prior);
 - :mod:`.fourier` — the ``draft`` path;
 - :mod:`.pressure` — the pressure from the lens and the normal–tangential coupling;
+- :mod:`.locate` — the contact's apex and radius from the shear map's edge;
 - :mod:`.maps` — pressure then shear into a :class:`StressMap` and its files;
 - :mod:`.stage` — the ``invert`` stage: the measured load, the checks, the run adapter.
 """
 
 from pipeline.inversion.fourier import FourierShear, bin_field, fourier_shear
 from pipeline.inversion.krylov import KrylovTikhonov, choose_lambda, krylov_tikhonov
+from pipeline.inversion.locate import ContactLocation, locate_contact
 from pipeline.inversion.maps import StressMap, invert_displacement
 from pipeline.inversion.operators import (
     ShearOperator,
@@ -48,9 +50,9 @@ from pipeline.inversion.priors import PRIORS, IdentityPrior, SmoothPrior, make_p
 from pipeline.inversion.shear import ShearInversion, invert_shear
 from pipeline.inversion.stage import InvertSummary, MeasuredLoad, invert_scene, measured_load
 
-__all__ = ["PRIORS", "FourierShear", "IdentityPrior", "InvertSummary", "KrylovTikhonov",
-           "MeasuredLoad", "PressureSolution", "ShearInversion", "ShearOperator", "SmoothPrior",
-           "StressMap", "bin_field", "choose_lambda", "contact_support", "fourier_shear",
-           "invert_displacement", "invert_scene", "invert_shear", "krylov_tikhonov",
-           "make_prior", "measured_load", "pressure_from_lens", "surface_kernel",
-           "traction_grid"]
+__all__ = ["PRIORS", "ContactLocation", "FourierShear", "IdentityPrior", "InvertSummary",
+           "KrylovTikhonov", "MeasuredLoad", "PressureSolution", "ShearInversion", "ShearOperator",
+           "SmoothPrior", "StressMap", "bin_field", "choose_lambda", "contact_support",
+           "fourier_shear", "invert_displacement", "invert_scene", "invert_shear",
+           "krylov_tikhonov", "locate_contact", "make_prior", "measured_load", "pressure_from_lens",
+           "surface_kernel", "traction_grid"]

@@ -9,6 +9,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from pipeline.errors import InputError
+from pipeline.inversion.locate import edge_visible, locate_contact
 from pipeline.inversion.maps import StressMap, invert_displacement
 from pipeline.presets import PRESETS
 from pipeline.records import StageSummary, columns
@@ -116,19 +117,42 @@ def invert_scene(scene, field, force_log=None,
         _check_field_sign(field, a, load, field_source)
     use_force = st.use_force_log and load.friction_force_N is not None
     cfg = PRESETS[scene.info.preset]
+    thickness = sub.thickness_m if scene.has("finite_thickness") else None
+    location, center, c_src = None, (0.0, 0.0), "the field's origin (draft does not locate)"
+    if st.contact_center_m is not None:
+        center, c_src = tuple(st.contact_center_m), "[inversion] contact_center_m"
+    elif cfg.inversion_method == "krylov":
+        if not edge_visible(field.x_m, field.y_m, field.ux_m, field.uy_m, a):
+            c_src = "the field's origin (the field does not show the contact's edge all round)"
+        else:
+            location = locate_contact(
+                field.x_m, field.y_m, field.ux_m, field.uy_m, field.sigma_m, radius_guess_m=a,
+                youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
+                thickness_m=thickness, factor=cfg.traction_factor, margin_m=st.margin_m,
+                prior=st.prior, correlation_length_m=correlation_length(scene),
+                tol=cfg.inversion_tol)
+            center, c_src = location.center_m, "located from the shear map's edge"
+            if location.radius_determined and st.contact_radius_m is None:
+                a, a_src = location.radius_m, (f"the shear map's edge (located; {a_src}: "
+                                               f"{a:.4g} m)")
+    # every map in the lens frame of the apex
     out = invert_displacement(
-        field.x_m, field.y_m, field.ux_m, field.uy_m, field.sigma_m,
+        field.x_m - center[0], field.y_m - center[1], field.ux_m, field.uy_m, field.sigma_m,
         lens_radius_m=scene.lens.radius_m, normal_force_N=load.normal_force_N,
         youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
         contact_radius_m=a, margin_m=st.margin_m, factor=cfg.traction_factor,
         method=cfg.inversion_method,
-        thickness_m=sub.thickness_m if scene.has("finite_thickness") else None,
+        thickness_m=thickness,
         friction_force_N=(load.friction_force_N, None) if use_force else None,
         friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
         tol=cfg.inversion_tol, prior=st.prior,
         correlation_length_m=correlation_length(scene))
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
+                 "contact_center_m": list(center), "contact_center_source": c_src,
+                 "contact_center_sd_m": None if location is None
+                 else list(location.center_sd_m),
+                 "contact_location": None if location is None else location.to_dict(),
                  "normal_force_N": load.normal_force_N, "load_source": load.source,
                  "steady_window_s": load.window_s,
                  "measured_friction_force_N": load.friction_force_N,
@@ -213,6 +237,8 @@ class InvertSummary(StageSummary):
     contact_radius_m: float
     chi2_per_datum: float | None = None  # the Krylov path's; the draft Fourier path has none
     shear_pressure_law: dict | None = None
+    contact_center_m: list | None = None  # the apex in the field's frame, m
+    contact_center_sd_m: list | None = None  # its sd when located from the field, m
 
     @property
     def error(self) -> Any:

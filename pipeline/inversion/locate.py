@@ -1,0 +1,167 @@
+"""The contact located from the displacement field: the lens apex and the contact radius.
+
+A lab never knows where the apex sits in the image to better than tens of µm, and a map
+centred on the wrong point puts the pressure, the contact edge and the τ–p analysis in the
+wrong place.  The shear ends where the contact ends, so the edge of the shear map locates it:
+
+1. invert the field on a generous support (``search`` × the guessed radius, plus the margin)
+   about the image's lens-frame origin, with the scene's prior (the smooth prior's region is
+   that generous disc, so no edge is imposed where the contact is being looked for);
+2. fit the map τ = −t_x over the support by a disc with a blurred edge and a gradient along
+   sliding, τ = b + c (1 + g (x − x0)/a) · ½ erfc((r − a)/w), r the distance to (x0, y0),
+   weighted by the map's sd (the contact-zone fit of :mod:`pipeline.imaging.contact_area`
+   applied to the stress map);
+3. propagate the posterior: the fitted (x0, y0, a) are linearised functionals of the map,
+   δp = (Jᵀ W J)⁻¹ Jᵀ W δτ, whose covariance is the shear solve's exact functional covariance
+   (:meth:`~pipeline.inversion.shear.ShearInversion.covariance`).
+
+A uniform or graded shear ends in a step (fitted edge width ≈ the prior's ℓ); an Amontons shear
+falls with the pressure to zero at the edge, so its fitted "edge" is wide and lies inside the
+contact: the radius is then *not determined* by the field (``radius_determined`` false, when
+w > ``sharp`` × a) and the caller keeps its Hertz or measured radius.  The centre is determined
+either way (the shear is symmetric about y0 and its edge about x0).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize, special
+
+from pipeline.errors import InputError
+from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
+from pipeline.inversion.priors import make_prior
+from pipeline.inversion.shear import invert_shear
+
+
+@dataclass(frozen=True)
+class ContactLocation:
+    """The contact found in a displacement field (SI, the field's frame).
+
+    Attributes
+    ----------
+    center_m, center_sd_m
+        The apex (x0, y0) in the field's frame and its posterior sd, m.
+    radius_m, radius_sd_m
+        The radius of the shear's edge and its sd, m.
+    radius_determined
+        Whether the shear ends in an edge sharp enough to give the contact radius.
+    edge_width_m
+        Fitted width w of the edge, m.
+    gradient
+        Fitted relative gradient g of the shear along sliding over one radius.
+    chi2_per_cell
+        Weighted misfit of the edge model per support cell (≈ 1 or below: the model holds;
+        ≫ 1: the map is not a disc of shear).
+    wall_time_s
+        Time of the search inversion and the fit, s.
+    """
+
+    center_m: tuple[float, float]
+    center_sd_m: tuple[float, float]
+    radius_m: float
+    radius_sd_m: float
+    radius_determined: bool
+    edge_width_m: float
+    gradient: float
+    chi2_per_cell: float
+    wall_time_s: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def edge_visible(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
+                 radius_m: float, search: float = 1.3, sectors: int = 8) -> bool:
+    """Whether the field holds data all round the contact's edge: in each of ``sectors``
+    angular sectors about the origin, a few cells between ``radius_m`` and ``search`` ×
+    ``radius_m`` (a field that lies inside the contact, or cuts it, cannot place its edge)."""
+    X, Y = np.meshgrid(x_m, y_m)
+    r = np.hypot(X, Y)
+    ring = np.isfinite(ux_m) & np.isfinite(uy_m) & (r > radius_m) & (r < search * radius_m)
+    sector = ((np.arctan2(Y, X) + np.pi) / (2 * np.pi) * sectors).astype(int) % sectors
+    return bool(np.all(np.bincount(sector[ring], minlength=sectors) >= 3))
+
+
+def _edge_model(p: NDArray, x: NDArray, y: NDArray) -> NDArray:
+    x0, y0, a, w, c, g, b = p
+    r = np.hypot(x - x0, y - y0)
+    return b + c * (1.0 + g * (x - x0) / a) * 0.5 * special.erfc((r - a) / w)
+
+
+def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray,
+                   *, radius_guess_m: float, youngs_modulus_Pa: float, poisson_ratio: float,
+                   thickness_m: float | None = None, factor: int = 2, margin_m: float = 100e-6,
+                   prior: str = "smooth", correlation_length_m: float | None = None,
+                   search: float = 1.3, sharp: float = 0.15, tol: float = 1e-3
+                   ) -> ContactLocation:
+    """Locate the contact's centre and radius from a lateral displacement field.
+
+    Parameters
+    ----------
+    x_m, y_m, ux_m, uy_m, sigma_m
+        The displacement field, m.
+    radius_guess_m
+        The radius expected (Hertz at the measured load, or the scene's), m: it sets the
+        search disc (``search`` × it) and the fit's start.
+    youngs_modulus_Pa, poisson_ratio, thickness_m
+        The rubber (``thickness_m`` for a bonded layer).
+    factor, margin_m, prior, correlation_length_m, tol
+        As for :func:`~pipeline.inversion.maps.invert_displacement`.
+    search
+        Radius of the searched disc over the guess.
+    sharp
+        The largest edge width, as a fraction of the radius, that still determines it.
+
+    Raises
+    ------
+    InputError
+        When the map holds no disc of shear to fit (no contact in the field, or the fit does
+        not converge).
+    """
+    t0 = time.perf_counter()
+    xc, yc = traction_grid(x_m, y_m, factor)
+    region = contact_support(xc, yc, search * radius_guess_m, 0.0)
+    support = contact_support(xc, yc, search * radius_guess_m, margin_m)
+    op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
+                       thickness_m)
+    pr = make_prior(prior, support, region, op.traction_cell_m, correlation_length_m)
+    sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr)
+    X, Y = np.meshgrid(xc, yc)
+    xs, ys = X[support], Y[support]
+    tau = -sh.shear_x_Pa[support]
+    sd = sh.shear_x_sd_Pa[support]
+    inner = np.hypot(xs, ys) < 0.5 * radius_guess_m
+    level = float(np.median(tau[inner])) if inner.any() else float(np.median(tau))
+    if not np.isfinite(level) or level == 0.0:
+        raise InputError("the shear map holds no contact to locate")
+    # scaled parameters so that one unit is a comparable step in each
+    a0 = radius_guess_m
+    scale = np.array([1e-2 * a0, 1e-2 * a0, 1e-2 * a0, 1e-2 * a0, abs(level), 1e-2,
+                      abs(level)])
+    start = np.array([0.0, 0.0, a0, 0.05 * a0, level, 0.0, 0.0]) / scale
+    fit = optimize.least_squares(
+        lambda q: (_edge_model(q * scale, xs, ys) - tau) / sd, start,
+        bounds=(np.array([-0.5 * a0, -0.5 * a0, 0.3 * a0, 1e-3 * a0, -np.inf, -2, -np.inf])
+                / scale,
+                np.array([0.5 * a0, 0.5 * a0, search * a0, a0, np.inf, 2, np.inf]) / scale))
+    if not fit.success:
+        raise InputError(f"the contact's edge could not be fitted in the shear map "
+                         f"({fit.message})")
+    p = fit.x * scale
+    J = fit.jac / scale  # ∂(residual)/∂p, residual = (model − τ)/sd
+    # p moves with the map as δp = (JᵀJ)⁻¹ Jᵀ δτ/sd: a linear functional of τ = −t_x
+    H = J.T @ J
+    L = -np.linalg.solve(H, (J / sd[:, None]).T)[:3]
+    cov = sh.covariance(L)
+    sdp = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    a, w = float(p[2]), float(p[3])
+    return ContactLocation(
+        center_m=(float(p[0]), float(p[1])), center_sd_m=(float(sdp[0]), float(sdp[1])),
+        radius_m=a, radius_sd_m=float(sdp[2]), radius_determined=bool(w <= sharp * a),
+        edge_width_m=w, gradient=float(p[5]),
+        chi2_per_cell=float(np.sum(fit.fun**2) / max(fit.fun.size - 7, 1)),
+        wall_time_s=time.perf_counter() - t0)

@@ -1,0 +1,95 @@
+"""The contact located from the field: the apex and the radius from the shear map's edge."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from pipeline.inversion.locate import locate_contact
+from pipeline.run import run_scene
+from tests.test_friction import _as_experiment
+from tests.test_inversion import _truth
+
+APEX = (30e-6, -20e-6)  # where the lens apex sits in the field's frame
+
+
+def _off_centre_tracks(name, seed=0, sigma=0.5e-6):
+    """A sample's truth seen along marker tracks (400 µm apart, turned by 0.05 rad), in a frame
+    whose origin is not the apex: the apex sits at APEX."""
+    t = _truth(name)
+    x, y = t["x_m"] + APEX[0], t["y_m"] + APEX[1]
+    X, Y = np.meshgrid(x, y)
+    on = np.abs(np.mod(Y - X * np.tan(0.05) + 200e-6, 400e-6) - 200e-6) < 15e-6
+    rng = np.random.default_rng(seed)
+    ux = np.where(on, t["ux_m"] + rng.normal(0, sigma, X.shape), np.nan)
+    uy = np.where(on, t["uy_m"] + rng.normal(0, sigma, X.shape), np.nan)
+    return t, x, y, ux, uy, np.full(X.shape, sigma)
+
+
+def _locate(x, y, ux, uy, sig, guess):
+    return locate_contact(x, y, ux, uy, sig, radius_guess_m=guess, youngs_modulus_Pa=2.4e6,
+                          poisson_ratio=0.5, correlation_length_m=100e-6)
+
+
+@pytest.mark.parametrize("name", ["smooth_uniform", "rough_gradient"])
+def test_apex_and_radius_of_a_shear_that_ends_in_an_edge(name):
+    """Uniform and graded shear, the radius guessed 5 % large.  Measured (2 seeds each): centre
+    within 3.4 µm (≤ 1.7 sd), radius within 2.8 µm (≤ 2.2 sd), sd ≈ 2 µm."""
+    t, x, y, ux, uy, sig = _off_centre_tracks(name)
+    loc = _locate(x, y, ux, uy, sig, 1.05 * t["a"])
+    for c in range(2):
+        err = loc.center_m[c] - APEX[c]
+        assert abs(err) < 10e-6 and abs(err) < 4 * loc.center_sd_m[c]
+        assert 0.5e-6 < loc.center_sd_m[c] < 5e-6
+    assert loc.radius_determined
+    assert abs(loc.radius_m - t["a"]) < 10e-6
+    assert abs(loc.radius_m - t["a"]) < 4 * loc.radius_sd_m
+    if name == "rough_gradient":  # τ0 (1 + 0.25 x/a)
+        assert loc.gradient == pytest.approx(0.25, abs=0.03)
+
+
+def test_amontons_shear_gives_the_apex_but_not_the_radius():
+    """τ ∝ p falls to zero at the edge: the fitted edge is wide and inside the contact, so the
+    radius is flagged as not determined; the centre still is (measured within 0.6 µm)."""
+    t, x, y, ux, uy, sig = _off_centre_tracks("hard_low_snr")
+    loc = _locate(x, y, ux, uy, sig, t["a"])
+    assert not loc.radius_determined and loc.edge_width_m > 0.15 * loc.radius_m
+    assert np.hypot(loc.center_m[0] - APEX[0], loc.center_m[1] - APEX[1]) < 10e-6
+
+
+def test_run_locates_a_lens_the_scene_puts_in_the_wrong_place(tmp_path):
+    """smooth_uniform's images with a scene that misplaces the image centre by (30, −20) µm:
+    the stage finds the apex there from the field and expresses the maps in its frame.
+    Measured: (29.2, −25.3) µm — the y error of 5 µm is the image field's (the correct scene
+    gives (0.2, −5.2) µm), beyond its reported sd of 0.3 µm: the sd assumes white
+    displacement errors."""
+    sc = _as_experiment("smooth_uniform", tmp_path)
+    sc = dataclasses.replace(sc, camera=dataclasses.replace(sc.camera, field_center_m=APEX))
+    run_scene(sc, tmp_path / "run")
+    info = json.loads((tmp_path / "run" / "invert" / "inversion.json").read_text())
+    assert info["contact_center_source"] == "located from the shear map's edge"
+    assert np.hypot(*(np.subtract(info["contact_center_m"], APEX))) < 10e-6
+    assert info["contact_radius_m"] == pytest.approx(1.4556e-3, abs=10e-6)
+    # the maps are centred on the located apex: the shear is centred on the origin
+    from pipeline.inversion import StressMap
+
+    st = StressMap.load(tmp_path / "run" / "invert" / "stress.npz")
+    X, Y = np.meshgrid(st.x_m, st.y_m)
+    w = np.where(st.contact_mask, -st.shear_x_Pa, 0.0)
+    assert abs((w * Y).sum() / w.sum()) < 10e-6
+
+
+def test_a_field_that_does_not_show_the_edge_is_not_searched():
+    """A field inside the contact, or one that cuts it on one side, cannot place the edge."""
+    from pipeline.inversion.locate import edge_visible
+
+    t, x, y, ux, uy, _ = _off_centre_tracks("smooth_uniform")
+    a = t["a"]
+    assert edge_visible(x, y, ux, uy, a)
+    X, _ = np.meshgrid(x, y)
+    assert not edge_visible(x, y, np.where(X < 0.5 * a, ux, np.nan), uy, a)  # cut on one side
+    inside = (np.abs(x) < 0.8 * a)[None, :] & (np.abs(y) < 0.8 * a)[:, None]
+    assert not edge_visible(x, y, np.where(inside, ux, np.nan), uy, a)
