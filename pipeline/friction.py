@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
@@ -319,6 +320,24 @@ def stage_inputs(scene, run_dir) -> dict:
     return {**lay.experiment_inputs(scene), "stress": lay.file("invert", "stress.npz")}
 
 
+def _apex_check(area, inversion_json: Path) -> dict | None:
+    """The contact zone's centre in the images against the apex the invert stage located
+    from the field: two independent measurements of one point (``None`` when the zone is not
+    visible or the apex was not located)."""
+    import json
+
+    if not area.visible or not inversion_json.exists():
+        return None
+    info = json.loads(inversion_json.read_text(encoding="utf-8"))
+    field, field_sd = info.get("contact_center_m"), info.get("contact_center_sd_m")
+    if field is None or field_sd is None:
+        return None
+    diff = np.subtract(area.center_m, field)
+    sd = np.hypot(area.center_sd_m, field_sd)
+    return {"images_m": list(area.center_m), "field_m": list(field),
+            "difference_m": diff.tolist(), "z": (diff / sd).tolist()}
+
+
 def run_stage(scene, out, inputs: dict, progress: bool) -> FrictionSummary:
     """τ̄ = F_T/A with the contact area from the images; ``friction.json``."""
     from pipeline.errors import InputError
@@ -349,7 +368,8 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> FrictionSummary:
                            steady_tolerance=scene.displacement.steady_tolerance,
                            force_relative_sd=scene.inversion.force_relative_sd,
                            image_area=area, stress=stress)
-    summary = {**res.to_dict(), "image_contact": area.to_dict()}
+    summary = {**res.to_dict(), "image_contact": area.to_dict(),
+               "apex_check": _apex_check(area, Path(inputs["stress"]).with_name("inversion.json"))}
     with AtomicDir(out) as tmp:
         with open(tmp.path("friction.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({**summary, "effects": scene.resolved_effects()}))

@@ -50,6 +50,13 @@ def test_the_maps_tell_uniform_from_amontons(tmp_path, name, right, wrong):
     assert abs(z[right]) < 3
     if name == "hard_low_snr":
         assert law["slope"] == pytest.approx(1.2, abs=3 * law["slope_sd"])
+        # two measurements of the apex, the shaded zone in the images and the shear's edge in
+        # the field, agree (measured: −8.5 µm in x, 0.8 sd)
+        apex = fr["apex_check"]
+        assert apex is not None and np.all(np.abs(apex["z"]) < 3)
+        assert np.hypot(*apex["field_m"]) < 20e-6
+    else:
+        assert fr["apex_check"] is None  # no shading to see the zone by
 
 
 def test_fit_oracle_and_independent_cells():
@@ -83,6 +90,9 @@ def test_contact_area_from_the_shading():
         if visible:
             assert abs(r.radius_m - a) < 2 * r.radius_sd_m
             assert r.contrast == pytest.approx(-0.06, abs=0.03)
+            # the zone's centre is the apex (the image centre here), within its sd
+            assert np.all(np.abs(r.center_m) < 3 * np.asarray(r.center_sd_m))
+            assert np.all(np.asarray(r.center_sd_m) < 20e-6)
 
 
 def test_the_part_of_tau_that_is_independent_between_experiments():

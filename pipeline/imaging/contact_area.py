@@ -27,8 +27,8 @@ class ContactArea:
         Whether the shading was strong enough to measure.
     radius_m, radius_sd_m
         Fitted radius a and its standard deviation (NaN when not visible), m.
-    center_m
-        Fitted centre in the lens frame, m.
+    center_m, center_sd_m
+        Fitted centre in the lens frame and its sd (inflated like the radius's), m.
     contrast, contrast_sd
         Relative brightness change c inside the contact, and its sd.
     edge_width_m
@@ -45,6 +45,7 @@ class ContactArea:
     contrast_sd: float
     edge_width_m: float
     frames: int
+    center_sd_m: tuple[float, float] = (float("nan"), float("nan"))
 
     @property
     def area_m2(self) -> float:
@@ -138,10 +139,12 @@ def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
     # as good as a pixel (measured: +0.7 % = 1 px on hard_low_snr), a systematic floor
     inflate = max(1.0, (2 * round(dot_diameter_px) + 3) / step)
     radius_sd = float(np.hypot(sd[2] * inflate, pixel_size_m))
+    center_sd = tuple(float(np.hypot(v * inflate, pixel_size_m)) for v in sd[4:6])
     return ContactArea(visible=visible, radius_m=float(a) if visible else float("nan"),
                        radius_sd_m=radius_sd if visible else float("nan"),
                        center_m=(float(x0), float(y0)), contrast=float(c),
-                       contrast_sd=float(sd[1]), edge_width_m=float(abs(w)), frames=len(take))
+                       contrast_sd=float(sd[1]), edge_width_m=float(abs(w)), frames=len(take),
+                       center_sd_m=center_sd if visible else (float("nan"), float("nan")))
 
 
 __all__ = ["ContactArea", "measure_contact_area"]
