@@ -649,6 +649,27 @@ def _check_field_of_view(scene: Scene, root: Where) -> None:
             "(m/s)")
 
 
+def _check_inversion_geometry(scene: Scene, root: Where) -> None:
+    """A given apex must lie in the image, and the smooth prior's correlation length must be
+    finer than the image: a value in mm or µm read as m would centre or smooth the maps on
+    nothing the camera saw."""
+    cam, inv = scene.camera, scene.inversion
+    w, h = cam.width_px * cam.pixel_size_m, cam.height_px * cam.pixel_size_m
+    if inv.contact_center_m is not None:
+        dx, dy = (inv.contact_center_m[0] - cam.field_center_m[0],
+                  inv.contact_center_m[1] - cam.field_center_m[1])
+        if abs(dx) > w / 2 or abs(dy) > h / 2:
+            raise root.child("inversion").error(
+                "contact_center_m", f"({inv.contact_center_m[0]:g}, "
+                f"{inv.contact_center_m[1]:g}) m lies outside the image ({w:.3g} × {h:.3g} m "
+                f"about [camera] field_center_m); the key is in metres (30 µm is 30e-6)")
+    if inv.correlation_length_m is not None and inv.correlation_length_m > min(w, h) / 2:
+        raise root.child("inversion").error(
+            "correlation_length_m", f"{inv.correlation_length_m:g} m is longer than half the "
+            f"image ({min(w, h):.3g} m): the prior would smooth the contact into one number; "
+            "the key is in metres (100 µm is 100e-6)")
+
+
 def _check_effects_apply(scene: Scene, root: Where) -> None:
     """An effect the scene names must act in a stage the scene runs: a contact scene naming
     ``blur``, or an experiment naming ``shot_noise`` (nothing is simulated), would record an
@@ -696,6 +717,7 @@ def _check_consistency(scene: Scene, root: Where) -> None:
         )
     _check_field_of_view(scene, root)  # first: a pitch the camera cannot see names the pitch
     _check_hertz(scene, root)
+    _check_inversion_geometry(scene, root)
     dot_px = scene.markers.diameter_m / scene.camera.pixel_size_m
     if dot_px < 1.0:
         raise root.child("markers").error(

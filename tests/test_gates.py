@@ -251,11 +251,15 @@ def test_a_sign_flipped_field_is_refused_by_the_force_log(tmp_path, recording, c
     ({"scene": {"effects": ["finite_thickness"]}, "substrate": {"thickness_m": 1.5e7}},
      ("[substrate] thickness_m", "no rubber block")),
     ({"camera": {"pixel_size_m": 10.0}}, ("pixel_size_m", "check the units of both keys")),
+    ({"inversion": {"contact_center_m": [30.0, 0.0]}},
+     ("[inversion] contact_center_m", "outside the image")),
+    ({"inversion": {"correlation_length_m": 0.1}},
+     ("[inversion] correlation_length_m", "longer than half the image")),
 ])
 def test_unit_typos_in_the_scene_are_refused_at_once(tmp_path, capsys, changes, needles):
     d = scene_dict(**TINY)
     for table, values in changes.items():
-        d[table].update(values)
+        d.setdefault(table, {}).update(values)
     scene = write_toml(tmp_path / "s.toml", d)
     t0 = time.perf_counter()
     assert main(["run", str(scene), "--out", str(tmp_path / "r"), "-q"]) == 2
