@@ -663,6 +663,11 @@ def _check_inversion_geometry(scene: Scene, root: Where) -> None:
                 "contact_center_m", f"({inv.contact_center_m[0]:g}, "
                 f"{inv.contact_center_m[1]:g}) m lies outside the image ({w:.3g} × {h:.3g} m "
                 f"about [camera] field_center_m); the key is in metres (30 µm is 30e-6)")
+    if inv.correlation_length_m is not None and inv.correlation_length_m < cam.pixel_size_m:
+        raise root.child("inversion").error(
+            "correlation_length_m", f"{inv.correlation_length_m:g} m is finer than a pixel "
+            f"([camera] pixel_size_m {cam.pixel_size_m:g} m): no map resolves it; the key is in "
+            "metres (100 µm is 100e-6)")
     if inv.correlation_length_m is not None and inv.correlation_length_m > min(w, h) / 2:
         raise root.child("inversion").error(
             "correlation_length_m", f"{inv.correlation_length_m:g} m is longer than half the "

@@ -223,6 +223,26 @@ def test_implausible_displacement_fields_are_refused(tmp_path, recording, capsys
     assert not out.exists() or not any(out.iterdir())
 
 
+def test_a_force_of_the_wrong_sign_names_the_apex_as_well_as_the_field():
+    """The maps' net shear against the log's: opposite signs come from a flipped field or from
+    a contact placed where it is not (an apex the scene puts millimetres off) — the message
+    names both, with the apex and radius used and where they came from."""
+    from pipeline.inversion.stage import MeasuredLoad, _check_force_balance
+
+    info = {"friction_force_N": [0.30, 0.0], "warnings": [], "contact_radius_m": 1.456e-3,
+            "contact_radius_source": "Hertz radius at 1.4 N (force log)",
+            "contact_center_m": [2.4e-3, 0.0],
+            "contact_center_source": "[inversion] contact_center_m"}
+    load = MeasuredLoad(normal_force_N=1.4, friction_force_N=-2.66, friction_force_sd_N=0.013,
+                        source="force log", window_s=(1.0, 2.0), warning=None)
+    with pytest.raises(InputError) as e:
+        _check_force_balance(info, load, "field.npz")
+    msg = str(e.value)
+    assert "sign is flipped" in msg and "contact is not where" in msg
+    assert "(0.0024, 0) m: [inversion] contact_center_m" in msg
+    assert "radius 0.001456 m: Hertz radius" in msg
+
+
 def test_a_sign_flipped_field_is_refused_by_the_force_log(tmp_path, recording, capsys):
     """The field's net shear must push the rubber the way the force log says."""
     d = _field(recording)
@@ -255,6 +275,8 @@ def test_a_sign_flipped_field_is_refused_by_the_force_log(tmp_path, recording, c
      ("[inversion] contact_center_m", "outside the image")),
     ({"inversion": {"correlation_length_m": 0.1}},
      ("[inversion] correlation_length_m", "longer than half the image")),
+    ({"inversion": {"correlation_length_m": 1e-9}},
+     ("[inversion] correlation_length_m", "finer than a pixel")),
 ])
 def test_unit_typos_in_the_scene_are_refused_at_once(tmp_path, capsys, changes, needles):
     d = scene_dict(**TINY)

@@ -209,11 +209,14 @@ def _check_force_balance(info: dict, load: MeasuredLoad, source: str) -> None:
     F_field = F_maps - float((info.get("force_correction_N") or [0.0])[0])
     F_log, sd = float(load.friction_force_N), float(load.friction_force_sd_N)
     if F_field * F_log < 0 and abs(F_field) > 5 * sd:
+        c = info.get("contact_center_m") or (0.0, 0.0)
         raise InputError(
             f"{source}: the field's shear pushes the rubber with {F_field:+.4g} N where the "
-            f"force log's friction force is {F_log:+.4g} ± {sd:.2g} N: the field's sign is "
-            "flipped (u is the marker's image position minus its reference, lens frame, the "
-            "rubber sliding towards +x)")
+            f"force log's friction force is {F_log:+.4g} ± {sd:.2g} N: either the field's sign "
+            "is flipped (u is the marker's image position minus its reference, lens frame, the "
+            "rubber sliding towards +x) or the contact is not where the maps put it (apex "
+            f"({c[0]:.3g}, {c[1]:.3g}) m: {info.get('contact_center_source', 'the origin')}; "
+            f"radius {info['contact_radius_m']:.4g} m: {info.get('contact_radius_source')})")
     if abs(F_field - F_log) > max(5 * sd, 0.1 * abs(F_log)):
         info["warnings"] = [*info["warnings"], (
             f"the field's net shear ({F_field:+.4g} N) disagrees with the force log's "
