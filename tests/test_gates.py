@@ -243,6 +243,18 @@ def test_a_force_of_the_wrong_sign_names_the_apex_as_well_as_the_field():
     assert "radius 0.001456 m: Hertz radius" in msg
 
 
+def test_a_correlation_length_the_run_does_not_use_is_a_warning(tmp_path, recording):
+    d = scene_dict(**TINY)
+    d["inversion"] = {"prior": "identity", "correlation_length_m": 100e-6}
+    scene = write_toml(tmp_path / "s.toml", d)
+    assert main(["invert", str(scene), "--displacement",
+                 str(recording / "displacement" / "displacement.npz"), "-q",
+                 "--out", str(tmp_path / "inv")]) == 0
+    info = json.loads((tmp_path / "inv" / "inversion.json").read_text())
+    assert any("correlation_length_m is ignored" in w and "'identity'" in w
+               for w in info["warnings"])
+
+
 def test_a_sign_flipped_field_is_refused_by_the_force_log(tmp_path, recording, capsys):
     """The field's net shear must push the rubber the way the force log says."""
     d = _field(recording)

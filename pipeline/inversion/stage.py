@@ -160,6 +160,13 @@ def invert_scene(scene, field, force_log=None,
                  "force_constraint": use_force})
     if load.warning:
         info["warnings"] = [*info["warnings"], f"force log: {load.warning}"]
+    if st.correlation_length_m is not None and (st.prior != "smooth"
+                                                or cfg.inversion_method != "krylov"):
+        used = "the draft Fourier path" if cfg.inversion_method != "krylov" \
+            else f"prior = {st.prior!r}"
+        info["warnings"] = [*info["warnings"], (
+            "[inversion] correlation_length_m is ignored: it is the smooth prior's, and this "
+            f"run uses {used}")]
     if load.friction_force_N is not None:
         _check_force_balance(info, load, field_source)
     return StressMap(**{**{k: getattr(out, k) for k in columns(StressMap)},
