@@ -39,6 +39,8 @@ def test_every_section_and_figure(report):
         assert (report / ref).is_file() and (report / ref.replace(".png", ".svg")).is_file()
     assert "τ̄ = F_T/A" in md and "sha256" in md
     assert "friction-pipeline compare" in md  # the model comparison says where it lives
+    # where the contact was found, with its sd
+    assert "Contact located from the shear map's edge: apex at (" in md
 
 
 def test_report_renders_in_chromium(report, tmp_path):

@@ -28,7 +28,8 @@ class ContactArea:
     radius_m, radius_sd_m
         Fitted radius a and its standard deviation (NaN when not visible), m.
     center_m, center_sd_m
-        Fitted centre in the lens frame and its sd (inflated like the radius's), m.
+        Fitted centre in the lens frame and its sd (inflated like the radius's), m; NaN when
+        not visible.
     contrast, contrast_sd
         Relative brightness change c inside the contact, and its sd.
     edge_width_m
@@ -119,8 +120,8 @@ def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
         noise = 1.4826 * float(np.median(np.abs(outside - np.median(outside))))
         c_sd = 1.25 * noise / max(q0[0], 1e-300) / np.sqrt(inside.size)
         if abs(q0[1]) <= max(1e-3, 5 * c_sd):
-            return ContactArea(False, float("nan"), float("nan"), (0.0, 0.0), q0[1], c_sd,
-                               float("nan"), len(take))
+            return ContactArea(False, float("nan"), float("nan"), (float("nan"), float("nan")),
+                               q0[1], c_sd, float("nan"), len(take))
     fit = optimize.least_squares(resid, q0, x_scale=[1, 0.01, a0, 10 * pixel_size_m, a0, a0],
                                  max_nfev=300)
     J = fit.jac
@@ -142,7 +143,8 @@ def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
     center_sd = tuple(float(np.hypot(v * inflate, pixel_size_m)) for v in sd[4:6])
     return ContactArea(visible=visible, radius_m=float(a) if visible else float("nan"),
                        radius_sd_m=radius_sd if visible else float("nan"),
-                       center_m=(float(x0), float(y0)), contrast=float(c),
+                       center_m=(float(x0), float(y0)) if visible else (float("nan"),) * 2,
+                       contrast=float(c),
                        contrast_sd=float(sd[1]), edge_width_m=float(abs(w)), frames=len(take),
                        center_sd_m=center_sd if visible else (float("nan"), float("nan")))
 

@@ -171,6 +171,18 @@ def _stress_maps(doc: _Doc, run: _Run) -> None:
     st = StressMap.load(run.layout.file("invert", "stress.npz"))
     info = run.summary("invert")
     doc.table(["quantity", "value"], _kv(info.to_dict(), skip=("effects", "shear_pressure_law")))
+    loc = info.details.get("contact_location")
+    if loc:
+        (x0, y0), (sx, sy) = loc["center_m"], loc["center_sd_m"]
+        radius = (f"radius {1e3 * loc['radius_m']:.4f} mm ± {1e6 * loc['radius_sd_m']:.2g} µm"
+                  if loc["radius_determined"] else
+                  f"the radius not determined by the field (edge {1e6 * loc['edge_width_m']:.0f}"
+                  " µm wide: a shear that falls with the pressure), Hertz's kept")
+        doc.text(f"Contact located from the shear map's edge: apex at ({1e6 * x0:.1f} ± "
+                 f"{1e6 * sx:.1f}, {1e6 * y0:.1f} ± {1e6 * sy:.1f}) µm in the field's frame, "
+                 f"{radius}; gradient along sliding {loc['gradient']:.3f}, edge χ²/cell "
+                 f"{loc['chi2_per_cell']:.2f}, {loc['wall_time_s']:.1f} s.  The sd assumes white "
+                 "displacement errors.")
     for w in info.warnings:
         doc.text(f"Warning: {w}")
     doc.figure("stress", F.stress_maps(st.x_m, st.y_m, st.shear_x_Pa, st.pressure_Pa,
