@@ -32,8 +32,8 @@ def _as_experiment(name, tmp_path):
 def test_the_maps_tell_uniform_from_amontons(tmp_path, name, right, wrong):
     """Images → markers → field → maps → τ = τ0 + α p: the error bar of the fit (posterior
     covariance, exact by conjugate gradients) excludes the wrong model and not the right one.
-    Measured with the default smooth prior: uniform sample α = −0.007 ± 0.007, τ0 218 sd from 0;
-    Amontons sample (μ = 1.2) α = 1.175 ± 0.121 (z_uniform 9.7)."""
+    Measured with the default smooth prior and the located apex: uniform sample α = −0.009 ±
+    0.007, τ0 217 sd from 0; Amontons sample (μ = 1.2) α = 1.199 ± 0.118 (z_uniform 10)."""
     rec = run_scene(_as_experiment(name, tmp_path), tmp_path / "run")
     summary = {s["stage"]: s["summary"] for s in rec.stages}
     law = summary["invert"]["shear_pressure_law"]
