@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
-from scipy import ndimage
+from scipy import stats
 
 from pipeline.errors import InputError
 
@@ -210,9 +210,15 @@ class Plateau:
     noise
         Sample-to-sample noise of the signal (robust), same unit.
     tolerance
-        Half-width of the band around ``level`` that defines steady sliding.
+        Half-width of the band around ``level`` that a window mean must leave to count as
+        unsteady: the relative band plus the false-alarm margin of the window means' noise.
     warning
         A message when the plateau is doubtful (stick-slip, drift, too short); else ``None``.
+    window_s
+        Duration of the averaging window, s.
+    window_noise
+        Standard deviation of a window mean on the plateau (white and correlated noise
+        alike), same unit as the signal.
     """
 
     start_s: float
@@ -222,6 +228,8 @@ class Plateau:
     noise: float
     tolerance: float
     warning: str | None
+    window_s: float = float("nan")
+    window_noise: float = float("nan")
 
     def contains(self, t_s: NDArray) -> NDArray[np.bool_]:
         """Whether each time lies in the steady window."""
@@ -229,12 +237,27 @@ class Plateau:
         return (t_s >= self.start_s) & (t_s <= self.end_s)
 
 
+#: Averaging window of the plateau finder, as a fraction of the record's duration: a fixed
+#: duration, so two logs of one experiment at different rates average the same stretch.
+WINDOW_FRACTION = 1.0 / 20.0
+#: Chance that noise alone pushes one window mean of a steady record out of the band.
+FALSE_ALARM = 0.01
+
+
 def find_plateau(t_s: NDArray, y: NDArray, rel_tolerance: float = 0.01) -> Plateau:
     """Steady window of a signal that rises through a transient to a plateau.
 
-    The level is the median of the last half of the signal; steady sliding starts at the first
-    time after which a running median of the signal stays within ``tolerance`` of the level,
-    where ``tolerance = max(rel_tolerance · |level|, 4 · noise / √window)``.
+    The level is the median of the second half of the record.  Each sample time t gets the
+    mean of the signal over the window [t, t + T) looking forward, T = the record's duration
+    / 20 (at least 5 samples); steady sliding starts after the last window whose mean lies
+    significantly outside the band, ``|mean − level| > rel_tolerance · |level| + k · s_T``.
+    s_T is the noise of a window mean measured on the plateau (the larger of the white-noise
+    value σ/√m and the scatter of successive window means, which also holds for a sensor's
+    correlated or low-frequency noise), and k the normal quantile that keeps the chance of a
+    false alarm anywhere in the record at :data:`FALSE_ALARM` (Bonferroni over the record's
+    windows).  A window of fixed duration, a forward-looking mean and a margin that scales with
+    the noise of that mean make the start the same, within a sample, for logs of one experiment
+    recorded at different rates or started at different times.
 
     A warning is given for stick-slip (the spread in the window is more than 5× the noise and
     exceeds the tolerance), for a window shorter than 10 % of the record, and for a drift
@@ -253,105 +276,68 @@ def find_plateau(t_s: NDArray, y: NDArray, rel_tolerance: float = 0.01) -> Plate
     n = len(y)
     if n < 5:
         raise InputError(f"a plateau needs at least 5 samples, got {n}")
-    noise = float(1.4826 * np.median(np.abs(np.diff(y) - np.median(np.diff(y)))) / math.sqrt(2))
-    w = max(5, (n // 50) | 1)
-    smooth = ndimage.median_filter(y, size=w, mode="nearest")
+    d = np.diff(y)
+    noise = float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2))
+    duration = float(t_s[-1] - t_s[0])
     level = float(np.median(y[n // 2:]))
-    tol = max(rel_tolerance * abs(level), 4.0 * noise / math.sqrt(w))
-    outside = np.abs(smooth - level) > tol
-    start = int(np.flatnonzero(outside)[-1]) + 1 if outside.any() else 0
+    band = rel_tolerance * abs(level)
+    # window lengths in samples: the longest a fixed duration, then halved down to one sample
+    longest = max(5, int(round(WINDOW_FRACTION * (n - 1))))
+    lengths = sorted({max(1, longest >> k) for k in range(int(math.log2(longest)) + 1)},
+                     reverse=True)
+    csum = np.concatenate([[0.0], np.cumsum(y)])
+    alpha = FALSE_ALARM / len(lengths)
+    start, tol, s_window = 0, band, 0.0
+    for m in lengths:
+        fwd = (csum[m:] - csum[:-m]) / m  # fwd[i]: mean of y[i:i+m], a window looking forward
+        s_m = _window_noise(fwd, m, noise, n)
+        k = float(stats.norm.isf(alpha / (2 * max(1.0, n / m))))
+        thr = band + k * s_m
+        outside = np.abs(fwd - level) > thr
+        if m == longest:
+            tol, s_window = thr, s_m
+        if outside.any():
+            start = max(start, int(np.flatnonzero(outside)[-1]) + 1)
     warning = None
     if start >= n - 1:
         start = n - 1
         warning = "no steady plateau: the signal never settles within the tolerance"
     sel = slice(start, n)
     spread = float(np.std(y[sel]))
-    if warning is None and (n - start) < 0.1 * n:
+    if warning is None and t_s[-1] - t_s[start] < 0.1 * duration:
         warning = (f"short plateau: only the last {n - start} of {n} samples are steady; "
                    "the record may end before steady sliding")
     if warning is None and spread > max(5 * noise, tol):
         warning = (f"stick-slip or unsteady sliding: spread {spread:.3g} over the plateau is "
                    f"{spread / max(noise, 1e-300):.1f}× the noise")
     if warning is None and n - start >= 10:
-        k = (n - start) // 3
-        drift = abs(np.median(y[n - k:]) - np.median(y[start:start + k]))
+        third = (n - start) // 3
+        drift = abs(np.median(y[n - third:]) - np.median(y[start:start + third]))
         if drift > tol:
             warning = f"drifting plateau: the level changes by {drift:.3g} across the window"
     return Plateau(start_s=float(t_s[start]), end_s=float(t_s[-1]),
                    level=float(np.median(y[sel])), spread=spread, noise=noise, tolerance=tol,
-                   warning=warning)
+                   warning=warning, window_s=float(longest * duration / (n - 1)),
+                   window_noise=s_window)
 
 
-@dataclass(frozen=True)
-class SteadyForces:
-    """The forces of steady sliding: the means over the friction force's plateau.
+def _window_noise(fwd: NDArray, m: int, noise: float, n: int) -> float:
+    """Standard deviation of an ``m``-sample window mean on the plateau (second half).
 
-    Attributes
-    ----------
-    normal_force_N, tangential_force_N
-        Mean normal and friction force (positive) over the window, N.
-    tangential_force_sd_N
-        Uncertainty of the mean friction force: the plateau's standard error ⊕ the sensor's
-        relative calibration uncertainty, N.
-    tangential_force_spread_N
-        Standard deviation of the friction force over the window (stick-slip shows here), N.
-    tangential_force_se_N, normal_force_se_N
-        The plateau's standard errors alone: the part of the uncertainty that is independent
-        between two experiments on one sensor (the calibration is common to them), N; NaN
-        where not computed.
-    window_s
-        The steady window, s.
-    warning
-        The plateau's doubt, if any.
+    The largest of three estimates, so that no kind of sensor noise makes it too small: the
+    white-noise value σ/√m; the scatter of successive non-overlapping window means (trends
+    cancel in the differences, correlation over several windows shows); and the robust spread
+    of all window means about a straight line (noise correlated over more than ``m`` samples,
+    which the sample-to-sample σ does not see).
     """
-
-    normal_force_N: float
-    tangential_force_N: float
-    tangential_force_sd_N: float
-    tangential_force_spread_N: float
-    window_s: tuple[float, float]
-    warning: str | None
-    tangential_force_se_N: float = float("nan")
-    normal_force_se_N: float = float("nan")
-
-
-def steady_forces(log: ForceLog, steady_tolerance: float,
-                  relative_sd: float) -> SteadyForces:
-    """Mean forces over the plateau of the friction force, with the friction force's
-    uncertainty (the one home of this number: the inversion's force constraint and τ̄ = F_T/A
-    both read it).
-
-    Parameters
-    ----------
-    log
-        The force log.
-    steady_tolerance
-        Relative band of the plateau ([displacement] steady_tolerance).
-    relative_sd
-        Calibration uncertainty of the force sensor, relative ([inversion] force_relative_sd).
-    """
-    p = find_plateau(log.time_s, log.tangential_force_N, steady_tolerance)
-    sel = p.contains(log.time_s)
-    ft = log.tangential_force_N[sel]
-    F = float(ft.mean())
-    n = max(int(sel.sum()), 1)
-    se = float(p.noise / np.sqrt(n))
-    sd = float(np.hypot(se, relative_sd * abs(F)))
-    fn = log.normal_force_N[sel]
-    se_n = float(fn.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
-    return SteadyForces(float(fn.mean()), F, sd, float(ft.std()),
-                        (p.start_s, p.end_s), p.warning, se, se_n)
-
-
-def read_checked_log(scene, path: Path) -> tuple[ForceLog, list[str]]:
-    """Read a force log and check it against the scene (load, sign, speed, plateau).
-
-    Returns the :class:`ForceLog` and its warnings; raises InputError for a log no analysis
-    can use (see :func:`check_force_log`).
-    """
-    log = read_force_log(path)
-    warnings = check_force_log(log, normal_force_N=scene.lens.normal_force_N,
-                               velocity_m_s=scene.sliding.velocity_m_s,
-                               steady_tolerance=scene.displacement.steady_tolerance,
-                               accept_transient=scene.displacement.accept_transient)
-    return log, warnings
+    tail = fwd[n // 2:]
+    blocks = tail[::m]
+    d = np.diff(blocks)
+    s_block = (float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2))
+               if d.size >= 4 else 0.0)
+    s_line = 0.0
+    if tail.size >= 5:
+        x = np.arange(tail.size, dtype=float)
+        r = tail - np.polyval(np.polyfit(x, tail, 1), x)
+        s_line = float(1.4826 * np.median(np.abs(r - np.median(r))))
+    return max(noise / math.sqrt(m), s_block, s_line)

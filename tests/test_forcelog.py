@@ -61,3 +61,50 @@ def test_record_ending_before_steady_state_is_flagged():
     y = 1 - np.exp(-t / 3.0)
     p = find_plateau(t, y)
     assert p.warning is not None
+
+
+def _buildup_log(rate_Hz, *, offset_s=0.0, seed=0, correlated=False, duration_s=9.0,
+                 steady_from_s=1.87, level_N=4.0, sd_N=0.003):
+    """A friction force log of the synthesis's start-up (Cattaneo–Mindlin build-up over
+    ``steady_from_s``), sampled at ``rate_Hz`` from ``offset_s`` before the sliding starts."""
+    from scipy import signal
+
+    from pipeline.synth import shear_buildup
+
+    t = np.arange(int(round((duration_s + offset_s) * rate_Hz)) + 1) / rate_Hz
+    y = level_N * shear_buildup(np.clip(t - offset_s, 0, None), steady_from_s)
+    rng = np.random.default_rng(seed)
+    e = rng.normal(0, sd_N, t.size)
+    if correlated:  # an anti-aliasing filter at 5 Hz: neighbouring samples share noise
+        b, a = signal.butter(2, min(0.99, 10 / rate_Hz))
+        e = signal.filtfilt(b, a, e) * np.sqrt(rate_Hz / 10)
+    return t, y + e
+
+
+@pytest.mark.parametrize("correlated", [False, True])
+def test_steady_window_does_not_depend_on_the_log_rate_or_its_start(correlated):
+    """One experiment logged at 10 Hz, at 50 Hz, and at 50 Hz from 0.37 s before the sliding:
+    the same steady frames (10 fps camera), within one frame of the truth (1.87 s), for every
+    noise draw.  Before the finder looked at the noise of its window means, one draw in a few
+    started seconds late on the denser logs (a single noise excursion near the end)."""
+    frames = np.arange(90) / 10.0
+    for seed in range(8):
+        first = []
+        for rate, offset in ((10, 0.0), (50, 0.0), (50, 0.37)):
+            t, y = _buildup_log(rate, offset_s=offset, seed=seed, correlated=correlated)
+            p = find_plateau(t - offset, y, rel_tolerance=0.002)
+            assert p.warning is None, (rate, offset, seed, p.warning)
+            first.append(int(np.flatnonzero(p.contains(frames))[0]))
+        assert max(first) - min(first) <= 1, (seed, first)
+        assert all(abs(f - 18.7) <= 1.5 for f in first), (seed, first)  # truth: frame 18.7
+
+
+def test_plateau_margin_follows_the_noise_of_the_window_means():
+    """Noise correlated over many samples widens the band (the sample-to-sample noise does not
+    see it); white noise of the same marginal size leaves it at the relative band."""
+    t, y = _buildup_log(50, seed=3, correlated=True, sd_N=0.01)
+    p_corr = find_plateau(t, y, rel_tolerance=0.002)
+    t, y = _buildup_log(50, seed=3, correlated=False, sd_N=0.01)
+    p_white = find_plateau(t, y, rel_tolerance=0.002)
+    assert p_corr.window_noise > 2 * p_white.window_noise
+    assert p_white.window_noise == pytest.approx(0.01 / np.sqrt(0.45 * 50), rel=0.5)
