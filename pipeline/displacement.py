@@ -748,7 +748,7 @@ def stage_settings(scene) -> dict[str, Any]:
     """What the field depends on: ``[displacement]``, the camera, the markers, the speed and
     the first frame's time."""
     d = scene.section_dict("displacement", "camera", "markers", "sliding")
-    d["first_frame_time_s"] = scene.inputs.first_frame_time_s if scene.inputs else 0.0
+    d["first_frame_time_s"] = scene.first_frame_time_s()
     return d
 
 
@@ -777,7 +777,7 @@ def run_stage(scene, out: Path, inputs: dict[str, Path],
     markers = read_markers(inputs["markers"])
     reference = read_markers(inputs["reference_markers"])
     n_frames = int(markers["frame"].max()) + 1
-    t0 = scene.inputs.first_frame_time_s if scene.inputs else 0.0
+    t0 = scene.first_frame_time_s()
     times = t0 + np.arange(n_frames) / scene.camera.frame_rate_Hz
     log, log_warnings = (read_checked_log(scene, inputs["force_log"]) if "force_log" in inputs
                          else (None, []))

@@ -111,6 +111,88 @@ class ForceNoise:
                        default=0.003)
 
 
+@dataclass(frozen=True)
+class DotSizeSpread:
+    """Marker diameters differ from dot to dot (printing or moulding): each marker's diameter is
+    ``[markers] diameter_m · (1 + relative_sd · z)``, z a standard normal drawn once per
+    marker (the same in every frame and in the reference), clipped to ±3 sd."""
+
+    relative_sd: float = spec("relative standard deviation of the marker diameters",
+                              between(0, 0.3), default=0.1)
+
+
+@dataclass(frozen=True)
+class FocusMap:
+    """Defocus varying across the field and drifting in time: an extra Gaussian blur of sigma
+    σ_d = sigma_center_px + (sigma_corner_px − sigma_center_px) ρ² + drift_px_per_s · t
+    (ρ: distance from the image centre over the half-diagonal; t: time of the frame on the
+    camera's clock; σ_d clipped at 0), added in quadrature to the camera's PSF."""
+
+    sigma_center_px: float = spec("defocus sigma at the image centre, at t = 0", non_negative,
+                                  "px", default=0.3)
+    sigma_corner_px: float = spec("defocus sigma at the image corners, at t = 0",
+                                  non_negative, "px", default=1.2)
+    drift_px_per_s: float = spec("change of the defocus sigma per second (focus drift)",
+                                 unit="px/s", default=0.05)
+
+
+@dataclass(frozen=True)
+class FixedPatternNoise:
+    """The sensor's fixed pattern, the same in every frame: a gain map (photo-response
+    non-uniformity), an offset map (dark-signal non-uniformity) and column offsets.  A pixel
+    reads ``I (1 + g) + o + c``, g ~ N(0, gain_sd), o ~ N(0, offset_sd_DN) per pixel, c ~
+    N(0, column_sd_DN) per column."""
+
+    gain_sd: float = spec("relative standard deviation of the pixel gains", between(0, 0.2),
+                          default=0.01)
+    offset_sd_DN: float = spec("standard deviation of the pixel offsets", non_negative, "DN",
+                               default=2.0)
+    column_sd_DN: float = spec("standard deviation of the column offsets", non_negative, "DN",
+                               default=1.0)
+
+
+@dataclass(frozen=True)
+class LensReflection:
+    """A faint ring reflected by the lens, fixed in the image around the lens apex: the
+    background is multiplied by ``1 + contrast · exp(−(r − radius_m)² / (2 width_m²))`` in the
+    loaded frames (the reference is filmed without the lens)."""
+
+    radius_m: float = spec("radius of the ring about the lens apex", positive, "m",
+                           default=1.7e-3)
+    width_m: float = spec("Gaussian half-width of the ring", positive, "m", default=60e-6)
+    contrast: float = spec("relative brightness change on the ring (signed)",
+                           between(-0.5, 0.5), default=0.04)
+
+
+@dataclass(frozen=True)
+class RubberDust:
+    """Dust on the rubber's far surface: dark, out-of-focus spots that move with the block
+    (unlike ``dust``, on the optics, fixed in the image), scattered over the stretch of block
+    that passes the camera."""
+
+    per_mm2: float = spec("dust spots per mm² of block surface", non_negative, "1/mm²",
+                          default=0.5)
+    min_diameter_m: float = spec("smallest spot diameter", positive, "m", default=20e-6)
+    max_diameter_m: float = spec("largest spot diameter", positive, "m", default=150e-6)
+    contrast: float = spec("relative darkening at a spot's centre", fraction, default=0.3)
+    blur_px: float = spec("Gaussian sigma of the spots' defocus", positive, "px", default=3.0)
+
+    def __post_init__(self) -> None:
+        if self.max_diameter_m < self.min_diameter_m:
+            raise ValueError("max_diameter_m must be >= min_diameter_m")
+
+
+@dataclass(frozen=True)
+class ForceLogClock:
+    """The force log's clock runs ahead of the camera's: the log (and the sliding) start
+    ``offset_s`` before frame 0, so frame 0 is at ``offset_s`` on the log's clock.  The
+    displacement stage of a synthetic scene takes the offset from here, as an experiment
+    scene takes it from ``[inputs] first_frame_time_s``."""
+
+    offset_s: float = spec("time of frame 0 on the force log's clock", non_negative, "s",
+                           default=0.37)
+
+
 #: Where an effect acts, the stages that own that place, and what it is.  An effect's
 #: ``acts_on`` names its places; the stages that implement it follow from them.
 SITES: dict[str, tuple[tuple[str, ...], str]] = {
@@ -118,8 +200,11 @@ SITES: dict[str, tuple[tuple[str, ...], str]] = {
     "sites": (("synth",), "which lattice sites carry a marker"),
     "background": (("synth",), "the image behind the dots"),
     "optics": (("synth",), "the point-spread function of the dots"),
+    "dots": (("synth",), "each dot's diameter and blur, by marker, position and time"),
+    "moving": (("synth",), "spots that move with the block, other than the markers"),
     "noise": (("synth",), "the sensor's noise on each frame"),
     "force_log": (("synth",), "the force readings"),
+    "clock": (("synth", "displacement"), "where the frames fall on the force log's clock"),
     "layer": (("synth", "invert"), "the elastic model of the block (forward and inverse)"),
     "contact": (("contact",), "the contact model"),
 }
@@ -161,7 +246,8 @@ class Effect:
 
 
 # In the order the effects act where several share a place (the background: illumination,
-# then contact shading, then dust; the noise: shot, then read, from one random stream).
+# then contact shading, then dust, then the lens's reflection; the noise: shot, then read,
+# from one random stream, then the sensor's fixed pattern; the dots: size, then focus).
 CATALOGUE: dict[str, Effect] = {
     e.name: e
     for e in (
@@ -184,7 +270,16 @@ CATALOGUE: dict[str, Effect] = {
                ("background",)),
         Effect("dust", "imaging", Dust.__doc__, Dust, ("background",)),
         Effect("stage_jitter", "imaging", StageJitter.__doc__, StageJitter, ("timeline",)),
+        Effect("dot_size_spread", "imaging", DotSizeSpread.__doc__, DotSizeSpread, ("dots",)),
+        Effect("focus_map", "imaging", FocusMap.__doc__, FocusMap, ("dots",)),
+        Effect("fixed_pattern_noise", "imaging", FixedPatternNoise.__doc__, FixedPatternNoise,
+               ("noise",)),
+        Effect("lens_reflection", "imaging", LensReflection.__doc__, LensReflection,
+               ("background",)),
+        Effect("rubber_dust", "imaging", RubberDust.__doc__, RubberDust, ("moving",)),
         Effect("force_noise", "measurement", ForceNoise.__doc__, ForceNoise, ("force_log",)),
+        Effect("force_log_clock", "measurement", ForceLogClock.__doc__, ForceLogClock,
+               ("clock",)),
     )
 }
 

@@ -149,7 +149,10 @@ class Camera:
     width_px: int = spec("image width", between(16, 65536), "px")
     height_px: int = spec("image height", between(16, 65536), "px")
     frame_rate_Hz: float = spec("frames per second", positive, "Hz")
-    bit_depth: int = spec("bits per pixel", lambda v: None if v in (8, 16) else "must be 8 or 16")
+    bit_depth: int = spec("bits per pixel of the sensor (8–16; 9–16-bit data come in 16-bit "
+                          "files, the full scale is 2**bit_depth − 1)",
+                          lambda v: None if isinstance(v, int) and 8 <= v <= 16
+                          else "must be a whole number from 8 to 16")
     field_center_m: tuple[float, float] = spec("lens-frame position of the image centre",
                                                unit="m", default=(0.0, 0.0))
     psf_sigma_px: float = spec("Gaussian sigma of the in-focus optics PSF", positive, "px",
@@ -425,6 +428,16 @@ class Scene:
         """The effects the scene calls for that act on ``site`` (a key of
         :data:`pipeline.effects.SITES`), in the order they act."""
         return acting_on(site, self.info.effects)
+
+    def first_frame_time_s(self) -> float:
+        """Time of frame 0 on the force log's clock, s: ``[inputs] first_frame_time_s`` for a
+        recording, the ``force_log_clock`` effect's offset for a synthetic scene that names
+        it, else 0 (the two clocks start together)."""
+        if self.inputs is not None:
+            return self.inputs.first_frame_time_s
+        if self.has("force_log_clock"):
+            return float(self.params("force_log_clock").offset_s)
+        return 0.0
 
     def params(self, effect: str) -> Any:
         """Parameters of an effect the scene calls for."""

@@ -38,7 +38,7 @@ from pipeline import __version__
 from pipeline.errors import InputError, InternalError
 from pipeline.forcelog import COLUMNS as FORCE_LOG_COLUMNS
 from pipeline.imaging.camera import CameraGeometry
-from pipeline.imaging.render import SpotModel, add_noise, quantize, render_spots
+from pipeline.imaging.render import SpotModel, add_noise, quantize, render_dots, render_spots
 from pipeline.imaging.stack import write_tiff_stack
 from pipeline.io import AtomicDir, dumps_json, npz_bytes, sha256_file
 from pipeline.layout import STAGE_FILES
@@ -337,10 +337,11 @@ def transient_length(scene: Scene, max_displacement_m: float) -> float:
 
 
 def timeline(scene: Scene, transient_length_m: float) -> Timeline:
-    """Frame times from 0 at the camera's rate; stage at v·t; jitter when the scene names it."""
+    """Frame times on the force log's clock (from the first frame's time, at the camera's
+    rate); the stage at v·t from the log's start; jitter when the scene names it."""
     syn = scene.synth
     assert syn is not None
-    t = np.arange(syn.n_frames) / scene.camera.frame_rate_Hz
+    t = scene.first_frame_time_s() + np.arange(syn.n_frames) / scene.camera.frame_rate_Hz
     stage = scene.sliding.velocity_m_s * t
     trans = np.stack([stage, np.zeros_like(stage)], axis=1)
     for name in scene.effects_at("timeline"):
@@ -406,6 +407,8 @@ def marker_tracks(
 #   sites       (i, j)                                        → mask of the sites kept
 #   background  (bg, cam, xx_px, yy_px, contact_radius_m, loaded) → bg
 #   optics      (sigma_px)                                    → sigma_px
+#   dots        (i, j, xy_px, time_s, cam, diameter_px, sigma_px) → (diameter_px, sigma_px)
+#   moving      (cam, translation_m)       → [(xy_px, diameter_px, sigma_px, contrast), …]
 #   noise       (image, rng)                                  → image
 #   force_log   (normal_N, friction_N)                        → (normal_N, friction_N)
 
@@ -469,6 +472,91 @@ def _dust(scene: Scene, q: Any, bg: NDArray, cam: CameraGeometry, xx: NDArray, y
     return bg
 
 
+@_effect("lens_reflection")
+def _lens_reflection(scene: Scene, q: Any, bg: NDArray, cam: CameraGeometry, xx: NDArray,
+                     yy: NDArray, contact_radius_m: float, loaded: bool) -> NDArray:
+    if not loaded:  # the reference is filmed without the lens
+        return bg
+    H, W = bg.shape
+    X = (xx - (W - 1) / 2) * cam.pixel_size_m + cam.center_m[0]
+    Y = (yy - (H - 1) / 2) * cam.pixel_size_m + cam.center_m[1]
+    r = np.hypot(X, Y)
+    bg *= 1.0 + q.contrast * np.exp(-0.5 * ((r - q.radius_m) / q.width_m) ** 2)
+    return bg
+
+
+@_effect("dot_size_spread")
+def _dot_size_spread(scene: Scene, q: Any, i: NDArray, j: NDArray, xy_px: NDArray,
+                     time_s: float, cam: CameraGeometry, diameter_px: NDArray,
+                     sigma_px: NDArray) -> tuple[NDArray, NDArray]:
+    u = np.clip(_uniform_hash(scene.seed, "dot_size_spread", i, j), 1e-12, 1 - 1e-12)
+    z = np.clip(special.ndtri(u), -3.0, 3.0)  # one draw per marker, in every frame
+    return diameter_px * (1.0 + q.relative_sd * z), sigma_px
+
+
+@_effect("focus_map")
+def _focus_map(scene: Scene, q: Any, i: NDArray, j: NDArray, xy_px: NDArray, time_s: float,
+               cam: CameraGeometry, diameter_px: NDArray,
+               sigma_px: NDArray) -> tuple[NDArray, NDArray]:
+    return diameter_px, np.hypot(sigma_px, defocus_sigma_px(q, cam, xy_px, time_s))
+
+
+def defocus_sigma_px(q: Any, cam: CameraGeometry, xy_px: NDArray, time_s: float) -> NDArray:
+    """The ``focus_map`` effect's defocus sigma at image positions ``xy_px`` and time ``time_s``
+    (the camera's clock, s), px: see :class:`pipeline.effects.FocusMap`."""
+    cx, cy = (cam.width_px - 1) / 2, (cam.height_px - 1) / 2
+    xy = np.asarray(xy_px, float).reshape(-1, 2)
+    rho2 = ((xy[:, 0] - cx) ** 2 + (xy[:, 1] - cy) ** 2) / (cx**2 + cy**2)
+    s = q.sigma_center_px + (q.sigma_corner_px - q.sigma_center_px) * rho2 \
+        + q.drift_px_per_s * time_s
+    return np.clip(s, 0.0, None)
+
+
+@_effect("rubber_dust")
+def _rubber_dust(scene: Scene, q: Any, cam: CameraGeometry,
+                 translation_m: NDArray) -> list[tuple[NDArray, NDArray, NDArray, float]]:
+    return [rubber_dust_spots(scene, q, cam, translation_m)]
+
+
+def rubber_dust_spots(scene: Scene, q: Any, cam: CameraGeometry,
+                      translation_m: NDArray) -> tuple[NDArray, NDArray, NDArray, float]:
+    """The ``rubber_dust`` spots seen with the block translated by ``translation_m``:
+    image positions (N, 2), diameters and blurs (N,), px, and their contrast.  The spots are
+    drawn once (the scene's seed) over the stretch of block that passes the camera."""
+    syn = scene.synth
+    x0, x1, y0, y1 = cam.field_m()
+    travel = scene.sliding.velocity_m_s * (scene.first_frame_time_s()
+                                           + (syn.n_frames - 1) / scene.camera.frame_rate_Hz)
+    pad = 2 * q.max_diameter_m + 20 * cam.pixel_size_m
+    bx0, bx1, by0, by1 = x0 - travel - pad, x1 + pad, y0 - pad, y1 + pad
+    rng = rng_for(scene.seed, "rubber_dust")
+    n = int(rng.poisson(q.per_mm2 * (bx1 - bx0) * (by1 - by0) * 1e6))
+    pos = rng.uniform([bx0, by0], [bx1, by1], (n, 2))
+    d = np.exp(rng.uniform(math.log(q.min_diameter_m), math.log(q.max_diameter_m), n))
+    xy = cam.to_px(pos + np.asarray(translation_m, float))
+    sigma = math.hypot(scene.camera.psf_sigma_px, q.blur_px)
+    reach = d / cam.pixel_size_m / 2 + 7 * sigma
+    seen = ((xy[:, 0] > -reach) & (xy[:, 0] < cam.width_px - 1 + reach)
+            & (xy[:, 1] > -reach) & (xy[:, 1] < cam.height_px - 1 + reach))
+    return xy[seen], d[seen] / cam.pixel_size_m, np.full(int(seen.sum()), sigma), q.contrast
+
+
+@_effect("fixed_pattern_noise")
+def _fixed_pattern_noise(scene: Scene, q: Any, img: NDArray,
+                         rng: np.random.Generator) -> NDArray:
+    gain, offset = fixed_pattern(scene, q, img.shape)
+    return img * gain + offset
+
+
+def fixed_pattern(scene: Scene, q: Any, shape: tuple[int, int]) -> tuple[NDArray, NDArray]:
+    """The sensor's gain and offset maps (``fixed_pattern_noise``), the same for every frame:
+    a pixel reads I · gain + offset, DN."""
+    fp = rng_for(scene.seed, "fixed_pattern_noise")  # the sensor's own stream, never a frame's
+    gain = 1.0 + fp.normal(0.0, q.gain_sd, shape)
+    offset = fp.normal(0.0, q.offset_sd_DN, shape) + fp.normal(0.0, q.column_sd_DN, shape[1])
+    return gain, offset
+
+
 @_effect("blur")
 def _blur(scene: Scene, q: Any, sigma_px: float) -> float:
     return math.hypot(sigma_px, q.sigma_px)
@@ -518,10 +606,27 @@ def _blur_sigma(scene: Scene) -> float:
     return s
 
 
-def render_frame(scene: Scene, background: NDArray, spot: SpotModel, xy_px: NDArray,
-                 stream: str, index: int) -> NDArray:
-    """One quantised frame: dots on the background, then the noise effects named."""
-    img = render_spots(background, xy_px, spot, scene.synth.supersampling)
+def render_frame(scene: Scene, background: NDArray, spot: SpotModel, track: MarkerTrack,
+                 stream: str, index: int, cam: CameraGeometry, time_s: float,
+                 translation_m: NDArray) -> NDArray:
+    """One quantised frame: the markers (each with its own size and blur where the scene's
+    effects vary them) and any spots moving with the block on the background, then the noise
+    effects named."""
+    ss = scene.synth.supersampling
+    bg = background
+    for name in scene.effects_at("moving"):
+        for xy, d, s, c in EFFECTS[name](scene, scene.params(name), cam, translation_m):
+            bg = render_dots(bg, xy, d, s, c, ss)
+    dots = scene.effects_at("dots")
+    if dots:
+        n = len(track.i)
+        d, s = np.full(n, spot.diameter_px), np.full(n, spot.sigma_px)
+        for name in dots:
+            d, s = EFFECTS[name](scene, scene.params(name), track.i, track.j, track.xy_px,
+                                 time_s, cam, d, s)
+        img = render_dots(bg, track.xy_px, d, s, spot.contrast, ss)
+    else:  # one spot model for every dot: exact, no grouping
+        img = render_spots(bg, track.xy_px, spot, ss)
     noise = scene.effects_at("noise")
     if noise:
         rng = rng_for(scene.seed, stream, index)  # one stream per frame, the effects in turn
@@ -693,12 +798,14 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
                 tk = marker_tracks(scene, lattice, cam, field, splines, tuple(tl.translation_m[f]),
                                    float(tl.shear_factor[f]), support)
                 tracks.append(tk)
-                yield render_frame(scene, bg_loaded, spot, tk.xy_px, "frame", f)
+                yield render_frame(scene, bg_loaded, spot, tk, "frame", f, cam,
+                                   float(tl.time_s[f] - tl.time_s[0]), tl.translation_m[f])
 
         write_tiff_stack(tmp.path("stack.tif"), frames())
         ref_track = marker_tracks(scene, lattice, cam, field, None, (0.0, 0.0), 0.0, support)
         write_tiff_stack(tmp.path("reference.tif"),
-                         [render_frame(scene, bg_ref, spot, ref_track.xy_px, "reference", 0)])
+                         [render_frame(scene, bg_ref, spot, ref_track, "reference", 0, cam, 0.0,
+                                       np.zeros(2))])
         _write_force_log(tmp.path("force_log.csv"), scene, tr, s0)
         truth = _truth_arrays(scene, field, tl, tracks, ref_track, tr, cam, lattice)
         with open(tmp.path("truth.npz"), "wb") as f:
@@ -718,6 +825,8 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
             "grid_m": syn.grid_m,
             "grid_margin_m": margin,
             "transient_length_m": s0,
+            "steady_from_log_s": s0 / scene.sliding.velocity_m_s,
+            "first_frame_time_s": scene.first_frame_time_s(),
             "max_lateral_displacement_m": float(np.max(np.hypot(field.total()[0],
                                                                 field.total()[1]))),
             "markers_per_frame_mean": float(np.mean([len(t.i) for t in tracks])),
@@ -732,8 +841,9 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
 def _write_force_log(path: Path, scene: Scene, tr: TractionField, s0: float) -> None:
     syn = scene.synth
     rate = syn.force_log_rate_Hz
-    t_end = (syn.n_frames - 1) / scene.camera.frame_rate_Hz
-    t = np.arange(int(math.floor(t_end * rate + 1e-9)) + 1) / rate
+    t_end = scene.first_frame_time_s() + (syn.n_frames - 1) / scene.camera.frame_rate_Hz
+    # the log covers the last frame (a sample at or after it)
+    t = np.arange(int(math.ceil(t_end * rate - 1e-9)) + 1) / rate
     stage = scene.sliding.velocity_m_s * t
     ft = tr.friction_force_N * shear_buildup(stage, s0)
     fn = np.full_like(t, scene.lens.normal_force_N)

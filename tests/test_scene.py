@@ -72,7 +72,7 @@ def test_unknown_table(tmp_path):
         ("substrate", {"poisson_ratio": 0.51}, "must be in"),
         ("markers", {"pitch_m": 0.0}, "must be > 0"),
         ("markers", {"diameter_m": 500e-6}, "smaller than pitch_m"),
-        ("camera", {"bit_depth": 12}, "must be 8 or 16"),
+        ("camera", {"bit_depth": 7}, "from 8 to 16"),
         ("camera", {"width_px": 10.5}, "expected an integer"),
         ("lens", {"radius_m": "9.4 mm"}, "expected a number"),
         ("scene", {"seed": -1}, "must be >= 0"),

@@ -85,6 +85,9 @@ class DetectionSettings:
         Levenberg–Marquardt iterations.
     width_tolerance, contrast_tolerance
         Accepted relative deviation of a dot's width and contrast from the frame's median dot.
+    full_scale_DN
+        The sensor's saturation level, DN (2**bit_depth − 1); default: the frame type's
+        maximum.  A 12-bit camera saturates at 4095 inside a 16-bit file.
     """
 
     dot_diameter_px: float
@@ -94,6 +97,7 @@ class DetectionSettings:
     max_iterations: int = 10
     width_tolerance: float = _SCENE_DEFAULTS.width_tolerance
     contrast_tolerance: float = _SCENE_DEFAULTS.contrast_tolerance
+    full_scale_DN: float | None = None
 
     @classmethod
     def from_scene(cls, scene) -> DetectionSettings:
@@ -102,7 +106,8 @@ class DetectionSettings:
         d = scene.detection
         return cls(scene.markers.diameter_m / scene.camera.pixel_size_m,
                    threshold_snr=d.threshold_snr, width_tolerance=d.width_tolerance,
-                   contrast_tolerance=d.contrast_tolerance)
+                   contrast_tolerance=d.contrast_tolerance,
+                   full_scale_DN=float(2**scene.camera.bit_depth - 1))
 
     @property
     def expected_width_px(self) -> float:
@@ -374,6 +379,8 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
         candidates by reason.
     """
     if full_scale is None:
+        full_scale = settings.full_scale_DN
+    if full_scale is None:
         full_scale = float(np.iinfo(frame.dtype).max) if frame.dtype.kind in "ui" else np.inf
     img = frame.astype(np.float32)
     noise = frame_noise(img)
@@ -466,6 +473,12 @@ def detect_stack(frames: Iterable[NDArray], settings: DetectionSettings,
     tables, per_frame = [], []
     for f, frame in enumerate(tqdm(frames, desc="detect", total=expected_frames,
                                    disable=not progress, file=sys.stderr)):
+        if settings.full_scale_DN is not None and frame.size and \
+                float(frame.max()) > settings.full_scale_DN:
+            bits = int(round(math.log2(settings.full_scale_DN + 1)))
+            raise InputError(f"{source}: frame {f}: grey level {float(frame.max()):g} above the "
+                             f"full scale {settings.full_scale_DN:g} of a {bits}-bit sensor "
+                             f"([camera] bit_depth = {bits}); set the camera's real bit depth")
         table, rej = detect_frame(frame, settings, frame_index=f)
         if f == 0 and settings.width_px is None and len(table) >= 5:
             # the dots' real width (defocus) sets the fit window for the whole stack

@@ -10,6 +10,7 @@ transmissions.  The same spot model serves the detection stage's Cramér–Rao b
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -116,8 +117,73 @@ def render_spots(
         The image, same shape as ``background``.
     """
     centers = np.asarray(centers_xy_px, float).reshape(-1, 2)
+    flat, log_t = _log_transmission(background.shape, centers,
+                                    *pixel_table(model, supersampling))
     rows, cols = background.shape
-    table, step, half = pixel_table(model, supersampling)
+    total = np.bincount(flat, weights=log_t, minlength=rows * cols)
+    return background * np.exp(total).reshape(rows, cols)
+
+
+#: Step of the diameters and blurs of :func:`render_dots`, px: dots are rendered with the
+#: spot model of the nearest node (a 2 px dot is off by at most 1 % of its size).
+DOT_STEP_PX = 0.05
+
+
+def render_dots(
+    background: NDArray[np.float64],
+    centers_xy_px: ArrayLike,
+    diameter_px: ArrayLike,
+    sigma_px: ArrayLike,
+    contrast: float,
+    supersampling: int = 8,
+) -> NDArray[np.float64]:
+    """Render dark spots that differ in diameter and blur (one value each per spot).
+
+    Spots are grouped on a grid of :data:`DOT_STEP_PX` in diameter and blur; each group uses
+    its spot model's pixel table (kept between calls), and the transmissions of all groups
+    multiply, as in :func:`render_spots`.
+
+    Parameters
+    ----------
+    background
+        Background grey levels, shape (rows, cols).
+    centers_xy_px
+        Spot centres, (N, 2), px.
+    diameter_px, sigma_px
+        Each spot's disk diameter and total Gaussian blur sigma, (N,), px.
+    contrast
+        Relative darkening at the centre of an unblurred disk.
+    supersampling
+        Sub-samples per pixel and axis for the pixel-area integration.
+    """
+    centers = np.asarray(centers_xy_px, float).reshape(-1, 2)
+    n = len(centers)
+    d = np.broadcast_to(np.asarray(diameter_px, float), (n,))
+    sg = np.broadcast_to(np.asarray(sigma_px, float), (n,))
+    kd = np.maximum(np.rint(d / DOT_STEP_PX), 1).astype(np.int64)
+    ks = np.maximum(np.rint(sg / DOT_STEP_PX), 1).astype(np.int64)
+    rows, cols = background.shape
+    total = np.zeros(rows * cols)
+    keys = np.unique(np.column_stack([kd, ks]), axis=0) if n else np.zeros((0, 2), np.int64)
+    for a, b in keys:
+        sel = (kd == a) & (ks == b)
+        flat, log_t = _log_transmission(background.shape, centers[sel],
+                                        *_table(int(a), int(b), float(contrast), supersampling))
+        total += np.bincount(flat, weights=log_t, minlength=rows * cols)
+    return background * np.exp(total).reshape(rows, cols)
+
+
+@functools.lru_cache(maxsize=512)
+def _table(d_steps: int, s_steps: int, contrast: float,
+           supersampling: int) -> tuple[NDArray, float, float]:
+    model = SpotModel(d_steps * DOT_STEP_PX, s_steps * DOT_STEP_PX, contrast)
+    return pixel_table(model, supersampling)
+
+
+def _log_transmission(shape: tuple[int, int], centers: NDArray, table: NDArray, step: float,
+                      half: float) -> tuple[NDArray, NDArray]:
+    """Flat pixel indices and log-transmissions of every pixel of every spot's patch."""
+    rows, cols = shape
     w = int(half)
     offs = np.arange(-w, w + 1)
     ix = np.round(centers[:, 0]).astype(int)
@@ -137,8 +203,7 @@ def render_spots(
          + FY * ((1 - FX) * table[Y0 + 1, X0] + FX * table[Y0 + 1, X0 + 1]))
     inside = ((px >= 0) & (px < cols))[:, None, :] & ((py >= 0) & (py < rows))[:, :, None]
     flat = (py[:, :, None] * cols + px[:, None, :])[inside]
-    log_t = np.bincount(flat, weights=np.log(t[inside]), minlength=rows * cols)
-    return background * np.exp(log_t).reshape(rows, cols)
+    return flat, np.log(t[inside])
 
 
 def add_noise(
@@ -173,7 +238,11 @@ def add_noise(
 
 
 def quantize(image: NDArray[np.float64], bit_depth: int) -> NDArray[np.unsignedinteger]:
-    """Round and clip grey levels to an unsigned integer image of ``bit_depth`` (8 or 16)."""
-    dtype = {8: np.uint8, 16: np.uint16}[bit_depth]
+    """Round and clip grey levels to ``0 … 2**bit_depth − 1`` (8 to 16 bits), in the integer
+    type a camera writes them in: uint8 for 8 bits, uint16 for 9 to 16 (a 12-bit camera's
+    data sit in a 16-bit file and saturate at 4095)."""
+    if not 8 <= bit_depth <= 16:
+        raise ValueError(f"bit_depth must be 8 to 16, got {bit_depth}")
+    dtype = np.uint8 if bit_depth == 8 else np.uint16
     top = 2**bit_depth - 1
     return np.clip(np.rint(image), 0, top).astype(dtype)
