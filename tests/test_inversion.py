@@ -101,9 +101,10 @@ def test_krylov_tikhonov_matches_the_dense_solution_and_its_posterior():
     M = A.T @ A + r.lam * np.eye(40)
     np.testing.assert_allclose(r.x, np.linalg.solve(M, A.T @ b), rtol=1e-6, atol=1e-9)
     np.testing.assert_allclose(r.posterior_var, np.diag(np.linalg.inv(M)), rtol=1e-6)
-    # noise larger than the whole signal: the discrepancy principle cannot hold → GCV
+    # noise larger than the whole signal: the discrepancy principle cannot hold → the
+    # likelihood, which finds the noise ~1e-3 of the stated unit sd
     g = krylov_tikhonov(lambda v: A @ v, lambda v: A.T @ v, b, 40, target=1e9)
-    assert g.rule == "gcv" and np.isfinite(g.x).all()
+    assert g.rule == "ml" and np.isfinite(g.x).all()
 
 
 # --- recovery -------------------------------------------------------------------------------
@@ -134,6 +135,45 @@ def test_recovers_gradient_and_amontons_shear(sample):
     st = _invert(t, *_noisy(t, 1e-6, seed=5))
     assert _l2(st, t) < 0.12
     assert st.info["friction_force_N"][0] == pytest.approx(t["F"], rel=0.02)
+
+
+def test_a_sigma_25_percent_too_small_is_found_not_followed(uniform):
+    """The field's σ is stated 25 % too small (errors the accumulation did not see): the
+    discrepancy principle cannot be met; the λ rule reads the noise level off the field's own
+    second differences (≈ 1.25) and meets the discrepancy with σ scaled by it: the maps and
+    their sds are those of the true σ, and the run says what it did.  (GCV, the former
+    fallback, picked a λ 10⁶× too small on such a field from the images; the likelihood's λ,
+    which follows the prior's amplitude, one 4000× too small and an L2 of 0.11.)"""
+    ux, uy, sig = _noisy(uniform, 1e-6, seed=4)
+    honest = _invert(uniform, ux, uy, sig)
+    small = _invert(uniform, ux, uy, sig / 1.25)
+    assert honest.info["lambda_rule"] == "discrepancy"
+    assert small.info["lambda_rule"] == "scaled_discrepancy" and small.info["converged"]
+    assert small.info["noise_scale"] == pytest.approx(1.25, rel=0.05)
+    assert _l2(small, uniform) < 0.10 and _l2(small, uniform) < 1.2 * _l2(honest, uniform)
+    assert small.info["friction_force_N"][0] == pytest.approx(uniform["F"], rel=0.02)
+    assert small.info["lambda"] == pytest.approx(honest.info["lambda"], rel=0.5)
+    inside = small.contact_mask
+    ratio = np.median(small.shear_x_sd_Pa[inside] / honest.shear_x_sd_Pa[inside])
+    assert 0.8 < ratio < 1.25  # the sds are those of the true σ, not 1.25× smaller
+    assert any("1.2" in w and "too small" in w for w in small.info["warnings"])
+
+
+def test_errors_shared_between_cells_fall_back_on_the_likelihood_and_say_so(uniform):
+    """An error field smooth over many cells (the second differences do not see it) on top
+    of the stated white noise: the discrepancy cannot be met even with σ scaled; the rule
+    falls back on maximum likelihood, converges, keeps the maps bounded and says why."""
+    from scipy import ndimage
+
+    ux, uy, sig = _noisy(uniform, 1e-6, seed=6)
+    rng = np.random.default_rng(7)
+    smooth = [ndimage.gaussian_filter(rng.normal(0, 1, ux.shape), 6) for _ in range(2)]
+    smooth = [3e-6 * s / s.std() for s in smooth]
+    st = _invert(uniform, ux + smooth[0], uy + smooth[1], sig)
+    assert st.info["lambda_rule"] == "ml" and st.info["converged"]
+    assert st.info["noise_scale"] > 1.5
+    assert _l2(st, uniform) < 0.5
+    assert any("maximum likelihood" in w and "model misses" in w for w in st.info["warnings"])
 
 
 def test_free_offset_absorbs_a_constant(uniform):
@@ -318,10 +358,10 @@ def test_one_lambda_rule_for_every_path():
         lam = np.exp(ll)
         return misfit(ll) / (n - np.sum(s * s / (s * s + lam))) ** 2
 
-    lam, rule = choose_lambda(misfit, gcv, n * sd**2, np.log(1e-14), np.log(1e4))
+    lam, rule, _ = choose_lambda(misfit, gcv, n * sd**2, np.log(1e-14), np.log(1e4))
     assert rule == "discrepancy"
     assert misfit(np.log(lam)) == pytest.approx(n * sd**2, rel=1e-3)
-    lam, rule = choose_lambda(misfit, gcv, 1e-30, np.log(1e-14), np.log(1e4))
+    lam, rule, _ = choose_lambda(misfit, gcv, 1e-30, np.log(1e-14), np.log(1e4))
     grid = np.linspace(np.log(1e-14), np.log(1e4), 2001)
     assert rule == "gcv"
     assert gcv(np.log(lam)) <= min(gcv(v) for v in grid) * (1 + 1e-3)

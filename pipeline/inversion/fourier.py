@@ -71,6 +71,7 @@ class FourierShear:
     force_correction_N: NDArray
     filled_fraction: float
     wall_time_s: float
+    noise_scale: float = 1.0
 
 
 def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray,
@@ -134,9 +135,18 @@ def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigm
 
     scale = float(np.max(g2))
     s2 = float(np.nanmedian(bs**2))  # noise variance of a traction-grid cell
-    # the discrepancy principle as the accurate path; GCV on a coarser grid where unmet
-    lam, rule = choose_lambda(misfit, gcv, m * s2, np.log(scale) + np.log(1e-12),
-                              np.log(scale), grid_points=97, xtol=1e-3)
+    def likelihood(ll):  # per mode u ~ N(0, S² (1 + g²/λ)), S² profiled out
+        lam = np.exp(ll)
+        S2 = float(np.sum(lam_filter(lam) * e2)) / m
+        return (0.5 * (m * np.log(max(S2, 1e-300))
+                       + float(np.sum(mult * np.log1p(g2 / lam)))), S2 / s2)
+
+    # the discrepancy principle as the accurate path; maximum likelihood (coarser grid) where
+    # it cannot be met
+    lam, rule, noise_scale = choose_lambda(misfit, gcv, m * s2, np.log(scale) + np.log(1e-12),
+                                           np.log(scale), grid_points=97, xtol=1e-3,
+                                           likelihood=likelihood)
+    s2 *= noise_scale**2  # the noise the data show, where the rule had to find it
     t_par, t_perp = g_par * u_par / (g_par**2 + lam), g_perp * u_perp / (g_perp**2 + lam)
     Tx, Ty = cx * t_par - cy * t_perp, cy * t_par + cx * t_perp
     tx = sfft.irfft2(Tx, (ny, nx), norm="ortho")
@@ -161,4 +171,5 @@ def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigm
                         shear_x_sd_Pa=np.where(support, np.sqrt(var_x), np.nan),
                         shear_y_sd_Pa=np.where(support, np.sqrt(var_y), np.nan),
                         lam=lam / scale, lam_rule=rule, friction_force_N=F, force_correction_N=corr,
-                        filled_fraction=filled, wall_time_s=time.perf_counter() - t0)
+                        filled_fraction=filled, wall_time_s=time.perf_counter() - t0,
+                        noise_scale=noise_scale)

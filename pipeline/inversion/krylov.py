@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +25,8 @@ class KrylovTikhonov:
     lam
         λ (absolute: the penalty is λ‖x‖²).
     rule
-        ``"given"``, ``"discrepancy"`` or ``"gcv"`` (discrepancy unattainable).
+        ``"given"``, ``"discrepancy"``, ``"ml"`` (discrepancy unattainable: λ and the noise
+        scale by maximum likelihood) or ``"gcv"`` (no noise level given).
     residual2
         ‖A x − b‖².
     iterations
@@ -34,7 +36,10 @@ class KrylovTikhonov:
     s_max
         Largest singular value of A seen (λ / s_max² is the scale-free weight).
     posterior_var
-        diag((AᵀA + λI)⁻¹) (``None`` unless asked for).
+        diag((AᵀA + λI)⁻¹) (``None`` unless asked for), in units of the noise as given: the
+        posterior is ``noise_scale²`` times it.
+    noise_scale
+        The data's noise sd over the one assumed (1 unless ``rule`` is ``"ml"``).
     """
 
     x: NDArray
@@ -46,6 +51,7 @@ class KrylovTikhonov:
     s_max: float
     posterior_var: NDArray | None = None
     basis: tuple[NDArray, NDArray] | None = None  # (W = Qᵀ V_kᵀ, s): for covariance()
+    noise_scale: float = 1.0
 
     def covariance(self, L: NDArray) -> NDArray:
         """L C Lᵀ for the rows of L (r × n), with C ≈ (AᵀA + λI)⁻¹ from the Krylov basis:
@@ -153,12 +159,33 @@ def quadratic_forms(normal: Callable[[NDArray], NDArray], lam: float, G: NDArray
     return 0.5 * (C + C.T), ok
 
 
+class LambdaChoice(NamedTuple):
+    """λ, the rule that chose it, and the noise scale it implies (1 where the noise is taken
+    as given)."""
+
+    lam: float
+    rule: str
+    noise_scale: float = 1.0
+
+
 def choose_lambda(misfit: Callable[[float], float], gcv: Callable[[float], float],
                   target: float | None, log_lo: float, log_hi: float, *,
                   misfit_hi: float | None = None, grid_points: int = 181,
-                  xtol: float = 1e-4) -> tuple[float, str]:
-    """The regularisation weight λ: Morozov's discrepancy principle where it can be met,
-    else generalised cross-validation — one rule for every inversion path.
+                  xtol: float = 1e-4,
+                  likelihood: Callable[[float], tuple[float, float]] | None = None
+                  ) -> LambdaChoice:
+    """The regularisation weight λ — one rule for every inversion path.
+
+    1. Morozov's discrepancy principle (misfit = the noise's expectation) where it can be
+       met.
+    2. Where it cannot — the misfit at the weakest regularisation already exceeds the
+       target: the data are noisier than their stated σ (errors shared along a marker's
+       track, fixed-pattern noise) — λ and a common noise scale s by maximum likelihood
+       (the Gaussian prior and noise of Tikhonov's Bayesian reading; Wahba 1985, Hansen
+       2010 §5.5).  Unlike GCV, whose minimum runs off to a tiny λ when errors are mildly
+       correlated, the likelihood also fits s, so a σ 25 % too small gives s ≈ 1.25 and
+       nearly the λ the true σ would; the posterior is then scaled by s².
+    3. GCV when no noise level is given (``target`` None) or no likelihood is supplied.
 
     Parameters
     ----------
@@ -172,43 +199,66 @@ def choose_lambda(misfit: Callable[[float], float], gcv: Callable[[float], float
         The misfit at the strongest regularisation (default ``misfit(log_hi)``): the
         discrepancy is attainable when misfit(lo) < target < misfit_hi.
     grid_points, xtol
-        GCV's coarse grid over the range (then a bounded refinement between the grid
-        neighbours of its minimum, to 1e-3 in ln λ), and the discrepancy root's tolerance in
-        ln λ.
+        The coarse grid over the range for GCV and the likelihood (then a bounded
+        refinement between the grid neighbours of the minimum, to 1e-3 in ln λ), and the
+        discrepancy root's tolerance in ln λ.
+    likelihood
+        ln λ ↦ (negative log-likelihood profiled over the noise scale, the noise variance
+        factor s² at that λ).
 
     Returns
     -------
-    lam, rule
-        λ and ``"discrepancy"`` or ``"gcv"``.
+    LambdaChoice
+        ``(lam, rule, noise_scale)``, rule ``"discrepancy"``, ``"ml"`` or ``"gcv"``.
     """
     hi_value = misfit(log_hi) if misfit_hi is None else misfit_hi
     if target is not None and misfit(log_lo) < target < hi_value:
         root = optimize.brentq(lambda ll: np.log(misfit(ll) / target), log_lo, log_hi,
                                xtol=xtol)
-        return float(np.exp(root)), "discrepancy"
-    grid = np.linspace(log_lo, log_hi, grid_points)
-    i = int(np.argmin([gcv(v) for v in grid]))
+        return LambdaChoice(float(np.exp(root)), "discrepancy")
+    if target is not None and likelihood is not None:
+        ll = _grid_minimum(lambda v: likelihood(v)[0], log_lo, log_hi, grid_points)
+        return LambdaChoice(float(np.exp(ll)), "ml", float(np.sqrt(likelihood(ll)[1])))
+    return LambdaChoice(float(np.exp(_grid_minimum(gcv, log_lo, log_hi, grid_points))), "gcv")
+
+
+def _grid_minimum(f: Callable[[float], float], lo: float, hi: float, points: int) -> float:
+    """Minimiser of f on [lo, hi]: a coarse grid, then bounded refinement around its best."""
+    grid = np.linspace(lo, hi, points)
+    i = int(np.argmin([f(v) for v in grid]))
     a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-    res = optimize.minimize_scalar(gcv, bounds=(a, b), method="bounded",
-                                   options={"xatol": 1e-3})
-    return float(np.exp(res.x)), "gcv"
+    return float(optimize.minimize_scalar(f, bounds=(a, b), method="bounded",
+                                          options={"xatol": 1e-3}).x)
 
 
 def _choose_lambda(s: NDArray, g: NDArray, floor: float, beta0: float, target: float | None,
-                   m: int) -> tuple[float, str]:
-    """λ on the projected problem (:func:`choose_lambda`; the misfit at λ → ∞ is β0²)."""
+                   m: int) -> LambdaChoice:
+    """λ on the projected problem (:func:`choose_lambda`; the misfit at λ → ∞ is β0²).
+
+    The likelihood of the weighted data b ~ N(0, s² (I + A Aᵀ/λ)) is evaluated on the
+    Krylov projection: along its k left singular vectors the variance is s²(1 + s_i²/λ), on
+    the rest of the data space (the part of b outside, ``floor``) s² alone; s² is profiled
+    out, s²(λ) = (Σ λ/(s_i² + λ) g_i² + floor) / n with n the data's degrees of freedom.
+    """
     s2max = float(s[0] ** 2)
+    dof = float(target) if target is not None else float(m)
 
     def misfit(ll):
         return _residual2(np.exp(ll), s, g, floor)
 
     def gcv(ll):
         lam = np.exp(ll)
-        dof = m - np.sum(s * s / (s * s + lam))
-        return _residual2(lam, s, g, floor) / max(dof, 1e-12) ** 2
+        dof_r = m - np.sum(s * s / (s * s + lam))
+        return _residual2(lam, s, g, floor) / max(dof_r, 1e-12) ** 2
+
+    def likelihood(ll):
+        lam = np.exp(ll)
+        scale2 = float(np.sum(lam / (s * s + lam) * g * g) + floor) / dof
+        nll = 0.5 * (dof * np.log(max(scale2, 1e-300)) + float(np.sum(np.log1p(s * s / lam))))
+        return nll, scale2
 
     return choose_lambda(misfit, gcv, target, np.log(1e-14 * s2max), np.log(1e4 * s2max),
-                         misfit_hi=beta0**2)
+                         misfit_hi=beta0**2, likelihood=likelihood)
 
 
 def _reorthogonalise(w: NDArray, Q: NDArray) -> NDArray:
@@ -273,13 +323,13 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
         B[np.arange(1, k + 1), np.arange(k)] = beta[1:k + 1]
         s, Qt, g, floor = _projected(B, beta0)
         if lam is None:
-            lam_k, rule = _choose_lambda(s, g, floor, beta0, target, m)
+            lam_k, rule, scale = _choose_lambda(s, g, floor, beta0, target, m)
         else:  # scale-free: relative to the largest singular value, which settles first
-            lam_k, rule = lam * float(s[0]) ** 2, "given"
+            lam_k, rule, scale = lam * float(s[0]) ** 2, "given", 1.0
         y = Qt.T @ (s * g / (s * s + lam_k))
-        return V[:k].T @ y, lam_k, rule, _residual2(lam_k, s, g, floor), s, Qt
+        return V[:k].T @ y, lam_k, rule, _residual2(lam_k, s, g, floor), s, Qt, scale, floor
 
-    x_prev, lam_prev = None, None
+    x_prev, lam_prev, floor_prev = None, None, None
     converged = False
     k = 0
     while True:
@@ -291,13 +341,17 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
             U[k] = u / beta[k]
         if k % check_every == 0 or breakdown or k == kmax:
             result = projected(k)
-            x, lam_k = result[0], result[1]
+            x, lam_k, floor = result[0], result[1], result[7]
             y = x if observe is None else observe(x)
             if x_prev is not None:
                 dx = np.linalg.norm(y - x_prev) / max(np.linalg.norm(y), 1e-300)
                 settled = abs(np.log(lam_k / lam_prev)) < 0.05
+                # the likelihood reads the data outside the basis as noise: trust it once
+                # the basis has stopped taking signal out of that part (it settles)
+                if result[2] == "ml":
+                    settled = settled and abs(floor - floor_prev) <= 0.01 * floor
                 converged = dx <= tol and settled
-            x_prev, lam_prev = y, lam_k
+            x_prev, lam_prev, floor_prev = y, lam_k, floor
             if converged or breakdown or k == kmax:
                 converged = converged or breakdown
                 break
@@ -307,7 +361,7 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
             result, converged = projected(k), True
             break
         V[k] = v / alpha[k]
-    x, lam_k, rule, r2, s, Qt = result
+    x, lam_k, rule, r2, s, Qt, scale, _ = result
     var, basis = None, None
     if posterior:
         # C ≈ V Q diag(1/(s²+λ)) Qᵀ Vᵀ + (I − V Vᵀ)/λ
@@ -317,4 +371,4 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
         basis = (W, s)
     return KrylovTikhonov(x=x, lam=float(lam_k), rule=rule, residual2=float(r2), iterations=k,
                           converged=bool(converged), s_max=float(s[0]), posterior_var=var,
-                          basis=basis)
+                          basis=basis, noise_scale=float(scale))

@@ -171,9 +171,22 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         if not sh.converged:
             warnings.append(f"the Krylov solve did not settle within {sh.iterations} "
                             "iterations: the maps are the last iterate")
-        if sh.lam_rule == "gcv":
-            warnings.append("the discrepancy principle cannot be met with the reported "
-                            "uncertainty (σ too small or too large for this misfit): λ by GCV")
+        if sh.lam_rule == "scaled_discrepancy":
+            warnings.append(
+                f"the discrepancy principle cannot be met with the stated displacement σ: the "
+                f"field's own second differences say it is {sh.noise_scale:.3g}× too small "
+                "(errors shared along a marker's track, fixed-pattern noise, a lossy codec); "
+                "λ by the discrepancy with σ scaled by that, the maps' sds too — the field's "
+                "error model needs looking at")
+        if sh.lam_rule == "ml":
+            warnings.append(
+                f"the discrepancy principle cannot be met, not even with σ scaled to the "
+                f"field's own noise: the misfit says σ is {sh.noise_scale:.3g}× too small, "
+                "while the field does not look that noisy — the elastic model misses the data "
+                "(a wrong modulus, finite thickness, large strains) or the errors are shared "
+                "between neighbouring cells; λ and the noise scale by maximum likelihood "
+                "(it follows the prior's amplitude: maps rougher than the discrepancy's), "
+                "the maps' sds scaled by it")
         chi2n = sh.chi2 / sh.n_data
         # only the high side speaks: a small χ² is also what an underdetermined fit gives
         # (fewer data than traction cells: a tiny field), whatever the σ
@@ -184,7 +197,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 "elastic model misses the data (a wrong modulus, finite thickness, large "
                 "strains); the maps' error bars and the friction law's z-scores are not to be "
                 "trusted")
-        info.update({"lambda": sh.lam, "lambda_rule": sh.lam_rule, "chi2": sh.chi2,
+        info.update({"lambda": sh.lam, "lambda_rule": sh.lam_rule,
+                     "noise_scale": sh.noise_scale, "chi2": sh.chi2,
                      "n_data": sh.n_data, "chi2_per_datum": chi2n,
                      "iterations": sh.iterations, "converged": sh.converged,
                      "rigid_offset_m": sh.offset_m.tolist(),
@@ -207,7 +221,12 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         if friction_force_N is None:
             warnings.append("draft (Fourier) shear without a force log: periodic inversions "
                             "lose part of the net friction force")
-        info.update({"lambda": fs.lam, "lambda_rule": fs.lam_rule, "iterations": 0,
+        if fs.lam_rule == "ml":
+            warnings.append(f"the discrepancy principle cannot be met: the displacement σ "
+                            f"looks {fs.noise_scale:.3g}× too small; λ and that noise scale "
+                            "by maximum likelihood, the maps' sds scaled by it")
+        info.update({"lambda": fs.lam, "lambda_rule": fs.lam_rule,
+                     "noise_scale": fs.noise_scale, "iterations": 0,
                      "converged": True, "filled_fraction": fs.filled_fraction,
                      "force_correction_N": fs.force_correction_N.tolist(),
                      "shear_wall_time_s": fs.wall_time_s})

@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from pipeline.inversion.krylov import KrylovTikhonov, krylov_tikhonov, quadratic_forms
+from pipeline.inversion.noise import second_difference_scale
 from pipeline.inversion.operators import ShearOperator
 from pipeline.inversion.priors import IdentityPrior, Prior
 
@@ -37,7 +38,13 @@ class ShearInversion:
         Regularisation weight, scale-free: λ / s_max² (s_max the largest singular value of
         the weighted operator).
     lam_rule
-        How λ was chosen: ``given``, ``discrepancy`` or ``gcv``.
+        How λ was chosen: ``given``, ``discrepancy``, ``scaled_discrepancy`` (the
+        discrepancy could not be met with the stated σ: met with σ × ``noise_scale``, the
+        field's own noise level from its second differences), ``ml`` (not met either way:
+        λ and the noise scale by maximum likelihood) or ``gcv``.
+    noise_scale
+        The displacement noise over its stated σ, as the λ rule found it (1 unless
+        ``lam_rule`` is ``ml``); the posterior sds and covariances include it.
     chi2, n_data
         Misfit Σ((K t + c − u)/σ)² over the data and the number of data.
     friction_force_N
@@ -65,6 +72,7 @@ class ShearInversion:
     wall_time_s: float
     krylov: KrylovTikhonov | None = None
     prior: Prior | None = None
+    noise_scale: float = 1.0
     normal: Callable[[NDArray], NDArray] | None = field(default=None, repr=False)
 
     def covariance(self, Lx: NDArray, Ly: NDArray | None = None) -> NDArray:
@@ -82,10 +90,11 @@ class ShearInversion:
         # t = S z: a functional L of t is the functional L S = (Sᵀ Lᵀ)ᵀ of the coefficients
         prior = self.prior or IdentityPrior(Lx.shape[1])
         G = np.hstack([prior.adjoint(Lx), prior.adjoint(Ly)])
+        s2 = self.krylov.noise_scale**2  # the likelihood's scale (a scaled σ is in the solve)
         if self.normal is None:
-            return self.krylov.covariance(G)
-        return quadratic_forms(self.normal, self.krylov.lam, G,
-                               precondition=self.krylov.preconditioner())[0]
+            return s2 * self.krylov.covariance(G)
+        return s2 * quadratic_forms(self.normal, self.krylov.lam, G,
+                                    precondition=self.krylov.preconditioner())[0]
 
 
 def _data_mask(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> NDArray[np.bool_]:
@@ -116,7 +125,8 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         Its uncertainty, N.
     lam
         Scale-free regularisation weight λ / s_max²; ``None``: the discrepancy principle
-        (χ² = number of data − 2 offsets), GCV when that cannot be met.
+        (χ² = number of data − 2 offsets), maximum likelihood of λ and a noise scale when
+        that cannot be met (:func:`~pipeline.inversion.krylov.choose_lambda`).
     tol
         Relative change of the solution between checks at which the Krylov iteration stops.
     max_iterations
@@ -145,8 +155,6 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     prior = prior or IdentityPrior(n)
     if prior.n != n:
         raise ValueError(f"the prior has {prior.n} cells, the support {n}")
-    sw = 1.0 / sigma_m[data]
-    q = sw / np.linalg.norm(sw)  # the weighted offset direction, eliminated exactly
     dA = op.traction_cell_m**2
     # rows of the force constraint: the components that were measured
     fc = [] if friction_force_N is None else [c for c in range(2)
@@ -154,33 +162,53 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     has_force = bool(fc)
     sf = 1.0 / friction_force_sd_N if has_force else 0.0
 
-    def project(r):
-        return r - q * (q @ r)
+    def solve(sigma_scale: float):
+        """The Krylov solve with the field's σ multiplied by ``sigma_scale``."""
+        sw = 1.0 / (sigma_scale * sigma_m[data])
+        q = sw / np.linalg.norm(sw)  # the weighted offset direction, eliminated exactly
 
-    def matvec(z):
-        t = prior.apply(z.reshape(2, n))
-        U = op.apply(t)
-        out = [project(sw * U[0][data]), project(sw * U[1][data])]
+        def project(r):
+            return r - q * (q @ r)
+
+        def matvec(z):
+            t = prior.apply(z.reshape(2, n))
+            U = op.apply(t)
+            out = [project(sw * U[0][data]), project(sw * U[1][data])]
+            if has_force:
+                out.append(sf * dA * t.sum(axis=1)[fc])
+            return np.concatenate(out)
+
+        def rmatvec(r):
+            G = np.zeros((2, *op.shape))
+            G[0][data] = sw * project(r[:nd])
+            G[1][data] = sw * project(r[nd:2 * nd])
+            out = op.adjoint(G)
+            if has_force:
+                out[fc] += (sf * dA * r[2 * nd:])[:, None]
+            return prior.adjoint(out).ravel()
+
+        b = [project(sw * ux_m[data]), project(sw * uy_m[data])]
         if has_force:
-            out.append(sf * dA * t.sum(axis=1)[fc])
-        return np.concatenate(out)
+            b.append(sf * np.array([friction_force_N[c] for c in fc], float))
+        b = np.concatenate(b)
+        res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - 2), lam=lam,
+                              tol=tol, max_iterations=max_iterations, posterior=posterior,
+                              observe=lambda z: prior.apply(z.reshape(2, n)).ravel())
+        return res, lambda z: rmatvec(matvec(z))
 
-    def rmatvec(r):
-        G = np.zeros((2, *op.shape))
-        G[0][data] = sw * project(r[:nd])
-        G[1][data] = sw * project(r[nd:2 * nd])
-        out = op.adjoint(G)
-        if has_force:
-            out[fc] += (sf * dA * r[2 * nd:])[:, None]
-        return prior.adjoint(out).ravel()
-
-    b = [project(sw * ux_m[data]), project(sw * uy_m[data])]
-    if has_force:
-        b.append(sf * np.array([friction_force_N[c] for c in fc], float))
-    b = np.concatenate(b)
-    res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - 2), lam=lam,
-                          tol=tol, max_iterations=max_iterations, posterior=posterior,
-                          observe=lambda z: prior.apply(z.reshape(2, n)).ravel())
+    res, normal = solve(1.0)
+    rule, noise_scale = res.rule, res.noise_scale
+    if res.rule == "ml":
+        # the data are noisier than their σ says: read the level off the field's own second
+        # differences and hold the discrepancy principle to it; keep the likelihood's λ only
+        # where the field does not look noisier (then the model, not σ, misses the data)
+        rough = second_difference_scale(ux_m, uy_m, sigma_m)
+        if np.isfinite(rough) and rough > 1.0:
+            res2, normal2 = solve(rough)
+            if res2.rule == "discrepancy":
+                res, normal = res2, normal2
+                rule, noise_scale = "scaled_discrepancy", rough
+    sw = 1.0 / sigma_m[data]
     t = prior.apply(res.x.reshape(2, n))
     U = op.apply(t)
     w = sw * sw
@@ -194,16 +222,17 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     # NaN off the support: nothing is estimated there (not "known to be zero")
     sdx, sdy = np.full(shape, np.nan), np.full(shape, np.nan)
     if res.posterior_var is not None:
-        sd = np.sqrt(posterior_variance(res, prior)).reshape(2, n)
+        # the likelihood's noise scale is outside the solve; a scaled σ is inside it
+        sd = res.noise_scale * np.sqrt(posterior_variance(res, prior)).reshape(2, n)
         sdx[op.support], sdy[op.support] = sd[0], sd[1]
     return ShearInversion(
         x_m=op.x_m, y_m=op.y_m, shear_x_Pa=tx, shear_y_Pa=ty, shear_x_sd_Pa=sdx,
         shear_y_sd_Pa=sdy, offset_m=offset, lam=res.lam / max(res.s_max, 1e-300) ** 2,
-        lam_rule=res.rule,
+        lam_rule=rule, noise_scale=noise_scale,
         chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
         iterations=res.iterations, converged=res.converged,
         wall_time_s=time.perf_counter() - t0, krylov=res, prior=prior,
-        normal=lambda z: rmatvec(matvec(z)))
+        normal=normal)
 
 
 def posterior_variance(res: KrylovTikhonov, prior: Prior, chunk: int = 64) -> NDArray:
