@@ -341,3 +341,81 @@ def _window_noise(fwd: NDArray, m: int, noise: float, n: int) -> float:
         r = tail - np.polyval(np.polyfit(x, tail, 1), x)
         s_line = float(1.4826 * np.median(np.abs(r - np.median(r))))
     return max(noise / math.sqrt(m), s_block, s_line)
+
+
+@dataclass(frozen=True)
+class SteadyForces:
+    """The forces of steady sliding: the means over the friction force's plateau.
+
+    Attributes
+    ----------
+    normal_force_N, tangential_force_N
+        Mean normal and friction force (positive) over the window, N.
+    tangential_force_sd_N
+        Uncertainty of the mean friction force: the plateau's standard error ⊕ the sensor's
+        relative calibration uncertainty, N.
+    tangential_force_spread_N
+        Standard deviation of the friction force over the window (stick-slip shows here), N.
+    tangential_force_se_N, normal_force_se_N
+        The plateau's standard errors alone: the part of the uncertainty that is independent
+        between two experiments on one sensor (the calibration is common to them), N; NaN
+        where not computed.
+    window_s
+        The steady window, s.
+    warning
+        The plateau's doubt, if any.
+    """
+
+    normal_force_N: float
+    tangential_force_N: float
+    tangential_force_sd_N: float
+    tangential_force_spread_N: float
+    window_s: tuple[float, float]
+    warning: str | None
+    tangential_force_se_N: float = float("nan")
+    normal_force_se_N: float = float("nan")
+
+
+def steady_forces(log: ForceLog, steady_tolerance: float,
+                  relative_sd: float) -> SteadyForces:
+    """Mean forces over the plateau of the friction force, with the friction force's
+    uncertainty (the one home of this number: the inversion's force constraint and τ̄ = F_T/A
+    both read it).
+
+    Parameters
+    ----------
+    log
+        The force log.
+    steady_tolerance
+        Relative band of the plateau ([displacement] steady_tolerance).
+    relative_sd
+        Calibration uncertainty of the force sensor, relative ([inversion] force_relative_sd).
+    """
+    p = find_plateau(log.time_s, log.tangential_force_N, steady_tolerance)
+    sel = p.contains(log.time_s)
+    ft = log.tangential_force_N[sel]
+    F = float(ft.mean())
+    n = max(int(sel.sum()), 1)
+    # the white-noise standard error, or the window means' (correlated sensor noise), larger
+    plateau_s = max(p.end_s - p.start_s, 1e-300)
+    se = float(max(p.noise / np.sqrt(n),
+                   p.window_noise * math.sqrt(min(1.0, p.window_s / plateau_s))))
+    sd = float(np.hypot(se, relative_sd * abs(F)))
+    fn = log.normal_force_N[sel]
+    se_n = float(fn.std(ddof=1) / np.sqrt(n)) if n > 1 else float("nan")
+    return SteadyForces(float(fn.mean()), F, sd, float(ft.std()),
+                        (p.start_s, p.end_s), p.warning, se, se_n)
+
+
+def read_checked_log(scene, path: Path) -> tuple[ForceLog, list[str]]:
+    """Read a force log and check it against the scene (load, sign, speed, plateau).
+
+    Returns the :class:`ForceLog` and its warnings; raises InputError for a log no analysis
+    can use (see :func:`check_force_log`).
+    """
+    log = read_force_log(path)
+    warnings = check_force_log(log, normal_force_N=scene.lens.normal_force_N,
+                               velocity_m_s=scene.sliding.velocity_m_s,
+                               steady_tolerance=scene.displacement.steady_tolerance,
+                               accept_transient=scene.displacement.accept_transient)
+    return log, warnings
