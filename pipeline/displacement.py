@@ -666,7 +666,9 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
                       0.0])
     trans, source = rigid_translation(frame_times_s, force_log, positions, guess, lat.pitch_px)
     trans_px = trans / ps if source == "force_log" else trans
-    index = index_stack(lat, positions, trans_px)
+    # seeds far from the lens apex (the lens frame's origin): a first frame filmed during the
+    # start-up is displaced by up to a pitch at the contact
+    index = index_stack(lat, positions, trans_px, cam.to_px(np.zeros((1, 2)))[0])
     check_lattice_found(index, len(lat.i), stack_source)
     samples = marker_samples(markers, lat, index, trans_px, cam)
     spread = np.array([np.std(samples.ux_m[samples.frame == f]) if np.any(samples.frame == f)

@@ -247,17 +247,20 @@ FALSE_ALARM = 0.01
 def find_plateau(t_s: NDArray, y: NDArray, rel_tolerance: float = 0.01) -> Plateau:
     """Steady window of a signal that rises through a transient to a plateau.
 
-    The level is the median of the second half of the record.  Each sample time t gets the
-    mean of the signal over the window [t, t + T) looking forward, T = the record's duration
-    / 20 (at least 5 samples); steady sliding starts after the last window whose mean lies
+    The level is the median of the second half of the record; the noise is measured on its
+    last quarter, then again on the whole plateau found.  Each sample time t gets the mean
+    of the signal over the window [t, t + T) looking forward, for T = the record's duration
+    / 20 (at least 5 samples) and each halving of it down to one sample (long windows see a
+    small lasting offset, short ones a brief large one); steady sliding starts after the last
+    window whose mean lies
     significantly outside the band, ``|mean − level| > rel_tolerance · |level| + k · s_T``.
-    s_T is the noise of a window mean measured on the plateau (the larger of the white-noise
-    value σ/√m and the scatter of successive window means, which also holds for a sensor's
-    correlated or low-frequency noise), and k the normal quantile that keeps the chance of a
-    false alarm anywhere in the record at :data:`FALSE_ALARM` (Bonferroni over the record's
-    windows).  A window of fixed duration, a forward-looking mean and a margin that scales with
-    the noise of that mean make the start the same, within a sample, for logs of one experiment
-    recorded at different rates or started at different times.
+    s_T is the noise of a window mean measured on the plateau (:func:`_window_noise`: the
+    scatter of successive window means and their spread about a line, which also hold for a
+    sensor's correlated or low-frequency noise), and k the normal quantile that keeps the
+    chance of a false alarm anywhere in the record at :data:`FALSE_ALARM` (Bonferroni over
+    the record's windows).  A window of fixed duration, a forward-looking mean and a margin
+    that scales with the noise of that mean make the start the same, within a frame, for logs
+    of one experiment recorded at different rates or started at different times.
 
     A warning is given for stick-slip (the spread in the window is more than 5× the noise and
     exceeds the tolerance), for a window shorter than 10 % of the record, and for a drift
@@ -276,8 +279,6 @@ def find_plateau(t_s: NDArray, y: NDArray, rel_tolerance: float = 0.01) -> Plate
     n = len(y)
     if n < 5:
         raise InputError(f"a plateau needs at least 5 samples, got {n}")
-    d = np.diff(y)
-    noise = float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2))
     duration = float(t_s[-1] - t_s[0])
     level = float(np.median(y[n // 2:]))
     band = rel_tolerance * abs(level)
@@ -287,17 +288,31 @@ def find_plateau(t_s: NDArray, y: NDArray, rel_tolerance: float = 0.01) -> Plate
                      reverse=True)
     csum = np.concatenate([[0.0], np.cumsum(y)])
     alpha = FALSE_ALARM / len(lengths)
-    start, tol, s_window = 0, band, 0.0
-    for m in lengths:
-        fwd = (csum[m:] - csum[:-m]) / m  # fwd[i]: mean of y[i:i+m], a window looking forward
-        s_m = _window_noise(fwd, m, noise, n)
-        k = float(stats.norm.isf(alpha / (2 * max(1.0, n / m))))
-        thr = band + k * s_m
-        outside = np.abs(fwd - level) > thr
-        if m == longest:
-            tol, s_window = thr, s_m
-        if outside.any():
-            start = max(start, int(np.flatnonzero(outside)[-1]) + 1)
+
+    def search(first: int) -> tuple[int, float, float, float]:
+        """The start, with the noise measured on the samples from ``first`` on."""
+        d = np.diff(y[first:])
+        noise = float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2))
+        start, tol, s_window = 0, band, 0.0
+        for m in lengths:
+            fwd = (csum[m:] - csum[:-m]) / m  # fwd[i]: mean of y[i:i+m], looking forward
+            s_m = _window_noise(fwd, m, noise, first)
+            k = float(stats.norm.isf(alpha / (2 * max(1.0, n / m))))
+            thr = band + k * s_m
+            outside = np.abs(fwd - level) > thr
+            if m == longest:
+                tol, s_window = thr, s_m
+            if outside.any():
+                start = max(start, int(np.flatnonzero(outside)[-1]) + 1)
+        return start, noise, tol, s_window
+
+    # the noise is measured first on the last quarter, which a record of steady sliding is sure
+    # to be steady over (a start-up may reach into the second half of a short record), then on
+    # all of the plateau that first search found
+    last = (3 * n) // 4
+    start, noise, tol, s_window = search(last)
+    if start < last:
+        start, noise, tol, s_window = search(start)
     warning = None
     if start >= n - 1:
         start = n - 1
@@ -321,16 +336,19 @@ def find_plateau(t_s: NDArray, y: NDArray, rel_tolerance: float = 0.01) -> Plate
                    window_noise=s_window)
 
 
-def _window_noise(fwd: NDArray, m: int, noise: float, n: int) -> float:
-    """Standard deviation of an ``m``-sample window mean on the plateau (second half).
+def _window_noise(fwd: NDArray, m: int, noise: float, first: int) -> float:
+    """Standard deviation of an ``m``-sample window mean on the plateau (the windows from
+    sample ``first`` on).
 
-    The largest of three estimates, so that no kind of sensor noise makes it too small: the
-    white-noise value σ/√m; the scatter of successive non-overlapping window means (trends
-    cancel in the differences, correlation over several windows shows); and the robust spread
-    of all window means about a straight line (noise correlated over more than ``m`` samples,
-    which the sample-to-sample σ does not see).
+    The larger of two measurements on the plateau, so that no kind of sensor noise makes it
+    too small: the scatter of successive non-overlapping window means (trends cancel in the
+    differences, correlation over several windows shows) and the robust spread of all window
+    means about a straight line (noise correlated over more than ``m`` samples, which the
+    sample-to-sample σ does not see; noise that alternates from sample to sample, which
+    inflates the differences, does not inflate it).  With fewer than four windows' worth of
+    plateau, the white-noise value σ/√m (σ from successive differences) is also a floor.
     """
-    tail = fwd[n // 2:]
+    tail = fwd[first:]
     blocks = tail[::m]
     d = np.diff(blocks)
     s_block = (float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(2))
@@ -340,7 +358,9 @@ def _window_noise(fwd: NDArray, m: int, noise: float, n: int) -> float:
         x = np.arange(tail.size, dtype=float)
         r = tail - np.polyval(np.polyfit(x, tail, 1), x)
         s_line = float(1.4826 * np.median(np.abs(r - np.median(r))))
-    return max(noise / math.sqrt(m), s_block, s_line)
+    if tail.size < 4 * m:  # too few windows on the plateau to measure them: white noise
+        return max(noise / math.sqrt(m), s_block, s_line)
+    return max(s_block, s_line)
 
 
 @dataclass(frozen=True)

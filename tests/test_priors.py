@@ -81,10 +81,10 @@ def test_posterior_in_standard_form_matches_the_dense_oracle():
     AS = A @ S2
     H = AS.T @ AS
 
-    def solve(k):
+    def solve(k, lam=None):
         return krylov_tikhonov(lambda z: AS @ z, lambda r: AS.T @ r, b, 2 * n,
                                target=3 * n * 1e-6, tol=1e-12, max_iterations=k,
-                               posterior=True)
+                               posterior=True, lam=lam)
 
     full = solve(2 * n)
     lam = full.lam
@@ -97,7 +97,7 @@ def test_posterior_in_standard_form_matches_the_dense_oracle():
     L[1, :n // 2], L[1, n // 2:n] = 1.0, -1.0
     G = L @ S2  # the functionals on the coefficients
     exact = G @ Cz @ G.T
-    short = solve(2 * n // 5)
+    short = solve(2 * n // 5, lam / full.s_max**2)  # the full solve's λ, on a short basis
     C, ok = quadratic_forms(lambda z: H @ z, short.lam, G, rtol=1e-10,
                             precondition=short.preconditioner())
     exact_short = G @ np.linalg.inv(H + short.lam * np.eye(2 * n)) @ G.T

@@ -223,7 +223,7 @@ _FREE = np.int64(-(2**62))  # sentinel: dot not indexed yet
 
 def index_frame(lat: LatticeFit, xy: NDArray, shift_px: NDArray,
                 previous: dict[tuple[int, int], NDArray] | None,
-                step_px: NDArray) -> FrameIndex:
+                step_px: NDArray, seed_from_px: NDArray | None = None) -> FrameIndex:
     """Index the dots of one frame.
 
     Parameters
@@ -238,6 +238,12 @@ def index_frame(lat: LatticeFit, xy: NDArray, shift_px: NDArray,
         Positions of the dots indexed in the previous frame, keyed by (i, j); ``None`` to seed.
     step_px
         Rigid translation between the previous frame and this one, px (2,).
+    seed_from_px
+        Where the displacement is largest (the lens apex in the image), px (2,): seeds are
+        taken from the half of the dots farthest from it.  A camera that starts after the
+        sliding films its first frame already displaced by up to a pitch at the contact, where
+        the nearest rigid site is the wrong one; far from the contact the displacement is
+        small and smooth, and propagation carries the index inwards.  ``None``: any dot.
     """
     xy = np.asarray(xy, float).reshape(-1, 2)
     n = len(xy)
@@ -272,9 +278,19 @@ def index_frame(lat: LatticeFit, xy: NDArray, shift_px: NDArray,
 
     propagated = _propagate(lat, xy, ii, jj, shift_px, taken)
     if not taken:
-        # seed: dots near their rigid sites, best first
+        # seed: dots near their rigid sites, best first, among the dots far from the contact,
+        # after removing the far field's common displacement (the Cerruti field still reaches
+        # ~100 µm at the edge of the image while friction builds up)
+        usable = ~ignored
+        if seed_from_px is not None and usable.sum() >= 8:
+            dist = np.linalg.norm(xy - np.asarray(seed_from_px, float), axis=1)
+            usable &= dist >= np.median(dist[usable])
         si, sj = lat.nearest_site(xy - shift_px)
-        resid = np.linalg.norm(xy - (lat.sites(si, sj) + shift_px), axis=1)
+        rv = xy - (lat.sites(si, sj) + shift_px)
+        common = np.median(rv[usable], axis=0) if usable.any() else np.zeros(2)
+        si, sj = lat.nearest_site(xy - shift_px - common)
+        resid = np.linalg.norm(xy - (lat.sites(si, sj) + shift_px + common), axis=1)
+        resid[~usable] = np.inf
         for k in np.argsort(resid):
             if resid[k] >= SEED_RADIUS * pitch:
                 break
@@ -535,7 +551,8 @@ def static_dots(positions: list[NDArray], shifts_px: NDArray, radius_px: float =
     return [r >= min_links for r in run]
 
 
-def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray) -> StackIndex:
+def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray,
+                seed_from_px: NDArray | None = None) -> StackIndex:
     """Index the dots of every frame by tracking, propagation and seeding.
 
     Parameters
@@ -546,6 +563,9 @@ def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray) -
         Dot positions of each frame, (N_f, 2) px.
     shifts_px
         Rigid translation of the block in each frame since the reference image, (F, 2) px.
+    seed_from_px
+        The lens apex in the image, px: where a frame must be seeded afresh, seeds come from
+        far from it (see :func:`index_frame`).
     """
     frames: list[FrameIndex] = []
     prev: dict[tuple[int, int], NDArray] | None = None
@@ -553,7 +573,7 @@ def index_stack(lat: LatticeFit, positions: list[NDArray], shifts_px: NDArray) -
     for f, xy in enumerate(positions):
         step = shifts_px[f] - shifts_px[f - 1] if f else np.zeros(2)
         xy = np.where(static[f][:, None], np.nan, xy)  # dust fixed in the image: no marker
-        fi = index_frame(lat, xy, shifts_px[f], prev, step)
+        fi = index_frame(lat, xy, shifts_px[f], prev, step, seed_from_px)
         frames.append(fi)
         prev = {(int(a), int(b)): xy[k] for k, (a, b, ok) in
                 enumerate(zip(fi.i, fi.j, fi.indexed, strict=True)) if ok}

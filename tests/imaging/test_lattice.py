@@ -110,3 +110,23 @@ def test_single_frame_seeding_through_the_far_field():
     fi = index_frame(lat, xy, np.zeros(2), None, np.zeros(2))
     assert fi.indexed.all() and fi.seeded > 0
     assert np.array_equal(fi.i + i[0] - lat.i[0], i) and np.array_equal(fi.j + j[0] - lat.j[0], j)
+
+
+def test_a_camera_that_starts_during_the_start_up_indexes_its_first_frame():
+    """The first frame is already displaced: a pitch at the contact, and the far field 0.2
+    pitch at the image's edge (more than a seed's tolerance, 0.15 pitch).  Seeds from far
+    from the apex, once the far field's common displacement is removed, index every dot; best
+    residuals first anywhere pick the dots displaced by a whole pitch onto the wrong sites."""
+    i, j, ref = _lattice(n=16)
+    lat = fit_lattice(ref, np.full(len(ref), 0.02))
+    apex = np.array([300.0, 300.0])
+    xy = ref + _bump(ref, apex, 1.0 * PITCH, 2.5 * PITCH) + np.array([-0.2 * PITCH, 0.0])
+    off = np.array([i[0] - lat.i[0], j[0] - lat.j[0]])
+    fi = index_frame(lat, xy, np.zeros(2), None, np.zeros(2), seed_from_px=apex)
+    assert fi.indexed.mean() > 0.97
+    good = np.stack([fi.i, fi.j], 1) + off
+    assert np.array_equal(good[fi.indexed], np.stack([i, j], 1)[fi.indexed])
+    blind = index_frame(lat, xy, np.zeros(2), None, np.zeros(2))
+    got = np.stack([blind.i, blind.j], 1) + off
+    wrong = blind.indexed & (got != np.stack([i, j], 1)).any(axis=1)
+    assert blind.indexed.sum() < 0.5 * len(i) or wrong.sum() > 3
