@@ -351,6 +351,69 @@ def refine_offsets(s: Samples, n_frames: int, iterations: int = 3,
     return offsets, stats
 
 
+#: A leading frame of the window is still in start-up when its field's scale against the other
+#: frames' falls short of the window's by more than this many standard errors.
+UNSTEADY_Z = 4.0
+
+
+def leading_unsteady_frames(s: Samples, offsets: NDArray, steady: NDArray[np.bool_],
+                            neighbours: int = 10) -> tuple[list[int], dict[int, float]]:
+    """The first frames of the steady window whose field is not yet the steady one.
+
+    The force log's band (0.2 % of the friction force by default) admits the last frame of
+    the start-up, whose displacement still falls short of the steady field by that fraction
+    — at ~1 mm of displacement at the contact, several times the field's σ.  While friction
+    builds up, the field is the steady one scaled (Cattaneo–Mindlin partial slip aside), so
+    each frame's samples u are compared with the local planes p of the *other* frames'
+    samples (as in :func:`refine_offsets`) by the scale β of u − p ≈ β (p − p̄) + c, with its
+    standard error from the fit's own scatter.  Leading frames whose β falls short of the
+    window's median by more than :data:`UNSTEADY_Z` of their standard errors and of the
+    frames' robust spread (one-sided: a start-up field is smaller than the steady one) are
+    dropped, up to the first one that agrees.
+
+    Returns
+    -------
+    dropped, scale
+        The frames dropped (in order) and every steady frame's β.
+    """
+    X = np.column_stack([s.x_m, s.y_m])
+    frames = np.flatnonzero(steady)
+    if len(X) < 20 or frames.size < 4:
+        return [], {}
+    U = np.column_stack([s.ux_m, s.uy_m]) - offsets[s.frame]
+    k = min(neighbours + 8, len(X))
+    _, nb = cKDTree(X).query(X, k=k)
+    other = (s.frame[nb] != s.frame[:, None]).astype(float)
+    P = np.column_stack([local_planes(X, U[:, c], nb, other)[0] for c in range(2)])
+    beta, se = {}, {}
+    for f in frames:
+        sel = (s.frame == f) & np.isfinite(P).all(axis=1)
+        if sel.sum() < 10:
+            continue
+        p = P[sel] - P[sel].mean(axis=0)
+        r = (U[sel] - P[sel]) - (U[sel] - P[sel]).mean(axis=0)
+        pp = float((p * p).sum())
+        if pp <= 0:
+            continue
+        b = float((p * r).sum()) / pp
+        res = r - b * p
+        beta[int(f)] = b
+        se[int(f)] = float(np.sqrt((res * res).sum() / max(2 * sel.sum() - 3, 1) / pp))
+    if len(beta) < 4:
+        return [], beta
+    values = np.array(list(beta.values()))
+    mid = float(np.median(values))
+    spread = float(1.4826 * np.median(np.abs(values - mid)))
+    dropped: list[int] = []
+    for f in frames[:-3]:  # keep at least three frames
+        f = int(f)
+        if f in beta and mid - beta[f] > UNSTEADY_Z * max(se[f], spread):
+            dropped.append(f)
+        else:
+            break
+    return dropped, beta
+
+
 # The block's speed from the markers may differ from the stage sensor's by this fraction
 # before the log is refused; a calibrated stage is within 1 %.
 STAGE_SPEED_TOLERANCE = 0.03
@@ -443,7 +506,7 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
         # ∂u/∂x along each marker's own track (the same marker one frame before and after,
         # a step apart along x); ∂u/∂y across neighbouring tracks (other markers passing a
         # few µm above or below), with its standard error
-        gx = _track_gradient(X_in[:, 0], v, track_prev, track_next)
+        gx, bend = _track_gradient(X_in[:, 0], v, track_prev, track_next)
         no_track = ~np.isfinite(gx)
         if no_track.any():  # a marker seen once: fall back on the smoothed field along x
             num = ndimage.gaussian_filter(cellsum(v), smooth_cells, mode="constant")
@@ -460,7 +523,8 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
             gy1 = np.where(no_gy, gy_s, gy1)
         corr = v - gx * off[:, 0] - gy1 * off[:, 1]
         loc2 = sig**2
-        cor2 = (gy_err * off[:, 1]) ** 2 + np.where(no_track, (gx * off[:, 0]) ** 2, 0.0)
+        cor2 = ((gy_err * off[:, 1]) ** 2 + (bend * off[:, 0]) ** 2
+                + np.where(no_track, (gx * off[:, 0]) ** 2, 0.0))
         mean = cellsum(corr) / np.where(empty, 1, n)
         var = (cellsum(corr**2) - n * mean**2) / np.where(n > 1, n - 1, 1)
         var = np.clip(var, 0, None)
@@ -525,17 +589,25 @@ def _track_neighbours(i: NDArray, j: NDArray, frame: NDArray) -> tuple[NDArray, 
     return prev, nxt
 
 
-def _track_gradient(x: NDArray, v: NDArray, prev: NDArray, nxt: NDArray) -> NDArray:
+def _track_gradient(x: NDArray, v: NDArray, prev: NDArray,
+                    nxt: NDArray) -> tuple[NDArray, NDArray]:
     """∂v/∂x from the neighbours along each sample's track: central, else one-sided; NaN
-    for a sample without neighbours."""
+    for a sample without neighbours.  Also the half-difference of the two one-sided slopes
+    where both exist (0 elsewhere): how much the gradient changes across a frame's step —
+    large where the field bends (the contact's edge), where a central slope moved over
+    ``off_x`` is wrong by about that much."""
     g = np.full(len(x), np.nan)
+    bend = np.zeros(len(x))
     both = (prev >= 0) & (nxt >= 0)
     g[both] = (v[nxt[both]] - v[prev[both]]) / (x[nxt[both]] - x[prev[both]])
+    fwd = (v[nxt[both]] - v[both]) / (x[nxt[both]] - x[both])
+    bwd = (v[both] - v[prev[both]]) / (x[both] - x[prev[both]])
+    bend[both] = 0.5 * np.abs(fwd - bwd)
     only_n = (prev < 0) & (nxt >= 0)
     g[only_n] = (v[nxt[only_n]] - v[only_n]) / (x[nxt[only_n]] - x[only_n])
     only_p = (prev >= 0) & (nxt < 0)
     g[only_p] = (v[only_p] - v[prev[only_p]]) / (x[only_p] - x[prev[only_p]])
-    return g
+    return g, bend
 
 
 def _calibrate(var: NDArray, loc: NDArray, cor: NDArray, n: NDArray) -> tuple[float, float]:
@@ -690,6 +762,15 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
                                 ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")})
     xc, yc = field_grid(cam, grid_m)
     offsets, off_stats = refine_offsets(steady_samples, n_frames)
+    dropped, misfit = leading_unsteady_frames(steady_samples, offsets, steady)
+    if dropped:  # the start-up's last frames, admitted by the force log's band
+        steady = steady.copy()
+        steady[dropped] = False
+        keep = steady[samples.frame]
+        steady_samples = Samples(**{k: getattr(samples, k)[keep] for k in
+                                    ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m",
+                                     "sigma_m")})
+        offsets, off_stats = refine_offsets(steady_samples, n_frames)
     offsets[~steady] = 0.0
     if source == "force_log":
         check_stage_against_markers(offsets, frame_times_s, steady, velocity_m_s,
@@ -700,6 +781,7 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
         "steady_source": steady_source,
         "steady_window_s": [plateau.start_s, plateau.end_s],
         "steady_frames": int(steady.sum()),
+        "unsteady_frames_dropped": dropped,
         "plateau_warning": plateau.warning,
         "lattice": {"pitch_px": lat.pitch_px, "angle_rad": lat.angle_rad,
                     "residual_px": lat.residual_px, "reference_dots": int(len(lat.i)),

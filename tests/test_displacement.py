@@ -124,3 +124,44 @@ def test_field_save_load_and_bad_file(tmp_path):
     save_npz(tmp_path / "bad.npz", {"x_m": np.zeros(3)})
     with pytest.raises(InputError, match="missing array"):
         DisplacementField.load(tmp_path / "bad.npz")
+
+
+def _track_samples(scale_first: float, seed: int = 0, n_frames: int = 10):
+    """Samples of a smooth bump field (400 µm peak, 1.5 mm sd) seen by markers on a
+    rotated 400 µm lattice sliding 100 µm a frame, σ = 0.3 µm; frame 0's field × scale."""
+    from pipeline.displacement import Samples
+
+    rng = np.random.default_rng(seed)
+    i, j = np.meshgrid(np.arange(-12, 13), np.arange(-8, 9))
+    i, j = i.ravel(), j.ravel()
+    c, s = np.cos(0.05), np.sin(0.05)
+    base = np.column_stack([400e-6 * (c * i - s * j), 400e-6 * (s * i + c * j)])
+    parts = []
+    for f in range(n_frames):
+        X = base + np.array([100e-6 * f - 2e-3, 0.0])
+        keep = (np.abs(X[:, 0]) < 2.5e-3) & (np.abs(X[:, 1]) < 2.5e-3)
+        X = X[keep]
+        bump = np.exp(-(X**2).sum(1) / (2 * 1.5e-3**2))
+        ux = -400e-6 * bump * (scale_first if f == 0 else 1.0)
+        uy = 40e-6 * bump * X[:, 1] / 1e-3
+        sd = 0.3e-6
+        parts.append((np.full(keep.sum(), f), i[keep], j[keep], X[:, 0], X[:, 1],
+                      ux + rng.normal(0, sd, ux.size), uy + rng.normal(0, sd, uy.size),
+                      np.full(keep.sum(), sd)))
+    f, ii, jj, x, y, ux, uy, sg = (np.concatenate(p) for p in zip(*parts, strict=True))
+    return Samples(frame=f.astype(np.int64), i=ii, j=jj, x_m=x, y_m=y, ux_m=ux, uy_m=uy,
+                   sigma_m=sg)
+
+
+def test_the_start_up_s_last_frame_is_dropped_from_the_steady_window():
+    """Frame 0 holds the field 0.65 % short (rough_gradient's last start-up frame, which the
+    force log's plateau admitted; 2.6 µm at the peak = 9 σ): it is dropped; a steady first
+    frame is kept, over several noise draws."""
+    from pipeline.displacement import leading_unsteady_frames
+
+    steady = np.ones(10, bool)
+    for seed in range(4):
+        short = _track_samples(0.9935, seed)
+        assert leading_unsteady_frames(short, np.zeros((10, 2)), steady)[0] == [0], seed
+        ok = _track_samples(1.0, seed)
+        assert leading_unsteady_frames(ok, np.zeros((10, 2)), steady)[0] == [], seed
