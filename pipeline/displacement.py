@@ -611,23 +611,26 @@ def _track_gradient(x: NDArray, v: NDArray, prev: NDArray,
 
 
 def _calibrate(var: NDArray, loc: NDArray, cor: NDArray, n: NDArray) -> tuple[float, float]:
-    """Scale factors (a, b) ≥ 1 of the a priori variances from the scatter the data show.
+    """Scale factor (≥ 1) of the a priori variances from the scatter the data show.
 
-    In cells seen more than once, the sample variance estimates a·loc + b·cor (localisation
-    and gradient-correction variances); a non-negative least-squares fit weighted by the
-    degrees of freedom gives a and b, never below 1 (the a priori model is a floor).
+    In a cell seen n ≥ 2 times the sample variance estimates k² (loc + cor), the a priori
+    localisation and gradient-correction variances scaled by a common k²: the ratio
+    var / (loc + cor), divided by the median of χ²_ν/ν (ν = n − 1), has median k².  A median,
+    because most such cells are seen twice (one degree of freedom each) and a few straddle
+    the contact's edge; one common factor, because the two parts are not separable from so
+    few samples (a two-factor fit once put 235 on a correction variance ~0 where it was not
+    identifiable, and doubled every σ).  Returned for both parts, never below 1 (the a
+    priori model is a floor).
     """
-    from scipy.optimize import nnls
+    from scipy import stats
 
-    m = n >= 2
+    m = (n >= 2) & ((loc + cor) > 0)
     if m.sum() < 10:
         return 1.0, 1.0
-    w = np.sqrt(n[m] - 1)
-    A = np.column_stack([loc[m], cor[m]]) * w[:, None]
-    scale = np.maximum(A.max(axis=0), 1e-300)
-    coef, _ = nnls(A / scale, var[m] * w)
-    a, b = coef / scale
-    return max(1.0, float(a)), max(1.0, float(b))
+    nu = n[m] - 1
+    ratio = var[m] / (loc[m] + cor[m]) / (stats.chi2.median(nu) / nu)
+    k2 = max(1.0, float(np.median(ratio)))
+    return k2, k2
 
 
 def field_grid(cam: CameraGeometry, grid_m: float) -> tuple[NDArray, NDArray]:

@@ -165,3 +165,21 @@ def test_the_start_up_s_last_frame_is_dropped_from_the_steady_window():
         assert leading_unsteady_frames(short, np.zeros((10, 2)), steady)[0] == [0], seed
         ok = _track_samples(1.0, seed)
         assert leading_unsteady_frames(ok, np.zeros((10, 2)), steady)[0] == [], seed
+
+
+def test_the_error_calibration_is_one_robust_factor():
+    """Cells seen twice (one degree of freedom each) whose scatter is 1.5× the a priori
+    sd, a correction variance ~0 that a two-factor fit could not identify, and a few cells
+    across the contact's edge with a hundred times the scatter: the factor is 1.5² within
+    15 %, the same for both parts, and never below 1."""
+    from pipeline.displacement import _calibrate
+
+    rng = np.random.default_rng(3)
+    n = np.full(600, 2)
+    loc = rng.uniform(0.5, 2.0, 600) * 1e-13
+    cor = 1e-6 * loc
+    var = 2.25 * (loc + cor) * rng.chisquare(1, 600)
+    var[:12] *= 100.0  # the edge's cells
+    a, b = _calibrate(var, loc, cor, n)
+    assert a == b == pytest.approx(2.25, rel=0.15)
+    assert _calibrate(0.25 * var, loc, cor, n) == (1.0, 1.0)  # the a priori model is a floor

@@ -176,7 +176,9 @@ def fit_lattice(xy_px: NDArray, sigma_px: NDArray | None = None, source: str = "
     resid = np.linalg.norm(xy - (origin + ij @ A.T), axis=1)
     pitch = float(np.mean(np.linalg.norm(A, axis=0)))
     on_site = resid < 0.2 * pitch
-    _, counts = np.unique(ij, axis=0, return_counts=True)
+    # sites claimed twice by dots on site: a spot off the site (dust on the rubber near a
+    # marker) rounds to it too, but is no second marker
+    _, counts = np.unique(ij[on_site], axis=0, return_counts=True)
     duplicates = int((counts > 1).sum())
     if on_site.mean() < 0.8 or duplicates > 0.05 * len(xy):
         raise InputError(
@@ -186,9 +188,9 @@ def fit_lattice(xy_px: NDArray, sigma_px: NDArray | None = None, source: str = "
     # robust cut: a dot far from its site (dust, a bad fit) must not define a reference
     scale = 1.4826 * np.median(resid[on_site])
     keep = on_site & (resid < max(5.0 * scale, 0.05 * pitch))
-    # a site claimed twice keeps neither dot
-    _, inv, counts = np.unique(ij, axis=0, return_inverse=True, return_counts=True)
-    keep &= counts[inv.ravel()] == 1
+    # a site claimed twice by kept dots keeps neither
+    _, inv, counts = np.unique(ij[keep], axis=0, return_inverse=True, return_counts=True)
+    keep[np.flatnonzero(keep)[counts[inv.ravel()] > 1]] = False
     # refit on the kept dots only, then test regularity: residuals against the dots' own
     # localisation errors (χ²/dof ≲ 2 means the lattice is regular within the noise)
     M = np.column_stack([np.ones(keep.sum()), ij[keep]])
