@@ -108,3 +108,14 @@ def test_plateau_margin_follows_the_noise_of_the_window_means():
     p_white = find_plateau(t, y, rel_tolerance=0.002)
     assert p_corr.window_noise > 2 * p_white.window_noise
     assert p_white.window_noise == pytest.approx(0.01 / np.sqrt(0.45 * 50), rel=0.5)
+
+
+def test_a_brief_large_dip_after_the_transient_moves_the_start_past_it():
+    """A 0.2 s dip of 5 % at 20 s (a stick event): the longest window averages it to 0.5 %,
+    inside the 1 % band, so only the shorter windows of the ladder see it; steady sliding
+    starts after it."""
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 40, 4000)
+    y = 10 * (1 - np.exp(-t / 2)) + 0.005 * rng.standard_normal(t.size)
+    y[2000:2020] -= 0.5
+    assert find_plateau(t, y).start_s > 20.2
