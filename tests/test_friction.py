@@ -73,8 +73,9 @@ def test_fit_oracle_and_independent_cells():
 
 
 def test_contact_area_from_the_shading():
-    """hard_low_snr shades its contact (−6 %): the radius within 2 sd of the truth (measured
-    +0.7 %, one pixel); smooth_uniform does not: "not visible"."""
+    """hard_low_snr shades its contact (−6 %): the radius within 2 sd and 0.4 px of the truth
+    (measured −1.3 µm; removing the dots by a grey closing, as before, put the edge a pixel
+    out: +0.7 %); smooth_uniform does not: "not visible"."""
     from pipeline.imaging.contact_area import measure_contact_area
     from pipeline.imaging.stack import open_stack
     from pipeline.io import load_npz
@@ -89,6 +90,7 @@ def test_contact_area_from_the_shading():
         assert r.visible is visible
         if visible:
             assert abs(r.radius_m - a) < 2 * r.radius_sd_m
+            assert abs(r.radius_m - a) < 4e-6
             assert r.contrast == pytest.approx(-0.06, abs=0.03)
             # the zone's centre is the apex (the image centre here), within its sd
             assert np.all(np.abs(r.center_m) < 3 * np.asarray(r.center_sd_m))

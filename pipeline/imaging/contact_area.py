@@ -1,15 +1,20 @@
 """The contact zone in the images: its radius from the shading of the loaded frames.
 
 In transmitted light the contact zone can look slightly brighter or darker than the rest of
-the field (``contact_shading`` in synthetic scenes).  The markers are removed from every frame
-by a grey closing (they are dark and small), the frames' median is divided by the reference
-image's (so illumination, vignetting and static dust cancel), and the ratio is fitted by a
-smooth disc, b + c · ½ erfc((r − a)/w), r measured from a free centre.  The contact is "not
+the field (``contact_shading`` in synthetic scenes).  The markers are masked in every frame
+(pixels darker than a grey closing of the frame by more than 5 robust sds of that difference,
+grown by the dot's size), the frames' median over the unmasked pixels is divided by the
+reference image's (so illumination, vignetting and static dust cancel), and the ratio is
+fitted by a smooth disc, b + c · ½ erfc((r − a)/w), r measured from a free centre.  The
+closing itself is not used as the background: near the contact's edge it lifts the pixels
+around each dot towards the brighter side of the ramp, which moved the fitted edge by a pixel
+(+10.6 µm on a shaded contact; masked: 0.04 µm).  The contact is "not
 visible" when the contrast c is within 5 of its standard deviations of zero.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -57,8 +62,15 @@ class ContactArea:
 
 
 def _clean(frame: NDArray, dot_px: float) -> NDArray:
+    """The frame with its dots (and anything as dark and small) set to NaN."""
+    f = frame.astype(float)
     size = max(3, int(2 * round(dot_px) + 3))
-    return ndimage.grey_closing(frame.astype(float), size=(size, size))
+    lift = ndimage.grey_closing(f, size=(size, size)) - f  # > 0 in noise, large on a dot
+    mid = float(np.median(lift))
+    spread = 1.4826 * float(np.median(np.abs(lift - mid)))
+    dots = ndimage.binary_dilation(lift > mid + 5 * max(spread, 1e-12),
+                                   iterations=int(round(dot_px)) + 2)
+    return np.where(dots, np.nan, f)
 
 
 def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
@@ -90,13 +102,17 @@ def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
             take.append(_clean(f, dot_diameter_px))
     if not take:
         raise ValueError("no frame to measure the contact on")
-    med = np.median(np.stack(take), axis=0)
+    with warnings.catch_warnings():  # a pixel masked in every frame stays NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(np.stack(take), axis=0)
     ref = _clean(reference, dot_diameter_px)
-    ratio = med / np.where(ref > 0, ref, 1.0)
+    ratio = med / np.where(ref > 0, ref, np.nan)
     step = 4
     H, W = ratio.shape
     yy, xx = np.mgrid[0:H:step, 0:W:step].astype(float)
     z = ratio[::step, ::step]
+    seen = np.isfinite(z)
+    z, xx, yy = z[seen], xx[seen], yy[seen]
     X = (xx - center_px[0]) * pixel_size_m
     Y = (yy - center_px[1]) * pixel_size_m
     a0 = guess_radius_m or 0.25 * min(H, W) * pixel_size_m
@@ -135,12 +151,15 @@ def measure_contact_area(frames, reference: NDArray, pixel_size_m: float,
     b, c, a, w, x0, y0 = fit.x
     visible = bool(abs(c) > 5 * sd[1] and abs(c) > 1e-3 and 0 < a < 0.6 * min(H, W) *
                    pixel_size_m)
-    # pixels are not independent after the closing and the median: the sd is inflated by the
+    # pixels are not independent after the median and the masks: the sd is inflated by the
     # closing's footprint (its side in samples of the fit grid); and the edge model is only
-    # as good as a pixel (measured: +0.7 % = 1 px on hard_low_snr), a systematic floor
+    # as good as half a pixel, a systematic floor (measured radius errors: −0.13 px on
+    # hard_low_snr, +0.05 px on a shaded contact, +0.37 px with the lab's reflection ring and
+    # dust, +0.09 px at the seed's camera — analyses/bench_artefacts.py)
     inflate = max(1.0, (2 * round(dot_diameter_px) + 3) / step)
-    radius_sd = float(np.hypot(sd[2] * inflate, pixel_size_m))
-    center_sd = tuple(float(np.hypot(v * inflate, pixel_size_m)) for v in sd[4:6])
+    floor = 0.5 * pixel_size_m
+    radius_sd = float(np.hypot(sd[2] * inflate, floor))
+    center_sd = tuple(float(np.hypot(v * inflate, floor)) for v in sd[4:6])
     return ContactArea(visible=visible, radius_m=float(a) if visible else float("nan"),
                        radius_sd_m=radius_sd if visible else float("nan"),
                        center_m=(float(x0), float(y0)) if visible else (float("nan"),) * 2,
