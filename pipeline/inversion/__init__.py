@@ -13,13 +13,14 @@ The offsets are eliminated exactly (a weighted projection), the measured frictio
 given, enters as two more observations with their own uncertainty.  The solve is a hybrid
 Golub–Kahan (LSQR-type) bidiagonalisation with full reorthogonalisation: one Krylov basis
 serves every λ, so the regularisation is chosen on the small projected problem — discrepancy
-principle χ² = number of data, GCV as the fallback when σ cannot be right — at no extra
+principle χ² = number of data; where σ cannot be right, the discrepancy with σ scaled to the
+field's own noise (:mod:`.noise`), else maximum likelihood, each said in a warning — at no extra
 operator cost, and the iteration stops when the chosen solution no longer changes.  The same
 basis gives the posterior covariance (KᵀWK + λI)⁻¹: exact on the Krylov subspace, the prior's
 1/λ outside it (conservative), so standard-deviation maps cost one small matrix product.
 
 A ``draft`` path (:func:`fourier_shear`) bins and fills the field and divides by the Fourier
-Green's tensor (periodic, Tikhonov with GCV): a quick look, with the known loss of net force of
+Green's tensor (periodic, Tikhonov by the same λ rule): a quick look, with the known loss of net force of
 periodic inversions corrected by the force log when one is given.
 
 The package, one module per concept:

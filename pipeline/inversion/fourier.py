@@ -79,7 +79,8 @@ def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigm
                   poisson_ratio: float, thickness_m: float | None = None,
                   friction_force_N: tuple[float | None, float | None] | None = None
                   ) -> FourierShear:
-    """Quick-look shear by Fourier division (FTTC-like), λ by GCV.
+    """Quick-look shear by Fourier division (FTTC-like), λ by the discrepancy principle
+    (maximum likelihood of λ and a noise scale where it cannot be met).
 
     The field is binned onto the traction grid, holes are filled by interpolation, and
     t̃ = G u / (G² + λ) per wavevector along and across k (where the Green's tensor is

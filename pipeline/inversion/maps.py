@@ -19,7 +19,7 @@ from pipeline.inversion.shear import _data_mask, invert_shear
 from pipeline.records import column, load_record, save_record
 
 # χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
-# 1 when the σ are right, GCV near 1 when they are roughly right.
+# 1 when the σ are right; the fallbacks (σ scaled, maximum likelihood) say so themselves.
 CHI2_FAR = 3.0
 
 
