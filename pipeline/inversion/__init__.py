@@ -20,8 +20,8 @@ basis gives the posterior covariance (KᵀWK + λI)⁻¹: exact on the Krylov su
 1/λ outside it (conservative), so standard-deviation maps cost one small matrix product.
 
 A ``draft`` path (:func:`fourier_shear`) bins and fills the field and divides by the Fourier
-Green's tensor (periodic, Tikhonov by the same λ rule): a quick look, with the known loss of net force of
-periodic inversions corrected by the force log when one is given.
+Green's tensor (periodic, Tikhonov by the same λ rule): a quick look, with the known loss of
+net force of periodic inversions corrected by the force log when one is given.
 
 The package, one module per concept:
 
