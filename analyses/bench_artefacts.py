@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_inversion import blocks
 
 from pipeline.displacement import DisplacementField
 from pipeline.inversion import StressMap
@@ -43,11 +44,6 @@ OUT = ROOT / "analyses" / "out" / "bench_artefacts"
 CLEAN = ROOT / "data_samples" / "rough_gradient.toml"
 LAB = ROOT / "data_samples" / "lab_rough_gradient.toml"
 TRUE_G = 0.25
-
-
-def blocks(a: np.ndarray, f: int) -> np.ndarray:
-    ny, nx = a.shape[0] // f, a.shape[1] // f
-    return a[:ny * f, :nx * f].reshape(ny, f, nx, f).mean(axis=(1, 3))
 
 
 def scenes() -> dict[str, dict]:

@@ -21,6 +21,7 @@ The chain, each step a small function:
 
 from __future__ import annotations
 
+import functools
 import math
 import sys
 import zlib
@@ -550,10 +551,17 @@ def _fixed_pattern_noise(scene: Scene, q: Any, img: NDArray,
 
 def fixed_pattern(scene: Scene, q: Any, shape: tuple[int, int]) -> tuple[NDArray, NDArray]:
     """The sensor's gain and offset maps (``fixed_pattern_noise``), the same for every frame:
-    a pixel reads I · gain + offset, DN."""
-    fp = rng_for(scene.seed, "fixed_pattern_noise")  # the sensor's own stream, never a frame's
-    gain = 1.0 + fp.normal(0.0, q.gain_sd, shape)
-    offset = fp.normal(0.0, q.offset_sd_DN, shape) + fp.normal(0.0, q.column_sd_DN, shape[1])
+    a pixel reads I · gain + offset, DN.  Drawn once per sensor and kept (not per frame)."""
+    return _fixed_pattern(scene.seed, q.gain_sd, q.offset_sd_DN, q.column_sd_DN, tuple(shape))
+
+
+@functools.lru_cache(maxsize=2)
+def _fixed_pattern(seed: int, gain_sd: float, offset_sd_DN: float, column_sd_DN: float,
+                   shape: tuple[int, int]) -> tuple[NDArray, NDArray]:
+    fp = rng_for(seed, "fixed_pattern_noise")  # the sensor's own stream, never a frame's
+    gain = 1.0 + fp.normal(0.0, gain_sd, shape)
+    offset = fp.normal(0.0, offset_sd_DN, shape) + fp.normal(0.0, column_sd_DN, shape[1])
+    gain.flags.writeable = offset.flags.writeable = False  # shared between frames
     return gain, offset
 
 
