@@ -15,6 +15,10 @@ Steps (each a function):
    the mean offset is fixed at zero (gauge).  The field edge is never taken as the zero of
    displacement: the Cerruti field still reaches ~100 µm there, and the absolute rigid offset
    stays an unknown for the inversion.
+   :func:`leading_unsteady_frames` drops the start-up's last frames the force log admitted.
+4b. :func:`screen_outliers` — robust accumulation: single samples far off their
+   neighbourhood and whole marker tracks biased alike in every frame (dust on the rubber,
+   a reference position's error) are removed, each at a 1 % false-alarm rate per recording.
 5. :func:`grid_field` — per cell (default 20 µm): the mean of the samples in the cell, each
    moved to the cell centre with the local gradient (fitted on the 3 × 3 cells around), the
    count, and a standard error; cells without data are NaN and masked, never interpolated.
@@ -23,6 +27,7 @@ Steps (each a function):
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -204,8 +209,10 @@ class Samples:
     sigma_m: NDArray[np.float64]
 
     def table(self) -> pd.DataFrame:
-        return pd.DataFrame({k: getattr(self, k) for k in
-                             ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")})
+        return pd.DataFrame({k: getattr(self, k) for k in _SAMPLE_FIELDS})
+
+
+_SAMPLE_FIELDS = ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")
 
 
 def marker_samples(markers: pd.DataFrame, lat: LatticeFit, index: StackIndex,
@@ -453,6 +460,250 @@ def check_stage_against_markers(offsets_m: NDArray, frame_times_s: NDArray,
             "first_frame_time_s")
 
 
+# --- 4b. outliers: samples and marker tracks that disagree with their neighbours ------------
+
+#: Chance, per recording, that a sound sample (or a sound marker track) is screened out:
+#: Bonferroni over those tested and the two components.
+OUTLIER_FALSE_ALARM = 0.01
+
+#: A track is tested when it has at least this many samples with a neighbour prediction.
+TRACK_MIN_SAMPLES = 4
+
+
+@dataclass(frozen=True)
+class OutlierScreen:
+    """What :func:`screen_outliers` removed.
+
+    Attributes
+    ----------
+    samples_dropped
+        Single samples far off their neighbourhood (a dust grain merging with a dot for a
+        frame or two, a mis-centred blob).
+    tracks_dropped
+        Site keys (:func:`~pipeline.imaging.lattice.site_key`) of whole marker tracks removed.
+    track_offsets_m
+        Those tracks' mean departures from their neighbours, (n, 2), m.
+    tracks_tested
+        Tracks with enough samples to be tested.
+    track_departure_sd_m
+        The spread (x, y) of the sound tracks' mean departures beyond what their samples'
+        scatter explains, m (robust): an upper bound on the error a typical marker carries
+        through its whole track, since it also holds the neighbour prediction's model error.
+    z_sample, z_track
+        The bounds beyond which a sample and a track were removed.
+    """
+
+    samples_dropped: int
+    tracks_dropped: NDArray[np.int64]
+    track_offsets_m: NDArray[np.float64]
+    tracks_tested: int
+    track_departure_sd_m: tuple[float, float]
+    z_sample: float
+    z_track: float
+
+    def summary(self) -> dict[str, Any]:
+        return {"samples_dropped": self.samples_dropped,
+                "tracks_tested": self.tracks_tested,
+                "tracks_dropped": int(self.tracks_dropped.size),
+                "track_departure_sd_m": list(self.track_departure_sd_m),
+                "z_sample": self.z_sample, "z_track": self.z_track,
+                "dropped_track_offsets_m": self.track_offsets_m.tolist()}
+
+
+def _subset(s: Samples, keep: NDArray[np.bool_]) -> Samples:
+    return Samples(**{f: getattr(s, f)[keep] for f in _SAMPLE_FIELDS})
+
+
+def _shared_variance(mean: NDArray, se: NDArray) -> float:
+    """τ² such that the median of mean² / (τ² + se²) is that of χ²₁ (0 if already below)."""
+    from scipy import optimize, stats
+
+    if mean.size < 5:
+        return 0.0
+    unit = float(np.median(se**2))  # in units of a typical se² (brentq's tolerance is absolute)
+    m2, s2 = mean**2 / unit, se**2 / unit
+    med = stats.chi2.median(1)
+    f = lambda t2: float(np.median(m2 / (t2 + s2))) - med  # noqa: E731
+    if f(0.0) <= 0:
+        return 0.0
+    hi = float(np.max(m2))
+    return unit * (float(optimize.brentq(f, 0.0, hi, xtol=1e-6)) if f(hi) < 0 else hi)
+
+
+def local_quadrics(X: NDArray, V: NDArray, nb: NDArray, w: NDArray) -> NDArray:
+    """Weighted least-squares quadrics v ≈ c0 + c·(Δx, Δy) + (Δx, Δy)ᵀ Q (Δx, Δy) through
+    each point's neighbours (0 weight excludes one): c0 at each point, NaN where fewer than
+    7 neighbours weigh in or their layout is degenerate.  Coordinates are scaled to the
+    neighbourhood so the normal equations stay well conditioned."""
+    dx = X[nb, 0] - X[:, None, 0]
+    dy = X[nb, 1] - X[:, None, 1]
+    h = np.maximum(np.sqrt((w * (dx * dx + dy * dy)).sum(1) / np.maximum(w.sum(1), 1e-300)),
+                   1e-300)[:, None]
+    a, b = dx / h, dy / h
+    B = np.stack([np.ones_like(a), a, b, a * a, a * b, b * b], -1)  # (n, k, 6)
+    A = np.einsum("nk,nki,nkj->nij", w, B, B)
+    rhs = np.einsum("nk,nki,nk->ni", w, B, V[nb])
+    out = np.full(len(X), np.nan)
+    ok = (w > 0).sum(1) >= 7
+    if ok.any():
+        # a degenerate layout (all neighbours on two lines) leaves A singular: judged by its
+        # smallest eigenvalue against its largest
+        ev = np.linalg.eigvalsh(A[ok])
+        good = np.flatnonzero(ok)[ev[:, 0] > 1e-8 * ev[:, -1]]
+        out[good] = np.linalg.solve(A[good], rhs[good][..., None])[:, 0, 0]
+    return out
+
+
+def neighbour_residuals(s: Samples, offsets: NDArray, neighbours: int = 16,
+                        two_sided: bool = True,
+                        quadric: bool = True) -> tuple[NDArray, NDArray]:
+    """Each sample's departure from the field of the *other* markers around it, m.
+
+    The local quadric (:func:`local_quadrics`; a plane, :func:`local_planes`, unless
+    ``quadric``) through the sample's nearest samples of other marker tracks predicts it, so
+    the field's gradient and curvature cancel (a plane leaves the curvature of a 1.5 mm-wide
+    field, ~0.2 µm over the neighbourhood) and the marker's own errors do not.  Returns the
+    residuals (n, 2) (NaN where no surface could be fitted, or, if ``two_sided``, where the
+    other markers lie on one side of the sample only) and the neighbour indices (n, k), the
+    sample itself first.
+    """
+    X = np.column_stack([s.x_m, s.y_m])
+    V = np.column_stack([s.ux_m, s.uy_m]) - offsets[s.frame]
+    key = site_key(s.i, s.j)
+    _, nb = cKDTree(X).query(X, k=min(neighbours + 1, len(X)))
+    other = key[nb] != key[:, None]
+    w = other.astype(float)
+    r = np.column_stack([V[:, c] - (local_quadrics(X, V[:, c], nb, w) if quadric
+                                    else local_planes(X, V[:, c], nb, w)[0])
+                         for c in range(2)])
+    # interpolated, not extrapolated: other markers on both sides across the sliding
+    # direction (a track at the field's border is not tested)
+    dy = X[nb, 1] - X[:, None, 1]
+    if two_sided:
+        r[~((other & (dy > 0)).any(axis=1) & (other & (dy < 0)).any(axis=1))] = np.nan
+    return r, nb
+
+
+def track_departures(s: Samples, r: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+    """Each marker track's mean departure from its neighbours (:func:`neighbour_residuals`).
+
+    Its standard error is the residuals' scatter along the track over √n, never below the
+    samples' stated σ over √n.  A marker whose every frame is biased alike — a dust grain on
+    the rubber over it, an error of its reference position — departs by that bias; a sound
+    track by its noise.
+
+    Returns
+    -------
+    keys, n, mean, se
+        Site keys of the tracks, their sample counts with a residual, and the mean and
+        standard error of the departure, (T, 2), m.
+    """
+    key = site_key(s.i, s.j)
+    ok = np.isfinite(r).all(axis=1)
+    keys, inv = np.unique(key[ok], return_inverse=True)
+    n = np.bincount(inv, minlength=keys.size).astype(float)
+    mean = np.column_stack([np.bincount(inv, r[ok, c], keys.size) for c in range(2)]) / n[:, None]
+    dev2 = np.column_stack([np.bincount(inv, (r[ok, c] - mean[inv, c]) ** 2, keys.size)
+                            for c in range(2)])
+    var = dev2 / np.maximum(n - 1, 1)[:, None]
+    prior = np.bincount(inv, s.sigma_m[ok] ** 2, keys.size) / n
+    se = np.sqrt(np.maximum(var, prior[:, None]) / n[:, None])
+    return keys, n.astype(np.int64), mean, se
+
+
+def _local_maxima(key: NDArray, nb: NDArray, keys: NDArray, z: NDArray) -> NDArray[np.bool_]:
+    """Per track (``keys``): is its ``z`` at least that of every track whose samples are
+    among its samples' neighbours (``nb``, the sample itself first)?"""
+    pos = np.clip(np.searchsorted(keys, key), 0, keys.size - 1)
+    known = keys[pos] == key
+    a = np.repeat(np.where(known, pos, -1), nb.shape[1] - 1)
+    b = np.where(known, pos, -1)[nb[:, 1:]].ravel()
+    pair = (a >= 0) & (b >= 0) & (a != b)
+    beaten = np.zeros(keys.size, bool)
+    beaten[a[pair][z[b[pair]] > z[a[pair]]]] = True
+    return ~beaten
+
+
+def screen_outliers(s: Samples, offsets: NDArray,
+                    passes: int = 10) -> tuple[NDArray[np.bool_], OutlierScreen]:
+    """Robust accumulation: the samples and marker tracks that disagree with their neighbours.
+
+    The field's errors have heavy tails no per-sample σ describes.  Two kinds, two tests,
+    each at :data:`OUTLIER_FALSE_ALARM` per recording (Bonferroni):
+
+    - *a sample* far off its neighbourhood: its residual against the other markers' local
+      plane, less the median residual of its neighbours, beyond the bound in units of the
+      neighbours' robust scatter (1.4826 MAD, at least the sample's σ) — a local scale, so
+      where the plane model itself fails (the contact's edge) the bound widens with it;
+    - *a whole track* — what a marker carries through every frame (its reference position's
+      error, a grain of dust on the rubber over it) is shared by its track: most tracks
+      share little, a dust-hit one is off by a micrometre over dozens of samples.  A track
+      goes when |mean departure| / √(se² + τ²) (:func:`track_departures`, τ the typical
+      tracks' spread) passes the bound and is the worst among its neighbours, repeated
+      without the tracks removed (their bias leaks into their neighbours' predictions) up
+      to ``passes`` times.
+
+    Returns
+    -------
+    keep, screen
+        Which samples to accumulate, and what was removed.
+    """
+    from scipy import stats
+
+    keep = np.ones(len(s.frame), bool)
+    empty = OutlierScreen(0, np.zeros(0, np.int64), np.zeros((0, 2)), 0, (0.0, 0.0),
+                          float("inf"), float("inf"))
+    if keep.size < 20:
+        return keep, empty
+    # a spike is judged against its neighbours' own residuals, so a border sample's
+    # extrapolated plane is fair: its neighbours are extrapolated alike (a plane: a
+    # quadric's extrapolation would swing)
+    r, nb = neighbour_residuals(s, offsets, two_sided=False, quadric=False)
+    rn = r[nb[:, 1:]]
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN neighbourhoods: not tested
+        mid = np.nanmedian(rn, axis=1)
+        scale = 1.4826 * np.nanmedian(np.abs(rn - mid[:, None, :]), axis=1)
+        z = np.nanmax(np.abs(r - mid) / np.fmax(scale, s.sigma_m[:, None]), axis=1)
+    tested = np.isfinite(z)
+    z_sample = float(stats.norm.isf(OUTLIER_FALSE_ALARM / (4 * max(int(tested.sum()), 1))))
+    keep &= ~(tested & (z > z_sample))
+    n_spikes = int((~keep).sum())
+
+    key = site_key(s.i, s.j)
+    gone: list[NDArray] = []
+    off: list[NDArray] = []
+    tau, n_tested, z_track = (0.0, 0.0), 0, float("inf")
+    for _ in range(passes):
+        sub = _subset(s, keep)
+        if sub.frame.size < 20:
+            break
+        r, nb = neighbour_residuals(sub, offsets)
+        keys, n, mean, se = track_departures(sub, r)
+        test = n >= TRACK_MIN_SAMPLES
+        n_tested = int(test.sum())
+        if n_tested < 10:
+            break
+        tau = tuple(math.sqrt(_shared_variance(mean[test, c], se[test, c])) for c in range(2))
+        zt = np.max(np.abs(mean) / np.sqrt(se**2 + np.square(tau)), axis=1)
+        z_track = float(stats.norm.isf(OUTLIER_FALSE_ALARM / (4 * n_tested)))
+        # the worst of each neighbourhood first: a biased track's neighbours inherit a share
+        # of its bias through their predictions, and are judged again once it is gone
+        bad = test & (zt > z_track) & _local_maxima(site_key(sub.i, sub.j), nb, keys,
+                                                    np.where(test, zt, 0.0))
+        if not bad.any():
+            break
+        gone.append(keys[bad])
+        off.append(mean[bad])
+        keep &= ~np.isin(key, keys[bad])
+    return keep, OutlierScreen(
+        samples_dropped=n_spikes,
+        tracks_dropped=(np.concatenate(gone) if gone else np.zeros(0)).astype(np.int64),
+        track_offsets_m=np.concatenate(off) if off else np.zeros((0, 2)),
+        tracks_tested=n_tested, track_departure_sd_m=(float(tau[0]), float(tau[1])),
+        z_sample=z_sample, z_track=z_track)
+
+
 # --- 5. gridding ----------------------------------------------------------------------------
 
 
@@ -694,6 +945,7 @@ class FieldResult:
 
     field: DisplacementField
     samples: Samples
+    used: NDArray[np.bool_]  # per sample: steady and not screened out (accumulated)
     lattice: LatticeFit
     index: StackIndex
     plateau: Plateau
@@ -778,7 +1030,10 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
     if source == "force_log":
         check_stage_against_markers(offsets, frame_times_s, steady, velocity_m_s,
                                     str(force_log.path))
-    fld = grid_field(steady_samples, xc, yc, offsets, steady)
+    keep, screen = screen_outliers(steady_samples, offsets)
+    fld = grid_field(_subset(steady_samples, keep), xc, yc, offsets, steady)
+    used = steady[samples.frame]
+    used[np.flatnonzero(used)[~keep]] = False
     info = {
         "translation_source": source,
         "steady_source": steady_source,
@@ -791,13 +1046,34 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
                     "reference_positions": "measured" if lat.use_measured else "fitted"},
         "indexing": index.summary(),
         "frame_offsets": off_stats,
+        "outliers": screen.summary(),
+        "outlier_warning": outlier_warning(screen, int(keep.size)),
         "gauge": ("rigid offset: mean per-frame offset = 0 relative to the "
                   + ("stage sensor" if source == "force_log" else "markers' own step")
                   + "; the absolute rigid offset is left to the inversion"),
         **summary(fld),
     }
-    return FieldResult(field=fld, samples=samples, lattice=lat, index=index, plateau=plateau,
-                       info=info)
+    return FieldResult(field=fld, samples=samples, used=used, lattice=lat, index=index,
+                       plateau=plateau, info=info)
+
+
+#: Beyond these shares of the steady samples or of the tracks tested, the outliers are not
+#: a few dust grains: the run says so.
+OUTLIER_WARN_SAMPLES = 0.01
+OUTLIER_WARN_TRACKS = 0.03
+
+
+def outlier_warning(screen: OutlierScreen, n_samples: int) -> str | None:
+    """A warning when the outlier screen removed more than a lab's few dust grains."""
+    share_s = screen.samples_dropped / max(n_samples, 1)
+    share_t = screen.tracks_dropped.size / max(screen.tracks_tested, 1)
+    if share_s <= OUTLIER_WARN_SAMPLES and share_t <= OUTLIER_WARN_TRACKS:
+        return None
+    return (f"the outlier screen removed {screen.samples_dropped} of {n_samples} steady samples "
+            f"({100 * share_s:.1f} %) and {screen.tracks_dropped.size} of "
+            f"{screen.tracks_tested} marker tracks ({100 * share_t:.1f} %): more than dust "
+            "explains — check the stack for dirt on the rubber, dots out of focus or "
+            "mis-indexed markers (samples.csv, column used)")
 
 
 # --- the displacement stage: its adapter for pipeline.run (settings, inputs, run) -----------------
@@ -814,13 +1090,15 @@ class DisplacementSummary(StageSummary):
     median_sigma_m: float
     translation_source: str
     plateau_warning: str | None = None
+    outlier_warning: str | None = None
     force_log_warnings: list = field(default_factory=list)
 
     @property
     def warnings(self) -> list[str]:
         found = list(self.force_log_warnings)
-        if self.plateau_warning and self.plateau_warning not in found:
-            found.append(self.plateau_warning)
+        for w in (self.plateau_warning, self.outlier_warning):
+            if w and w not in found:
+                found.append(w)
         return found
 
     @property
@@ -877,7 +1155,8 @@ def run_stage(scene, out: Path, inputs: dict[str, Path],
     res.info["force_log_warnings"] = log_warnings
     with AtomicDir(out) as tmp:
         res.field.save(tmp.path("displacement.npz"), effects=scene.resolved_effects())
-        res.samples.table().to_csv(tmp.path("samples.csv"), index=False, float_format="%.9g")
+        res.samples.table().assign(used=res.used).to_csv(tmp.path("samples.csv"), index=False,
+                                                         float_format="%.9g")
         with open(tmp.path("displacement.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json({**res.info, "effects": scene.resolved_effects()}))
     return DisplacementSummary.produced(res.info)

@@ -183,3 +183,74 @@ def test_the_error_calibration_is_one_robust_factor():
     a, b = _calibrate(var, loc, cor, n)
     assert a == b == pytest.approx(2.25, rel=0.15)
     assert _calibrate(0.25 * var, loc, cor, n) == (1.0, 1.0)  # the a priori model is a floor
+
+
+def _plant(s, tracks, bias_m, spikes, spike_m):
+    """``s`` with ``bias_m`` (x, y) added to every sample of ``tracks`` and ``spike_m`` to
+    the samples ``spikes``."""
+    from dataclasses import replace
+
+    ux, uy = s.ux_m.copy(), s.uy_m.copy()
+    for i, j in tracks:
+        on = (s.i == i) & (s.j == j)
+        ux[on] += bias_m[0]
+        uy[on] += bias_m[1]
+    ux[spikes] += spike_m
+    return replace(s, ux_m=ux, uy_m=uy)
+
+
+def test_the_outlier_screen_removes_dust_hit_tracks_and_spikes_and_nothing_sound():
+    """Four marker tracks biased by (1.5, −0.6) µm in every frame (σ = 0.3 µm: a dust grain
+    riding on the marker) and five single samples off by 8 µm are removed; on the sound
+    samples of the same draws the screen removes next to nothing (its false-alarm rate is
+    1 % per recording), over three noise draws."""
+    from pipeline.displacement import screen_outliers
+    from pipeline.imaging.lattice import site_key
+
+    extra_tracks = extra_samples = 0
+    for seed in range(3):
+        s = _track_samples(1.0, seed, n_frames=20)
+        keys, counts = np.unique(site_key(s.i, s.j), return_counts=True)
+        rng = np.random.default_rng(10 + seed)
+        key = site_key(s.i, s.j)
+        # tracks well inside the field (a border track has neighbours on one side only and
+        # is not tested)
+        long_tracks = [(int(s.i[key == k][0]), int(s.j[key == k][0]))
+                       for k in keys[counts >= 12] if np.abs(s.y_m[key == k]).max() < 2e-3]
+        bad = [long_tracks[q] for q in rng.choice(len(long_tracks), 4, replace=False)]
+        on_bad = np.isin(site_key(s.i, s.j), [site_key(np.array([i]), np.array([j]))[0]
+                                             for i, j in bad])
+        spikes = rng.choice(np.flatnonzero(~on_bad), 5, replace=False)
+        keep, sc = screen_outliers(_plant(s, bad, (1.5e-6, -0.6e-6), spikes, 8e-6),
+                                   np.zeros((20, 2)))
+        dropped = set(sc.tracks_dropped.tolist())
+        planted = {int(site_key(np.array([i]), np.array([j]))[0]) for i, j in bad}
+        assert planted <= dropped, seed
+        assert not keep[spikes].any(), seed
+        extra_tracks += len(dropped - planted)
+        extra_samples += int((~keep & ~on_bad).sum()) - 5
+        keep0, sc0 = screen_outliers(s, np.zeros((20, 2)))
+        extra_tracks += sc0.tracks_dropped.size
+        extra_samples += int((~keep0).sum())
+    assert extra_tracks <= 2
+    assert extra_samples <= 0.002 * 6 * s.frame.size
+
+
+def test_the_tracks_shared_error_is_measured():
+    """Every track offset by its own N(0, 0.15 µm) draw (σ = 0.3 µm a sample): the spread of
+    the tracks' departures beyond their scatter comes out near 0.15 µm (a neighbour
+    prediction carries a share of its neighbours' offsets: expected ~1.05×); without the
+    offsets, well below."""
+    from dataclasses import replace
+
+    from pipeline.displacement import screen_outliers
+    from pipeline.imaging.lattice import site_key
+
+    s = _track_samples(1.0, 4, n_frames=20)
+    keys, inv = np.unique(site_key(s.i, s.j), return_inverse=True)
+    b = np.random.default_rng(5).normal(0, 0.15e-6, (keys.size, 2))
+    shared = replace(s, ux_m=s.ux_m + b[inv, 0], uy_m=s.uy_m + b[inv, 1])
+    _, sc = screen_outliers(shared, np.zeros((20, 2)))
+    assert 0.75 * 0.15e-6 < np.mean(sc.track_departure_sd_m) < 1.5 * 0.15e-6
+    _, sc0 = screen_outliers(s, np.zeros((20, 2)))
+    assert np.mean(sc0.track_departure_sd_m) < 0.5 * 0.15e-6
