@@ -69,6 +69,20 @@ def graded_axis(extent_m: float, fine_cell_m: float, fine_extent_m: float,
     return np.array(nodes)
 
 
+def _continued(nodes: NDArray, extent_m: float, growth: float) -> NDArray[np.float64]:
+    """``nodes`` continued to ``extent_m`` with cells growing by ``growth`` (unchanged when the
+    extent is already reached)."""
+    out = list(nodes)
+    h = out[-1] - out[-2]
+    while out[-1] < extent_m * (1 - 1e-9):
+        h *= growth
+        nxt = out[-1] + h
+        if extent_m - nxt < 0.5 * h * growth:
+            nxt = extent_m
+        out.append(min(nxt, extent_m))
+    return np.array(out)
+
+
 @dataclass(frozen=True)
 class SurfaceResponse:
     """FE surface displacement (u_x, u_y, u_z) at points of the top surface, m.
@@ -107,12 +121,18 @@ class LayerModel:
         Half-width of the finely meshed window, m.
     growth
         Ratio of neighbouring element sizes outside the window.
+    extend
+        Mesh a block ``extend`` times larger in every direction whose mesh *is* the block's
+        inside it, continued by the same growth: the reference that the block's correction
+        (:func:`block_correction`) is differenced against, so the discretisation error
+        under the load cancels.
     """
 
     block: Block
     fine_cell_m: float
     fine_extent_m: float
     growth: float = 1.5
+    extend: float = 1.0
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -120,10 +140,14 @@ class LayerModel:
 
         b = self.block
         t0 = time.perf_counter()
-        x = graded_axis(b.length_m / 2, self.fine_cell_m, self.fine_extent_m, self.growth)
-        y = graded_axis(b.width_m / 2, self.fine_cell_m, self.fine_extent_m, self.growth)
-        depth = graded_axis(b.thickness_m, self.fine_cell_m, self.fine_extent_m, self.growth)
-        z = b.thickness_m - depth[::-1]  # fine at the top surface
+        if self.extend < 1.0:
+            raise ValueError(f"extend must be >= 1, got {self.extend}")
+        axes = [_continued(graded_axis(d, self.fine_cell_m, self.fine_extent_m, self.growth),
+                           d * self.extend, self.growth)
+                for d in (b.length_m / 2, b.width_m / 2, b.thickness_m)]
+        x, y, depth = axes
+        self.top_z_m = float(depth[-1])
+        z = self.top_z_m - depth[::-1]  # fine at the top surface
         z[0] = 0.0
         self.mesh = MeshTet.init_tensor(x, y, z)
         self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)
@@ -171,8 +195,11 @@ class LayerModel:
             sym = [on_x0.all("u^1"), on_y0.all("u^2")]
         elif symmetry == "shear_x":
             sym = [on_x0.all("u^2"), on_x0.all("u^3"), on_y0.all("u^2")]
+        elif symmetry == "shear_y":  # the shear_x case with x and y swapped
+            sym = [on_y0.all("u^1"), on_y0.all("u^3"), on_x0.all("u^1")]
         else:
-            raise ValueError(f"symmetry must be 'pressure' or 'shear_x', got {symmetry!r}")
+            raise ValueError("symmetry must be 'pressure', 'shear_x' or 'shear_y', got "
+                             f"{symmetry!r}")
         return np.unique(np.concatenate([base, *sym]))
 
     def _factor(self, symmetry: str):
@@ -183,10 +210,11 @@ class LayerModel:
             self._cache[symmetry] = (free, splu(K.tocsc()))
         return self._cache[symmetry]
 
-    def _load_vector(self, shear_x: Load | None, pressure: Load | None) -> NDArray:
+    def _load_vector(self, shear_x: Load | None, pressure: Load | None,
+                     shear_y: Load | None = None) -> NDArray:
         from skfem import FacetBasis, LinearForm
 
-        h = self.block.thickness_m
+        h = self.top_z_m
         top = self.mesh.facets_satisfying(lambda x: np.isclose(x[2], h))
         fb = FacetBasis(self.mesh, self.basis_u.elem, facets=top, intorder=8)
 
@@ -196,6 +224,8 @@ class LayerModel:
             out = 0.0 * X
             if shear_x is not None:
                 out = out + shear_x(X, Y) * v[0]
+            if shear_y is not None:
+                out = out + shear_y(X, Y) * v[1]
             if pressure is not None:
                 out = out - pressure(X, Y) * v[2]  # p pushes along −z (into the block)
             return out
@@ -205,19 +235,21 @@ class LayerModel:
         return f
 
     def solve(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
-              pressure: Load | None = None) -> SurfaceResponse:
+              pressure: Load | None = None, shear_y: Load | None = None) -> SurfaceResponse:
         """Surface displacement at (x_m, y_m) (x, y ≥ 0: the quarter) under a load even in x and
-        y: a shear along x (``shear_x``) or a pressure (``pressure``), one at a time."""
-        if (shear_x is None) == (pressure is None):
-            raise ValueError("give exactly one of shear_x and pressure")
+        y: a shear along x (``shear_x``), along y (``shear_y``) or a pressure (``pressure``),
+        one at a time."""
+        given = {"shear_x": shear_x, "shear_y": shear_y, "pressure": pressure}
+        if sum(v is not None for v in given.values()) != 1:
+            raise ValueError("give exactly one of shear_x, shear_y and pressure")
         t0 = time.perf_counter()
-        symmetry = "shear_x" if shear_x is not None else "pressure"
+        symmetry = next(k for k, v in given.items() if v is not None)
         free, lu = self._factor(symmetry)
-        f = self._load_vector(shear_x, pressure)
+        f = self._load_vector(shear_x, pressure, shear_y)
         sol = np.zeros(self.dofs)
         sol[free] = lu.solve(f[free])
         X, Y = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
-        pts = np.vstack([X.ravel(), Y.ravel(), np.full(X.size, self.block.thickness_m)])
+        pts = np.vstack([X.ravel(), Y.ravel(), np.full(X.size, self.top_z_m)])
         # probes: rows component-major (u_x at every point, then u_y, then u_z)
         u = (self.basis_u.probes(pts) @ sol[:self.basis_u.N]).reshape(3, *X.shape)
         u[2] *= -1.0  # the project's u_z is positive into the rubber

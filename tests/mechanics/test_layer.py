@@ -77,3 +77,44 @@ def test_graded_axis_and_bad_blocks():
         Block(1e-2, 1e-2, 1e-2, 2.4e6, 0.6)
     with pytest.raises(ValueError, match="exactly one"):
         LayerModel(Block(4e-3, 4e-3, 1e-3, 2.4e6, 0.5), 1e-3, 1e-3, 2.0).solve(0.0, 0.0)
+
+
+def test_shear_y_is_shear_x_turned_on_a_square_block():
+    """On a square block the response to a shear along y is that to a shear along x turned
+    by 90°: u_y(0, s) under t_y equals u_x(s, 0) under t_x, and u_x(s, 0) under t_y is
+    u_y(0, s) under t_x (zero by symmetry on those axes)."""
+    m = LayerModel(Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5), 0.5e-3, 1.5e-3, 2.0)
+    s = np.linspace(0, 1.5e-3, 4)
+    ux = m.solve(s, 0 * s, shear_x=disc(0.4e6, A)).u_m
+    uy = m.solve(0 * s, s, shear_y=disc(0.4e6, A)).u_m
+    np.testing.assert_allclose(uy[1], ux[0], rtol=1e-6)
+    np.testing.assert_allclose(uy[2], ux[2], rtol=1e-6, atol=1e-6 * ux[0, 0])
+    with pytest.raises(ValueError, match="exactly one"):
+        m.solve(s, s, shear_x=disc(1.0, A), shear_y=disc(1.0, A))
+
+
+def test_an_extended_mesh_keeps_the_block_s_nodes_and_its_difference_converges():
+    """``extend`` meshes a larger block whose mesh holds the block's own nodes, so the
+    difference of the two responses — the finite block's correction to a larger one — cancels
+    the discretisation error under the load: on two meshes it changes far less than either
+    response does against the analytic half-space."""
+    blk = Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5)
+    x = np.linspace(0, 1.5e-3, 4)
+    half = analytic_response(x, 0 * x, blk, shear_x=disc(0.4e6, A), extent_m=A, cell_m=A / 40,
+                             layer=False)[0]
+    corr, fe = [], []
+    for cell in (0.5e-3, 0.375e-3):
+        small = LayerModel(blk, cell, 1.5e-3, 2.0)
+        big = LayerModel(blk, cell, 1.5e-3, 2.0, extend=3.0)
+        assert big.top_z_m == pytest.approx(3 * blk.thickness_m)
+        for axis in range(2):
+            inside = np.round(np.unique(small.mesh.p[axis]), 12)
+            assert np.all(np.isin(inside, np.round(np.unique(big.mesh.p[axis]), 12)))
+        us = small.solve(x, 0 * x, shear_x=disc(0.4e6, A)).u_m[0]
+        corr.append(us - big.solve(x, 0 * x, shear_x=disc(0.4e6, A)).u_m[0])
+        fe.append(us - half)
+    change_corr = np.max(np.abs(np.diff([c - c.mean() for c in corr], axis=0)))
+    change_fe = np.max(np.abs(np.diff([f - f.mean() for f in fe], axis=0)))
+    assert change_corr < 0.2 * change_fe
+    with pytest.raises(ValueError, match="extend"):
+        LayerModel(blk, 0.5e-3, 1.5e-3, 2.0, extend=0.5)
