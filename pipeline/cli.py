@@ -119,6 +119,77 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _existing_file(path: str | Path, what: str) -> Path:
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(f"{p}: {what} not found")
+    return p
+
+
+def _out_folder(path: str | Path) -> Path:
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: exists and is not a folder")
+    if not out.parent.is_dir():
+        raise InputError(f"{out.parent}: output folder's parent does not exist")
+    return out
+
+
+def _experiment_inputs(scene, args: argparse.Namespace) -> dict[str, Path]:
+    """The recording's files: the scene's ``[inputs]`` unless a flag names another."""
+    files = {k: v for k, v in ((k, scene.input_path(k)) for k in
+                               ("stack", "reference", "force_log")) if v is not None}
+    for key in ("stack", "reference", "force_log"):
+        given = getattr(args, key, None)
+        if given:
+            files[key] = _existing_file(given, key.replace("_", " "))
+    return files
+
+
+def _cmd_displacement(args: argparse.Namespace) -> int:
+    from pipeline import displacement
+    from pipeline.scene import load_scene
+
+    scene = load_scene(args.scene)
+    inputs = {"markers": _existing_file(args.markers, "markers CSV (from detect)"),
+              "reference_markers": _existing_file(args.reference_markers,
+                                                  "reference markers CSV (from detect)")}
+    log = _experiment_inputs(scene, args).get("force_log")
+    if log is not None:
+        inputs["force_log"] = log
+    out = _out_folder(args.out)
+    summary = displacement.run_stage(scene, out, inputs, _progress(args))
+    print(f"{summary.cells_with_data} cells with data ({100 * summary.coverage:.1f} %), "
+          f"{summary.steady_frames} steady frames, median σ "
+          f"{summary.median_sigma_m * 1e6:.3g} µm ({summary.translation_source})",
+          file=sys.stderr)
+    for w in summary.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(out / "displacement.npz")
+    return 0
+
+
+def _cmd_friction(args: argparse.Namespace) -> int:
+    from pipeline import friction
+    from pipeline.scene import load_scene
+
+    scene = load_scene(args.scene)
+    inputs = {**_experiment_inputs(scene, args),
+              "stress": _existing_file(args.stress, "stress maps (stress.npz, from invert)")}
+    for key in ("stack", "reference"):
+        if key not in inputs:
+            raise InputError(f"{scene.path}: the friction stage measures the contact area in the "
+                             f"images: give [inputs] {key} or --{key}")
+    out = _out_folder(args.out)
+    summary = friction.run_stage(scene, out, inputs, _progress(args))
+    print(f"τ̄ = F_T/A = {summary.tau_mean_Pa / 1e6:.3f} ± {summary.tau_mean_sd_Pa / 1e6:.3f} MPa"
+          f" (area: {summary.area_source.split(' (')[0]})", file=sys.stderr)
+    for w in summary.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    print(out / "friction.json")
+    return 0
+
+
 def _cmd_invert(args: argparse.Namespace) -> int:
     from pipeline.displacement import DisplacementField
     from pipeline.forcelog import read_checked_log
@@ -316,6 +387,28 @@ def build_parser() -> argparse.ArgumentParser:
                         f"{det.threshold_snr:g}; with --scene, its [detection])")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_detect)
+
+    dp = sub.add_parser("displacement", help="index detected dots, remove the rigid motion and "
+                                             "accumulate the steady displacement field")
+    common(dp)
+    dp.add_argument("--markers", required=True, help="dots of the stack (CSV from detect)")
+    dp.add_argument("--reference-markers", required=True,
+                    help="dots of the unloaded reference image (CSV from detect)")
+    dp.add_argument("--force-log", help="force log CSV (default: the scene's [inputs] "
+                                        "force_log; without one the markers give the motion)")
+    dp.add_argument("--out", required=True,
+                    help="output folder (displacement.npz, samples.csv, displacement.json)")
+    dp.set_defaults(func=_cmd_displacement)
+
+    fr = sub.add_parser("friction", help="τ̄ = F_T/A from the force log and the contact area "
+                                         "measured in the images")
+    common(fr)
+    fr.add_argument("--stress", required=True, help="stress.npz (from invert)")
+    fr.add_argument("--force-log", help="force log CSV (default: the scene's [inputs])")
+    fr.add_argument("--stack", help="image stack (default: the scene's [inputs])")
+    fr.add_argument("--reference", help="reference image (default: the scene's [inputs])")
+    fr.add_argument("--out", required=True, help="output folder (friction.json)")
+    fr.set_defaults(func=_cmd_friction)
 
     i = sub.add_parser("invert", help="invert a displacement field into shear and pressure maps")
     common(i)

@@ -80,9 +80,28 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def json_safe(obj: Any) -> Any:
+    """``obj`` with every non-finite float (NaN, ±inf) replaced by ``None`` and NumPy values
+    turned into Python ones, so that it is valid JSON (RFC 8259 has no NaN): ``null`` in a
+    result file means "not estimated"."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple | set | frozenset):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
 def dumps_json(obj: Any) -> str:
-    """Human-readable JSON (indented, sorted keys) ending with a newline."""
-    return json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n"
+    """Human-readable JSON (indented, sorted keys) ending with a newline; non-finite numbers
+    are written as ``null`` (:func:`json_safe`)."""
+    return json.dumps(json_safe(obj), indent=2, sort_keys=True, default=_json_default,
+                      allow_nan=False) + "\n"
 
 
 @contextlib.contextmanager

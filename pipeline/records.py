@@ -33,7 +33,7 @@ from typing import Any, ClassVar, TypeVar
 import numpy as np
 
 from pipeline.errors import InputError, InternalError
-from pipeline.io import load_npz, save_npz
+from pipeline.io import json_safe, load_npz, save_npz
 
 KINDS = ("float", "int", "bool", "json")
 
@@ -96,9 +96,10 @@ def save_record(obj: Any, path: str | Path, **extra: Any) -> None:
     arrays: dict[str, Any] = {}
     for name, c in columns(type(obj)).items():
         value = getattr(obj, name)
-        arrays[name] = np.array(json.dumps(value)) if c.kind == "json" else np.asarray(value)
+        arrays[name] = (np.array(json.dumps(json_safe(value), allow_nan=False))
+                        if c.kind == "json" else np.asarray(value))
     for name, value in extra.items():
-        arrays[name] = np.array(json.dumps(value))
+        arrays[name] = np.array(json.dumps(json_safe(value), allow_nan=False))
     arrays["columns"] = np.array(json.dumps(describe(type(obj))))
     save_npz(path, arrays)
 

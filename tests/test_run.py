@@ -48,6 +48,21 @@ def test_run_json_records_everything(tmp_path, scene_file):
 
     z = np.load(tmp_path / "run" / "displacement" / "displacement.npz")
     assert json.loads(str(z["effects"])) == data["effects"]
+    # strict JSON (RFC 8259 has no NaN or Infinity): every file a user's tools may parse
+    def no_constants(name):
+        raise AssertionError(f"{name} in a JSON output")
+
+    for f in sorted((tmp_path / "run").rglob("*.json")):
+        json.loads(f.read_text(), parse_constant=no_constants)
+
+
+def test_json_outputs_write_null_for_what_is_not_estimated():
+    from pipeline.io import dumps_json
+
+    doc = {"a": float("nan"), "b": [1.0, float("inf")], "c": np.float64("nan"),
+           "d": np.array([1.5, np.nan]), "e": (np.int64(3), -np.inf)}
+    assert json.loads(dumps_json(doc)) == {"a": None, "b": [1.0, None], "c": None,
+                                           "d": [1.5, None], "e": [3, None]}
 
 
 def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
@@ -311,3 +326,47 @@ def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
     assert not (tmp_path / "bad" / "stress.npz").exists()
     assert main(["invert", str(scene), "--displacement", str(tmp_path / "none.npz"),
                  "--out", str(tmp_path / "bad")]) == 2
+
+
+def test_stage_by_stage_commands_on_a_recording(tmp_path, capsys):
+    """``detect`` → ``displacement`` → ``invert`` → ``friction`` on the shipped experiment
+    scene, one command a stage as a user scripting them would: the field matches the truth,
+    τ̄ is the truth's (0.4 MPa), every file is where the commands say; a missing input is
+    exit code 2 with one line and nothing written."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.io import load_npz
+    from tests.conftest import SAMPLES
+
+    scene = str(SAMPLES / "experiment_smooth_uniform.toml")
+    rec = SAMPLES / "smooth_uniform"
+    for name in ("stack", "reference"):
+        assert main(["detect", str(rec / f"{name}.tif"), "--scene", scene, "-q",
+                     "--out", str(tmp_path / f"{name}.csv")]) == 0
+    assert main(["displacement", scene, "-q", "--markers", str(tmp_path / "stack.csv"),
+                 "--reference-markers", str(tmp_path / "reference.csv"),
+                 "--out", str(tmp_path / "disp")]) == 0
+    out = capsys.readouterr()
+    assert out.out.strip() == str(tmp_path / "disp" / "displacement.npz")
+    assert "steady frames" in out.err and "force_log" in out.err
+    fld = DisplacementField.load(tmp_path / "disp" / "displacement.npz")
+    t = load_npz(rec / "truth.npz")
+    e = (fld.ux_m - t["ux_m"])[fld.mask]
+    assert np.sqrt(np.mean((e - np.median(e)) ** 2)) < 1e-6
+    assert main(["invert", scene, "-q", "--displacement", out.out.strip(),
+                 "--out", str(tmp_path / "inv")]) == 0
+    assert main(["friction", scene, "-q", "--stress", str(tmp_path / "inv" / "stress.npz"),
+                 "--out", str(tmp_path / "fr")]) == 0
+    out = capsys.readouterr()
+    assert out.out.strip().endswith("friction.json") and "τ̄ = F_T/A" in out.err
+    fr = json.loads((tmp_path / "fr" / "friction.json").read_text())
+    assert fr["tau_mean_Pa"] == pytest.approx(0.4e6, rel=0.03)
+    # a missing input: one line, exit 2, no output folder
+    assert main(["displacement", scene, "--markers", str(tmp_path / "none.csv"),
+                 "--reference-markers", str(tmp_path / "reference.csv"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "none.csv: markers CSV (from detect) not found" in err and err.count("\n") == 1
+    assert not (tmp_path / "bad").exists()
+    assert main(["friction", scene, "--stress", str(tmp_path / "none.npz"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert not (tmp_path / "bad").exists()
