@@ -69,6 +69,21 @@ def graded_axis(extent_m: float, fine_cell_m: float, fine_extent_m: float,
     return np.array(nodes)
 
 
+def block_axes(block: Block, fine_cell_m: float, fine_extent_m: float, growth: float,
+               extend: float = 1.0) -> tuple[NDArray, NDArray, NDArray]:
+    """The quarter block's mesh axes: x ∈ [0, L/2], y ∈ [0, W/2] and z ∈ [0, h] (the top at
+    z = h, fine there), each graded from ``fine_cell_m`` over ``fine_extent_m``; with
+    ``extend`` > 1 continued to a block that many times larger (the top at extend × h)."""
+    if extend < 1.0:
+        raise ValueError(f"extend must be >= 1, got {extend}")
+    x, y, depth = (_continued(graded_axis(d, fine_cell_m, fine_extent_m, growth), d * extend,
+                              growth)
+                   for d in (block.length_m / 2, block.width_m / 2, block.thickness_m))
+    z = depth[-1] - depth[::-1]  # fine at the top surface
+    z[0] = 0.0
+    return x, y, z
+
+
 def _continued(nodes: NDArray, extent_m: float, growth: float) -> NDArray[np.float64]:
     """``nodes`` continued to ``extent_m`` with cells growing by ``growth`` (unchanged when the
     extent is already reached)."""
@@ -140,15 +155,8 @@ class LayerModel:
 
         b = self.block
         t0 = time.perf_counter()
-        if self.extend < 1.0:
-            raise ValueError(f"extend must be >= 1, got {self.extend}")
-        axes = [_continued(graded_axis(d, self.fine_cell_m, self.fine_extent_m, self.growth),
-                           d * self.extend, self.growth)
-                for d in (b.length_m / 2, b.width_m / 2, b.thickness_m)]
-        x, y, depth = axes
-        self.top_z_m = float(depth[-1])
-        z = self.top_z_m - depth[::-1]  # fine at the top surface
-        z[0] = 0.0
+        x, y, z = block_axes(b, self.fine_cell_m, self.fine_extent_m, self.growth, self.extend)
+        self.top_z_m = float(z[-1])
         self.mesh = MeshTet.init_tensor(x, y, z)
         self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)
         self.basis_p = Basis(self.mesh, ElementTetP1(), intorder=4)

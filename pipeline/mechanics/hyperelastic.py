@@ -1,0 +1,372 @@
+"""The PDMS block at large strains: a neo-Hookean solid in total Lagrangian form (scikit-fem).
+
+Strain energy per reference volume, in the mixed (displacement u, pressure p) form that stays
+free of locking up to exact incompressibility (Taylor–Hood P2–P1 tetrahedra, as
+:mod:`pipeline.mechanics.layer`)::
+
+    W(F, p) = μ/2 (tr FᵀF − 3) − μ ln J + p (J − 1) − p² / (2λ),     J = det F,
+
+the compressible neo-Hookean solid μ/2 (I₁ − 3) − μ ln J + λ/2 (J − 1)² with p = λ (J − 1)
+eliminated; λ = ∞ (ν = 0.5) leaves p the Lagrange multiplier of J = 1.  It linearises to
+Hooke's law with the Lamé constants (λ, μ), so small loads give the linear block's answer.
+The first Piola–Kirchhoff stress and its tangent::
+
+    P = μ (F − F⁻ᵀ) + p J F⁻ᵀ,
+    ∂P_ij/∂F_kl = μ δ_ik δ_jl + (μ − p J) F⁻¹_jk F⁻¹_li + p J F⁻¹_lk F⁻¹_ji,
+    ∂P/∂p = J F⁻ᵀ,    the constraint  J − 1 − p/λ = 0.
+
+Loads are dead tractions on the reference surface (first Piola–Kirchhoff, per reference
+area): the shear map and the lens pressure are measured per area of the undeformed marker
+lattice.  The solve is Newton's method with a backtracking line search on the residual norm
+(keeping J > 0 at every quadrature point), inside load steps that halve when a step fails;
+when even the smallest step fails, :class:`ConvergenceError` says which load fraction was
+reached.  References: Bonet & Wood, *Nonlinear Continuum Mechanics for Finite Element
+Analysis* (2nd ed., 2008), ch. 6 and 8; Ogden, *Non-linear Elastic Deformations* (1984),
+§4.3 for the homogeneous solutions used as oracles.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.sparse import bmat
+from scipy.sparse.linalg import splu
+
+Load = Callable[[NDArray, NDArray], NDArray]  # (X, Y) reference position ↦ traction, Pa
+
+
+class ConvergenceError(RuntimeError):
+    """The large-strain solve did not converge: ``reached`` is the load fraction (0–1) of the
+    last converged step."""
+
+    def __init__(self, message: str, reached: float) -> None:
+        super().__init__(message)
+        self.reached = reached
+
+
+@dataclass(frozen=True)
+class NewtonReport:
+    """How the large-strain solve went: load steps taken, Newton iterations in all, the final
+    relative residual, the smallest J met, and the wall time (s)."""
+
+    steps: int
+    iterations: int
+    residual: float
+    min_J: float
+    wall_time_s: float
+
+
+def _tangent_fields(grad_u: NDArray, p: NDArray, mu: float):
+    """F, J, F⁻¹ and the stress P at quadrature points (3, 3, elements, points)."""
+    from skfem.helpers import det, inv, transpose
+
+    eye = np.eye(3)[:, :, None, None]
+    F = grad_u + eye
+    J = det(F)
+    Finv = inv(F)
+    FinvT = transpose(Finv)
+    P = mu * (F - FinvT) + p * J * FinvT
+    return F, J, Finv, FinvT, P
+
+
+class NeoHookeanSolver:
+    """Newton's method for the mixed neo-Hookean problem on given Taylor–Hood bases.
+
+    Parameters
+    ----------
+    basis_u, basis_p
+        Vector P2 displacement and P1 pressure bases on one tetrahedral mesh.
+    shear_modulus_Pa
+        μ, Pa.
+    poisson_ratio
+        ν in (0, 0.5]; 0.5 is exactly incompressible.
+    fixed
+        Displacement dofs held at zero (the bonded base, symmetry planes).
+    """
+
+    def __init__(self, basis_u, basis_p, shear_modulus_Pa: float, poisson_ratio: float,
+                 fixed: NDArray[np.int64]) -> None:
+        if not 0.0 < poisson_ratio <= 0.5:
+            raise ValueError("poisson_ratio must be in (0, 0.5]")
+        self.basis_u, self.basis_p = basis_u, basis_p
+        self.mu = float(shear_modulus_Pa)
+        # 1/λ with λ = 2μν/(1 − 2ν): 0 at ν = 0.5
+        self.inv_lam = (1 - 2 * poisson_ratio) / (2 * self.mu * poisson_ratio)
+        nu_, np_ = basis_u.N, basis_p.N
+        self.n = nu_ + np_
+        self.free = np.setdiff1d(np.arange(self.n), np.asarray(fixed, np.int64))
+        from skfem import BilinearForm
+
+        @BilinearForm
+        def mass(p, q, w):
+            return p * q
+
+        self._M = mass.assemble(basis_p)
+
+    def _assemble(self, x: NDArray, tangent: bool = True) -> tuple[NDArray, object, float]:
+        """Internal force vector, tangent matrix (``None`` unless ``tangent``) and min J at
+        the state x = (u, p)."""
+        from skfem import BilinearForm, LinearForm
+        from skfem.helpers import grad
+
+        bu, bp = self.basis_u, self.basis_p
+        u, p = x[:bu.N], x[bu.N:]
+        uf = bu.interpolate(u)
+        pf = bp.interpolate(p)
+        # p lives on the pressure basis' quadrature, which is the same mesh and rule
+        pv = np.asarray(pf)
+        F, J, Finv, FinvT, P = _tangent_fields(uf.grad, pv, self.mu)
+        mu = self.mu
+        pJ = pv * J
+
+        @LinearForm
+        def r_u(v, w):
+            return np.einsum("ij...,ij...", P, grad(v))
+
+        @LinearForm
+        def r_p(q, w):
+            return (J - 1.0) * q
+
+        @BilinearForm
+        def k_uu(du, v, w):
+            gu, gv = grad(du), grad(v)
+            # A_ijkl gu_kl gv_ij with A as in the module docstring
+            t1 = mu * np.einsum("ij...,ij...", gu, gv)
+            a = np.einsum("jk...,kl...->jl...", Finv, gu)  # (F⁻¹ ∇du)_jl
+            t2 = (mu - pJ) * np.einsum("jl...,li...,ij...", a, Finv, gv)
+            t3 = pJ * np.einsum("lk...,kl...", Finv, gu) * np.einsum("ji...,ij...", Finv, gv)
+            return t1 + t2 + t3
+
+        @BilinearForm
+        def k_up(dp, v, w):
+            return J * np.einsum("ij...,ij...", FinvT, grad(v)) * dp
+
+        r = np.concatenate([r_u.assemble(bu), r_p.assemble(bp) - self.inv_lam * (self._M @ p)])
+        if not tangent:
+            return r, None, float(J.min())
+        Kuu = k_uu.assemble(bu)
+        Kup = k_up.assemble(bp, bu)
+        K = bmat([[Kuu, Kup], [Kup.T, -self.inv_lam * self._M]], format="csc")
+        return r, K, float(J.min())
+
+    def solve(self, f_ext: NDArray, steps: int = 4, tol: float = 1e-9, max_iterations: int = 25,
+              min_step: float = 1.0 / 256, x0: NDArray | None = None,
+              ) -> tuple[NDArray, NewtonReport]:
+        """Displacement and pressure (u, p) under the dead external force vector ``f_ext``.
+
+        Parameters
+        ----------
+        f_ext
+            External nodal forces on the displacement dofs (basis_u.N,), N.
+        steps
+            Initial number of equal load steps.
+        tol
+            Newton stops when ‖residual‖ ≤ tol ‖f_ext‖ on the free dofs.
+        max_iterations
+            Newton iterations a load step may take before it is halved.
+        min_step
+            The smallest load step (fraction of the full load) tried before giving up.
+        x0
+            Start (zeros: the undeformed block).
+
+        Raises
+        ------
+        ConvergenceError
+            No load step of at least ``min_step`` converged; the message and ``reached`` say
+            how far the load got.
+        """
+        t0 = time.perf_counter()
+        nu_ = self.basis_u.N
+        fr = self.free
+        scale = max(float(np.linalg.norm(f_ext[fr[fr < nu_]])), 1e-300)
+        x = np.zeros(self.n) if x0 is None else np.array(x0, float)
+        reached, step = 0.0, 1.0 / steps
+        n_steps = iterations = 0
+        res_rel, min_J = 0.0, 1.0
+        while reached < 1.0 - 1e-12:
+            target = min(1.0, reached + step)
+            f = np.zeros(self.n)
+            f[:nu_] = target * f_ext
+            trial, ok = x.copy(), False
+            for _ in range(max_iterations):
+                r, K, jmin = self._assemble(trial)
+                g = (r - f)[fr]
+                res = float(np.linalg.norm(g))
+                if res <= tol * scale:
+                    ok = True
+                    break
+                iterations += 1
+                dx = np.zeros(self.n)
+                dx[fr] = splu(K[fr][:, fr].tocsc()).solve(-g)
+                # backtracking: the residual must fall and J stay positive
+                alpha = 1.0
+                while alpha > 1.0 / 64:
+                    cand = trial + alpha * dx
+                    rc, _, jc = self._assemble(cand, tangent=False)
+                    if jc > 0 and np.linalg.norm((rc - f)[fr]) < res:
+                        break
+                    alpha *= 0.5
+                else:
+                    break  # no descent: halve the load step
+                trial = cand
+            if ok:
+                x, reached = trial, target
+                n_steps += 1
+                res_rel, min_J = res / scale, jmin
+                step = min(2 * step, 1.0 - reached) if reached < 1 else step
+                continue
+            step /= 2
+            if step < min_step:
+                raise ConvergenceError(
+                    f"the large-strain solve did not converge beyond {100 * reached:.1f} % of "
+                    f"the load (a load step of {100 * step * 2:.2g} % failed after "
+                    f"{max_iterations} Newton iterations or found no descent; smallest J met "
+                    f"{min_J:.3g}): the strains are beyond what the mesh or the neo-Hookean "
+                    "model can carry", reached)
+        return x, NewtonReport(steps=n_steps, iterations=iterations, residual=res_rel,
+                               min_J=min_J, wall_time_s=time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class LargeStrainResponse:
+    """Surface displacement (u_x, u_y, u_z) of the large-strain block at reference points.
+
+    Attributes
+    ----------
+    x_m, y_m
+        The points (reference, lens frame), m.
+    u_m
+        (3, *shape) displacement, u_z > 0 into the rubber, m.
+    stretch
+        (*shape) the surface's in-plane area stretch J_s = |cof F e_z| (deformed area over
+        reference area of a surface element), −.
+    report
+        How the Newton solve went.
+    dofs
+        Unknowns solved for.
+    """
+
+    x_m: NDArray
+    y_m: NDArray
+    u_m: NDArray
+    stretch: NDArray
+    report: NewtonReport
+    dofs: int
+
+
+class LargeStrainBlock:
+    """The block of :class:`~pipeline.mechanics.layer.Block` as an incompressible (or
+    compressible) neo-Hookean solid: base bonded, sides free, top loaded by dead tractions.
+
+    The loads the contact puts on the block — a shear along x and a pressure, both even in y,
+    and a lateral shear odd in y — keep the mirror symmetry y → −y, so half the block
+    (y ≥ 0, u_y = 0 on y = 0) is meshed.  Unlike the linear model, x → −x is *not* a symmetry
+    (it reverses the shear, and the response is not odd in the load): the mesh spans the full
+    length, graded from ``fine_cell_m`` over ``fine_extent_m`` about the contact as in
+    :class:`~pipeline.mechanics.layer.LayerModel`.
+
+    Parameters
+    ----------
+    block
+        The block.
+    fine_cell_m, fine_extent_m, growth
+        The mesh (as :class:`~pipeline.mechanics.layer.LayerModel`).
+    """
+
+    def __init__(self, block, fine_cell_m: float, fine_extent_m: float,
+                 growth: float = 1.5) -> None:
+        from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
+
+        from pipeline.mechanics.layer import block_axes
+
+        self.block = block
+        x, y, z = block_axes(block, fine_cell_m, fine_extent_m, growth)
+        self.top_z_m = float(z[-1])
+        self.mesh = MeshTet.init_tensor(np.concatenate([-x[:0:-1], x]), y, z)
+        self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)
+        self.basis_p = Basis(self.mesh, ElementTetP1(), intorder=4)
+        bu = self.basis_u
+        fixed = np.concatenate([bu.get_dofs(lambda p: np.isclose(p[2], 0.0)).all(),
+                                bu.get_dofs(lambda p: np.isclose(p[1], 0.0)).all("u^2")])
+        E, nu = block.youngs_modulus_Pa, block.poisson_ratio
+        self.solver = NeoHookeanSolver(bu, self.basis_p, E / (2 * (1 + nu)), nu, fixed)
+
+    @property
+    def dofs(self) -> int:
+        return int(self.solver.free.size)
+
+    def load_vector(self, shear_x: Load | None = None, shear_y: Load | None = None,
+                    pressure: Load | None = None) -> NDArray:
+        """Nodal forces (N) of dead tractions on the top (Pa, per reference area; ``pressure``
+        pushes into the rubber, along −z)."""
+        from skfem import FacetBasis, LinearForm
+
+        top = self.mesh.facets_satisfying(lambda p: np.isclose(p[2], self.top_z_m))
+        fb = FacetBasis(self.mesh, self.basis_u.elem, facets=top, intorder=8)
+
+        @LinearForm
+        def traction(v, w):
+            X, Y = w.x[0], w.x[1]
+            out = 0.0 * X
+            if shear_x is not None:
+                out = out + shear_x(X, Y) * v[0]
+            if shear_y is not None:
+                out = out + shear_y(X, Y) * v[1]
+            if pressure is not None:
+                out = out - pressure(X, Y) * v[2]
+            return out
+
+        return traction.assemble(fb)
+
+    def solve(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
+              shear_y: Load | None = None, pressure: Load | None = None,
+              steps: int = 4) -> LargeStrainResponse:
+        """Surface displacement at reference points (x_m, y_m) (any sign of y: the other half
+        by the mirror symmetry) under the given dead tractions.
+
+        Raises
+        ------
+        ConvergenceError
+            The load is beyond what the solve reached (with the fraction reached).
+        """
+        f = self.load_vector(shear_x, shear_y, pressure)
+        x, rep = self.solver.solve(f, steps=steps)
+        bu = self.basis_u
+        X, Y = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
+        pts = np.vstack([X.ravel(), np.abs(Y.ravel()), np.full(X.size, self.top_z_m)])
+        u = (bu.probes(pts) @ x[:bu.N]).reshape(3, *X.shape)
+        u[1] *= np.sign(np.where(Y == 0, 1.0, Y))  # u_y is odd in y
+        u[2] *= -1.0  # the project's u_z is positive into the rubber
+        # the surface stretch from the displacement's in-plane gradient at the points
+        stretch = _surface_stretch(bu, x[:bu.N], pts).reshape(X.shape)
+        return LargeStrainResponse(x_m=X, y_m=Y, u_m=u, stretch=stretch, report=rep,
+                                   dofs=self.dofs)
+
+
+def _surface_stretch(basis_u, u: NDArray, pts: NDArray) -> NDArray:
+    """J_s = |cof(F) e_z| at surface points: the deformed over the reference area of a
+    surface element (Nanson's formula), from F interpolated at the points."""
+    from skfem import Basis
+    from skfem.helpers import det, inv, transpose
+
+    mesh = basis_u.mesh
+    elems = mesh.element_finder()(*pts)
+    # the points' reference coordinates in their elements, one quadrature point each
+    out = np.empty(pts.shape[1])
+    for k, (e, p) in enumerate(zip(elems, pts.T, strict=True)):
+        mapping = mesh._mapping()
+        ref = mapping.invF(p[:, None, None], tind=np.array([e]))[:, 0, :]
+        b = Basis(mesh, basis_u.elem, elements=np.array([e]), quadrature=(ref, np.ones(1)))
+        g = b.interpolate(u).grad  # (3, 3, 1, 1)
+        F = g + np.eye(3)[:, :, None, None]
+        cof = det(F) * transpose(inv(F))
+        out[k] = float(np.linalg.norm(cof[:, 2, 0, 0]))
+    return out
+
+
+__all__ = ["ConvergenceError", "LargeStrainBlock", "LargeStrainResponse", "NeoHookeanSolver",
+           "NewtonReport"]

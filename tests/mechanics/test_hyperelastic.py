@@ -1,0 +1,171 @@
+"""The neo-Hookean block at large strains against exact homogeneous solutions and the linear
+limit."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+MU = 0.8e6  # PDMS: E = 2.4 MPa, ν = 0.5
+
+
+def _cube(n: int = 2):
+    """The unit cube (scaled to 1 mm) on Taylor–Hood bases, rollers on x = 0, y = 0, z = 0."""
+    from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
+
+    L = 1e-3
+    t = np.linspace(0, L, n + 1)
+    mesh = MeshTet.init_tensor(t, t, t)
+    bu = Basis(mesh, ElementVector(ElementTetP2()), intorder=4)
+    bp = Basis(mesh, ElementTetP1(), intorder=4)
+    fixed = np.concatenate([bu.get_dofs(lambda x, c=c: np.isclose(x[c], 0.0)).all(f"u^{c + 1}")
+                            for c in range(3)])
+    return L, mesh, bu, bp, fixed
+
+
+def _face_load(mesh, bu, L, traction_Pa: float):
+    """Dead load: a uniform first Piola traction along x on the face x = L (N per dof)."""
+    from skfem import FacetBasis, LinearForm
+
+    fb = FacetBasis(mesh, bu.elem, facets=mesh.facets_satisfying(
+        lambda x: np.isclose(x[0], L)), intorder=4)
+
+    @LinearForm
+    def load(v, w):
+        return traction_Pa * v[0]
+
+    return load.assemble(fb)
+
+
+@pytest.mark.parametrize("stretch", [1.5, 0.7])
+def test_uniaxial_dead_load_gives_the_exact_homogeneous_stretch(stretch):
+    """A dead traction P = μ (λ − λ⁻²) on an incompressible cube (rollers on three faces)
+    stretches it homogeneously by λ, the sides by λ^(−1/2), with p = μ (1 − 1/λ) (Ogden
+    1984, §4.3): the FE represents the linear field exactly, so it is exact to the solver's
+    tolerance — in tension and in compression."""
+    from pipeline.mechanics.hyperelastic import NeoHookeanSolver
+
+    L, mesh, bu, bp, fixed = _cube()
+    solver = NeoHookeanSolver(bu, bp, MU, 0.5, fixed)
+    f = _face_load(mesh, bu, L, MU * (stretch - stretch**-2))
+    x, rep = solver.solve(f, steps=2)
+    u, p = x[:bu.N], x[bu.N:]
+    X = bu.doflocs
+    ux = u[bu.nodal_dofs[0]]
+    uy = u[bu.nodal_dofs[1]]
+    xn, yn = X[0, bu.nodal_dofs[0]], X[1, bu.nodal_dofs[1]]
+    np.testing.assert_allclose(ux, (stretch - 1) * xn, atol=1e-9 * L)
+    np.testing.assert_allclose(uy, (stretch**-0.5 - 1) * yn, atol=1e-9 * L)
+    np.testing.assert_allclose(p, MU * (1 - 1 / stretch), rtol=1e-6)
+    assert rep.residual <= 1e-9 and rep.min_J == pytest.approx(1.0, abs=1e-9)
+
+
+def test_a_compressible_cube_keeps_its_lateral_stress_free():
+    """At ν = 0.3 the same dead load gives a homogeneous state with the lateral stress zero
+    and J ≠ 1: P₂₂ = μ (a − 1/a) + p J / a = 0 with p = λ (J − 1) — solved here as a scalar
+    problem for the stretches (λ₁, a) and compared."""
+    from scipy.optimize import fsolve
+
+    from pipeline.mechanics.hyperelastic import NeoHookeanSolver
+
+    nu = 0.3
+    lam = 2 * MU * nu / (1 - 2 * nu)
+    T = 0.5 * MU
+    L, mesh, bu, bp, fixed = _cube()
+    x, _ = NeoHookeanSolver(bu, bp, MU, nu, fixed).solve(_face_load(mesh, bu, L, T))
+
+    def eqs(v):
+        l1, a = v
+        J = l1 * a * a
+        p = lam * (J - 1)
+        return [MU * (l1 - 1 / l1) + p * J / l1 - T, MU * (a - 1 / a) + p * J / a]
+
+    l1, a = fsolve(eqs, [1.2, 0.95])
+    u = x[:bu.N]
+    xn = bu.doflocs[0, bu.nodal_dofs[0]]
+    yn = bu.doflocs[1, bu.nodal_dofs[1]]
+    np.testing.assert_allclose(u[bu.nodal_dofs[0]], (l1 - 1) * xn, atol=1e-9 * L)
+    np.testing.assert_allclose(u[bu.nodal_dofs[1]], (a - 1) * yn, atol=1e-9 * L)
+
+
+def test_a_step_that_cannot_converge_is_an_error_naming_how_far_the_load_got():
+    """With the Newton budget cut to one iteration a large load cannot converge from rest:
+    the load steps halve down to the smallest allowed and the error says which fraction of
+    the load was reached (never a silently unconverged answer)."""
+    from pipeline.mechanics.hyperelastic import ConvergenceError, NeoHookeanSolver
+
+    L, mesh, bu, bp, fixed = _cube()
+    solver = NeoHookeanSolver(bu, bp, MU, 0.5, fixed)
+    f = _face_load(mesh, bu, L, -5.0 * MU)  # compression to λ ≈ 0.2
+    with pytest.raises(ConvergenceError, match="did not converge beyond") as e:
+        solver.solve(f, steps=1, max_iterations=1, min_step=0.25)
+    assert 0.0 <= e.value.reached < 1.0
+
+
+def test_the_tangent_is_the_residual_s_derivative():
+    """At a strained, pressurised state (random u of 5 % strain, p ~ μ) the assembled tangent
+    times a direction equals the central difference of the residual along it (to 1e-6): the
+    Newton steps are exact, whatever the state."""
+    from pipeline.mechanics.hyperelastic import NeoHookeanSolver
+
+    L, mesh, bu, bp, fixed = _cube(2)
+    for nu in (0.5, 0.4):
+        solver = NeoHookeanSolver(bu, bp, MU, nu, fixed)
+        rng = np.random.default_rng(1)
+        x = np.concatenate([0.05 * L * rng.standard_normal(bu.N),
+                            MU * rng.standard_normal(bp.N)])
+        d = np.concatenate([L * rng.standard_normal(bu.N), MU * rng.standard_normal(bp.N)])
+        r0, K, _ = solver._assemble(x)
+        h = 1e-6
+        rp, _, _ = solver._assemble(x + h * d, tangent=False)
+        rm, _, _ = solver._assemble(x - h * d, tangent=False)
+        fd = (rp - rm) / (2 * h)
+        np.testing.assert_allclose(K @ d, fd, rtol=0, atol=1e-6 * np.abs(fd).max())
+
+
+A = 1e-3  # contact radius of the scaled-down block problems
+
+
+def test_the_large_strain_block_tends_to_the_linear_block_at_small_loads():
+    """A shear of 10⁻⁴ μ on the contact: the neo-Hookean block's surface displacement is the
+    linear (Taylor–Hood) block's within the two meshes' difference (measured 1.2 % on 0.5 mm
+    elements, 0.5 % on 0.25 mm: the tetrahedra split the hexahedra differently), the surface
+    stretch 1 to 10⁻⁴, and linear theory's symmetries under x → −x hold to that level."""
+    from pipeline.mechanics.hyperelastic import LargeStrainBlock
+    from pipeline.mechanics.layer import Block, LayerModel, disc
+
+    blk = Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5)
+    t = 1e-4 * MU
+    x = np.array([0.0, 0.5e-3, 1.0e-3, 1.5e-3])
+    big = LargeStrainBlock(blk, 0.5e-3, 1.5e-3, 2.0)
+    r = big.solve(np.concatenate([x, -x]), 0 * np.concatenate([x, x]) + 0.3e-3,
+                  shear_x=disc(t, A), steps=1)
+    lin = LayerModel(blk, 0.5e-3, 1.5e-3, 2.0).solve(x, 0 * x + 0.3e-3, shear_x=disc(t, A))
+    ux = r.u_m[0, :4]
+    np.testing.assert_allclose(ux, lin.u_m[0], rtol=0, atol=0.025 * ux[0])
+    np.testing.assert_allclose(r.u_m[0, 4:], ux, rtol=0, atol=0.025 * ux[0])  # u_x even in x
+    np.testing.assert_allclose(r.u_m[2, 4:], -r.u_m[2, :4], atol=0.025 * ux[0])  # u_z odd
+    np.testing.assert_allclose(r.stretch, 1.0, atol=1e-4)
+
+
+def test_the_response_s_even_part_is_second_order_in_the_load():
+    """Reversing the shear does not reverse the response at finite strain: the even part
+    u(t) + u(−t) is the second-order term, so doubling the load multiplies it by 4 (within
+    10 %: higher orders), while the odd part stays linear (×2); at 0.1 μ the even part is a
+    few 10⁻³ of the odd one, the order of the strain."""
+    from pipeline.mechanics.hyperelastic import LargeStrainBlock
+    from pipeline.mechanics.layer import Block, disc
+
+    blk = Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5)
+    m = LargeStrainBlock(blk, 0.5e-3, 1.5e-3, 2.0)
+    x = np.array([-1.0e-3, 0.0, 1.0e-3])
+    y = np.full(3, 0.3e-3)
+    u = {s: m.solve(x, y, shear_x=disc(s * MU, A), steps=1).u_m for s in (0.05, -0.05, 0.1,
+                                                                           -0.1)}
+    even1, even2 = u[0.05] + u[-0.05], u[0.1] + u[-0.1]
+    odd1, odd2 = u[0.05] - u[-0.05], u[0.1] - u[-0.1]
+    k = np.argmax(np.abs(even1))
+    assert even2.ravel()[k] / even1.ravel()[k] == pytest.approx(4.0, rel=0.1)
+    np.testing.assert_allclose(odd2[0], 2 * odd1[0], rtol=0.01)
+    ratio = np.abs(even2).max() / np.abs(odd2[0]).max()
+    assert 1e-4 < ratio < 0.1
