@@ -34,7 +34,6 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import bmat
-from scipy.sparse.linalg import splu
 
 Load = Callable[[NDArray, NDArray], NDArray]  # (X, Y) reference position ↦ traction, Pa
 
@@ -86,13 +85,17 @@ class NeoHookeanSolver:
         ν in (0, 0.5]; 0.5 is exactly incompressible.
     fixed
         Displacement dofs held at zero (the bonded base, symmetry planes).
+    method
+        The tangent systems' solver: ``auto``, ``direct`` or ``amg``
+        (:func:`~pipeline.mechanics.solvers.saddle_solver`).
     """
 
     def __init__(self, basis_u, basis_p, shear_modulus_Pa: float, poisson_ratio: float,
-                 fixed: NDArray[np.int64]) -> None:
+                 fixed: NDArray[np.int64], method: str = "auto") -> None:
         if not 0.0 < poisson_ratio <= 0.5:
             raise ValueError("poisson_ratio must be in (0, 0.5]")
         self.basis_u, self.basis_p = basis_u, basis_p
+        self.method = method
         self.mu = float(shear_modulus_Pa)
         # 1/λ with λ = 2μν/(1 − 2ν): 0 at ν = 0.5
         self.inv_lam = (1 - 2 * poisson_ratio) / (2 * self.mu * poisson_ratio)
@@ -106,6 +109,18 @@ class NeoHookeanSolver:
             return p * q
 
         self._M = mass.assemble(basis_p)
+
+    def _linear_solver(self, K):
+        """The tangent system's solver (:func:`~pipeline.mechanics.solvers.saddle_solver`)."""
+        from pipeline.mechanics.layer import _components
+        from pipeline.mechanics.solvers import saddle_solver
+
+        bu = self.basis_u
+        fr = self.free
+        fu, fp = fr[fr < bu.N], fr[fr >= bu.N] - bu.N
+        return saddle_solver(K, fu.size, shear_modulus_Pa=self.mu, method=self.method,
+                             pressure_mass=self._M.tocsr()[fp][:, fp],
+                             points=bu.doflocs[:, fu], component=_components(bu)[fu])
 
     def _assemble(self, x: NDArray, tangent: bool = True) -> tuple[NDArray, object, float]:
         """Internal force vector, tangent matrix (``None`` unless ``tangent``) and min J at
@@ -201,7 +216,7 @@ class NeoHookeanSolver:
                     break
                 iterations += 1
                 dx = np.zeros(self.n)
-                dx[fr] = splu(K[fr][:, fr].tocsc()).solve(-g)
+                dx[fr] = self._linear_solver(K[fr][:, fr])(-g)
                 # backtracking: the residual must fall and J stay positive
                 alpha = 1.0
                 while alpha > 1.0 / 64:
@@ -275,10 +290,12 @@ class LargeStrainBlock:
         The block.
     fine_cell_m, fine_extent_m, growth
         The mesh (as :class:`~pipeline.mechanics.layer.LayerModel`).
+    method
+        The linear solver (:func:`~pipeline.mechanics.solvers.saddle_solver`).
     """
 
     def __init__(self, block, fine_cell_m: float, fine_extent_m: float,
-                 growth: float = 1.5) -> None:
+                 growth: float = 1.5, method: str = "auto") -> None:
         from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
 
         from pipeline.mechanics.layer import block_axes
@@ -293,7 +310,8 @@ class LargeStrainBlock:
         fixed = np.concatenate([bu.get_dofs(lambda p: np.isclose(p[2], 0.0)).all(),
                                 bu.get_dofs(lambda p: np.isclose(p[1], 0.0)).all("u^2")])
         E, nu = block.youngs_modulus_Pa, block.poisson_ratio
-        self.solver = NeoHookeanSolver(bu, self.basis_p, E / (2 * (1 + nu)), nu, fixed)
+        self.solver = NeoHookeanSolver(bu, self.basis_p, E / (2 * (1 + nu)), nu, fixed,
+                                       method)
 
     @property
     def dofs(self) -> int:

@@ -14,7 +14,8 @@ Discretisation: Taylor–Hood P2–P1 tetrahedra (displacement and pressure fiel
 free of volumetric locking up to and including ν = 0.5 — linear tetrahedra give 10–20 % of
 the displacement at ν = 0.4999 (docs/physics.md §2).  The mesh is a tensor product of graded axes:
 a uniform ``fine_cell_m`` over the field of view, growing geometrically to the block's sides
-and base.  One sparse LU factorisation (SciPy's SuperLU) serves every load of a symmetry.
+and base.  One factorisation (SciPy's SuperLU) or one multigrid hierarchy (PyAMG, for large meshes:
+:mod:`pipeline.mechanics.solvers`) serves every load of a symmetry.
 
 Conventions as in :mod:`pipeline.mechanics.greens`: traction (t_x, t_y, p) on the rubber, p > 0
 pressing into it; u_z > 0 into the body.
@@ -29,7 +30,6 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 from scipy.sparse import bmat
-from scipy.sparse.linalg import splu
 
 Load = Callable[[NDArray, NDArray], NDArray]  # (x, y) ↦ traction component, Pa
 
@@ -67,6 +67,14 @@ def graded_axis(extent_m: float, fine_cell_m: float, fine_extent_m: float,
             nxt = extent_m
         nodes.append(min(nxt, extent_m))
     return np.array(nodes)
+
+
+def _components(basis) -> NDArray[np.int64]:
+    """The component (0, 1, 2) of each dof of a vector basis."""
+    out = np.zeros(basis.N, np.int64)
+    for c, ix in enumerate(basis.split_indices()):
+        out[ix] = c
+    return out
 
 
 def block_axes(block: Block, fine_cell_m: float, fine_extent_m: float, growth: float,
@@ -138,9 +146,10 @@ class LayerModel:
         Ratio of neighbouring element sizes outside the window.
     extend
         Mesh a block ``extend`` times larger in every direction whose mesh *is* the block's
-        inside it, continued by the same growth: the reference that the block's correction
-        (:func:`block_correction`) is differenced against, so the discretisation error
-        under the load cancels.
+        inside it, continued by the same growth: a reference that a finite block's response
+        can be differenced against, so the discretisation error under the load cancels.
+    solver
+        ``auto``, ``direct`` or ``amg`` (:func:`pipeline.mechanics.solvers.saddle_solver`).
     """
 
     block: Block
@@ -148,6 +157,7 @@ class LayerModel:
     fine_extent_m: float
     growth: float = 1.5
     extend: float = 1.0
+    solver: str = "auto"
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -190,7 +200,9 @@ class LayerModel:
 
         A = stiffness.assemble(self.basis_u)
         B = divergence.assemble(self.basis_u, self.basis_p)
-        C = mass.assemble(self.basis_p) * inv_lam  # 1/λ = 0 at ν = 0.5: exact incompressibility
+        self._mu = mu
+        self._M = mass.assemble(self.basis_p).tocsr()
+        C = self._M * inv_lam  # 1/λ = 0 at ν = 0.5: exact incompressibility
         # σ = 2μ ε(u) + p I with p = λ div u:  [A Bᵀ; B −C/λ] [u; p] = [f; 0]
         self._K = bmat([[A, B.T], [B, -C]], format="csc")
 
@@ -212,10 +224,17 @@ class LayerModel:
 
     def _factor(self, symmetry: str):
         if symmetry not in self._cache:
+            from pipeline.mechanics.solvers import saddle_solver
+
             fixed = self._fixed(symmetry)
             free = np.setdiff1d(np.arange(self.dofs), fixed)
             K = self._K[free][:, free]
-            self._cache[symmetry] = (free, splu(K.tocsc()))
+            bu = self.basis_u
+            fu = free[free < bu.N]
+            self._cache[symmetry] = (free, saddle_solver(
+                K, fu.size, shear_modulus_Pa=self._mu, method=self.solver,
+                pressure_mass=self._M[free[free >= bu.N] - bu.N][:, free[free >= bu.N] - bu.N],
+                points=bu.doflocs[:, fu], component=_components(bu)[fu]))
         return self._cache[symmetry]
 
     def _load_vector(self, shear_x: Load | None, pressure: Load | None,
@@ -255,7 +274,7 @@ class LayerModel:
         free, lu = self._factor(symmetry)
         f = self._load_vector(shear_x, pressure, shear_y)
         sol = np.zeros(self.dofs)
-        sol[free] = lu.solve(f[free])
+        sol[free] = lu(f[free])
         X, Y = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
         pts = np.vstack([X.ravel(), Y.ravel(), np.full(X.size, self.top_z_m)])
         # probes: rows component-major (u_x at every point, then u_y, then u_z)
