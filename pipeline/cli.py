@@ -61,6 +61,11 @@ def run_summary(stages: list[dict], out: Path) -> list[str]:
                      f"{w['tau0_sd_Pa'] / 1e6:.2g} MPa, α = {w['slope']:.3g} ± "
                      f"{w['slope_sd']:.2g} (z = {w['z_uniform']:.1f} from a uniform shear, "
                      f"{w['z_amontons']:.1f} from Amontons)")
+    if "invert" in by and by["invert"].shear_stretch_law:
+        w = by["invert"].shear_stretch_law
+        lines.append(f"against the surface stretch τ = τ1 + β (J_s − 1): β = "
+                     f"{w['slope_Pa'] / 1e6:.4g} ± {w['slope_sd_Pa'] / 1e6:.2g} MPa (z = "
+                     f"{w['z_slope']:.1f}; J_s {w['stretch_min']:.3f}–{w['stretch_max']:.3f})")
     if "contact" in by:
         c = by["contact"]
         lines.append(f"τ_v = {c.tau_v_Pa:.4g} ± {c.error_estimate['tau_v_Pa']:.2g} Pa, "

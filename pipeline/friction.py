@@ -95,14 +95,29 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
     X, Y = np.meshgrid(x_m, y_m)
     sel = np.hypot(X - center_m[0], Y - center_m[1]) <= region * contact_radius_m
     sel &= pressure_Pa > 0
+    (tau0, slope), C, source, n = _linear_law(sel, pressure_Pa, shear_x_Pa, region, covariance,
+                                              support_mask, shear_sd_Pa)
+    sd0, sda = float(np.sqrt(C[0, 0])), float(np.sqrt(C[1, 1]))
+    return LocalFrictionLaw(tau0_Pa=float(tau0), slope=float(slope), tau0_sd_Pa=sd0,
+                            slope_sd=sda, correlation=float(C[0, 1] / (sd0 * sda)),
+                            z_uniform=float(slope / sda), z_amontons=float(tau0 / sd0),
+                            n_cells=n, region_radius_m=region * contact_radius_m,
+                            covariance_source=source)
+
+
+def _linear_law(sel: NDArray[np.bool_], regressor: NDArray, shear_x_Pa: NDArray, region: float,
+                covariance: Callable[[NDArray], NDArray] | None,
+                support_mask: NDArray[np.bool_] | None,
+                shear_sd_Pa: NDArray | None) -> tuple[NDArray, NDArray, str, int]:
+    """Least squares τ = c0 + c1 r over the cells ``sel`` (τ = −shear_x, r the regressor):
+    the coefficients, their covariance from the maps' posterior (or independent cells), its
+    source and the number of cells."""
     n = int(sel.sum())
     if n < 3:
         raise ValueError(f"only {n} cells inside {region} × the contact radius: no fit")
-    p = pressure_Pa[sel]
-    tau = -shear_x_Pa[sel]
-    A = np.column_stack([np.ones(n), p])
-    M = np.linalg.solve(A.T @ A, A.T)  # (2, n): [τ0, α] = M τ
-    tau0, slope = M @ tau
+    A = np.column_stack([np.ones(n), regressor[sel]])
+    M = np.linalg.solve(A.T @ A, A.T)  # (2, n): [c0, c1] = M τ
+    coef = M @ (-shear_x_Pa[sel])
     if covariance is not None:
         if support_mask is None:
             raise ValueError("covariance needs support_mask (the order of its cells)")
@@ -118,12 +133,85 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
             raise ValueError("give covariance or shear_sd_Pa")
         C = M @ np.diag(shear_sd_Pa[sel] ** 2) @ M.T
         source = "independent cells"
-    sd0, sda = float(np.sqrt(C[0, 0])), float(np.sqrt(C[1, 1]))
-    return LocalFrictionLaw(tau0_Pa=float(tau0), slope=float(slope), tau0_sd_Pa=sd0,
-                            slope_sd=sda, correlation=float(C[0, 1] / (sd0 * sda)),
-                            z_uniform=float(slope / sda), z_amontons=float(tau0 / sd0),
-                            n_cells=n, region_radius_m=region * contact_radius_m,
-                            covariance_source=source)
+    return coef, C, source, n
+
+
+def surface_stretch(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray) -> NDArray:
+    """The rubber surface's in-plane area stretch J_s = det(I + ∂u/∂X) of a dense lateral
+    displacement field on a uniform grid (central differences; one-sided at the edges).
+
+    u is the displacement of the material point whose reference position is X (the field
+    is stationary in the lens frame in steady sliding, so ∂/∂X is the lens-frame gradient).
+    J_s > 1: the surface is stretched; the out-of-plane tilt (∂u_z/∂X, a few 10⁻² under a
+    lens) changes the area by its square and is left out.
+    """
+    d = float(x_m[1] - x_m[0])
+    dux_dy, dux_dx = np.gradient(ux_m, d)
+    duy_dy, duy_dx = np.gradient(uy_m, d)
+    return (1 + dux_dx) * (1 + duy_dy) - dux_dy * duy_dx
+
+
+@dataclass(frozen=True)
+class StretchFrictionLaw:
+    """Fit τ = τ1 + β (J_s − 1) of the shear stress opposing sliding against the surface's
+    local area stretch (the explanation later offered for the gradient along sliding: the
+    shear follows the rubber's stretch, not the pressure).
+
+    Attributes
+    ----------
+    tau1_Pa, slope_Pa
+        τ at J_s = 1 and β = dτ/dJ_s, Pa.
+    tau1_sd_Pa, slope_sd_Pa
+        Their sds (the maps' posterior; the stretch, a smooth functional of the fitted
+        field, is taken as known).
+    correlation
+        Correlation of τ1 and β.
+    z_slope
+        β / sd(β): how many sds the data are from a stretch-independent shear.
+    stretch_min, stretch_max
+        The range of J_s over the cells fitted.
+    n_cells, region_radius_m, covariance_source
+        As :class:`LocalFrictionLaw`.
+    """
+
+    tau1_Pa: float
+    slope_Pa: float
+    tau1_sd_Pa: float
+    slope_sd_Pa: float
+    correlation: float
+    z_slope: float
+    stretch_min: float
+    stretch_max: float
+    n_cells: int
+    region_radius_m: float
+    covariance_source: str
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def shear_stretch_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, stretch: NDArray,
+                      contact_radius_m: float, *, region: float = 0.7,
+                      covariance: Callable[[NDArray], NDArray] | None = None,
+                      support_mask: NDArray[np.bool_] | None = None,
+                      shear_sd_Pa: NDArray | None = None,
+                      center_m: tuple[float, float] = (0.0, 0.0)) -> StretchFrictionLaw:
+    """Least-squares τ = τ1 + β (J_s − 1) over the cells within ``region`` × the contact
+    radius, as :func:`shear_pressure_law` with the surface stretch (:func:`surface_stretch`)
+    in place of the pressure."""
+    X, Y = np.meshgrid(x_m, y_m)
+    sel = np.hypot(X - center_m[0], Y - center_m[1]) <= region * contact_radius_m
+    sel &= np.isfinite(stretch)
+    (tau1, slope), C, source, n = _linear_law(sel, stretch - 1.0, shear_x_Pa, region,
+                                              covariance, support_mask, shear_sd_Pa)
+    sd1, sds = float(np.sqrt(C[0, 0])), float(np.sqrt(C[1, 1]))
+    return StretchFrictionLaw(tau1_Pa=float(tau1), slope_Pa=float(slope), tau1_sd_Pa=sd1,
+                              slope_sd_Pa=sds, correlation=float(C[0, 1] / (sd1 * sds)),
+                              z_slope=float(slope / sds),
+                              stretch_min=float(stretch[sel].min()),
+                              stretch_max=float(stretch[sel].max()), n_cells=n,
+                              region_radius_m=region * contact_radius_m,
+                              covariance_source=source)
 
 
 @dataclass(frozen=True)
@@ -376,5 +464,5 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> FrictionSummary:
     return FrictionSummary.produced(summary)
 
 
-__all__ = ["AverageFriction", "LocalFrictionLaw", "average_friction", "series_errors",
-           "shear_pressure_law"]
+__all__ = ["AverageFriction", "LocalFrictionLaw", "StretchFrictionLaw", "average_friction",
+           "series_errors", "shear_pressure_law", "shear_stretch_law", "surface_stretch"]

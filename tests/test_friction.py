@@ -120,3 +120,57 @@ def test_the_part_of_tau_that_is_independent_between_experiments():
     assert res.tau_mean_independent_sd_Pa == pytest.approx(expected, rel=0.3)
     assert res.tau_mean_sd_Pa == pytest.approx(res.tau_mean_Pa * np.hypot(0.01, 0.033),
                                                rel=0.02)
+
+
+def test_the_surface_stretch_of_an_affine_field_is_its_determinant():
+    """u = G X (a uniform in-plane deformation gradient I + G): J_s = det(I + G) everywhere,
+    edges included."""
+    from pipeline.friction import surface_stretch
+
+    x = np.linspace(-1e-3, 1e-3, 21)
+    X, Y = np.meshgrid(x, x)
+    G = np.array([[0.12, -0.3], [0.05, -0.08]])
+    js = surface_stretch(x, x, G[0, 0] * X + G[0, 1] * Y, G[1, 0] * X + G[1, 1] * Y)
+    np.testing.assert_allclose(js, np.linalg.det(np.eye(2) + G), rtol=1e-12)
+
+
+@pytest.mark.parametrize("name, slope_truth", [("smooth_uniform", 0.0),
+                                               ("rough_gradient", None)])
+def test_the_shear_stretch_law_round_trips_through_the_forward_model(name, slope_truth):
+    """The shipped truths' fields with 1 µm noise, inverted (identity prior): the law
+    τ = τ1 + β (J_s − 1) against the stretch of the *fitted* field matches the one the
+    truth's own shear and stretch obey (within 4 sd: β = 0 for a uniform shear; for
+    τ0 (1 + 0.25 x/a), whose stretch also runs along x, the same β as the truth's), and J_s
+    spans the ±10–15 % a 0.4–0.6 MPa shear gives a 2.4 MPa rubber."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.forcelog import read_force_log
+    from pipeline.friction import shear_stretch_law, surface_stretch
+    from pipeline.inversion import invert_scene
+    from pipeline.io import load_npz
+    from pipeline.scene import load_scene, scene_from_dict
+    from tests.conftest import SAMPLES
+
+    t = load_npz(SAMPLES / name / "truth.npz")
+    rng = np.random.default_rng(0)
+    noise = 1e-6
+    shape = t["ux_m"].shape
+    fld = DisplacementField(t["x_m"], t["y_m"], t["ux_m"] + rng.normal(0, noise, shape),
+                            t["uy_m"] + rng.normal(0, noise, shape), np.full(shape, noise),
+                            np.ones(shape, np.int64))
+    d = load_scene(SAMPLES / f"{name}.toml").to_dict()
+    d.pop("path")
+    d["inversion"]["prior"] = "identity"  # the fast prior: the law is the point here
+    st = invert_scene(scene_from_dict(d), fld, read_force_log(SAMPLES / name / "force_log.csv"))
+    law = st.info["shear_stretch_law"]
+    f = 2
+    ny, nx = st.y_m.size, st.x_m.size
+
+    def coarse(a):
+        return a[:ny * f, :nx * f].reshape(ny, f, nx, f).mean(axis=(1, 3))
+
+    js = coarse(surface_stretch(t["x_m"], t["y_m"], t["ux_m"], t["uy_m"]))
+    truth = shear_stretch_law(st.x_m, st.y_m, coarse(t["shear_x_Pa"]), js,
+                              float(t["contact_radius_m"]), shear_sd_Pa=np.ones_like(js))
+    expected = truth.slope_Pa if slope_truth is None else slope_truth
+    assert abs(law["slope_Pa"] - expected) < 4 * law["slope_sd_Pa"] + 1e-3 * abs(expected)
+    assert 0.8 < law["stretch_min"] < 0.95 and 1.05 < law["stretch_max"] < 1.2

@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import InputError
-from pipeline.friction import shear_pressure_law
+from pipeline.friction import shear_pressure_law, shear_stretch_law, surface_stretch
 from pipeline.inversion.fourier import fourier_shear
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
@@ -207,6 +207,18 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                                sh.shear_y_sd_Pa, sh.friction_force_N)
         law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
                                  covariance=lambda L: sh.covariance(L), support_mask=support)
+        # the surface's area stretch from the fitted field (smooth and dense, unlike the
+        # measured one), block-averaged onto the traction cells
+        model = op.apply(np.stack([tx[support], ty[support]]))
+        if coupled:
+            model = model + op.from_pressure(pres.pressure_Pa[support])
+        nx = xc.size
+        js = surface_stretch(x_m, y_m, model[0], model[1])
+        stretch = js[:yc.size * factor, :nx * factor].reshape(
+            yc.size, factor, nx, factor).mean(axis=(1, 3))
+        stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
+                                        covariance=lambda L: sh.covariance(L),
+                                        support_mask=support)
     else:
         if coupled:
             cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,
@@ -234,6 +246,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                                fs.shear_y_sd_Pa, fs.friction_force_N)
         law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
                                  shear_sd_Pa=sdx)
+        stretch, stretch_law = None, None  # no dense fitted field on the periodic bins
     info.update({
         "friction_force_N": np.asarray(F).tolist(),
         "friction_force_constraint_N": None if friction_force_N is None
@@ -241,6 +254,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         "indentation_m": pres.indentation_m, "contact_radius_m": contact_radius_m,
         "support_margin_m": margin_m, "min_pressure_Pa": pres.min_pressure_Pa,
         "shear_pressure_law": law.to_dict(),
+        "shear_stretch_law": None if stretch_law is None else stretch_law.to_dict(),
+        "stretch_range": None if stretch is None else
+        [float(np.min(stretch[contact])), float(np.max(stretch[contact]))],
         "wall_time_s": time.perf_counter() - t0, "warnings": warnings,
     })
     return StressMap(x_m=xc, y_m=yc, shear_x_Pa=tx, shear_y_Pa=ty,

@@ -247,6 +247,7 @@ class InvertSummary(StageSummary):
     contact_radius_m: float
     chi2_per_datum: float | None = None  # the Krylov path's; the draft Fourier path has none
     shear_pressure_law: dict | None = None
+    shear_stretch_law: dict | None = None  # the Krylov path's; τ against the surface stretch
     contact_center_m: list | None = None  # the apex in the field's frame, m
     contact_center_sd_m: list | None = None  # its sd when located from the field, m
 

@@ -170,7 +170,8 @@ def _stress_maps(doc: _Doc, run: _Run) -> None:
 
     st = StressMap.load(run.layout.file("invert", "stress.npz"))
     info = run.summary("invert")
-    doc.table(["quantity", "value"], _kv(info.to_dict(), skip=("effects", "shear_pressure_law")))
+    doc.table(["quantity", "value"], _kv(info.to_dict(), skip=(
+        "effects", "shear_pressure_law", "shear_stretch_law")))
     loc = info.details.get("contact_location")
     if loc:
         (x0, y0), (sx, sy) = loc["center_m"], loc["center_sd_m"]
@@ -210,6 +211,16 @@ def _local_friction_law(doc: _Doc, run: _Run) -> None:
                f"Local shear against local pressure over r < {law['region_radius_m']:.3g} m; "
                f"{law['z_uniform']:.1f} sd from a pressure-independent shear, "
                f"{law['z_amontons']:.1f} sd from Amontons' law.")
+    stretch = run.summary("invert").shear_stretch_law
+    if stretch:
+        doc.text("Against the surface's area stretch J_s = det(I + ∂u/∂X) of the fitted field "
+                 f"(J_s from {stretch['stretch_min']:.3f} to {stretch['stretch_max']:.3f} over "
+                 "the same cells): τ = τ1 + β (J_s − 1) with τ1 = "
+                 f"{stretch['tau1_Pa'] / 1e6:.4g} ± {stretch['tau1_sd_Pa'] / 1e6:.2g} MPa, β = "
+                 f"{stretch['slope_Pa'] / 1e6:.4g} ± {stretch['slope_sd_Pa'] / 1e6:.2g} MPa "
+                 f"({stretch['z_slope']:.1f} sd from a stretch-independent shear).  Where the "
+                 "stretch runs along x with the shear's gradient the two laws are not told "
+                 "apart by one contact.")
 
 
 def _friction(doc: _Doc, run: _Run) -> None:
