@@ -16,7 +16,12 @@ from pipeline.forcelog import (
     read_force_log,
     steady_forces,
 )
-from pipeline.friction import average_friction, shear_pressure_law
+from pipeline.friction import (
+    average_friction,
+    shear_pressure_law,
+    shear_stretch_law,
+    surface_stretch,
+)
 from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.crlb import crlb_px
 from pipeline.imaging.lattice import LatticeFit, fit_lattice, index_stack
@@ -41,6 +46,8 @@ from pipeline.mechanics.greens import (
     layer_modes,
 )
 from pipeline.mechanics.hertz import HertzContact, hertz_sphere
+from pipeline.mechanics.hyperelastic import ConvergenceError, LargeStrainBlock
+from pipeline.mechanics.layer import Block, LayerModel
 from pipeline.report.notebook import write_report
 from pipeline.run import run_scene
 from pipeline.scene import Scene, load_scene, scene_from_dict
@@ -56,7 +63,9 @@ __all__ = [
     "steady_forces",
     "average_friction",
     "build_field",
+    "Block",
     "CameraGeometry",
+    "ConvergenceError",
     "compare",
     "contact_friction",
     "crlb_px",
@@ -80,10 +89,12 @@ __all__ = [
     "invert_displacement",
     "invert_scene",
     "invert_shear",
+    "LargeStrainBlock",
     "Lattice",
     "LatticeFit",
     "layer_correction_kernel",
     "layer_modes",
+    "LayerModel",
     "load_npz",
     "load_scene",
     "master_curve",
@@ -100,11 +111,13 @@ __all__ = [
     "Scene",
     "scene_from_dict",
     "shear_pressure_law",
+    "shear_stretch_law",
     "solve_contact",
     "SpotModel",
     "Stack",
     "StressMap",
     "surface_displacement",
+    "surface_stretch",
     "synthesize",
     "traction_field",
     "write_report",

@@ -294,6 +294,24 @@ def test_public_api_is_importable():
         assert getattr(api, name) is not None
 
 
+def test_the_verbs_are_importable_from_the_package_itself():
+    """``import pipeline as pl; pl.detect_stack(...)`` as ``tp.locate`` in trackpy: every
+    public name of pipeline.api is an attribute of the package (the same object), listed by
+    dir(); an unknown name is an AttributeError."""
+    import pkgutil
+
+    import pipeline as pl
+    import pipeline.api as api
+
+    # a name that is also a submodule (``compare``) is the submodule once it is imported
+    submodules = {m.name for m in pkgutil.iter_modules(pl.__path__)}
+    for name in set(api.__all__) - submodules:
+        assert getattr(pl, name) is getattr(api, name)
+    assert {"detect_stack", "run_scene", "open_stack"} <= set(dir(pl))
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        _ = pl.nope
+
+
 def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
     """``friction-pipeline invert``: stress.npz from a displacement.npz; a field of NaNs and a
     missing file are exit code 2 with one line and nothing written."""

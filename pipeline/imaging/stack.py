@@ -169,6 +169,36 @@ class Stack:
         """The first frame."""
         return next(iter(self))
 
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __getitem__(self, index: int) -> NDArray:
+        """Frame ``index`` (negative from the end), read on its own: a TIFF page or a
+        folder's file directly; a video by reading up to it (codecs seek unreliably)."""
+        if isinstance(index, bool) or not isinstance(index, int | np.integer):
+            raise TypeError(f"a stack is indexed by one frame number, not {index!r} (iterate "
+                            "it, or take frames one by one)")
+        i = int(index) + (self.n_frames if index < 0 else 0)
+        if not 0 <= i < self.n_frames:
+            raise IndexError(f"{self.path}: frame {index} is out of range (the stack has "
+                             f"{self.n_frames} frames)")
+        if self.kind == "tiff":
+            try:
+                with tifffile.TiffFile(self.path) as tif:
+                    frame = tif.pages[i].asarray()
+            except Exception as exc:
+                raise InputError(f"{self.path}: frame {i} is unreadable ({exc})") from None
+            if frame.ndim != 2:
+                raise InputError(f"{self.path}: frame {i} has shape {frame.shape}; expected "
+                                 "a single-channel 2-D image")
+            return frame
+        if self.kind == "folder":
+            return next(_iter_folder(self.files[i:i + 1], self.path))
+        for k, frame in enumerate(self):
+            if k == i:
+                return frame
+        raise InputError(f"{self.path}: the video ends before frame {i}")
+
 
 def open_stack(path: str | os.PathLike[str]) -> Stack:
     """Open a TIFF stack, a video file or a folder of images for frame-by-frame reading.

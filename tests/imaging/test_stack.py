@@ -75,3 +75,28 @@ def test_tiff_round_trip_keeps_dtype_and_order(tmp_path):
     bad.write_bytes(b"not a tiff at all")
     with pytest.raises(InputError, match="bad.tif: not a readable TIFF"):
         open_stack(bad)
+
+
+def test_a_stack_has_a_length_and_random_access_like_a_sequence(tmp_path):
+    """``len(stack)``, ``stack[i]`` and ``stack[-1]`` for a TIFF, a folder and a video, the
+    same frames iteration gives; out-of-range and non-integer indices are clear errors."""
+    frames = [np.full((6, 7), 30 * k + 5, np.uint8) for k in range(4)]
+    write_tiff_stack(tmp_path / "s.tif", frames)
+    (tmp_path / "f").mkdir()
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / "f" / f"frame{k}.png"), f)
+    video = tmp_path / "v.avi"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (64, 48), True)
+    for k in range(4):
+        w.write(np.full((48, 64, 3), 40 * k + 20, np.uint8))
+    w.release()
+    for path in (tmp_path / "s.tif", tmp_path / "f", video):
+        st = open_stack(path)
+        assert len(st) == 4
+        every = list(st)
+        for i in (0, 2, -1):
+            np.testing.assert_array_equal(st[i], every[i])
+        with pytest.raises(IndexError, match="out of range"):
+            st[4]
+        with pytest.raises(TypeError, match="one frame number"):
+            st[1:3]
