@@ -116,11 +116,14 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if not out.parent.is_dir():
         raise InputError(f"{out.parent}: output folder does not exist")
+    if out.is_dir():
+        raise InputError(f"{out}: is a folder; --out names the CSV file to write")
     with atomic_write(out, "w") as f:
         table.to_csv(f, index=False, float_format="%.6f", lineterminator="\n")
     if stack.lossy_warning():
         print(f"warning: {stack.lossy_warning()}", file=sys.stderr)
-    print(f"{len(table)} dots in {len(per_frame)} frames -> {out}", file=sys.stderr)
+    n = len(per_frame)
+    print(f"{len(table)} dots in {n} frame{'' if n == 1 else 's'} -> {out}", file=sys.stderr)
     return 0
 
 

@@ -983,6 +983,12 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
     from pipeline.imaging.lattice import check_lattice_found, fit_lattice, index_stack
 
     ps = cam.pixel_size_m
+    frames_in_reference = int(reference["frame"].nunique()) if len(reference) else 0
+    if frames_in_reference > 1:
+        raise InputError(
+            f"{reference_source}: the reference holds dots of {frames_in_reference} frames; it "
+            "is one image of the unloaded block (were the stack's and the reference's dots "
+            "swapped?)")
     lat = fit_lattice(reference[["x_px", "y_px"]].to_numpy(), reference["sigma_px"].to_numpy(),
                       source=reference_source, expected_pitch_px=pitch_m / ps)
     n_frames = len(frame_times_s)

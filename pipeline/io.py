@@ -180,8 +180,10 @@ def load_npz(path: str | os.PathLike[str], required: tuple[str, ...] = ()) -> di
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{path}: not a readable .npz archive "
-                         f"({exc or type(exc).__name__})") from None
+        # numpy's text for a non-.npz file suggests allow_pickle: never the advice to give
+        why = ("another kind of file" if "pickle" in str(exc)
+               else str(exc) or type(exc).__name__)
+        raise InputError(f"{path}: not a readable .npz archive ({why})") from None
     missing = [k for k in required if k not in out]
     if missing:
         raise InputError(f"{path}: missing array(s) {', '.join(missing)}")

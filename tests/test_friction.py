@@ -173,4 +173,5 @@ def test_the_shear_stretch_law_round_trips_through_the_forward_model(name, slope
                               float(t["contact_radius_m"]), shear_sd_Pa=np.ones_like(js))
     expected = truth.slope_Pa if slope_truth is None else slope_truth
     assert abs(law["slope_Pa"] - expected) < 4 * law["slope_sd_Pa"] + 1e-3 * abs(expected)
+    assert abs(law["tau1_Pa"] - truth.tau1_Pa) < 4 * law["tau1_sd_Pa"] + 1e-3 * truth.tau1_Pa
     assert 0.8 < law["stretch_min"] < 0.95 and 1.05 < law["stretch_max"] < 1.2

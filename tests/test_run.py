@@ -388,3 +388,17 @@ def test_stage_by_stage_commands_on_a_recording(tmp_path, capsys):
     assert main(["friction", scene, "--stress", str(tmp_path / "none.npz"),
                  "--out", str(tmp_path / "bad")]) == 2
     assert not (tmp_path / "bad").exists()
+    capsys.readouterr()
+    # the stack's and the reference's dots swapped; a CSV given as a field; a folder as --out
+    assert main(["displacement", scene, "--markers", str(tmp_path / "reference.csv"),
+                 "--reference-markers", str(tmp_path / "stack.csv"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert "swapped" in capsys.readouterr().err
+    assert main(["invert", scene, "--displacement", str(tmp_path / "stack.csv"),
+                 "--out", str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "not a readable .npz" in err and "pickle" not in err
+    assert main(["detect", str(rec / "reference.tif"), "--scene", scene, "-q",
+                 "--out", str(tmp_path)]) == 2
+    assert "is a folder" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

@@ -146,6 +146,11 @@ def test_the_large_strain_block_tends_to_the_linear_block_at_small_loads():
     np.testing.assert_allclose(r.u_m[0, 4:], ux, rtol=0, atol=0.025 * ux[0])  # u_x even in x
     np.testing.assert_allclose(r.u_m[2, 4:], -r.u_m[2, :4], atol=0.025 * ux[0])  # u_z odd
     np.testing.assert_allclose(r.stretch, 1.0, atol=1e-4)
+    # the mirror y → −y: u_x and u_z even, u_y odd (the half model's other half)
+    m = big.solve(np.array([1e-3, 1e-3]), np.array([0.4e-3, -0.4e-3]), shear_x=disc(t, A),
+                  steps=1).u_m
+    assert abs(m[1, 0]) > 1e-3 * abs(m[0, 0])
+    np.testing.assert_allclose(m[:, 1] * [1, -1, 1], m[:, 0], rtol=1e-9)
 
 
 def test_the_response_s_even_part_is_second_order_in_the_load():
