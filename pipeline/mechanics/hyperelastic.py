@@ -321,24 +321,10 @@ class LargeStrainBlock:
                     pressure: Load | None = None) -> NDArray:
         """Nodal forces (N) of dead tractions on the top (Pa, per reference area; ``pressure``
         pushes into the rubber, along −z)."""
-        from skfem import FacetBasis, LinearForm
+        from pipeline.mechanics.layer import surface_load
 
-        top = self.mesh.facets_satisfying(lambda p: np.isclose(p[2], self.top_z_m))
-        fb = FacetBasis(self.mesh, self.basis_u.elem, facets=top, intorder=8)
-
-        @LinearForm
-        def traction(v, w):
-            X, Y = w.x[0], w.x[1]
-            out = 0.0 * X
-            if shear_x is not None:
-                out = out + shear_x(X, Y) * v[0]
-            if shear_y is not None:
-                out = out + shear_y(X, Y) * v[1]
-            if pressure is not None:
-                out = out - pressure(X, Y) * v[2]
-            return out
-
-        return traction.assemble(fb)
+        return surface_load(self.mesh, self.basis_u.elem, self.top_z_m, shear_x=shear_x,
+                            shear_y=shear_y, pressure=pressure)
 
     def solve(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
               shear_y: Load | None = None, pressure: Load | None = None,

@@ -58,15 +58,31 @@ def graded_axis(extent_m: float, fine_cell_m: float, fine_extent_m: float,
     extent)."""
     fine_extent_m = min(fine_extent_m, extent_m)
     n_fine = max(1, int(round(fine_extent_m / fine_cell_m)))
-    nodes = list(np.linspace(0.0, n_fine * fine_cell_m, n_fine + 1))
-    h = fine_cell_m
-    while nodes[-1] < extent_m * (1 - 1e-9):
-        h *= growth
-        nxt = nodes[-1] + h
-        if extent_m - nxt < 0.5 * h * growth:
-            nxt = extent_m
-        nodes.append(min(nxt, extent_m))
-    return np.array(nodes)
+    return _continued(np.linspace(0.0, n_fine * fine_cell_m, n_fine + 1), extent_m, growth)
+
+
+def surface_load(mesh, element, top_z_m: float, *, shear_x: Load | None = None,
+                 shear_y: Load | None = None, pressure: Load | None = None) -> NDArray:
+    """Nodal forces (N) on the displacement dofs of tractions (Pa) on the top face z =
+    ``top_z_m``: shears along x and y, and a pressure pushing along −z (into the block)."""
+    from skfem import FacetBasis, LinearForm
+
+    top = mesh.facets_satisfying(lambda x: np.isclose(x[2], top_z_m))
+    fb = FacetBasis(mesh, element, facets=top, intorder=8)
+
+    @LinearForm
+    def traction(v, w):
+        X, Y = w.x[0], w.x[1]
+        out = 0.0 * X
+        if shear_x is not None:
+            out = out + shear_x(X, Y) * v[0]
+        if shear_y is not None:
+            out = out + shear_y(X, Y) * v[1]
+        if pressure is not None:
+            out = out - pressure(X, Y) * v[2]
+        return out
+
+    return traction.assemble(fb)
 
 
 def _components(basis) -> NDArray[np.int64]:
@@ -239,26 +255,9 @@ class LayerModel:
 
     def _load_vector(self, shear_x: Load | None, pressure: Load | None,
                      shear_y: Load | None = None) -> NDArray:
-        from skfem import FacetBasis, LinearForm
-
-        h = self.top_z_m
-        top = self.mesh.facets_satisfying(lambda x: np.isclose(x[2], h))
-        fb = FacetBasis(self.mesh, self.basis_u.elem, facets=top, intorder=8)
-
-        @LinearForm
-        def traction(v, w):
-            X, Y = w.x[0], w.x[1]
-            out = 0.0 * X
-            if shear_x is not None:
-                out = out + shear_x(X, Y) * v[0]
-            if shear_y is not None:
-                out = out + shear_y(X, Y) * v[1]
-            if pressure is not None:
-                out = out - pressure(X, Y) * v[2]  # p pushes along −z (into the block)
-            return out
-
         f = np.zeros(self.dofs)
-        f[:self.basis_u.N] = traction.assemble(fb)
+        f[:self.basis_u.N] = surface_load(self.mesh, self.basis_u.elem, self.top_z_m,
+                                          shear_x=shear_x, shear_y=shear_y, pressure=pressure)
         return f
 
     def solve(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
