@@ -333,6 +333,18 @@ def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
                  "--out", str(out)]) == 0
     s = load_npz(out / "stress.npz")
     assert s["shear_x_Pa"].shape == (128, 128) and (out / "inversion.json").is_file()
+    # the maps load with their record (λ, the laws, the warnings) from inversion.json
+    from pipeline.errors import InputError
+    from pipeline.inversion import StressMap
+
+    recorded = json.loads((out / "inversion.json").read_text())
+    st = StressMap.load(out / "stress.npz")
+    assert st.info["lambda_rule"] == recorded["lambda_rule"]
+    assert st.info["shear_pressure_law"] == recorded["shear_pressure_law"]
+    assert "effects" not in st.info
+    (out / "inversion.json").write_text("{not json")
+    with pytest.raises(InputError, match="inversion.json: not readable JSON"):
+        StressMap.load(out / "stress.npz")
     d = dict(load_npz(tmp_path / "d.npz"))
     d["ux_m"] = np.full((256, 256), np.nan)
     save_npz(tmp_path / "nan.npz", d)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -65,14 +66,29 @@ class StressMap:
 
     @classmethod
     def load(cls, path) -> StressMap:
-        """Read ``stress.npz``; InputError for a missing column, a bad array, or a map that
-        is not finite where traction was solved for."""
+        """Read ``stress.npz`` and, beside it, ``inversion.json`` into ``info`` (λ, χ², the
+        laws, warnings — written by :meth:`write`; empty when the file is absent, and
+        non-finite numbers read back as ``None``); InputError for a missing column, a bad
+        array, a map that is not finite where traction was solved for, or an unreadable
+        inversion.json."""
+        import json
+
         d = load_record(cls, path)
         for k in ("shear_x_Pa", "shear_y_Pa", "pressure_Pa", "shear_x_sd_Pa", "shear_y_sd_Pa"):
             bad = ~np.isfinite(d[k][d["support_mask"]])
             if bad.any():
                 raise InputError(f"{path}: {k} is not finite in {int(bad.sum())} cells of the "
                                  "support (a stress map holds numbers where it was solved)")
+        beside = Path(path).with_name("inversion.json")
+        if beside.is_file():
+            try:
+                info = json.loads(beside.read_text(encoding="utf-8"))
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise InputError(f"{beside}: not readable JSON ({exc})") from None
+            if not isinstance(info, dict):
+                raise InputError(f"{beside}: expected a JSON object (the inversion's record)")
+            info.pop("effects", None)
+            d["info"] = info
         return cls(**d)
 
 
