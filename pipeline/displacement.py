@@ -1019,8 +1019,7 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
             f"{plateau.end_s:.4g} s ({plateau.warning or 'the plateau of the friction force'})"
             "; the stack ends before it or the clocks disagree")
     keep = steady[samples.frame]
-    steady_samples = Samples(**{k: getattr(samples, k)[keep] for k in
-                                ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")})
+    steady_samples = _subset(samples, keep)
     xc, yc = field_grid(cam, grid_m)
     offsets, off_stats = refine_offsets(steady_samples, n_frames)
     dropped, misfit = leading_unsteady_frames(steady_samples, offsets, steady)
@@ -1028,9 +1027,7 @@ def build_field(markers: pd.DataFrame, reference: pd.DataFrame, frame_times_s: N
         steady = steady.copy()
         steady[dropped] = False
         keep = steady[samples.frame]
-        steady_samples = Samples(**{k: getattr(samples, k)[keep] for k in
-                                    ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m",
-                                     "sigma_m")})
+        steady_samples = _subset(samples, keep)
         offsets, off_stats = refine_offsets(steady_samples, n_frames)
     offsets[~steady] = 0.0
     if source == "force_log":
