@@ -18,7 +18,7 @@ once ``pipeline.compare`` is imported, ``pipeline.compare`` is that module and t
 from importlib.metadata import PackageNotFoundError, version
 
 try:
-    __version__ = version("pipeline")
+    __version__ = version("friction-pipeline")
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 

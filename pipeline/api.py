@@ -25,7 +25,16 @@ from pipeline.friction import (
 from pipeline.imaging.camera import CameraGeometry
 from pipeline.imaging.crlb import crlb_px
 from pipeline.imaging.lattice import LatticeFit, fit_lattice, index_stack
-from pipeline.imaging.markers import DetectionSettings, detect_frame, detect_stack
+from pipeline.imaging.markers import (
+    DetectionSettings,
+    batch,
+    detect_frame,
+    detect_stack,
+    from_trackpy,
+    locate,
+    read_markers,
+    to_trackpy,
+)
 from pipeline.imaging.render import SpotModel, render_spots
 from pipeline.imaging.stack import Stack, open_stack, write_tiff_stack
 from pipeline.inversion import (
@@ -72,6 +81,11 @@ __all__ = [
     "default_pdms",
     "detect_frame",
     "detect_stack",
+    "from_trackpy",
+    "batch",
+    "locate",
+    "read_markers",
+    "to_trackpy",
     "DetectionSettings",
     "DisplacementField",
     "find_plateau",

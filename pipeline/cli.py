@@ -109,7 +109,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     else:
         if args.diameter_px <= 0:
             raise InputError(f"--diameter-px must be > 0, got {args.diameter_px}")
-        settings = DetectionSettings(args.diameter_px, threshold_snr=args.threshold_snr)
+        settings = DetectionSettings(args.diameter_px, threshold_snr=args.threshold_snr,
+                                     polarity=args.polarity)
     stack = open_stack(args.stack)
     table, per_frame = detect_stack(stack, settings, _progress(args), str(args.stack),
                                     stack.n_frames)
@@ -393,6 +394,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--threshold-snr", type=float, default=det.threshold_snr,
                    help="candidate threshold in units of the filtered noise (default "
                         f"{det.threshold_snr:g}; with --scene, its [detection])")
+    d.add_argument("--polarity", choices=("dark", "bright"), default=det.polarity,
+                   help="dots darker (default) or brighter than the block (trackpy's "
+                        "invert=True is 'dark'); with --scene, its [detection]")
     d.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     d.set_defaults(func=_cmd_detect)
 

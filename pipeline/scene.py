@@ -230,6 +230,10 @@ class Detection:
                                   "frame's median dot", between(0.05, 2.0), default=0.35)
     contrast_tolerance: float = spec("accepted relative deviation of a dot's contrast",
                                      between(0.05, 5.0), default=0.5)
+    polarity: str = spec("'dark' for dots darker than the block (ink printed on it, lit from "
+                         "behind the camera), 'bright' for dots brighter (fluorescent or "
+                         "back-lit markers; trackpy's invert=False)", one_of("dark", "bright"),
+                         default="dark")
 
 
 @dataclass(frozen=True)

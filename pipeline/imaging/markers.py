@@ -54,10 +54,10 @@ MARKER_COLUMNS: dict[str, tuple[str, str]] = {
     "sigma_px": ("px", "localisation sd, the rms of sigma_x_px and sigma_y_px"),
     "sigma_x_px": ("px", "localisation sd along x, from the fit's curvature"),
     "sigma_y_px": ("px", "localisation sd along y"),
-    "amplitude": ("DN", "depth of the dot below the background"),
+    "amplitude": ("DN px2", "integrated darkness of the dot: N in the fitted b − N·G(x, y)"),
     "width_px": ("px", "Gaussian sigma of the fitted dot profile"),
-    "background": ("DN", "local background level"),
-    "contrast": ("1", "amplitude over the local noise sd"),
+    "background": ("DN", "local background level b"),
+    "contrast": ("px2", "amplitude over the local background, N/b"),
     "chi2": ("1", "reduced chi-square of the dot's fit"),
 }
 COLUMNS = tuple(MARKER_COLUMNS)
@@ -88,6 +88,11 @@ class DetectionSettings:
     full_scale_DN
         The sensor's saturation level, DN (2**bit_depth − 1); default: the frame type's
         maximum.  A 12-bit camera saturates at 4095 inside a 16-bit file.
+    polarity
+        ``"dark"``: dots darker than the background (the default); ``"bright"``: brighter
+        (fluorescent or back-lit markers).  Bright frames are detected as their negative,
+        ``full_scale − frame``, so every threshold and fit is the same; the ``background``
+        and ``contrast`` columns then describe the negative.
     """
 
     dot_diameter_px: float
@@ -98,6 +103,11 @@ class DetectionSettings:
     width_tolerance: float = _SCENE_DEFAULTS.width_tolerance
     contrast_tolerance: float = _SCENE_DEFAULTS.contrast_tolerance
     full_scale_DN: float | None = None
+    polarity: str = "dark"
+
+    def __post_init__(self) -> None:
+        if self.polarity not in ("dark", "bright"):
+            raise InputError(f"dot polarity must be 'dark' or 'bright', got {self.polarity!r}")
 
     @classmethod
     def from_scene(cls, scene) -> DetectionSettings:
@@ -107,7 +117,7 @@ class DetectionSettings:
         return cls(scene.markers.diameter_m / scene.camera.pixel_size_m,
                    threshold_snr=d.threshold_snr, width_tolerance=d.width_tolerance,
                    contrast_tolerance=d.contrast_tolerance,
-                   full_scale_DN=float(2**scene.camera.bit_depth - 1))
+                   full_scale_DN=float(2**scene.camera.bit_depth - 1), polarity=d.polarity)
 
     @property
     def expected_width_px(self) -> float:
@@ -382,6 +392,12 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
         full_scale = settings.full_scale_DN
     if full_scale is None:
         full_scale = float(np.iinfo(frame.dtype).max) if frame.dtype.kind in "ui" else np.inf
+    if settings.polarity == "bright":  # the negative: bright dots become dark ones
+        lo, hi = float(frame.min()), float(frame.max())
+        # a float frame without a full scale: shifted to stay positive, nothing flagged
+        # as saturated (its saturation level is unknown)
+        top = full_scale if np.isfinite(full_scale) else 2 * hi - lo + 1.0
+        frame = top - frame.astype(np.float64)
     img = frame.astype(np.float32)
     noise = frame_noise(img)
     bg = background(img, settings.dot_diameter_px)
@@ -485,13 +501,120 @@ def detect_stack(frames: Iterable[NDArray], settings: DetectionSettings,
             settings = replace(settings, width_px=float(np.median(table["width_px"])))
             table, rej = detect_frame(frame, settings, frame_index=f)
         if len(table) == 0:
-            raise InputError(f"{source}: frame {f}: no marker dot found (expected dots of "
-                             f"~{settings.dot_diameter_px:.1f} px)")
+            other = "bright" if settings.polarity == "dark" else "dark"
+            hint = ""
+            if len(detect_frame(frame, replace(settings, polarity=other), frame_index=f)[0]):
+                hint = (f"; {other} dots are there: set [detection] polarity = \"{other}\" "
+                        f"(or detect --polarity {other})")
+            raise InputError(f"{source}: frame {f}: no marker dot found (expected "
+                             f"{settings.polarity} dots of ~{settings.dot_diameter_px:.1f} px)"
+                             f"{hint}")
         tables.append(table)
         per_frame.append({"frame": f, "dots": len(table), "rejected": rej})
     if not tables:
         raise InputError(f"{source}: the stack has no frames")
     return pd.concat(tables, ignore_index=True), per_frame
+
+
+def locate(frame: NDArray, dot_diameter_px: float, *, polarity: str = "dark",
+           threshold_snr: float = _SCENE_DEFAULTS.threshold_snr) -> pd.DataFrame:
+    """The dots of one frame as a table, trackpy's ``tp.locate`` shape of
+    :func:`detect_frame` (whose rejection counts go to ``table.attrs["rejected"]``).
+
+    Parameters
+    ----------
+    frame
+        2-D grey-level image.
+    dot_diameter_px
+        Expected marker diameter, px.
+    polarity
+        ``"dark"`` or ``"bright"`` dots (trackpy's ``invert=True`` is ``"dark"``).
+    threshold_snr
+        Candidate threshold, in units of the matched-filtered noise.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`MARKER_COLUMNS` (:func:`to_trackpy` renames them to trackpy's).
+    """
+    table, rejected = detect_frame(frame, DetectionSettings(
+        dot_diameter_px, threshold_snr=threshold_snr, polarity=polarity))
+    table.attrs["rejected"] = rejected
+    return table
+
+
+def batch(frames: Iterable[NDArray], dot_diameter_px: float, *, polarity: str = "dark",
+          threshold_snr: float = _SCENE_DEFAULTS.threshold_snr,
+          progress: bool | None = None) -> pd.DataFrame:
+    """Every frame's dots in one table (trackpy's ``tp.batch``): :func:`detect_stack`, the
+    dot width measured on the first frame; per-frame counts in ``table.attrs["frames"]``.
+
+    Raises
+    ------
+    InputError
+        A frame without any dot (naming it, and the other polarity if its dots are there).
+    """
+    table, per_frame = detect_stack(frames, DetectionSettings(
+        dot_diameter_px, threshold_snr=threshold_snr, polarity=polarity), progress=progress)
+    table.attrs["frames"] = per_frame
+    return table
+
+
+#: trackpy's column for each of ours (``tp.locate``'s table): what :func:`to_trackpy` writes.
+TRACKPY_COLUMNS = {"x_px": "x", "y_px": "y", "frame": "frame", "sigma_px": "ep",
+                   "amplitude": "mass"}
+
+
+def to_trackpy(table: pd.DataFrame) -> pd.DataFrame:
+    """The marker table with trackpy's column names, for trackpy's linking and plots.
+
+    ``x``, ``y`` (px), ``frame``, ``ep`` (the localisation sd, px — trackpy's static error),
+    ``mass`` (integrated darkness, DN px²), ``size`` (radius of gyration √2 σ of the fitted
+    Gaussian, px) and ``signal`` (its peak, N/(2πσ²), DN); the pipeline's own columns
+    follow unchanged.  Positions keep this project's convention (pixel centres at integers),
+    which is trackpy's too.
+
+    Parameters
+    ----------
+    table
+        A marker table (:func:`detect_stack`, ``markers.csv``).
+    """
+    out = table.rename(columns=TRACKPY_COLUMNS)
+    if "width_px" in table:
+        out["size"] = _SQRT2 * table["width_px"]
+        if "amplitude" in table:
+            out["signal"] = table["amplitude"] / (2 * math.pi * table["width_px"] ** 2)
+    first = ["x", "y", "mass", "size", "signal", "ep", "frame"]
+    first = [c for c in first if c in out]
+    return out[first + [c for c in out.columns if c not in first]]
+
+
+def from_trackpy(table: pd.DataFrame, source: str = "table") -> pd.DataFrame:
+    """A trackpy table (``tp.locate`` or ``tp.batch``) as a marker table the displacement
+    stage reads: ``frame``, ``x_px``, ``y_px``, ``sigma_px`` from ``frame``, ``x``, ``y``,
+    ``ep``.
+
+    Raises
+    ------
+    InputError
+        A column missing, or ``ep`` not a positive number (trackpy writes NaN where it could
+        not estimate it; such dots carry no error and cannot enter the field's uncertainty).
+    """
+    missing = [c for c in ("frame", "x", "y", "ep") if c not in table]
+    if missing:
+        raise InputError(f"{source}: missing trackpy column(s) {', '.join(missing)} "
+                         "(tp.locate(..., characterize=True) writes ep; tp.batch writes frame)")
+    ep = pd.to_numeric(table["ep"], errors="coerce").to_numpy(float)
+    bad = ~(np.isfinite(ep) & (ep > 0))
+    if bad.any():
+        raise InputError(f"{source}: ep (the localisation sd) is not a positive number in "
+                         f"{int(bad.sum())} of {len(ep)} rows (first row "
+                         f"{int(np.flatnonzero(bad)[0])}); drop them first, e.g. "
+                         "table[table.ep > 0]")
+    back = {v: k for k, v in TRACKPY_COLUMNS.items()}
+    out = table.drop(columns=[c for c in ("size", "signal") if c in table]).rename(columns=back)
+    out["frame"] = out["frame"].astype(np.int64)
+    return out[list(REQUIRED_COLUMNS) + [c for c in out.columns if c not in REQUIRED_COLUMNS]]
 
 
 def read_markers(path: Path) -> pd.DataFrame:

@@ -138,6 +138,53 @@ def test_frame_without_dots_is_an_input_error():
         detect_stack([img, flat], DetectionSettings(2.0), progress=False, source="s.tif")
 
 
+def test_bright_dots_are_found_where_they_are_and_a_wrong_polarity_is_named():
+    rng = np.random.default_rng(8)
+    true = _grid_dots(6, 40, rng)
+    clean = render_spots(np.full((280, 280), 0.7 * 255), true, SpotModel(2.0, 0.7, 0.6))
+    dark = quantize(add_noise(clean, rng, 255, 20000, 1.0), 8)
+    bright = (255 - dark).astype(np.uint8)  # the same dots, brighter than the block
+    td, _ = detect_frame(dark, DetectionSettings(2.0))
+    tb, _ = detect_frame(bright, DetectionSettings(2.0, polarity="bright"))
+    assert len(td) == len(tb) == 36
+    e, false, found = _match(tb, true, radius=0.5)
+    assert found == 36 and false == 0 and np.sqrt((e**2).mean()) < 0.1
+    assert np.abs(tb[["x_px", "y_px"]].to_numpy() - td[["x_px", "y_px"]].to_numpy()).max() < 1e-3
+    with pytest.raises(InputError, match='polarity = "bright"'):
+        detect_stack([bright], DetectionSettings(2.0), progress=False, source="s.tif")
+    with pytest.raises(InputError, match="'dark' or 'bright'"):
+        DetectionSettings(2.0, polarity="black")
+
+
+def test_trackpy_shaped_verbs_and_tables_round_trip(tmp_path):
+    from pipeline import batch, from_trackpy, locate, read_markers, to_trackpy
+
+    rng = np.random.default_rng(9)
+    true = _grid_dots(5, 40, rng)
+    img = quantize(add_noise(render_spots(np.full((240, 240), 180.0), true,
+                                          SpotModel(2.0, 0.7, 0.6)), rng, 255, 20000, 1.0), 8)
+    t = locate(img, 2.0)
+    assert len(t) == 25 and set(t.attrs["rejected"]) >= {"edge", "merged"}
+    tp = to_trackpy(t)
+    assert list(tp.columns[:7]) == ["x", "y", "mass", "size", "signal", "ep", "frame"]
+    e, false, found = _match(tp.rename(columns={"x": "x_px", "y": "y_px"}), true, 0.5)
+    assert found == 25 and false == 0
+    # a Gaussian of σ: radius of gyration √2 σ, peak N/(2πσ²)
+    assert np.allclose(tp["size"], np.sqrt(2) * t["width_px"])
+    assert np.allclose(tp["signal"] * 2 * np.pi * t["width_px"] ** 2, t["amplitude"])
+    back = from_trackpy(tp)
+    assert np.array_equal(back[["frame", "x_px", "y_px", "sigma_px"]].to_numpy(),
+                          t[["frame", "x_px", "y_px", "sigma_px"]].to_numpy())
+    back.to_csv(tmp_path / "m.csv", index=False)
+    assert len(read_markers(tmp_path / "m.csv")) == 25  # the displacement stage reads it
+    with pytest.raises(InputError, match="ep .* not a positive number in 1 of 25"):
+        from_trackpy(tp.assign(ep=np.r_[np.nan, tp["ep"].to_numpy()[1:]]))
+    with pytest.raises(InputError, match="missing trackpy column"):
+        from_trackpy(tp.drop(columns="ep"))
+    both = batch([img, img], 2.0, progress=False)
+    assert len(both) == 50 and [f["dots"] for f in both.attrs["frames"]] == [25, 25]
+
+
 def test_run_and_detect_read_the_same_settings_from_a_scene(tmp_path):
     """One home for the detection settings: `detect --scene` once took only the threshold."""
     from pipeline.imaging.markers import DetectionSettings
