@@ -25,10 +25,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     scene = load_scene(args.scene)
     rec = run_scene(scene, args.out, force=args.force, progress=_progress(args),
-                    max_memory=args.max_memory)
-    for st in rec.stages:
-        how = "cached" if st["cached"] else f"{st['wall_time_s']:.2f} s"
-        print(f"{st['stage']:>12}: {how}", file=sys.stderr)
+                    max_memory=args.max_memory,
+                    echo=None if args.quiet else lambda s: print(s, file=sys.stderr, flush=True))
     if not rec.stages:
         print("no stage of this version applies to this scene", file=sys.stderr)
     for line in run_summary(rec.stages, Path(args.out)):
@@ -368,7 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("scene", help="scene file (TOML)")
-        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bars (run: nor a line as each stage starts and ends)")
         sp.add_argument("--max-memory", metavar="SIZE",
                         help="memory budget, e.g. 8GB (default: half the machine's memory, "
                              "or $FRICTION_PIPELINE_MAX_MEMORY); a stage estimated over it "

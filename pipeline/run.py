@@ -102,6 +102,17 @@ STAGES: tuple[Stage, ...] = (
 )
 
 
+#: What each stage does, for the line printed as it starts.
+STAGE_DOES = {
+    "synth": "simulating the recording (stack, reference, force log, truth)",
+    "detect": "detecting the marker dots",
+    "displacement": "indexing the lattice, removing the rigid motion, accumulating the field",
+    "invert": "inverting the field into shear and pressure maps",
+    "friction": "measuring the average friction τ̄ = F_T/A",
+    "contact": "solving the asperity contact model",
+}
+
+
 def check_memory(scene: Scene, max_memory: str | float | None = None,
                  stages: tuple[str, ...] | None = None) -> None:
     """Estimate every applicable stage's peak memory from the scene; refuse one over budget.
@@ -232,7 +243,8 @@ def _cached(rec_path: Path, key: str) -> dict[str, Any] | None:
 
 def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
               progress: bool | None = None, report: bool = True,
-              max_memory: str | float | None = None) -> RunRecord:
+              max_memory: str | float | None = None,
+              echo: Callable[[str], None] | None = None) -> RunRecord:
     """Run every stage that applies to ``scene`` into ``out_dir`` and write ``run.json``.
 
     Parameters
@@ -250,6 +262,9 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
     max_memory
         Memory budget (bytes, or a size such as ``"8GB"``); default a fraction of the
         machine's memory.  A stage estimated over it stops the run before anything runs.
+    echo
+        Called with one line as each stage starts and as it ends (its time, or "cached"),
+        e.g. ``print``; the command line prints them on stderr.
 
     Raises
     ------
@@ -263,7 +278,7 @@ def run_scene(scene: Scene, out_dir: str | Path, force: bool = False,
     check_memory(scene, max_memory)
     with FolderLock(out_dir, "run"):
         _check_folder_owner(scene, out_dir, force)
-        return _run_locked(scene, out_dir, force, progress, report)
+        return _run_locked(scene, out_dir, force, progress, report, echo or (lambda _: None))
 
 
 def _check_folder_owner(scene: Scene, out_dir: Path, force: bool) -> None:
@@ -281,7 +296,7 @@ def _check_folder_owner(scene: Scene, out_dir: Path, force: bool) -> None:
 
 
 def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
-                report: bool) -> RunRecord:
+                report: bool, echo: Callable[[str], None]) -> RunRecord:
     layout = RunLayout(out_dir)
     remove_stale_temporaries(out_dir)
     if progress is None:
@@ -289,9 +304,8 @@ def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
     inputs = input_hashes(scene)
     records = []
     t_total = time.perf_counter()
-    for stage in STAGES:
-        if not stage.applies(scene):
-            continue
+    todo = [stage for stage in STAGES if stage.applies(scene)]
+    for k, stage in enumerate(todo, 1):
         folder = layout.stage(stage.name)
         remove_stale_temporaries(folder)
         files = stage.inputs(scene, out_dir)
@@ -305,11 +319,15 @@ def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
             except InputError:
                 cached = None
         if cached is None:
+            echo(f"[{k}/{len(todo)}] {stage.name}: {STAGE_DOES.get(stage.name, 'running')} …")
             summary = stage.run(scene, folder, files, progress).to_dict()
             files = {n: sha256_file(folder / n) for n in stage.outputs}
             write_text(layout.stage_record(stage.name), dumps_json(
                 {"stage": stage.name, "key": key, "files": files, "summary": summary}))
             cached_flag = False
+        echo(f"[{k}/{len(todo)}] {stage.name}: "
+             + ("cached (inputs and settings unchanged)" if cached_flag else
+                f"done in {time.perf_counter() - t0:.2f} s"))
         records.append({
             "stage": stage.name,
             "cached": cached_flag,
@@ -333,5 +351,6 @@ def _run_locked(scene: Scene, out_dir: Path, force: bool, progress: bool | None,
     if report and records:
         from pipeline.report.notebook import write_report
 
+        echo("report: writing the lab notebook …")
         write_report(out_dir)
     return RunRecord(out_dir=out_dir, stages=records, record_path=path)

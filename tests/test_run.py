@@ -67,11 +67,19 @@ def test_json_outputs_write_null_for_what_is_not_estimated():
 
 def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     out = tmp_path / "run"
-    run_scene(load_scene(scene_file), out)
+    lines: list[str] = []
+    run_scene(load_scene(scene_file), out, echo=lines.append)
+    # a line as each stage starts and as it ends, in order
+    names = ["synth", "detect", "displacement", "invert", "friction"]
+    assert [ln.split(":")[0] for ln in lines[:-1]] == [
+        f"[{k}/5] {n}" for k, n in enumerate(names, 1) for _ in (0, 1)]
+    assert all("done in" in ln for ln in lines[1:-1:2]) and lines[-1].startswith("report:")
     stack = out / "synth" / "stack.tif"
     mtime = stack.stat().st_mtime_ns
-    rec = run_scene(load_scene(scene_file), out)
+    lines.clear()
+    rec = run_scene(load_scene(scene_file), out, echo=lines.append)
     assert all(st["cached"] for st in rec.stages)
+    assert sum("cached" in ln for ln in lines) == 5
     assert stack.stat().st_mtime_ns == mtime  # not rewritten
     # a comment or description does not matter; a physical value does
     scene_file.write_text(scene_file.read_text().replace("name = \"tiny\"",
