@@ -366,7 +366,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def common(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("scene", help="scene file (TOML)")
-        sp.add_argument("-q", "--quiet", action="store_true", help="no progress bars (run: nor a line as each stage starts and ends)")
+        sp.add_argument("-q", "--quiet", action="store_true",
+                        help="no progress bars (run: nor a line as each stage starts and ends)")
         sp.add_argument("--max-memory", metavar="SIZE",
                         help="memory budget, e.g. 8GB (default: half the machine's memory, "
                              "or $FRICTION_PIPELINE_MAX_MEMORY); a stage estimated over it "
