@@ -272,29 +272,24 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     for r in failed:
         print(f"failed {r['id']}: {r['error']} (traceback in "
               f"{Path(args.out) / 'points' / r['id'] / 'point.json'})", file=sys.stderr)
+    if (Path(args.out) / "report.html").is_file():
+        print(f"report: {Path(args.out) / 'report.html'}", file=sys.stderr)
     print(Path(args.out) / "results.csv")
     return 1 if failed else 0
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
     from pipeline.compare import compare
+    from pipeline.report.comparison import comparison_warnings, verdict
 
     s = compare(args.comparison, args.out)
     print(f"τ_a = {s['tau_a_Pa'] / 1e6:.4g} MPa; dτ/dφ measured {s['slope_measured_N']:.3g} ± "
-          f"{s['slope_measured_sd_N']:.2g} N, model {s['slope_model_N']:.3g} N", file=sys.stderr)
-    for r in s["rows"]:
-        if r.get("contact_converged") is False:
-            where = "; ".join(f"{u['pressure_Pa'] / 1e3:.3g} kPa, seed {u['seed']}: {u['why']}"
-                              for u in r.get("contact_unconverged", []))
-            print(f"warning ({r['run']}): the contact model did not converge at every Hertz "
-                  f"node ({where}; refine [contact] grid)", file=sys.stderr)
-        if r.get("suspended_state_valid") is False:
-            print(f"warning ({r['run']}): the rubber sinks through the base plane between the "
-                  "caps: the suspended state modelled does not hold at this pressure "
-                  "(name base_plane_contact in the contact scene)", file=sys.stderr)
-        if r.get("tau_a_extrapolated"):
-            print(f"warning ({r['run']}): its speed lies outside the smooth runs': τ_a is "
-                  "extrapolated", file=sys.stderr)
+          f"{s['slope_measured_sd_N']:.2g} N, model {s['slope_model_N']:.3g} N: "
+          + verdict(s["slope_measured_N"], s["slope_measured_sd_N"], s["slope_model_N"],
+                    s["slope_model_sd_N"]), file=sys.stderr)
+    for w in comparison_warnings(s):
+        print(f"warning ({w.split(': ', 1)[0]}): {w.split(': ', 1)[1]}", file=sys.stderr)
+    print(f"report: {Path(args.out) / 'report.html'}", file=sys.stderr)
     print(Path(args.out) / "compare.json")
     return 0
 

@@ -76,8 +76,8 @@ def _unconverged(solved: list[dict]) -> list[dict]:
 
 
 def compare(path: str | Path, out_dir: str | Path) -> dict:
-    """Run the comparison described in ``path`` into ``out_dir`` (compare.json, compare.csv,
-    compare.png)."""
+    """Run the comparison described in ``path`` into ``out_dir``: compare.json, compare.csv,
+    compare.png and the report (report.html, report.md, :mod:`pipeline.report.comparison`)."""
     from pipeline.contact.model import hertz_average, run_contact
     from pipeline.friction import series_errors
     from pipeline.scene import scene_from_dict
@@ -208,53 +208,14 @@ def compare(path: str | Path, out_dir: str | Path) -> dict:
                "measured_common_relative_sd": common,
                "slope_model_N": s_mod, "slope_model_sd_N": s_mod_sd,
                "ratio_model_to_measured": s_mod / s_exp if s_exp else None, "rows": rows}
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import pandas as pd
 
-    n_smooth = len(smooth_runs)
-    rough_rows, smooth_rows = rows[n_smooth:], rows[:n_smooth]
-    speeds = [r["velocity_m_s"] for r in rough_rows]
-    by_speed = len(set(speeds)) > 1 or n_smooth > 1
-    fig, axes = plt.subplots(1, 2 if by_speed else 1, figsize=(11 if by_speed else 5.5, 4),
-                             constrained_layout=True, squeeze=False)
-    ax = axes[0][0]
-    x = np.array(phi) / 1e12
-    ax.errorbar(x, [r["tau_measured_Pa"] / 1e6 for r in rows_s],
-                yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rows_s], fmt="o",
-                label=f"measured τ̄ (slope {s_exp:.3g} ± {s_exp_sd:.2g} N)")
-    ax.plot(x, [r["tau_model_Pa"] / 1e6 for r in rows_s], "s--",
-            label=f"τ_a + τ_v model (slope {s_mod:.3g} N)")
-    ax.set_xlabel("particle density (µm⁻²)")
-    ax.set_ylabel("shear stress (MPa)")
-    ax.legend(fontsize=7)
-    if by_speed:  # against speed: τ_a(v) of the smooth lens, Δτ(v) measured and τ_v(v)
-        b = axes[0][1]
-        b.errorbar([r["velocity_m_s"] for r in smooth_rows],
-                   [r["tau_measured_Pa"] / 1e6 for r in smooth_rows],
-                   yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in smooth_rows], fmt="^",
-                   label="τ_a(v), smooth lens")
-        for phi_k in sorted({r["density_per_m2"] for r in rough_rows}):
-            rr = [r for r in rough_rows if r["density_per_m2"] == phi_k]
-            v_k = [r["velocity_m_s"] for r in rr]
-            line = b.errorbar(v_k, [r["delta_tau_measured_Pa"] / 1e6 for r in rr],
-                              yerr=[2 * r["tau_measured_sd_Pa"] / 1e6 for r in rr], fmt="o",
-                              label=f"Δτ = τ̄ − τ_a(v), measured, {phi_k / 1e12:g} µm⁻²")
-            b.errorbar(v_k, [r["tau_v_Pa"] / 1e6 for r in rr],
-                       yerr=[2 * r["tau_v_error_Pa"] / 1e6 for r in rr], fmt="s",
-                       mfc="none", color=line[0].get_color(),
-                       label=f"τ_v, model, {phi_k / 1e12:g} µm⁻²")
-        b.set_xscale("log")
-        b.set_xlabel("sliding speed (m/s)")
-        b.set_ylabel("shear stress (MPa)")
-        b.legend(fontsize=7)
+    from pipeline.report.comparison import write_comparison_report
+
     with AtomicDir(out_dir) as tmp:
-        fig.savefig(tmp.path("compare.png"), dpi=110)
         pd.DataFrame(rows).to_csv(tmp.path("compare.csv"), index=False)
         tmp.path("compare.json").write_text(dumps_json(summary), encoding="utf-8")
-    plt.close(fig)
+        write_comparison_report(summary, len(smooth_runs), tmp.path, str(path))
     return summary
 
 

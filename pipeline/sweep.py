@@ -28,9 +28,10 @@ so an interrupted sweep resumes where it stopped, and an edit of the base scene 
 reads reruns every point it touches.  A point that fails is recorded with its error and its
 traceback, the others go on, and it is retried on the next run; the command exits 1 while any
 point has failed.  ``OUT/results.csv`` holds one row a point (its
-parameters, outputs, status, error, wall time) and ``OUT/sweep.png`` the outputs against each
-swept parameter.  Points run on a Dask cluster: a local one by default (``--workers``), or
-``--scheduler ADDRESS``.
+parameters, outputs, status, error, wall time), and ``OUT/report.html`` / ``report.md``
+with ``OUT/sweep.png`` the outputs against each swept parameter, in physical units, with
+each point's error bar where its stage reports one.  Points run on a Dask cluster: a local
+one by default (``--workers``), or ``--scheduler ADDRESS``.
 """
 
 from __future__ import annotations
@@ -169,10 +170,17 @@ def run_point(point: Point, out_dir: str) -> dict:
         for st in rec.stages:
             summary.update({k: v for k, v in st["summary"].items()
                             if isinstance(v, int | float | bool | str)})
-        row.update({"status": "ok", "error": "", "traceback": "", "summary": summary})
+            # a stage's error estimate (the contact's τ_v error): the sweep's error bars
+            summary.update({f"error_estimate.{k}": v for k, v in
+                            (st["summary"].get("error_estimate") or {}).items()
+                            if isinstance(v, int | float) and not isinstance(v, bool)})
+        warnings = [f"{st['stage']}: {w}" for st in rec.stages
+                    for w in st["summary"].get("warnings", [])]
+        row.update({"status": "ok", "error": "", "traceback": "", "summary": summary,
+                    "warnings": " | ".join(warnings)})
     except Exception as exc:  # noqa: BLE001 - a failing point is recorded, the sweep goes on
         row.update({"status": "failed", "error": f"{type(exc).__name__}: {exc}",
-                    "traceback": traceback.format_exc(), "summary": {}})
+                    "traceback": traceback.format_exc(), "summary": {}, "warnings": ""})
     row["wall_time_s"] = time.perf_counter() - t0
     folder.mkdir(parents=True, exist_ok=True)  # a point refused before any stage has none yet
     write_text(folder / "point.json", dumps_json(row))
@@ -253,10 +261,14 @@ def _run_locked(name: str, points: list[Point], outputs: tuple[str, ...], out: P
             + "".join(f" (did you mean {h[0]!r}?)" for h in hints.values() if h)
             + f"; the points are kept in {out / 'points'}, a rerun with the key fixed "
             "tabulates them at once")
+    from pipeline.report.parameter_sweep import sd_column
+
+    # each output's own sd or error beside it, where the points' summaries report one
+    errors = [c for c in (sd_column(o, known) for o in outputs) if c and c not in outputs]
     flat = []
     for r in rows:
         f = {k: v for k, v in r.items() if k not in ("summary", "traceback")}
-        f.update({o: r["summary"].get(o) for o in outputs})
+        f.update({o: r["summary"].get(o) for o in (*outputs, *errors)})
         flat.append(f)
     order = {p.id: i for i, p in enumerate(points)}
     flat.sort(key=lambda r: order[r["id"]])
@@ -264,35 +276,27 @@ def _run_locked(name: str, points: list[Point], outputs: tuple[str, ...], out: P
     tmp = out / "results.csv.tmp"
     table.to_csv(tmp, index=False)
     tmp.replace(out / "results.csv")
-    _plot(table, [k for k in points[0].values], outputs, out / "sweep.png", name)
+    _report(table, list(points[0].values), list(outputs), out, name)
     return flat
 
 
-def _plot(table, params, outputs, path, name) -> None:
-    import matplotlib
+def _report(table, params: list[str], outputs: list[str], out: Path, name: str) -> None:
+    """sweep.png, report.html and report.md (:mod:`pipeline.report.parameter_sweep`),
+    written beside results.csv each complete or not at all."""
+    import shutil
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import pandas as pd
+    from pipeline.io import TMP_PREFIX
+    from pipeline.report.parameter_sweep import write_sweep_report
 
-    ok = table[table["status"] == "ok"]
-    numeric = [o for o in outputs if o in ok and pd.api.types.is_numeric_dtype(ok[o])
-               and ok[o].notna().any()]
-    swept = [p for p in params if table[p].nunique() > 1]
-    if ok.empty or not numeric or not swept:
-        return
-    fig, axes = plt.subplots(len(numeric), len(swept), squeeze=False,
-                             figsize=(4 * len(swept), 3 * len(numeric)), constrained_layout=True)
-    for i, o in enumerate(numeric):
-        for j, p in enumerate(swept):
-            g = ok.groupby(p)[o]
-            m, s = g.mean(), g.std()
-            axes[i][j].errorbar(m.index, m.values, yerr=s.fillna(0).values, marker="o")
-            axes[i][j].set_xlabel(p)
-            axes[i][j].set_ylabel(o)
-    fig.suptitle(f"sweep {name}: mean ± sd over the other parameters", fontsize=9)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    tmp = out / f"{TMP_PREFIX}report"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        write_sweep_report(table, params, outputs, name, lambda n: tmp / n)
+        for f in sorted(tmp.iterdir()):
+            f.replace(out / f.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 __all__ = ["Point", "load_sweep", "run_point", "run_sweep"]

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import shutil
 
+import numpy as np
 import pytest
 
 from pipeline.cli import main
 from pipeline.compare import compare
+from pipeline.report.comparison import comparison_warnings
 from pipeline.run import run_scene
 from tests.conftest import SAMPLES
+from tests.report_checks import chromium_loads, open_report
 from tests.test_friction import _as_experiment
 
 
@@ -62,6 +65,18 @@ def test_compare_smooth_and_rough_runs(tmp_path, capsys):
     assert s["slope_measured_sd_N"] == pytest.approx(
         s["measured_common_relative_sd"] * s["slope_measured_N"], rel=0.01)
     assert (tmp_path / "out" / "compare.png").is_file()
+    # its report: the slopes with their sd, how far apart they are said in words, the figure
+    page = open_report(tmp_path / "out" / "report.html")
+    assert {"tau_a", "slope_measured", "slope_model", "verdict", "warnings"} <= set(page.summary)
+    assert float(page.summary["slope_measured"][1].split(" ±")[0]) == pytest.approx(
+        s["slope_measured_N"] * 1e6, rel=0.01)  # MPa·µm²
+    z = (s["slope_model_N"] - s["slope_measured_N"]) / np.hypot(s["slope_measured_sd_N"],
+                                                                 s["slope_model_sd_N"])
+    assert ("DISAGREE" in page.summary["verdict"][1]) == (abs(z) > 2)
+    assert f"{abs(z):.1f} sd" in page.summary["verdict"][1]
+    assert page.summary["warnings"][1] == str(len(comparison_warnings(s)))
+    assert set(page.figures) == {"compare"}
+    chromium_loads(tmp_path / "out" / "report.html", tmp_path, ["slope_model", "verdict"])
     (tmp_path / "bad.toml").write_text(
         '[compare]\nsmooth = "nowhere"\nrough = []\ndensities_per_m2 = []\n'
         'contact = "contact_asperities.toml"\n')

@@ -1,21 +1,26 @@
-"""The lab-notebook report: every section, every figure decodes, and (with Chromium) loads."""
+"""The lab-notebook report: results first, the figures a reader trusts, and (with Chromium)
+every kind of run's report rendered with its images loaded."""
 
 from __future__ import annotations
 
-import base64
-import io
+import json
 import re
-import shutil
-import subprocess
 
-import matplotlib.image as mpimg
+import numpy as np
 import pytest
 
 from pipeline.cli import main
-from pipeline.report.notebook import SECTIONS
+from pipeline.report import figures as F
+from pipeline.report.notebook import sections_for
 from pipeline.run import run_scene
 from pipeline.scene import load_scene
-from tests.conftest import SAMPLES
+from tests.conftest import SAMPLES, scene_dict, write_toml
+from tests.report_checks import chromium_loads, open_report
+
+
+def _number(text: str) -> float:
+    """The first number of a formatted value ("0.400 ± 0.013 MPa" → 0.4)."""
+    return float(re.search(r"[−-]?\d+(\.\d+)?(e[−-]?\d+)?", text).group().replace("−", "-"))
 
 
 @pytest.fixture(scope="module")
@@ -25,40 +30,93 @@ def report(tmp_path_factory):
     return out / "r" / "report"
 
 
-def test_every_section_and_figure(report):
-    page = (report / "report.html").read_text(encoding="utf-8")
+def test_the_report_opens_with_its_results_then_its_figures(report, tmp_path):
+    run = report.parent
+    page = open_report(report / "report.html")
+    fr = json.loads((run / "friction" / "friction.json").read_text())
+    law = json.loads((run / "invert" / "inversion.json").read_text())["shear_pressure_law"]
+    s = page.summary
+    for key in ("tau_mean", "normal_force", "local_law", "gradient", "contact_radius",
+                "contact_center", "warnings"):
+        assert key in s, key
+    # the headline numbers are the stages' own, to the digits shown
+    assert _number(s["tau_mean"][1]) == pytest.approx(fr["tau_mean_Pa"] / 1e6, abs=6e-4)
+    assert "± 0.013 MPa" in s["tau_mean"][1] and "Hertz" in s["tau_mean"][2]
+    assert _number(s["local_law"][1].split("τ0 = ")[1]) == pytest.approx(
+        law["tau0_Pa"] / 1e6, abs=1e-4)
+    assert s["warnings"][1] == "0"
+    assert set(page.figures) >= {"forces", "stress", "profiles", "tau_p", "displacement",
+                                 "detection"}
     md = (report / "report.md").read_text(encoding="utf-8")
-    for name, _ in SECTIONS:
-        assert f"## {name}" in md and f">{name}</h2>" in page
-    imgs = re.findall(r'src="data:image/png;base64,([^"]+)"', page)
-    assert len(imgs) >= 5  # detection, displacement, stress, profiles, τ–p
-    for b64 in imgs:
-        arr = mpimg.imread(io.BytesIO(base64.b64decode(b64)), format="png")
-        assert arr.shape[0] > 100 and arr.shape[1] > 100
-    for ref in re.findall(r"\]\((figure_[a-z_]+\.png)\)", md):
-        assert (report / ref).is_file() and (report / ref.replace(".png", ".svg")).is_file()
-    assert "τ̄ = F_T/A" in md and "sha256" in md
+    titles = re.findall(r"^## (.+)$", md, flags=re.M)
+    assert titles == sections_for(["detect", "displacement", "invert", "friction"])
+    assert titles[0] == "Summary" and titles[-1].startswith("Appendix")
+    assert "sha256" in md.split("## Appendix B")[1]  # provenance only in the appendix
+    assert not re.search(r"\bnan\b", md, flags=re.I)  # nothing printed as NaN
     assert "friction-pipeline compare" in md  # the model comparison says where it lives
-    # where the contact was found, with its sd
-    assert "Contact located from the shear map's edge: apex at (" in md
+    chromium_loads(report / "report.html", tmp_path, ["tau_mean", "local_law"])
 
 
-def test_report_renders_in_chromium(report, tmp_path):
-    exe = shutil.which("chromium") or shutil.which("chromium-browser")
-    if exe is None:
-        pytest.skip("Chromium not installed (Debian: apt-get install chromium): the report's "
-                    "images were checked by decoding them instead")
-    page = (report / "report.html").read_text(encoding="utf-8")
-    probe = ("<script>window.addEventListener('load',()=>{const i=[...document.images];"
-             "document.body.setAttribute('data-loaded',i.filter(x=>x.complete&&x.naturalWidth>0)"
-             ".length+'/'+i.length)});</script>")
-    (tmp_path / "r.html").write_text(page.replace("</body>", probe + "</body>"))
-    dom = subprocess.run([exe, "--headless", "--disable-gpu", "--no-sandbox",
-                          "--virtual-time-budget=5000", "--dump-dom",
-                          (tmp_path / "r.html").as_uri()], capture_output=True, text=True,
-                         timeout=120).stdout
-    loaded = re.search(r'data-loaded="(\d+)/(\d+)"', dom)
-    assert loaded and loaded.group(1) == loaded.group(2) and int(loaded.group(2)) >= 5
+def test_a_synthetic_scene_reports_its_truth(tmp_path):
+    scene = write_toml(tmp_path / "tiny.toml", scene_dict(
+        scene={"effects": ["read_noise"]}, camera={"width_px": 220, "height_px": 200},
+        synth={"n_frames": 14}))
+    run_scene(load_scene(scene), tmp_path / "r")
+    page = open_report(tmp_path / "r" / "report" / "report.html")
+    with np.load(tmp_path / "r" / "synth" / "truth.npz") as t:
+        tau = float(t["friction_force_N"]) / (np.pi * float(t["contact_radius_m"]) ** 2)
+    assert _number(page.summary["truth"][1]) == pytest.approx(tau / 1e6, rel=1e-3)
+    assert {"forces", "stress", "profiles"} <= set(page.figures)
+    chromium_loads(tmp_path / "r" / "report" / "report.html", tmp_path, ["tau_mean", "truth"])
+
+
+def test_a_contact_scene_reports_the_model_and_nothing_else(tmp_path):
+    run_scene(load_scene(SAMPLES / "contact_asperities.toml"), tmp_path / "c")
+    html_path = tmp_path / "c" / "report" / "report.html"
+    page = open_report(html_path)
+    c = json.loads((tmp_path / "c" / "contact" / "contact.json").read_text())
+    assert _number(page.summary["tau_v"][1]) == pytest.approx(c["tau_v_Pa"] / 1e6, rel=1e-3)
+    assert page.summary["warnings"][1] == str(len(c["warnings"])) != "0"
+    assert set(page.figures) == {"contact"}
+    md = (html_path.with_suffix(".md")).read_text(encoding="utf-8")
+    assert "## Detection" not in md and "## Stress maps" not in md
+    assert md.count("**Warning:**") == len(c["warnings"])
+    chromium_loads(html_path, tmp_path, ["tau_v", "warnings"])
+
+
+def test_maps_are_centred_on_zero_and_grey_where_nothing_is_estimated():
+    x = y = np.linspace(-1e-3, 1e-3, 41)
+    X, Y = np.meshgrid(x, y)
+    support = np.hypot(X, Y) < 0.6e-3
+    contact = np.hypot(X, Y) < 0.5e-3
+    shear = np.where(support, -4e5 + 3e5 * (X > 0), 0.0)  # all negative, unequal extremes
+    fig = F.stress_maps(x, y, shear, np.where(contact, 3e5, 0.0), np.full_like(X, 1e4),
+                        support, (x, y, contact), "lens model")
+    im = fig.axes[0].images[0]
+    lo, hi = im.get_clim()
+    assert lo == pytest.approx(-hi) and hi == pytest.approx(0.4)  # ±max|τ| in MPa
+    data = np.ma.getdata(im.get_array())
+    assert np.isnan(data[~support]).all() and np.isfinite(data[support]).all()
+    assert len(fig.axes[0].collections) >= 1  # the contact outline drawn
+    assert "lens model" in fig.axes[1].get_title()  # the pressure says what it is
+    d = F.displacement_maps(x, y, np.where(support, -3e-4, np.nan), np.where(support, 1e-5,
+                                                                             np.nan),
+                            np.full_like(X, 3e-7), (x, y, contact))
+    lo, hi = d.axes[0].images[0].get_clim()
+    assert lo == pytest.approx(-hi) and hi == pytest.approx(300)  # µm, not centred on the mean
+
+
+def test_the_friction_law_band_spans_the_fitted_pressures_only():
+    p = np.linspace(0.2e6, 0.3e6, 50)
+    tau = -(4e5 + 0.05 * p)
+    law = {"tau0_Pa": 4e5, "tau0_sd_Pa": 2e3, "slope": 0.05, "slope_sd": 0.01,
+           "correlation": -0.99}
+    fig = F.shear_pressure_scatter(tau, p, np.ones_like(p, bool), law)
+    line = [ln for ln in fig.axes[0].lines if ln.get_linestyle() == "-"][0]
+    xs = line.get_xdata()
+    assert xs.min() == pytest.approx(0.2) and xs.max() == pytest.approx(0.3)  # no p = 0
+    band = fig.axes[0].collections[-1].get_paths()[0].vertices
+    assert band[:, 0].min() >= 0.2 - 1e-9 and band[:, 0].max() <= 0.3 + 1e-9
 
 
 def test_report_command(report, tmp_path, capsys):

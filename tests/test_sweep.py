@@ -12,6 +12,7 @@ from pipeline.cli import main
 from pipeline.errors import InputError
 from pipeline.sweep import load_sweep, run_sweep
 from tests.conftest import write_toml
+from tests.report_checks import chromium_loads, open_report
 
 BASE = {
     "scene": {"name": "sinus", "seed": 0, "effects": ["viscoelastic"], "preset": "draft"},
@@ -40,6 +41,15 @@ def _exact(v, delta=2e-6):
     return 0.25 * delta**2 * k**2 * (4 * G).imag
 
 
+def _sweep_axes(out):
+    """The axis labels of the sweep figure, redrawn from its table."""
+    from pipeline.report.parameter_sweep import sweep_figure
+
+    t = pd.read_csv(out / "results.csv")
+    fig = sweep_figure(t, ["sliding.velocity_m_s", "surface.amplitude_m"], ["tau_v_Pa"], "s")
+    return {a.get_xlabel() for a in fig.axes} | {a.get_ylabel() for a in fig.axes}
+
+
 def test_sweep_runs_every_point_and_resumes(tmp_path):
     path = _sweep(tmp_path, [0.1, 1.0])
     rows = run_sweep(path, tmp_path / "out", workers=1, processes=False)
@@ -48,6 +58,15 @@ def test_sweep_runs_every_point_and_resumes(tmp_path):
     for _, r in table.iterrows():
         assert r["tau_v_Pa"] == pytest.approx(_exact(r["sliding.velocity_m_s"]), rel=1e-6)
     assert (tmp_path / "out" / "sweep.png").is_file()
+    page = open_report(tmp_path / "out" / "report.html")
+    assert page.summary["points"][1] == "2 of 2 ok"
+    assert page.summary["param:sliding.velocity_m_s"][:2] == ["swept: sliding speed",
+                                                              "0.1 to 1 m/s"]
+    assert page.summary["output:tau_v_Pa"][0] == "viscoelastic shear τ_v"
+    assert set(page.figures) == {"sweep"}
+    ax = _sweep_axes(tmp_path / "out")
+    assert ax == {"sliding speed (m/s)", "viscoelastic shear τ_v (MPa)"}
+    chromium_loads(tmp_path / "out" / "report.html", tmp_path, ["points", "output:tau_v_Pa"])
     # "interrupted" after those two: a larger sweep reruns only the new point
     rows = run_sweep(_sweep(tmp_path, [0.1, 1.0, 10.0]), tmp_path / "out", workers=1,
                      processes=False)
@@ -138,3 +157,16 @@ def test_a_set_that_is_not_a_table_and_a_command_override_of_a_swept_key(tmp_pat
         load_sweep(path)
     with pytest.raises(InputError, match="which the command sets"):
         load_sweep(_sweep(tmp_path, [0.1]), {"sliding.velocity_m_s": 1.0})
+
+
+def test_the_shipped_sweep_is_valid_and_names_physical_quantities():
+    """data_samples/sweep_density.toml: six valid points over the density and the placement."""
+    from pipeline.report.units import axis_label
+    from tests.conftest import SAMPLES
+
+    name, points, outputs = load_sweep(SAMPLES / "sweep_density.toml")
+    assert name == "density" and len(points) == 6
+    assert {p.values["surface.density_per_m2"] for p in points} == {10e12, 20e12, 29.5e12}
+    assert all("base_plane_contact" in p.data["scene"]["effects"] for p in points)
+    assert [axis_label(k)[0] for k in points[0].values] == ["particle density (µm⁻²)", "seed"]
+    assert outputs == ("tau_v_Pa", "contact_fraction", "converged")

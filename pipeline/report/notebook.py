@@ -1,78 +1,32 @@
 """``report.html`` (self-contained, figures embedded) and ``report.md`` of a run folder.
 
 The report reads what the stages wrote (run.json, each stage's JSON, npz and CSV) and never
-recomputes a result: it is a view.  Figures are also saved as PNG and SVG beside the report in
-``RUN_DIR/report/``.  Its sections are :data:`SECTIONS`, a list of (title, function): a new
-section is one function and one entry.
+recomputes a result: it is a view.  It opens with its results — a summary block of the
+headline numbers, each with its uncertainty and how it was measured, and every warning —
+then the figures that tell the story (forces and the steady window, the stress maps and their
+profiles, the local friction law, the displacement field, the detection, the contact model),
+the cost and error of each number, and the provenance as appendices.  Figures are also saved as
+PNG and SVG beside the report in ``RUN_DIR/report/``.  Its sections are :data:`SECTIONS`,
+(title, function, the stages it needs): a new section is one function and one entry.
 """
 
 from __future__ import annotations
 
-import base64
-import html
-import io
 import json
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pipeline.errors import InputError
 from pipeline.io import AtomicDir
 from pipeline.layout import RunLayout
+from pipeline.report.document import Document
+from pipeline.report.units import number, pm, value
 
-
-def _fmt(v) -> str:
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    if isinstance(v, list | tuple) and len(v) > 8:
-        return f"[{', '.join(_fmt(x) for x in v[:4])}, …, {_fmt(v[-1])}] ({len(v)} values)"
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return str(v)
-
-
-class _Doc:
-    """Builds the Markdown and the HTML side by side."""
-
-    def __init__(self, title: str) -> None:
-        self.md = [f"# {title}", ""]
-        self.html = [f"<h1>{html.escape(title)}</h1>"]
-        self.figures: dict[str, tuple[bytes, bytes]] = {}
-
-    def section(self, name: str) -> None:
-        self.md += [f"## {name}", ""]
-        self.html.append(f'<h2 id="{name.lower().replace(" ", "-")}">{html.escape(name)}</h2>')
-
-    def text(self, s: str) -> None:
-        self.md += [s, ""]
-        self.html.append(f"<p>{html.escape(s)}</p>")
-
-    def table(self, header: list[str], rows: list[list]) -> None:
-        self.md.append("| " + " | ".join(header) + " |")
-        self.md.append("| " + " | ".join("---" for _ in header) + " |")
-        for r in rows:
-            self.md.append("| " + " | ".join(_fmt(c).replace("|", "\\|") for c in r) + " |")
-        self.md.append("")
-        h = "".join(f"<th>{html.escape(c)}</th>" for c in header)
-        body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(c))}</td>" for c in r) + "</tr>"
-                       for r in rows)
-        self.html.append(f"<table><tr>{h}</tr>{body}</table>")
-
-    def figure(self, name: str, fig, caption: str) -> None:
-        import matplotlib.pyplot as plt
-
-        png, svg = io.BytesIO(), io.BytesIO()
-        fig.savefig(png, format="png", dpi=110)
-        fig.savefig(svg, format="svg")
-        plt.close(fig)
-        self.figures[name] = (png.getvalue(), svg.getvalue())
-        self.md += [f"![{caption}](figure_{name}.png)", "", f"*{caption}*", ""]
-        b64 = base64.b64encode(png.getvalue()).decode()
-        self.html.append(f'<figure><img alt="{html.escape(caption)}" '
-                         f'src="data:image/png;base64,{b64}"><figcaption>'
-                         f"{html.escape(caption)}</figcaption></figure>")
+_Doc = Document  # the sections' first argument
 
 
 def _json(path: Path) -> dict | None:
@@ -83,13 +37,19 @@ def _kv(d: dict, skip=()) -> list[list]:
     return [[k, v] for k, v in d.items() if k not in skip and not isinstance(v, dict)]
 
 
+def _mm(x_m: float) -> str:
+    return f"{number(1e3 * x_m)} mm"
+
+
 @dataclass(frozen=True)
 class _Run:
-    """What every section reads: the run folder's layout, run.json and its stages by name."""
+    """What every section reads: the run folder's layout, run.json and its stages by name;
+    the stages' files loaded once, on first use."""
 
     layout: RunLayout
     record: dict[str, Any]
     stages: dict[str, dict[str, Any]]
+    _cache: dict[str, Any] = field(default_factory=dict)
 
     @property
     def scene(self) -> dict[str, Any]:
@@ -102,6 +62,397 @@ class _Run:
         return stage_named(name).summary(self.stages[name]["summary"],
                                          str(self.layout.record))
 
+    def raw(self, name: str) -> dict[str, Any]:
+        """Stage ``name``'s summary as run.json holds it (empty when it did not run)."""
+        return self.stages.get(name, {}).get("summary", {})
+
+    def _once(self, key: str, load: Callable[[], Any]) -> Any:
+        if key not in self._cache:
+            self._cache[key] = load()
+        return self._cache[key]
+
+    def stress(self):
+        """The invert stage's :class:`~pipeline.inversion.StressMap`, or None."""
+        if "invert" not in self.stages:
+            return None
+        from pipeline.inversion import StressMap
+
+        return self._once("stress", lambda: StressMap.load(
+            self.layout.file("invert", "stress.npz")))
+
+    def field(self):
+        """The displacement stage's :class:`~pipeline.displacement.DisplacementField`."""
+        if "displacement" not in self.stages:
+            return None
+        from pipeline.displacement import DisplacementField
+
+        return self._once("field", lambda: DisplacementField.load(
+            self.layout.file("displacement", "displacement.npz")))
+
+    def truth(self) -> dict[str, Any] | None:
+        """A synthetic scene's ground truth (``synth/truth.npz``), or None."""
+        path = self.layout.file("synth", "truth.npz") if "synth" in self.stages else None
+        if path is None or not path.is_file():
+            return None
+
+        def load():
+            with np.load(path, allow_pickle=False) as z:
+                return {k: z[k] for k in ("x_m", "y_m", "shear_x_Pa", "pressure_Pa",
+                                          "contact_radius_m", "friction_force_N",
+                                          "normal_force_N")}
+        return self._once("truth", load)
+
+    def outline(self):
+        """The contact's outline for the maps: the stress map's contact cells, else the
+        contact radius about the apex."""
+        st = self.stress()
+        if st is not None:
+            return (st.x_m, st.y_m, st.contact_mask)
+        return None
+
+
+# --- the summary block ----------------------------------------------------------------------
+
+def _summary_rows(run: _Run) -> list[tuple[str, str, str, str]]:
+    rows = []
+    fr, inv, con = run.raw("friction"), run.raw("invert"), run.raw("contact")
+    if fr:
+        w = fr.get("window_s") or [None, None]
+        rows.append(("tau_mean", "average shear τ̄ = F_T/A",
+                     pm(fr["tau_mean_Pa"], fr["tau_mean_sd_Pa"], "MPa", 1e-6),
+                     f"F_T = {pm(fr['tangential_force_N'], fr['tangential_force_sd_N'], 'N')} "
+                     f"over the steady window {number(w[0])}–{number(w[1])} s; A = "
+                     f"{pm(fr['area_m2'], fr.get('area_sd_m2'), 'mm²', 1e6)} from "
+                     f"{fr['area_source']}"))
+        rows.append(("normal_force", "normal force F_N", f"{number(fr['normal_force_N'])} N",
+                     "force log, mean over the steady window"))
+    law = inv.get("shear_pressure_law")
+    if law:
+        rows.append(("local_law", "local law τ = τ0 + α p",
+                     f"τ0 = {pm(law['tau0_Pa'], law['tau0_sd_Pa'], 'MPa', 1e-6)}, "
+                     f"α = {pm(law['slope'], law['slope_sd'])}",
+                     f"α is {number(law['z_uniform'], 2)} sd from a pressure-independent "
+                     f"shear and τ0 {number(law['z_amontons'], 3)} sd from Amontons' τ ∝ p; "
+                     f"{law['n_cells']} cells within r < {_mm(law['region_radius_m'])}, sd "
+                     f"from the {law.get('covariance_source', 'posterior')}"))
+    sl = inv.get("shear_stretch_law")
+    if sl:
+        rows.append(("stretch_law", "against the surface stretch, τ = τ1 + β (J_s − 1)",
+                     f"β = {pm(sl['slope_Pa'], sl['slope_sd_Pa'], 'MPa', 1e-6)}",
+                     f"{number(sl['z_slope'], 2)} sd from a stretch-independent shear; J_s "
+                     f"{number(sl['stretch_min'])}–{number(sl['stretch_max'])} over the same "
+                     "cells, from the fitted field"))
+    loc = inv.get("contact_location") or {}
+    if loc.get("gradient") is not None:
+        rows.append(("gradient", "gradient along sliding g (τ ∝ 1 + g x/a)",
+                     f"{loc['gradient']:.3f}".replace("-", "−"),
+                     "fitted to the shear map with the contact's centre and edge"))
+    if inv.get("contact_radius_m") is not None:
+        sd = loc.get("radius_sd_m") if loc.get("radius_determined") else None
+        rows.append(("contact_radius", "contact radius a",
+                     pm(inv["contact_radius_m"], sd, "mm", 1e3),
+                     str(inv.get("contact_radius_source", ""))))
+    if inv.get("contact_center_m") is not None:
+        (x0, y0) = inv["contact_center_m"]
+        (sx, sy) = inv.get("contact_center_sd_m") or (None, None)
+        rows.append(("contact_center", "apex (x0, y0) in the field's frame",
+                     f"({pm(x0, sx, '', 1e6)}, {pm(y0, sy, '', 1e6)}) µm",
+                     str(inv.get("contact_center_source", ""))))
+    if con:
+        err = con.get("error_estimate") or {}
+        rows.append(("tau_v", "viscoelastic shear τ_v (contact model)",
+                     pm(con["tau_v_Pa"], err.get("tau_v_Pa"), "MPa", 1e-6),
+                     f"{err.get('method', '')}; contact fraction "
+                     f"{number(con['contact_fraction'])}; "
+                     + ("converged" if con["converged"] else "NOT converged")))
+    truth = run.truth()
+    if truth is not None:
+        a = float(truth["contact_radius_m"])
+        tau = float(truth["friction_force_N"]) / (np.pi * a * a)
+        rows.append(("truth", "truth (synthetic scene)",
+                     f"τ̄ = {number(tau * 1e-6)} MPa, a = {_mm(a)}",
+                     "the simulation's own friction force over its contact area "
+                     "(synth/truth.npz)"))
+    warnings = _warnings(run)
+    rows.append(("warnings", "warnings", str(len(warnings)),
+                 "listed below the table" if warnings else "none"))
+    return rows
+
+
+def _warnings(run: _Run) -> list[str]:
+    out = []
+    for name, st in run.stages.items():
+        out += [f"{name}: {w}" for w in st["summary"].get("warnings", [])]
+    return out
+
+
+def _summary(doc: _Doc, run: _Run) -> None:
+    doc.summary(_summary_rows(run))
+    for w in _warnings(run):
+        doc.warning(w)
+    sc = run.scene["scene"]
+    doc.text(f"Scene {sc['name']} ({run.scene['path']}); preset {sc.get('preset')}; seed "
+             f"{sc['seed']}; run folder {run.layout.root.resolve()}; "
+             f"{number(run.record['total_wall_time_s'], 3)} s in all.")
+
+
+# --- the sections -----------------------------------------------------------------------------
+
+#: What the friction stage's cross-checks are (friction.json ``checks``).
+CHECKS = {"hertz_m2": "Hertz contact area at the measured load",
+          "hertz_radius_m": "Hertz contact radius",
+          "images_contrast": "contact zone's contrast in the images",
+          "images_m2": "contact area seen in the images",
+          "pressure_map_m2": "contact area of the pressure map",
+          "shear_map_tau_Pa": "mean shear of the shear map over its contact"}
+
+
+def _forces(doc: _Doc, run: _Run) -> None:
+    from pipeline.forcelog import read_force_log
+    from pipeline.report import figures as F
+
+    fr = run.raw("friction")
+    path = run.layout.recorded_inputs(run.record).get("force_log")
+    if path is None:
+        doc.text("No force log in this scene: no steady window from the forces.")
+    else:
+        try:
+            log = read_force_log(path)
+        except InputError as exc:
+            doc.warning(f"the force log is not readable any more ({exc}); its figure is left "
+                        "out")
+        else:
+            w = fr.get("window_s")
+            doc.figure("forces", F.force_log(log.time_s, log.normal_force_N,
+                                             log.tangential_force_N, w and tuple(w),
+                                             fr.get("tangential_force_N")),
+                       "Friction force F_T(t) and normal force F_N(t) from the force log; "
+                       "shaded: the steady-sliding window the averages are taken over.")
+    if fr:
+        doc.text(f"τ̄ = F_T/A = {pm(fr['tau_mean_Pa'], fr['tau_mean_sd_Pa'], 'MPa', 1e-6)}; "
+                 f"F_T = {pm(fr['tangential_force_N'], fr['tangential_force_sd_N'], 'N')} "
+                 f"(spread over the window {number(fr['tangential_force_spread_N'], 2)} N); "
+                 f"A = {pm(fr['area_m2'], fr.get('area_sd_m2'), 'mm²', 1e6)} from "
+                 f"{fr['area_source']}.")
+        doc.table(["cross-check", "value"],
+                  [[CHECKS.get(k, k.replace("_", " ")), value(k, v)]
+                   for k, v in fr["checks"].items()])
+
+
+def _stress_maps(doc: _Doc, run: _Run) -> None:
+    from pipeline.report import figures as F
+
+    st, inv = run.stress(), run.raw("invert")
+    loc = inv.get("contact_location")
+    if loc:
+        (x0, y0), (sx, sy) = loc["center_m"], loc["center_sd_m"]
+        radius = (f"radius {pm(loc['radius_m'], loc['radius_sd_m'], 'mm', 1e3)}"
+                  if loc["radius_determined"] else
+                  "the radius not determined by the field (edge "
+                  f"{number(1e6 * loc['edge_width_m'], 2)} µm wide: a shear that falls with "
+                  "the pressure), Hertz's kept")
+        doc.text(f"Contact located from the shear map's edge: apex at ({pm(x0, sx, '', 1e6)}, "
+                 f"{pm(y0, sy, '', 1e6)}) µm in the field's frame, {radius}; gradient along "
+                 f"sliding {number(loc['gradient'], 3)}, edge χ² per cell "
+                 f"{number(loc['chi2_per_cell'], 3)}, {number(loc['wall_time_s'], 2)} s.  The "
+                 "sd assumes white displacement errors.")
+    f = run.field()
+    cells = None
+    if f is not None:
+        X, Y = np.meshgrid(f.x_m, f.y_m)
+        cells = (X[f.count > 0], Y[f.count > 0])
+    source = ("from the lens shape and the measured F_N = "
+              f"{number(inv.get('normal_force_N'))} N ({inv.get('load_source', '')}): a model, "
+              "not a measurement")
+    doc.figure("stress", F.stress_maps(st.x_m, st.y_m, st.shear_x_Pa, st.pressure_Pa,
+                                       st.shear_x_sd_Pa, st.support_mask, run.outline(),
+                                       "lens model", cells),
+               f"Shear of the lens on the rubber (negative: against sliding towards +x), the "
+               f"pressure {source}, and the shear's posterior sd; grey: not estimated "
+               "(outside the contact and its margin); the contact outlined.")
+    truth = run.truth()
+    doc.figure("profiles", F.stress_profiles(st.x_m, st.y_m, st.shear_x_Pa, st.shear_x_sd_Pa,
+                                             st.pressure_Pa, st.support_mask, truth),
+               "Profiles through the contact centre with ±2 posterior sd"
+               + ("; dashed: the synthetic scene's truth." if truth is not None else "."))
+    rows = [["shear maps: χ² per datum", number(inv.get("chi2_per_datum"), 4)],
+            ["λ and its rule", f"{number(inv.get('lambda'), 3)} ({inv.get('lambda_rule')})"],
+            ["prior", f"{inv.get('prior')}"
+             + (f", correlation length {number(1e6 * inv['correlation_length_m'], 3)} µm"
+                if inv.get("correlation_length_m") else "")],
+            ["method, operator", f"{inv.get('method')}, {inv.get('operator')}"],
+            ["iterations, converged", f"{inv.get('iterations')}, {inv.get('converged')}"]]
+    ff, fm = inv.get("friction_force_N"), inv.get("measured_friction_force_N")
+    if ff and fm is not None:
+        rows.append(["friction force: map vs force log",
+                     f"{number(ff[0])} N vs "
+                     f"{pm(fm, inv.get('measured_friction_force_sd_N'), 'N')}"])
+    doc.table(["inversion", "value"], rows)
+
+
+def _local_friction_law(doc: _Doc, run: _Run) -> None:
+    from pipeline.report import figures as F
+
+    law = run.raw("invert").get("shear_pressure_law")
+    if not law:
+        doc.text("Not computed (the draft Fourier maps are not read for the local law).")
+        return
+    st = run.stress()
+    X, Y = np.meshgrid(st.x_m, st.y_m)
+    mask = (np.hypot(X, Y) <= law["region_radius_m"]) & (st.pressure_Pa > 0)
+    doc.figure("tau_p", F.shear_pressure_scatter(st.shear_x_Pa, st.pressure_Pa, mask, law),
+               f"Local shear against local pressure over r < {_mm(law['region_radius_m'])}; "
+               f"the line's slope is {number(law['z_uniform'], 2)} sd from a "
+               f"pressure-independent shear, τ0 {number(law['z_amontons'], 3)} sd from "
+               "Amontons' law; the band over the fitted pressures only.")
+    stretch = run.raw("invert").get("shear_stretch_law")
+    if stretch:
+        doc.text("Against the surface's area stretch J_s = det(I + ∂u/∂X) of the fitted field "
+                 f"(J_s from {number(stretch['stretch_min'])} to "
+                 f"{number(stretch['stretch_max'])} over the same cells): τ = τ1 + β (J_s − 1) "
+                 f"with τ1 = {pm(stretch['tau1_Pa'], stretch['tau1_sd_Pa'], 'MPa', 1e-6)}, β = "
+                 f"{pm(stretch['slope_Pa'], stretch['slope_sd_Pa'], 'MPa', 1e-6)} "
+                 f"({number(stretch['z_slope'], 2)} sd from a stretch-independent shear).  "
+                 "Where the stretch runs along x with the shear's gradient the two laws are "
+                 "not told apart by one contact.")
+
+
+def _displacement_field(doc: _Doc, run: _Run) -> None:
+    import pandas as pd
+
+    from pipeline.report import figures as F
+
+    d, s = run.field(), run.raw("displacement")
+    tracks = None
+    samples = run.layout.file("displacement", "samples.csv")
+    if samples.is_file():
+        t = pd.read_csv(samples)
+        if "used" in t:
+            t = t[t["used"].astype(bool)]
+        g = t.groupby(["i", "j"])[["x_m", "y_m", "ux_m", "uy_m"]].mean()
+        tracks = tuple(g[c].to_numpy() for c in ("x_m", "y_m", "ux_m", "uy_m"))
+    doc.figure("displacement", F.displacement_maps(d.x_m, d.y_m, d.ux_m, d.uy_m, d.sigma_m,
+                                                   run.outline(), tracks),
+               f"Steady lateral displacement of the rubber's surface, the marker tracks' mean "
+               f"displacement, and the standard error of a cell; {100 * d.coverage:.1f} % of "
+               "the cells hold data (grey: none); the contact outlined.")
+    out = s.get("outliers") or {}
+    lat = s.get("lattice") or {}
+    w = s.get("steady_window_s") or [None, None]
+    rows = [["cells with data", f"{s.get('cells_with_data')} of {s.get('cells')} "
+             f"({100 * s.get('coverage', 0):.1f} %)"],
+            ["samples (steady marker positions)", s.get("samples")],
+            ["steady frames", f"{s.get('steady_frames')}, {number(w[0])}–{number(w[1])} s "
+             f"(from the {str(s.get('steady_source', '')).replace('_', ' ')})"],
+            ["median standard error of a cell", value("median_sigma_m", s.get("median_sigma_m"))],
+            ["outliers removed", f"{out.get('samples_dropped', 0)} samples, "
+             f"{out.get('tracks_dropped', 0)} of {out.get('tracks_tested', 0)} tracks tested"],
+            ["lattice", f"pitch {number(lat.get('pitch_px'))} px, angle "
+             f"{number(np.degrees(lat.get('angle_rad', 0.0)), 3)}°, residual "
+             f"{number(lat.get('residual_px'), 2)} px"]]
+    doc.table(["displacement field", "value"], rows)
+
+
+def _detection(doc: _Doc, run: _Run) -> None:
+    from pipeline.imaging.markers import read_markers
+    from pipeline.imaging.stack import open_stack
+    from pipeline.report import figures as F
+
+    s = run.raw("detect")
+    px = run.scene.get("camera", {}).get("pixel_size_m")
+    rej = s.get("rejected", {})
+    rows = [["dots", f"{s.get('dots')} in {s.get('frames')} frames (median "
+             f"{number(s.get('dots_per_frame_median'))} a frame); {s.get('reference_dots')} "
+             "in the reference"],
+            ["median localisation sd", f"{number(s.get('median_sigma_px'), 3)} px"
+             + (f" = {number(1e9 * s['median_sigma_px'] * px, 3)} nm" if px else "")],
+            ["median dot width σ", f"{number(s.get('median_width_px'), 3)} px"],
+            ["candidates rejected", ", ".join(f"{k.replace('_', ' ')} {v}"
+                                              for k, v in rej.items()) or "none"]]
+    doc.table(["detection", "value"], rows)
+    stack = run.layout.recorded_inputs(run.record).get("stack")
+    m = read_markers(run.layout.file("detect", "markers.csv"))
+    m0 = m[m["frame"] == 0]
+    if stack is not None and stack.exists():
+        doc.figure("detection", F.detection_overlay(open_stack(stack).first(),
+                                                    m0["x_px"].to_numpy(),
+                                                    m0["y_px"].to_numpy(),
+                                                    m["sigma_px"].to_numpy(), px),
+                   "Frame 0 with its detected dots; the localisation sd of every dot.")
+
+
+def _contact_model(doc: _Doc, run: _Run) -> None:
+    from pipeline.contact.model import ContactMaps
+    from pipeline.report import figures as F
+
+    c = run.raw("contact")
+    err = c.get("error_estimate") or {}
+    doc.text(f"τ_v = {pm(c['tau_v_Pa'], err.get('tau_v_Pa'), 'MPa', 1e-6)} "
+             f"({err.get('method', '')}); contact fraction {number(c['contact_fraction'])} "
+             f"(true, curved: {number(c['true_contact_fraction'])}); "
+             + ("converged" if c["converged"] else "NOT converged")
+             + f" in {c['iterations']} iterations, {number(c['wall_time_s'], 3)} s.")
+    z = ContactMaps.load(run.layout.file("contact", "contact.npz"))
+    doc.figure("contact", F.contact_maps(z.x_m, z.y_m, z.height_m, z.pressure_Pa),
+               "The rigid surface and the contact pressure on the rubber.")
+    doc.table(["contact model", "value"],
+              [[k.replace("_", " "), value(k, v) if isinstance(v, float) else v]
+               for k, v in _kv(c, skip=("material", "surface", "warnings"))])
+
+
+def _model_versus_experiment(doc: _Doc, run: _Run) -> None:
+    doc.text("A comparison spans runs (a smooth lens and lenses with particles), so it is not "
+             "part of one run: `friction-pipeline compare COMPARISON.toml --out DIR` sets "
+             "τ = τ_a + τ_v from the contact model beside the runs' τ̄ and their slopes dτ/dφ, "
+             "in a report of its own (data_samples/compare_samples.toml is an example).")
+
+
+def _cost_rows(run: _Run) -> list[list]:
+    """(stage, state, wall time, number, value, uncertainty, how it is estimated) rows."""
+    rows = []
+    px = run.scene.get("camera", {}).get("pixel_size_m")
+    for st in run.record["stages"]:
+        name, s = st["stage"], st["summary"]
+        state = "cached" if st["cached"] else "computed"
+        t = number(st["wall_time_s"], 3)
+
+        def row(what, val, unc, how, name=name, state=state, t=t):
+            rows.append([name, state, t, what, val, unc, how])
+        if name == "synth":
+            row("frames simulated", str(s.get("n_frames")), "—", "exact (a simulation)")
+        elif name == "detect":
+            sig = s.get("median_sigma_px")
+            row("dots detected", str(s.get("dots")), "—", "counted")
+            row("localisation sd of a dot (median)", "—",
+                f"{number(sig, 3)} px" + (f" ({number(1e9 * sig * px, 3)} nm)" if px else ""),
+                "each dot's fit covariance (its Cramér–Rao bound)")
+        elif name == "displacement":
+            row("standard error of a field cell (median)", "—",
+                value("median_sigma_m", s.get("median_sigma_m")),
+                "the samples' sd, calibrated on their scatter between frames")
+        elif name == "invert":
+            row("shear maps' misfit χ² per datum", number(s.get("chi2_per_datum"), 4), "—",
+                "1 when the σ are right (discrepancy principle)")
+            law = s.get("shear_pressure_law")
+            if law:
+                row("τ0 of the local law", pm(law["tau0_Pa"], None, "MPa", 1e-6),
+                    pm(law["tau0_sd_Pa"], None, "MPa", 1e-6),
+                    f"the {law.get('covariance_source', 'posterior')} covariance of the maps")
+        elif name == "friction":
+            row("τ̄ = F_T/A", pm(s["tau_mean_Pa"], None, "MPa", 1e-6),
+                pm(s["tau_mean_sd_Pa"], None, "MPa", 1e-6),
+                "the force's spread and calibration and the area's error, combined")
+        elif name == "contact":
+            err = s.get("error_estimate") or {}
+            row("τ_v", pm(s["tau_v_Pa"], None, "MPa", 1e-6),
+                pm(err.get("tau_v_Pa"), None, "MPa", 1e-6), str(err.get("method", "")))
+    return rows
+
+
+def _cost_and_error(doc: _Doc, run: _Run) -> None:
+    doc.table(["stage", "state", "wall time (s)", "number", "value", "uncertainty",
+               "how the uncertainty is estimated"], _cost_rows(run))
+
 
 def _scene_and_effects(doc: _Doc, run: _Run) -> None:
     for name, sect in run.scene.items():
@@ -111,8 +462,8 @@ def _scene_and_effects(doc: _Doc, run: _Run) -> None:
             doc.text(f"[{name}]")
             doc.table(["key", "value"], _kv(sect))
     doc.table(["effect", "kind", "parameters"],
-              [[e["name"], e["kind"], json.dumps(e["params"])] for e in run.record["effects"]]
-              or [["(none)", "", ""]])
+              [[e["name"], e["kind"], ", ".join(f"{k} = {v}" for k, v in e["params"].items())]
+               for e in run.record["effects"]] or [["(none)", "", ""]])
 
 
 def _inputs_and_provenance(doc: _Doc, run: _Run) -> None:
@@ -125,173 +476,31 @@ def _inputs_and_provenance(doc: _Doc, run: _Run) -> None:
     doc.table(["output", "sha256"], rows)
 
 
-def _detection(doc: _Doc, run: _Run) -> None:
-    if "detect" not in run.stages:
-        doc.text("Not run (no images in this scene).")
-        return
-
-    from pipeline.imaging.markers import read_markers
-    from pipeline.imaging.stack import open_stack
-    from pipeline.report import figures as F
-
-    doc.table(["quantity", "value"], _kv(run.summary("detect").to_dict()))
-    stack = run.layout.recorded_inputs(run.record).get("stack")
-    m = read_markers(run.layout.file("detect", "markers.csv"))
-    m0 = m[m["frame"] == 0]
-    if stack is not None and stack.exists():
-        doc.figure("detection", F.detection_overlay(open_stack(stack).first(),
-                                                    m0["x_px"].to_numpy(),
-                                                    m0["y_px"].to_numpy(),
-                                                    m["sigma_px"].to_numpy()),
-                   "Frame 0 with its detected dots; localisation sd of every dot.")
-
-
-def _displacement_field(doc: _Doc, run: _Run) -> None:
-    if "displacement" not in run.stages:
-        doc.text("Not run.")
-        return
-    from pipeline.displacement import DisplacementField
-    from pipeline.report import figures as F
-
-    d = DisplacementField.load(run.layout.file("displacement", "displacement.npz"))
-    doc.table(["quantity", "value"], _kv(run.summary("displacement").to_dict(),
-                                         skip=("effects",)))
-    doc.figure("displacement", F.displacement_maps(d.x_m, d.y_m, d.ux_m, d.uy_m, d.sigma_m),
-               f"Steady lateral displacement and its standard error; "
-               f"{100 * d.coverage:.1f} % of the cells hold data.")
-
-
-def _stress_maps(doc: _Doc, run: _Run) -> None:
-    if "invert" not in run.stages:
-        doc.text("Not run.")
-        return
-    from pipeline.inversion import StressMap
-    from pipeline.report import figures as F
-
-    st = StressMap.load(run.layout.file("invert", "stress.npz"))
-    info = run.summary("invert")
-    doc.table(["quantity", "value"], _kv(info.to_dict(), skip=(
-        "effects", "shear_pressure_law", "shear_stretch_law")))
-    loc = info.details.get("contact_location")
-    if loc:
-        (x0, y0), (sx, sy) = loc["center_m"], loc["center_sd_m"]
-        radius = (f"radius {1e3 * loc['radius_m']:.4f} mm ± {1e6 * loc['radius_sd_m']:.2g} µm"
-                  if loc["radius_determined"] else
-                  f"the radius not determined by the field (edge {1e6 * loc['edge_width_m']:.0f}"
-                  " µm wide: a shear that falls with the pressure), Hertz's kept")
-        doc.text(f"Contact located from the shear map's edge: apex at ({1e6 * x0:.1f} ± "
-                 f"{1e6 * sx:.1f}, {1e6 * y0:.1f} ± {1e6 * sy:.1f}) µm in the field's frame, "
-                 f"{radius}; gradient along sliding {loc['gradient']:.3f}, edge χ²/cell "
-                 f"{loc['chi2_per_cell']:.2f}, {loc['wall_time_s']:.1f} s.  The sd assumes white "
-                 "displacement errors.")
-    for w in info.warnings:
-        doc.text(f"Warning: {w}")
-    doc.figure("stress", F.stress_maps(st.x_m, st.y_m, st.shear_x_Pa, st.pressure_Pa,
-                                       st.shear_x_sd_Pa, st.contact_mask),
-               "Shear on the rubber, pressure, and the shear's posterior sd; the contact "
-               "outlined.")
-    doc.figure("profiles", F.stress_profiles(st.x_m, st.y_m, st.shear_x_Pa, st.shear_x_sd_Pa,
-                                             st.pressure_Pa),
-               "Profiles through the contact centre with ±2 posterior sd.")
-
-
-def _local_friction_law(doc: _Doc, run: _Run) -> None:
-    law = run.summary("invert").shear_pressure_law if "invert" in run.stages else None
-    if not law:
-        doc.text("Not computed.")
-        return
-    from pipeline.inversion import StressMap
-    from pipeline.report import figures as F
-
-    st = StressMap.load(run.layout.file("invert", "stress.npz"))
-    doc.table(["quantity", "value"], _kv(law))
-    X, Y = np.meshgrid(st.x_m, st.y_m)
-    mask = (np.hypot(X, Y) <= law["region_radius_m"]) & (st.pressure_Pa > 0)
-    doc.figure("tau_p", F.shear_pressure_scatter(st.shear_x_Pa, st.pressure_Pa, mask, law),
-               f"Local shear against local pressure over r < {law['region_radius_m']:.3g} m; "
-               f"{law['z_uniform']:.1f} sd from a pressure-independent shear, "
-               f"{law['z_amontons']:.1f} sd from Amontons' law.")
-    stretch = run.summary("invert").shear_stretch_law
-    if stretch:
-        doc.text("Against the surface's area stretch J_s = det(I + ∂u/∂X) of the fitted field "
-                 f"(J_s from {stretch['stretch_min']:.3f} to {stretch['stretch_max']:.3f} over "
-                 "the same cells): τ = τ1 + β (J_s − 1) with τ1 = "
-                 f"{stretch['tau1_Pa'] / 1e6:.4g} ± {stretch['tau1_sd_Pa'] / 1e6:.2g} MPa, β = "
-                 f"{stretch['slope_Pa'] / 1e6:.4g} ± {stretch['slope_sd_Pa'] / 1e6:.2g} MPa "
-                 f"({stretch['z_slope']:.1f} sd from a stretch-independent shear).  Where the "
-                 "stretch runs along x with the shear's gradient the two laws are not told "
-                 "apart by one contact.")
-
-
-def _friction(doc: _Doc, run: _Run) -> None:
-    if "friction" not in run.stages:
-        doc.text("Not run.")
-        return
-    fr = run.summary("friction")
-    doc.text(f"τ̄ = F_T/A = {fr.tau_mean_Pa / 1e6:.4f} ± {fr.tau_mean_sd_Pa / 1e6:.4f} "
-             f"MPa; F_T = {fr.tangential_force_N:.4f} ± {fr.tangential_force_sd_N:.2g}"
-             f" N over {fr.window_s[0]:.3g}–{fr.window_s[1]:.3g} s; A = "
-             f"{fr.area_m2 * 1e6:.4f} mm² from {fr.area_source}.")
-    doc.table(["check", "value"], [[k, v] for k, v in fr.checks.items()])
-    for w in fr.warnings:
-        doc.text(f"Warning: {w}")
-
-
-def _contact_model(doc: _Doc, run: _Run) -> None:
-    if "contact" not in run.stages:
-        doc.text("Not run (no [contact] in this scene).")
-        return
-    from pipeline.report import figures as F
-
-    c = run.summary("contact")
-    state = "converged" if c.converged else "NOT converged"
-    doc.text(f"τ_v = {c.tau_v_Pa:.4g} Pa ± {c.error_estimate['tau_v_Pa']:.2g} "
-             f"({c.error_estimate['method']}); contact fraction {c.contact_fraction:.4g} "
-             f"(true, curved: {c.true_contact_fraction:.4g}); {state} in {c.iterations} "
-             f"iterations, {c.wall_time_s:.2f} s.")
-    doc.table(["quantity", "value"], _kv(c.to_dict(), skip=("material", "surface")))
-    from pipeline.contact.model import ContactMaps
-
-    z = ContactMaps.load(run.layout.file("contact", "contact.npz"))
-    doc.figure("contact", F.contact_maps(z.x_m, z.y_m, z.height_m, z.pressure_Pa),
-               "The rigid surface and the contact pressure.")
-    for w in c.warnings:
-        doc.text(f"Warning: {w}")
-
-
-def _model_versus_experiment(doc: _Doc, run: _Run) -> None:
-    doc.text("A comparison spans runs (a smooth lens and lenses with particles), so it is not "
-             "part of one run: `friction-pipeline compare COMPARISON.toml --out DIR` sets "
-             "τ = τ_a + τ_v from the contact model beside the runs' τ̄ and their slopes dτ/dφ.")
-
-
-def _cost_and_error(doc: _Doc, run: _Run) -> None:
-    rows = []
-    for s in run.record["stages"]:
-        err = run.summary(s["stage"]).error
-        rows.append([s["stage"], "cached" if s["cached"] else "computed", s["wall_time_s"],
-                     json.dumps(err) if isinstance(err, dict) else err])
-    doc.table(["stage", "state", "wall time (s)", "error estimate"], rows)
-
-
 def _software(doc: _Doc, run: _Run) -> None:
     doc.table(["package", "version"], [[k, v] for k, v in run.record["versions"].items()])
     doc.table(["platform", "value"], [[k, v] for k, v in run.record["platform"].items()])
 
 
-SECTIONS: tuple[tuple[str, Callable[[_Doc, _Run], None]], ...] = (
-    ("Scene and effects", _scene_and_effects),
-    ("Inputs and provenance", _inputs_and_provenance),
-    ("Detection", _detection),
-    ("Displacement field", _displacement_field),
-    ("Stress maps", _stress_maps),
-    ("Local friction law", _local_friction_law),
-    ("Friction", _friction),
-    ("Contact model", _contact_model),
-    ("Model versus experiment", _model_versus_experiment),
-    ("Cost and error of each number", _cost_and_error),
-    ("Software", _software),
+#: The report's sections in order: (title, function, the stages it needs — any of them).
+SECTIONS: tuple[tuple[str, Callable[[_Doc, _Run], None], tuple[str, ...]], ...] = (
+    ("Summary", _summary, ()),
+    ("Forces and steady sliding", _forces, ("friction",)),
+    ("Stress maps", _stress_maps, ("invert",)),
+    ("Local friction law", _local_friction_law, ("invert",)),
+    ("Displacement field", _displacement_field, ("displacement",)),
+    ("Detection", _detection, ("detect",)),
+    ("Contact model", _contact_model, ("contact",)),
+    ("Model versus experiment", _model_versus_experiment, ("friction", "contact")),
+    ("Cost and error of each number", _cost_and_error, ()),
+    ("Appendix A: scene and effects", _scene_and_effects, ()),
+    ("Appendix B: inputs and provenance", _inputs_and_provenance, ()),
+    ("Appendix C: software", _software, ()),
 )
+
+
+def sections_for(stages) -> list[str]:
+    """The titles of the sections a run of these stages gets."""
+    return [t for t, _, need in SECTIONS if not need or any(n in stages for n in need)]
 
 
 def _check_record(record: Any, path: Path) -> None:
@@ -335,28 +544,15 @@ def write_report(run_dir: str | Path) -> tuple[Path, Path]:
     record = layout.read_record()
     _check_record(record, layout.record)
     run = _Run(layout, record, {s["stage"]: s for s in record["stages"]})
-    scene = run.scene
-    doc = _Doc(f"Run report — {scene['scene']['name']}")
-    doc.text(f"Run folder {layout.root.resolve()}; total {record['total_wall_time_s']:.2f} s; "
-             f"preset {scene['scene'].get('preset')}; seed {scene['scene']['seed']}.")
-    for title, write in SECTIONS:
-        doc.section(title)
+    doc = Document(f"Run report — {run.scene['scene']['name']}")
+    for title, write, need in SECTIONS:
+        if need and not any(n in run.stages for n in need):
+            continue  # a section about a stage this scene has not run
+        doc.section(title, appendix=title.startswith("Appendix"))
         write(doc, run)
-
-    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
-             "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #ccc;"
-             "padding:2px 6px;font-size:0.85em;text-align:left}img{max-width:100%}"
-             "figcaption{font-size:0.85em;color:#444}")
-    page = ("<!DOCTYPE html><html><head><meta charset=\"utf-8\"><title>"
-            f"{html.escape(scene['scene']['name'])}</title><style>{style}</style></head><body>"
-            + "\n".join(doc.html) + "</body></html>")
     with AtomicDir(layout.report_dir) as tmp:
-        for name, (png, svg) in doc.figures.items():
-            tmp.path(f"figure_{name}.png").write_bytes(png)
-            tmp.path(f"figure_{name}.svg").write_bytes(svg)
-        tmp.path(layout.report_html.name).write_text(page, encoding="utf-8")
-        tmp.path(layout.report_md.name).write_text("\n".join(doc.md) + "\n", encoding="utf-8")
+        doc.write(tmp.path)
     return layout.report_html, layout.report_md
 
 
-__all__ = ["SECTIONS", "write_report"]
+__all__ = ["SECTIONS", "sections_for", "write_report"]
