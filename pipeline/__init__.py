@@ -31,6 +31,14 @@ def _api():
 
 
 def __getattr__(name: str):
+    import importlib.util
+
+    # a submodule's name (``from pipeline import io``; the import system asks this first)
+    # is the import system's to load: loading the whole API for it would cost every command
+    # line half a second
+    if name.startswith("_") or (name != "compare"
+                                and importlib.util.find_spec(f"pipeline.{name}") is not None):
+        raise AttributeError(f"module 'pipeline' has no attribute {name!r}")
     api = _api()
     if name in api.__all__:
         return getattr(api, name)

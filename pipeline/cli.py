@@ -96,7 +96,7 @@ def _cmd_synth(args: argparse.Namespace) -> int:
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
-    from pipeline.imaging.markers import DetectionSettings, detect_stack
+    from pipeline.imaging.markers import DetectionSettings, detect_stack, write_markers
     from pipeline.imaging.stack import open_stack
     from pipeline.io import atomic_write
 
@@ -118,7 +118,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     if out.is_dir():
         raise InputError(f"{out}: is a folder; --out names the CSV file to write")
     with atomic_write(out, "w") as f:
-        table.to_csv(f, index=False, float_format="%.6f", lineterminator="\n")
+        write_markers(table, f)
     if stack.lossy_warning():
         print(f"warning: {stack.lossy_warning()}", file=sys.stderr)
     n = len(per_frame)

@@ -318,6 +318,12 @@ def test_the_verbs_are_importable_from_the_package_itself():
     assert {"detect_stack", "run_scene", "open_stack"} <= set(dir(pl))
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = pl.nope
+    # a submodule imported by name does not load the whole API (half a second a command)
+    code = ("import sys; from pipeline import io, errors; import pipeline.cli; "
+            "print('pipeline.api' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "False"
 
 
 def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
