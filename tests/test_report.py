@@ -14,7 +14,7 @@ from pipeline.report import figures as F
 from pipeline.report.notebook import sections_for
 from pipeline.run import run_scene
 from pipeline.scene import load_scene
-from tests.conftest import SAMPLES, scene_dict, write_toml
+from tests.conftest import SAMPLES
 from tests.report_checks import chromium_loads, open_report
 
 
@@ -55,19 +55,6 @@ def test_the_report_opens_with_its_results_then_its_figures(report, tmp_path):
     assert not re.search(r"\bnan\b", md, flags=re.I)  # nothing printed as NaN
     assert "friction-pipeline compare" in md  # the model comparison says where it lives
     chromium_loads(report / "report.html", tmp_path, ["tau_mean", "local_law"])
-
-
-def test_a_synthetic_scene_reports_its_truth(tmp_path):
-    scene = write_toml(tmp_path / "tiny.toml", scene_dict(
-        scene={"effects": ["read_noise"]}, camera={"width_px": 220, "height_px": 200},
-        synth={"n_frames": 14}))
-    run_scene(load_scene(scene), tmp_path / "r")
-    page = open_report(tmp_path / "r" / "report" / "report.html")
-    with np.load(tmp_path / "r" / "synth" / "truth.npz") as t:
-        tau = float(t["friction_force_N"]) / (np.pi * float(t["contact_radius_m"]) ** 2)
-    assert _number(page.summary["truth"][1]) == pytest.approx(tau / 1e6, rel=1e-3)
-    assert {"forces", "stress", "profiles"} <= set(page.figures)
-    chromium_loads(tmp_path / "r" / "report" / "report.html", tmp_path, ["tau_mean", "truth"])
 
 
 def test_a_contact_scene_reports_the_model_and_nothing_else(tmp_path):

@@ -54,6 +54,16 @@ def test_run_json_records_everything(tmp_path, scene_file):
 
     for f in sorted((tmp_path / "run").rglob("*.json")):
         json.loads(f.read_text(), parse_constant=no_constants)
+    # the report of a synthetic scene states its truth beside the measurement
+    from tests.report_checks import chromium_loads, open_report
+    from tests.test_report import _number
+
+    page = open_report(tmp_path / "run" / "report" / "report.html")
+    with np.load(tmp_path / "run" / "synth" / "truth.npz") as t:
+        tau = float(t["friction_force_N"]) / (np.pi * float(t["contact_radius_m"]) ** 2)
+    assert _number(page.summary["truth"][1]) == pytest.approx(tau / 1e6, rel=1e-3)
+    assert {"forces", "stress", "profiles"} <= set(page.figures)
+    chromium_loads(tmp_path / "run" / "report" / "report.html", tmp_path, ["tau_mean", "truth"])
 
 
 def test_json_outputs_write_null_for_what_is_not_estimated():
@@ -84,27 +94,28 @@ def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     # a comment or description does not matter; a physical value does
     scene_file.write_text(scene_file.read_text().replace("name = \"tiny\"",
                                                          "name = \"tiny\"\n# note"))
-    assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is True
+    assert run_scene(load_scene(scene_file), out, report=False).stages[0]["cached"] is True
     # a detection setting reruns detection, not the synthesis; the displacement stage is
     # keyed by the *content* of the markers it reads, which a slightly higher threshold
     # leaves unchanged here, so it stays cached
     scene_file.write_text(scene_file.read_text() + "\n[detection]\nthreshold_snr = 6.0\n")
-    rec = run_scene(load_scene(scene_file), out)
+    rec = run_scene(load_scene(scene_file), out, report=False)
     assert [st["cached"] for st in rec.stages] == [True, False, True, True, True]
     # an inversion setting reruns the inversion only
     scene_file.write_text(scene_file.read_text() + "\n[inversion]\nmargin_m = 50e-6\n")
-    rec = run_scene(load_scene(scene_file), out)
+    rec = run_scene(load_scene(scene_file), out, report=False)
     # (this tiny field lies inside the contact: the margin leaves stress.npz unchanged, so the
     # friction stage, keyed by content, stays cached)
     assert [st["cached"] for st in rec.stages] == [True, True, True, False, True]
     scene_file.write_text(scene_file.read_text().replace("normal_force_N = 1.4",
                                                          "normal_force_N = 1.5"))
-    assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is False
+    assert run_scene(load_scene(scene_file), out, report=False).stages[0]["cached"] is False
     # a damaged output is detected and recomputed
     stack.write_bytes(b"damaged")
-    assert run_scene(load_scene(scene_file), out).stages[0]["cached"] is False
+    assert run_scene(load_scene(scene_file), out, report=False).stages[0]["cached"] is False
     assert stack.stat().st_size > 1000
-    assert run_scene(load_scene(scene_file), out, force=True).stages[0]["cached"] is False
+    rec = run_scene(load_scene(scene_file), out, force=True, report=False)
+    assert rec.stages[0]["cached"] is False
 
 
 def test_stage_summaries_are_typed_and_a_stale_one_reruns_its_stage(tmp_path, scene_file):
@@ -336,9 +347,11 @@ def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
     t = load_npz(SAMPLES / "smooth_uniform" / "truth.npz")
     rng = np.random.default_rng(0)
     noise = 1e-6
-    fld = DisplacementField(t["x_m"], t["y_m"], t["ux_m"] + rng.normal(0, noise, (256, 256)),
-                            t["uy_m"] + rng.normal(0, noise, (256, 256)),
-                            np.full((256, 256), noise), np.ones((256, 256), np.int64))
+    sub = np.s_[::2, ::2]  # 40 µm cells: the command, not the inversion's accuracy, is tested
+    fld = DisplacementField(t["x_m"][::2], t["y_m"][::2],
+                            t["ux_m"][sub] + rng.normal(0, noise, (128, 128)),
+                            t["uy_m"][sub] + rng.normal(0, noise, (128, 128)),
+                            np.full((128, 128), noise), np.ones((128, 128), np.int64))
     fld.save(tmp_path / "d.npz")
     scene = SAMPLES / "smooth_uniform.toml"
     out = tmp_path / "inv"
@@ -346,7 +359,7 @@ def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
                  "--force-log", str(SAMPLES / "smooth_uniform" / "force_log.csv"),
                  "--out", str(out)]) == 0
     s = load_npz(out / "stress.npz")
-    assert s["shear_x_Pa"].shape == (128, 128) and (out / "inversion.json").is_file()
+    assert s["shear_x_Pa"].shape == (64, 64) and (out / "inversion.json").is_file()
     # the maps load with their record (λ, the laws, the warnings) from inversion.json
     from pipeline.errors import InputError
     from pipeline.inversion import StressMap
@@ -360,13 +373,13 @@ def test_invert_command_and_its_bad_inputs(tmp_path, capsys):
     with pytest.raises(InputError, match="inversion.json: not readable JSON"):
         StressMap.load(out / "stress.npz")
     d = dict(load_npz(tmp_path / "d.npz"))
-    d["ux_m"] = np.full((256, 256), np.nan)
+    d["ux_m"] = np.full((128, 128), np.nan)
     save_npz(tmp_path / "nan.npz", d)
     capsys.readouterr()
     assert main(["invert", str(scene), "--displacement", str(tmp_path / "nan.npz"),
                  "--out", str(tmp_path / "bad")]) == 2
     err = capsys.readouterr().err
-    assert "ux_m is not finite in 65536 cells that hold data" in err and err.count("\n") == 1
+    assert "ux_m is not finite in 16384 cells that hold data" in err and err.count("\n") == 1
     assert not (tmp_path / "bad" / "stress.npz").exists()
     assert main(["invert", str(scene), "--displacement", str(tmp_path / "none.npz"),
                  "--out", str(tmp_path / "bad")]) == 2

@@ -38,6 +38,13 @@ from scipy.sparse import bmat
 Load = Callable[[NDArray, NDArray], NDArray]  # (X, Y) reference position ↦ traction, Pa
 
 
+#: Peak memory a tetrahedron of :class:`LargeStrainBlock` costs (bases, the tangent's
+#: assembly, the linear solver over Newton's steps): 67 kB at 1.5k tetrahedra, 108 kB at 3.0k
+#: (SuperLU's fill-in), 80 kB at 9.7k (multigrid), above the ~80 MB the imports take; measured
+#: on 2026-12-20 from the peak resident size of one build and four-step solve.
+BYTES_PER_TET = 100e3
+
+
 class ConvergenceError(RuntimeError):
     """The large-strain solve did not converge: ``reached`` is the load fraction (0–1) of the
     last converged step."""
@@ -292,16 +299,38 @@ class LargeStrainBlock:
         The mesh (as :class:`~pipeline.mechanics.layer.LayerModel`).
     method
         The linear solver (:func:`~pipeline.mechanics.solvers.saddle_solver`).
+    max_memory
+        Memory budget (bytes or a size such as ``"8GB"``; default half the machine's): a mesh
+        estimated over it (:data:`BYTES_PER_TET` a tetrahedron) is refused before it is built.
+
+    Raises
+    ------
+    InputError
+        The mesh's estimated memory exceeds the budget (the estimate, the mesh's size and
+        the cell that sets it named).
     """
 
     def __init__(self, block, fine_cell_m: float, fine_extent_m: float,
-                 growth: float = 1.5, method: str = "auto") -> None:
+                 growth: float = 1.5, method: str = "auto",
+                 max_memory: str | float | None = None) -> None:
         from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
 
-        from pipeline.mechanics.layer import block_axes
+        from pipeline.budget import budget_bytes, check
+        from pipeline.mechanics.layer import (
+            MeshSize,
+            _mesh_driver,
+            block_axes,
+            mesh_memory_estimate,
+        )
 
         self.block = block
+        self.fine_cell_m, self.fine_extent_m = fine_cell_m, fine_extent_m
         x, y, z = block_axes(block, fine_cell_m, fine_extent_m, growth)
+        # refused before anything is allocated, with the estimate (the mesh spans the full
+        # length: x mirrored)
+        self.size = MeshSize.of_axes(2 * x.size - 1, y.size, z.size)
+        check([mesh_memory_estimate(self.size, BYTES_PER_TET, _mesh_driver(self))],
+              budget_bytes(max_memory), "the large-strain block")
         self.top_z_m = float(z[-1])
         self.mesh = MeshTet.init_tensor(np.concatenate([-x[:0:-1], x]), y, z)
         self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)

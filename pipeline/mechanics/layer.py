@@ -108,6 +108,50 @@ def block_axes(block: Block, fine_cell_m: float, fine_extent_m: float, growth: f
     return x, y, z
 
 
+@dataclass(frozen=True)
+class MeshSize:
+    """The size of a block's tensor tetrahedral mesh, counted from its axes before it is
+    built: nodes, tetrahedra (6 a hexahedron, as ``MeshTet.init_tensor`` splits them), and
+    the Taylor–Hood unknowns (P2 displacement on nodes and edges, P1 pressure on nodes)."""
+
+    nodes: int
+    tets: int
+    dofs: int
+
+    @classmethod
+    def of_axes(cls, nx: int, ny: int, nz: int) -> MeshSize:
+        hexes = (nx - 1) * (ny - 1) * (nz - 1)
+        edges = ((nx - 1) * ny * nz + nx * (ny - 1) * nz + nx * ny * (nz - 1)  # axis-aligned
+                 + (nx - 1) * (ny - 1) * nz + (nx - 1) * ny * (nz - 1)
+                 + nx * (ny - 1) * (nz - 1)  # a diagonal on every face
+                 + hexes)  # and one through every hexahedron
+        nodes = nx * ny * nz
+        return cls(nodes=nodes, tets=6 * hexes, dofs=3 * (nodes + edges) + nodes)
+
+
+def mesh_memory_estimate(size: MeshSize, bytes_per_tet: float, what: str):
+    """The peak memory of building and solving a mesh of ``size``
+    (:class:`~pipeline.budget.Estimate`), from the bytes a tetrahedron costs (measured)."""
+    from pipeline.budget import Estimate
+
+    return Estimate("finite-element", bytes_per_tet * size.tets,
+                    f"{what} ({size.tets} tetrahedra, {size.dofs} unknowns)")
+
+
+#: Peak memory a tetrahedron of :class:`LayerModel` costs (the P2 basis at quadrature order 4,
+#: the assembly's local matrices, the factorisation or the multigrid hierarchy): 68 kB at 1.5k
+#: tetrahedra (SuperLU), 54 kB at 8.7k (multigrid), above the ~80 MB the imports take; measured
+#: on 2026-12-20 from the peak resident size of one build and solve (within 2× is all a guard
+#: against a unit typo needs).
+LINEAR_BYTES_PER_TET = 64e3
+
+
+def _mesh_driver(model) -> str:
+    b = model.block
+    return (f"fine_cell_m = {model.fine_cell_m:g} m over {model.fine_extent_m:g} m of a "
+            f"{1e3 * b.length_m:g} × {1e3 * b.width_m:g} × {1e3 * b.thickness_m:g} mm block")
+
+
 def _continued(nodes: NDArray, extent_m: float, growth: float) -> NDArray[np.float64]:
     """``nodes`` continued to ``extent_m`` with cells growing by ``growth`` (unchanged when the
     extent is already reached)."""
@@ -166,6 +210,10 @@ class LayerModel:
         can be differenced against, so the discretisation error under the load cancels.
     solver
         ``auto``, ``direct`` or ``amg`` (:func:`pipeline.mechanics.solvers.saddle_solver`).
+    max_memory
+        Memory budget (bytes or a size such as ``"8GB"``; default half the machine's): a mesh
+        estimated over it (:data:`LINEAR_BYTES_PER_TET` a tetrahedron) is refused (an
+        InputError naming the estimate) before it is built.
     """
 
     block: Block
@@ -174,14 +222,22 @@ class LayerModel:
     growth: float = 1.5
     extend: float = 1.0
     solver: str = "auto"
+    max_memory: str | float | None = field(default=None, repr=False)
     _cache: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
 
+        from pipeline.budget import budget_bytes, check
+
         b = self.block
         t0 = time.perf_counter()
         x, y, z = block_axes(b, self.fine_cell_m, self.fine_extent_m, self.growth, self.extend)
+        # refused before anything is allocated: a cell in µm where mm was meant is 10⁹ times
+        # the tetrahedra
+        check([mesh_memory_estimate(MeshSize.of_axes(x.size, y.size, z.size),
+                                    LINEAR_BYTES_PER_TET, _mesh_driver(self))],
+              budget_bytes(self.max_memory), "the linear block model")
         self.top_z_m = float(z[-1])
         self.mesh = MeshTet.init_tensor(x, y, z)
         self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)

@@ -174,3 +174,25 @@ def test_the_response_s_even_part_is_second_order_in_the_load():
     np.testing.assert_allclose(odd2[0], 2 * odd1[0], rtol=0.01)
     ratio = np.abs(even2).max() / np.abs(odd2[0]).max()
     assert 1e-4 < ratio < 0.1
+
+
+def test_a_mesh_over_the_memory_budget_is_refused_before_it_is_built():
+    import time
+
+    from pipeline.errors import InputError
+    from pipeline.mechanics.hyperelastic import LargeStrainBlock
+    from pipeline.mechanics.layer import Block, LayerModel
+
+    b = Block(8e-3, 6e-3, 3e-3, 2.4e6, 0.5)
+    m = LargeStrainBlock(b, 1.0e-3, 1.5e-3)
+    # the size counted from the axes is the built mesh's own
+    assert (m.size.nodes, m.size.tets) == (m.mesh.p.shape[1], m.mesh.t.shape[1])
+    assert m.size.dofs == m.basis_u.N + m.basis_p.N
+    # a cell in µm where mm was meant: refused at once, naming the cell and the estimate
+    t0 = time.perf_counter()
+    with pytest.raises(InputError, match=r"fine_cell_m = 1e-06 m over .* block \(\d+ "
+                                         r"tetrahedra, \d+ unknowns\) needs ~\S+ [TGP]?B"):
+        LargeStrainBlock(b, 1e-6, 1.5e-3)
+    with pytest.raises(InputError, match="over the memory budget of 1 MB"):
+        LayerModel(b, 1e-3, 1.5e-3, max_memory="1MB")
+    assert time.perf_counter() - t0 < 5
