@@ -407,6 +407,16 @@ def _model_versus_experiment(doc: _Doc, run: _Run) -> None:
              "in a report of its own (data_samples/compare_samples.toml is an example).")
 
 
+def _pair(v: float, sd: float | None, unit: str, factor: float) -> tuple[str, str]:
+    """A value and its uncertainty as two cells, to the same decimals ("0.400 MPa",
+    "0.013 MPa")."""
+    text = pm(v, sd, unit, factor)
+    if " ± " not in text:
+        return text, "—"
+    value_, rest = text.split(" ± ")
+    return f"{value_} {unit}".strip(), rest
+
+
 def _cost_rows(run: _Run) -> list[list]:
     """(stage, state, wall time, number, value, uncertainty, how it is estimated) rows."""
     rows = []
@@ -435,17 +445,16 @@ def _cost_rows(run: _Run) -> list[list]:
                 "1 when the σ are right (discrepancy principle)")
             law = s.get("shear_pressure_law")
             if law:
-                row("τ0 of the local law", pm(law["tau0_Pa"], None, "MPa", 1e-6),
-                    pm(law["tau0_sd_Pa"], None, "MPa", 1e-6),
+                row("τ0 of the local law", *_pair(law["tau0_Pa"], law["tau0_sd_Pa"], "MPa",
+                                                  1e-6),
                     f"the {law.get('covariance_source', 'posterior')} covariance of the maps")
         elif name == "friction":
-            row("τ̄ = F_T/A", pm(s["tau_mean_Pa"], None, "MPa", 1e-6),
-                pm(s["tau_mean_sd_Pa"], None, "MPa", 1e-6),
+            row("τ̄ = F_T/A", *_pair(s["tau_mean_Pa"], s["tau_mean_sd_Pa"], "MPa", 1e-6),
                 "the force's spread and calibration and the area's error, combined")
         elif name == "contact":
             err = s.get("error_estimate") or {}
-            row("τ_v", pm(s["tau_v_Pa"], None, "MPa", 1e-6),
-                pm(err.get("tau_v_Pa"), None, "MPa", 1e-6), str(err.get("method", "")))
+            row("τ_v", *_pair(s["tau_v_Pa"], err.get("tau_v_Pa"), "MPa", 1e-6),
+                str(err.get("method", "")))
     return rows
 
 
