@@ -170,3 +170,25 @@ def test_the_shipped_sweep_is_valid_and_names_physical_quantities():
     assert all("base_plane_contact" in p.data["scene"]["effects"] for p in points)
     assert [axis_label(k)[0] for k in points[0].values] == ["particle density (µm⁻²)", "seed"]
     assert outputs == ("tau_v_Pa", "contact_fraction", "converged")
+
+
+def test_the_sweep_report_reads_text_parameters_failures_and_warnings(tmp_path):
+    """A preset swept by name, a failed point and a point's warning: all in the report."""
+    from pipeline.report.parameter_sweep import write_sweep_report
+    from tests.report_checks import open_report
+
+    t = pd.DataFrame({"id": list("abcd"), "scene.preset": ["draft", "standard"] * 2,
+                      "surface.density_per_m2": [1e13, 1e13, 2e13, 2e13],
+                      "tau_v_Pa": [1e4, 1.1e4, 2e4, np.nan],
+                      "status": ["ok", "ok", "ok", "failed"], "error": ["", "", "", "boom"],
+                      "wall_time_s": [1.0, 2.0, 3.0, 4.0], "cached": [False] * 4,
+                      "warnings": ["", "contact: too coarse", "", ""]})
+    write_sweep_report(t, ["scene.preset", "surface.density_per_m2"], ["tau_v_Pa"], "mix",
+                       lambda n: tmp_path / n)
+    page = open_report(tmp_path / "report.html")
+    assert page.summary["points"][1] == "3 of 4 ok"
+    assert page.summary["param:scene.preset"][1] == "draft, standard"
+    assert page.summary["param:surface.density_per_m2"][1] == "10 to 20 µm⁻²"
+    md = (tmp_path / "report.md").read_text(encoding="utf-8")
+    assert "point d failed: boom" in md and "1 of 3 points: contact: too coarse" in md
+    assert set(page.figures) == {"sweep"}

@@ -29,10 +29,20 @@ def sd_column(output: str, columns) -> str | None:
     return None
 
 
+def _scaled(v: pd.Series, factor: float) -> pd.Series:
+    """A numeric column in display units; any other (a preset's name) as text, plotted as
+    categories."""
+    if pd.api.types.is_numeric_dtype(v) and not pd.api.types.is_bool_dtype(v):
+        return v * factor
+    return v.astype(str)
+
+
 def _range(key: str, v: pd.Series) -> str:
     if pd.api.types.is_bool_dtype(v) or set(v.dropna().unique()) <= {True, False}:
         n = int(v.fillna(False).astype(bool).sum())
         return f"true at {n} of {len(v)} points"
+    if not pd.api.types.is_numeric_dtype(v):
+        return ", ".join(str(x) for x in dict.fromkeys(v.dropna()))
     v = pd.to_numeric(v, errors="coerce").dropna()
     if v.empty:
         return "—"
@@ -72,19 +82,21 @@ def sweep_figure(table: pd.DataFrame, params: list[str], outputs: list[str], nam
                 qname, qunit, fq = quantity(q, pd.to_numeric(ok[q], errors="coerce"))
                 for qv, g in ok.groupby(q):
                     g = g.sort_values(p)
-                    ax.errorbar(g[p] * fx, g[o] * fy, marker="o", capsize=3,
+                    qtext = (number(float(qv) * fq) if isinstance(qv, int | float | np.number)
+                             else str(qv))
+                    ax.errorbar(_scaled(g[p], fx), g[o] * fy, marker="o", capsize=3,
                                 yerr=None if sd is None else 2 * g[sd] * fy,
-                                label=f"{qname} = {number(float(qv) * fq)} {qunit}".strip())
+                                label=f"{qname} = {qtext} {qunit}".strip())
                 ax.legend(fontsize=7)
             elif not others:
                 g = ok.sort_values(p)
-                ax.errorbar(g[p] * fx, g[o] * fy, marker="o", capsize=3,
+                ax.errorbar(_scaled(g[p], fx), g[o] * fy, marker="o", capsize=3,
                             yerr=None if sd is None else 2 * g[sd] * fy)
             else:
                 g = ok.groupby(p)[o]
                 m, s = g.mean(), g.std()
-                ax.errorbar(m.index * fx, m.values * fy, yerr=s.fillna(0).values * fy,
-                            marker="o", capsize=3)
+                ax.errorbar(_scaled(pd.Series(m.index), fx), m.values * fy,
+                            yerr=s.fillna(0).values * fy, marker="o", capsize=3)
                 ax.set_title("mean ± sd over the other parameters", fontsize=8)
             ax.set_xlabel(xlab)
             ax.set_ylabel(ylab)
