@@ -228,3 +228,26 @@ def test_a_marker_table_describes_itself_and_is_checked_on_the_way_in(tmp_path):
         with pytest.raises(InputError, match="bad.csv") as e:
             read_markers(tmp_path / "bad.csv")
         assert needle in str(e.value)
+
+
+def test_the_marker_csv_is_written_as_before_integers_as_integers():
+    """write_markers (NumPy's formatting) writes the bytes pandas' float_format did: run
+    folders' content-keyed caches hold across the change; frames stay whole numbers."""
+    import io
+
+    import pandas as pd
+
+    from pipeline.imaging.markers import write_markers
+
+    rng = np.random.default_rng(3)
+    t = pd.DataFrame({"frame": np.repeat(np.arange(3), 4).astype(np.int64),
+                      "x_px": rng.uniform(0, 1000, 12), "y_px": rng.uniform(0, 1000, 12),
+                      "sigma_px": rng.uniform(0.01, 0.1, 12)})
+    ours = io.StringIO()
+    write_markers(t, ours)
+    theirs = t.to_csv(index=False, float_format="%.6f", lineterminator="\n")
+    assert ours.getvalue() == theirs
+    assert ours.getvalue().splitlines()[1].split(",")[0] == "0"
+    empty = io.StringIO()
+    write_markers(t.iloc[:0], empty)
+    assert empty.getvalue() == "frame,x_px,y_px,sigma_px\n"
