@@ -192,3 +192,8 @@ def test_the_sweep_report_reads_text_parameters_failures_and_warnings(tmp_path):
     md = (tmp_path / "report.md").read_text(encoding="utf-8")
     assert "point d failed: boom" in md and "1 of 3 points: contact: too coarse" in md
     assert set(page.figures) == {"sweep"}
+    # a seed of 0 and 1 is a parameter, not a flag (0 == False in Python)
+    from pipeline.report.parameter_sweep import _range
+
+    assert _range("scene.seed", pd.Series([0, 1, 0])) == "0 to 1"
+    assert _range("converged", pd.Series([True, False, True])) == "true at 2 of 3 points"

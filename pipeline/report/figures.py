@@ -46,18 +46,13 @@ def _plain_map(fig, ax, data: NDArray, ext: list[float], title: str, unit: str, 
 
 
 def _outline(ax, outline) -> None:
-    """The contact's edge: ``(x_m, y_m, mask)`` on a grid, or a circle ``(x0, y0, a)``."""
+    """The contact's edge, ``(x_m, y_m, mask)``: the contact cells of the traction grid."""
     if outline is None:
         return
-    if len(outline) == 3 and np.ndim(outline[2]) == 2:
-        x_m, y_m, mask = outline
-        if mask.any():
-            ax.contour(1e3 * x_m, 1e3 * y_m, mask.astype(float), [0.5], colors="k",
-                       linewidths=0.7)
-        return
-    x0, y0, a = outline
-    t = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(1e3 * (x0 + a * np.cos(t)), 1e3 * (y0 + a * np.sin(t)), "k-", lw=0.7)
+    x_m, y_m, mask = outline
+    if mask.any():
+        ax.contour(1e3 * x_m, 1e3 * y_m, mask.astype(float), [0.5], colors="k",
+                   linewidths=0.7)
 
 
 def _axes_mm(ax, first: bool) -> None:
@@ -109,7 +104,7 @@ def displacement_maps(x_m, y_m, ux_m, uy_m, sigma_m, outline=None, tracks=None):
     standard error; cells without data grey.
 
     ``tracks`` is ``(x_m, y_m, ux_m, uy_m)`` of each marker track (its mean position and
-    steady displacement), ``outline`` the contact (see :func:`stress_maps`).
+    steady displacement), ``outline`` the contact's cells ``(x_m, y_m, mask)``.
     """
     fig, ax = plt.subplots(2, 2, figsize=(11, 9), constrained_layout=True)
     ext = _extent_mm(x_m, y_m)

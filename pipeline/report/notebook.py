@@ -26,8 +26,6 @@ from pipeline.layout import RunLayout
 from pipeline.report.document import Document
 from pipeline.report.units import number, pm, value
 
-_Doc = Document  # the sections' first argument
-
 
 def _json(path: Path) -> dict | None:
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None
@@ -103,8 +101,8 @@ class _Run:
         return self._once("truth", load)
 
     def outline(self):
-        """The contact's outline for the maps: the stress map's contact cells, else the
-        contact radius about the apex."""
+        """The contact's outline for the maps: the stress map's contact cells (None when
+        the inversion did not run)."""
         st = self.stress()
         if st is not None:
             return (st.x_m, st.y_m, st.contact_mask)
@@ -186,7 +184,7 @@ def _warnings(run: _Run) -> list[str]:
     return out
 
 
-def _summary(doc: _Doc, run: _Run) -> None:
+def _summary(doc: Document, run: _Run) -> None:
     doc.summary(_summary_rows(run))
     for w in _warnings(run):
         doc.warning(w)
@@ -207,7 +205,7 @@ CHECKS = {"hertz_m2": "Hertz contact area at the measured load",
           "shear_map_tau_Pa": "mean shear of the shear map over its contact"}
 
 
-def _forces(doc: _Doc, run: _Run) -> None:
+def _forces(doc: Document, run: _Run) -> None:
     from pipeline.forcelog import read_force_log
     from pipeline.report import figures as F
 
@@ -239,7 +237,7 @@ def _forces(doc: _Doc, run: _Run) -> None:
                    for k, v in fr["checks"].items()])
 
 
-def _stress_maps(doc: _Doc, run: _Run) -> None:
+def _stress_maps(doc: Document, run: _Run) -> None:
     from pipeline.report import figures as F
 
     st, inv = run.stress(), run.raw("invert")
@@ -290,7 +288,7 @@ def _stress_maps(doc: _Doc, run: _Run) -> None:
     doc.table(["inversion", "value"], rows)
 
 
-def _local_friction_law(doc: _Doc, run: _Run) -> None:
+def _local_friction_law(doc: Document, run: _Run) -> None:
     from pipeline.report import figures as F
 
     law = run.raw("invert").get("shear_pressure_law")
@@ -317,7 +315,7 @@ def _local_friction_law(doc: _Doc, run: _Run) -> None:
                  "not told apart by one contact.")
 
 
-def _displacement_field(doc: _Doc, run: _Run) -> None:
+def _displacement_field(doc: Document, run: _Run) -> None:
     import pandas as pd
 
     from pipeline.report import figures as F
@@ -353,7 +351,7 @@ def _displacement_field(doc: _Doc, run: _Run) -> None:
     doc.table(["displacement field", "value"], rows)
 
 
-def _detection(doc: _Doc, run: _Run) -> None:
+def _detection(doc: Document, run: _Run) -> None:
     from pipeline.imaging.markers import read_markers
     from pipeline.imaging.stack import open_stack
     from pipeline.report import figures as F
@@ -381,7 +379,7 @@ def _detection(doc: _Doc, run: _Run) -> None:
                    "Frame 0 with its detected dots; the localisation sd of every dot.")
 
 
-def _contact_model(doc: _Doc, run: _Run) -> None:
+def _contact_model(doc: Document, run: _Run) -> None:
     from pipeline.contact.model import ContactMaps
     from pipeline.report import figures as F
 
@@ -400,7 +398,7 @@ def _contact_model(doc: _Doc, run: _Run) -> None:
                for k, v in _kv(c, skip=("material", "surface", "warnings"))])
 
 
-def _model_versus_experiment(doc: _Doc, run: _Run) -> None:
+def _model_versus_experiment(doc: Document, run: _Run) -> None:
     doc.text("A comparison spans runs (a smooth lens and lenses with particles), so it is not "
              "part of one run: `friction-pipeline compare COMPARISON.toml --out DIR` sets "
              "τ = τ_a + τ_v from the contact model beside the runs' τ̄ and their slopes dτ/dφ, "
@@ -458,12 +456,12 @@ def _cost_rows(run: _Run) -> list[list]:
     return rows
 
 
-def _cost_and_error(doc: _Doc, run: _Run) -> None:
+def _cost_and_error(doc: Document, run: _Run) -> None:
     doc.table(["stage", "state", "wall time (s)", "number", "value", "uncertainty",
                "how the uncertainty is estimated"], _cost_rows(run))
 
 
-def _scene_and_effects(doc: _Doc, run: _Run) -> None:
+def _scene_and_effects(doc: Document, run: _Run) -> None:
     for name, sect in run.scene.items():
         if name == "material" and "contact" not in run.stages:
             continue  # only the contact model reads [material]
@@ -475,7 +473,7 @@ def _scene_and_effects(doc: _Doc, run: _Run) -> None:
                for e in run.record["effects"]] or [["(none)", "", ""]])
 
 
-def _inputs_and_provenance(doc: _Doc, run: _Run) -> None:
+def _inputs_and_provenance(doc: Document, run: _Run) -> None:
     doc.table(["input", "sha256"], [[k, v] for k, v in run.record["inputs"].items()])
     rows = []
     for st in run.record["stages"]:
@@ -485,13 +483,13 @@ def _inputs_and_provenance(doc: _Doc, run: _Run) -> None:
     doc.table(["output", "sha256"], rows)
 
 
-def _software(doc: _Doc, run: _Run) -> None:
+def _software(doc: Document, run: _Run) -> None:
     doc.table(["package", "version"], [[k, v] for k, v in run.record["versions"].items()])
     doc.table(["platform", "value"], [[k, v] for k, v in run.record["platform"].items()])
 
 
 #: The report's sections in order: (title, function, the stages it needs — any of them).
-SECTIONS: tuple[tuple[str, Callable[[_Doc, _Run], None], tuple[str, ...]], ...] = (
+SECTIONS: tuple[tuple[str, Callable[[Document, _Run], None], tuple[str, ...]], ...] = (
     ("Summary", _summary, ()),
     ("Forces and steady sliding", _forces, ("friction",)),
     ("Stress maps", _stress_maps, ("invert",)),

@@ -38,7 +38,9 @@ def _scaled(v: pd.Series, factor: float) -> pd.Series:
 
 
 def _range(key: str, v: pd.Series) -> str:
-    if pd.api.types.is_bool_dtype(v) or set(v.dropna().unique()) <= {True, False}:
+    # a flag (True/False, NaN for failed points), not a parameter valued 0 and 1 (0 == False)
+    if pd.api.types.is_bool_dtype(v) or (len(v.dropna()) and all(
+            isinstance(x, bool | np.bool_) for x in v.dropna())):
         n = int(v.fillna(False).astype(bool).sum())
         return f"true at {n} of {len(v)} points"
     if not pd.api.types.is_numeric_dtype(v):
