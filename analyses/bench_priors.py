@@ -3,7 +3,9 @@
 The pipeline measures the displacement only where markers pass: along tracks one pitch apart
 (400 µm for the samples), 7–8 % of the 20 µm cells.  Here each sample's truth (256² × 20 µm) is
 kept on tracks 30 µm wide, a pitch apart and turned by 0.05 rad like the samples' lattice, with
-white noise, and inverted at ``standard`` with each prior.  Metrics, over the Hertz contact:
+white noise, and inverted at ``standard`` with each prior (the smooth one with each trend inside
+the contact: mean, gradient and pressure — the default —, mean and gradient, none).  Metrics,
+over the Hertz contact:
 
 - ripple: mean τ on the tracks (within 40 µm) minus between them (> 150 µm), over r < 0.7a,
   relative to the median τ there — stripes the maps should not have;
@@ -30,7 +32,11 @@ from pipeline.inversion import invert_displacement
 from pipeline.io import load_npz
 
 PITCH, TILT, HALF_WIDTH = 400e-6, 0.05, 15e-6
-PRIORS = (("identity", None), ("smooth", 100e-6), ("smooth", 200e-6))
+# (prior, ℓ, trend): the smooth prior with its trend (mean, gradient and pressure: the default),
+# a linear one, and zero-mean
+PRIORS = (("identity", None, "none"), ("smooth", 100e-6, "pressure"),
+          ("smooth", 100e-6, "linear"), ("smooth", 100e-6, "none"),
+          ("smooth", 200e-6, "pressure"))
 
 
 def across(X, Y):
@@ -74,13 +80,14 @@ def main() -> None:
             rng = np.random.default_rng(7)
             ux = np.where(keep, t["ux_m"] + rng.normal(0, noise, X.shape), np.nan)
             uy = np.where(keep, t["uy_m"] + rng.normal(0, noise, X.shape), np.nan)
-            for prior, ell in PRIORS:
+            for prior, ell, trend in PRIORS:
                 t0 = time.perf_counter()
                 st = invert_displacement(t["x_m"], t["y_m"], ux, uy, np.full(X.shape, noise),
                                          contact_radius_m=a, prior=prior,
-                                         correlation_length_m=ell, **LENS)
+                                         correlation_length_m=ell, trend=trend, **LENS)
                 row = {"sample": sample, "noise_um": noise * 1e6, "prior": prior,
                        "correlation_length_um": None if ell is None else ell * 1e6,
+                       "trend": trend,
                        "time_s": time.perf_counter() - t0,
                        "iterations": st.info["iterations"]} | measure(st, t, a, F, edge)
                 rows.append(row)
@@ -93,7 +100,8 @@ def main() -> None:
           "| time (s) |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         name = r["prior"] + ("" if r["correlation_length_um"] is None
-                             else f" ℓ = {r['correlation_length_um']:.0f} µm")
+                             else f" ℓ = {r['correlation_length_um']:.0f} µm, "
+                             f"trend {r['trend']}")
         e = "–" if r["edge_um"] is None else f"{r['edge_um']:.0f}"
         print(f"| {r['sample']} | {r['noise_um']:g} µm | {name} | {100 * r['ripple']:+.1f} % "
               f"| {r['L2']:.3f} | {100 * r['force']:+.2f} % | {e} | "

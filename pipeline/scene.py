@@ -280,6 +280,12 @@ class InversionSettings:
         "the smooth prior's correlation length (the finest detail the maps resolve inside the "
         "contact); default: a quarter of the marker pitch (tracks lie a pitch apart)",
         positive, "m", default=None)
+    trend: str = spec(
+        "the smooth prior's unpenalised part inside the contact, measured by least squares "
+        "(not shrunk toward zero where the data are sparse): 'pressure', the mean shear, its "
+        "gradient and a term proportional to the lens's pressure (both hypotheses of the "
+        "friction law, favouring neither), 'linear', the mean and gradient, or 'none', a "
+        "zero-mean prior", one_of("pressure", "linear", "none"), default="pressure")
 
 
 @dataclass(frozen=True)

@@ -180,7 +180,9 @@ def test_free_offset_absorbs_a_constant(uniform):
     ux, uy, sig = _noisy(uniform, 1e-6, seed=2)
     a = _invert(uniform, ux, uy, sig)
     b = _invert(uniform, ux + 37e-6, uy - 12e-6, sig)
-    np.testing.assert_allclose(b.shear_x_Pa, a.shear_x_Pa, atol=1e-6 * 4e5)
+    # equal to the λ root's tolerance (1e-4 in ln λ moves the map by ~1e-6 of τ); an offset
+    # not absorbed moves it by tens of per cent
+    np.testing.assert_allclose(b.shear_x_Pa, a.shear_x_Pa, atol=1e-5 * 4e5)
     np.testing.assert_allclose(np.subtract(b.info["rigid_offset_m"], a.info["rigid_offset_m"]),
                                [37e-6, -12e-6], atol=1e-10)
 

@@ -52,7 +52,7 @@ def test_smooth_prior_is_a_normalised_gaussian_restricted_to_the_contact():
     for k in (1, 2, 3, 5):
         j = int(np.argmin(np.hypot(xs - xs[i] - k * CELL, ys - ys[i])))
         assert C[i, j] == pytest.approx(np.exp(-(k * CELL) ** 2 / (2 * 60e-6**2)), abs=0.02)
-    assert pr.to_dict() == {"prior": "smooth", "correlation_length_m": 60e-6}
+    assert pr.to_dict() == {"prior": "smooth", "correlation_length_m": 60e-6, "trend": "linear"}
 
 
 def test_make_prior_names_and_refusals():
@@ -98,7 +98,7 @@ def test_posterior_in_standard_form_matches_the_dense_oracle():
     G = L @ S2  # the functionals on the coefficients
     exact = G @ Cz @ G.T
     short = solve(2 * n // 5, lam / full.s_max**2)  # the full solve's λ, on a short basis
-    C, ok = quadratic_forms(lambda z: H @ z, short.lam, G, rtol=1e-10,
+    C, _, ok = quadratic_forms(lambda z: H @ z, short.lam, G, rtol=1e-10,
                             precondition=short.preconditioner())
     exact_short = G @ np.linalg.inv(H + short.lam * np.eye(2 * n)) @ G.T
     assert ok
@@ -107,7 +107,7 @@ def test_posterior_in_standard_form_matches_the_dense_oracle():
     assert np.all(upper >= np.diag(exact_short) * (1 - 1e-9))
     assert upper[1] > 1.5 * exact_short[1, 1]  # the truncated basis alone is far off
     # plain CG creeps up to it from below (a lower bound at every step)
-    C0, _ = quadratic_forms(lambda z: H @ z, lam, G, rtol=1e-6)
+    C0, _, _ = quadratic_forms(lambda z: H @ z, lam, G, rtol=1e-6)
     assert np.all(np.diag(C0) <= np.diag(exact) * (1 + 1e-9))
     assert np.diag(C0) == pytest.approx(np.diag(exact), rel=0.05)
 
@@ -163,8 +163,9 @@ def _measures(st, t):
 
 
 def test_the_smooth_prior_removes_the_stripes_between_tracks(tracks):
-    """Measured: ripple 23 % → 1.5 %, L2 0.18 → 0.063, edge 277 → 58 µm, force −0.98 % →
-    −0.11 %.  Bounds: ripple ≤ 3 %, edge no wider than the identity's plus a traction cell."""
+    """Measured (the smooth prior with its default trend): ripple 25 % → 0.7 %, L2 0.18 →
+    0.063, edge 277 µm → within one 10 µm step, force −0.98 % → −0.01 % (zero-mean: 1.6 %,
+    58 µm, −0.11 %).  Bounds: ripple ≤ 3 %, edge no wider than the identity's plus a cell."""
     t, maps = tracks
     ident, smooth = _measures(maps["identity"], t), _measures(maps["smooth"], t)
     assert ident["ripple"] > 0.10  # the identity prior puts the traction where the data are

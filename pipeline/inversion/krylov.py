@@ -91,10 +91,18 @@ def _residual2(lam: float, s: NDArray, g: NDArray, floor: float) -> float:
     return float(np.sum((lam / (s * s + lam) * g) ** 2) + floor)
 
 
+class QuadraticForms(NamedTuple):
+    """Result of :func:`quadratic_forms`: r × r covariances of r functionals."""
+
+    posterior: NDArray  # G H⁻¹ Gᵀ, H = AᵀA + λI: noise and the prior's spread
+    noise: NDArray  # G H⁻¹ AᵀA H⁻¹ Gᵀ: the estimate's spread over noise alone
+    converged: bool
+
+
 def quadratic_forms(normal: Callable[[NDArray], NDArray], lam: float, G: NDArray, *,
                     rtol: float = 1e-3, max_iterations: int = 3000,
                     precondition: Callable[[NDArray], NDArray] | None = None
-                    ) -> tuple[NDArray, bool]:
+                    ) -> QuadraticForms:
     """G (AᵀA + λI)⁻¹ Gᵀ for a few rows G (r × n), by conjugate gradients: exact posterior
     covariances of r linear functionals.
 
@@ -124,8 +132,11 @@ def quadratic_forms(normal: Callable[[NDArray], NDArray], lam: float, G: NDArray
 
     Returns
     -------
-    C, converged
-        The r × r covariance and whether every row met ``rtol``.
+    QuadraticForms
+        The posterior covariance G H⁻¹ Gᵀ; the noise-only covariance G H⁻¹ AᵀA H⁻¹ Gᵀ of
+        the regularised estimate (what repeating the measurement would scatter it by: the
+        posterior less λ‖H⁻¹Gᵀ‖², the spread the prior allows in what the data do not fix);
+        and whether every row met ``rtol``.
     """
     G = np.atleast_2d(np.asarray(G, float))
     Y = np.zeros_like(G)
@@ -156,7 +167,8 @@ def quadratic_forms(normal: Callable[[NDArray], NDArray], lam: float, G: NDArray
             ok = False
         Y[i] = y
     C = G @ Y.T
-    return 0.5 * (C + C.T), ok
+    N = Y @ np.array([normal(y) for y in Y]).T
+    return QuadraticForms(0.5 * (C + C.T), 0.5 * (N + N.T), ok)
 
 
 class LambdaChoice(NamedTuple):

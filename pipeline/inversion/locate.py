@@ -128,7 +128,10 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     support = contact_support(xc, yc, search * radius_guess_m, margin_m)
     op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
                        thickness_m)
-    pr = make_prior(prior, support, region, op.traction_cell_m, correlation_length_m)
+    # zero-mean: the searched disc straddles the edge, where a plane fitted over it means
+    # nothing (the maps' trend lives on the located contact)
+    pr = make_prior(prior, support, region, op.traction_cell_m, correlation_length_m,
+                    trend="none")
     sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr)
     X, Y = np.meshgrid(xc, yc)
     xs, ys = X[support], Y[support]

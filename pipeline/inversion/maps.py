@@ -100,7 +100,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         friction_force_N: tuple[float | None, float | None] | None = None,
                         friction_force_sd_N: float = 0.01, tol: float = 1e-3,
                         max_iterations: int = 600, prior: str = "identity",
-                        correlation_length_m: float | None = None) -> StressMap:
+                        correlation_length_m: float | None = None,
+                        trend: str = "pressure") -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -130,6 +131,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         The shear's prior on the Krylov path (:func:`~pipeline.inversion.priors.make_prior`):
         ``"identity"`` (each traction cell independent) or ``"smooth"`` (correlated over
         ``correlation_length_m`` inside the contact, m).  The draft path has none.
+    trend
+        The smooth prior's unpenalised part inside the contact: ``"pressure"`` (the mean,
+        the gradient and the lens's pressure map, by least squares), ``"linear"`` (the mean
+        and gradient) or ``"none"``.
 
     Raises
     ------
@@ -164,7 +169,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         t1 = time.perf_counter()
         op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
                            thickness_m)
-        pr = make_prior(prior, support, contact, op.traction_cell_m, correlation_length_m)
+        pr = make_prior(prior, support, contact, op.traction_cell_m, correlation_length_m,
+                        trend, pres.pressure_Pa)
         info.update(pr.to_dict())
         info["operator_build_s"] = time.perf_counter() - t1
         ux0, uy0 = ux_m, uy_m

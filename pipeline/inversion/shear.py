@@ -1,6 +1,14 @@
 """The shear solve: a (possibly sparse) lateral displacement field into shear tractions on the
 support, by Krylov–Tikhonov in the standard form of a prior (:mod:`.priors`), with the force
-log's friction force as two more observations and the field's rigid offset eliminated exactly."""
+log's friction force as two more observations, and the field's rigid offsets and the prior's
+unpenalised trend eliminated exactly.
+
+Elimination: with N the (weighted) data's columns of the nuisance parameters β (two offsets, the
+trend's coefficients per component), N = Q R, the penalised part solves
+min ‖P (A S z − b)‖² + λ‖z‖² with P = I − Q Qᵀ, and β = R⁻¹ Qᵀ (b − A S z).  The tractions
+are t = M z + E b with E = T R⁻¹ Qᵀ (T the trend's map from β to tractions) and M = S − E A S.
+Under white noise P b and Qᵀ b are independent, so the posterior covariance is
+M (SᵀAᵀPAS + λI)⁻¹ Mᵀ + T R⁻¹R⁻ᵀ Tᵀ: every piece is the Krylov solve's or a small matrix."""
 
 from __future__ import annotations
 
@@ -74,27 +82,81 @@ class ShearInversion:
     prior: Prior | None = None
     noise_scale: float = 1.0
     normal: Callable[[NDArray], NDArray] | None = field(default=None, repr=False)
+    nuisance: _Nuisance | None = field(default=None, repr=False)
 
-    def covariance(self, Lx: NDArray, Ly: NDArray | None = None) -> NDArray:
+    def covariance(self, Lx: NDArray, Ly: NDArray | None = None,
+                   kind: str = "posterior") -> NDArray:
         """Posterior covariance of linear functionals Lx·t_x + Ly·t_y of the tractions, where
         the rows of ``Lx``, ``Ly`` (r × support cells, in the support's order) weight the
         support cells; r × r, Pa².
 
         Exact (conjugate gradients on the normal equations,
         :func:`~pipeline.inversion.krylov.quadratic_forms`) when the solve kept its normal
-        operator, else the Krylov basis's upper bound."""
+        operator, else the Krylov basis's upper bound.  ``kind="noise"``: the estimate's
+        spread over the noise alone (exact only), without the prior's allowance for what the
+        data do not fix."""
         if self.krylov is None or self.krylov.basis is None:
             raise ValueError("the inversion kept no posterior")
+        if kind not in ("posterior", "noise"):
+            raise ValueError(f"kind must be 'posterior' or 'noise', got {kind!r}")
         Lx = np.atleast_2d(np.asarray(Lx, float))
         Ly = np.zeros_like(Lx) if Ly is None else np.atleast_2d(np.asarray(Ly, float))
-        # t = S z: a functional L of t is the functional L S = (Sᵀ Lᵀ)ᵀ of the coefficients
+        # t = M z + E b: a functional L of t is the functional L M = (Mᵀ Lᵀ)ᵀ of the
+        # coefficients plus the trend's least-squares part (independent of it)
         prior = self.prior or IdentityPrior(Lx.shape[1])
-        G = np.hstack([prior.adjoint(Lx), prior.adjoint(Ly)])
+        if self.nuisance is None:
+            G, trend = np.hstack([prior.adjoint(Lx), prior.adjoint(Ly)]), 0.0
+        else:
+            G, LK = self.nuisance.functionals(np.hstack([Lx, Ly]), prior)
+            trend = LK @ LK.T
         s2 = self.krylov.noise_scale**2  # the likelihood's scale (a scaled σ is in the solve)
         if self.normal is None:
-            return s2 * self.krylov.covariance(G)
-        return s2 * quadratic_forms(self.normal, self.krylov.lam, G,
-                                    precondition=self.krylov.preconditioner())[0]
+            if kind == "noise":
+                raise ValueError("the noise covariance needs the solve's normal operator")
+            return s2 * (self.krylov.covariance(G) + trend)
+        q = quadratic_forms(self.normal, self.krylov.lam, G,
+                            precondition=self.krylov.preconditioner())
+        return s2 * ((q.posterior if kind == "posterior" else q.noise) + trend)
+
+
+@dataclass(frozen=True)
+class _Nuisance:
+    """The exactly eliminated parameters of a solve (the offsets, the prior's trend): the
+    orthonormal basis Q of their weighted data columns, K = T R⁻¹ (2n × p: the tractions per
+    unit of Qᵀ b) and F = Qᵀ A S (p × 2n coefficients)."""
+
+    Q: NDArray
+    K: NDArray
+    F: NDArray
+
+    def project(self, r: NDArray) -> NDArray:
+        """P r = r − Q Qᵀ r."""
+        return r - self.Q @ (self.Q.T @ r)
+
+    def functionals(self, L: NDArray, prior: Prior) -> tuple[NDArray, NDArray]:
+        """For rows L (r × 2n) of tractions: the rows of L M on the coefficients (r × 2n),
+        and L K (r × p), whose outer product is the trend's covariance."""
+        n = prior.n
+        LK = L @ self.K
+        G = np.hstack([prior.adjoint(L[:, :n]), prior.adjoint(L[:, n:])]) - LK @ self.F
+        return G, LK
+
+    def map_rows(self, W: NDArray, prior: Prior) -> NDArray:
+        """M applied to coefficient rows W (k × 2n): (k × 2n) tractions."""
+        n = prior.n
+        SW = prior.apply(W.reshape(-1, n)).reshape(-1, 2 * n)
+        return SW - (W @ self.F.T) @ self.K.T
+
+    def prior_variance(self, prior: Prior) -> NDArray:
+        """diag(M Mᵀ) (2n,) = diag(S Sᵀ) − 2 diag(K F Sᵀ) + diag(K F Fᵀ Kᵀ)."""
+        n, p = prior.n, self.K.shape[1]
+        SF = prior.apply(self.F.reshape(p * 2, n)).reshape(p, 2 * n).T  # S Fᵀ: 2n × p
+        return (np.tile(prior.variance(), 2) - 2.0 * np.sum(self.K * SF, axis=1)
+                + np.sum((self.K @ (self.F @ self.F.T)) * self.K, axis=1))
+
+    def trend_variance(self) -> NDArray:
+        """diag(T R⁻¹ R⁻ᵀ Tᵀ) (2n,): the least-squares variance of the trend's part."""
+        return np.sum(self.K**2, axis=1)
 
 
 def _data_mask(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> NDArray[np.bool_]:
@@ -162,41 +224,64 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     has_force = bool(fc)
     sf = 1.0 / friction_force_sd_N if has_force else 0.0
 
+    trend = prior.trend()
+    zero_force = np.zeros(len(fc))
+
     def solve(sigma_scale: float):
         """The Krylov solve with the field's σ multiplied by ``sigma_scale``."""
         sw = 1.0 / (sigma_scale * sigma_m[data])
-        q = sw / np.linalg.norm(sw)  # the weighted offset direction, eliminated exactly
 
-        def project(r):
-            return r - q * (q @ r)
-
-        def matvec(z):
-            t = prior.apply(z.reshape(2, n))
+        def forward(t):  # tractions (2, n) → the weighted data (and force rows)
             U = op.apply(t)
-            out = [project(sw * U[0][data]), project(sw * U[1][data])]
+            out = [sw * U[0][data], sw * U[1][data]]
             if has_force:
                 out.append(sf * dA * t.sum(axis=1)[fc])
             return np.concatenate(out)
 
-        def rmatvec(r):
+        def adjoint(r):
             G = np.zeros((2, *op.shape))
-            G[0][data] = sw * project(r[:nd])
-            G[1][data] = sw * project(r[nd:2 * nd])
+            G[0][data] = sw * r[:nd]
+            G[1][data] = sw * r[nd:2 * nd]
             out = op.adjoint(G)
             if has_force:
                 out[fc] += (sf * dA * r[2 * nd:])[:, None]
-            return prior.adjoint(out).ravel()
+            return out
 
-        b = [project(sw * ux_m[data]), project(sw * uy_m[data])]
-        if has_force:
-            b.append(sf * np.array([friction_force_N[c] for c in fc], float))
-        b = np.concatenate(b)
-        res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - 2), lam=lam,
-                              tol=tol, max_iterations=max_iterations, posterior=posterior,
+        # the nuisance columns: an offset per component (no force), the trend per component
+        cols = [np.concatenate([sw, 0 * sw, zero_force]),
+                np.concatenate([0 * sw, sw, zero_force])]
+        Tmap = [np.zeros(2 * n), np.zeros(2 * n)]  # the tractions each column stands for
+        for c in range(2):
+            for f in trend:
+                tc = np.zeros((2, n))
+                tc[c] = f
+                cols.append(forward(tc))
+                Tmap.append(tc.ravel())
+        Q, R = np.linalg.qr(np.stack(cols, axis=1))
+        K = np.linalg.solve(R.T, np.stack(Tmap)).T  # T R⁻¹
+        F = np.stack([prior.adjoint(adjoint(q)).ravel() for q in Q.T])  # Qᵀ A S
+        nu = _Nuisance(Q, K, F)
+
+        def matvec(z):
+            return nu.project(forward(prior.apply(z.reshape(2, n))))
+
+        def rmatvec(r):
+            return prior.adjoint(adjoint(nu.project(r))).ravel()
+
+        force = ([sf * np.array([friction_force_N[c] for c in fc], float)]
+                 if has_force else [])
+        b_raw = np.concatenate([sw * ux_m[data], sw * uy_m[data], *force])
+        b = nu.project(b_raw)
+        res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - Q.shape[1]),
+                              lam=lam, tol=tol, max_iterations=max_iterations,
+                              posterior=posterior,
                               observe=lambda z: prior.apply(z.reshape(2, n)).ravel())
-        return res, lambda z: rmatvec(matvec(z))
+        # the tractions M z + E b = S z + K Qᵀ (b − A S z)
+        tS = prior.apply(res.x.reshape(2, n))
+        t = tS.ravel() + K @ (Q.T @ (b_raw - forward(tS)))
+        return res, lambda z: rmatvec(matvec(z)), nu, t.reshape(2, n)
 
-    res, normal = solve(1.0)
+    res, normal, nu, t = solve(1.0)
     rule, noise_scale = res.rule, res.noise_scale
     if res.rule == "ml":
         # the data are noisier than their σ says: read the level off the field's own second
@@ -204,12 +289,11 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         # where the field does not look noisier (then the model, not σ, misses the data)
         rough = second_difference_scale(ux_m, uy_m, sigma_m)
         if np.isfinite(rough) and rough > 1.0:
-            res2, normal2 = solve(rough)
+            res2, normal2, nu2, t2 = solve(rough)
             if res2.rule == "discrepancy":
-                res, normal = res2, normal2
+                res, normal, nu, t = res2, normal2, nu2, t2
                 rule, noise_scale = "scaled_discrepancy", rough
     sw = 1.0 / sigma_m[data]
-    t = prior.apply(res.x.reshape(2, n))
     U = op.apply(t)
     w = sw * sw
     offset = np.array([np.sum(w * (ux_m[data] - U[0][data])),
@@ -223,7 +307,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     sdx, sdy = np.full(shape, np.nan), np.full(shape, np.nan)
     if res.posterior_var is not None:
         # the likelihood's noise scale is outside the solve; a scaled σ is inside it
-        sd = res.noise_scale * np.sqrt(posterior_variance(res, prior)).reshape(2, n)
+        sd = res.noise_scale * np.sqrt(posterior_variance(res, prior, nu)).reshape(2, n)
         sdx[op.support], sdy[op.support] = sd[0], sd[1]
     return ShearInversion(
         x_m=op.x_m, y_m=op.y_m, shear_x_Pa=tx, shear_y_Pa=ty, shear_x_sd_Pa=sdx,
@@ -232,15 +316,17 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
         iterations=res.iterations, converged=res.converged,
         wall_time_s=time.perf_counter() - t0, krylov=res, prior=prior,
-        normal=normal)
+        normal=normal, nuisance=nu)
 
 
-def posterior_variance(res: KrylovTikhonov, prior: Prior, chunk: int = 64) -> NDArray:
-    """diag of the tractions' posterior covariance S C_z Sᵀ (2n,), from the Krylov basis.
+def posterior_variance(res: KrylovTikhonov, prior: Prior, nuisance: _Nuisance | None = None,
+                       chunk: int = 64) -> NDArray:
+    """diag of the tractions' posterior covariance (2n,), from the Krylov basis:
+    M C_z Mᵀ plus the trend's least-squares variance (M = S without ``nuisance``).
 
     C_z ≈ I/λ − Wᵀ diag(s²/(λ(s² + λ))) W on the coefficients (exact on the Krylov subspace,
-    the prior outside it), so diag(S C_z Sᵀ) = diag(S Sᵀ)/λ − Σ_k d_k (S w_k)²: the prior's
-    variance less what the data explain, the rows of W mapped by S in chunks."""
+    the prior outside it), so diag(M C_z Mᵀ) = diag(M Mᵀ)/λ − Σ_k d_k (M w_k)²: the prior's
+    variance less what the data explain, the rows of W mapped by M in chunks."""
     if res.basis is None:  # zero data: nothing learnt, and no scale for the prior
         return np.full(2 * prior.n, np.inf)
     W, s = res.basis
@@ -249,6 +335,12 @@ def posterior_variance(res: KrylovTikhonov, prior: Prior, chunk: int = 64) -> ND
     n = prior.n
     explained = np.zeros(W.shape[1])
     for i in range(0, W.shape[0], chunk):
-        SW = prior.apply(W[i:i + chunk].reshape(-1, n)).reshape(-1, 2 * n)
-        explained += (d[i:i + chunk, None] * SW * SW).sum(axis=0)
-    return np.clip(np.tile(prior.variance(), 2) / lam - explained, 0.0, None)
+        if nuisance is None:
+            MW = prior.apply(W[i:i + chunk].reshape(-1, n)).reshape(-1, 2 * n)
+        else:
+            MW = nuisance.map_rows(W[i:i + chunk], prior)
+        explained += (d[i:i + chunk, None] * MW * MW).sum(axis=0)
+    if nuisance is None:
+        return np.clip(np.tile(prior.variance(), 2) / lam - explained, 0.0, None)
+    return (np.clip(nuisance.prior_variance(prior) / lam - explained, 0.0, None)
+            + nuisance.trend_variance())

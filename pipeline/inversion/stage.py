@@ -146,7 +146,7 @@ def invert_scene(scene, field, force_log=None,
         friction_force_N=(load.friction_force_N, None) if use_force else None,
         friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
         tol=cfg.inversion_tol, prior=st.prior,
-        correlation_length_m=correlation_length(scene))
+        correlation_length_m=correlation_length(scene), trend=st.trend)
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,

@@ -1,0 +1,154 @@
+"""The shear's posterior with the smooth prior and its unpenalised trend: exact against a dense
+oracle, and calibrated both ways over noise seeds (z-scores neither too small nor too large)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.inversion import ShearOperator, invert_shear, make_prior, traction_grid
+
+CELL = 20e-6  # traction cell, m
+SIGMA = 0.05e-6  # displacement noise, m
+
+
+def _problem(half_cells=14, support_m=0.12e-3, region_m=0.08e-3, ell=40e-6):
+    """A small disc contact: a 10 µm displacement grid, 20 µm traction cells."""
+    x = (np.arange(2 * half_cells) - half_cells + 0.5) * 10e-6
+    X, Y = np.meshgrid(x, x)
+    xc, yc = traction_grid(x, x, 2)
+    Xc, Yc = np.meshgrid(xc, yc)
+    r = np.hypot(Xc, Yc)
+    support, region = r < support_m, r < region_m
+    op = ShearOperator(x, x, support, 2, 2.4e6, 0.5, None)
+    prior = make_prior("smooth", support, region, CELL, ell)
+    return X, Y, Xc[support], Yc[support], region[support], op, prior
+
+
+def _functionals(xs, inside):
+    """Mean τ_x over the contact, its x-gradient (least-squares slope, Pa/m), three cells."""
+    n = xs.size
+    L = np.zeros((5, n))
+    L[0] = inside / inside.sum()
+    dx = np.where(inside, xs - xs[inside].mean(), 0.0)
+    L[1] = dx / np.sum(dx * dx)
+    idx = np.flatnonzero(inside)
+    for k, j in enumerate(idx[[0, idx.size // 2, -1]]):
+        L[2 + k, j] = 1.0
+    return L
+
+
+def test_trend_and_offsets_eliminated_exactly_match_the_dense_oracle():
+    """t = S z + T β, β (the trend, the offsets) unpenalised: the solve's map, its sd map and
+    the covariances of functionals (posterior and noise-only) against the dense Gaussian
+    posterior (JᵀJ + diag(λ, 0))⁻¹, with a force row."""
+    X, Y, xs, ys, inside, op, pr = _problem()
+    n = pr.n
+    rng = np.random.default_rng(1)
+    t_true = np.zeros((2, n))
+    t_true[0] = np.where(inside, 0.4e6 * (1 + 0.3 * xs / 0.08e-3), 0) + 2e4 * pr.apply(
+        rng.normal(size=n))
+    U = op.apply(t_true)
+    mask = rng.random(X.shape) < 0.4  # sparse data
+    ux = np.where(mask, U[0] + 3e-6 + rng.normal(0, SIGMA, X.shape), np.nan)
+    uy = np.where(mask, U[1] - 1e-6 + rng.normal(0, SIGMA, X.shape), np.nan)
+    F, sdF = float(t_true[0].sum() * CELL**2), 1e-4
+    sh = invert_shear(ux, uy, np.full(X.shape, SIGMA), op, prior=pr, tol=1e-12,
+                      max_iterations=2 * n, friction_force_N=(F, None), friction_force_sd_N=sdF)
+    lam = sh.krylov.lam
+    # the dense model in whitened units: θ = (z, β_trend, offsets)
+    S2 = np.kron(np.eye(2), pr.apply(np.eye(n)).T)
+
+    def forward(t):
+        V = op.apply(t.reshape(2, n))
+        return np.concatenate([V[0][mask], V[1][mask], [t.reshape(2, n)[0].sum() * CELL**2
+                                                        * SIGMA / sdF]]) / SIGMA
+
+    A = np.stack([forward(e) for e in np.eye(2 * n)], axis=1)
+    T = pr.trend()
+    k = T.shape[0]
+    assert k == 3
+    Tf = np.kron(np.eye(2), T.T)
+    nd = int(mask.sum())
+    off = np.zeros((2 * nd + 1, 2))
+    off[:nd, 0] = off[nd:2 * nd, 1] = 1 / SIGMA
+    J = np.hstack([A @ S2, A @ Tf, off])
+    b = np.concatenate([ux[mask], uy[mask], [F * SIGMA / sdF]]) / SIGMA
+    Sig = np.linalg.inv(J.T @ J + np.diag(np.r_[np.full(2 * n, lam), np.zeros(2 * k + 2)]))
+    B = np.hstack([S2, Tf, np.zeros((2 * n, 2))])
+    estimator = B @ Sig @ J.T
+    C_post, C_noise = B @ Sig @ B.T, estimator @ estimator.T
+    est = np.concatenate([sh.shear_x_Pa[op.support], sh.shear_y_Pa[op.support]])
+    np.testing.assert_allclose(est, estimator @ b, rtol=0, atol=1e-6 * np.abs(est).max())
+    sd = np.concatenate([sh.shear_x_sd_Pa[op.support], sh.shear_y_sd_Pa[op.support]])
+    np.testing.assert_allclose(sd, np.sqrt(np.diag(C_post)), rtol=1e-6)
+    np.testing.assert_allclose(sh.offset_m, [3e-6, -1e-6], atol=0.05e-6)
+    L = np.hstack([_functionals(xs, inside), np.zeros((5, n))])
+    np.testing.assert_allclose(sh.covariance(L[:, :n]), L @ C_post @ L.T, rtol=1e-5)
+    np.testing.assert_allclose(sh.covariance(L[:, :n], kind="noise"), L @ C_noise @ L.T,
+                               rtol=1e-5)
+    # the trend is not shrunk: the mean's posterior is no wider than its noise alone allows
+    # plus the prior's part, and the noise-only variance is the smaller
+    assert np.all(np.diag(sh.covariance(L[:, :n], kind="noise"))
+                  <= np.diag(sh.covariance(L[:, :n])) * (1 + 1e-9))
+
+
+def _z_scores(draw_truth, kind, seeds=20, lam=1e-3, coverage=0.15):
+    """z = (estimate − truth) / sd of the five functionals over noise seeds at a fixed λ, the
+    field seen on a fixed random ``coverage`` of its cells (sparse: the prior matters)."""
+    X, Y, xs, ys, inside, op, pr = _problem()
+    n = pr.n
+    L = _functionals(xs, inside)
+    seen = np.random.default_rng(99).random(X.shape) < coverage
+    z = []
+    for seed in range(seeds):
+        rng = np.random.default_rng(seed)
+        t = draw_truth(rng, pr, xs, inside)
+        U = op.apply(np.stack([t, np.zeros(n)]))
+        ux, uy = (np.where(seen, U[c] + rng.normal(0, SIGMA, X.shape), np.nan)
+                  for c in range(2))
+        sh = invert_shear(ux, uy, np.full(X.shape, SIGMA), op, prior=pr, lam=lam, tol=1e-8,
+                          max_iterations=2 * n)
+        C = sh.covariance(L, kind=kind)
+        z.append((L @ sh.shear_x_Pa[op.support] - L @ t) / np.sqrt(np.diag(C)))
+    return np.array(z), sh.krylov.lam
+
+
+def _trend_truth(rng, pr, xs, inside):
+    """A graded shear, τ0 (1 + 0.25 x/a) inside the contact: wholly in the trend."""
+    return np.where(inside, 0.4e6 * (1 + 0.25 * xs / 0.08e-3), 0.0)
+
+
+def test_noise_only_error_bars_are_calibrated_on_a_truth_the_trend_holds():
+    """A truth in the trend has no regularisation bias: over 20 noise seeds the noise-only
+    z-scores of the mean, the gradient and single cells have rms 1 (200 seeds: 0.97–1.07;
+    pooled band 0.75–1.33, each 0.55–1.6: sds scaled by 2 or by 0.5 fail); the posterior's
+    are about half (it also allows for the departures the data did not see: 0.46–0.60)."""
+    z, _ = _z_scores(_trend_truth, "noise")
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    assert np.all((rms > 0.55) & (rms < 1.6)), rms
+    assert 0.75 < np.sqrt(np.mean(z**2)) < 1.33, rms
+    zp, _ = _z_scores(_trend_truth, "posterior")
+    assert np.sqrt(np.mean(zp**2)) < 0.8
+
+
+def test_posterior_error_bars_are_calibrated_on_truths_drawn_from_the_prior():
+    """Truths drawn from the model itself — the trend plus the smooth prior's field at the
+    amplitude λ says — and the noise: the posterior z-scores are standard normal (200 seeds:
+    rms 0.94–1.01).  Over 20 seeds (a fresh truth each) the pooled rms lies in 0.75–1.33 (sds
+    scaled by 2 or by 0.5 fail), each functional's in 0.55–1.6; the noise-only sds, which
+    leave out what the data did not see, come out too narrow (200 seeds: 1.7–2.0)."""
+    _, lam_abs = _z_scores(_trend_truth, "posterior", seeds=1)
+
+    def drawn(rng, pr, xs, inside):
+        # the whitened prior z ~ N(0, I/λ); the data are whitened by σ
+        return _trend_truth(rng, pr, xs, inside) + pr.apply(rng.normal(size=pr.n)) / np.sqrt(
+            lam_abs)
+
+    z, lam_used = _z_scores(drawn, "posterior")
+    assert lam_used == pytest.approx(lam_abs, rel=1e-6)  # the same absolute λ every seed
+    rms = np.sqrt(np.mean(z**2, axis=0))
+    assert np.all((rms > 0.55) & (rms < 1.6)), rms
+    assert 0.75 < np.sqrt(np.mean(z**2)) < 1.33, rms
+    zn, _ = _z_scores(drawn, "noise")
+    assert np.sqrt(np.mean(zn**2)) > 1.33
