@@ -58,7 +58,7 @@ def main(seeds: int = 20, sigma_m: float = 1e-6) -> None:
         support = contact_support(xc, yc, a, 120e-6)
         op = ShearOperator(x, y, support, 2, 2.4e6, 0.5, None)
         truth, p = blocks(t["shear_x_Pa"], 2), blocks(t["pressure_Pa"], 2)
-        true_law = shear_pressure_law(xc, yc, truth, p, a)
+        true_law = shear_pressure_law(xc, yc, truth, p, a, shear_sd_Pa=np.ones_like(p))
         n = int(support.sum())
         index = -np.ones(support.shape, int)
         index[support] = np.arange(n)

@@ -44,6 +44,12 @@ class LocalFrictionLaw:
     covariance_source
         ``posterior`` (the inversion's full covariance) or ``independent cells``
         (the per-cell sd only, which ignores correlations: approximate).
+    tau0_noise_sd_Pa, slope_noise_sd
+        The sds over the measurement noise alone — the scatter a repeated measurement would
+        show, without the prior's allowance for the regularisation's bias (the posterior's
+        part beyond it); ``None`` where not computed.  Right where the fit has no bias (a
+        truth the prior's trend holds), too narrow where it has; the posterior sds are the
+        error bars.
     """
 
     tau0_Pa: float
@@ -56,6 +62,8 @@ class LocalFrictionLaw:
     n_cells: int
     region_radius_m: float
     covariance_source: str
+    tau0_noise_sd_Pa: float | None = None
+    slope_noise_sd: float | None = None
 
     def excludes(self, model: str, z: float = 3.0) -> bool:
         """Whether the fit lies more than ``z`` sd from ``"uniform"`` or ``"amontons"``."""
@@ -72,7 +80,9 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
                        covariance: Callable[[NDArray], NDArray] | None = None,
                        support_mask: NDArray[np.bool_] | None = None,
                        shear_sd_Pa: NDArray | None = None,
-                       center_m: tuple[float, float] = (0.0, 0.0)) -> LocalFrictionLaw:
+                       center_m: tuple[float, float] = (0.0, 0.0),
+                       noise_covariance: Callable[[NDArray], NDArray] | None = None
+                       ) -> LocalFrictionLaw:
     """Least-squares τ = τ0 + α p over the cells within ``region`` × the contact radius.
 
     τ = −shear_x: the shear opposing the rubber's motion towards +x.  The edge of the contact is
@@ -91,6 +101,9 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
         ``L ↦ L C Lᵀ`` for rows L over the support cells (``ShearInversion.covariance``);
         with ``support_mask`` giving their order.  Without it, ``shear_sd_Pa`` is used as if
         the cells were independent.
+    noise_covariance
+        The same for the noise-only covariance (``ShearInversion.covariance_functions``):
+        gives ``tau0_noise_sd_Pa`` and ``slope_noise_sd``.
     """
     X, Y = np.meshgrid(x_m, y_m)
     sel = np.hypot(X - center_m[0], Y - center_m[1]) <= region * contact_radius_m
@@ -98,11 +111,17 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
     (tau0, slope), C, source, n = _linear_law(sel, pressure_Pa, shear_x_Pa, region, covariance,
                                               support_mask, shear_sd_Pa)
     sd0, sda = float(np.sqrt(C[0, 0])), float(np.sqrt(C[1, 1]))
+    noise0 = noisea = None
+    if noise_covariance is not None and covariance is not None:
+        Cn = _linear_law(sel, pressure_Pa, shear_x_Pa, region, noise_covariance,
+                         support_mask, None)[1]
+        noise0, noisea = float(np.sqrt(Cn[0, 0])), float(np.sqrt(Cn[1, 1]))
     return LocalFrictionLaw(tau0_Pa=float(tau0), slope=float(slope), tau0_sd_Pa=sd0,
                             slope_sd=sda, correlation=float(C[0, 1] / (sd0 * sda)),
                             z_uniform=float(slope / sda), z_amontons=float(tau0 / sd0),
                             n_cells=n, region_radius_m=region * contact_radius_m,
-                            covariance_source=source)
+                            covariance_source=source, tau0_noise_sd_Pa=noise0,
+                            slope_noise_sd=noisea)
 
 
 def _linear_law(sel: NDArray[np.bool_], regressor: NDArray, shear_x_Pa: NDArray, region: float,

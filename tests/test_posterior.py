@@ -87,10 +87,12 @@ def test_trend_and_offsets_eliminated_exactly_match_the_dense_oracle():
     np.testing.assert_allclose(sh.covariance(L[:, :n]), L @ C_post @ L.T, rtol=1e-5)
     np.testing.assert_allclose(sh.covariance(L[:, :n], kind="noise"), L @ C_noise @ L.T,
                                rtol=1e-5)
-    # the trend is not shrunk: the mean's posterior is no wider than its noise alone allows
-    # plus the prior's part, and the noise-only variance is the smaller
-    assert np.all(np.diag(sh.covariance(L[:, :n], kind="noise"))
-                  <= np.diag(sh.covariance(L[:, :n])) * (1 + 1e-9))
+    # the noise-only variance is the posterior's less the prior's allowance: the smaller;
+    # the paired functions share one solve and give the same numbers
+    post, noise = sh.covariance_functions()
+    np.testing.assert_allclose(post(L[:, :n]), L @ C_post @ L.T, rtol=1e-5)
+    np.testing.assert_allclose(noise(L[:, :n]), L @ C_noise @ L.T, rtol=1e-5)
+    assert np.all(np.diag(noise(L[:, :n])) <= np.diag(post(L[:, :n])) * (1 + 1e-9))
 
 
 def _z_scores(draw_truth, kind, seeds=20, lam=1e-3, coverage=0.15):

@@ -227,8 +227,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                      "shear_wall_time_s": sh.wall_time_s})
         tx, ty, sdx, sdy, F = (sh.shear_x_Pa, sh.shear_y_Pa, sh.shear_x_sd_Pa,
                                sh.shear_y_sd_Pa, sh.friction_force_N)
+        posterior_cov, noise_cov = sh.covariance_functions()
         law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
-                                 covariance=lambda L: sh.covariance(L), support_mask=support)
+                                 covariance=posterior_cov, support_mask=support,
+                                 noise_covariance=noise_cov)
         # the surface's area stretch from the fitted field (smooth and dense, unlike the
         # measured one), block-averaged onto the traction cells
         model = op.apply(np.stack([tx[support], ty[support]]))
@@ -239,8 +241,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         stretch = js[:yc.size * factor, :nx * factor].reshape(
             yc.size, factor, nx, factor).mean(axis=(1, 3))
         stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
-                                        covariance=lambda L: sh.covariance(L),
-                                        support_mask=support)
+                                        covariance=posterior_cov, support_mask=support)
     else:
         if coupled:
             cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,

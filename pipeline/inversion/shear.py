@@ -94,11 +94,11 @@ class ShearInversion:
         :func:`~pipeline.inversion.krylov.quadratic_forms`) when the solve kept its normal
         operator, else the Krylov basis's upper bound.  ``kind="noise"``: the estimate's
         spread over the noise alone (exact only), without the prior's allowance for what the
-        data do not fix."""
+        data do not fix; ``"both"``: the pair (posterior, noise) from one solve."""
         if self.krylov is None or self.krylov.basis is None:
             raise ValueError("the inversion kept no posterior")
-        if kind not in ("posterior", "noise"):
-            raise ValueError(f"kind must be 'posterior' or 'noise', got {kind!r}")
+        if kind not in ("posterior", "noise", "both"):
+            raise ValueError(f"kind must be 'posterior', 'noise' or 'both', got {kind!r}")
         Lx = np.atleast_2d(np.asarray(Lx, float))
         Ly = np.zeros_like(Lx) if Ly is None else np.atleast_2d(np.asarray(Ly, float))
         # t = M z + E b: a functional L of t is the functional L M = (Mᵀ Lᵀ)ᵀ of the
@@ -116,7 +116,26 @@ class ShearInversion:
             return s2 * (self.krylov.covariance(G) + trend)
         q = quadratic_forms(self.normal, self.krylov.lam, G,
                             precondition=self.krylov.preconditioner())
+        if kind == "both":
+            return s2 * (q.posterior + trend), s2 * (q.noise + trend)
         return s2 * ((q.posterior if kind == "posterior" else q.noise) + trend)
+
+    def covariance_functions(self) -> tuple[Callable[[NDArray], NDArray],
+                                            Callable[[NDArray], NDArray] | None]:
+        """(L ↦ posterior covariance, L ↦ noise-only covariance) of functionals of t_x (rows
+        over the support cells), sharing one conjugate-gradient solve per L; the second is
+        ``None`` when the solve kept no normal operator."""
+        if self.normal is None:
+            return (lambda L: self.covariance(L)), None
+        last: dict = {}
+
+        def both(L: NDArray) -> tuple[NDArray, NDArray]:
+            key = (np.shape(L), np.asarray(L, float).tobytes())
+            if last.get("key") != key:
+                last.update(key=key, value=self.covariance(L, kind="both"))
+            return last["value"]
+
+        return (lambda L: both(L)[0]), (lambda L: both(L)[1])
 
 
 @dataclass(frozen=True)
