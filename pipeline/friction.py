@@ -155,6 +155,60 @@ def _linear_law(sel: NDArray[np.bool_], regressor: NDArray, shear_x_Pa: NDArray,
     return coef, C, source, n
 
 
+@dataclass(frozen=True)
+class SlidingGradient:
+    """Fit τ = τ0 (1 + g x/a) of the shear opposing sliding along the sliding direction x.
+
+    Attributes
+    ----------
+    gradient, gradient_sd
+        g (dimensionless: the relative change of τ over one contact radius) and its sd from
+        the maps' posterior (first order in the fit's two coefficients).
+    gradient_noise_sd
+        Its sd over the measurement noise alone (``None`` where not computed).
+    tau0_Pa
+        τ at the contact's centre, Pa.
+    n_cells, region_radius_m, covariance_source
+        As :class:`LocalFrictionLaw`.
+    """
+
+    gradient: float
+    gradient_sd: float
+    tau0_Pa: float
+    n_cells: int
+    region_radius_m: float
+    covariance_source: str
+    gradient_noise_sd: float | None = None
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def sliding_gradient(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, contact_radius_m: float,
+                     *, region: float = 0.8,
+                     covariance: Callable[[NDArray], NDArray] | None = None,
+                     support_mask: NDArray[np.bool_] | None = None,
+                     shear_sd_Pa: NDArray | None = None,
+                     noise_covariance: Callable[[NDArray], NDArray] | None = None
+                     ) -> SlidingGradient:
+    """Least-squares τ = c0 + c1 x over the cells within ``region`` × a of the centre (the
+    regularised map rolls off at the rim), g = c1 a / c0, with its sd by first-order
+    propagation of the coefficients' covariance (as :func:`shear_pressure_law`)."""
+    X, Y = np.meshgrid(x_m, y_m)
+    sel = np.hypot(X, Y) < region * contact_radius_m
+    (c0, c1), C, source, n = _linear_law(sel, X, shear_x_Pa, region, covariance,
+                                         support_mask, shear_sd_Pa)
+    a = contact_radius_m
+    J = np.array([-c1 * a / c0**2, a / c0])  # ∂g/∂(c0, c1)
+    noise = None
+    if noise_covariance is not None and covariance is not None:
+        Cn = _linear_law(sel, X, shear_x_Pa, region, noise_covariance, support_mask, None)[1]
+        noise = float(np.sqrt(J @ Cn @ J))
+    return SlidingGradient(gradient=float(c1 * a / c0), gradient_sd=float(np.sqrt(J @ C @ J)),
+                           tau0_Pa=float(c0), n_cells=n, region_radius_m=region * a,
+                           covariance_source=source, gradient_noise_sd=noise)
+
+
 def surface_stretch(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray) -> NDArray:
     """The rubber surface's in-plane area stretch J_s = det(I + ∂u/∂X) of a dense lateral
     displacement field on a uniform grid (central differences; one-sided at the edges).
@@ -483,5 +537,7 @@ def run_stage(scene, out, inputs: dict, progress: bool) -> FrictionSummary:
     return FrictionSummary.produced(summary)
 
 
-__all__ = ["AverageFriction", "LocalFrictionLaw", "StretchFrictionLaw", "average_friction",
-           "series_errors", "shear_pressure_law", "shear_stretch_law", "surface_stretch"]
+__all__ = ["AverageFriction", "LocalFrictionLaw", "SlidingGradient", "StretchFrictionLaw",
+           "average_friction",
+           "series_errors", "shear_pressure_law", "shear_stretch_law", "sliding_gradient",
+           "surface_stretch"]

@@ -233,6 +233,8 @@ def load_study(series: dict) -> dict[str, Any]:
                      "truth_gradient": float(syn.get("shear_gradient", 0.0))
                      if syn.get("shear_model") == "gradient" else 0.0,
                      "gradient": g, "tau0_fit_Pa": tau0,
+                     # its sd from the maps' posterior (the invert stage's own fit)
+                     "gradient_sd": (inv.get("sliding_gradient") or {}).get("gradient_sd"),
                      "local_slope": law.get("slope"), "local_slope_sd": law.get("slope_sd"),
                      "tau_mean_Pa": t, "tau_mean_sd_Pa": s})
     return {"loads": rows}
@@ -305,7 +307,10 @@ def verdicts(den: dict, load: dict, vel: dict, model_slope_N: float | None) -> l
         rows.append({"quantity": f"experiment: gradient g of τ0(1 + g x/a) at "
                                  f"{L['normal_force_N']:g} N",
                      "paper": "present, uncorrelated with p",
-                     "project": f"{L['gradient']:.3f} (truth {L['truth_gradient']:g})",
+                     "project": (f"{L['gradient']:.3f}"
+                                 + ("" if L.get("gradient_sd") is None
+                                    else f" ± {L['gradient_sd']:.3f}")
+                                 + f" (truth {L['truth_gradient']:g})"),
                      "verdict": ("recovered to 0.05" if abs(L["gradient"] - L["truth_gradient"])
                                  < 0.05 else "off by more than 0.05")})
     if "difference" in vel:

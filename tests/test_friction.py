@@ -32,8 +32,9 @@ def _as_experiment(name, tmp_path):
 def test_the_maps_tell_uniform_from_amontons(tmp_path, name, right, wrong):
     """Images → markers → field → maps → τ = τ0 + α p: the error bar of the fit (posterior
     covariance, exact by conjugate gradients) excludes the wrong model and not the right one.
-    Measured with the default smooth prior and the located apex: uniform sample α = −0.009 ±
-    0.007, τ0 217 sd from 0; Amontons sample (μ = 1.2) α = 1.199 ± 0.118 (z_uniform 10)."""
+    Measured with the default smooth prior (trend with the pressure) on the same fields
+    (analyses/bench_friction_law.py): uniform sample α = −0.002 ± 0.008, τ0 174 sd from 0;
+    Amontons sample (μ = 1.2) α = 1.203 ± 0.102 (z_uniform 12)."""
     rec = run_scene(_as_experiment(name, tmp_path), tmp_path / "run")
     summary = {s["stage"]: s["summary"] for s in rec.stages}
     law = summary["invert"]["shear_pressure_law"]
@@ -173,5 +174,11 @@ def test_the_shear_stretch_law_round_trips_through_the_forward_model(name, slope
                               float(t["contact_radius_m"]), shear_sd_Pa=np.ones_like(js))
     expected = truth.slope_Pa if slope_truth is None else slope_truth
     assert abs(law["slope_Pa"] - expected) < 4 * law["slope_sd_Pa"] + 1e-3 * abs(expected)
+    # the gradient along sliding, τ0 (1 + g x/a), with its sd from the same posterior: the
+    # truth's g (0 and 0.25) within 4 sd, the noise-only sd the smaller
+    g = st.info["sliding_gradient"]
+    g_truth = 0.0 if slope_truth is not None else 0.25
+    assert abs(g["gradient"] - g_truth) < 4 * g["gradient_sd"] + 0.01
+    assert 0 < g["gradient_noise_sd"] <= g["gradient_sd"] < 0.05
     assert abs(law["tau1_Pa"] - truth.tau1_Pa) < 4 * law["tau1_sd_Pa"] + 1e-3 * truth.tau1_Pa
     assert 0.8 < law["stretch_min"] < 0.95 and 1.05 < law["stretch_max"] < 1.2

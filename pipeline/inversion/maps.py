@@ -11,7 +11,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import InputError
-from pipeline.friction import shear_pressure_law, shear_stretch_law, surface_stretch
+from pipeline.friction import (
+    shear_pressure_law,
+    shear_stretch_law,
+    sliding_gradient,
+    surface_stretch,
+)
 from pipeline.inversion.fourier import fourier_shear
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
@@ -231,6 +236,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
                                  covariance=posterior_cov, support_mask=support,
                                  noise_covariance=noise_cov)
+        gradient = sliding_gradient(xc, yc, tx, contact_radius_m, covariance=posterior_cov,
+                                    support_mask=support, noise_covariance=noise_cov)
         # the surface's area stretch from the fitted field (smooth and dense, unlike the
         # measured one), block-averaged onto the traction cells
         model = op.apply(np.stack([tx[support], ty[support]]))
@@ -269,6 +276,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                                fs.shear_y_sd_Pa, fs.friction_force_N)
         law = shear_pressure_law(xc, yc, tx, pres.pressure_Pa, contact_radius_m,
                                  shear_sd_Pa=sdx)
+        gradient = sliding_gradient(xc, yc, tx, contact_radius_m, shear_sd_Pa=sdx)
         stretch, stretch_law = None, None  # no dense fitted field on the periodic bins
     info.update({
         "friction_force_N": np.asarray(F).tolist(),
@@ -277,6 +285,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         "indentation_m": pres.indentation_m, "contact_radius_m": contact_radius_m,
         "support_margin_m": margin_m, "min_pressure_Pa": pres.min_pressure_Pa,
         "shear_pressure_law": law.to_dict(),
+        "sliding_gradient": gradient.to_dict(),
         "shear_stretch_law": None if stretch_law is None else stretch_law.to_dict(),
         "stretch_range": None if stretch is None else
         [float(np.min(stretch[contact])), float(np.max(stretch[contact]))],

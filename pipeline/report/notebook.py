@@ -111,6 +111,15 @@ class _Run:
 
 # --- the summary block ----------------------------------------------------------------------
 
+def _noise_only(law: dict) -> str:
+    """The law's noise-only sds, where computed: the error bars' lower bound."""
+    if law.get("slope_noise_sd") is None:
+        return ""
+    return (f" (over the noise alone, without the prior's allowance for bias: "
+            f"sd(α) = {number(law['slope_noise_sd'], 2)}, sd(τ0) = "
+            f"{number(law['tau0_noise_sd_Pa'] / 1e6, 2)} MPa)")
+
+
 def _summary_rows(run: _Run) -> list[tuple[str, str, str, str]]:
     rows = []
     fr, inv, con = run.raw("friction"), run.raw("invert"), run.raw("contact")
@@ -132,7 +141,8 @@ def _summary_rows(run: _Run) -> list[tuple[str, str, str, str]]:
                      f"α is {number(law['z_uniform'], 2)} sd from a pressure-independent "
                      f"shear and τ0 {number(law['z_amontons'], 3)} sd from Amontons' τ ∝ p; "
                      f"{law['n_cells']} cells within r < {_mm(law['region_radius_m'])}, sd "
-                     f"from the {law.get('covariance_source', 'posterior')}"))
+                     f"from the {law.get('covariance_source', 'posterior')}"
+                     + _noise_only(law)))
     sl = inv.get("shear_stretch_law")
     if sl:
         rows.append(("stretch_law", "against the surface stretch, τ = τ1 + β (J_s − 1)",
@@ -141,7 +151,15 @@ def _summary_rows(run: _Run) -> list[tuple[str, str, str, str]]:
                      f"{number(sl['stretch_min'])}–{number(sl['stretch_max'])} over the same "
                      "cells, from the fitted field"))
     loc = inv.get("contact_location") or {}
-    if loc.get("gradient") is not None:
+    grad = inv.get("sliding_gradient")
+    if grad:
+        edge = "" if loc.get("gradient") is None else (
+            f"; the edge fit of the contact's location reads {number(loc['gradient'], 3)}")
+        rows.append(("gradient", "gradient along sliding g (τ ∝ 1 + g x/a)",
+                     pm(grad["gradient"], grad["gradient_sd"]),
+                     f"least squares over r < {_mm(grad['region_radius_m'])}, sd from the "
+                     f"{grad['covariance_source']}{edge}"))
+    elif loc.get("gradient") is not None:
         rows.append(("gradient", "gradient along sliding g (τ ∝ 1 + g x/a)",
                      f"{loc['gradient']:.3f}".replace("-", "−"),
                      "fitted to the shear map with the contact's centre and edge"))
