@@ -192,8 +192,10 @@ def _client(scheduler: str | None, workers: int, processes: bool):
 
     if scheduler:
         return Client(scheduler), None
+    # no dashboard, and the scheduler's own HTTP server on a free port: with the default
+    # 8787 a second sweep on the same machine warns (or fails, where warnings are errors)
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=processes,
-                           dashboard_address=None)
+                           dashboard_address=":0", scheduler_kwargs={"dashboard": False})
     return Client(cluster), cluster
 
 
