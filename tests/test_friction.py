@@ -71,6 +71,38 @@ def test_fit_oracle_and_independent_cells():
     assert law.covariance_source == "independent cells"
     with pytest.raises(ValueError, match="no fit"):
         shear_pressure_law(x, x, p, p, 1e-5, shear_sd_Pa=np.ones(p.shape))
+    # a covariance function over the cells gives the same sds as independent cells, and the
+    # noise-only sds equal the posterior's when the two functions are one
+    sd = np.full(p.shape, 1e4)
+
+    def cov(L):
+        return (L * sd.ravel() ** 2) @ L.T
+
+    both = shear_pressure_law(x, x, -(2e5 + 0.3 * p), p, 1e-3, covariance=cov,
+                              support_mask=np.ones(p.shape, bool), noise_covariance=cov)
+    assert both.slope_sd == pytest.approx(law.slope_sd, rel=1e-9)
+    assert both.slope_noise_sd == pytest.approx(both.slope_sd, rel=1e-9)
+    assert both.tau0_noise_sd_Pa == pytest.approx(both.tau0_sd_Pa, rel=1e-9)
+
+
+def test_the_gradient_along_sliding_oracle():
+    """τ = τ0 (1 + g (x/a)³) fitted by a line over the disc ρ = 0.8 a: the slope of x³ over a
+    disc is ρ²/2 (⟨x⁴⟩/⟨x²⟩), so the fitted g is g ρ²/(2a²) = 0.32 g; a linear truth gives g
+    itself; the sd scales with the cells' sd."""
+    from pipeline.friction import sliding_gradient
+
+    a = 1e-3
+    x = (np.arange(128) - 63.5) * 20e-6
+    X, _ = np.meshgrid(x, x)
+    sd = np.full(X.shape, 1e4)
+    cubic = sliding_gradient(x, x, -4e5 * (1 + 0.5 * (X / a) ** 3), a, shear_sd_Pa=sd)
+    assert cubic.region_radius_m == pytest.approx(0.8 * a)
+    assert cubic.gradient == pytest.approx(0.32 * 0.5, rel=0.02)
+    linear = sliding_gradient(x, x, -4e5 * (1 + 0.25 * X / a), a, shear_sd_Pa=sd)
+    assert linear.gradient == pytest.approx(0.25, rel=1e-9)
+    assert linear.tau0_Pa == pytest.approx(4e5, rel=1e-9)
+    half = sliding_gradient(x, x, -4e5 * (1 + 0.25 * X / a), a, shear_sd_Pa=sd / 2)
+    assert half.gradient_sd == pytest.approx(linear.gradient_sd / 2, rel=1e-9)
 
 
 def test_contact_area_from_the_shading():
@@ -179,6 +211,6 @@ def test_the_shear_stretch_law_round_trips_through_the_forward_model(name, slope
     g = st.info["sliding_gradient"]
     g_truth = 0.0 if slope_truth is not None else 0.25
     assert abs(g["gradient"] - g_truth) < 4 * g["gradient_sd"] + 0.01
-    assert 0 < g["gradient_noise_sd"] <= g["gradient_sd"] < 0.05
+    assert 0 < g["gradient_noise_sd"] < g["gradient_sd"] < 0.05
     assert abs(law["tau1_Pa"] - truth.tau1_Pa) < 4 * law["tau1_sd_Pa"] + 1e-3 * truth.tau1_Pa
     assert 0.8 < law["stretch_min"] < 0.95 and 1.05 < law["stretch_max"] < 1.2

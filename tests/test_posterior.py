@@ -12,8 +12,9 @@ CELL = 20e-6  # traction cell, m
 SIGMA = 0.05e-6  # displacement noise, m
 
 
-def _problem(half_cells=14, support_m=0.12e-3, region_m=0.08e-3, ell=40e-6):
-    """A small disc contact: a 10 µm displacement grid, 20 µm traction cells."""
+def _problem(half_cells=14, support_m=0.12e-3, region_m=0.08e-3, ell=40e-6, trend="pressure"):
+    """A small disc contact: a 10 µm displacement grid, 20 µm traction cells; the smooth
+    prior's trend with a Hertz-shaped pressure map where ``trend`` is "pressure"."""
     x = (np.arange(2 * half_cells) - half_cells + 0.5) * 10e-6
     X, Y = np.meshgrid(x, x)
     xc, yc = traction_grid(x, x, 2)
@@ -21,8 +22,10 @@ def _problem(half_cells=14, support_m=0.12e-3, region_m=0.08e-3, ell=40e-6):
     r = np.hypot(Xc, Yc)
     support, region = r < support_m, r < region_m
     op = ShearOperator(x, x, support, 2, 2.4e6, 0.5, None)
-    prior = make_prior("smooth", support, region, CELL, ell)
-    return X, Y, Xc[support], Yc[support], region[support], op, prior
+    p = np.sqrt(np.clip(1 - (r / region_m) ** 2, 0, None)) * 1e6 * region
+    prior = make_prior("smooth", support, region, CELL, ell, trend,
+                       p if trend == "pressure" else None)
+    return X, Y, Xc[support], Yc[support], region[support], op, prior, p[support]
 
 
 def _functionals(xs, inside):
@@ -42,7 +45,7 @@ def test_trend_and_offsets_eliminated_exactly_match_the_dense_oracle():
     """t = S z + T β, β (the trend, the offsets) unpenalised: the solve's map, its sd map and
     the covariances of functionals (posterior and noise-only) against the dense Gaussian
     posterior (JᵀJ + diag(λ, 0))⁻¹, with a force row."""
-    X, Y, xs, ys, inside, op, pr = _problem()
+    X, Y, xs, ys, inside, op, pr, _ = _problem(trend="linear")
     n = pr.n
     rng = np.random.default_rng(1)
     t_true = np.zeros((2, n))
@@ -95,17 +98,17 @@ def test_trend_and_offsets_eliminated_exactly_match_the_dense_oracle():
     assert np.all(np.diag(noise(L[:, :n])) <= np.diag(post(L[:, :n])) * (1 + 1e-9))
 
 
-def _z_scores(draw_truth, kind, seeds=20, lam=1e-3, coverage=0.15):
+def _z_scores(draw_truth, kind, seeds=20, lam=1e-3, coverage=0.15, trend="linear"):
     """z = (estimate − truth) / sd of the five functionals over noise seeds at a fixed λ, the
     field seen on a fixed random ``coverage`` of its cells (sparse: the prior matters)."""
-    X, Y, xs, ys, inside, op, pr = _problem()
+    X, Y, xs, ys, inside, op, pr, p = _problem(trend=trend)
     n = pr.n
     L = _functionals(xs, inside)
     seen = np.random.default_rng(99).random(X.shape) < coverage
     z = []
     for seed in range(seeds):
         rng = np.random.default_rng(seed)
-        t = draw_truth(rng, pr, xs, inside)
+        t = draw_truth(rng, pr, xs, inside, p)
         U = op.apply(np.stack([t, np.zeros(n)]))
         ux, uy = (np.where(seen, U[c] + rng.normal(0, SIGMA, X.shape), np.nan)
                   for c in range(2))
@@ -116,7 +119,7 @@ def _z_scores(draw_truth, kind, seeds=20, lam=1e-3, coverage=0.15):
     return np.array(z), sh.krylov.lam
 
 
-def _trend_truth(rng, pr, xs, inside):
+def _trend_truth(rng, pr, xs, inside, p):
     """A graded shear, τ0 (1 + 0.25 x/a) inside the contact: wholly in the trend."""
     return np.where(inside, 0.4e6 * (1 + 0.25 * xs / 0.08e-3), 0.0)
 
@@ -142,9 +145,9 @@ def test_posterior_error_bars_are_calibrated_on_truths_drawn_from_the_prior():
     leave out what the data did not see, come out too narrow (200 seeds: 1.7–2.0)."""
     _, lam_abs = _z_scores(_trend_truth, "posterior", seeds=1)
 
-    def drawn(rng, pr, xs, inside):
+    def drawn(rng, pr, xs, inside, p):
         # the whitened prior z ~ N(0, I/λ); the data are whitened by σ
-        return _trend_truth(rng, pr, xs, inside) + pr.apply(rng.normal(size=pr.n)) / np.sqrt(
+        return _trend_truth(rng, pr, xs, inside, p) + pr.apply(rng.normal(size=pr.n)) / np.sqrt(
             lam_abs)
 
     z, lam_used = _z_scores(drawn, "posterior")
@@ -154,3 +157,22 @@ def test_posterior_error_bars_are_calibrated_on_truths_drawn_from_the_prior():
     assert 0.75 < np.sqrt(np.mean(z**2)) < 1.33, rms
     zn, _ = _z_scores(drawn, "noise")
     assert np.sqrt(np.mean(zn**2)) > 1.33
+
+
+def test_the_pressure_trend_holds_an_amontons_shear_without_bias():
+    """τ = μ p lies wholly in the default trend (a + b x + c y + d p): the prior names four
+    unpenalised functions, and over 20 noise seeds the noise-only z-scores are calibrated
+    (pooled band 0.75–1.33), where the linear trend (no p) leaves the Amontons shape to the
+    Gaussian process and its bias shows (pooled rms z > 2)."""
+    *_, pr, _ = _problem(trend="pressure")
+    assert pr.trend().shape[0] == 4 and pr.to_dict()["trend"] == "pressure"
+    *_, lin, _ = _problem(trend="linear")
+    assert lin.trend().shape[0] == 3 and lin.to_dict()["trend"] == "linear"
+
+    def amontons(rng, pr, xs, inside, p):
+        return 1.2 * p
+
+    z, _ = _z_scores(amontons, "noise", trend="pressure")
+    assert 0.75 < np.sqrt(np.mean(z**2)) < 1.33, np.sqrt(np.mean(z**2, axis=0))
+    zl, _ = _z_scores(amontons, "noise", trend="linear")
+    assert np.sqrt(np.mean(zl**2)) > 2
