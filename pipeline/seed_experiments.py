@@ -196,12 +196,13 @@ def density_study(series: dict) -> dict[str, Any]:
 
 def gradient_along_sliding(stress, radius_m: float, inner: float = 0.8) -> tuple[float, float]:
     """g and τ0 of τ = τ0 (1 + g x/a), least squares over the cells within ``inner`` × a
-    (the regularised map rolls off at the rim)."""
-    X, Y = np.meshgrid(stress.x_m, stress.y_m)
-    m = np.hypot(X, Y) < inner * radius_m
-    tau = -stress.shear_x_Pa[m]
-    c1, c0 = np.polyfit(X[m], tau, 1)
-    return float(c1 * radius_m / c0), float(c0)
+    (the regularised map rolls off at the rim): :func:`pipeline.friction.sliding_gradient`
+    on a stored map, without its sd (the invert stage's own fit carries it)."""
+    from pipeline.friction import sliding_gradient
+
+    fit = sliding_gradient(stress.x_m, stress.y_m, stress.shear_x_Pa, radius_m, region=inner,
+                           shear_sd_Pa=np.ones_like(stress.shear_x_Pa))
+    return fit.gradient, fit.tau0_Pa
 
 
 def load_study(series: dict) -> dict[str, Any]:
