@@ -111,8 +111,8 @@ class ShearInversion:
             trend = LK @ LK.T
         s2 = self.krylov.noise_scale**2  # the likelihood's scale (a scaled σ is in the solve)
         if self.normal is None:
-            if kind == "noise":
-                raise ValueError("the noise covariance needs the solve's normal operator")
+            if kind != "posterior":
+                raise ValueError(f"kind={kind!r} needs the solve's normal operator")
             return s2 * (self.krylov.covariance(G) + trend)
         q = quadratic_forms(self.normal, self.krylov.lam, G,
                             precondition=self.krylov.preconditioner())
