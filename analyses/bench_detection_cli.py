@@ -18,6 +18,10 @@ and a vignette), and one is defocused.  For each case:
   generous to trackpy), the diameter the odd integer above 2.5× the dot size;
 * the RMS error per axis against the truth, the detection rate and false positives a frame.
 
+Both tools run on one core: every command is pinned to CPU 0 with ``taskset`` where it
+exists (OpenCV would otherwise spread its filters over both cores, and trackpy's numba
+engine uses one), and the in-process split sets OpenCV to one thread.
+
 The stacks are written uncompressed (as cameras write them, via tifffile): reading a page is
 then ~1 ms for both tools; a zlib-compressed stack (the pipeline's own synthetic output) adds
 ~10 ms a frame to both.
@@ -33,12 +37,14 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pandas as pd
 import tifffile
@@ -97,14 +103,18 @@ def score(table, truths, xcol="x", ycol="y"):
             "detection_rate": found / n, "false_positives_per_frame": fps / len(truths)}
 
 
+PIN = ["taskset", "-c", "0"] if shutil.which("taskset") else []
+
+
 def wall(cmd) -> float:
     t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, env=ENV, capture_output=True)
+    subprocess.run([*PIN, *cmd], check=True, env=ENV, capture_output=True)
     return time.perf_counter() - t0
 
 
 def split(stack_path: Path, diam: float, csv: Path) -> dict[str, float]:
     """The in-process detection's time by step, ms a frame."""
+    cv2.setNumThreads(1)  # one core, as the subprocesses are pinned
     t = dict.fromkeys(("read", "noise", "background", "candidates", "fits+selection",
                        "write"), 0.0)
     t0 = time.perf_counter()
@@ -116,7 +126,7 @@ def split(stack_path: Path, diam: float, csv: Path) -> dict[str, float]:
     for f, fr in enumerate(frames):
         img = fr.astype(np.float32)
         a = time.perf_counter()
-        noise = M.frame_noise(img)
+        noise = M.frame_noise(fr)
         b = time.perf_counter()
         bg = M.background(img, s.dot_diameter_px)
         c = time.perf_counter()

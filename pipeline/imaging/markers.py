@@ -14,9 +14,11 @@ Per frame:
    dots of the frame.  The fit gives each dot's covariance, hence ``sigma_px``.
 5. **Quality** — weaker candidates on a dot's flank are dropped (noise); dots are rejected as
    merged (another candidate at least half as strong within 1.5 fit windows), saturated (a
-   window pixel at 0 or full scale), non-converged, or outliers in width or contrast against
+   window pixel at 0 or full scale), non-converged, outliers in width or contrast against
    the frame's median dot (dust is larger or smaller, lighter or darker) by more than the
-   tolerance and four of their own standard errors.
+   tolerance and four of their own standard errors, or outliers in shape: a residual
+   variance above ``chi2_tolerance`` times the median dot's (dust larger than the fit window,
+   debris, two dots fused — the model does not describe them, whatever width it returns).
 
 Coordinates: x along columns, y along rows, pixel centres at integers, origin at the centre of
 the top-left pixel.
@@ -64,6 +66,7 @@ COLUMNS = tuple(MARKER_COLUMNS)
 # what the displacement stage needs of a table
 REQUIRED_COLUMNS = ("frame", "x_px", "y_px", "sigma_px")
 _SQRT2 = math.sqrt(2.0)
+_SQRTPI = math.sqrt(math.pi)
 
 
 @dataclass(frozen=True)
@@ -88,6 +91,11 @@ class DetectionSettings:
     full_scale_DN
         The sensor's saturation level, DN (2**bit_depth − 1); default: the frame type's
         maximum.  A 12-bit camera saturates at 4095 inside a 16-bit file.
+    chi2_tolerance
+        Largest accepted reduced chi-square of a dot's fit, as a multiple of the frame's median
+        dot's.  Marker dots fit the model alike (the ratio's 99th percentile is 1.5–1.7 on the
+        shipped samples and the benchmark frames, its maximum 2.4); a dust spot wider than the
+        window leaves residuals 20–50× larger.
     polarity
         ``"dark"``: dots darker than the background (the default); ``"bright"``: brighter
         (fluorescent or back-lit markers).  Bright frames are detected as their negative,
@@ -103,6 +111,7 @@ class DetectionSettings:
     width_tolerance: float = _SCENE_DEFAULTS.width_tolerance
     contrast_tolerance: float = _SCENE_DEFAULTS.contrast_tolerance
     full_scale_DN: float | None = None
+    chi2_tolerance: float = 4.0
     polarity: str = "dark"
 
     def __post_init__(self) -> None:
@@ -173,32 +182,55 @@ def background(image: NDArray[np.float32], dot_diameter_px: float) -> NDArray[np
     return cv2.resize(smooth, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
-def find_candidates(darkness: NDArray[np.float32], noise_sd: float,
-                    settings: DetectionSettings) -> tuple[NDArray[np.int64], NDArray]:
-    """Integer (x, y) of local maxima of the matched-filtered darkness above threshold,
-    and their filtered strength."""
+def find_candidates(darkness: NDArray[np.float32], noise_sd: float, settings: DetectionSettings
+                    ) -> tuple[NDArray[np.int64], NDArray, NDArray]:
+    """Local maxima of the matched-filtered darkness above threshold.
+
+    Returns
+    -------
+    xy, strength, start
+        Integer (x, y) of each maximum (n, 2), its filtered strength (n,), and its sub-pixel
+        position (n, 2) from a parabola through the logarithms of the filtered maximum and its
+        four neighbours — exact for a Gaussian spot, and within ~1.1× the fit's own precision
+        on the benchmark's frames, so the fit starts near its answer and stops two iterations
+        sooner than from the window's centroid.
+    """
     s = settings.expected_width_px
     ksize = 2 * int(math.ceil(2.5 * s)) + 1  # ±2.5σ holds 98.8 % of the kernel
     filt = cv2.GaussianBlur(darkness, (ksize, ksize), s)
     # noise of a Gaussian-filtered white noise: σ / (2√π s)
     thr = settings.threshold_snr * noise_sd / (2.0 * math.sqrt(math.pi) * s)
-    # OpenCV's threshold and findNonZero are several times faster than numpy's on a full frame
-    _, mask = cv2.threshold(filt, thr, 1, cv2.THRESH_BINARY)
-    nz = cv2.findNonZero(mask.astype(np.uint8))
+    # a local maximum equals the maximum of its 3 × 3 neighbourhood (a grey dilation);
+    # OpenCV's dilate, compare and findNonZero are several times faster than numpy's
+    peak = cv2.compare(filt, cv2.dilate(filt, np.ones((3, 3), np.uint8)), cv2.CMP_GE)
+    above = cv2.compare(filt, thr, cv2.CMP_GT)
+    mask = cv2.bitwise_and(peak, above)
+    mask[0, :] = mask[-1, :] = 0  # the frame's edge rows and columns are no candidates
+    mask[:, 0] = mask[:, -1] = 0
+    nz = cv2.findNonZero(mask)
     if nz is None:
-        return np.zeros((0, 2), np.int64), np.zeros(0, np.float32)
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.float32), np.zeros((0, 2))
     nz = nz.reshape(-1, 2)  # (x, y) pairs; OpenCV versions differ in the array's shape
     xs, ys = nz[:, 0].astype(np.int64), nz[:, 1].astype(np.int64)
-    H, W = filt.shape
-    inner = (ys > 0) & (ys < H - 1) & (xs > 0) & (xs < W - 1)
-    ys, xs = ys[inner], xs[inner]
     v = filt[ys, xs]
-    is_max = np.ones(ys.size, bool)
-    for dy in (-1, 0, 1):  # local maximum of its 3 × 3 neighbourhood (sparse check)
-        for dx in (-1, 0, 1):
-            if dy or dx:
-                is_max &= v >= filt[ys + dy, xs + dx]
-    return np.stack([xs[is_max], ys[is_max]], axis=1), v[is_max]
+    start = np.stack([xs + _log_parabola(filt[ys, xs - 1], v, filt[ys, xs + 1]),
+                      ys + _log_parabola(filt[ys - 1, xs], v, filt[ys + 1, xs])], axis=1)
+    return np.stack([xs, ys], axis=1), v, start
+
+
+def _log_parabola(left: NDArray, centre: NDArray, right: NDArray) -> NDArray:
+    """Sub-pixel offset of a maximum from three samples, by a parabola through their logs.
+
+    Within ±0.5 px; 0 where the samples do not make a strict maximum of positive values (a
+    plateau, or a neighbour at or below zero at the lowest SNR).
+    """
+    tiny = 1e-6 * centre
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lo, c, hi = (np.log(np.maximum(v.astype(float), tiny)) for v in (left, centre, right))
+        curv = lo - 2.0 * c + hi
+        off = 0.5 * (lo - hi) / curv
+    ok = (curv < 0) & (left > 0) & (right > 0) & np.isfinite(off)
+    return np.where(ok, np.clip(off, -0.5, 0.5), 0.0)
 
 
 def suppress(cand: NDArray, strength: NDArray, radius: float) -> tuple[NDArray, NDArray]:
@@ -208,11 +240,12 @@ def suppress(cand: NDArray, strength: NDArray, radius: float) -> tuple[NDArray, 
     dropped, unless it is at least half as strong: then both are two dots too close to fit
     apart, and are flagged as merged.
 
-    Returns the kept candidates and their merged flags.
+    Returns the indices of the kept candidates (strongest first) and their merged flags.
     """
+    from scipy.spatial import cKDTree
+
     order = np.argsort(-strength)
     cand, strength = cand[order], strength[order]
-    from scipy.spatial import cKDTree
 
     pairs = cKDTree(cand).query_pairs(radius, output_type="ndarray")  # (a, b), a < b
     keep = np.ones(len(cand), bool)
@@ -225,18 +258,112 @@ def suppress(cand: NDArray, strength: NDArray, radius: float) -> tuple[NDArray, 
                 keep[b] = False
                 if strength[b] >= 0.5 * strength[a]:
                     merged[a] = True
-    return cand[keep], merged[keep]
+    return order[keep], merged[keep]
 
 
-def _pixel_gauss(u: NDArray, c: NDArray, s: NDArray):
-    """Integral of a unit 1-D Gaussian over pixels centred at u, and its derivatives."""
-    a = (u + 0.5 - c) / (_SQRT2 * s)
-    b = (u - 0.5 - c) / (_SQRT2 * s)
-    g = 0.5 * (special.erf(a) - special.erf(b))
-    ea, eb = np.exp(-a * a), np.exp(-b * b)
-    dg_dc = -(ea - eb) / (math.sqrt(math.pi) * _SQRT2 * s)
-    dg_ds = -(a * ea - b * eb) / (math.sqrt(math.pi) * s)
-    return g, dg_dc, dg_ds
+def _windows(image: NDArray, cx: NDArray, cy: NDArray, half: int) -> NDArray:
+    """The (2·half + 1)² windows of ``image`` centred on integer (cx, cy), (n, w, w)."""
+    w = 2 * half + 1
+    return np.lib.stride_tricks.sliding_window_view(image, (w, w))[cy - half, cx - half]
+
+
+def _pixel_basis(edges: NDArray, c: NDArray, s: NDArray) -> NDArray:
+    """The 1-D bases of the spot model along x and along y, (2, 4, n, w).
+
+    For each axis t and spot: 1, the integral g of a unit Gaussian over each pixel, ∂g/∂c
+    and ∂g/∂s.  ``edges`` (2, n, w + 1) are the pixel edges of the windows along x and y,
+    ``c`` (2, n) the centres, ``s`` (n,) the sigmas.  Neighbouring pixels share an edge, so
+    erf and exp are evaluated once per edge.
+    """
+    e = (edges - c[:, :, None]) * (1.0 / _SQRT2 / s)[None, :, None]
+    E = special.erf(e)
+    X = np.exp(-e * e)
+    eX = e * X
+    B = np.empty((2, 4, *e.shape[1:2], e.shape[2] - 1))
+    B[:, 0] = 1.0
+    B[:, 1] = 0.5 * (E[..., 1:] - E[..., :-1])
+    B[:, 2] = (X[..., :-1] - X[..., 1:]) * (1.0 / (_SQRTPI * _SQRT2) / s)[None, :, None]
+    B[:, 3] = (eX[..., :-1] - eX[..., 1:]) * (1.0 / _SQRTPI / s)[None, :, None]
+    return B
+
+
+# The Jacobian's columns (b, N, x0, y0, s) as separable products By[j] ⊗ Bx[i] of the 1-D
+# bases (0: 1, 1: g, 2: ∂g/∂c, 3: ∂g/∂s): c0 = 1⊗1, c1 = g⊗g, c2 = g⊗∂g/∂c (x0),
+# c3 = ∂g/∂c⊗g (y0), c4 = ∂g/∂s⊗g + g⊗∂g/∂s (width) — the last a sum of two pairs.  The
+# true columns are c0, −c1, −N c2, −N c3, −N c4.
+_PAIR_Y = np.array([0, 1, 1, 2, 3, 1])
+_PAIR_X = np.array([0, 1, 2, 1, 1, 3])
+
+
+def _normal_equations(th: NDArray, win: NDArray, win_sums: tuple[NDArray, NDArray],
+                      edges: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """Sum of squared residuals, JᵀJ and Jᵀr of the spot model μ = b − N·g_y ⊗ g_x.
+
+    The model is separable, so the inner product of two Jacobian columns is a product of
+    1-D sums, and that of a column with the data needs the window contracted along x with
+    three vectors only.  The residual is never formed: μ is itself a combination of columns,
+    so Jᵀr = Jᵀd − Jᵀμ and Σr² = Σd² − 2 dᵀμ + Σμ².  Arrays are laid out spot-last, ``th``
+    (5, n) = (b, N, x0, y0, s), so the 5 × 5 algebra is a few dozen operations on
+    length-n vectors rather than n tiny matrix products (whose per-call cost dominates).
+
+    ``win`` (n, w, w) is the data less a per-spot constant (which keeps Σd² small, so the
+    expanded sum of squares loses no digits), ``win_sums`` its (Σd², Σd); ``edges``
+    (2, n, w + 1) the pixel edges along x and y.
+
+    Returns ``ssq`` (n,), ``JtJ`` (5, 5, n) and ``Jtr`` (5, n).
+    """
+    b, N, _, _, s = th
+    d2, d1 = win_sums
+    B = _pixel_basis(edges, th[2:4], s)
+    S = np.einsum("tanw,tbnw->tabn", B, B)  # every 1-D sum, along x (t = 0) and y (t = 1)
+    K = S[1][_PAIR_Y[:, None], _PAIR_Y[None, :]] * S[0][_PAIR_X[:, None], _PAIR_X[None, :]]
+    # pairs → columns: c4 is the sum of the last two pairs
+    C = K[:5, :5].copy()
+    C[4] += K[5, :5]
+    C[:, 4] += K[:5, 5]
+    C[4, 4] += K[5, 5]
+    # the data against the pairs: contracted along x with g, ∂g/∂c, ∂g/∂s, then along y
+    D = np.matmul(win, B[0, 1:].transpose(1, 2, 0)).transpose(2, 0, 1)  # (3, n, w)
+    q = np.einsum("any,any->an", B[1, _PAIR_Y[1:]], D[_PAIR_X[1:] - 1])
+    r = np.empty((5, len(b)))
+    r[0] = d1
+    r[1:4] = q[:3]
+    r[4] = q[3] + q[4]
+    d_mu = b * d1 - N * q[0]
+    mu2 = b * b * C[0, 0] - 2.0 * b * N * C[0, 1] + N * N * C[1, 1]
+    ssq = np.maximum(d2 - 2.0 * d_mu + mu2, 0.0)
+    r -= b * C[:, 0] - N * C[:, 1]  # μ = b c0 − N c1: its projections are C's columns 0, 1
+    scale = np.empty((5, len(b)))
+    scale[0] = 1.0
+    scale[1] = -1.0
+    scale[2:] = -N
+    C *= scale[:, None] * scale[None, :]
+    return ssq, C, r * scale
+
+
+def _cholesky(A: NDArray) -> list[list[NDArray]]:
+    """Lower Cholesky factors of n symmetric positive 5 × 5 matrices ``A`` (5, 5, n)."""
+    m = A.shape[0]
+    L = [[None] * m for _ in range(m)]
+    for j in range(m):
+        d = A[j, j] - sum(L[j][k] ** 2 for k in range(j))
+        L[j][j] = np.sqrt(d)  # NaN where not positive: the caller rejects that step
+        inv = 1.0 / L[j][j]
+        for i in range(j + 1, m):
+            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
+    return L
+
+
+def _cho_solve(L: list[list[NDArray]], b: NDArray) -> NDArray:
+    """Solve L Lᵀ x = b for each spot (``b`` of shape (5, n))."""
+    m = len(L)
+    y = [None] * m
+    for i in range(m):
+        y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) / L[i][i]
+    x = [None] * m
+    for i in reversed(range(m)):
+        x[i] = (y[i] - sum(L[k][i] * x[k] for k in range(i + 1, m))) / L[i][i]
+    return np.stack(x)
 
 
 @dataclass(frozen=True)
@@ -258,7 +385,7 @@ class SpotFit:
 
 def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
               noise_sd: float, max_iterations: int = 10,
-              width_prior: float | None = None) -> SpotFit:
+              width_prior: float | None = None, start_xy: NDArray | None = None) -> SpotFit:
     """Levenberg–Marquardt fit of pixel-integrated Gaussians, vectorised over spots.
 
     Model in each (2·half + 1)² window: b − N · G_x(x0, s) · G_y(y0, s).
@@ -281,90 +408,97 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         costs position precision; the prior keeps it near the stack's value, while at high
         SNR the data dominate (a dust spot of another size still fits its own width).
         ``None``: free width.
+    start_xy
+        Sub-pixel starting centres (N, 2), px, e.g. the candidates' filtered peaks
+        (:func:`find_candidates`); default: the centroid of each window's darkness.
     """
     n = len(xy0)
     offs = np.arange(-half, half + 1)
     cx, cy = xy0[:, 0], xy0[:, 1]
     px = cx[:, None] + offs[None, :]  # (n, w) columns
     py = cy[:, None] + offs[None, :]
-    win = image[py[:, :, None], px[:, None, :]].astype(float)  # (n, w, w)
+    # (n, w, w) windows, gathered as blocks of a strided view (3× faster than by pixel)
+    win = _windows(image, cx, cy, half).astype(float)
     border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, 1:-1, 0], win[:, 1:-1, -1]],
                             axis=1)
-    b = np.median(border, axis=1)
+    # the median of an even count, by a sort (3× faster than np.median's partition here)
+    m = border.shape[1] // 2
+    b = b_border = np.sort(border, axis=1)[:, m - 1:m + 1].mean(axis=1)
     dark = np.clip(b[:, None, None] - win, 0, None)
     tot = dark.sum(axis=(1, 2)) + 1e-12
-    x = (dark.sum(axis=1) * px).sum(axis=1) / tot
-    y = (dark.sum(axis=2) * py).sum(axis=1) / tot
-    theta = np.stack([b, tot, x, y, np.full(n, width0)], axis=1)  # (n, 5)
+    if start_xy is None:
+        x = (dark.sum(axis=1) * px).sum(axis=1) / tot
+        y = (dark.sum(axis=2) * py).sum(axis=1) / tot
+    else:
+        x, y = (np.asarray(v, float) for v in np.asarray(start_xy).T)
+    theta = np.stack([b, tot, x, y, np.full(n, width0)])  # (5, n): b, N, x0, y0, s
     lam = np.full(n, 1e-3)
-
-    def model(th, px, py):
-        gx, dgx_dc, dgx_ds = _pixel_gauss(px, th[:, 2:3], th[:, 4:5])
-        gy, dgy_dc, dgy_ds = _pixel_gauss(py, th[:, 3:4], th[:, 4:5])
-        N = th[:, 1][:, None, None]
-        G = gy[:, :, None] * gx[:, None, :]
-        mu = th[:, 0][:, None, None] - N * G
-        J = np.empty((len(th), 5, 2 * half + 1, 2 * half + 1))
-        J[:, 0] = 1.0
-        J[:, 1] = -G
-        J[:, 2] = -N * gy[:, :, None] * dgx_dc[:, None, :]
-        J[:, 3] = -N * dgy_dc[:, :, None] * gx[:, None, :]
-        J[:, 4] = -N * (dgy_ds[:, :, None] * gx[:, None, :] + gy[:, :, None] * dgx_ds[:, None, :])
-        return mu, J.reshape(len(th), 5, -1)
+    # (2, n, w + 1) pixel edges of the windows along x and y
+    edges = np.stack([cx, cy])[:, :, None] + (np.arange(-half, half + 2) - 0.5)
 
     # the prior adds ((w − w0)/σ_w)² in units of the noise variance, so that it weighs
     # against the data term Σ r² as one more observation would
     k_prior = 0.0 if width_prior is None else (noise_sd / (width_prior * width0)) ** 2
 
-    def prior_cost(th):
-        return k_prior * (th[:, 4] - width0) ** 2
+    # the data less its border level: the expanded sum of squares then keeps its digits
+    win -= b[:, None, None]
+    theta[0] = 0.0
+    sums = ((win * win).sum(axis=(1, 2)), win.sum(axis=(1, 2)))
 
-    mu, J = model(theta, px, py)
-    res = (win - mu).reshape(n, -1)
-    cost = (res**2).sum(axis=1) + prior_cost(theta)
+    def normal(th, idx):
+        ssq, JtJ, Jtr = _normal_equations(th, win[idx], (sums[0][idx], sums[1][idx]),
+                                          edges[:, idx])
+        JtJ[4, 4] += k_prior
+        Jtr[4] += k_prior * (width0 - th[4])
+        return ssq, ssq + k_prior * (th[4] - width0) ** 2, JtJ, Jtr
+
+    every = np.arange(n)
+    ssq, cost, JtJ, Jtr = normal(theta, every)
     done = np.zeros(n, bool)
+    diag5 = np.arange(5)
+    dof = (2 * half + 1) ** 2 - 5
     for _ in range(max_iterations):
         a = np.flatnonzero(~done)  # iterate only the spots still moving
         if a.size == 0:
             break
-        Ja, ra = J[a], res[a]
-        JtJ = np.einsum("npk,nqk->npq", Ja, Ja)
-        Jtr = np.einsum("npk,nk->np", Ja, ra)
-        JtJ[:, 4, 4] += k_prior
-        Jtr[:, 4] += k_prior * (width0 - theta[a, 4])
-        diag = np.diagonal(JtJ, axis1=1, axis2=2)
+        A = JtJ[:, :, a]
+        diag = A[diag5, diag5]
         # Marquardt damping, plus a tiny ridge so a degenerate window cannot be singular
-        A = JtJ + np.eye(5) * (lam[a, None] * diag + 1e-12 * diag.max(axis=1, keepdims=True)
-                               + 1e-300)[:, :, None]
-        step = np.linalg.solve(A, Jtr[..., None])[..., 0]
-        step[~np.isfinite(step).all(axis=1)] = 0.0
-        trial = theta[a] + step
-        trial[:, 4] = np.clip(trial[:, 4], 0.3, 3.0 * half)
-        mu_t, J_t = model(trial, px[a], py[a])
-        res_t = (win[a] - mu_t).reshape(a.size, -1)
-        cost_t = (res_t**2).sum(axis=1) + prior_cost(trial)
+        A[diag5, diag5] = diag * (1.0 + lam[a]) + 1e-12 * diag.max(axis=0) + 1e-300
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step = _cho_solve(_cholesky(A), Jtr[:, a])
+        step[:, ~np.isfinite(step).all(axis=0)] = 0.0
+        trial = theta[:, a] + step
+        trial[4] = np.clip(trial[4], 0.3, 3.0 * half)
+        ssq_t, cost_t, JtJ_t, Jtr_t = normal(trial, a)
         better = cost_t < cost[a]
-        b_idx = a[better]
-        theta[b_idx], J[b_idx], res[b_idx] = trial[better], J_t[better], res_t[better]
-        cost[b_idx] = cost_t[better]
+        bi = a[better]
+        theta[:, bi], JtJ[:, :, bi], Jtr[:, bi] = (trial[:, better], JtJ_t[:, :, better],
+                                                   Jtr_t[:, better])
+        ssq[bi], cost[bi] = ssq_t[better], cost_t[better]
         lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
-        small = np.abs(step[:, 2:4]).max(axis=1) < 2e-3  # px, ≥ 10× below any precision
-        # converged when the centre no longer moves (a rejected tiny step means we sit at
-        # the minimum already), or when damping has given up
+        # converged when the centre moves by less than a tenth of its own sd (the next
+        # steps shrink ~3× each, so what is left is < 0.05 sd: < 0.2 % of the variance) or
+        # 2e-3 px, whichever is larger; a rejected tiny step means we sit at the minimum
+        # already; or when damping has given up
+        sd_xy = np.sqrt(ssq[a] / dof / JtJ[[2, 3], [2, 3]][:, a])  # the centre's, given the rest
+        small = (np.abs(step[2:4]) < np.maximum(2e-3, 0.1 * sd_xy)).all(axis=0)
         done[a] = small | (lam[a] > 1e8)
-    dof = J.shape[2] - 5
-    s2 = (res**2).sum(axis=1) / dof
-    JtJ = np.einsum("npk,nqk->npq", J, J)
-    JtJ[:, 4, 4] += k_prior
-    JtJ += np.eye(5) * (1e-12 * np.diagonal(JtJ, axis1=1, axis2=2).max(axis=1)
-                        + 1e-300)[:, None, None]
-    cov = np.linalg.inv(JtJ) * s2[:, None, None]
-    inside = (np.abs(theta[:, 2] - cx) < half / 2) & (np.abs(theta[:, 3] - cy) < half / 2)
-    return SpotFit(x=theta[:, 2], y=theta[:, 3], amplitude=theta[:, 1], width=theta[:, 4],
-                   offset=theta[:, 0], sigma_x=np.sqrt(cov[:, 2, 2]),
-                   sigma_y=np.sqrt(cov[:, 3, 3]), sigma_width=np.sqrt(cov[:, 4, 4]),
-                   sigma_amplitude=np.sqrt(cov[:, 1, 1]), chi2=s2 / max(noise_sd**2, 1e-12),
-                   converged=done & inside & (theta[:, 1] > 0))
+    s2 = ssq / dof
+    diag = JtJ[diag5, diag5]
+    JtJ[diag5, diag5] = diag + 1e-12 * diag.max(axis=0) + 1e-300
+    with np.errstate(invalid="ignore", divide="ignore"):
+        L = _cholesky(JtJ)
+        # the diagonal of (JᵀJ)⁻¹, one unit vector at a time
+        var = np.stack([_cho_solve(L, np.eye(5)[:, [k]] * np.ones(n))[k] for k in range(1, 5)])
+    var = var * s2
+    sd = np.sqrt(np.where(var >= 0, var, np.nan))
+    b, N, x, y, s = theta
+    b = b + b_border
+    inside = (np.abs(x - cx) < half / 2) & (np.abs(y - cy) < half / 2)
+    return SpotFit(x=x, y=y, amplitude=N, width=s, offset=b, sigma_x=sd[1], sigma_y=sd[2],
+                   sigma_width=sd[3], sigma_amplitude=sd[0],
+                   chi2=s2 / max(noise_sd**2, 1e-12), converged=done & inside & (N > 0))
 
 
 def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float | None = None,
@@ -399,29 +533,29 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
         top = full_scale if np.isfinite(full_scale) else 2 * hi - lo + 1.0
         frame = top - frame.astype(np.float64)
     img = frame.astype(np.float32)
-    noise = frame_noise(img)
+    noise = frame_noise(frame)  # an integer frame takes the cheaper histogram medians
     bg = background(img, settings.dot_diameter_px)
     darkness = bg - img
     darkness -= np.median(darkness[::8, ::8])  # the closing sits slightly above the noise
-    cand, strength = find_candidates(darkness, max(noise, 1e-6), settings)
+    cand, strength, start = find_candidates(darkness, max(noise, 1e-6), settings)
     h = settings.half_window
     H, W = img.shape
     empty = pd.DataFrame({c: np.zeros(0) for c in COLUMNS})
     if len(cand) == 0:
         return empty, {"edge": 0}
-    cand, merged = suppress(cand, strength, 1.5 * h)
+    kept, merged = suppress(cand, strength, 1.5 * h)
+    cand, start = cand[kept], start[kept]
     ok = ((cand[:, 0] >= h) & (cand[:, 0] < W - h) & (cand[:, 1] >= h) & (cand[:, 1] < H - h))
     rejected = {"edge": int((~ok).sum())}
-    cand, merged = cand[ok], merged[ok]
+    cand, start, merged = cand[ok], start[ok], merged[ok]
     if len(cand) == 0:
         return empty, rejected
-    offs = np.arange(-h, h + 1)
-    wins = frame[(cand[:, 1, None] + offs)[:, :, None], (cand[:, 0, None] + offs)[:, None, :]]
+    wins = _windows(frame, cand[:, 0], cand[:, 1], h)
     saturated = (wins.reshape(len(cand), -1).min(axis=1) <= 0) | \
         (wins.reshape(len(cand), -1).max(axis=1) >= full_scale)
     prior = 0.08 if settings.width_px is not None else None  # width measured on the stack
     fit = fit_spots(img, cand, h, settings.expected_width_px, noise, settings.max_iterations,
-                    prior)
+                    prior, start_xy=start)
     contrast = fit.amplitude / np.maximum(fit.offset, 1e-9)
     good = fit.converged & ~merged & ~saturated & np.isfinite(fit.sigma_x + fit.sigma_y)
     if good.sum() >= 3:
@@ -434,15 +568,17 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
         c_sd = fit.sigma_amplitude / np.maximum(fit.offset, 1e-9)
         contrast_bad = ((np.abs(contrast / c_med - 1) > settings.contrast_tolerance)
                         & (np.abs(contrast - c_med) > 4 * c_sd))
+        shape_bad = fit.chi2 > settings.chi2_tolerance * np.median(fit.chi2[good])
     else:
-        width_bad = contrast_bad = np.zeros(len(cand), bool)
+        width_bad = contrast_bad = shape_bad = np.zeros(len(cand), bool)
     rejected.update({
         "merged": int(merged.sum()), "saturated": int((saturated & ~merged).sum()),
         "not_converged": int((~fit.converged & ~merged & ~saturated).sum()),
         "width_outlier": int((good & width_bad).sum()),
         "contrast_outlier": int((good & ~width_bad & contrast_bad).sum()),
+        "shape_outlier": int((good & ~width_bad & ~contrast_bad & shape_bad).sum()),
     })
-    keep = good & ~width_bad & ~contrast_bad
+    keep = good & ~width_bad & ~contrast_bad & ~shape_bad
     # row-major order (by y, then x): stable whatever the candidates' strengths
     keep = np.flatnonzero(keep)[np.lexsort((fit.x[keep], fit.y[keep]))]
     sx, sy = fit.sigma_x[keep], fit.sigma_y[keep]
@@ -621,15 +757,19 @@ def write_markers(table: pd.DataFrame, f) -> None:
     """Write a marker table as CSV to the open text file ``f``: integer columns as integers,
     the others with 6 decimals (a µpx, far below any localisation sd).
 
-    Formatted by NumPy in one pass, three times faster than pandas' ``float_format`` (which
-    formats value by value in Python) — the writing was a fifth of ``detect``'s time.
+    Formatted by one printf-style operation per block of rows, two times faster than
+    ``np.savetxt`` (a call per row) and six than pandas' ``float_format`` (a call per value):
+    the writing was a fifth of ``detect``'s time.
     """
     cols = list(table.columns)
-    ints = [table[c].dtype.kind in "iub" for c in cols]
+    row = ",".join("%d" if table[c].dtype.kind in "iub" else "%.6f" for c in cols) + "\n"
     f.write(",".join(cols) + "\n")
     if len(table):
         data = np.column_stack([table[c].to_numpy(dtype=np.float64) for c in cols])
-        np.savetxt(f, data, fmt=["%d" if i else "%.6f" for i in ints], delimiter=",")
+        block = 10_000  # rows a call: bounds the template and the argument tuple
+        for i in range(0, len(data), block):
+            chunk = data[i:i + block]
+            f.write((row * len(chunk)) % tuple(chunk.ravel().tolist()))
 
 
 def read_markers(path: Path) -> pd.DataFrame:

@@ -114,8 +114,9 @@ def test_dust_and_saturated_dots_are_rejected():
     assert cKDTree(dust).query(xy)[0].min() > 5  # no dust accepted as a marker
     assert np.linalg.norm(xy - sat, axis=1).min() > 1  # the saturated dot is rejected
     assert rejected["saturated"] >= 1
+    # dust wider than the fit window returns a plausible width: its residuals betray it
     assert (rejected["width_outlier"] + rejected["contrast_outlier"] + rejected["merged"]
-            + rejected["not_converged"]) >= 2
+            + rejected["shape_outlier"] + rejected["not_converged"]) >= 2
 
 
 def test_missing_markers_leave_no_false_dot():
@@ -251,3 +252,39 @@ def test_the_marker_csv_is_written_as_before_integers_as_integers():
     empty = io.StringIO()
     write_markers(t.iloc[:0], empty)
     assert empty.getvalue() == "frame,x_px,y_px,sigma_px\n"
+
+
+def test_separable_normal_equations_match_a_finite_difference_jacobian():
+    """The fit's JᵀJ, Jᵀr and Σr², built from 1-D sums without forming the residual, against
+    the model evaluated pixel by pixel and differentiated numerically."""
+    from scipy import special
+
+    from pipeline.imaging.markers import _normal_equations
+
+    rng = np.random.default_rng(3)
+    n, half = 6, 4
+    w = 2 * half + 1
+    cx, cy = rng.integers(10, 50, n), rng.integers(10, 50, n)
+    th = np.stack([rng.normal(0, 3, n), rng.uniform(200, 900, n), cx + rng.uniform(-.6, .6, n),
+                   cy + rng.uniform(-.6, .6, n), rng.uniform(0.7, 1.8, n)])
+    edges = np.stack([cx, cy])[:, :, None] + (np.arange(-half, half + 2) - 0.5)
+
+    def model(t):  # b − N ∫∫ Gaussian over each pixel, directly
+        b, N, x0, y0, s = t
+        g = [0.5 * np.diff(special.erf((edges[k] - c[:, None]) / (np.sqrt(2) * s[:, None])))
+             for k, c in ((0, x0), (1, y0))]
+        return b[:, None, None] - N[:, None, None] * g[1][:, :, None] * g[0][:, None, :]
+
+    win = model(th) + rng.normal(0, 2.0, (n, w, w))
+    r = (win - model(th)).reshape(n, -1)
+    J = np.empty((n, 5, w * w))
+    for p in range(5):
+        h = np.zeros((5, 1))
+        h[p] = 1e-6 * max(1.0, np.abs(th[p]).max())
+        J[:, p] = ((model(th + h) - model(th - h)) / (2 * h[p])).reshape(n, -1)
+    ssq, JtJ, Jtr = _normal_equations(th, win, ((win**2).sum((1, 2)), win.sum((1, 2))), edges)
+    np.testing.assert_allclose(ssq, (r**2).sum(1), rtol=1e-8)
+    np.testing.assert_allclose(np.moveaxis(JtJ, 2, 0), np.einsum("npk,nqk->npq", J, J),
+                               rtol=1e-5, atol=1e-6 * np.abs(JtJ).max())
+    np.testing.assert_allclose(Jtr.T, np.einsum("npk,nk->np", J, r), rtol=1e-5,
+                               atol=1e-6 * np.abs(Jtr).max())
