@@ -481,7 +481,8 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         # steps shrink ~3× each, so what is left is < 0.05 sd: < 0.2 % of the variance) or
         # 2e-3 px, whichever is larger; a rejected tiny step means we sit at the minimum
         # already; or when damping has given up
-        sd_xy = np.sqrt(ssq[a] / dof / JtJ[[2, 3], [2, 3]][:, a])  # the centre's, given the rest
+        with np.errstate(invalid="ignore", divide="ignore"):  # N = 0: no centre to move
+            sd_xy = np.sqrt(ssq[a] / dof / JtJ[[2, 3], [2, 3]][:, a])  # given the rest
         small = (np.abs(step[2:4]) < np.maximum(2e-3, 0.1 * sd_xy)).all(axis=0)
         done[a] = small | (lam[a] > 1e8)
     s2 = ssq / dof

@@ -288,3 +288,14 @@ def test_separable_normal_equations_match_a_finite_difference_jacobian():
                                rtol=1e-5, atol=1e-6 * np.abs(JtJ).max())
     np.testing.assert_allclose(Jtr.T, np.einsum("npk,nk->np", J, r), rtol=1e-5,
                                atol=1e-6 * np.abs(Jtr).max())
+
+
+def test_a_window_without_a_dot_is_not_a_converged_fit():
+    """A flat window (a blank frame region, a decoder's block) has no centre: the fit reports
+    it as not converged, without a floating-point warning (the suite makes those errors)."""
+    from pipeline.imaging.markers import fit_spots
+
+    img = np.full((40, 40), 120.0)
+    img[20:, :] = 80.0  # an edge, no dot
+    fit = fit_spots(img, np.array([[10, 10], [20, 20], [30, 30]]), 3, 1.0, 1.0)
+    assert not fit.converged.any()
