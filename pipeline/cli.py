@@ -471,8 +471,35 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def keep_freed_memory() -> bool:
+    """Let the C allocator keep freed memory for reuse instead of returning it to the OS.
+
+    Each frame's detection allocates and frees ~10 MB of full-frame temporaries (float
+    copies, filtered images, masks).  glibc hands blocks that large back to the kernel on
+    free, and the next frame faults every page in again: ~2700 page faults and ~13 ms a
+    1024² frame, a third of ``detect``'s time through the command line (measured; a warm
+    notebook process does not pay it, its heap has grown).  Here blocks under 32 MiB come
+    from the heap and the heap is trimmed only past 1 GiB free — results are unchanged, the
+    resident memory stays at its peak.  glibc only (Linux); elsewhere nothing is changed.
+
+    Returns whether the allocator was tuned.
+    """
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL("libc.so.6").mallopt  # glibc's; musl has neither name
+    except (OSError, AttributeError):
+        return False
+    M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc's <malloc.h>
+    return bool(mallopt(M_MMAP_THRESHOLD, 32 << 20)) and bool(mallopt(M_TRIM_THRESHOLD, 1 << 30))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code."""
+    if argv is None:  # run as the program (not called from Python): the process is ours
+        keep_freed_memory()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

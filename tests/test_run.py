@@ -441,3 +441,14 @@ def test_stage_by_stage_commands_on_a_recording(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 2
     assert "is a folder" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists()
+
+
+def test_the_program_tunes_glibc_to_keep_freed_memory():
+    """The command line keeps freed heap blocks (detection would otherwise fault ~10 MB of
+    pages back in every frame); on glibc the tuning must take, elsewhere it is skipped."""
+    import platform
+
+    from pipeline.cli import keep_freed_memory
+
+    tuned = keep_freed_memory()
+    assert tuned is (sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc")
