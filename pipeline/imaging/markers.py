@@ -360,6 +360,17 @@ def _cholesky(A: NDArray) -> list[list[NDArray]]:
     return L
 
 
+def _inverse_diagonal(L: list[list[NDArray]]) -> NDArray:
+    """The diagonal of (L Lᵀ)⁻¹ for each spot, (5, n): the squared columns of L⁻¹ summed."""
+    m = len(L)
+    inv = [[None] * m for _ in range(m)]
+    for j in range(m):
+        inv[j][j] = 1.0 / L[j][j]
+        for i in range(j + 1, m):
+            inv[i][j] = -sum(L[i][k] * inv[k][j] for k in range(j, i)) / L[i][i]
+    return np.stack([sum(inv[i][j] ** 2 for i in range(j, m)) for j in range(m)])
+
+
 def _cho_solve(L: list[list[NDArray]], b: NDArray) -> NDArray:
     """Solve L Lᵀ x = b for each spot (``b`` of shape (5, n))."""
     m = len(L)
@@ -472,8 +483,25 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         # Marquardt damping, plus a tiny ridge so a degenerate window cannot be singular
         A[diag5, diag5] = diag * (1.0 + lam[a]) + 1e-12 * diag.max(axis=0) + 1e-300
         with np.errstate(invalid="ignore", divide="ignore"):
-            step = _cho_solve(_cholesky(A), Jtr[:, a])
+            L = _cholesky(A)
+            step = _cho_solve(L, Jtr[:, a])
+            var = _inverse_diagonal(L)
         step[:, ~np.isfinite(step).all(axis=0)] = 0.0
+        # converged when the step would move every parameter by less than a tenth of its
+        # sd (the centre: or by 2e-3 px, whichever is larger): that step is taken without
+        # evaluating the model there — the steps shrink ~3× each, so what is left is
+        # < 0.05 sd (< 0.2 % of the variance), and the last evaluation is saved
+        with np.errstate(invalid="ignore", divide="ignore"):  # N = 0: no centre to move
+            sd = np.sqrt(ssq[a] / dof * var)
+        sd[2:4] = np.maximum(sd[2:4], 2e-2)
+        small = (np.abs(step) < 0.1 * sd).all(axis=0)
+        fin = a[small]
+        theta[:, fin] += step[:, small]
+        theta[4, fin] = np.clip(theta[4, fin], 0.3, 3.0 * half)
+        done[fin] = True
+        a, step = a[~small], step[:, ~small]
+        if a.size == 0:
+            break
         trial = theta[:, a] + step
         trial[4] = np.clip(trial[4], 0.3, 3.0 * half)
         ssq_t, cost_t, JtJ_t, Jtr_t = normal(trial, a)
@@ -483,14 +511,7 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
                                                    Jtr_t[:, better])
         ssq[bi], cost[bi] = ssq_t[better], cost_t[better]
         lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
-        # converged when the centre moves by less than a tenth of its own sd (the next
-        # steps shrink ~3× each, so what is left is < 0.05 sd: < 0.2 % of the variance) or
-        # 2e-3 px, whichever is larger; a rejected tiny step means we sit at the minimum
-        # already; or when damping has given up
-        with np.errstate(invalid="ignore", divide="ignore"):  # N = 0: no centre to move
-            sd_xy = np.sqrt(ssq[a] / dof / JtJ[[2, 3], [2, 3]][:, a])  # given the rest
-        small = (np.abs(step[2:4]) < np.maximum(2e-3, 0.1 * sd_xy)).all(axis=0)
-        done[a] = small | (lam[a] > 1e8)
+        done[a] = lam[a] > 1e8  # damping has given up
     s2 = ssq / dof
     diag = JtJ[diag5, diag5]
     JtJ[diag5, diag5] = diag + 1e-12 * diag.max(axis=0) + 1e-300
