@@ -18,6 +18,11 @@ and a vignette), and one is defocused.  For each case:
   generous to trackpy), the diameter the odd integer above 2.5× the dot size;
 * the RMS error per axis against the truth, the detection rate and false positives a frame.
 
+Timing: ``--rounds`` rounds (default 5), each running the four commands (pipeline and
+trackpy, one frame and the whole stack) one after the other, so that a slow spell of this
+shared machine hits both tools; the per-frame costs and the speed-ups are medians over the
+rounds, with the speed-up's range.
+
 Both tools run on one core: every command is pinned to CPU 0 with ``taskset`` where it
 exists (OpenCV would otherwise spread its filters over both cores, and trackpy's numba
 engine uses one), and the in-process split sets OpenCV to one thread.
@@ -27,7 +32,7 @@ then ~1 ms for both tools; a zlib-compressed stack (the pipeline's own synthetic
 ~10 ms a frame to both.
 
 Run:  OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1 \\
-      python3 analyses/bench_detection_cli.py [--frames 60]
+      python3 analyses/bench_detection_cli.py [--frames 60] [--rounds 5]
 Writes analyses/out/bench_detection_cli.json and prints a Markdown table.
 """
 
@@ -175,6 +180,7 @@ def trackpy_minmass(frame, true, diameter):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
     OUT.mkdir(parents=True, exist_ok=True)
     try:
@@ -198,36 +204,45 @@ def main() -> None:
             csv = tmp / "m.csv"
             cmd = [*exe, "detect", str(stack), "--out", str(csv), "--diameter-px", str(diam),
                    "-q"]
-            wall([*exe, "detect", str(one), "--out", str(csv), "--diameter-px", str(diam),
-                  "-q"])  # the OS's file cache
-            startup = min(wall([*exe, "detect", str(one), "--out", str(csv), "--diameter-px",
-                                str(diam), "-q"]) for _ in range(3))
-            t_cli = min(wall(cmd) for _ in range(2))
-            per_frame = (t_cli - startup) / (args.frames - 1)
-            ours = score(pd.read_csv(csv), truths, "x_px", "y_px")
-            steps = split(stack, diam, tmp / "s.csv")
-            row = {"case": name, "frames": args.frames, "dots_per_frame": len(truths[0]),
-                   "pipeline_cli_ms_per_frame": 1e3 * t_cli / args.frames,
-                   "pipeline_cli_ms_per_extra_frame": 1e3 * per_frame,
-                   "pipeline_one_frame_s": startup, "pipeline_steps_ms_per_frame": steps,
-                   "pipeline": ours}
+            cmd1 = [*cmd[:4], str(one), *cmd[5:]]
+            wall(cmd1)  # the OS's file cache
             if have_tp:
                 diameter = int(2 * np.floor(1.25 * diam + 1.5) + 1)
                 minmass = trackpy_minmass(frames[0], truths[0], diameter)
                 (tmp / "tp.py").write_text(TRACKPY)
                 tcmd = [sys.executable, str(tmp / "tp.py"), str(stack), str(diameter),
                         str(minmass), str(tmp / "tp.csv")]
-                t_tp = min(wall(tcmd) for _ in range(2))
+                tcmd1 = [*tcmd[:2], str(one), *tcmd[3:]]
+            t = {k: [] for k in ("one", "all", "tp_one", "tp_all")}
+            for _ in range(args.rounds):  # interleaved: a slow spell hits both tools
+                t["one"].append(wall(cmd1))
+                t["all"].append(wall(cmd))
+                if have_tp:
+                    t["tp_one"].append(wall(tcmd1))
+                    t["tp_all"].append(wall(tcmd))
+            ours = score(pd.read_csv(csv), truths, "x_px", "y_px")
+            steps = split(stack, diam, tmp / "s.csv")
+            t = {k: np.array(v) for k, v in t.items()}
+            per_frame = (t["all"] - t["one"]) / (args.frames - 1)
+            row = {"case": name, "frames": args.frames, "rounds": args.rounds,
+                   "dots_per_frame": len(truths[0]),
+                   "pipeline_cli_ms_per_frame": 1e3 * float(np.median(t["all"])) / args.frames,
+                   "pipeline_cli_ms_per_extra_frame": 1e3 * float(np.median(per_frame)),
+                   "pipeline_one_frame_s": float(np.median(t["one"])),
+                   "pipeline_steps_ms_per_frame": steps, "pipeline": ours}
+            if have_tp:
                 tp_score = score(pd.read_csv(tmp / "tp.csv"), truths)
-                t_tp1 = min(wall([*tcmd[:2], str(one), *tcmd[3:]]) for _ in range(2))
-                tp_frame = (t_tp - t_tp1) / (args.frames - 1)
+                tp_frame = (t["tp_all"] - t["tp_one"]) / (args.frames - 1)
+                ratio = tp_frame / per_frame
                 row.update({"trackpy_diameter": diameter,
-                            "trackpy_script_ms_per_frame": 1e3 * t_tp / args.frames,
-                            "trackpy_ms_per_extra_frame": 1e3 * tp_frame,
-                            "trackpy_one_frame_s": t_tp1,
+                            "trackpy_script_ms_per_frame":
+                                1e3 * float(np.median(t["tp_all"])) / args.frames,
+                            "trackpy_ms_per_extra_frame": 1e3 * float(np.median(tp_frame)),
+                            "trackpy_one_frame_s": float(np.median(t["tp_one"])),
                             "trackpy": tp_score,
-                            "speedup_whole_stack": t_tp / t_cli,
-                            "speedup_per_frame": tp_frame / per_frame})
+                            "speedup_whole_stack": float(np.median(t["tp_all"] / t["all"])),
+                            "speedup_per_frame": float(np.median(ratio)),
+                            "speedup_per_frame_range": [float(ratio.min()), float(ratio.max())]})
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
     machine = {"machine": platform.machine(), "cpus": os.cpu_count(),
@@ -244,7 +259,8 @@ def main() -> None:
         print(f"| {r['case']} | {r['pipeline_cli_ms_per_extra_frame']:.1f} · "
               f"{r['pipeline_one_frame_s']:.2f} | "
               + (f"{r['trackpy_ms_per_extra_frame']:.1f} · {r['trackpy_one_frame_s']:.2f} | "
-                 f"{r['speedup_per_frame']:.1f}× · {r['speedup_whole_stack']:.1f}× | "
+                 f"{r['speedup_per_frame']:.1f}× ({r['speedup_per_frame_range'][0]:.1f}–"
+                 f"{r['speedup_per_frame_range'][1]:.1f}) · {r['speedup_whole_stack']:.1f}× | "
                  if tp_ else "– | – | ")
               + f"{r['pipeline']['rms_px'][0]:.4f}, {r['pipeline']['rms_px'][1]:.4f} | "
               + (f"{tp_['rms_px'][0]:.4f}, {tp_['rms_px'][1]:.4f} | " if tp_ else "– | ")

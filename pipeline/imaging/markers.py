@@ -274,22 +274,21 @@ def _windows(image: NDArray, cx: NDArray, cy: NDArray, half: int) -> NDArray:
 
 
 def _pixel_basis(edges: NDArray, c: NDArray, s: NDArray) -> NDArray:
-    """The 1-D bases of the spot model along x and along y, (2, 4, n, w).
+    """The 1-D bases of the spot model along x and along y, (2, 3, n, w).
 
-    For each axis t and spot: 1, the integral g of a unit Gaussian over each pixel, ∂g/∂c
-    and ∂g/∂s.  ``edges`` (2, n, w + 1) are the pixel edges of the windows along x and y,
-    ``c`` (2, n) the centres, ``s`` (n,) the sigmas.  Neighbouring pixels share an edge, so
-    erf and exp are evaluated once per edge.
+    For each axis t and spot: the integral g of a unit Gaussian over each pixel, ∂g/∂c and
+    ∂g/∂s (the constant basis vector, 1, is implicit).  ``edges`` (2, n, w + 1) are the pixel
+    edges of the windows along x and y, ``c`` (2, n) the centres, ``s`` (n,) the sigmas.
+    Neighbouring pixels share an edge, so erf and exp are evaluated once per edge.
     """
     e = (edges - c[:, :, None]) * (1.0 / _SQRT2 / s)[None, :, None]
     E = special.erf(e)
     X = np.exp(-e * e)
     eX = e * X
-    B = np.empty((2, 4, *e.shape[1:2], e.shape[2] - 1))
-    B[:, 0] = 1.0
-    B[:, 1] = 0.5 * (E[..., 1:] - E[..., :-1])
-    B[:, 2] = (X[..., :-1] - X[..., 1:]) * (1.0 / (_SQRTPI * _SQRT2) / s)[None, :, None]
-    B[:, 3] = (eX[..., :-1] - eX[..., 1:]) * (1.0 / _SQRTPI / s)[None, :, None]
+    B = np.empty((2, 3, *e.shape[1:2], e.shape[2] - 1))
+    B[:, 0] = 0.5 * (E[..., 1:] - E[..., :-1])
+    B[:, 1] = (X[..., :-1] - X[..., 1:]) * (1.0 / (_SQRTPI * _SQRT2) / s)[None, :, None]
+    B[:, 2] = (eX[..., :-1] - eX[..., 1:]) * (1.0 / _SQRTPI / s)[None, :, None]
     return B
 
 
@@ -302,7 +301,7 @@ _PAIR_X = np.array([0, 1, 2, 1, 1, 3])
 
 
 def _normal_equations(th: NDArray, win: NDArray, win_sums: tuple[NDArray, NDArray],
-                      edges: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+                      edges: NDArray, linear: bool = False) -> tuple[NDArray, NDArray, NDArray]:
     """Sum of squared residuals, JᵀJ and Jᵀr of the spot model μ = b − N·g_y ⊗ g_x.
 
     The model is separable, so the inner product of two Jacobian columns is a product of
@@ -314,14 +313,22 @@ def _normal_equations(th: NDArray, win: NDArray, win_sums: tuple[NDArray, NDArra
 
     ``win`` (n, w, w) is the data less a per-spot constant (which keeps Σd² small, so the
     expanded sum of squares loses no digits), ``win_sums`` its (Σd², Σd); ``edges``
-    (2, n, w + 1) the pixel edges along x and y.
+    (2, n, w + 1) the pixel edges along x and y.  With ``linear``, the offset b and the
+    amplitude N of ``th`` are first replaced, in place, by their least-squares values at its
+    centre and width (the model is linear in them: a 2 × 2 solve from sums already formed),
+    where N comes out positive.
 
     Returns ``ssq`` (n,), ``JtJ`` (5, 5, n) and ``Jtr`` (5, n).
     """
     b, N, _, _, s = th
     d2, d1 = win_sums
     B = _pixel_basis(edges, th[2:4], s)
-    S = np.einsum("tanw,tbnw->tabn", B, B)  # every 1-D sum, along x (t = 0) and y (t = 1)
+    # every 1-D sum, along x (t = 0) and y (t = 1), of two basis vectors: 1 (index 0), g,
+    # ∂g/∂c, ∂g/∂s
+    S = np.empty((2, 4, 4, len(b)))
+    S[:, 1:, 1:] = np.einsum("tanw,tbnw->tabn", B, B)
+    S[:, 0, 1:] = S[:, 1:, 0] = B.sum(axis=-1)
+    S[:, 0, 0] = B.shape[-1]
     K = S[1][_PAIR_Y[:, None], _PAIR_Y[None, :]] * S[0][_PAIR_X[:, None], _PAIR_X[None, :]]
     # pairs → columns: c4 is the sum of the last two pairs
     C = K[:5, :5].copy()
@@ -329,12 +336,20 @@ def _normal_equations(th: NDArray, win: NDArray, win_sums: tuple[NDArray, NDArra
     C[:, 4] += K[:5, 5]
     C[4, 4] += K[5, 5]
     # the data against the pairs: contracted along x with g, ∂g/∂c, ∂g/∂s, then along y
-    D = np.matmul(win, B[0, 1:].transpose(1, 2, 0)).transpose(2, 0, 1)  # (3, n, w)
-    q = np.einsum("any,any->an", B[1, _PAIR_Y[1:]], D[_PAIR_X[1:] - 1])
+    D = np.matmul(win, B[0].transpose(1, 2, 0)).transpose(2, 0, 1)  # (3, n, w)
+    q = np.einsum("any,any->an", B[1, _PAIR_Y[1:] - 1], D[_PAIR_X[1:] - 1])
     r = np.empty((5, len(b)))
     r[0] = d1
     r[1:4] = q[:3]
     r[4] = q[3] + q[4]
+    if linear:  # b C00 − N C01 = Σd, b C01 − N C11 = Σ g d
+        det = C[0, 1] ** 2 - C[0, 0] * C[1, 1]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            b_ls = (C[0, 1] * q[0] - C[1, 1] * d1) / det
+            N_ls = (C[0, 0] * q[0] - C[0, 1] * d1) / det
+        ok = np.isfinite(b_ls) & (N_ls > 0)
+        th[0], th[1] = np.where(ok, b_ls, b), np.where(ok, N_ls, N)
+        b, N = th[0], th[1]
     d_mu = b * d1 - N * q[0]
     mu2 = b * b * C[0, 0] - 2.0 * b * N * C[0, 1] + N * N * C[1, 1]
     ssq = np.maximum(d2 - 2.0 * d_mu + mu2, 0.0)
@@ -462,15 +477,16 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
     theta[0] = 0.0
     sums = ((win * win).sum(axis=(1, 2)), win.sum(axis=(1, 2)))
 
-    def normal(th, idx):
+    def normal(th, idx, linear=False):
         ssq, JtJ, Jtr = _normal_equations(th, win[idx], (sums[0][idx], sums[1][idx]),
-                                          edges[:, idx])
+                                          edges[:, idx], linear)
         JtJ[4, 4] += k_prior
         Jtr[4] += k_prior * (width0 - th[4])
         return ssq, ssq + k_prior * (th[4] - width0) ** 2, JtJ, Jtr
 
     every = np.arange(n)
-    ssq, cost, JtJ, Jtr = normal(theta, every)
+    # start from the least-squares offset and amplitude at the starting centre and width
+    ssq, cost, JtJ, Jtr = normal(theta, every, linear=True)
     done = np.zeros(n, bool)
     diag5 = np.arange(5)
     dof = (2 * half + 1) ** 2 - 5
