@@ -299,3 +299,27 @@ def test_a_window_without_a_dot_is_not_a_converged_fit():
     img[20:, :] = 80.0  # an edge, no dot
     fit = fit_spots(img, np.array([[10, 10], [20, 20], [30, 30]]), 3, 1.0, 1.0)
     assert not fit.converged.any()
+
+
+def test_the_fit_starts_from_the_least_squares_offset_and_amplitude():
+    """``linear=True`` replaces b and N by the exact linear least-squares solution at the given
+    centre and width (checked against numpy's lstsq on the pixel-by-pixel model)."""
+    from scipy import special
+
+    from pipeline.imaging.markers import _normal_equations
+
+    rng = np.random.default_rng(4)
+    n, half = 5, 3
+    cx, cy = rng.integers(10, 50, n), rng.integers(10, 50, n)
+    th = np.stack([np.zeros(n), np.full(n, 100.0), cx + rng.uniform(-.4, .4, n),
+                   cy + rng.uniform(-.4, .4, n), rng.uniform(0.8, 1.5, n)])
+    edges = np.stack([cx, cy])[:, :, None] + (np.arange(-half, half + 2) - 0.5)
+    g = [0.5 * np.diff(special.erf((edges[k] - th[2 + k][:, None]) / (np.sqrt(2) * th[4][:, None])))
+         for k in (0, 1)]
+    G = g[1][:, :, None] * g[0][:, None, :]
+    win = 3.0 - 700.0 * G + rng.normal(0, 1.0, G.shape)
+    _normal_equations(th, win, ((win**2).sum((1, 2)), win.sum((1, 2))), edges, linear=True)
+    for k in range(n):
+        A = np.stack([np.ones(G[k].size), -G[k].ravel()], axis=1)
+        b, N = np.linalg.lstsq(A, win[k].ravel(), rcond=None)[0]
+        np.testing.assert_allclose(th[:2, k], [b, N], rtol=1e-9, atol=1e-9)
