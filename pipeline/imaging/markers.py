@@ -197,9 +197,9 @@ def find_candidates(darkness: NDArray[np.float32], noise_sd: float, settings: De
     xy, strength, start
         Integer (x, y) of each maximum (n, 2), its filtered strength (n,), and its sub-pixel
         position (n, 2) from a parabola through the logarithms of the filtered maximum and its
-        four neighbours — exact for a Gaussian spot, and within ~1.1× the fit's own precision
-        on the benchmark's frames, so the fit starts near its answer and stops two iterations
-        sooner than from the window's centroid.
+        four neighbours — exact for a Gaussian spot, and within 1.0–1.3× the fit's own
+        precision on the benchmark's frames, so the fit starts near its answer and stops two
+        iterations sooner than from the window's centroid.
     """
     s = settings.expected_width_px
     ksize = 2 * int(math.ceil(2.5 * s)) + 1  # ±2.5σ holds 98.8 % of the kernel
