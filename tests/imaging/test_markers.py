@@ -323,3 +323,41 @@ def test_the_fit_starts_from_the_least_squares_offset_and_amplitude():
         A = np.stack([np.ones(G[k].size), -G[k].ravel()], axis=1)
         b, N = np.linalg.lstsq(A, win[k].ravel(), rcond=None)[0]
         np.testing.assert_allclose(th[:2, k], [b, N], rtol=1e-9, atol=1e-9)
+
+
+def test_the_fit_converges_to_scipy_s_least_squares_answer():
+    """The vectorised fit, which stops at a tenth of each parameter's sd, against SciPy's
+    trust-region least squares driven to 1e-12 on the same windows and model: the centres agree
+    to a small fraction of their sd (a looser stopping rule, or a wrong gradient, moves them)."""
+    from scipy import optimize, special
+
+    from pipeline.imaging.markers import fit_spots
+
+    rng = np.random.default_rng(12)
+    m = SpotModel(2.8, 0.7, 0.4)
+    true = _grid_dots(5, 30, rng)
+    img = quantize(add_noise(render_spots(np.full((180, 180), 180.0), true, m), rng, 255,
+                             20000, 1.5), 8).astype(float)
+    xy0 = np.round(true).astype(int)
+    half, w0 = 3, 1.0
+    fit = fit_spots(img, xy0, half, w0, 2.0)
+    offs = np.arange(-half, half + 1)
+    dx, dy, dw = [], [], []
+    for k, (cx, cy) in enumerate(xy0):
+        win = img[cy - half:cy + half + 1, cx - half:cx + half + 1]
+
+        def resid(p, cx=cx, cy=cy, win=win):
+            b, N, x0, y0, s = p
+            gx, gy = (0.5 * (special.erf((c + offs + 0.5 - c0) / (np.sqrt(2) * s))
+                             - special.erf((c + offs - 0.5 - c0) / (np.sqrt(2) * s)))
+                      for c, c0 in ((cx, x0), (cy, y0)))
+            return (win - (b - N * np.outer(gy, gx))).ravel()
+
+        p0 = [fit.offset[k], fit.amplitude[k], cx + 0.1, cy - 0.1, w0]
+        ref = optimize.least_squares(resid, p0, xtol=1e-12, ftol=1e-12, gtol=1e-12).x
+        dx.append((fit.x[k] - ref[2]) / fit.sigma_x[k])
+        dy.append((fit.y[k] - ref[3]) / fit.sigma_y[k])
+        dw.append((fit.width[k] - ref[4]) / fit.sigma_width[k])
+    # measured 0.004 sd (centres) and 0.009 sd (width); stopping at one sd instead of a
+    # tenth leaves 0.024 and 0.047
+    assert max(np.abs(dx).max(), np.abs(dy).max()) < 0.015 and np.abs(dw).max() < 0.03
