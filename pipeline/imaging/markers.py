@@ -445,10 +445,7 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         (:func:`find_candidates`); default: the centroid of each window's darkness.
     """
     n = len(xy0)
-    offs = np.arange(-half, half + 1)
     cx, cy = xy0[:, 0], xy0[:, 1]
-    px = cx[:, None] + offs[None, :]  # (n, w) columns
-    py = cy[:, None] + offs[None, :]
     # (n, w, w) windows, gathered as blocks of a strided view (3× faster than by pixel)
     win = _windows(image, cx, cy, half).astype(float)
     border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, 1:-1, 0], win[:, 1:-1, -1]],
@@ -458,9 +455,10 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
     b = b_border = np.sort(border, axis=1)[:, m - 1:m + 1].mean(axis=1)
     dark = np.clip(b[:, None, None] - win, 0, None)
     tot = dark.sum(axis=(1, 2)) + 1e-12
-    if start_xy is None:
-        x = (dark.sum(axis=1) * px).sum(axis=1) / tot
-        y = (dark.sum(axis=2) * py).sum(axis=1) / tot
+    if start_xy is None:  # the darkness's centroid
+        offs = np.arange(-half, half + 1)
+        x = (dark.sum(axis=1) * (cx[:, None] + offs)).sum(axis=1) / tot
+        y = (dark.sum(axis=2) * (cy[:, None] + offs)).sum(axis=1) / tot
     else:
         x, y = (np.asarray(v, float) for v in np.asarray(start_xy).T)
     theta = np.stack([b, tot, x, y, np.full(n, width0)])  # (5, n): b, N, x0, y0, s
@@ -509,8 +507,9 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         # < 0.05 sd (< 0.2 % of the variance), and the last evaluation is saved
         with np.errstate(invalid="ignore", divide="ignore"):  # N = 0: no centre to move
             sd = np.sqrt(ssq[a] / dof * var)
-        sd[2:4] = np.maximum(sd[2:4], 2e-2)
-        small = (np.abs(step) < 0.1 * sd).all(axis=0)
+        tol = 0.1 * sd
+        tol[2:4] = np.maximum(tol[2:4], 2e-3)  # px
+        small = (np.abs(step) < tol).all(axis=0)
         fin = a[small]
         theta[:, fin] += step[:, small]
         theta[4, fin] = np.clip(theta[4, fin], 0.3, 3.0 * half)
@@ -532,10 +531,7 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
     diag = JtJ[diag5, diag5]
     JtJ[diag5, diag5] = diag + 1e-12 * diag.max(axis=0) + 1e-300
     with np.errstate(invalid="ignore", divide="ignore"):
-        L = _cholesky(JtJ)
-        # the diagonal of (JᵀJ)⁻¹, one unit vector at a time
-        var = np.stack([_cho_solve(L, np.eye(5)[:, [k]] * np.ones(n))[k] for k in range(1, 5)])
-    var = var * s2
+        var = _inverse_diagonal(_cholesky(JtJ))[1:] * s2
     sd = np.sqrt(np.where(var >= 0, var, np.nan))
     b, N, x, y, s = theta
     b = b + b_border
