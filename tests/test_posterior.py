@@ -83,6 +83,13 @@ def test_trend_and_offsets_eliminated_exactly_match_the_dense_oracle():
     C_post, C_noise = B @ Sig @ B.T, estimator @ estimator.T
     est = np.concatenate([sh.shear_x_Pa[op.support], sh.shear_y_Pa[op.support]])
     np.testing.assert_allclose(est, estimator @ b, rtol=0, atol=1e-6 * np.abs(est).max())
+    # the same linear estimator on another field (noise-free, another force): what the
+    # location's bias correction runs
+    b2 = np.concatenate([U[0][mask], U[1][mask], [1.1 * F * SIGMA / sdF]]) / SIGMA
+    np.testing.assert_allclose(sh.estimate(U[0], U[1], (1.1 * F, None), rtol=1e-10).ravel(),
+                               estimator @ b2, rtol=0, atol=1e-6 * np.abs(est).max())
+    with pytest.raises(ValueError, match="force"):
+        sh.estimate(U[0], U[1])
     sd = np.concatenate([sh.shear_x_sd_Pa[op.support], sh.shear_y_sd_Pa[op.support]])
     np.testing.assert_allclose(sd, np.sqrt(np.diag(C_post)), rtol=1e-6)
     np.testing.assert_allclose(sh.offset_m, [3e-6, -1e-6], atol=0.05e-6)

@@ -171,6 +171,30 @@ def quadratic_forms(normal: Callable[[NDArray], NDArray], lam: float, G: NDArray
     return QuadraticForms(0.5 * (C + C.T), 0.5 * (N + N.T), ok)
 
 
+def conjugate_gradients(apply: Callable[[NDArray], NDArray], g: NDArray, *,
+                        precondition: Callable[[NDArray], NDArray] | None = None,
+                        rtol: float = 1e-6, max_iterations: int = 3000
+                        ) -> tuple[NDArray, bool]:
+    """y with apply(y) = g for a symmetric positive definite ``apply``, by (preconditioned)
+    conjugate gradients: stops when ‖g − apply(y)‖ ≤ ``rtol`` ‖g‖; returns (y, converged)."""
+    y, r = np.zeros_like(g), g.copy()
+    h = r if precondition is None else precondition(r)
+    p, rr = h.copy(), float(r @ h)
+    stop = rtol * float(np.linalg.norm(g))
+    for _ in range(max_iterations):
+        if float(np.linalg.norm(r)) <= stop:
+            return y, True
+        Ap = apply(p)
+        alpha = rr / float(p @ Ap)
+        y += alpha * p
+        r -= alpha * Ap
+        h = r if precondition is None else precondition(r)
+        rr_new = float(r @ h)
+        p = h + (rr_new / rr) * p
+        rr = rr_new
+    return y, bool(float(np.linalg.norm(r)) <= stop)
+
+
 class LambdaChoice(NamedTuple):
     """λ, the rule that chose it, and the noise scale it implies (1 where the noise is taken
     as given)."""

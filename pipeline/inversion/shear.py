@@ -20,7 +20,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.errors import InputError
-from pipeline.inversion.krylov import KrylovTikhonov, krylov_tikhonov, quadratic_forms
+from pipeline.inversion.krylov import (
+    KrylovTikhonov,
+    conjugate_gradients,
+    krylov_tikhonov,
+    quadratic_forms,
+)
 from pipeline.inversion.noise import second_difference_scale
 from pipeline.inversion.operators import ShearOperator
 from pipeline.inversion.priors import IdentityPrior, Prior
@@ -83,9 +88,33 @@ class ShearInversion:
     noise_scale: float = 1.0
     normal: Callable[[NDArray], NDArray] | None = field(default=None, repr=False)
     nuisance: _Nuisance | None = field(default=None, repr=False)
+    estimator: Callable[..., NDArray] | None = field(default=None, repr=False)
+
+    def estimate(self, ux_m: NDArray, uy_m: NDArray, friction_force_N: NDArray | None = None,
+                 rtol: float = 1e-5) -> NDArray:
+        """The same estimator — support, prior, λ, weights, data cells, offsets and trend
+        eliminated — applied to another field (ux_m, uy_m, m) on the same grid: its
+        tractions (2, n) on the support, Pa.
+
+        The regularised normal equations are solved by conjugate gradients preconditioned
+        with this solve's Krylov basis (``rtol``: their relative residual).  When this solve
+        had the force log's rows, ``friction_force_N`` (F_x, F_y), N, is the other field's
+        measured force (the components this solve used).  For the estimator's bias on a
+        known traction t: ``estimate(*op.apply(t)[:2], force of t)`` − t.
+
+        Raises
+        ------
+        ValueError
+            No Krylov basis kept, or a force needed and not given.
+        RuntimeError
+            The conjugate gradients did not converge.
+        """
+        if self.estimator is None:
+            raise ValueError("the inversion kept no estimator")
+        return self.estimator(ux_m, uy_m, friction_force_N, rtol)
 
     def covariance(self, Lx: NDArray, Ly: NDArray | None = None,
-                   kind: str = "posterior") -> NDArray:
+                   kind: str = "posterior", rtol: float = 1e-3) -> NDArray:
         """Posterior covariance of linear functionals Lx·t_x + Ly·t_y of the tractions, where
         the rows of ``Lx``, ``Ly`` (r × support cells, in the support's order) weight the
         support cells; r × r, Pa².
@@ -94,7 +123,8 @@ class ShearInversion:
         :func:`~pipeline.inversion.krylov.quadratic_forms`) when the solve kept its normal
         operator, else the Krylov basis's upper bound.  ``kind="noise"``: the estimate's
         spread over the noise alone (exact only), without the prior's allowance for what the
-        data do not fix; ``"both"``: the pair (posterior, noise) from one solve."""
+        data do not fix; ``"both"``: the pair (posterior, noise) from one solve.  ``rtol``:
+        the conjugate gradients' relative accuracy on each variance."""
         if self.krylov is None or self.krylov.basis is None:
             raise ValueError("the inversion kept no posterior")
         if kind not in ("posterior", "noise", "both"):
@@ -114,7 +144,7 @@ class ShearInversion:
             if kind != "posterior":
                 raise ValueError(f"kind={kind!r} needs the solve's normal operator")
             return s2 * (self.krylov.covariance(G) + trend)
-        q = quadratic_forms(self.normal, self.krylov.lam, G,
+        q = quadratic_forms(self.normal, self.krylov.lam, G, rtol=rtol,
                             precondition=self.krylov.preconditioner())
         if kind == "both":
             return s2 * (q.posterior + trend), s2 * (q.noise + trend)
@@ -295,12 +325,35 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
                               lam=lam, tol=tol, max_iterations=max_iterations,
                               posterior=posterior,
                               observe=lambda z: prior.apply(z.reshape(2, n)).ravel())
-        # the tractions M z + E b = S z + K Qᵀ (b − A S z)
-        tS = prior.apply(res.x.reshape(2, n))
-        t = tS.ravel() + K @ (Q.T @ (b_raw - forward(tS)))
-        return res, lambda z: rmatvec(matvec(z)), nu, t.reshape(2, n)
+        def tractions(z, data_raw):
+            # the tractions M z + E b = S z + K Qᵀ (b − A S z)
+            tS = prior.apply(z.reshape(2, n))
+            return (tS.ravel() + K @ (Q.T @ (data_raw - forward(tS)))).reshape(2, n)
 
-    res, normal, nu, t = solve(1.0)
+        def normal(z):
+            return rmatvec(matvec(z))
+
+        def estimator(ux_new, uy_new, force_new, rtol):
+            if res.basis is None:
+                raise ValueError("the inversion kept no Krylov basis to precondition with")
+            rows = [sw * ux_new[data], sw * uy_new[data]]
+            if has_force:
+                if force_new is None:
+                    raise ValueError("this solve used the force log: give the other "
+                                     "field's friction_force_N")
+                rows.append(sf * np.asarray(force_new, float)[fc])
+            new_raw = np.concatenate(rows)
+            z, ok = conjugate_gradients(lambda v: normal(v) + res.lam * v,
+                                        rmatvec(nu.project(new_raw)),
+                                        precondition=res.preconditioner(), rtol=rtol)
+            if not ok:
+                raise RuntimeError(f"the estimator's normal equations did not reach a "
+                                   f"relative residual of {rtol:g} in 3000 steps")
+            return tractions(z, new_raw)
+
+        return res, normal, nu, tractions(res.x, b_raw), estimator
+
+    res, normal, nu, t, estimator = solve(1.0)
     rule, noise_scale = res.rule, res.noise_scale
     if res.rule == "ml":
         # the data are noisier than their σ says: read the level off the field's own second
@@ -308,9 +361,9 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         # where the field does not look noisier (then the model, not σ, misses the data)
         rough = second_difference_scale(ux_m, uy_m, sigma_m)
         if np.isfinite(rough) and rough > 1.0:
-            res2, normal2, nu2, t2 = solve(rough)
+            res2, normal2, nu2, t2, estimator2 = solve(rough)
             if res2.rule == "discrepancy":
-                res, normal, nu, t = res2, normal2, nu2, t2
+                res, normal, nu, t, estimator = res2, normal2, nu2, t2, estimator2
                 rule, noise_scale = "scaled_discrepancy", rough
     sw = 1.0 / sigma_m[data]
     U = op.apply(t)
@@ -335,7 +388,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
         iterations=res.iterations, converged=res.converged,
         wall_time_s=time.perf_counter() - t0, krylov=res, prior=prior,
-        normal=normal, nuisance=nu)
+        normal=normal, nuisance=nu, estimator=estimator)
 
 
 def posterior_variance(res: KrylovTikhonov, prior: Prior, nuisance: _Nuisance | None = None,
