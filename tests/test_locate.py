@@ -37,16 +37,17 @@ def _locate(x, y, ux, uy, sig, guess):
 @pytest.mark.parametrize("name", ["smooth_uniform", "rough_gradient"])
 def test_apex_and_radius_of_a_shear_that_ends_in_an_edge(name):
     """Uniform and graded shear, the radius guessed 5 % large.  Measured (2 seeds each): centre
-    within 3.4 µm (≤ 1.7 sd), radius within 2.8 µm (≤ 2.2 sd), sd ≈ 2 µm."""
+    within 2.6 µm (≤ 1.1 sd), radius within 0.6 µm (≤ 0.4 sd), sd ≈ 2 µm; before the
+    estimator's bias is taken off, the centre was up to 3.4 µm and the radius 2.8 µm off."""
     t, x, y, ux, uy, sig = _off_centre_tracks(name)
     loc = _locate(x, y, ux, uy, sig, 1.05 * t["a"])
     for c in range(2):
         err = loc.center_m[c] - APEX[c]
-        assert abs(err) < 10e-6 and abs(err) < 4 * loc.center_sd_m[c]
+        assert abs(err) < 6e-6 and abs(err) < 3 * loc.center_sd_m[c]
         assert 0.5e-6 < loc.center_sd_m[c] < 5e-6
     assert loc.radius_determined
-    assert abs(loc.radius_m - t["a"]) < 10e-6
-    assert abs(loc.radius_m - t["a"]) < 4 * loc.radius_sd_m
+    assert abs(loc.radius_m - t["a"]) < 2e-6
+    assert abs(loc.radius_m - t["a"]) < 3 * loc.radius_sd_m
     if name == "rough_gradient":  # τ0 (1 + 0.25 x/a)
         assert loc.gradient == pytest.approx(0.25, abs=0.03)
 
@@ -63,15 +64,19 @@ def test_amontons_shear_gives_the_apex_but_not_the_radius():
 def test_run_locates_a_lens_the_scene_puts_in_the_wrong_place(tmp_path):
     """smooth_uniform's images with a scene that misplaces the image centre by (30, −20) µm:
     the stage finds the apex there from the field and expresses the maps in its frame.
-    Measured: (29.2, −25.3) µm — the y error of 5 µm is the image field's (the correct scene
-    gives (0.2, −5.2) µm), beyond its reported sd of 0.3 µm: the sd assumes white
-    displacement errors."""
+    Measured with the correct scene: (−0.13, −0.48) ± (0.58, 0.40) µm; the fit alone,
+    before the estimator's bias on these tracks is taken off, read (−0.47, −5.99) µm — 15 of
+    its sds, and a fail here."""
     sc = _as_experiment("smooth_uniform", tmp_path)
     sc = dataclasses.replace(sc, camera=dataclasses.replace(sc.camera, field_center_m=APEX))
     run_scene(sc, tmp_path / "run")
     info = json.loads((tmp_path / "run" / "invert" / "inversion.json").read_text())
     assert info["contact_center_source"] == "located from the shear map's edge"
-    assert np.hypot(*(np.subtract(info["contact_center_m"], APEX))) < 10e-6
+    err = np.subtract(info["contact_center_m"], APEX)
+    assert np.hypot(*err) < 2.5e-6
+    assert np.all(np.abs(err) < 4 * np.array(info["contact_center_sd_m"]))
+    bias = info["contact_location"]["estimator_bias"]
+    assert abs(bias["center_m"][1]) > 2e-6  # the tracks' pull, measured and taken off
     assert info["contact_radius_m"] == pytest.approx(1.4556e-3, abs=10e-6)
     # the maps are centred on the located apex: the shear is centred on the origin
     from pipeline.inversion import StressMap

@@ -13,7 +13,16 @@ wrong place.  The shear ends where the contact ends, so the edge of the shear ma
    applied to the stress map);
 3. propagate the posterior: the fitted (x0, y0, a) are linearised functionals of the map,
    δp = (Jᵀ W J)⁻¹ Jᵀ W δτ, whose covariance is the shear solve's exact functional covariance
-   (:meth:`~pipeline.inversion.shear.ShearInversion.covariance`).
+   (:meth:`~pipeline.inversion.shear.ShearInversion.covariance`);
+4. take off the estimator's own bias.  Where the field is sparse (marker tracks 20–400 µm
+   apart) the map's edge is set where the tracks cross it and filled by the prior between
+   them, so the fitted edge sits off the true one by an amount that depends on the pattern:
+   on smooth_uniform's own field the apex came out 6 µm off in y, 15 of its sds, with the
+   field itself right to 0.1 µm.  The same estimator (support, prior, λ, cells, weights) run
+   on the noise-free field of the fitted disc measures that pull; a second run, on the disc
+   put where the corrected estimate says, measures it where it acts (a fixed point the
+   samples reach within 0.2 µm on the second run), and the change between the runs is added
+   to the sd as the part of the bias not known.
 
 A uniform or graded shear ends in a step (fitted edge width ≈ the prior's ℓ); an Amontons shear
 falls with the pressure to zero at the edge, so its fitted "edge" is wide and lies inside the
@@ -44,9 +53,10 @@ class ContactLocation:
     Attributes
     ----------
     center_m, center_sd_m
-        The apex (x0, y0) in the field's frame and its posterior sd, m.
+        The apex (x0, y0) in the field's frame, the estimator's bias taken off, and its sd
+        (the posterior's and the bias's unknown part), m.
     radius_m, radius_sd_m
-        The radius of the shear's edge and its sd, m.
+        The radius of the shear's edge (likewise) and its sd, m.
     radius_determined
         Whether the shear ends in an edge sharp enough to give the contact radius.
     edge_width_m
@@ -57,7 +67,11 @@ class ContactLocation:
         Weighted misfit of the edge model per support cell (≈ 1 or below: the model holds;
         ≫ 1: the map is not a disc of shear).
     wall_time_s
-        Time of the search inversion and the fit, s.
+        Time of the search inversion, the fit and the bias runs, s.
+    estimator_bias
+        What was taken off: the bias of (x0, y0), a and g (m, m, m, −), its unknown part
+        ``sd`` (m), the fit before the correction, and the disc's edge width the bias was
+        measured at (m).
     """
 
     center_m: tuple[float, float]
@@ -69,6 +83,7 @@ class ContactLocation:
     gradient: float
     chi2_per_cell: float
     wall_time_s: float
+    estimator_bias: dict | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -141,30 +156,109 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     level = float(np.median(tau[inner])) if inner.any() else float(np.median(tau))
     if not np.isfinite(level) or level == 0.0:
         raise InputError("the shear map holds no contact to locate")
-    # scaled parameters so that one unit is a comparable step in each
     a0 = radius_guess_m
-    scale = np.array([1e-2 * a0, 1e-2 * a0, 1e-2 * a0, 1e-2 * a0, abs(level), 1e-2,
-                      abs(level)])
-    start = np.array([0.0, 0.0, a0, 0.05 * a0, level, 0.0, 0.0]) / scale
-    fit = optimize.least_squares(
-        lambda q: (_edge_model(q * scale, xs, ys) - tau) / sd, start,
-        bounds=(np.array([-0.5 * a0, -0.5 * a0, 0.3 * a0, 1e-3 * a0, -np.inf, -2, -np.inf])
-                / scale,
-                np.array([0.5 * a0, 0.5 * a0, search * a0, a0, np.inf, 2, np.inf]) / scale))
-    if not fit.success:
-        raise InputError(f"the contact's edge could not be fitted in the shear map "
-                         f"({fit.message})")
-    p = fit.x * scale
-    J = fit.jac / scale  # ∂(residual)/∂p, residual = (model − τ)/sd
+    start = np.array([0.0, 0.0, a0, 0.05 * a0, level, 0.0, 0.0])
+    p, J, misfit = _fit_edge(tau, sd, xs, ys, start, search * a0)
     # p moves with the map as δp = (JᵀJ)⁻¹ Jᵀ δτ/sd: a linear functional of τ = −t_x
     H = J.T @ J
     L = -np.linalg.solve(H, (J / sd[:, None]).T)[:3]
-    cov = sh.covariance(L)
+    cov = sh.covariance(L, rtol=1e-2)  # sds to 0.5 %
     sdp = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    # the regularised map's edge is where the tracks cross it, pulled by the prior between
+    # them: the same estimator run on the fitted disc's own noise-free field measures that
+    # pull, and it is taken off (the reported sd adds the part of it not known)
+    # a sharp disc is put in with an edge half a traction cell wide: a step sampled at
+    # cell centres would move by whole cells, and its bias with it
+    bias, bias_sd, w_true = _estimator_bias(p, w_floor=0.5 * op.traction_cell_m, op=op,
+                                            inversion=sh, xy=(X, Y), sd=sd,
+                                            bound=search * a0)
+    sdp = np.hypot(sdp, bias_sd)
+    p_fit = p
+    p = p.copy()
+    p[[0, 1, 2, 5]] -= bias
     a, w = float(p[2]), float(p[3])
     return ContactLocation(
         center_m=(float(p[0]), float(p[1])), center_sd_m=(float(sdp[0]), float(sdp[1])),
         radius_m=a, radius_sd_m=float(sdp[2]), radius_determined=bool(w <= sharp * a),
-        edge_width_m=w, gradient=float(p[5]),
-        chi2_per_cell=float(np.sum(fit.fun**2) / max(fit.fun.size - 7, 1)),
+        edge_width_m=w, gradient=float(p[5]), chi2_per_cell=misfit,
+        estimator_bias={"center_m": [float(bias[0]), float(bias[1])],
+                        "radius_m": float(bias[2]), "gradient": float(bias[3]),
+                        "sd": [float(v) for v in bias_sd],
+                        "fitted_center_m": [float(p_fit[0]), float(p_fit[1])],
+                        "fitted_radius_m": float(p_fit[2]), "edge_width_true_m": w_true},
         wall_time_s=time.perf_counter() - t0)
+
+
+def _fit_edge(tau: NDArray, sd: NDArray, xs: NDArray, ys: NDArray, start: NDArray,
+              a_max: float) -> tuple[NDArray, NDArray, float]:
+    """The edge model fitted to the map τ ± sd at (xs, ys) from ``start``: the parameters,
+    the Jacobian of the weighted residual in them, and the misfit per cell.
+
+    Raises
+    ------
+    InputError
+        The fit did not converge.
+    """
+    a0, level = float(start[2]), float(start[4])
+    # scaled parameters so that one unit is a comparable step in each
+    scale = np.array([1e-2 * a0, 1e-2 * a0, 1e-2 * a0, 1e-2 * a0, abs(level), 1e-2,
+                      abs(level)])
+    lo = np.array([start[0] - 0.5 * a0, start[1] - 0.5 * a0, 0.3 * a0, 1e-3 * a0, -np.inf,
+                   -2, -np.inf])
+    hi = np.array([start[0] + 0.5 * a0, start[1] + 0.5 * a0, a_max, a0, np.inf, 2, np.inf])
+    fit = optimize.least_squares(lambda q: (_edge_model(q * scale, xs, ys) - tau) / sd,
+                                 np.clip(start, lo, hi) / scale, bounds=(lo / scale, hi / scale))
+    if not fit.success:
+        raise InputError(f"the contact's edge could not be fitted in the shear map "
+                         f"({fit.message})")
+    return (fit.x * scale, fit.jac / scale,
+            float(np.sum(fit.fun**2) / max(fit.fun.size - 7, 1)))
+
+
+def _estimator_bias(p: NDArray, *, w_floor: float, op: ShearOperator, inversion,
+                    xy: tuple[NDArray, NDArray], sd: NDArray, bound: float, runs: int = 2
+                    ) -> tuple[NDArray, NDArray, float]:
+    """The location's bias, measured by running the same estimator (support, prior, λ, cells,
+    weights: :meth:`~pipeline.inversion.shear.ShearInversion.estimate`) on the noise-free
+    field of a disc.
+
+    The bias depends on where the disc sits on the tracks, so it is measured on the disc
+    where the corrected estimate puts it: a fixed-point iteration q ← p − bias(q) from the
+    fit p, ``runs`` estimator runs.  The disc's true edge width is not the fitted one (the
+    prior blurs a step by about its ℓ): the first run is on a sharp disc; when the map's edge
+    is wider than what that run brings back, later runs put in the fitted width less that
+    resolution in quadrature (erfc edges are Gaussian-blurred steps, whose widths add so).
+
+    Returns
+    -------
+    bias
+        (x0, y0, a, g) as the estimator returns them less as put in: m, m, m, −.
+    bias_sd
+        (x0, y0, a) the part of the bias not known, m: the last iteration's change.
+    w_true
+        The disc's edge width the bias is measured at, m.
+    """
+    X, Y = xy
+    sup = op.support
+
+    def bias_at(q: NDArray) -> tuple[NDArray, float]:
+        tx = -_edge_model(q, X[sup], Y[sup])
+        U = op.apply(np.stack([tx, np.zeros_like(tx)]))
+        t_back = inversion.estimate(U[0], U[1])
+        back, _, _ = _fit_edge(-t_back[0], sd, X[sup], Y[sup], q, bound)
+        return (back - q)[[0, 1, 2, 5]], float(back[3])
+
+    idx = [0, 1, 2, 5]
+    q = p.copy()
+    q[3], q[6] = w_floor, 0.0  # a sharp disc, nothing outside it
+    bias, w_back = bias_at(q)
+    change = np.abs(bias[:3])
+    w_true = w_floor if p[3] <= 1.1 * w_back else float(np.sqrt(p[3] ** 2 - w_back**2))
+    for _ in range(runs - 1):
+        q_new = q.copy()
+        q_new[idx] = p[idx] - bias
+        q_new[3] = w_true
+        bias_new, _ = bias_at(q_new)
+        change = np.abs(bias_new - bias)[:3]
+        q, bias = q_new, bias_new
+    return bias, change, w_true

@@ -255,6 +255,18 @@ def _forces(doc: Document, run: _Run) -> None:
                    for k, v in fr["checks"].items()])
 
 
+def _bias_sentence(bias: dict | None) -> str:
+    """What the location's bias correction took off (:mod:`pipeline.inversion.locate`)."""
+    if not bias:
+        return ""
+    (bx, by), (fx, fy) = bias["center_m"], bias["fitted_center_m"]
+    return (f"The estimator's own bias on these tracks, measured on the fitted disc's "
+            f"noise-free field, ({number(1e6 * bx, 2)}, {number(1e6 * by, 2)}) µm in the apex "
+            f"and {number(1e6 * bias['radius_m'], 2)} µm in the radius, is taken off (the fit "
+            f"read ({number(1e6 * fx, 2)}, {number(1e6 * fy, 2)}) µm); what of it is not known "
+            "is in the sd.  ")
+
+
 def _stress_maps(doc: Document, run: _Run) -> None:
     from pipeline.report import figures as F
 
@@ -270,8 +282,9 @@ def _stress_maps(doc: Document, run: _Run) -> None:
         doc.text(f"Contact located from the shear map's edge: apex at ({pm(x0, sx, '', 1e6)}, "
                  f"{pm(y0, sy, '', 1e6)}) µm in the field's frame, {radius}; gradient along "
                  f"sliding {number(loc['gradient'], 3)}, edge χ² per cell "
-                 f"{number(loc['chi2_per_cell'], 3)}, {number(loc['wall_time_s'], 2)} s.  The "
-                 "sd assumes white displacement errors.")
+                 f"{number(loc['chi2_per_cell'], 3)}, {number(loc['wall_time_s'], 2)} s.  "
+                 + _bias_sentence(loc.get("estimator_bias"))
+                 + "The sd's noise part assumes white displacement errors.")
     f = run.field()
     cells = None
     if f is not None:
