@@ -66,6 +66,47 @@ def write_toml(path: Path, d: dict) -> Path:
     return path
 
 
+def as_experiment(name: str, folder: Path, preset: str | None = None):
+    """A sample's committed stack read as an experiment (no synthesis), at the sample's
+    preset or ``preset``; its scene file written into ``folder``."""
+    import tomllib
+
+    from pipeline.scene import scene_from_dict
+
+    d = tomllib.loads((SAMPLES / f"{name}.toml").read_text())
+    if preset is not None:
+        d["scene"]["preset"] = preset
+    d.pop("synth")
+    d.pop("effect", None)
+    d["scene"]["effects"] = []
+    src = SAMPLES / name
+    d["inputs"] = {k: str(src / f) for k, f in (("stack", "stack.tif"),
+                                                ("reference", "reference.tif"),
+                                                ("force_log", "force_log.csv"))}
+    return scene_from_dict(d, folder / f"{name}.toml")
+
+
+#: Where the misplaced-centre run's scene puts the lens apex in the field's frame, m.
+MISPLACED_APEX = (30e-6, -20e-6)
+
+
+@pytest.fixture(scope="session")
+def misplaced_smooth_run(tmp_path_factory):
+    """smooth_uniform's images analysed with a scene that misplaces the image centre by
+    :data:`MISPLACED_APEX` (the apex is then to be located from the field), at ``standard``,
+    with its report: (run folder, run record).  Shared by the friction-law and the location
+    tests: one run of ~40 s."""
+    import dataclasses
+
+    from pipeline.run import run_scene
+
+    tmp = tmp_path_factory.mktemp("misplaced")
+    sc = as_experiment("smooth_uniform", tmp)
+    sc = dataclasses.replace(sc, camera=dataclasses.replace(sc.camera,
+                                                            field_center_m=MISPLACED_APEX))
+    return tmp / "run", run_scene(sc, tmp / "run")
+
+
 @pytest.fixture
 def numerics():
     """Floating-point errors raise inside numerical tests."""

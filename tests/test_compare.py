@@ -11,14 +11,14 @@ from pipeline.cli import main
 from pipeline.compare import compare
 from pipeline.report.comparison import comparison_warnings
 from pipeline.run import run_scene
-from tests.conftest import SAMPLES
+from tests.conftest import SAMPLES, as_experiment
 from tests.report_checks import chromium_loads, open_report
-from tests.test_friction import _as_experiment
 
 
 def test_compare_smooth_and_rough_runs(tmp_path, capsys):
+    # the comparison reads τ̄ = F_T/A and the load, not the maps: the draft inversion will do
     for name in ("smooth_uniform", "rough_gradient"):
-        run_scene(_as_experiment(name, tmp_path), tmp_path / name, report=False)
+        run_scene(as_experiment(name, tmp_path, "draft"), tmp_path / name, report=False)
     for f in ("contact_asperities.toml", "pdms_default_prony.csv"):
         shutil.copy(SAMPLES / f, tmp_path / f)
     (tmp_path / "c.toml").write_text(
@@ -93,7 +93,8 @@ def test_tau_a_follows_the_smooth_lens_speed_by_speed(tmp_path):
     takes the mean of the two, flagged as inside the measured range; Δτ = τ̄ − τ_a(v)."""
     import json
 
-    run_scene(_as_experiment("smooth_uniform", tmp_path), tmp_path / "s1", report=False)
+    run_scene(as_experiment("smooth_uniform", tmp_path, "draft"), tmp_path / "s1",
+              report=False)
     shutil.copytree(tmp_path / "s1", tmp_path / "s10")
     for name, v, tau in (("s10", 1e-2, 0.5e6), ("r", 10 ** -2.5, None)):
         if name == "r":

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -10,32 +9,23 @@ import pytest
 
 from pipeline.friction import shear_pressure_law
 from pipeline.run import run_scene
-from pipeline.scene import scene_from_dict
-from tests.conftest import SAMPLES
-
-
-def _as_experiment(name, tmp_path):
-    """A sample's committed stack read as an experiment (no synthesis)."""
-    d = tomllib.loads((SAMPLES / f"{name}.toml").read_text())
-    d.pop("synth")
-    d.pop("effect", None)
-    d["scene"]["effects"] = []
-    folder = SAMPLES / name
-    d["inputs"] = {k: str(folder / f) for k, f in (("stack", "stack.tif"),
-                                                   ("reference", "reference.tif"),
-                                                   ("force_log", "force_log.csv"))}
-    return scene_from_dict(d, tmp_path / f"{name}.toml")
+from tests.conftest import SAMPLES, as_experiment
 
 
 @pytest.mark.parametrize("name, right, wrong", [("smooth_uniform", "uniform", "amontons"),
                                                 ("hard_low_snr", "amontons", "uniform")])
-def test_the_maps_tell_uniform_from_amontons(tmp_path, name, right, wrong):
+def test_the_maps_tell_uniform_from_amontons(tmp_path, request, name, right, wrong):
     """Images → markers → field → maps → τ = τ0 + α p: the error bar of the fit (posterior
     covariance, exact by conjugate gradients) excludes the wrong model and not the right one.
     Measured with the default smooth prior (trend with the pressure) on the same fields
     (analyses/bench_friction_law.py): uniform sample α = −0.002 ± 0.008, τ0 174 sd from 0;
-    Amontons sample (μ = 1.2) α = 1.203 ± 0.102 (z_uniform 12)."""
-    rec = run_scene(_as_experiment(name, tmp_path), tmp_path / "run")
+    Amontons sample (μ = 1.2) α = 1.203 ± 0.102 (z_uniform 12).  smooth_uniform's is the
+    run whose scene misplaces the image centre (shared with tests/test_locate.py): the law,
+    read in the frame of the apex located, must not care."""
+    if name == "smooth_uniform":
+        rec = request.getfixturevalue("misplaced_smooth_run")[1]
+    else:
+        rec = run_scene(as_experiment(name, tmp_path), tmp_path / "run")
     summary = {s["stage"]: s["summary"] for s in rec.stages}
     law = summary["invert"]["shear_pressure_law"]
     # the average friction: τ̄ = F_T/A against the truth's, within its uncertainty

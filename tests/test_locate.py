@@ -2,18 +2,14 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import numpy as np
 import pytest
 
 from pipeline.inversion.locate import locate_contact
-from pipeline.run import run_scene
-from tests.test_friction import _as_experiment
+from tests.conftest import MISPLACED_APEX as APEX  # the lens apex in the field's frame
 from tests.test_inversion import _truth
-
-APEX = (30e-6, -20e-6)  # where the lens apex sits in the field's frame
 
 
 def _off_centre_tracks(name, seed=0, sigma=0.5e-6):
@@ -61,16 +57,14 @@ def test_amontons_shear_gives_the_apex_but_not_the_radius():
     assert np.hypot(loc.center_m[0] - APEX[0], loc.center_m[1] - APEX[1]) < 10e-6
 
 
-def test_run_locates_a_lens_the_scene_puts_in_the_wrong_place(tmp_path):
+def test_run_locates_a_lens_the_scene_puts_in_the_wrong_place(misplaced_smooth_run):
     """smooth_uniform's images with a scene that misplaces the image centre by (30, −20) µm:
     the stage finds the apex there from the field and expresses the maps in its frame.
-    Measured with the correct scene: (−0.13, −0.48) ± (0.58, 0.40) µm; the fit alone,
-    before the estimator's bias on these tracks is taken off, read (−0.47, −5.99) µm — 15 of
+    Measured with the correct scene: (−0.24, −0.22) ± (0.58, 0.40) µm; the fit alone,
+    before the estimator's bias on these tracks is taken off, read (−0.46, −5.99) µm — 15 of
     its sds, and a fail here."""
-    sc = _as_experiment("smooth_uniform", tmp_path)
-    sc = dataclasses.replace(sc, camera=dataclasses.replace(sc.camera, field_center_m=APEX))
-    run_scene(sc, tmp_path / "run")
-    info = json.loads((tmp_path / "run" / "invert" / "inversion.json").read_text())
+    run = misplaced_smooth_run[0]
+    info = json.loads((run / "invert" / "inversion.json").read_text())
     assert info["contact_center_source"] == "located from the shear map's edge"
     err = np.subtract(info["contact_center_m"], APEX)
     assert np.hypot(*err) < 2.5e-6
@@ -81,7 +75,7 @@ def test_run_locates_a_lens_the_scene_puts_in_the_wrong_place(tmp_path):
     # the maps are centred on the located apex: the shear is centred on the origin
     from pipeline.inversion import StressMap
 
-    st = StressMap.load(tmp_path / "run" / "invert" / "stress.npz")
+    st = StressMap.load(run / "invert" / "stress.npz")
     X, Y = np.meshgrid(st.x_m, st.y_m)
     w = np.where(st.contact_mask, -st.shear_x_Pa, 0.0)
     assert abs((w * Y).sum() / w.sum()) < 10e-6
