@@ -1,8 +1,8 @@
 """The lens apex and contact radius located from the image-measured field, at the seed's camera.
 
 Issue target: the apex within 10 µm on a 1024² recording at 8 µm/px.  Scenes: the shipped
-smooth_uniform (uniform shear 0.4 MPa, mild noise) and hard_low_snr (low contrast, strong
-noise) re-shot with the seed's full camera (1024² px at 8 µm, an 8.2 mm field) and the lens
+smooth_uniform (uniform shear 0.4 MPa, mild noise), hard_low_snr (low contrast, strong
+noise, an Amontons shear) and rough_gradient (a graded shear) re-shot with the seed's full camera (1024² px at 8 µm, an 8.2 mm field) and the lens
 apex off the image centre by (30, −20) µm (``[camera] field_center_m`` = (−30, 20) µm: the
 lens-frame position of the image centre).  Each recording is then analysed as an experiment
 whose scene does not know where the apex is (``field_center_m`` = (0, 0), no
@@ -95,4 +95,4 @@ def main(names: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["smooth_uniform", "hard_low_snr"])
+    main(sys.argv[1:] or ["smooth_uniform", "hard_low_snr", "rough_gradient"])
