@@ -2,9 +2,10 @@
 
 Issue target: the apex within 10 µm on a 1024² recording at 8 µm/px.  Scenes: the shipped
 smooth_uniform (uniform shear 0.4 MPa, mild noise), hard_low_snr (low contrast, strong
-noise, an Amontons shear) and rough_gradient (a graded shear) re-shot with the seed's full camera (1024² px at 8 µm, an 8.2 mm field) and the lens
-apex off the image centre by (30, −20) µm (``[camera] field_center_m`` = (−30, 20) µm: the
-lens-frame position of the image centre).  Each recording is then analysed as an experiment
+noise, an Amontons shear) and rough_gradient (a graded shear) re-shot with the seed's full
+camera (1024² px at 8 µm, an 8.2 mm field) and the lens apex off the image centre by
+(30, −20) µm (``[camera] field_center_m`` = (−30, 20) µm: the lens-frame position of the
+image centre).  Each recording is then analysed as an experiment
 whose scene does not know where the apex is (``field_center_m`` = (0, 0), no
 ``[inversion] contact_center_m``): detection, displacement and the inversion at
 ``standard``, which locates the apex and the radius from the field.  Reported: the located
