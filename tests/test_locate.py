@@ -92,3 +92,33 @@ def test_a_field_that_does_not_show_the_edge_is_not_searched():
     assert not edge_visible(x, y, np.where(X < 0.5 * a, ux, np.nan), uy, a)  # cut on one side
     inside = (np.abs(x) < 0.8 * a)[None, :] & (np.abs(y) < 0.8 * a)[:, None]
     assert not edge_visible(x, y, np.where(inside, ux, np.nan), uy, a)
+
+
+def test_a_failed_bias_run_leaves_the_fit_uncorrected_and_says_so(monkeypatch):
+    """The bias runs' solve failing does not lose the location: the fit stands, uncorrected,
+    and the record says why (the report repeats it)."""
+    from pipeline.inversion import ShearOperator, contact_support, traction_grid
+    from pipeline.inversion.shear import ShearInversion
+
+    x = (np.arange(48) - 23.5) * 20e-6
+    xc, yc = traction_grid(x, x, 2)
+    support = contact_support(xc, yc, 0.4e-3, 0.0)
+    op = ShearOperator(x, x, support, 2, 2.4e6, 0.5, None)
+    Xc, Yc = np.meshgrid(xc, yc)
+    tx = np.where(np.hypot(Xc, Yc)[support] < 0.25e-3, -0.4e6, 0.0)
+    U = op.apply(np.stack([tx, np.zeros_like(tx)]))
+    rng = np.random.default_rng(0)
+    sig = np.full(U[0].shape, 0.05e-6)
+    ux, uy = (U[c] + rng.normal(0, 0.05e-6, sig.shape) for c in range(2))
+    kw = {"radius_guess_m": 0.25e-3, "youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5,
+          "correlation_length_m": 40e-6}
+    good = locate_contact(x, x, ux, uy, sig, **kw)
+    assert "center_m" in good.estimator_bias and np.hypot(*good.center_m) < 5e-6
+
+    def fail(self, *args, **kwargs):
+        raise RuntimeError("the normal equations did not converge")
+
+    monkeypatch.setattr(ShearInversion, "estimate", fail)
+    loc = locate_contact(x, x, ux, uy, sig, **kw)
+    assert "did not converge" in loc.estimator_bias["failed"]
+    assert loc.center_m == tuple(good.estimator_bias["fitted_center_m"])

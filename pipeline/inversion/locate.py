@@ -71,7 +71,8 @@ class ContactLocation:
     estimator_bias
         What was taken off: the bias of (x0, y0), a and g (m, m, m, −), its unknown part
         ``sd`` (m), the fit before the correction, and the disc's edge width the bias was
-        measured at (m).
+        measured at (m); or ``failed``, why the bias runs failed and the fit stands
+        uncorrected.
     """
 
     center_m: tuple[float, float]
@@ -169,23 +170,27 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     # pull, and it is taken off (the reported sd adds the part of it not known)
     # a sharp disc is put in with an edge half a traction cell wide: a step sampled at
     # cell centres would move by whole cells, and its bias with it
-    bias, bias_sd, w_true = _estimator_bias(p, w_floor=0.5 * op.traction_cell_m, op=op,
-                                            inversion=sh, xy=(X, Y), sd=sd,
-                                            bound=search * a0)
-    sdp = np.hypot(sdp, bias_sd)
-    p_fit = p
-    p = p.copy()
-    p[[0, 1, 2, 5]] -= bias
+    try:
+        bias, bias_sd, w_true = _estimator_bias(p, w_floor=0.5 * op.traction_cell_m, op=op,
+                                                inversion=sh, xy=(X, Y), sd=sd,
+                                                bound=search * a0)
+    except (InputError, RuntimeError) as exc:
+        # the fit stands uncorrected, and the record says why (the report repeats it)
+        record: dict = {"failed": f"the bias runs failed ({exc}): the fit is not corrected "
+                                  "for the estimator's bias on the tracks"}
+    else:
+        sdp = np.hypot(sdp, bias_sd)
+        record = {"center_m": [float(bias[0]), float(bias[1])], "radius_m": float(bias[2]),
+                  "gradient": float(bias[3]), "sd": [float(v) for v in bias_sd],
+                  "fitted_center_m": [float(p[0]), float(p[1])],
+                  "fitted_radius_m": float(p[2]), "edge_width_true_m": w_true}
+        p = p.copy()
+        p[[0, 1, 2, 5]] -= bias
     a, w = float(p[2]), float(p[3])
     return ContactLocation(
         center_m=(float(p[0]), float(p[1])), center_sd_m=(float(sdp[0]), float(sdp[1])),
         radius_m=a, radius_sd_m=float(sdp[2]), radius_determined=bool(w <= sharp * a),
-        edge_width_m=w, gradient=float(p[5]), chi2_per_cell=misfit,
-        estimator_bias={"center_m": [float(bias[0]), float(bias[1])],
-                        "radius_m": float(bias[2]), "gradient": float(bias[3]),
-                        "sd": [float(v) for v in bias_sd],
-                        "fitted_center_m": [float(p_fit[0]), float(p_fit[1])],
-                        "fitted_radius_m": float(p_fit[2]), "edge_width_true_m": w_true},
+        edge_width_m=w, gradient=float(p[5]), chi2_per_cell=misfit, estimator_bias=record,
         wall_time_s=time.perf_counter() - t0)
 
 

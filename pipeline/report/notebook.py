@@ -259,6 +259,8 @@ def _bias_sentence(bias: dict | None) -> str:
     """What the location's bias correction took off (:mod:`pipeline.inversion.locate`)."""
     if not bias:
         return ""
+    if "failed" in bias:
+        return f"NOT corrected for the estimator's bias: {bias['failed']}.  "
     (bx, by), (fx, fy) = bias["center_m"], bias["fitted_center_m"]
     return (f"The estimator's own bias on these tracks, measured on the fitted disc's "
             f"noise-free field, ({number(1e6 * bx, 2)}, {number(1e6 * by, 2)}) µm in the apex "
