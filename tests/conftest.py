@@ -94,8 +94,8 @@ MISPLACED_APEX = (30e-6, -20e-6)
 def misplaced_smooth_run(tmp_path_factory):
     """smooth_uniform's images analysed with a scene that misplaces the image centre by
     :data:`MISPLACED_APEX` (the apex is then to be located from the field), at ``standard``,
-    with its report: (run folder, run record).  Shared by the friction-law and the location
-    tests: one run of ~40 s."""
+    without the report: (run folder, run record).  Shared by the friction-law and the
+    location tests: one run of ~40 s."""
     import dataclasses
 
     from pipeline.run import run_scene
@@ -104,7 +104,7 @@ def misplaced_smooth_run(tmp_path_factory):
     sc = as_experiment("smooth_uniform", tmp)
     sc = dataclasses.replace(sc, camera=dataclasses.replace(sc.camera,
                                                             field_center_m=MISPLACED_APEX))
-    return tmp / "run", run_scene(sc, tmp / "run")
+    return tmp / "run", run_scene(sc, tmp / "run", report=False)
 
 
 @pytest.fixture

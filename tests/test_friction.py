@@ -25,7 +25,7 @@ def test_the_maps_tell_uniform_from_amontons(tmp_path, request, name, right, wro
     if name == "smooth_uniform":
         rec = request.getfixturevalue("misplaced_smooth_run")[1]
     else:
-        rec = run_scene(as_experiment(name, tmp_path), tmp_path / "run")
+        rec = run_scene(as_experiment(name, tmp_path), tmp_path / "run", report=False)
     summary = {s["stage"]: s["summary"] for s in rec.stages}
     law = summary["invert"]["shear_pressure_law"]
     # the average friction: τ̄ = F_T/A against the truth's, within its uncertainty
