@@ -144,31 +144,42 @@ def quadratic_forms(normal: Callable[[NDArray], NDArray], lam: float, G: NDArray
     for i, g in enumerate(G):
         if not np.any(g):
             continue
-        y, r = np.zeros_like(g), g.copy()
-        h = r if precondition is None else precondition(r)
-        p, rr, q = h.copy(), float(r @ h), 0.0
+        q, settled = 0.0, False
         steps: list[float] = []
-        for k in range(max_iterations):
-            Ap = normal(p) + lam * p
-            alpha = rr / float(p @ Ap)
-            y += alpha * p
-            r -= alpha * Ap
-            steps.append(alpha * rr)  # gᵀy_k grows by α‖r‖² > 0 a step
-            q += steps[-1]
-            h = r if precondition is None else precondition(r)
-            rr_new = float(r @ h)
+        for k, (y, _, step) in enumerate(_cg_steps(lambda v: normal(v) + lam * v, g,
+                                                   precondition, max_iterations)):
+            Y[i] = y
+            steps.append(step)  # gᵀy_k grows by α‖r‖² > 0 a step
+            q += step
             if k >= 10:
                 rho = min((steps[-1] / steps[-11]) ** 0.1, 0.999)
                 if steps[-1] * rho / (1.0 - rho) <= rtol * q:
+                    settled = True
                     break
-            p = h + (rr_new / rr) * p
-            rr = rr_new
-        else:
-            ok = False
-        Y[i] = y
+        ok = ok and settled
     C = G @ Y.T
     N = Y @ np.array([normal(y) for y in Y]).T
     return QuadraticForms(0.5 * (C + C.T), 0.5 * (N + N.T), ok)
+
+
+def _cg_steps(apply: Callable[[NDArray], NDArray], g: NDArray,
+              precondition: Callable[[NDArray], NDArray] | None, max_iterations: int):
+    """Preconditioned conjugate gradients on apply(y) = g from y = 0: after each step yields
+    (y, the residual g − apply(y), α rᵀM⁻¹r — what the step added to gᵀy)."""
+    y, r = np.zeros_like(g), g.copy()
+    h = r if precondition is None else precondition(r)
+    p, rr = h.copy(), float(r @ h)
+    for _ in range(max_iterations):
+        Ap = apply(p)
+        alpha = rr / float(p @ Ap)
+        y += alpha * p
+        r -= alpha * Ap
+        step = alpha * rr
+        h = r if precondition is None else precondition(r)
+        rr_new = float(r @ h)
+        p = h + (rr_new / rr) * p
+        rr = rr_new
+        yield y, r, step
 
 
 def conjugate_gradients(apply: Callable[[NDArray], NDArray], g: NDArray, *,
@@ -177,22 +188,14 @@ def conjugate_gradients(apply: Callable[[NDArray], NDArray], g: NDArray, *,
                         ) -> tuple[NDArray, bool]:
     """y with apply(y) = g for a symmetric positive definite ``apply``, by (preconditioned)
     conjugate gradients: stops when ‖g − apply(y)‖ ≤ ``rtol`` ‖g‖; returns (y, converged)."""
-    y, r = np.zeros_like(g), g.copy()
-    h = r if precondition is None else precondition(r)
-    p, rr = h.copy(), float(r @ h)
     stop = rtol * float(np.linalg.norm(g))
-    for _ in range(max_iterations):
+    y = np.zeros_like(g)
+    if float(np.linalg.norm(g)) <= stop:
+        return y, True
+    for y, r, _ in _cg_steps(apply, g, precondition, max_iterations):
         if float(np.linalg.norm(r)) <= stop:
             return y, True
-        Ap = apply(p)
-        alpha = rr / float(p @ Ap)
-        y += alpha * p
-        r -= alpha * Ap
-        h = r if precondition is None else precondition(r)
-        rr_new = float(r @ h)
-        p = h + (rr_new / rr) * p
-        rr = rr_new
-    return y, bool(float(np.linalg.norm(r)) <= stop)
+    return y, False
 
 
 class LambdaChoice(NamedTuple):
