@@ -88,6 +88,74 @@ def test_a_compressible_cube_keeps_its_lateral_stress_free():
     np.testing.assert_allclose(u[bu.nodal_dofs[1]], (a - 1) * yn, atol=1e-9 * L)
 
 
+def _facet_load(mesh, bu, where, traction):
+    """Dead load: a uniform first Piola traction (3 components, Pa) on the facets ``where``."""
+    from skfem import FacetBasis, LinearForm
+
+    fb = FacetBasis(mesh, bu.elem, facets=mesh.facets_satisfying(where), intorder=4)
+
+    @LinearForm
+    def load(v, w):
+        return sum(t * v[c] for c, t in enumerate(traction) if t)
+
+    return load.assemble(fb)
+
+
+def test_simple_shear_needs_the_normal_stress_difference_mu_gamma_squared():
+    """Homogeneous simple shear u = (γ z, 0, 0) of an incompressible neo-Hookean cube, base
+    bonded, in the state with σ_xx = 0: σ = μ B − μ(1 + γ²) I, so σ_xz = μγ and
+    σ_yy = σ_zz = −μγ² (the normal stress difference σ_xx − σ_zz = μγ² of Rivlin 1948; Ogden
+    1984, §5.1).  It is held by its dead first Piola tractions P N, P = σ F⁻ᵀ: (μγ, 0, −μγ²)
+    on the top, ±(−μγ², 0, μγ(1 + γ²)) on x = L, 0 and ±(0, −μγ², 0) on y = L, 0.  The FE
+    reproduces the field exactly, with p = −μγ²; a small-strain stress law would need
+    P_zx = μγ and cannot.  The Cauchy stress is computed here from the FE gradient with the
+    test's own formula σ = μ (F Fᵀ − I) + p I.  γ = 0.5, reached along the homogeneous states
+    γ/4, γ/2, … (each solve starts from the last); from γ ≈ 0.8 the coarse cube's path under
+    these compressive dead loads runs into a collapsing state (J → 0.58) first."""
+    gamma = 0.5
+    from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
+
+    from pipeline.mechanics.hyperelastic import NeoHookeanSolver
+
+    L = 1e-3
+    t = np.linspace(0, L, 3)
+    mesh = MeshTet.init_tensor(t, t, t)
+    bu = Basis(mesh, ElementVector(ElementTetP2()), intorder=4)
+    bp = Basis(mesh, ElementTetP1(), intorder=4)
+    fixed = bu.get_dofs(lambda x: np.isclose(x[2], 0.0)).all()
+    def loads(g: float):
+        s, n = MU * g, MU * g**2
+        f = _facet_load(mesh, bu, lambda x: np.isclose(x[2], L), (s, 0, -n))
+        for face, sign in ((L, 1.0), (0.0, -1.0)):
+            f = f + _facet_load(mesh, bu, lambda x, c=face: np.isclose(x[0], c),
+                                (-sign * n, 0, sign * s * (1 + g**2)))
+            f = f + _facet_load(mesh, bu, lambda x, c=face: np.isclose(x[1], c),
+                                (0, -sign * n, 0))
+        return f
+
+    # along the family of homogeneous states: a load λ f(γ) is not one of them, and on the
+    # way its compressive dead loads can find a collapsing state of the coarse mesh
+    solver = NeoHookeanSolver(bu, bp, MU, 0.5, fixed)
+    x = None
+    for g in np.linspace(0.0, gamma, 5)[1:]:
+        x, _ = solver.solve(loads(g), steps=1, x0=x)
+    s, n = MU * gamma, MU * gamma**2
+    u, p = x[:bu.N], x[bu.N:]
+    zn = bu.doflocs[2, bu.nodal_dofs[0]]
+    np.testing.assert_allclose(u[bu.nodal_dofs[0]], gamma * zn, atol=1e-8 * L)
+    np.testing.assert_allclose(u[bu.nodal_dofs[1]], 0.0, atol=1e-8 * L)
+    np.testing.assert_allclose(u[bu.nodal_dofs[2]], 0.0, atol=1e-8 * L)
+    np.testing.assert_allclose(p, -n, rtol=1e-6)
+    F = bu.interpolate(u).grad + np.eye(3)[:, :, None, None]
+    B = np.einsum("ik...,jk...->ij...", F, F)
+    eye = np.eye(3)[:, :, None, None]
+    sigma = MU * (B - eye) + eye * np.asarray(bp.interpolate(p))
+    np.testing.assert_allclose(sigma[0, 2], s, rtol=1e-6)
+    np.testing.assert_allclose(sigma[0, 0] - sigma[2, 2], n, rtol=1e-6)
+    np.testing.assert_allclose(sigma[1, 1] - sigma[2, 2], 0.0, atol=1e-6 * MU)
+    np.testing.assert_allclose(sigma[0, 0], 0.0, atol=1e-6 * MU)
+
+
 def test_a_step_that_cannot_converge_is_an_error_naming_how_far_the_load_got():
     """With the Newton budget cut to one iteration a large load cannot converge from rest:
     the load steps halve down to the smallest allowed and the error says which fraction of
