@@ -31,6 +31,34 @@ class FiniteThickness:
 
 
 @dataclass(frozen=True)
+class LargeStrain:
+    """Finite strain in the block: an incompressible neo-Hookean block of ``[substrate]
+    length_m × width_m × thickness_m`` (base bonded, sides free) under the contact's dead
+    tractions.  What it does beyond the linear block on one finite-element mesh is added to
+    the analytic field by the synthesis, and taken off the measured field by the inversion,
+    iterated with the maps; the synthesis meshes ``synth_refinement`` times finer."""
+
+    fine_cell_m: float | None = spec("the inversion's finite-element cell under the contact; "
+                                     "default a/2", positive, "m", default=None)
+    fine_extent_m: float | None = spec("half-width of the finely meshed region about the apex; "
+                                       "default 2a", positive, "m", default=None)
+    growth: float = spec("size ratio of neighbouring cells beyond the fine region",
+                         between(1.0, 3.0, lo_open=True), default=2.0)
+    synth_refinement: float = spec("how many times finer the synthesis meshes than the "
+                                   "inversion (its data are then no inverse crime)",
+                                   between(1.0, 4.0), default=1.5)
+
+    def mesh(self, contact_radius_m: float, stage: str) -> tuple[float, float, float]:
+        """(fine_cell_m, fine_extent_m, growth) of the ``stage`` ("synth" or "invert") for
+        a contact of radius ``contact_radius_m``."""
+        cell = self.fine_cell_m if self.fine_cell_m is not None else contact_radius_m / 2
+        if stage == "synth":
+            cell /= self.synth_refinement
+        extent = self.fine_extent_m if self.fine_extent_m is not None else 2 * contact_radius_m
+        return cell, extent, self.growth
+
+
+@dataclass(frozen=True)
 class ShotNoise:
     """Poisson photon noise; the full-scale signal corresponds to ``full_well_electrons``."""
 
@@ -206,6 +234,8 @@ SITES: dict[str, tuple[tuple[str, ...], str]] = {
     "force_log": (("synth",), "the force readings"),
     "clock": (("synth", "displacement"), "where the frames fall on the force log's clock"),
     "layer": (("synth", "invert"), "the elastic model of the block (forward and inverse)"),
+    "strain": (("synth", "invert"), "the block's response at finite strain (forward and "
+               "inverse)"),
     "contact": (("contact",), "the contact model"),
 }
 
@@ -259,8 +289,7 @@ CATALOGUE: dict[str, Effect] = {
                "between asperities", NoParameters, ("contact",)),
         Effect("asperity_interaction", "physical", "elastic interaction between asperities",
                NoParameters, ("contact",)),
-        Effect("large_strain", "physical", "geometrically non-linear elasticity", NoParameters,
-               ()),
+        Effect("large_strain", "physical", LargeStrain.__doc__, LargeStrain, ("strain",)),
         Effect("shot_noise", "imaging", ShotNoise.__doc__, ShotNoise, ("noise",)),
         Effect("read_noise", "imaging", ReadNoise.__doc__, ReadNoise, ("noise",)),
         Effect("blur", "imaging", Blur.__doc__, Blur, ("optics",)),

@@ -198,21 +198,37 @@ class DisplacementGrid:
         Grid nodes, 1-D, m.
     from_pressure, from_shear
         Shape (3, ny, nx): (u_x, u_y, u_z), m; u_z > 0 into the rubber.
+    from_large_strain
+        Shape (3, ny, nx), m: what finite strain adds at the full load (``large_strain``),
+        else ``None``.  The start-up transient scales it with the shear (its own load
+        dependence is not followed through the transient, which the displacement stage
+        leaves out of the steady field).
+    large_strain
+        The finite-element mesh and solve behind ``from_large_strain`` (SI), else ``None``.
     """
 
     x_m: NDArray[np.float64]
     y_m: NDArray[np.float64]
     from_pressure: NDArray[np.float64]
     from_shear: NDArray[np.float64]
+    from_large_strain: NDArray[np.float64] | None = None
+    large_strain: dict[str, Any] | None = None
 
     def total(self, shear_factor: float = 1.0) -> NDArray[np.float64]:
-        """u = u_pressure + shear_factor · u_shear, shape (3, ny, nx), m."""
-        return self.from_pressure + shear_factor * self.from_shear
+        """u = u_pressure + shear_factor · (u_shear + u_large_strain), shape (3, ny, nx), m."""
+        u = self.from_pressure + shear_factor * self.from_shear
+        if self.from_large_strain is not None:
+            u = u + shear_factor * self.from_large_strain
+        return u
 
     def splines(self) -> dict[str, interpolate.RectBivariateSpline]:
-        """Bicubic interpolants of the lateral components, keyed 'px', 'py', 'sx', 'sy'."""
+        """Bicubic interpolants of the lateral components, keyed 'px', 'py', 'sx', 'sy' (and
+        'lx', 'ly' with the large-strain part)."""
         out = {}
-        for key, field in (("p", self.from_pressure), ("s", self.from_shear)):
+        parts = [("p", self.from_pressure), ("s", self.from_shear)]
+        if self.from_large_strain is not None:
+            parts.append(("l", self.from_large_strain))
+        for key, field in parts:
             for c, name in ((0, "x"), (1, "y")):
                 out[key + name] = interpolate.RectBivariateSpline(self.y_m, self.x_m, field[c])
         return out
@@ -262,6 +278,73 @@ def surface_displacement(
     from_p = np.stack([conv(K[i, 2], p) for i in range(3)])
     from_s = np.stack([conv(K[i, 0], t[0]) + conv(K[i, 1], t[1]) for i in range(3)])
     return DisplacementGrid(x_m=x_m, y_m=y_m, from_pressure=from_p, from_shear=from_s)
+
+
+def large_strain_block(scene: Scene, contact_radius_m: float):
+    """The scene's block and the synthesis's large-strain mesh (``[effect.large_strain]``):
+    ``(Block, fine_cell_m, fine_extent_m, growth)``."""
+    from pipeline.mechanics.layer import Block
+
+    sub = scene.substrate
+    block = Block(sub.length_m, sub.width_m, sub.thickness_m, sub.youngs_modulus_Pa,
+                  sub.poisson_ratio)
+    return (block, *scene.params("large_strain").mesh(contact_radius_m, "synth"))
+
+
+def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
+                            y_m: NDArray) -> tuple[NDArray, dict[str, Any]]:
+    """What finite strain adds to the linear surface displacement on the grid (x_m, y_m).
+
+    The neo-Hookean block's surface displacement less the linear block's, both solved on one
+    finite-element mesh under the scene's dead tractions (the Hertz pressure and the shear
+    model, evaluated at the quadrature points, so the mesh sees the analytic loads rather
+    than the cells'): :meth:`~pipeline.mechanics.hyperelastic.LargeStrainBlock.correction`.
+    The mesh's resolution, not the grid's, limits it: it is probed a quarter of a fine cell
+    apart and interpolated bicubically onto the grid.
+
+    Returns
+    -------
+    (3, ny, nx) correction, m, and the mesh and solve's record (SI).
+
+    Raises
+    ------
+    InputError
+        The grid reaches past the block, or the non-linear solve does not reach the full load
+        (the fraction reached and the smallest J met are said).
+    """
+    from pipeline.mechanics.hyperelastic import ConvergenceError, LargeStrainBlock
+
+    a = contact.radius_m
+    block, cell, extent, growth = large_strain_block(scene, a)
+    if max(abs(x_m[0]), abs(x_m[-1])) > block.length_m / 2 or \
+            max(abs(y_m[0]), abs(y_m[-1])) > block.width_m / 2:
+        raise InputError(
+            f"{scene.path}: large_strain: the camera's field and its margin "
+            f"({1e3 * (x_m[-1] - x_m[0]):.3g} × {1e3 * (y_m[-1] - y_m[0]):.3g} mm about the "
+            f"apex) reach past the block ([substrate] length_m = {block.length_m:g}, width_m = "
+            f"{block.width_m:g})")
+
+    def shear_x(X: NDArray, Y: NDArray) -> NDArray:
+        return -shear_magnitude(scene, X, contact.pressure(np.hypot(X, Y)), a)
+
+    def pressure(X: NDArray, Y: NDArray) -> NDArray:
+        return contact.pressure(np.hypot(X, Y))
+
+    model = LargeStrainBlock(block, cell, extent, growth)
+    step = cell / 4
+    xs = np.linspace(x_m[0], x_m[-1], max(4, int(math.ceil((x_m[-1] - x_m[0]) / step)) + 1))
+    ys = np.linspace(y_m[0], y_m[-1], max(4, int(math.ceil((y_m[-1] - y_m[0]) / step)) + 1))
+    X, Y = np.meshgrid(xs, ys)
+    try:
+        corr = model.correction(X, Y, shear_x=shear_x, pressure=pressure)
+    except ConvergenceError as e:
+        raise InputError(
+            f"{scene.path}: large_strain: {e} (the scene's loads: [lens] normal_force_N = "
+            f"{scene.lens.normal_force_N:g}, peak pressure {contact.peak_pressure_Pa:.3g} Pa, "
+            f"on [substrate] youngs_modulus_Pa = {scene.substrate.youngs_modulus_Pa:g})") from e
+    delta = np.stack([interpolate.RectBivariateSpline(ys, xs, corr.delta_m[c])(y_m, x_m)
+                      for c in range(3)])
+    return delta, corr.to_dict()
 
 
 # --- 3. kinematics --------------------------------------------------------------------------
@@ -390,8 +473,10 @@ def marker_tracks(
     if splines is not None:
         sp = splines
         Y, X = ref[:, 1], ref[:, 0]
-        u[:, 0] = sp["px"].ev(Y, X) + shear_factor * sp["sx"].ev(Y, X)
-        u[:, 1] = sp["py"].ev(Y, X) + shear_factor * sp["sy"].ev(Y, X)
+        for c, name in ((0, "x"), (1, "y")):
+            u[:, c] = sp["p" + name].ev(Y, X) + shear_factor * sp["s" + name].ev(Y, X)
+            if "l" + name in sp:
+                u[:, c] += shear_factor * sp["l" + name].ev(Y, X)
     xy = cam.to_px(ref + u)
     seen = ((xy[:, 0] > -margin_px) & (xy[:, 0] < cam.width_px - 1 + margin_px)
             & (xy[:, 1] > -margin_px) & (xy[:, 1] < cam.height_px - 1 + margin_px))
@@ -715,6 +800,13 @@ def memory_estimate(scene: Scene) -> Estimate:
                       f"(a field of {r_max:.3g} m over the layer)")
     if parts["truth"] >= max(parts.values()):
         driver = f"[synth] truth_grid_m = {syn.truth_grid_m:g}"
+    if scene.has("large_strain"):
+        from pipeline.mechanics.hyperelastic import memory_estimate as fe_estimate
+
+        fe = fe_estimate(*large_strain_block(scene, a))
+        if fe.bytes > max(parts.values()):
+            driver = f"large_strain's mesh: {fe.driver}"
+        parts["large_strain"] = fe.bytes
     # the parts are allocated one after another: the peak is the largest (smooth_uniform:
     # 246 MB estimated, 250 MB measured)
     return Estimate("synth", max(parts.values()), driver)
@@ -743,6 +835,14 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
     yg = cell_centres(y0 - margin, y1 + margin, syn.grid_m)
     thickness = sub.thickness_m if scene.has("finite_thickness") else None
     field = surface_displacement(tr, xg, yg, E, nu, thickness)
+    if scene.has("large_strain"):
+        delta, record = large_strain_correction(scene, tr.contact, xg, yg)
+        lateral = np.hypot(field.total()[0], field.total()[1])
+        record["max_delta_over_max_lateral"] = float(np.hypot(delta[0], delta[1]).max()
+                                                     / lateral.max())
+        field = DisplacementGrid(x_m=xg, y_m=yg, from_pressure=field.from_pressure,
+                                 from_shear=field.from_shear, from_large_strain=delta,
+                                 large_strain=record)
     u_max = float(np.max(np.hypot(field.total()[0], field.total()[1])))
     if u_max > margin - 5 * cam.pixel_size_m:
         raise InternalError(f"displacement {u_max:.3g} m exceeds the grid margin {margin:.3g} m")
@@ -840,6 +940,8 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
             "markers_per_frame_mean": float(np.mean([len(t.i) for t in tracks])),
             "files": files,
         }
+        if field.large_strain is not None:
+            summary["large_strain"] = field.large_strain
         with open(tmp.path("synth.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json(summary))
         files["synth.json"] = sha256_file(tmp.path("synth.json"))

@@ -23,7 +23,7 @@ def test_stages_follow_from_the_places():
     assert CATALOGUE["finite_thickness"].implemented_in == ("synth", "invert")
     assert CATALOGUE["viscoelastic"].implemented_in == ("contact",)
     assert CATALOGUE["blur"].implemented_in == ("synth",)
-    assert CATALOGUE["large_strain"].implemented_in == ()  # known, not implemented
+    assert CATALOGUE["large_strain"].implemented_in == ("synth", "invert")
     for e in CATALOGUE.values():
         assert set(e.acts_on) <= set(SITES)
 

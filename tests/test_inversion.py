@@ -368,3 +368,81 @@ def test_one_lambda_rule_for_every_path():
     assert rule == "gcv"
     assert gcv(np.log(lam)) <= min(gcv(v) for v in grid) * (1 + 1e-3)
     assert choose_lambda(misfit, gcv, None, np.log(1e-14), np.log(1e4))[1] == "gcv"
+
+
+# --- the outer iterations of a model beyond the linear one (large_strain) -------------------
+
+
+class _QuadraticResponse:
+    """A stand-in for the finite-strain part of the response, Δ(t) = ε K[t_x |t_x| / τ0]:
+    second order in the load like the neo-Hookean block's, cheap and exact on the grid (the
+    loop is under test here, not the finite elements: tests/test_synth.py and
+    analyses/large_strain_linear_inversion.py have those)."""
+
+    def __init__(self, x, y, support, eps=0.05, tau0=0.4e6, fail_on_call=None):
+        self.op = ShearOperator(x, y, support, 2, 2.4e6, 0.5)
+        self.support, self.eps, self.tau0 = support, eps, tau0
+        self.fail_on_call, self.calls = fail_on_call, 0
+
+    def __call__(self, xc, yc, tx, ty, p):
+        from pipeline.mechanics.hyperelastic import ConvergenceError
+
+        self.calls += 1
+        if self.calls == self.fail_on_call:
+            raise ConvergenceError("did not converge beyond 50.0 % of the load", 0.5)
+        v = self.eps * tx * np.abs(tx) / self.tau0
+        return self.op.apply(np.stack([v[self.support], 0 * v[self.support]]))
+
+    def to_dict(self):
+        return {"calls": self.calls}
+
+
+def _coarse(t):
+    """smooth_uniform's truth on 40 µm cells (block means): a quicker field."""
+    out = {k: _blocks(t[k], 2) for k in ("ux_m", "uy_m", "shear_x_Pa", "shear_y_Pa",
+                                         "pressure_Pa")}
+    out["x_m"], out["y_m"] = traction_grid(t["x_m"], t["y_m"], 2)
+    return out | {"a": t["a"], "F": t["F"]}
+
+
+def test_the_outer_iterations_take_a_second_order_response_off_the_field(uniform):
+    """Data with a second-order part on top of the linear response: the linear inversion
+    absorbs it into the maps (τ 5 % high inside, the force constraint pulling the edge
+    down), the outer iterations t ← argmin ‖K t + Δ(t_prev) − u‖ recover the truth as well
+    as the linear inversion does on linear data, settle within the tolerance in a few steps
+    (each moving the maps less), and record them."""
+    t = _coarse(uniform)
+
+    def invert(ux, uy, sig, model=None):
+        return _invert(t, ux, uy, sig, margin_m=100e-6, large_strain=model)
+
+    ux, uy, sig = _noisy(t, 1e-6)
+    clean = invert(ux, uy, sig)
+    xc, yc = traction_grid(t["x_m"], t["y_m"], 2)
+    truth = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask)
+    tt = _blocks(t["shear_x_Pa"], 2)
+    d = truth(xc, yc, tt, 0 * tt, None)
+    linear = invert(ux + d[0], uy + d[1], sig)
+    model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask)
+    st = invert(ux + d[0], uy + d[1], sig, model)
+    l2 = {k: _l2(s, t) for k, s in (("clean", clean), ("linear", linear), ("outer", st))}
+    assert l2["linear"] > 1.3 * l2["clean"]
+    assert l2["outer"] < 1.1 * l2["clean"]
+    rec = st.info["large_strain"]
+    assert rec["converged"] and rec["failed"] is None
+    ch = rec["changes_in_sd"]
+    assert ch[-1] < rec["tolerance_in_sd"] and all(b < a for a, b in zip(ch, ch[1:], strict=False))
+    assert 2 <= model.calls <= 6 and not any("large_strain" in w for w in st.info["warnings"])
+
+
+def test_a_failing_outer_step_leaves_the_last_maps_and_says_why(uniform):
+    t = _coarse(uniform)
+    ux, uy, sig = _noisy(t, 1e-6)
+    clean = _invert(t, ux, uy, sig, margin_m=100e-6)
+    model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, fail_on_call=2)
+    st = _invert(t, ux, uy, sig, margin_m=100e-6, large_strain=model)
+    rec = st.info["large_strain"]
+    assert not rec["converged"] and "50.0 %" in rec["failed"]
+    assert any("finite-strain solve failed after 1 outer steps" in w
+               for w in st.info["warnings"])
+    assert np.all(np.isfinite(st.shear_x_Pa))

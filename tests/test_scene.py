@@ -102,8 +102,13 @@ def test_effect_listed_twice(tmp_path):
     assert "listed twice" in _error(tmp_path, scene_dict(scene={"effects": ["blur", "blur"]}))
 
 
-def test_unimplemented_effect_is_refused(tmp_path):
-    msg = _error(tmp_path, scene_dict(scene={"effects": ["large_strain"]}))
+def test_unimplemented_effect_is_refused(tmp_path, monkeypatch):
+    """An effect the catalogue knows but places nowhere (none today) is refused by name."""
+    from pipeline import effects
+
+    monkeypatch.setitem(effects.CATALOGUE, "future", effects.Effect(
+        "future", "physical", "not built", effects.NoParameters, ()))
+    msg = _error(tmp_path, scene_dict(scene={"effects": ["future"]}))
     assert "no stage of this version implements it" in msg
 
 

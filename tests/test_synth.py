@@ -213,3 +213,67 @@ def test_transient_faster_than_the_stage_is_refused(tmp_path):
     with pytest.raises(InputError, match="faster than the stage"):
         _small(tmp_path, synth={"transient_length_m": 700e-6})  # 1.5 u_max ≈ 820 µm
     assert not (tmp_path / "a" / "stack.tif").exists()
+
+
+def _large_strain_scene(**effect):
+    """The tiny scene on an 8 × 8 × 2 mm block with ``large_strain`` on a coarse mesh."""
+    d = scene_dict(scene={"effects": ["large_strain"]},
+                   substrate={"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
+    d["effect"] = {"large_strain": {"fine_cell_m": 0.6e-3, "fine_extent_m": 1.5e-3,
+                                    "growth": 2.0, "synth_refinement": 1.0, **effect}}
+    return scene_from_dict(d)
+
+
+def test_large_strain_adds_a_small_mirror_symmetric_correction_and_records_its_mesh(tmp_path):
+    """At the seed's loads (τ = 0.4 MPa ≈ μ/2, p₀ = 0.32 MPa) finite strain changes the surface
+    displacement by a few per cent of it — not zero, not the size of the field; the loads are
+    even in y, so the correction's u_y is odd and u_x, u_z even (the half block's mirror),
+    and the scene without the effect computes none of it."""
+    from pipeline.synth import simulate_field
+
+    scene = _large_strain_scene()
+    _, field, _, _ = simulate_field(scene)
+    d = field.from_large_strain
+    lateral = np.hypot(*field.total()[:2])
+    assert 0.005 < np.hypot(d[0], d[1]).max() / lateral.max() < 0.1
+    # the grid is symmetric about y = 0 (cell centres of the apex-aligned lattice)
+    np.testing.assert_allclose(field.y_m, -field.y_m[::-1], atol=1e-12)
+    scale = np.abs(d).max()
+    np.testing.assert_allclose(d[1], -d[1][::-1], atol=1e-3 * scale)
+    np.testing.assert_allclose(d[0], d[0][::-1], atol=1e-3 * scale)
+    rec = field.large_strain
+    assert rec["fine_cell_m"] == 0.6e-3 and rec["dofs"] > 1000 and rec["min_J"] > 0.5
+    assert rec["relative_residual"] < 1e-8
+    # no large_strain: nothing computed, nothing recorded
+    plain = scene_from_dict(scene_dict(substrate={"length_m": 8e-3, "width_m": 8e-3,
+                                                  "thickness_m": 2e-3}))
+    _, lin, _, _ = simulate_field(plain)
+    assert lin.from_large_strain is None and lin.large_strain is None
+    np.testing.assert_allclose(field.total() - d, lin.total(), rtol=0,
+                               atol=1e-12)
+
+
+def test_large_strain_that_cannot_converge_is_a_scene_error_naming_the_load(monkeypatch):
+    """A Newton solve that cannot reach the full load stops the synthesis with the scene, the
+    fraction reached and the loads (exit 2), before anything is written."""
+    from pipeline.errors import InputError
+    from pipeline.mechanics import hyperelastic
+    from pipeline.synth import simulate_field
+
+    def fail(self, *args, **kwargs):
+        raise hyperelastic.ConvergenceError("the large-strain solve did not converge beyond "
+                                            "37.5 % of the load", 0.375)
+
+    monkeypatch.setattr(hyperelastic.LargeStrainBlock, "correction", fail)
+    with pytest.raises(InputError, match=r"large_strain: .*37\.5 % .*normal_force_N = 1\.4"):
+        simulate_field(_large_strain_scene())
+
+
+def test_large_strain_on_a_field_larger_than_the_block_is_refused():
+    from pipeline.errors import InputError
+    from pipeline.synth import simulate_field
+
+    d = scene_dict(scene={"effects": ["large_strain"]},
+                   substrate={"length_m": 1.0e-3, "width_m": 8e-3, "thickness_m": 2e-3})
+    with pytest.raises(InputError, match="reach past the block"):
+        simulate_field(scene_from_dict(d))

@@ -22,6 +22,7 @@ from pipeline.inversion.operators import ShearOperator, contact_support, tractio
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
 from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import _data_mask, invert_shear
+from pipeline.mechanics.hyperelastic import ConvergenceError
 from pipeline.records import column, load_record, save_record
 
 # χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
@@ -106,7 +107,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         friction_force_sd_N: float = 0.01, tol: float = 1e-3,
                         max_iterations: int = 600, prior: str = "identity",
                         correlation_length_m: float | None = None,
-                        trend: str = "pressure") -> StressMap:
+                        trend: str = "pressure", large_strain=None,
+                        large_strain_tol: float = 0.1, max_outer: int = 8) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -140,6 +142,13 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         The smooth prior's unpenalised part inside the contact: ``"pressure"`` (the mean,
         the gradient and the lens's pressure map, by least squares), ``"linear"`` (the mean
         and gradient) or ``"none"``.
+    large_strain, large_strain_tol, max_outer
+        Finite strain (Krylov path): a :class:`~pipeline.inversion.large_strain.
+        LargeStrainModel` on the field's nodes.  The shear is solved again on the field less
+        Δ(t) of the last maps until the maps change by less than ``large_strain_tol`` of
+        their sd (rms over the contact), at most ``max_outer`` times; the record is
+        ``info["large_strain"]`` (``converged`` false, with the last change, when the loop
+        ran out).
 
     Raises
     ------
@@ -179,22 +188,59 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         info.update(pr.to_dict())
         info["operator_build_s"] = time.perf_counter() - t1
         ux0, uy0 = ux_m, uy_m
-        # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and the
-        # shear moves it vertically, so pressure and shear are solved in turn; the coupling is
-        # weak (∝ 1 − 2ν, or through the layer's base): on a 3 mm layer at ν = 0.45 the second
-        # pass changes the shear by 1e-5 of its norm
-        for _ in range(2 if coupled else 1):
-            if coupled:
-                fp = op.from_pressure(pres.pressure_Pa[support])
-                ux_m, uy_m = ux0 - fp[0], uy0 - fp[1]
-            sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N, friction_force_sd_N,
-                              tol=tol, max_iterations=max_iterations, prior=pr)
-            if coupled:
-                uz = _uz_from_shear(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, youngs_modulus_Pa,
-                                    poisson_ratio, thickness_m)
-                pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
-                                          youngs_modulus_Pa, poisson_ratio,
-                                          thickness_m=thickness_m, uz_other_m=uz)
+        delta = np.zeros((2, *np.shape(ux0)))  # the finite-strain part, from the last maps
+        changes: list[float] = []
+        last: tuple[NDArray, NDArray] | None = None  # the maps Δ was computed from
+        failure: str | None = None
+        for outer in range(1 + (max_outer if large_strain is not None else 0)):
+            # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and
+            # the shear moves it vertically, so pressure and shear are solved in turn; the
+            # coupling is weak (∝ 1 − 2ν, or through the layer's base): on a 3 mm layer at
+            # ν = 0.45 the second pass changes the shear by 1e-5 of its norm
+            for _ in range(2 if coupled else 1):
+                ux_m, uy_m = ux0 - delta[0], uy0 - delta[1]
+                if coupled:
+                    fp = op.from_pressure(pres.pressure_Pa[support])
+                    ux_m, uy_m = ux_m - fp[0], uy_m - fp[1]
+                sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N,
+                                  friction_force_sd_N, tol=tol,
+                                  max_iterations=max_iterations, prior=pr)
+                if coupled:
+                    uz = _uz_from_shear(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa,
+                                        youngs_modulus_Pa, poisson_ratio, thickness_m)
+                    pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
+                                              youngs_modulus_Pa, poisson_ratio,
+                                              thickness_m=thickness_m, uz_other_m=uz)
+            if large_strain is None:
+                break
+            if last is not None:  # how far the maps moved since the last Δ, in their sd
+                moved = np.hypot(sh.shear_x_Pa - last[0], sh.shear_y_Pa - last[1])[contact]
+                sd = np.hypot(sh.shear_x_sd_Pa, sh.shear_y_sd_Pa)[contact]
+                changes.append(float(np.sqrt(np.mean((moved / sd) ** 2))))
+                if changes[-1] < large_strain_tol:
+                    break
+            if outer == max_outer:
+                break
+            try:
+                delta = large_strain(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, pres.pressure_Pa)
+            except ConvergenceError as e:  # the maps stand with the last Δ that was found
+                failure = str(e)
+                break
+            last = (sh.shear_x_Pa, sh.shear_y_Pa)
+        if large_strain is not None:
+            done = failure is None and bool(changes) and changes[-1] < large_strain_tol
+            info["large_strain"] = {**large_strain.to_dict(), "outer_steps": len(changes),
+                                    "changes_in_sd": changes, "tolerance_in_sd":
+                                    large_strain_tol, "converged": done, "failed": failure}
+            if failure is not None:
+                warnings.append(
+                    f"large_strain: the finite-strain solve failed after {len(changes)} outer "
+                    f"steps ({failure}); the maps are those of the last correction found")
+            elif not done:
+                warnings.append(
+                    f"large_strain: the maps still moved by {changes[-1]:.3g} of their sd "
+                    f"after {len(changes)} outer steps (tolerance {large_strain_tol:g}): the "
+                    "finite-strain correction has not settled; the maps are the last step's")
         if not sh.converged:
             warnings.append(f"the Krylov solve did not settle within {sh.iterations} "
                             "iterations: the maps are the last iterate")
@@ -243,6 +289,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         model = op.apply(np.stack([tx[support], ty[support]]))
         if coupled:
             model = model + op.from_pressure(pres.pressure_Pa[support])
+        model = model + delta
         nx = xc.size
         js = surface_stretch(x_m, y_m, model[0], model[1])
         stretch = js[:yc.size * factor, :nx * factor].reshape(

@@ -42,6 +42,19 @@ def memory_estimate(scene):
         if parts["hankel"] > parts["kernel"]:
             driver = (f"[substrate] thickness_m = {sub.thickness_m:g} with finite_thickness "
                       f"(a field of {r_max:.3g} m over the layer)")
+    if scene.has("large_strain"):
+        from pipeline.mechanics.hertz import hertz_sphere
+        from pipeline.mechanics.hyperelastic import memory_estimate as fe_estimate
+        from pipeline.mechanics.layer import Block
+
+        a = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
+                         sub.poisson_ratio).radius_m
+        fe = fe_estimate(Block(sub.length_m, sub.width_m, sub.thickness_m,
+                               sub.youngs_modulus_Pa, sub.poisson_ratio),
+                         *scene.params("large_strain").mesh(a, "invert"))
+        if fe.bytes > max(parts.values()):
+            driver = f"large_strain's mesh: {fe.driver}"
+        parts["large_strain"] = fe.bytes
     return Estimate("invert", max(parts.values()), driver)
 
 
@@ -135,6 +148,15 @@ def invert_scene(scene, field, force_log=None,
             if location.radius_determined and st.contact_radius_m is None:
                 a, a_src = location.radius_m, (f"the shear map's edge (located; {a_src}: "
                                                f"{a:.4g} m)")
+    large_strain = None
+    if scene.has("large_strain") and cfg.inversion_method == "krylov":
+        from pipeline.inversion.large_strain import LargeStrainModel
+        from pipeline.mechanics.layer import Block
+
+        large_strain = LargeStrainModel(
+            Block(sub.length_m, sub.width_m, sub.thickness_m, sub.youngs_modulus_Pa,
+                  sub.poisson_ratio), *scene.params("large_strain").mesh(a, "invert"),
+            field.x_m - center[0], field.y_m - center[1])
     # every map in the lens frame of the apex
     out = invert_displacement(
         field.x_m - center[0], field.y_m - center[1], field.ux_m, field.uy_m, field.sigma_m,
@@ -146,7 +168,8 @@ def invert_scene(scene, field, force_log=None,
         friction_force_N=(load.friction_force_N, None) if use_force else None,
         friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
         tol=cfg.inversion_tol, prior=st.prior,
-        correlation_length_m=correlation_length(scene), trend=st.trend)
+        correlation_length_m=correlation_length(scene), trend=st.trend,
+        large_strain=large_strain)
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,
@@ -160,6 +183,11 @@ def invert_scene(scene, field, force_log=None,
                  "force_constraint": use_force})
     if load.warning:
         info["warnings"] = [*info["warnings"], f"force log: {load.warning}"]
+    if scene.has("large_strain") and large_strain is None:
+        info["warnings"] = [*info["warnings"], (
+            f"large_strain: the {scene.info.preset} preset's Fourier path is linear; the "
+            "maps carry the finite-strain model error (the standard and fine presets take it "
+            "off)")]
     if st.correlation_length_m is not None and (st.prior != "smooth"
                                                 or cfg.inversion_method != "krylov"):
         used = "the draft Fourier path" if cfg.inversion_method != "krylov" \

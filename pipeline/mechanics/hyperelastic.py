@@ -280,6 +280,70 @@ class LargeStrainResponse:
     dofs: int
 
 
+@dataclass(frozen=True)
+class LargeStrainCorrection:
+    """The neo-Hookean block's surface displacement less the linear block's, on one mesh.
+
+    Attributes
+    ----------
+    x_m, y_m
+        The points (reference, lens frame), m.
+    delta_m
+        (3, *shape) u_NL − u_lin, u_z > 0 into the rubber, m.
+    linear_m
+        (3, *shape) the linear solution on the same mesh, m (the scale Δ is measured
+        against).
+    report
+        How the non-linear solve went.
+    linear_time_s
+        Wall time of the linear solve, s.
+    dofs, fine_cell_m, fine_extent_m
+        The mesh: unknowns, its finest cell and the extent it covers, m.
+    """
+
+    x_m: NDArray
+    y_m: NDArray
+    delta_m: NDArray
+    linear_m: NDArray
+    report: NewtonReport
+    linear_time_s: float
+    dofs: int
+    fine_cell_m: float
+    fine_extent_m: float
+
+    def to_dict(self) -> dict:
+        """The mesh and the solve, for the run's records (SI)."""
+        r = self.report
+        return {"dofs": self.dofs, "fine_cell_m": self.fine_cell_m,
+                "fine_extent_m": self.fine_extent_m, "load_steps": r.steps,
+                "newton_iterations": r.iterations, "relative_residual": r.residual,
+                "min_J": r.min_J, "nonlinear_time_s": r.wall_time_s,
+                "linear_time_s": self.linear_time_s,
+                "max_abs_delta_m": float(np.abs(self.delta_m).max()),
+                "max_abs_linear_m": float(np.abs(self.linear_m).max())}
+
+
+def _mesh_size(x: NDArray, y: NDArray, z: NDArray):
+    """The half block's mesh size from the quarter block's axes (x mirrored: the mesh spans
+    the full length)."""
+    from pipeline.mechanics.layer import MeshSize
+
+    return MeshSize.of_axes(2 * x.size - 1, y.size, z.size)
+
+
+def memory_estimate(block, fine_cell_m: float, fine_extent_m: float, growth: float = 1.5):
+    """Peak memory of building and solving :class:`LargeStrainBlock` on this mesh
+    (:class:`~pipeline.budget.Estimate`, :data:`BYTES_PER_TET` a tetrahedron), from the
+    mesh's axes alone: nothing is allocated."""
+    from pipeline.mechanics.layer import block_axes, mesh_memory_estimate
+
+    size = _mesh_size(*block_axes(block, fine_cell_m, fine_extent_m, growth))
+    b = block
+    what = (f"fine_cell_m = {fine_cell_m:g} m over {fine_extent_m:g} m "
+            f"of a {1e3 * b.length_m:g} × {1e3 * b.width_m:g} × {1e3 * b.thickness_m:g} mm block")
+    return mesh_memory_estimate(size, BYTES_PER_TET, what)
+
+
 class LargeStrainBlock:
     """The block of :class:`~pipeline.mechanics.layer.Block` as an incompressible (or
     compressible) neo-Hookean solid: base bonded, sides free, top loaded by dead tractions.
@@ -316,21 +380,15 @@ class LargeStrainBlock:
         from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
 
         from pipeline.budget import budget_bytes, check
-        from pipeline.mechanics.layer import (
-            MeshSize,
-            _mesh_driver,
-            block_axes,
-            mesh_memory_estimate,
-        )
+        from pipeline.mechanics.layer import block_axes
 
         self.block = block
         self.fine_cell_m, self.fine_extent_m = fine_cell_m, fine_extent_m
         x, y, z = block_axes(block, fine_cell_m, fine_extent_m, growth)
-        # refused before anything is allocated, with the estimate (the mesh spans the full
-        # length: x mirrored)
-        self.size = MeshSize.of_axes(2 * x.size - 1, y.size, z.size)
-        check([mesh_memory_estimate(self.size, BYTES_PER_TET, _mesh_driver(self))],
-              budget_bytes(max_memory), "the large-strain block")
+        # refused before anything is allocated, with the estimate
+        estimate = memory_estimate(block, fine_cell_m, fine_extent_m, growth)
+        self.size = _mesh_size(x, y, z)
+        check([estimate], budget_bytes(max_memory), "the large-strain block")
         self.top_z_m = float(z[-1])
         self.mesh = MeshTet.init_tensor(np.concatenate([-x[:0:-1], x]), y, z)
         self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)
@@ -341,6 +399,8 @@ class LargeStrainBlock:
         E, nu = block.youngs_modulus_Pa, block.poisson_ratio
         self.solver = NeoHookeanSolver(bu, self.basis_p, E / (2 * (1 + nu)), nu, fixed,
                                        method)
+        self._linear = None  # the linear solve's set-up (correction)
+        self._state: NDArray | None = None  # the last converged (u, p) (correction)
 
     @property
     def dofs(self) -> int:
@@ -380,6 +440,58 @@ class LargeStrainBlock:
                                    dofs=self.dofs)
 
 
+    def correction(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
+                   shear_y: Load | None = None, pressure: Load | None = None,
+                   steps: int = 4, warm: bool = False) -> LargeStrainCorrection:
+        """What finite strain adds to the linear block's surface displacement: the
+        neo-Hookean solve less the linear one (the tangent at rest), both on this mesh and
+        under the same dead loads, at reference points (x_m, y_m).
+
+        On one mesh the two solutions share most of their discretisation error (the part
+        linear in the load), so the difference is the non-linear response at the mesh's
+        resolution, to be added to an exact linear solution (the analytic half-space or
+        layer) — the design the synthesis uses for ``large_strain``, and the inversion in
+        its outer iterations (``warm``: Newton starts from the last call's solution; the
+        linear solve's set-up is kept between calls).
+
+        Raises
+        ------
+        ConvergenceError
+            The non-linear solve did not reach the full load.
+        """
+        f = self.load_vector(shear_x, shear_y, pressure)
+        t0 = time.perf_counter()
+        sol = self.solver
+        fr = sol.free
+        if self._linear is None:  # the tangent at rest does not change: set up once
+            _, K0, _ = sol._assemble(np.zeros(sol.n))
+            self._linear = sol._linear_solver(K0[fr][:, fr])
+        rhs = np.zeros(sol.n)
+        rhs[:f.size] = f
+        lin = np.zeros(sol.n)
+        lin[fr] = self._linear(rhs[fr])
+        t_lin = time.perf_counter() - t0
+        if warm and self._state is not None:
+            # from the last load's equilibrium: an outer iteration's loads change little
+            x, rep = sol.solve(f, steps=1, x0=self._state)
+        else:
+            x, rep = sol.solve(f, steps=steps)
+        self._state = x
+        bu = self.basis_u
+        X, Y = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
+        pts = np.vstack([X.ravel(), np.abs(Y.ravel()), np.full(X.size, self.top_z_m)])
+        probe = bu.probes(pts)
+        sign = np.array([1.0, 1.0, -1.0])[:, None] * np.array(
+            [np.ones(X.size), np.sign(np.where(Y.ravel() == 0, 1.0, Y.ravel())),
+             np.ones(X.size)])
+        u_nl = (probe @ x[:bu.N]).reshape(3, -1) * sign
+        u_lin = (probe @ lin[:bu.N]).reshape(3, -1) * sign
+        return LargeStrainCorrection(
+            x_m=X, y_m=Y, delta_m=(u_nl - u_lin).reshape(3, *X.shape),
+            linear_m=u_lin.reshape(3, *X.shape), report=rep, linear_time_s=t_lin,
+            dofs=self.dofs, fine_cell_m=self.fine_cell_m, fine_extent_m=self.fine_extent_m)
+
+
 def _surface_stretch(basis_u, u: NDArray, pts: NDArray) -> NDArray:
     """J_s = |cof(F) e_z| at surface points: the deformed over the reference area of a
     surface element (Nanson's formula), from F interpolated at the points."""
@@ -401,5 +513,5 @@ def _surface_stretch(basis_u, u: NDArray, pts: NDArray) -> NDArray:
     return out
 
 
-__all__ = ["ConvergenceError", "LargeStrainBlock", "LargeStrainResponse", "NeoHookeanSolver",
-           "NewtonReport"]
+__all__ = ["ConvergenceError", "LargeStrainBlock", "LargeStrainCorrection",
+           "LargeStrainResponse", "NeoHookeanSolver", "NewtonReport", "memory_estimate"]
