@@ -313,6 +313,16 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                 if inv.get("correlation_length_m") else "")],
             ["method, operator", f"{inv.get('method')}, {inv.get('operator')}"],
             ["iterations, converged", f"{inv.get('iterations')}, {inv.get('converged')}"]]
+    ls = inv.get("large_strain")
+    if ls:
+        moved = ", ".join(number(c, 2) for c in ls["changes_in_sd"])
+        solve_s = sum(c["nonlinear_time_s"] + c["linear_time_s"] for c in ls["solves"])
+        rows.append(["finite strain (large_strain)",
+                     f"{ls['outer_steps']} outer steps, the maps moving by {moved} sd "
+                     f"(tolerance {number(ls['tolerance_in_sd'], 2)}); converged "
+                     f"{ls['converged']}" + (f" — {ls['failed']}" if ls.get("failed") else "")
+                     + f"; neo-Hookean block of {ls['dofs']} unknowns, fine cell "
+                     f"{number(1e6 * ls['fine_cell_m'], 3)} µm, {number(solve_s, 3)} s"])
     ff, fm = inv.get("friction_force_N"), inv.get("measured_friction_force_N")
     if ff and fm is not None:
         rows.append(["friction force: map vs force log",
