@@ -230,7 +230,7 @@ def test_the_response_s_even_part_is_second_order_in_the_load():
     from pipeline.mechanics.layer import Block, disc
 
     blk = Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5)
-    m = LargeStrainBlock(blk, 0.5e-3, 1.5e-3, 2.0)
+    m = LargeStrainBlock(blk, 0.7e-3, 1.4e-3, 2.0)  # coarse: the scaling holds on any mesh
     x = np.array([-1.0e-3, 0.0, 1.0e-3])
     y = np.full(3, 0.3e-3)
     u = {s: m.solve(x, y, shear_x=disc(s * MU, A), steps=1).u_m for s in (0.05, -0.05, 0.1,

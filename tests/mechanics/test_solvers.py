@@ -29,7 +29,7 @@ def test_the_large_strain_solve_is_the_same_with_either_solver():
     blk = Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5)
     x = np.array([-1e-3, 0.0, 1e-3])
     y = np.full(3, 0.3e-3)
-    u = [LargeStrainBlock(blk, 0.5e-3, 1.5e-3, 2.0, method=m).solve(
+    u = [LargeStrainBlock(blk, 0.7e-3, 1.4e-3, 2.0, method=m).solve(
         x, y, shear_x=disc(0.3 * 0.8e6, A), steps=1).u_m for m in ("direct", "amg")]
     np.testing.assert_allclose(u[1], u[0], rtol=0, atol=1e-4 * np.abs(u[0]).max())
 
