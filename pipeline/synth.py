@@ -280,27 +280,15 @@ def surface_displacement(
     return DisplacementGrid(x_m=x_m, y_m=y_m, from_pressure=from_p, from_shear=from_s)
 
 
-def large_strain_block(scene: Scene, contact_radius_m: float):
-    """The scene's block and the synthesis's large-strain mesh (``[effect.large_strain]``):
-    ``(Block, fine_cell_m, fine_extent_m, growth)``."""
-    from pipeline.mechanics.layer import Block
-
-    sub = scene.substrate
-    block = Block(sub.length_m, sub.width_m, sub.thickness_m, sub.youngs_modulus_Pa,
-                  sub.poisson_ratio)
-    return (block, *scene.params("large_strain").mesh(contact_radius_m, "synth"))
-
-
 def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
                             y_m: NDArray) -> tuple[NDArray, dict[str, Any]]:
     """What finite strain adds to the linear surface displacement on the grid (x_m, y_m).
 
     The neo-Hookean block's surface displacement less the linear block's, both solved on one
-    finite-element mesh under the scene's dead tractions (the Hertz pressure and the shear
-    model, evaluated at the quadrature points, so the mesh sees the analytic loads rather
-    than the cells'): :meth:`~pipeline.mechanics.hyperelastic.LargeStrainBlock.correction`.
-    The mesh's resolution, not the grid's, limits it: it is probed a quarter of a fine cell
-    apart and interpolated bicubically onto the grid.
+    finite-element mesh (``[effect.large_strain]``, the synthesis's: finer than the
+    inversion's) under the scene's dead tractions — the Hertz pressure and the shear model
+    evaluated at the quadrature points, so that the mesh sees the analytic loads, not the
+    cells': :meth:`~pipeline.mechanics.hyperelastic.LargeStrainBlock.correction_on_grid`.
 
     Returns
     -------
@@ -313,16 +301,9 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
         (the fraction reached and the smallest J met are said).
     """
     from pipeline.mechanics.hyperelastic import ConvergenceError, LargeStrainBlock
+    from pipeline.mechanics.layer import Block
 
     a = contact.radius_m
-    block, cell, extent, growth = large_strain_block(scene, a)
-    if max(abs(x_m[0]), abs(x_m[-1])) > block.length_m / 2 or \
-            max(abs(y_m[0]), abs(y_m[-1])) > block.width_m / 2:
-        raise InputError(
-            f"{scene.path}: large_strain: the camera's field and its margin "
-            f"({1e3 * (x_m[-1] - x_m[0]):.3g} × {1e3 * (y_m[-1] - y_m[0]):.3g} mm about the "
-            f"apex) reach past the block ([substrate] length_m = {block.length_m:g}, width_m = "
-            f"{block.width_m:g})")
 
     def shear_x(X: NDArray, Y: NDArray) -> NDArray:
         return -shear_magnitude(scene, X, contact.pressure(np.hypot(X, Y)), a)
@@ -330,20 +311,17 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     def pressure(X: NDArray, Y: NDArray) -> NDArray:
         return contact.pressure(np.hypot(X, Y))
 
-    model = LargeStrainBlock(block, cell, extent, growth)
-    step = cell / 4
-    xs = np.linspace(x_m[0], x_m[-1], max(4, int(math.ceil((x_m[-1] - x_m[0]) / step)) + 1))
-    ys = np.linspace(y_m[0], y_m[-1], max(4, int(math.ceil((y_m[-1] - y_m[0]) / step)) + 1))
-    X, Y = np.meshgrid(xs, ys)
+    model = LargeStrainBlock(Block.of_substrate(scene.substrate),
+                             *scene.params("large_strain").mesh(a, "synth"))
     try:
-        corr = model.correction(X, Y, shear_x=shear_x, pressure=pressure)
+        delta, corr = model.correction_on_grid(x_m, y_m, shear_x=shear_x, pressure=pressure)
+    except InputError as e:
+        raise InputError(f"{scene.path}: {e}") from e
     except ConvergenceError as e:
         raise InputError(
             f"{scene.path}: large_strain: {e} (the scene's loads: [lens] normal_force_N = "
             f"{scene.lens.normal_force_N:g}, peak pressure {contact.peak_pressure_Pa:.3g} Pa, "
             f"on [substrate] youngs_modulus_Pa = {scene.substrate.youngs_modulus_Pa:g})") from e
-    delta = np.stack([interpolate.RectBivariateSpline(ys, xs, corr.delta_m[c])(y_m, x_m)
-                      for c in range(3)])
     return delta, corr.to_dict()
 
 
@@ -802,8 +780,9 @@ def memory_estimate(scene: Scene) -> Estimate:
         driver = f"[synth] truth_grid_m = {syn.truth_grid_m:g}"
     if scene.has("large_strain"):
         from pipeline.mechanics.hyperelastic import memory_estimate as fe_estimate
+        from pipeline.mechanics.layer import Block
 
-        fe = fe_estimate(*large_strain_block(scene, a))
+        fe = fe_estimate(Block.of_substrate(sub), *scene.params("large_strain").mesh(a, "synth"))
         if fe.bytes > max(parts.values()):
             driver = f"large_strain's mesh: {fe.driver}"
         parts["large_strain"] = fe.bytes

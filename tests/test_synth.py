@@ -275,5 +275,5 @@ def test_large_strain_on_a_field_larger_than_the_block_is_refused():
 
     d = scene_dict(scene={"effects": ["large_strain"]},
                    substrate={"length_m": 1.0e-3, "width_m": 8e-3, "thickness_m": 2e-3})
-    with pytest.raises(InputError, match="reach past the block"):
+    with pytest.raises(InputError, match="reaches past the block"):
         simulate_field(scene_from_dict(d))

@@ -12,13 +12,11 @@ Newton solve and one linear solve on the mesh (whose set-up is kept).
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import interpolate
 
 
 def cell_lookup(xc: NDArray, yc: NDArray, values: NDArray):
@@ -51,30 +49,23 @@ class LargeStrainModel:
         The field's nodes, 1-D, apex frame (the mesh is centred on the apex), m.
     max_memory
         The memory budget (the mesh is refused before it is built when over it).
+
+    Raises
+    ------
+    InputError
+        The mesh is over the memory budget, or the field reaches past the block.
     """
 
     def __init__(self, block, fine_cell_m: float, fine_extent_m: float, growth: float,
                  x_m: NDArray, y_m: NDArray, max_memory: str | float | None = None) -> None:
-        from pipeline.errors import InputError
         from pipeline.mechanics.hyperelastic import LargeStrainBlock
 
-        if max(abs(x_m[0]), abs(x_m[-1])) > block.length_m / 2 or \
-                max(abs(y_m[0]), abs(y_m[-1])) > block.width_m / 2:
-            raise InputError(
-                f"large_strain: the displacement field ({1e3 * (x_m[-1] - x_m[0]):.3g} × "
-                f"{1e3 * (y_m[-1] - y_m[0]):.3g} mm about the apex) reaches past the block "
-                f"([substrate] length_m = {block.length_m:g}, width_m = {block.width_m:g})")
         t0 = time.perf_counter()
         self.block = LargeStrainBlock(block, fine_cell_m, fine_extent_m, growth,
                                       max_memory=max_memory)
         self.build_s = time.perf_counter() - t0
         self.x_m, self.y_m = np.asarray(x_m, float), np.asarray(y_m, float)
-        # probed a quarter of a fine cell apart (P2 on the mesh), splined onto the field
-        step = fine_cell_m / 4
-        self._xs = np.linspace(x_m[0], x_m[-1],
-                               max(4, int(math.ceil((x_m[-1] - x_m[0]) / step)) + 1))
-        self._ys = np.linspace(y_m[0], y_m[-1],
-                               max(4, int(math.ceil((y_m[-1] - y_m[0]) / step)) + 1))
+        self.block.check_grid(self.x_m, self.y_m)  # before any solve, not after the first
         self.calls: list[dict[str, Any]] = []
 
     def __call__(self, xc: NDArray, yc: NDArray, shear_x_Pa: NDArray, shear_y_Pa: NDArray,
@@ -83,20 +74,20 @@ class LargeStrainModel:
 
         Raises
         ------
+        InputError
+            The field reaches past the block.
         ConvergenceError
             The non-linear solve did not reach the maps' load.
         """
-        X, Y = np.meshgrid(self._xs, self._ys)
         # the mesh is the half block (the mirror y → −y): it carries the maps' mirror-even
         # part (shear_y's odd part); what breaks the mirror is left to the linear operator
         tx, ty, p = (cell_lookup(xc, yc, v) for v in (shear_x_Pa, shear_y_Pa, pressure_Pa))
-        c = self.block.correction(
-            X, Y, shear_x=lambda X, Y: 0.5 * (tx(X, Y) + tx(X, -Y)),
+        delta, c = self.block.correction_on_grid(
+            self.x_m, self.y_m, shear_x=lambda X, Y: 0.5 * (tx(X, Y) + tx(X, -Y)),
             shear_y=lambda X, Y: 0.5 * (ty(X, Y) - ty(X, -Y)),
             pressure=lambda X, Y: 0.5 * (p(X, Y) + p(X, -Y)), warm=bool(self.calls))
         self.calls.append(c.to_dict())
-        return np.stack([interpolate.RectBivariateSpline(self._ys, self._xs, c.delta_m[k])(
-            self.y_m, self.x_m) for k in range(2)])
+        return delta[:2]
 
     def to_dict(self) -> dict[str, Any]:
         """The mesh and each outer step's solve (SI), for ``inversion.json``."""

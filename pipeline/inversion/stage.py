@@ -49,9 +49,7 @@ def memory_estimate(scene):
 
         a = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
                          sub.poisson_ratio).radius_m
-        fe = fe_estimate(Block(sub.length_m, sub.width_m, sub.thickness_m,
-                               sub.youngs_modulus_Pa, sub.poisson_ratio),
-                         *scene.params("large_strain").mesh(a, "invert"))
+        fe = fe_estimate(Block.of_substrate(sub), *scene.params("large_strain").mesh(a, "invert"))
         if fe.bytes > max(parts.values()):
             driver = f"large_strain's mesh: {fe.driver}"
         parts["large_strain"] = fe.bytes
@@ -153,10 +151,12 @@ def invert_scene(scene, field, force_log=None,
         from pipeline.inversion.large_strain import LargeStrainModel
         from pipeline.mechanics.layer import Block
 
-        large_strain = LargeStrainModel(
-            Block(sub.length_m, sub.width_m, sub.thickness_m, sub.youngs_modulus_Pa,
-                  sub.poisson_ratio), *scene.params("large_strain").mesh(a, "invert"),
-            field.x_m - center[0], field.y_m - center[1])
+        try:
+            large_strain = LargeStrainModel(
+                Block.of_substrate(sub), *scene.params("large_strain").mesh(a, "invert"),
+                field.x_m - center[0], field.y_m - center[1])
+        except InputError as e:
+            raise InputError(f"{scene.path}: {e}") from e
     # every map in the lens frame of the apex
     out = invert_displacement(
         field.x_m - center[0], field.y_m - center[1], field.ux_m, field.uy_m, field.sigma_m,

@@ -492,6 +492,52 @@ class LargeStrainBlock:
             dofs=self.dofs, fine_cell_m=self.fine_cell_m, fine_extent_m=self.fine_extent_m)
 
 
+    def check_grid(self, x_m: NDArray, y_m: NDArray) -> None:
+        """Refuse a grid (1-D axes, m, about the apex) that reaches past the block.
+
+        Raises
+        ------
+        InputError
+            The grid's size and the block's named.
+        """
+        from pipeline.errors import InputError
+
+        b = self.block
+        if max(abs(x_m[0]), abs(x_m[-1])) > b.length_m / 2 or \
+                max(abs(y_m[0]), abs(y_m[-1])) > b.width_m / 2:
+            raise InputError(
+                f"large_strain: the field ({1e3 * (x_m[-1] - x_m[0]):.3g} × "
+                f"{1e3 * (y_m[-1] - y_m[0]):.3g} mm about the apex) reaches past the block "
+                f"([substrate] length_m = {b.length_m:g}, width_m = {b.width_m:g})")
+
+    def correction_on_grid(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
+                           shear_y: Load | None = None, pressure: Load | None = None,
+                           warm: bool = False) -> tuple[NDArray, LargeStrainCorrection]:
+        """:meth:`correction` on the grid ``x_m`` × ``y_m`` (1-D, m): (3, ny, nx) Δ, m, and
+        the correction as solved.  The mesh's resolution, not the grid's, limits Δ: it is
+        probed a quarter of a fine cell apart and interpolated bicubically onto the grid.
+
+        Raises
+        ------
+        InputError
+            The grid reaches past the block (the grid's size and the block's named).
+        ConvergenceError
+            As :meth:`correction`.
+        """
+        from scipy import interpolate
+
+        self.check_grid(x_m, y_m)
+        step = self.fine_cell_m / 4
+        xs, ys = (np.linspace(v[0], v[-1], max(4, int(np.ceil((v[-1] - v[0]) / step)) + 1))
+                  for v in (x_m, y_m))
+        X, Y = np.meshgrid(xs, ys)
+        c = self.correction(X, Y, shear_x=shear_x, shear_y=shear_y, pressure=pressure,
+                            warm=warm)
+        delta = np.stack([interpolate.RectBivariateSpline(ys, xs, c.delta_m[k])(y_m, x_m)
+                          for k in range(3)])
+        return delta, c
+
+
 def _surface_stretch(basis_u, u: NDArray, pts: NDArray) -> NDArray:
     """J_s = |cof(F) e_z| at surface points: the deformed over the reference area of a
     surface element (Nanson's formula), from F interpolated at the points."""

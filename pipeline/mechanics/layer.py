@@ -50,6 +50,12 @@ class Block:
         if not 0.0 < self.poisson_ratio <= 0.5:  # the mixed form needs λ > 0
             raise ValueError("poisson_ratio must be in (0, 0.5]")
 
+    @classmethod
+    def of_substrate(cls, substrate) -> Block:
+        """The block of a scene's ``[substrate]`` table (its length, width, thickness, E, ν)."""
+        return cls(substrate.length_m, substrate.width_m, substrate.thickness_m,
+                   substrate.youngs_modulus_Pa, substrate.poisson_ratio)
+
 
 def graded_axis(extent_m: float, fine_cell_m: float, fine_extent_m: float,
                 growth: float = 1.5) -> NDArray[np.float64]:
