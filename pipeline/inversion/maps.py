@@ -237,9 +237,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     f"large_strain: the finite-strain solve failed after {len(changes)} outer "
                     f"steps ({failure}); the maps are those of the last correction found")
             elif not done:
+                moved_by = f"{changes[-1]:.3g}" if changes else "an unmeasured amount"
                 warnings.append(
-                    f"large_strain: the maps still moved by {changes[-1]:.3g} of their sd "
-                    f"after {len(changes)} outer steps (tolerance {large_strain_tol:g}): the "
+                    f"large_strain: the maps still moved by {moved_by} of their sd after "
+                    f"{len(changes)} outer steps (tolerance {large_strain_tol:g}): the "
                     "finite-strain correction has not settled; the maps are the last step's")
         if not sh.converged:
             warnings.append(f"the Krylov solve did not settle within {sh.iterations} "
