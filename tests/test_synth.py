@@ -219,7 +219,7 @@ def _large_strain_scene(**effect):
     """The tiny scene on an 8 × 8 × 2 mm block with ``large_strain`` on a coarse mesh."""
     d = scene_dict(scene={"effects": ["large_strain"]},
                    substrate={"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
-    d["effect"] = {"large_strain": {"fine_cell_m": 0.6e-3, "fine_extent_m": 1.5e-3,
+    d["effect"] = {"large_strain": {"fine_cell_m": 0.8e-3, "fine_extent_m": 1.6e-3,
                                     "growth": 2.0, "synth_refinement": 1.0, **effect}}
     return scene_from_dict(d)
 
@@ -242,7 +242,7 @@ def test_large_strain_adds_a_small_mirror_symmetric_correction_and_records_its_m
     np.testing.assert_allclose(d[1], -d[1][::-1], atol=1e-3 * scale)
     np.testing.assert_allclose(d[0], d[0][::-1], atol=1e-3 * scale)
     rec = field.large_strain
-    assert rec["fine_cell_m"] == 0.6e-3 and rec["dofs"] > 1000 and rec["min_J"] > 0.5
+    assert rec["fine_cell_m"] == 0.8e-3 and rec["dofs"] > 1000 and rec["min_J"] > 0.5
     assert rec["relative_residual"] < 1e-8
     # no large_strain: nothing computed, nothing recorded
     plain = scene_from_dict(scene_dict(substrate={"length_m": 8e-3, "width_m": 8e-3,
