@@ -3,7 +3,13 @@
 from __future__ import annotations
 
 import copy
+import os
 from pathlib import Path
+
+# the suite runs on every core (pytest-xdist): one BLAS thread a worker, set before NumPy
+# loads its BLAS, or the workers' threads oversubscribe the cores
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
 import pytest
@@ -86,6 +92,19 @@ def as_experiment(name: str, folder: Path, preset: str | None = None):
     return scene_from_dict(d, folder / f"{name}.toml")
 
 
+@pytest.fixture(scope="session")
+def smooth_experiment_run(tmp_path_factory):
+    """The committed experiment scene ``experiment_smooth_uniform.toml`` run at its preset,
+    report included: (run folder, run record).  Shared by the run and the report tests (one
+    run of ~35 s); tests read it and must not change it, and are marked
+    ``xdist_group("smooth_experiment_run")`` so that one worker makes it."""
+    from pipeline.run import run_scene
+    from pipeline.scene import load_scene
+
+    out = tmp_path_factory.mktemp("experiment") / "run"
+    return out, run_scene(load_scene(SAMPLES / "experiment_smooth_uniform.toml"), out)
+
+
 #: Where the misplaced-centre run's scene puts the lens apex in the field's frame, m.
 MISPLACED_APEX = (30e-6, -20e-6)
 
@@ -95,7 +114,7 @@ def misplaced_smooth_run(tmp_path_factory):
     """smooth_uniform's images analysed with a scene that misplaces the image centre by
     :data:`MISPLACED_APEX` (the apex is then to be located from the field), at ``standard``,
     without the report: (run folder, run record).  Shared by the friction-law and the
-    location tests: one run of ~40 s."""
+    location tests (marked ``xdist_group("misplaced_smooth_run")``): one run of ~40 s."""
     import dataclasses
 
     from pipeline.run import run_scene

@@ -12,6 +12,7 @@ from pipeline.run import run_scene
 from tests.conftest import SAMPLES, as_experiment
 
 
+@pytest.mark.xdist_group("misplaced_smooth_run")
 @pytest.mark.parametrize("name, right, wrong", [("smooth_uniform", "uniform", "amontons"),
                                                 ("hard_low_snr", "amontons", "uniform")])
 def test_the_maps_tell_uniform_from_amontons(tmp_path, request, name, right, wrong):

@@ -57,6 +57,7 @@ def test_amontons_shear_gives_the_apex_but_not_the_radius():
     assert np.hypot(loc.center_m[0] - APEX[0], loc.center_m[1] - APEX[1]) < 10e-6
 
 
+@pytest.mark.xdist_group("misplaced_smooth_run")
 def test_run_locates_a_lens_the_scene_puts_in_the_wrong_place(misplaced_smooth_run):
     """smooth_uniform's images with a scene that misplaces the image centre by (30, −20) µm:
     the stage finds the apex there from the field and expresses the maps in its frame.

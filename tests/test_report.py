@@ -23,13 +23,12 @@ def _number(text: str) -> float:
     return float(re.search(r"[−-]?\d+(\.\d+)?(e[−-]?\d+)?", text).group().replace("−", "-"))
 
 
-@pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    out = tmp_path_factory.mktemp("run")
-    run_scene(load_scene(SAMPLES / "experiment_smooth_uniform.toml"), out / "r")
-    return out / "r" / "report"
+@pytest.fixture
+def report(smooth_experiment_run):
+    return smooth_experiment_run[0] / "report"
 
 
+@pytest.mark.xdist_group("smooth_experiment_run")
 def test_the_report_opens_with_its_results_then_its_figures(report, tmp_path):
     run = report.parent
     page = open_report(report / "report.html")
@@ -106,6 +105,7 @@ def test_the_friction_law_band_spans_the_fitted_pressures_only():
     assert band[:, 0].min() >= 0.2 - 1e-9 and band[:, 0].max() <= 0.3 + 1e-9
 
 
+@pytest.mark.xdist_group("smooth_experiment_run")
 def test_report_command(report, tmp_path, capsys):
     assert main(["report", str(report.parent)]) == 0
     assert main(["report", str(tmp_path / "nothing")]) == 2

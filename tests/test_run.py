@@ -87,7 +87,7 @@ def test_second_run_is_cached_and_changes_invalidate(tmp_path, scene_file):
     stack = out / "synth" / "stack.tif"
     mtime = stack.stat().st_mtime_ns
     lines.clear()
-    rec = run_scene(load_scene(scene_file), out, echo=lines.append)
+    rec = run_scene(load_scene(scene_file), out, echo=lines.append, report=False)
     assert all(st["cached"] for st in rec.stages)
     assert sum("cached" in ln for ln in lines) == 5
     assert stack.stat().st_mtime_ns == mtime  # not rewritten
@@ -187,7 +187,7 @@ def test_interrupted_stage_leaves_no_partial_output(tmp_path, scene_file):
     assert "bug" not in proc.stderr
     assert not any((out / "synth").iterdir())
     assert not (out / "run.json").exists()
-    rec = run_scene(load_scene(scene_file), out)
+    rec = run_scene(load_scene(scene_file), out, report=False)
     assert rec.stages[0]["cached"] is False
 
 
@@ -206,7 +206,7 @@ def test_stale_temporaries_are_cleaned(tmp_path, scene_file):
     out = tmp_path / "run" / "synth"
     out.mkdir(parents=True)
     (out / (TMP_PREFIX + "killed")).mkdir()
-    run_scene(load_scene(scene_file), tmp_path / "run")
+    run_scene(load_scene(scene_file), tmp_path / "run", report=False)
     assert not (out / (TMP_PREFIX + "killed")).exists()
 
 
@@ -243,16 +243,17 @@ def test_cli_detect_writes_one_row_per_dot(tmp_path, capsys):
     assert "image stack not found" in capsys.readouterr().err
 
 
-def test_experiment_scene_runs_detect_and_displacement(tmp_path):
+@pytest.mark.xdist_group("smooth_experiment_run")
+def test_experiment_scene_runs_detect_and_displacement(smooth_experiment_run):
     """A scene with [inputs] (a recording) goes through the same stages as a synthetic one,
     and gives the same field as the synthetic run of the same stack."""
     from pipeline.displacement import DisplacementField
     from tests.conftest import SAMPLES
 
-    rec = run_scene(load_scene(SAMPLES / "experiment_smooth_uniform.toml"), tmp_path / "exp")
+    run, rec = smooth_experiment_run
     assert [st["stage"] for st in rec.stages] == ["detect", "displacement", "invert",
                                                   "friction"]
-    fld = DisplacementField.load(tmp_path / "exp" / "displacement" / "displacement.npz")
+    fld = DisplacementField.load(run / "displacement" / "displacement.npz")
     from pipeline.inversion import StressMap
     from pipeline.io import load_npz
     from pipeline.records import columns
@@ -262,7 +263,7 @@ def test_experiment_scene_runs_detect_and_displacement(tmp_path):
     assert fld.coverage > 0.05 and np.sqrt(np.mean(e**2)) < 1e-6
     # the stress maps: every column, described in the file; shear against the rubber's
     # motion, the logged force kept
-    path = tmp_path / "exp" / "invert" / "stress.npz"
+    path = run / "invert" / "stress.npz"
     stored = load_npz(path)
     assert set(columns(StressMap)) <= set(stored)
     described = json.loads(str(stored["columns"]))

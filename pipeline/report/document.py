@@ -91,6 +91,9 @@ class Document:
 
         png, svg = io.BytesIO(), io.BytesIO()
         fig.savefig(png, format="png", dpi=110)
+        # the layout found for the PNG holds for the SVG: solving it again costs as much as
+        # drawing the figure
+        fig.set_layout_engine("none")
         fig.savefig(svg, format="svg")
         plt.close(fig)
         self.figures[name] = (png.getvalue(), svg.getvalue())
