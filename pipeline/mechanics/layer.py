@@ -64,7 +64,10 @@ def graded_axis(extent_m: float, fine_cell_m: float, fine_extent_m: float,
     extent)."""
     fine_extent_m = min(fine_extent_m, extent_m)
     n_fine = max(1, int(round(fine_extent_m / fine_cell_m)))
-    return _continued(np.linspace(0.0, n_fine * fine_cell_m, n_fine + 1), extent_m, growth)
+    # a whole number of cells rounded past the extent ends on it instead (the block's size
+    # is the block's, not the mesh's)
+    end = min(n_fine * fine_cell_m, extent_m)
+    return _continued(np.linspace(0.0, end, n_fine + 1), extent_m, growth)
 
 
 def surface_load(mesh, element, top_z_m: float, *, shear_x: Load | None = None,
@@ -133,6 +136,13 @@ class MeshSize:
                  + hexes)  # and one through every hexahedron
         nodes = nx * ny * nz
         return cls(nodes=nodes, tets=6 * hexes, dofs=3 * (nodes + edges) + nodes)
+
+    @classmethod
+    def of_mesh(cls, mesh) -> MeshSize:
+        """The size of a built tetrahedral mesh (a refined one included)."""
+        nodes = int(mesh.p.shape[1])
+        return cls(nodes=nodes, tets=int(mesh.t.shape[1]),
+                   dofs=3 * (nodes + int(mesh.edges.shape[1])) + nodes)
 
 
 def mesh_memory_estimate(size: MeshSize, bytes_per_tet: float, what: str):
