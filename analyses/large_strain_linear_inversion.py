@@ -95,7 +95,7 @@ def invert(scene, t, large_strain: bool):
     if large_strain:
         block = Block(sub.length_m, sub.width_m, sub.thickness_m, sub.youngs_modulus_Pa,
                       sub.poisson_ratio)
-        model = LargeStrainModel(block, *scene.params("large_strain").mesh(a, "invert"), x, y)
+        model = LargeStrainModel(block, scene.params("large_strain").mesh(a, "invert"), x, y)
     F = -t["friction_force_N"]
     st = invert_displacement(
         x, y, ux, uy, sd, lens_radius_m=scene.lens.radius_m,

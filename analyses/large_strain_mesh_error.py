@@ -36,7 +36,7 @@ def main() -> None:
     u, d_synth = on_truth(field.total()), on_truth(field.from_large_strain)
     hz, a = tr.contact, tr.contact.radius_m
     model = LargeStrainBlock(Block.of_substrate(scene.substrate),
-                             *scene.params("large_strain").mesh(a, "invert"))
+                             **scene.params("large_strain").mesh(a, "invert"))
     d_inv, _ = model.correction_on_grid(
         X, Y, shear_x=lambda X, Y: -shear_magnitude(scene, X, hz.pressure(np.hypot(X, Y)), a),
         pressure=lambda X, Y: hz.pressure(np.hypot(X, Y)))

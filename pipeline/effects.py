@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from pipeline.errors import InputError
 from pipeline.schema import between, fraction, non_negative, positive, spec
 
 
@@ -47,15 +48,48 @@ class LargeStrain:
     synth_refinement: float = spec("how many times finer the synthesis meshes than the "
                                    "inversion (its data are then no inverse crime)",
                                    between(1.0, 4.0), default=1.5)
+    edge_halvings: int = spec("how many times the cell halves about the contact's edge, "
+                              "where a shear that steps to zero concentrates Δ's error",
+                              between(0, 4), default=0)
 
-    def mesh(self, contact_radius_m: float, stage: str) -> tuple[float, float, float]:
-        """(fine_cell_m, fine_extent_m, growth) of the ``stage`` ("synth" or "invert") for
-        a contact of radius ``contact_radius_m``."""
+    #: The coarsest fine cell accepted, over the contact radius: at a/2 the correction is
+    #: within 2 % of a mesh 1.4 times finer at the apex (analyses/large_strain_mesh.py);
+    #: coarser than a/1.5 the contact spans fewer than three cells and Δ is not resolved.
+    COARSEST_CELL = 1 / 1.5
+
+    def mesh(self, contact_radius_m: float, stage: str,
+             source: object = "the scene") -> dict:
+        """The mesh of the ``stage`` ("synth" or "invert") for a contact of radius
+        ``contact_radius_m``: the keywords ``fine_cell_m, fine_extent_m, growth,
+        edge_radius_m, edge_halvings`` of
+        :class:`~pipeline.mechanics.hyperelastic.LargeStrainBlock`.
+
+        Raises
+        ------
+        InputError
+            A ``fine_cell_m`` coarser than :attr:`COARSEST_CELL` × the radius (a mesh that
+            does not resolve the contact; a value in mm or µm read as m is one), or a
+            ``fine_extent_m`` smaller than the radius (the fine region does not cover the
+            contact); ``source`` (the scene's file) is named.
+        """
+        a = contact_radius_m
+        if self.fine_cell_m is not None and self.fine_cell_m > self.COARSEST_CELL * a:
+            raise InputError(
+                f"{source}: [effect.large_strain] fine_cell_m = {self.fine_cell_m:.4g} m does "
+                f"not resolve the contact of radius a = {a:.4g} m: at most "
+                f"a/1.5 = {self.COARSEST_CELL * a:.4g} m (the default is a/2; the value is in "
+                "metres)")
+        if self.fine_extent_m is not None and self.fine_extent_m < a:
+            raise InputError(
+                f"{source}: [effect.large_strain] fine_extent_m = {self.fine_extent_m:.4g} m "
+                f"is smaller than the contact radius a = {a:.4g} m: the fine region must "
+                "cover the contact (the default is 2a; the value is in metres)")
         cell = self.fine_cell_m if self.fine_cell_m is not None else contact_radius_m / 2
         if stage == "synth":
             cell /= self.synth_refinement
         extent = self.fine_extent_m if self.fine_extent_m is not None else 2 * contact_radius_m
-        return cell, extent, self.growth
+        return {"fine_cell_m": cell, "fine_extent_m": extent, "growth": self.growth,
+                "edge_radius_m": a, "edge_halvings": int(self.edge_halvings)}
 
 
 @dataclass(frozen=True)

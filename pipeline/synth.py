@@ -312,7 +312,7 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
         return contact.pressure(np.hypot(X, Y))
 
     model = LargeStrainBlock(Block.of_substrate(scene.substrate),
-                             *scene.params("large_strain").mesh(a, "synth"))
+                             **scene.params("large_strain").mesh(a, "synth", scene.path))
     try:
         delta, corr = model.correction_on_grid(x_m, y_m, shear_x=shear_x, pressure=pressure)
     except InputError as e:
@@ -782,7 +782,8 @@ def memory_estimate(scene: Scene) -> Estimate:
         from pipeline.mechanics.hyperelastic import memory_estimate as fe_estimate
         from pipeline.mechanics.layer import Block
 
-        fe = fe_estimate(Block.of_substrate(sub), *scene.params("large_strain").mesh(a, "synth"))
+        fe = fe_estimate(Block.of_substrate(sub),
+                         **scene.params("large_strain").mesh(a, "synth", scene.path))
         if fe.bytes > max(parts.values()):
             driver = f"large_strain's mesh: {fe.driver}"
         parts["large_strain"] = fe.bytes

@@ -16,7 +16,7 @@ from pipeline.synth import (
     synthesize,
     traction_field,
 )
-from tests.conftest import scene_dict
+from tests.conftest import scene_dict, write_toml
 
 
 def _tr_scene(nu=0.5, model="uniform", **synth):
@@ -277,3 +277,27 @@ def test_large_strain_on_a_field_larger_than_the_block_is_refused():
                    substrate={"length_m": 1.0e-3, "width_m": 8e-3, "thickness_m": 2e-3})
     with pytest.raises(InputError, match="reaches past the block"):
         simulate_field(scene_from_dict(d))
+
+
+def test_a_large_strain_mesh_that_does_not_resolve_the_contact_is_refused(tmp_path, capsys):
+    """fine_cell_m in mm read as m (1.0), or coarser than a/1.5, and a fine region smaller than
+    the contact: exit code 2 naming the scene and the key, before anything is computed."""
+    from pipeline.cli import main
+    from pipeline.effects import LargeStrain
+    from pipeline.errors import InputError
+
+    a = 1.455e-3  # the tiny scene's Hertz radius
+    assert LargeStrain(fine_cell_m=0.95e-3).mesh(a, "invert")["fine_cell_m"] == 0.95e-3
+    with pytest.raises(InputError, match=r"fine_cell_m = 0\.98 m.* a/1\.5 = 0\.00097"):
+        LargeStrain(fine_cell_m=0.98).mesh(a, "invert")
+    for effect, said in (({"fine_cell_m": 1.0}, "fine_cell_m = 1 m does not resolve"),
+                         ({"fine_extent_m": 1.0e-3}, "must cover the contact")):
+        d = scene_dict(scene={"effects": ["large_strain"]},
+                       substrate={"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
+        d["effect"] = {"large_strain": effect}
+        f = write_toml(tmp_path / "ls.toml", d)
+        assert main(["run", str(f), "--out", str(tmp_path / "run"), "-q"]) == 2
+        err = capsys.readouterr().err
+        assert f"{f}: [effect.large_strain]" in err and said in err, err
+        assert not (tmp_path / "run" / "run.json").exists()
+        assert not list((tmp_path / "run").glob("*/*.npz"))

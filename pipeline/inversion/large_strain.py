@@ -43,8 +43,11 @@ class LargeStrainModel:
     ----------
     block
         The block (:class:`~pipeline.mechanics.layer.Block`).
-    fine_cell_m, fine_extent_m, growth
-        The mesh (:class:`~pipeline.mechanics.hyperelastic.LargeStrainBlock`), m.
+    mesh
+        The mesh: the keywords ``fine_cell_m, fine_extent_m, growth`` and optionally
+        ``edge_radius_m, edge_halvings`` of
+        :class:`~pipeline.mechanics.hyperelastic.LargeStrainBlock`
+        (:meth:`pipeline.effects.LargeStrain.mesh`).
     x_m, y_m
         The field's nodes, 1-D, apex frame (the mesh is centred on the apex), m.
     max_memory
@@ -56,13 +59,12 @@ class LargeStrainModel:
         The mesh is over the memory budget, or the field reaches past the block.
     """
 
-    def __init__(self, block, fine_cell_m: float, fine_extent_m: float, growth: float,
-                 x_m: NDArray, y_m: NDArray, max_memory: str | float | None = None) -> None:
+    def __init__(self, block, mesh: dict[str, Any], x_m: NDArray, y_m: NDArray,
+                 max_memory: str | float | None = None) -> None:
         from pipeline.mechanics.hyperelastic import LargeStrainBlock
 
         t0 = time.perf_counter()
-        self.block = LargeStrainBlock(block, fine_cell_m, fine_extent_m, growth,
-                                      max_memory=max_memory)
+        self.block = LargeStrainBlock(block, **mesh, max_memory=max_memory)
         self.build_s = time.perf_counter() - t0
         self.x_m, self.y_m = np.asarray(x_m, float), np.asarray(y_m, float)
         self.block.check_grid(self.x_m, self.y_m)  # before any solve, not after the first
@@ -93,7 +95,8 @@ class LargeStrainModel:
         """The mesh and each outer step's solve (SI), for ``inversion.json``."""
         b = self.block
         return {"dofs": b.dofs, "fine_cell_m": b.fine_cell_m, "fine_extent_m": b.fine_extent_m,
-                "build_s": self.build_s, "solves": self.calls}
+                "edge_halvings": b.edge_halvings, "build_s": self.build_s,
+                "solves": self.calls}
 
 
 __all__ = ["LargeStrainModel", "cell_lookup"]

@@ -49,7 +49,8 @@ def memory_estimate(scene):
 
         a = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
                          sub.poisson_ratio).radius_m
-        fe = fe_estimate(Block.of_substrate(sub), *scene.params("large_strain").mesh(a, "invert"))
+        fe = fe_estimate(Block.of_substrate(sub),
+                         **scene.params("large_strain").mesh(a, "invert", scene.path))
         if fe.bytes > max(parts.values()):
             driver = f"large_strain's mesh: {fe.driver}"
         parts["large_strain"] = fe.bytes
@@ -151,10 +152,10 @@ def invert_scene(scene, field, force_log=None,
         from pipeline.inversion.large_strain import LargeStrainModel
         from pipeline.mechanics.layer import Block
 
+        mesh = scene.params("large_strain").mesh(a, "invert", scene.path)
         try:
-            large_strain = LargeStrainModel(
-                Block.of_substrate(sub), *scene.params("large_strain").mesh(a, "invert"),
-                field.x_m - center[0], field.y_m - center[1])
+            large_strain = LargeStrainModel(Block.of_substrate(sub), mesh,
+                                            field.x_m - center[0], field.y_m - center[1])
         except InputError as e:
             raise InputError(f"{scene.path}: {e}") from e
     # every map in the lens frame of the apex

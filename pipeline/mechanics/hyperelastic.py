@@ -297,8 +297,9 @@ class LargeStrainCorrection:
         How the non-linear solve went.
     linear_time_s
         Wall time of the linear solve, s.
-    dofs, fine_cell_m, fine_extent_m
-        The mesh: unknowns, its finest cell and the extent it covers, m.
+    dofs, fine_cell_m, fine_extent_m, edge_halvings
+        The mesh: unknowns, its fine cell and the extent it covers, m, and how many times
+        the cell is halved at the contact's edge.
     """
 
     x_m: NDArray
@@ -310,12 +311,14 @@ class LargeStrainCorrection:
     dofs: int
     fine_cell_m: float
     fine_extent_m: float
+    edge_halvings: int = 0
 
     def to_dict(self) -> dict:
         """The mesh and the solve, for the run's records (SI)."""
         r = self.report
         return {"dofs": self.dofs, "fine_cell_m": self.fine_cell_m,
-                "fine_extent_m": self.fine_extent_m, "load_steps": r.steps,
+                "fine_extent_m": self.fine_extent_m, "edge_halvings": self.edge_halvings,
+                "load_steps": r.steps,
                 "newton_iterations": r.iterations, "relative_residual": r.residual,
                 "min_J": r.min_J, "nonlinear_time_s": r.wall_time_s,
                 "linear_time_s": self.linear_time_s,
@@ -331,16 +334,91 @@ def _mesh_size(x: NDArray, y: NDArray, z: NDArray):
     return MeshSize.of_axes(2 * x.size - 1, y.size, z.size)
 
 
-def memory_estimate(block, fine_cell_m: float, fine_extent_m: float, growth: float = 1.5):
-    """Peak memory of building and solving :class:`LargeStrainBlock` on this mesh
-    (:class:`~pipeline.budget.Estimate`, :data:`BYTES_PER_TET` a tetrahedron), from the
-    mesh's axes alone: nothing is allocated."""
-    from pipeline.mechanics.layer import block_axes, mesh_memory_estimate
+def refine_at_edge(mesh, top_z_m: float, radius_m: float, cell_m: float, halvings: int):
+    """``mesh`` with its cells halved ``halvings`` times about the contact's edge.
 
-    size = _mesh_size(*block_axes(block, fine_cell_m, fine_extent_m, growth))
+    A uniform or graded shear steps to zero at the edge r = ``radius_m`` (the circle on the
+    top face z = ``top_z_m`` about the apex), where the displacement's gradient is singular:
+    the error of the correction Δ concentrates there.  Within ``cell_m`` / 2^k of the circle
+    (in r and in depth, k = 0 … halvings − 1) the longest edge is to be at most the fine
+    cell's (its diagonal, √3 ``cell_m``) over 2^(k+1): tetrahedra longer than that are
+    bisected by longest edge (three bisections halve one of the tensor mesh) until none is;
+    the bisection's closure keeps the mesh conforming (it refines some way beyond the band).
+    Marking by size, not by pass, keeps the closure's small tetrahedra from being bisected
+    again.
+
+    Parameters
+    ----------
+    mesh : skfem.MeshTet
+        The half block's mesh (y ≥ 0, the apex at the origin of x and y).
+    top_z_m, radius_m, cell_m
+        The top face's height, the edge's radius and the fine cell there, m.
+    halvings
+        How many times the cell halves at the edge (0: the mesh as given).
+    """
+    if halvings <= 0:
+        return mesh
+
+    def shape(m):
+        p = m.p[:, m.t]
+        c = p.mean(axis=1)
+        longest = np.max([np.linalg.norm(p[:, i] - p[:, j], axis=0)
+                          for i in range(4) for j in range(i + 1, 4)], axis=0)
+        d = np.maximum(np.abs(np.hypot(c[0], c[1]) - radius_m), top_z_m - c[2])
+        return longest, d
+
+    longest, d = shape(mesh)
+    fine = np.sqrt(3.0) * cell_m  # a fine cube's tetrahedra: their longest edge its diagonal
+    for _ in range(3 * halvings + 9):  # three a halving, and the closure's few more
+        level = sum((d < cell_m / 2**k).astype(int) for k in range(halvings))
+        marked = np.flatnonzero((level > 0) & (longest > 1.01 * fine / 2.0**level))
+        if marked.size == 0:
+            break
+        mesh = mesh.refined(marked)
+        longest, d = shape(mesh)
+    return mesh
+
+
+def _half_block_mesh(axes: tuple[NDArray, NDArray, NDArray], edge_radius_m: float | None,
+                     cell_m: float, halvings: int):
+    """The half block's tetrahedral mesh (x mirrored to the full length), refined about the
+    contact's edge when asked."""
+    from skfem import MeshTet
+
+    x, y, z = axes
+    mesh = MeshTet.init_tensor(np.concatenate([-x[:0:-1], x]), y, z)
+    if edge_radius_m is None or halvings <= 0:
+        return mesh
+    return refine_at_edge(mesh, float(z[-1]), edge_radius_m, cell_m, halvings)
+
+
+#: The largest tensor mesh that :func:`memory_estimate` refines to count its tetrahedra.
+_COUNTED_TETS = 2_000_000
+
+
+def memory_estimate(block, fine_cell_m: float, fine_extent_m: float, growth: float = 1.5,
+                    edge_radius_m: float | None = None, edge_halvings: int = 0):
+    """Peak memory of building and solving :class:`LargeStrainBlock` on this mesh
+    (:class:`~pipeline.budget.Estimate`, :data:`BYTES_PER_TET` a tetrahedron).  The tensor
+    mesh is counted from its axes (nothing allocated); one refined about the contact's edge
+    is built and counted (the bisection's closure is not predictable from the axes; a
+    fraction of a second on the meshes used here), unless its tensor mesh alone is past
+    :data:`_COUNTED_TETS`, when 2^halvings × the tensor mesh is a safe upper bound."""
+    from pipeline.mechanics.layer import MeshSize, block_axes, mesh_memory_estimate
+
+    axes = block_axes(block, fine_cell_m, fine_extent_m, growth)
+    size = _mesh_size(*axes)
+    what = f"fine_cell_m = {fine_cell_m:g} m over {fine_extent_m:g} m"
+    if edge_radius_m is not None and edge_halvings > 0:
+        if size.tets <= _COUNTED_TETS:
+            size = MeshSize.of_mesh(_half_block_mesh(axes, edge_radius_m, fine_cell_m,
+                                                     edge_halvings))
+        else:
+            k = 2**edge_halvings
+            size = MeshSize(nodes=k * size.nodes, tets=k * size.tets, dofs=k * size.dofs)
+        what += f", the cell halved {edge_halvings}× about the contact's edge"
     b = block
-    what = (f"fine_cell_m = {fine_cell_m:g} m over {fine_extent_m:g} m "
-            f"of a {1e3 * b.length_m:g} × {1e3 * b.width_m:g} × {1e3 * b.thickness_m:g} mm block")
+    what += f" of a {1e3 * b.length_m:g} × {1e3 * b.width_m:g} × {1e3 * b.thickness_m:g} mm block"
     return mesh_memory_estimate(size, BYTES_PER_TET, what)
 
 
@@ -361,6 +439,9 @@ class LargeStrainBlock:
         The block.
     fine_cell_m, fine_extent_m, growth
         The mesh (as :class:`~pipeline.mechanics.layer.LayerModel`).
+    edge_radius_m, edge_halvings
+        The contact's edge, where the cell is halved ``edge_halvings`` times
+        (:func:`refine_at_edge`; none by default).
     method
         The linear solver (:func:`~pipeline.mechanics.solvers.saddle_solver`).
     max_memory
@@ -375,22 +456,32 @@ class LargeStrainBlock:
     """
 
     def __init__(self, block, fine_cell_m: float, fine_extent_m: float,
-                 growth: float = 1.5, method: str = "auto",
+                 growth: float = 1.5, edge_radius_m: float | None = None,
+                 edge_halvings: int = 0, method: str = "auto",
                  max_memory: str | float | None = None) -> None:
-        from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector, MeshTet
+        from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector
 
         from pipeline.budget import budget_bytes, check
-        from pipeline.mechanics.layer import block_axes
+        from pipeline.mechanics.layer import MeshSize, block_axes, mesh_memory_estimate
 
         self.block = block
         self.fine_cell_m, self.fine_extent_m = fine_cell_m, fine_extent_m
-        x, y, z = block_axes(block, fine_cell_m, fine_extent_m, growth)
-        # refused before anything is allocated, with the estimate
-        estimate = memory_estimate(block, fine_cell_m, fine_extent_m, growth)
-        self.size = _mesh_size(x, y, z)
-        check([estimate], budget_bytes(max_memory), "the large-strain block")
-        self.top_z_m = float(z[-1])
-        self.mesh = MeshTet.init_tensor(np.concatenate([-x[:0:-1], x]), y, z)
+        halvings = edge_halvings if edge_radius_m is not None else 0
+        self.edge_radius_m, self.edge_halvings = edge_radius_m, halvings
+        axes = block_axes(block, fine_cell_m, fine_extent_m, growth)
+        budget = budget_bytes(max_memory)
+        # the tensor mesh refused before anything is allocated, with the estimate; the
+        # refined one as soon as it is built (a mesh, before any basis or matrix)
+        check([memory_estimate(block, fine_cell_m, fine_extent_m, growth)], budget,
+              "the large-strain block")
+        self.top_z_m = float(axes[2][-1])
+        self.mesh = _half_block_mesh(axes, edge_radius_m, fine_cell_m, halvings)
+        self.size = MeshSize.of_mesh(self.mesh)
+        if halvings:
+            check([mesh_memory_estimate(self.size, BYTES_PER_TET,
+                                        f"fine_cell_m = {fine_cell_m:g} m halved "
+                                        f"{halvings}× about the contact's edge")],
+                  budget, "the large-strain block")
         self.basis_u = Basis(self.mesh, ElementVector(ElementTetP2()), intorder=4)
         self.basis_p = Basis(self.mesh, ElementTetP1(), intorder=4)
         bu = self.basis_u
@@ -489,7 +580,8 @@ class LargeStrainBlock:
         return LargeStrainCorrection(
             x_m=X, y_m=Y, delta_m=(u_nl - u_lin).reshape(3, *X.shape),
             linear_m=u_lin.reshape(3, *X.shape), report=rep, linear_time_s=t_lin,
-            dofs=self.dofs, fine_cell_m=self.fine_cell_m, fine_extent_m=self.fine_extent_m)
+            dofs=self.dofs, fine_cell_m=self.fine_cell_m, fine_extent_m=self.fine_extent_m,
+            edge_halvings=self.edge_halvings)
 
 
     def check_grid(self, x_m: NDArray, y_m: NDArray) -> None:
@@ -527,7 +619,8 @@ class LargeStrainBlock:
         from scipy import interpolate
 
         self.check_grid(x_m, y_m)
-        step = self.fine_cell_m / 4
+        # a few probes to the finest cell: the spline through them carries its resolution
+        step = min(self.fine_cell_m / 4, self.fine_cell_m / 2**self.edge_halvings / 2)
         xs, ys = (np.linspace(v[0], v[-1], max(4, int(np.ceil((v[-1] - v[0]) / step)) + 1))
                   for v in (x_m, y_m))
         X, Y = np.meshgrid(xs, ys)

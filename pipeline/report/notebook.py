@@ -322,7 +322,10 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                      f"(tolerance {number(ls['tolerance_in_sd'], 2)}); converged "
                      f"{ls['converged']}" + (f" — {ls['failed']}" if ls.get("failed") else "")
                      + f"; neo-Hookean block of {ls['dofs']} unknowns, fine cell "
-                     f"{number(1e6 * ls['fine_cell_m'], 3)} µm, {number(solve_s, 3)} s"])
+                     f"{number(1e6 * ls['fine_cell_m'], 3)} µm"
+                     + (f", halved {ls['edge_halvings']}× about the contact's edge"
+                        if ls.get("edge_halvings") else "")
+                     + f", {number(solve_s, 3)} s"])
     ff, fm = inv.get("friction_force_N"), inv.get("measured_friction_force_N")
     if ff and fm is not None:
         rows.append(["friction force: map vs force log",

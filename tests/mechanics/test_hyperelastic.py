@@ -248,14 +248,19 @@ def test_a_mesh_over_the_memory_budget_is_refused_before_it_is_built():
     import time
 
     from pipeline.errors import InputError
-    from pipeline.mechanics.hyperelastic import LargeStrainBlock
+    from pipeline.mechanics.hyperelastic import BYTES_PER_TET, LargeStrainBlock, memory_estimate
     from pipeline.mechanics.layer import Block, LayerModel
 
     b = Block(8e-3, 6e-3, 3e-3, 2.4e6, 0.5)
     m = LargeStrainBlock(b, 1.0e-3, 1.5e-3)
     # the size counted from the axes is the built mesh's own
-    assert (m.size.nodes, m.size.tets) == (m.mesh.p.shape[1], m.mesh.t.shape[1])
+    assert memory_estimate(b, 1.0e-3, 1.5e-3).bytes == BYTES_PER_TET * m.mesh.t.shape[1]
     assert m.size.dofs == m.basis_u.N + m.basis_p.N
+    # refined about the contact's edge: the estimate counts the refined mesh
+    r = LargeStrainBlock(b, 1.0e-3, 2.0e-3, edge_radius_m=1.4e-3, edge_halvings=2)
+    est = memory_estimate(b, 1.0e-3, 2.0e-3, edge_radius_m=1.4e-3, edge_halvings=2).bytes
+    assert est == BYTES_PER_TET * r.mesh.t.shape[1] > 2 * memory_estimate(b, 1e-3, 2e-3).bytes
+    assert r.size.dofs == r.basis_u.N + r.basis_p.N
     # a cell in µm where mm was meant: refused at once, naming the cell and the estimate
     t0 = time.perf_counter()
     with pytest.raises(InputError, match=r"fine_cell_m = 1e-06 m over .* block \(\d+ "
@@ -264,3 +269,39 @@ def test_a_mesh_over_the_memory_budget_is_refused_before_it_is_built():
     with pytest.raises(InputError, match="over the memory budget of 1 MB"):
         LayerModel(b, 1e-3, 1.5e-3, max_memory="1MB")
     assert time.perf_counter() - t0 < 5
+
+
+def test_the_edge_refinement_halves_the_cells_about_the_contact_s_edge():
+    """Each halving halves the longest edges within a band about the circle r = a on the top
+    (bisection by longest edge, to a size, not a count): the mesh still fills the half block
+    (its volume), the cells at the edge shrink by 2 per halving, the closure's reach stays
+    within a cell of the band, and the cells beyond are left alone."""
+    from skfem import MeshTet
+
+    from pipeline.mechanics.hyperelastic import refine_at_edge
+    from pipeline.mechanics.layer import Block, block_axes
+
+    blk = Block(8e-3, 8e-3, 2.1e-3, 2.4e6, 0.5)  # three cubic cells deep
+    x, y, z = block_axes(blk, 0.7e-3, 2.8e-3, 2.0)
+    base = MeshTet.init_tensor(np.concatenate([-x[:0:-1], x]), y, z)
+
+    def volume(m):
+        p = m.p[:, m.t]
+        return np.abs(np.linalg.det(np.transpose(p[:, 1:] - p[:, :1], (2, 1, 0)))).sum() / 6
+
+    def longest_edges(m, lo, hi):
+        c = m.p[:, m.t].mean(axis=1)
+        r = np.hypot(c[0], c[1])
+        p = m.p[:, m.t[:, (r >= lo) & (r < hi) & (c[2] > z[-1] - 0.3e-3)]]
+        return np.max([np.linalg.norm(p[:, i] - p[:, j], axis=0)
+                       for i in range(4) for j in range(i + 1, 4)], axis=0)
+
+    h0 = np.sqrt(3) * 0.7e-3  # the fine cell's diagonal
+    assert longest_edges(base, 1.35e-3, 1.55e-3).max() == pytest.approx(h0)
+    for n in (1, 2):
+        m = refine_at_edge(base, z[-1], 1.45e-3, 0.7e-3, n)
+        assert volume(m) == pytest.approx(8e-3 * 4e-3 * 2.1e-3, rel=1e-12)
+        assert longest_edges(m, 1.35e-3, 1.55e-3).max() == pytest.approx(h0 / 2**n, rel=0.01)
+        assert longest_edges(m, 0.0, 0.5e-3).min() > 0.4 * h0  # the closure's reach
+        np.testing.assert_allclose(np.sort(longest_edges(m, 3.5e-3, 9e-3)),
+                                   np.sort(longest_edges(base, 3.5e-3, 9e-3)))  # untouched
