@@ -49,8 +49,9 @@ class LargeStrain:
                                    "inversion (its data are then no inverse crime)",
                                    between(1.0, 4.0), default=1.5)
     edge_halvings: int = spec("how many times the cell halves about the contact's edge, "
-                              "where a shear that steps to zero concentrates Δ's error",
-                              between(0, 4), default=0)
+                              "where a shear that steps to zero concentrates Δ's error "
+                              "(2: the τ–p slope unbiased at the seed's contact)",
+                              between(0, 4), default=2)
 
     #: The coarsest fine cell accepted, over the contact radius: at a/2 the correction is
     #: within 2 % of a mesh 1.4 times finer at the apex (analyses/large_strain_mesh.py);

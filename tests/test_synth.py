@@ -216,11 +216,13 @@ def test_transient_faster_than_the_stage_is_refused(tmp_path):
 
 
 def _large_strain_scene(**effect):
-    """The tiny scene on an 8 × 8 × 2 mm block with ``large_strain`` on a coarse mesh."""
+    """The tiny scene on an 8 × 8 × 2 mm block with ``large_strain`` on a coarse mesh (not
+    refined about the edge: what is checked holds on any mesh)."""
     d = scene_dict(scene={"effects": ["large_strain"]},
                    substrate={"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
     d["effect"] = {"large_strain": {"fine_cell_m": 0.8e-3, "fine_extent_m": 1.6e-3,
-                                    "growth": 2.0, "synth_refinement": 1.0, **effect}}
+                                    "growth": 2.0, "synth_refinement": 1.0,
+                                    "edge_halvings": 0, **effect}}
     return scene_from_dict(d)
 
 
@@ -243,6 +245,7 @@ def test_large_strain_adds_a_small_mirror_symmetric_correction_and_records_its_m
     np.testing.assert_allclose(d[0], d[0][::-1], atol=1e-3 * scale)
     rec = field.large_strain
     assert rec["fine_cell_m"] == 0.8e-3 and rec["dofs"] > 1000 and rec["min_J"] > 0.5
+    assert rec["edge_halvings"] == 0
     assert rec["relative_residual"] < 1e-8
     # no large_strain: nothing computed, nothing recorded
     plain = scene_from_dict(scene_dict(substrate={"length_m": 8e-3, "width_m": 8e-3,
@@ -288,6 +291,10 @@ def test_a_large_strain_mesh_that_does_not_resolve_the_contact_is_refused(tmp_pa
 
     a = 1.455e-3  # the tiny scene's Hertz radius
     assert LargeStrain(fine_cell_m=0.95e-3).mesh(a, "invert")["fine_cell_m"] == 0.95e-3
+    # the defaults: a/2 (a/3 for the synthesis) over 2a, halved twice about the edge r = a
+    assert LargeStrain().mesh(a, "synth") == pytest.approx(
+        {"fine_cell_m": a / 3, "fine_extent_m": 2 * a, "growth": 2.0, "edge_radius_m": a,
+         "edge_halvings": 2})
     with pytest.raises(InputError, match=r"fine_cell_m = 0\.98 m.* a/1\.5 = 0\.00097"):
         LargeStrain(fine_cell_m=0.98).mesh(a, "invert")
     for effect, said in (({"fine_cell_m": 1.0}, "fine_cell_m = 1 m does not resolve"),
