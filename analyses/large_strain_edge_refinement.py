@@ -2,7 +2,8 @@
 
 At the seed's uniform contact (analyses/large_strain_linear_inversion.py's scene) the
 large-strain inversion's slope α came out 12.6 sd from zero, and that bias was traced to the
-inversion mesh's error in Δ near the contact's edge (analyses/large_strain_mesh_error.py).
+inversion mesh's error in Δ near the contact's edge (this script with SYNTH_HALVINGS = 0:
+both meshes unrefined about the edge).
 Here the synthesis meshes a/3 with its cells halved ``SYNTH_HALVINGS`` times about the edge
 (:func:`pipeline.mechanics.hyperelastic.refine_at_edge`), and the field less Δ of the *true*
 loads on the inversion's mesh — a/2, halved 0, 1, … times about the edge — is inverted by the
@@ -10,7 +11,7 @@ linear model: what each inversion mesh loses against the synthesis's own Δ (the
 gives back the linear field's numbers) is that mesh's error, with no outer iteration involved.
 
 Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/large_strain_edge_refinement.py [SYNTH_HALVINGS]
-      (~30 min on a 2-core machine with SYNTH_HALVINGS = 1)
+      (default 2: ~45 min on a 2-core machine, the synthesis ~25 of them)
 Writes analyses/out/large_strain_edge_refinement.json and prints a table.
 """
 
@@ -42,7 +43,7 @@ def with_halvings(scene, n: int):
 
 
 def main() -> None:
-    synth_halvings = int(sys.argv[1]) if len(sys.argv) > 1 else 1
+    synth_halvings = int(sys.argv[1]) if len(sys.argv) > 1 else 2
     inversion_halvings = range(synth_halvings + 1)
     scene = with_halvings(lsi.scene_for("uniform", True, None, 2.0), synth_halvings)
     t0 = time.perf_counter()
