@@ -291,6 +291,8 @@ def test_a_large_strain_mesh_that_does_not_resolve_the_contact_is_refused(tmp_pa
 
     a = 1.455e-3  # the tiny scene's Hertz radius
     assert LargeStrain(fine_cell_m=0.95e-3).mesh(a, "invert")["fine_cell_m"] == 0.95e-3
+    with pytest.raises(InputError, match="does not resolve the contact"):
+        LargeStrain(fine_cell_m=1.0e-3).mesh(a, "invert")  # just past a/1.5
     # the defaults: a/2 (a/3 for the synthesis) over 2a, halved twice about the edge r = a
     assert LargeStrain().mesh(a, "synth") == pytest.approx(
         {"fine_cell_m": a / 3, "fine_extent_m": 2 * a, "growth": 2.0, "edge_radius_m": a,
