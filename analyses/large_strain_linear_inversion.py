@@ -17,6 +17,7 @@ The meshes are the effect's defaults (the inversion's cell a/2, the synthesis's 
 2.0) unless the command line sets the inversion's cell as a fraction of a and the growth.
 
 Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/large_strain_linear_inversion.py [CELL/a GROWTH]
+      [--truth uniform|gradient]   (one truth only)
 Writes analyses/out/large_strain_linear_inversion.json and prints a table.
 """
 
@@ -113,10 +114,15 @@ def invert(scene, t, large_strain: bool):
 
 
 def main() -> None:
-    cell_over_a = float(sys.argv[1]) if len(sys.argv) > 1 else None
-    growth = float(sys.argv[2]) if len(sys.argv) > 2 else 2.0
+    args = sys.argv[1:]
+    truths = list(TRUTHS)
+    if "--truth" in args:
+        i = args.index("--truth")
+        truths, args = [args[i + 1]], args[:i] + args[i + 2:]
+    cell_over_a = float(args[0]) if args else None
+    growth = float(args[1]) if len(args) > 1 else 2.0
     rows = []
-    for truth in TRUTHS:
+    for truth in truths:
         for field_ls, inv_ls in ((False, False), (True, False), (True, True)):
             scene = scene_for(truth, field_ls, cell_over_a, growth)
             if not inv_ls:
