@@ -403,7 +403,8 @@ def memory_estimate(block, fine_cell_m: float, fine_extent_m: float, growth: flo
     mesh is counted from its axes (nothing allocated); one refined about the contact's edge
     is built and counted (the bisection's closure is not predictable from the axes; a
     fraction of a second on the meshes used here), unless its tensor mesh alone is past
-    :data:`_COUNTED_TETS`, when 2^halvings × the tensor mesh is a safe upper bound."""
+    :data:`_COUNTED_TETS`, when 2^halvings × the tensor mesh stands in (a rough figure: such
+    a tensor mesh alone is past any memory budget of this machine)."""
     from pipeline.mechanics.layer import MeshSize, block_axes, mesh_memory_estimate
 
     axes = block_axes(block, fine_cell_m, fine_extent_m, growth)
