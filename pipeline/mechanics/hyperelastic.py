@@ -44,6 +44,13 @@ Load = Callable[[NDArray, NDArray], NDArray]  # (X, Y) reference position ↦ tr
 #: on 2026-12-20 from the peak resident size of one build and four-step solve.
 BYTES_PER_TET = 100e3
 
+#: MINRES iterations allowed with a preconditioner kept from an earlier tangent before it is
+#: built again (its own tangent's solve takes ~80 at the seed's contact).
+REUSED_MAXITER = 400
+
+#: Newton iterations a start from a guess may take before the load is stepped from rest.
+GUESS_ITERATIONS = 10
+
 
 class ConvergenceError(RuntimeError):
     """The large-strain solve did not converge: ``reached`` is the load fraction (0–1) of the
@@ -57,13 +64,15 @@ class ConvergenceError(RuntimeError):
 @dataclass(frozen=True)
 class NewtonReport:
     """How the large-strain solve went: load steps taken, Newton iterations in all, the final
-    relative residual, the smallest J met, and the wall time (s)."""
+    relative residual, the smallest J met, the wall time (s), and whether a start from a
+    guess failed and the load was stepped from rest."""
 
     steps: int
     iterations: int
     residual: float
     min_J: float
     wall_time_s: float
+    guess_abandoned: bool = False
 
 
 def _tangent_fields(grad_u: NDArray, p: NDArray, mu: float):
@@ -77,6 +86,81 @@ def _tangent_fields(grad_u: NDArray, p: NDArray, mu: float):
     FinvT = transpose(Finv)
     P = mu * (F - FinvT) + p * J * FinvT
     return F, J, Finv, FinvT, P
+
+
+class _TangentPattern:
+    """The tangent's blocks K_uu and K_up assembled element by element with batched matrix
+    products, on a sparsity pattern computed once per mesh.
+
+    scikit-fem's form assembly evaluates a form once per pair of local basis functions —
+    900 pairs for the vector P2 tetrahedron, each contracting 3 × 3 tensors at every
+    quadrature point — which made the tangent 25 s of a 27 s Newton iteration at 60k
+    unknowns.  A vector basis function (scalar φ_a, component i) has the gradient e_i ⊗ ∇φ_a,
+    so with H_am = ∂_j φ_a F⁻¹_jm the tangent of the module docstring is, per element,
+
+        K_(a i)(b k) = ∫ μ δ_ik ∇φ_a·∇φ_b + (μ − pJ) H_ak H_bi + pJ H_ai H_bk dV,
+        K_(a i) b    = ∫ J H_ai ψ_b dV        (ψ_b the pressure basis),
+
+    three batched products of 30 × n_q matrices per element.  ``tests/mechanics/
+    test_hyperelastic.py`` checks it against scikit-fem's own assembly of the forms.
+    """
+
+    def __init__(self, basis_u, basis_p) -> None:
+        from scipy.sparse import csr_matrix
+
+        n_loc = basis_u.element_dofs.shape[0]
+        if n_loc % 3 or basis_p.dx.shape != basis_u.dx.shape:
+            raise ValueError("the tangent needs a 3-D vector basis and a pressure basis on "
+                             "the same quadrature")
+        # local dof 3a + i is (scalar function a, component i) in scikit-fem's vector element
+        self.grad = np.stack([basis_u.basis[3 * a][0].grad[0] for a in range(n_loc // 3)])
+        self.psi = np.stack([np.asarray(b[0]) for b in basis_p.basis])  # (n_p, elements, points)
+        self.dx = basis_u.dx  # (elements, points), weights × |det J|
+        self.shape = (basis_u.N, basis_p.N)
+        # each local entry's place in the CSR data: the pattern found once, then every
+        # assembly is a bincount (the local matrices' order: element, row, column)
+        self._index = []
+        for rows, cols, n_cols in ((basis_u.element_dofs, basis_u.element_dofs, basis_u.N),
+                                   (basis_u.element_dofs, basis_p.element_dofs, basis_p.N)):
+            r = np.broadcast_to(rows.T[:, :, None], (rows.shape[1], rows.shape[0],
+                                                     cols.shape[0])).ravel()
+            c = np.broadcast_to(cols.T[:, None, :], (rows.shape[1], rows.shape[0],
+                                                     cols.shape[0])).ravel()
+            pattern = csr_matrix((np.ones(r.size), (r, c)), shape=(basis_u.N, n_cols))
+            pattern.sum_duplicates()
+            pattern.sort_indices()
+            # position of (r, c) in the sorted CSR: the row's start plus the column's rank
+            lin = r.astype(np.int64) * n_cols + c
+            keys = (np.repeat(np.arange(pattern.shape[0]), np.diff(pattern.indptr))
+                    .astype(np.int64) * n_cols + pattern.indices)
+            self._index.append((np.searchsorted(keys, lin).astype(np.int64), pattern))
+
+    def _sparse(self, which: int, local: NDArray):
+        from scipy.sparse import csr_matrix
+
+        index, pattern = self._index[which]
+        data = np.bincount(index, weights=local.ravel(), minlength=pattern.nnz)
+        return csr_matrix((data, pattern.indices, pattern.indptr), shape=pattern.shape)
+
+    def tangent(self, Finv: NDArray, J: NDArray, pJ: NDArray, mu: float):
+        """K_uu (N_u, N_u) and K_up (N_u, N_p), CSR, at quadrature fields F⁻¹ (3, 3, e, q),
+        J and pJ (e, q)."""
+        G, dx = self.grad, self.dx
+        n_a, n_e, n_q = G.shape[0], G.shape[2], G.shape[3]
+        # H[e, (a m), q] = ∂_j φ_a F⁻¹_jm
+        H = np.einsum("ajeq,jmeq->eamq", G, Finv, optimize=True).reshape(n_e, 3 * n_a, n_q)
+        Ht = H.transpose(0, 2, 1)
+        t3 = (H * (pJ * dx)[:, None, :]) @ Ht  # [(a i), (b k)] = pJ H_ai H_bk
+        t2 = (H * ((mu - pJ) * dx)[:, None, :]) @ Ht  # [(a k), (b i)] = (μ − pJ) H_ak H_bi
+        t2 = t2.reshape(n_e, n_a, 3, n_a, 3).transpose(0, 1, 4, 3, 2)
+        Gf = G.transpose(2, 0, 1, 3).reshape(n_e, n_a, 3 * n_q)
+        dx3 = np.tile(dx, (1, 3))[:, None, :]
+        S = (Gf * (mu * dx3)) @ Gf.transpose(0, 2, 1)  # μ ∇φ_a·∇φ_b
+        local = t3.reshape(n_e, n_a, 3, n_a, 3) + t2
+        local += S[:, :, None, :, None] * np.eye(3)[None, None, :, None, :]
+        Kuu = self._sparse(0, local)
+        Kup = self._sparse(1, (H * (J * dx)[:, None, :]) @ self.psi.transpose(1, 2, 0))
+        return Kuu, Kup
 
 
 class NeoHookeanSolver:
@@ -116,23 +200,53 @@ class NeoHookeanSolver:
             return p * q
 
         self._M = mass.assemble(basis_p)
+        self._pattern = _TangentPattern(basis_u, basis_p)
+        self._preconditioner = None  # kept across tangents (_linear_solver)
+        self.preconditioner_rebuilds = 0
 
     def _linear_solver(self, K):
-        """The tangent system's solver (:func:`~pipeline.mechanics.solvers.saddle_solver`)."""
+        """The tangent system's solver (:func:`~pipeline.mechanics.solvers.saddle_solver`).
+
+        On the multigrid path the preconditioner built for the first tangent is kept for the
+        later ones (Newton's steps, later loads): it serves them as well as their own
+        (:func:`~pipeline.mechanics.solvers.saddle_preconditioner`).  Should a tangent have
+        moved too far from it for MINRES to converge in :data:`REUSED_MAXITER` iterations,
+        the preconditioner is built again from that tangent.
+        """
         from pipeline.mechanics.layer import _components
-        from pipeline.mechanics.solvers import saddle_solver
+        from pipeline.mechanics.solvers import (
+            saddle_preconditioner,
+            saddle_solver,
+            uses_multigrid,
+        )
 
         bu = self.basis_u
         fr = self.free
         fu, fp = fr[fr < bu.N], fr[fr >= bu.N] - bu.N
-        return saddle_solver(K, fu.size, shear_modulus_Pa=self.mu, method=self.method,
-                             pressure_mass=self._M.tocsr()[fp][:, fp],
-                             points=bu.doflocs[:, fu], component=_components(bu)[fu])
+        kw = dict(shear_modulus_Pa=self.mu, pressure_mass=self._M.tocsr()[fp][:, fp],
+                  points=bu.doflocs[:, fu], component=_components(bu)[fu])
+        if not uses_multigrid(K.shape[0], self.method):
+            return saddle_solver(K, fu.size, method=self.method, **kw)
+        if self._preconditioner is None:
+            self._preconditioner = saddle_preconditioner(K, fu.size, **kw)
+        reused = saddle_solver(K, fu.size, method="amg", preconditioner=self._preconditioner,
+                               maxiter=REUSED_MAXITER, **kw)
+
+        def solve(rhs: NDArray) -> NDArray:
+            try:
+                return reused(rhs)
+            except RuntimeError:
+                self.preconditioner_rebuilds += 1
+                self._preconditioner = saddle_preconditioner(K, fu.size, **kw)
+                return saddle_solver(K, fu.size, method="amg",
+                                     preconditioner=self._preconditioner, **kw)(rhs)
+
+        return solve
 
     def _assemble(self, x: NDArray, tangent: bool = True) -> tuple[NDArray, object, float]:
         """Internal force vector, tangent matrix (``None`` unless ``tangent``) and min J at
         the state x = (u, p)."""
-        from skfem import BilinearForm, LinearForm
+        from skfem import LinearForm
         from skfem.helpers import grad
 
         bu, bp = self.basis_u, self.basis_p
@@ -153,25 +267,10 @@ class NeoHookeanSolver:
         def r_p(q, w):
             return (J - 1.0) * q
 
-        @BilinearForm
-        def k_uu(du, v, w):
-            gu, gv = grad(du), grad(v)
-            # A_ijkl gu_kl gv_ij with A as in the module docstring
-            t1 = mu * np.einsum("ij...,ij...", gu, gv)
-            a = np.einsum("jk...,kl...->jl...", Finv, gu)  # (F⁻¹ ∇du)_jl
-            t2 = (mu - pJ) * np.einsum("jl...,li...,ij...", a, Finv, gv)
-            t3 = pJ * np.einsum("lk...,kl...", Finv, gu) * np.einsum("ji...,ij...", Finv, gv)
-            return t1 + t2 + t3
-
-        @BilinearForm
-        def k_up(dp, v, w):
-            return J * np.einsum("ij...,ij...", FinvT, grad(v)) * dp
-
         r = np.concatenate([r_u.assemble(bu), r_p.assemble(bp) - self.inv_lam * (self._M @ p)])
         if not tangent:
             return r, None, float(J.min())
-        Kuu = k_uu.assemble(bu)
-        Kup = k_up.assemble(bp, bu)
+        Kuu, Kup = self._pattern.tangent(Finv, J, pJ, mu)
         K = bmat([[Kuu, Kup], [Kup.T, -self.inv_lam * self._M]], format="csc")
         return r, K, float(J.min())
 
@@ -193,7 +292,9 @@ class NeoHookeanSolver:
         min_step
             The smallest load step (fraction of the full load) tried before giving up.
         x0
-            Start (zeros: the undeformed block).
+            A guess of the solution under the full load (the last load's state, the linear
+            solution): Newton starts from it at the full load; should that fail, the load is
+            stepped from rest as without a guess.  ``None``: from rest.
 
         Raises
         ------
@@ -205,8 +306,9 @@ class NeoHookeanSolver:
         nu_ = self.basis_u.N
         fr = self.free
         scale = max(float(np.linalg.norm(f_ext[fr[fr < nu_]])), 1e-300)
-        x = np.zeros(self.n) if x0 is None else np.array(x0, float)
-        reached, step = 0.0, 1.0 / steps
+        guessed, abandoned = x0 is not None, False
+        x = np.array(x0, float) if guessed else np.zeros(self.n)
+        reached, step = 0.0, 1.0 if guessed else 1.0 / steps
         n_steps = iterations = 0
         res_rel, min_J = 0.0, 1.0
         while reached < 1.0 - 1e-12:
@@ -214,7 +316,9 @@ class NeoHookeanSolver:
             f = np.zeros(self.n)
             f[:nu_] = target * f_ext
             trial, ok = x.copy(), False
-            for _ in range(max_iterations):
+            # a guess that is any good converges fast: give up on it early
+            for _ in range(min(max_iterations, GUESS_ITERATIONS) if guessed
+                           else max_iterations):
                 r, K, jmin = self._assemble(trial)
                 g = (r - f)[fr]
                 res = float(np.linalg.norm(g))
@@ -241,6 +345,9 @@ class NeoHookeanSolver:
                 res_rel, min_J = res / scale, jmin
                 step = min(2 * step, 1.0 - reached) if reached < 1 else step
                 continue
+            if guessed:  # the guess was not close enough: from rest, load step by step
+                guessed, abandoned, x, step = False, True, np.zeros(self.n), 1.0 / steps
+                continue
             step /= 2
             if step < min_step:
                 raise ConvergenceError(
@@ -250,7 +357,8 @@ class NeoHookeanSolver:
                     f"{min_J:.3g}): the strains are beyond what the mesh or the neo-Hookean "
                     "model can carry", reached)
         return x, NewtonReport(steps=n_steps, iterations=iterations, residual=res_rel,
-                               min_J=min_J, wall_time_s=time.perf_counter() - t0)
+                               min_J=min_J, wall_time_s=time.perf_counter() - t0,
+                               guess_abandoned=abandoned)
 
 
 @dataclass(frozen=True)
@@ -320,7 +428,8 @@ class LargeStrainCorrection:
                 "fine_extent_m": self.fine_extent_m, "edge_halvings": self.edge_halvings,
                 "load_steps": r.steps,
                 "newton_iterations": r.iterations, "relative_residual": r.residual,
-                "min_J": r.min_J, "nonlinear_time_s": r.wall_time_s,
+                "min_J": r.min_J, "guess_abandoned": r.guess_abandoned,
+                "nonlinear_time_s": r.wall_time_s,
                 "linear_time_s": self.linear_time_s,
                 "max_abs_delta_m": float(np.abs(self.delta_m).max()),
                 "max_abs_linear_m": float(np.abs(self.linear_m).max())}
@@ -492,7 +601,8 @@ class LargeStrainBlock:
         self.solver = NeoHookeanSolver(bu, self.basis_p, E / (2 * (1 + nu)), nu, fixed,
                                        method)
         self._linear = None  # the linear solve's set-up (correction)
-        self._state: NDArray | None = None  # the last converged (u, p) (correction)
+        # the last converged (u, p) and the linear solution at its load (correction)
+        self._state: tuple[NDArray, NDArray] | None = None
 
     @property
     def dofs(self) -> int:
@@ -543,8 +653,9 @@ class LargeStrainBlock:
         linear in the load), so the difference is the non-linear response at the mesh's
         resolution, to be added to an exact linear solution (the analytic half-space or
         layer) — the design the synthesis uses for ``large_strain``, and the inversion in
-        its outer iterations (``warm``: Newton starts from the last call's solution; the
-        linear solve's set-up is kept between calls).
+        its outer iterations (``warm``: Newton starts from the last call's solution moved by
+        the linear response to the change of load; the linear solve's set-up is kept between
+        calls).
 
         Raises
         ------
@@ -563,12 +674,15 @@ class LargeStrainBlock:
         lin = np.zeros(sol.n)
         lin[fr] = self._linear(rhs[fr])
         t_lin = time.perf_counter() - t0
+        # Newton starts from a guess at the full load: the linear solution, or (``warm``)
+        # the last load's equilibrium moved by the linear response to the change of load;
+        # three to four iterations from it where load steps from rest took twelve
         if warm and self._state is not None:
-            # from the last load's equilibrium: an outer iteration's loads change little
-            x, rep = sol.solve(f, steps=1, x0=self._state)
+            guess = self._state[0] + (lin - self._state[1])
         else:
-            x, rep = sol.solve(f, steps=steps)
-        self._state = x
+            guess = lin
+        x, rep = sol.solve(f, steps=steps, x0=guess)
+        self._state = (x, lin)
         bu = self.basis_u
         X, Y = np.broadcast_arrays(np.asarray(x_m, float), np.asarray(y_m, float))
         pts = np.vstack([X.ravel(), np.abs(Y.ravel()), np.full(X.size, self.top_z_m)])

@@ -244,6 +244,55 @@ def test_the_response_s_even_part_is_second_order_in_the_load():
     assert 1e-4 < ratio < 0.1
 
 
+def test_the_solve_s_shortcuts_leave_its_answer_unchanged(monkeypatch):
+    """The large-strain correction's economies — Newton from the linear solution (or, warm,
+    from the last state moved by the linear response to the change of load), the multigrid
+    preconditioner of the first tangent kept for the later ones, rebuilt when MINRES stalls —
+    reach the equilibrium that load steps from rest with exact LU solves reach (to the
+    Newton tolerance); a guess that inverts elements is abandoned for load steps from rest."""
+    from pipeline.mechanics import hyperelastic
+    from pipeline.mechanics.hyperelastic import LargeStrainBlock
+    from pipeline.mechanics.layer import Block, disc
+
+    blk = Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5)
+    x = np.array([-1.0e-3, 0.0, 0.5e-3, 1.0e-3])
+    y = np.full(4, 0.3e-3)
+
+    def loads(s):
+        return {"shear_x": disc(s * MU, A), "pressure": disc(0.3 * MU, A)}
+
+    def reference(s):
+        m = LargeStrainBlock(blk, 0.7e-3, 1.4e-3, 2.0, method="direct")
+        f = m.load_vector(**loads(s))
+        u, rep = m.solver.solve(f, steps=4)
+        assert rep.steps >= 2 and not rep.guess_abandoned
+        return m, u
+
+    ref, u1 = reference(0.3)
+    _, u2 = reference(0.33)
+    scale = np.abs(u1).max()
+    amg = LargeStrainBlock(blk, 0.7e-3, 1.4e-3, 2.0, method="amg")
+    c1 = amg.correction(x, y, **loads(0.3))
+    assert c1.report.steps == 1 and not c1.report.guess_abandoned  # the linear guess served
+    np.testing.assert_allclose(amg._state[0], u1, rtol=0, atol=1e-7 * scale)
+    c2 = amg.correction(x, y, **loads(0.33), warm=True)
+    assert c2.report.steps == 1
+    np.testing.assert_allclose(amg._state[0], u2, rtol=0, atol=1e-7 * scale)
+    assert amg.solver.preconditioner_rebuilds == 0
+    # a preconditioner that cannot keep up is rebuilt, and the answer does not move
+    monkeypatch.setattr(hyperelastic, "REUSED_MAXITER", 1)
+    stale = LargeStrainBlock(blk, 0.7e-3, 1.4e-3, 2.0, method="amg")
+    stale.correction(x, y, **loads(0.3))
+    assert stale.solver.preconditioner_rebuilds > 0
+    np.testing.assert_allclose(stale._state[0], u1, rtol=0, atol=1e-7 * scale)
+    # a guess that folds the block (J < 0): from rest instead
+    bad = np.zeros_like(u1)
+    bad[:ref.basis_u.N] = np.random.default_rng(0).normal(0, 0.5e-3, ref.basis_u.N)
+    u, rep = ref.solver.solve(ref.load_vector(**loads(0.3)), steps=4, x0=bad)
+    assert rep.guess_abandoned and rep.steps >= 2
+    np.testing.assert_allclose(u, u1, rtol=0, atol=1e-7 * scale)
+
+
 def test_a_mesh_over_the_memory_budget_is_refused_before_it_is_built():
     import time
 
