@@ -82,9 +82,11 @@ def dense_truth(scene):
             "large_strain": field.large_strain}
 
 
-def invert(scene, t, large_strain: bool):
+def invert(scene, t, large_strain: bool, method: str = "krylov"):
     """The inversion at ``standard`` on the noisy truth (linear, or with ``large_strain``'s
-    outer iterations on the inversion's own, coarser mesh), scored against it."""
+    outer iterations on the inversion's own, coarser mesh), or at ``draft`` (``method =
+    "fourier"``: linear, as the draft preset inverts a ``large_strain`` scene), scored
+    against it."""
     rng = np.random.default_rng(0)
     ux = t["ux_m"] + rng.normal(0, NOISE_M, t["ux_m"].shape)
     uy = t["uy_m"] + rng.normal(0, NOISE_M, t["uy_m"].shape)
@@ -103,7 +105,7 @@ def invert(scene, t, large_strain: bool):
         normal_force_N=scene.lens.normal_force_N, youngs_modulus_Pa=sub.youngs_modulus_Pa,
         poisson_ratio=sub.poisson_ratio, contact_radius_m=a, margin_m=scene.inversion.margin_m,
         friction_force_N=(F, None), friction_force_sd_N=0.003, prior="smooth",
-        correlation_length_m=ELL_M, trend="pressure", large_strain=model)
+        correlation_length_m=ELL_M, trend="pressure", large_strain=model, method=method)
     solve_s = time.perf_counter() - t0
     law = st.info["shear_pressure_law"]
     m = metrics(st.x_m, st.y_m, st.shear_x_Pa, st.shear_y_Pa, t, a, F, float(st.x_m[1] - st.x_m[0]))
@@ -123,14 +125,15 @@ def main() -> None:
     growth = float(args[1]) if len(args) > 1 else 2.0
     rows = []
     for truth in truths:
-        for field_ls, inv_ls in ((False, False), (True, False), (True, True)):
+        for field_ls, inv in ((False, "linear"), (True, "linear"), (True, "draft"),
+                              (True, "large strain")):
             scene = scene_for(truth, field_ls, cell_over_a, growth)
-            if not inv_ls:
+            if not field_ls or inv == "linear":
                 t = dense_truth(scene)
-            r = invert(scene, t, inv_ls)
-            row = {"truth": truth, "large_strain": field_ls, "inversion": "large strain"
-                   if inv_ls else "linear", **r, "synth_s": t["synth_s"],
-                   "fe": t["large_strain"]}
+            r = invert(scene, t, inv == "large strain",
+                       "fourier" if inv == "draft" else "krylov")
+            row = {"truth": truth, "large_strain": field_ls, "inversion": inv, **r,
+                   "synth_s": t["synth_s"], "fe": t["large_strain"]}
             rows.append(row)
             print(json.dumps(row), flush=True)
     OUT.mkdir(parents=True, exist_ok=True)

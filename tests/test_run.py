@@ -453,3 +453,34 @@ def test_the_program_tunes_glibc_to_keep_freed_memory():
 
     tuned = keep_freed_memory()
     assert tuned is (sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc")
+
+
+def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path):
+    """``large_strain`` from the scene file to the report, on a small block and coarse meshes
+    (the accuracy at the seed's contact is measured in analyses/): the synthesis adds the
+    finite-strain part Δ on its own mesh, finer than the inversion's (no inverse crime); the
+    inversion's outer steps take it off until the maps stop moving; every solve is recorded;
+    the report says what was done.  The tiny scene's sparse markers leave the recovered maps
+    rough (its peak shear, hence its peak Δ, is not the truth's); the Δ the inversion ends
+    with is the synthesis's in size, not in detail."""
+    d = scene_dict(scene={"effects": ["large_strain", "read_noise"]},
+                   camera={"width_px": 220, "height_px": 200}, synth={"n_frames": 14},
+                   substrate={"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
+    d["effect"] = {"large_strain": {"fine_cell_m": 0.8e-3, "fine_extent_m": 1.6e-3,
+                                    "growth": 2.0, "edge_halvings": 0}}
+    scene = write_toml(tmp_path / "ls.toml", d)
+    assert main(["run", str(scene), "--out", str(tmp_path / "r"), "-q"]) == 0
+    syn = json.loads((tmp_path / "r" / "synth" / "synth.json").read_text())["large_strain"]
+    inv = json.loads((tmp_path / "r" / "invert" / "inversion.json").read_text())
+    ls = inv["large_strain"]
+    assert syn["fine_cell_m"] == pytest.approx(ls["fine_cell_m"] / 1.5)
+    assert syn["dofs"] > ls["dofs"]
+    assert ls["converged"] is True and ls["failed"] is None
+    assert ls["outer_steps"] == len(ls["solves"]) == len(ls["changes_in_sd"]) >= 1
+    assert ls["changes_in_sd"][-1] <= ls["tolerance_in_sd"]
+    assert all(s["relative_residual"] < 1e-8 and s["min_J"] > 0.5 for s in ls["solves"])
+    assert ls["solves"][-1]["max_abs_delta_m"] == pytest.approx(syn["max_abs_delta_m"],
+                                                                rel=0.5)
+    assert not any("large_strain" in w for w in inv["warnings"])
+    md = (tmp_path / "r" / "report" / "report.md").read_text()
+    assert "finite strain (large_strain)" in md and f"{ls['dofs']} unknowns" in md

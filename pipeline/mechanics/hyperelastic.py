@@ -18,11 +18,12 @@ The first Piola–Kirchhoff stress and its tangent::
 Loads are dead tractions on the reference surface (first Piola–Kirchhoff, per reference
 area): the shear map and the lens pressure are measured per area of the undeformed marker
 lattice.  The solve is Newton's method with a backtracking line search on the residual norm
-(keeping J > 0 at every quadrature point), inside load steps that halve when a step fails;
-when even the smallest step fails, :class:`ConvergenceError` says which load fraction was
-reached.  References: Bonet & Wood, *Nonlinear Continuum Mechanics for Finite Element
-Analysis* (2nd ed., 2008), ch. 6 and 8; Ogden, *Non-linear Elastic Deformations* (1984),
-§4.3 for the homogeneous solutions used as oracles.
+(keeping J > 0 at every quadrature point), from a guess at the full load where one is given
+(the linear solution: the contact's strains leave it within Newton's reach), else — or when
+the guess fails — inside load steps that halve when a step fails; when even the smallest step
+fails, :class:`ConvergenceError` says which load fraction was reached.  References: Bonet &
+Wood, *Nonlinear Continuum Mechanics for Finite Element Analysis* (2nd ed., 2008), ch. 6
+and 8; Ogden, *Non-linear Elastic Deformations* (1984), §4.3 for the homogeneous solutions used as oracles.
 """
 
 from __future__ import annotations
@@ -39,10 +40,12 @@ Load = Callable[[NDArray, NDArray], NDArray]  # (X, Y) reference position ↦ tr
 
 
 #: Peak memory a tetrahedron of :class:`LargeStrainBlock` costs (bases, the tangent's
-#: assembly, the linear solver over Newton's steps): 67 kB at 1.5k tetrahedra, 108 kB at 3.0k
-#: (SuperLU's fill-in), 80 kB at 9.7k (multigrid), above the ~80 MB the imports take; measured
-#: on 2026-12-20 from the peak resident size of one build and four-step solve.
-BYTES_PER_TET = 100e3
+#: assembly and its sparsity pattern, the linear solver over Newton's steps): 67 kB at 1.5k
+#: tetrahedra, 108 kB at 3.0k (SuperLU's fill-in), 80 kB at 9.7k (multigrid), above the
+#: ~80 MB the imports take (2026-12-20, one build and a four-step solve); with the batched
+#: tangent, 121 kB at 8.3k and 119 kB at 18.5k (the seed's inversion and synthesis meshes,
+#: 2026-12-22, one build and one correction; 109 kB at 8.3k before).
+BYTES_PER_TET = 125e3
 
 #: MINRES iterations allowed with a preconditioner kept from an earlier tangent before it is
 #: built again (its own tangent's solve takes ~80 at the seed's contact).
