@@ -23,7 +23,8 @@ lattice.  The solve is Newton's method with a backtracking line search on the re
 the guess fails — inside load steps that halve when a step fails; when even the smallest step
 fails, :class:`ConvergenceError` says which load fraction was reached.  References: Bonet &
 Wood, *Nonlinear Continuum Mechanics for Finite Element Analysis* (2nd ed., 2008), ch. 6
-and 8; Ogden, *Non-linear Elastic Deformations* (1984), §4.3 for the homogeneous solutions used as oracles.
+and 8; Ogden, *Non-linear Elastic Deformations* (1984), §4.3 for the
+homogeneous solutions used as oracles.
 """
 
 from __future__ import annotations
