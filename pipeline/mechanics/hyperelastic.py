@@ -29,6 +29,7 @@ homogeneous solutions used as oracles.
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -482,13 +483,21 @@ def refine_at_edge(mesh, top_z_m: float, radius_m: float, cell_m: float, halving
 
     longest, d = shape(mesh)
     fine = np.sqrt(3.0) * cell_m  # a fine cube's tetrahedra: their longest edge its diagonal
-    for _ in range(3 * halvings + 9):  # three a halving, and the closure's few more
-        level = sum((d < cell_m / 2**k).astype(int) for k in range(halvings))
-        marked = np.flatnonzero((level > 0) & (longest > 1.01 * fine / 2.0**level))
-        if marked.size == 0:
-            break
-        mesh = mesh.refined(marked)
-        longest, d = shape(mesh)
+    # skfem logs a warning each time a refined mesh's arrays are made contiguous, an internal
+    # copy that says nothing to a user: kept off the run's output.
+    skfem_log = logging.getLogger("skfem.mesh.mesh")
+    level_was = skfem_log.level
+    skfem_log.setLevel(logging.ERROR)
+    try:
+        for _ in range(3 * halvings + 9):  # three a halving, and the closure's few more
+            level = sum((d < cell_m / 2**k).astype(int) for k in range(halvings))
+            marked = np.flatnonzero((level > 0) & (longest > 1.01 * fine / 2.0**level))
+            if marked.size == 0:
+                break
+            mesh = mesh.refined(marked)
+            longest, d = shape(mesh)
+    finally:
+        skfem_log.setLevel(level_was)
     return mesh
 
 

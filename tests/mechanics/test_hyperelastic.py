@@ -354,3 +354,34 @@ def test_the_edge_refinement_halves_the_cells_about_the_contact_s_edge():
         assert longest_edges(m, 0.0, 0.5e-3).min() > 0.4 * h0  # the closure's reach
         np.testing.assert_allclose(np.sort(longest_edges(m, 3.5e-3, 9e-3)),
                                    np.sort(longest_edges(base, 3.5e-3, 9e-3)))  # untouched
+
+
+def test_the_finite_strain_correction_converges_as_the_edge_is_refined():
+    """Δ = u_NL − u_lin of the seed's contact (uniform 0.4 MPa stepping to zero at r = a, the
+    Hertz pressure; a = 1.455 mm on an 8 × 8 × 2 mm block, a/1.5 cells) on the mesh halved
+    0, 1, 2 times about the edge: the change of Δ_x within a/2 of the edge shrinks by more
+    than 2 per halving (measured 3.1 and 3.1, and 0.19 µm rms at the third halving, of a
+    12 µm Δ), and Δ at the apex settles (7.52, 8.41, 8.38 µm: the first halving's closure
+    reaches it on cells this coarse, the second moves it 0.3 %).  A mesh that does not
+    refine fails it."""
+    from pipeline.mechanics.hertz import hertz_sphere
+    from pipeline.mechanics.hyperelastic import LargeStrainBlock
+    from pipeline.mechanics.layer import Block
+
+    blk = Block(8e-3, 8e-3, 2e-3, 2.4e6, 0.5)
+    hz = hertz_sphere(1.4, 9.4e-3, 2.4e6, 0.5)
+    a = hz.radius_m
+    x, y = np.linspace(-2.2 * a, 2.2 * a, 45), np.linspace(-1.6 * a, 1.6 * a, 33)
+    X, Y = np.meshgrid(x, y)
+    edge = np.abs(np.hypot(X, Y) - a) < 0.5 * a
+    dx = []
+    for n in (0, 1, 2):
+        m = LargeStrainBlock(blk, a / 1.5, 2 * a, 2.0, edge_radius_m=a, edge_halvings=n)
+        d, _ = m.correction_on_grid(x, y, shear_x=lambda X, Y: np.where(
+            np.hypot(X, Y) < a, -0.4e6, 0.0), pressure=lambda X, Y: hz.pressure(np.hypot(X, Y)))
+        dx.append(d[0])
+    change = [np.sqrt(np.mean((dx[k + 1] - dx[k])[edge] ** 2)) for k in (0, 1)]
+    assert 0 < change[1] < 0.5 * change[0]
+    assert change[1] < 0.1 * np.abs(dx[2]).max()
+    apex = [d[16, 22] for d in dx]  # x = y = 0
+    assert apex[2] == pytest.approx(apex[1], rel=0.01)
