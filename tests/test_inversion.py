@@ -435,6 +435,62 @@ def test_the_outer_iterations_take_a_second_order_response_off_the_field(uniform
     assert 2 <= model.calls <= 6 and not any("large_strain" in w for w in st.info["warnings"])
 
 
+def test_large_strain_inverts_a_neo_hookean_field_from_a_finer_mesh():
+    """The finite-element round trip at the seed's contact (R = 9.4 mm, 1.4 N, E = 2.4 MPa,
+    ν = 0.5, uniform 0.4 MPa) on an 8 × 8 × 2 mm block: the synthesis adds the neo-Hookean
+    block's Δ = u_NL − u_lin on its own mesh (a/2.25 halved twice about the edge), the
+    inversion takes Δ off on a coarser one (a/1.5 halved twice; no inverse crime) and must
+    meet issue 17's targets on the dense field with 1 µm of noise: L2 ≤ 0.06 in the contact,
+    the force within 1 %, no pressure dependence invented (|z| < 3 for the slope of
+    τ = τ0 + α p, truth 0).  Measured: L2 0.045, force −0.02 %, z −1.7, where the linear
+    inversion of the same field gives 0.062, −1.7 % and z −3.3 (a loop that does not take
+    Δ off fails the force)."""
+    from scipy.interpolate import RectBivariateSpline
+
+    from pipeline.inversion.large_strain import LargeStrainModel
+    from pipeline.mechanics.layer import Block
+    from pipeline.scene import scene_from_dict
+    from pipeline.synth import simulate_field, traction_field
+
+    a = 1.4556e-3  # the Hertz radius of these loads
+    scene = scene_from_dict({
+        "scene": {"name": "ls_round_trip", "seed": 1, "effects": ["large_strain"]},
+        "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
+        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5, "thickness_m": 2e-3,
+                      "length_m": 8e-3, "width_m": 8e-3},
+        "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
+        "camera": {"pixel_size_m": 10e-6, "width_px": 384, "height_px": 384,
+                   "frame_rate_Hz": 10.0, "bit_depth": 8},
+        "synth": {"n_frames": 40, "shear_model": "uniform", "shear_stress_Pa": 0.4e6},
+        "effect": {"large_strain": {"fine_cell_m": a / 1.5, "edge_halvings": 2}}})
+    tr, field, cam, _ = simulate_field(scene)
+    truth = traction_field(scene, scene.synth.truth_grid_m, cam.field_m())
+    x, y = truth.x_m, truth.y_m
+    rng = np.random.default_rng(0)
+    ux, uy = (RectBivariateSpline(field.y_m, field.x_m, u)(y, x) + rng.normal(0, 1e-6,
+                                                                              (y.size, x.size))
+              for u in field.total()[:2])
+    mesh = scene.params("large_strain").mesh(tr.contact.radius_m, "invert")
+    sub = scene.substrate
+    model = LargeStrainModel(Block(sub.length_m, sub.width_m, sub.thickness_m,
+                                   sub.youngs_modulus_Pa, sub.poisson_ratio), mesh, x, y)
+    F = -tr.friction_force_N
+    st = invert_displacement(x, y, ux, uy, np.full(ux.shape, 1e-6), **LENS,
+                             contact_radius_m=tr.contact.radius_m, friction_force_N=(F, None),
+                             friction_force_sd_N=0.003, prior="smooth",
+                             correlation_length_m=100e-6, large_strain=model)
+    syn, rec = field.large_strain, st.info["large_strain"]
+    assert syn["max_abs_delta_m"] > 5e-6  # finite strain is well above the noise here
+    assert syn["dofs"] > 1.4 * rec["dofs"] and rec["converged"]
+    t = {"shear_x_Pa": truth.shear_x_Pa, "pressure_Pa": truth.pressure_Pa}
+    assert _l2(st, t) < 0.06
+    xc, yc = np.meshgrid(st.x_m, st.y_m)
+    cell = float(st.x_m[1] - st.x_m[0])
+    inside = np.hypot(xc, yc) <= tr.contact.radius_m + 100e-6
+    assert st.shear_x_Pa[inside].sum() * cell**2 == pytest.approx(F, rel=0.01)
+    assert abs(st.info["shear_pressure_law"]["z_uniform"]) < 3
+
+
 def test_a_failing_outer_step_leaves_the_last_maps_and_says_why(uniform):
     t = _coarse(uniform)
     ux, uy, sig = _noisy(t, 1e-6)
