@@ -205,3 +205,12 @@ def test_the_shear_stretch_law_round_trips_through_the_forward_model(name, slope
     assert 0 < g["gradient_noise_sd"] < g["gradient_sd"] < 0.05
     assert abs(law["tau1_Pa"] - truth.tau1_Pa) < 4 * law["tau1_sd_Pa"] + 1e-3 * truth.tau1_Pa
     assert 0.8 < law["stretch_min"] < 0.95 and 1.05 < law["stretch_max"] < 1.2
+    # the stretch map written with the stress maps is the truth's over the law's region
+    # (measured: rms error 0.005 and 0.007 against an rms J_s − 1 of 0.05 and 0.09,
+    # correlation 0.995; the step in the truth's shear at r = a puts J_s − 1 up to 0.4–0.65
+    # right at the edge, where the smooth fitted field cannot follow)
+    X, Y = np.meshgrid(st.x_m, st.y_m)
+    region = st.contact_mask & (np.hypot(X, Y) < 0.7 * float(t["contact_radius_m"]))
+    err = (st.surface_stretch - js)[region]
+    assert np.sqrt(np.mean(err**2)) < 0.2 * np.sqrt(np.mean((js[region] - 1) ** 2))
+    assert np.corrcoef(st.surface_stretch[region], js[region])[0, 1] > 0.98

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 
 import numpy as np
 import pytest
@@ -84,6 +84,10 @@ def test_the_result_types_lose_nothing_on_a_round_trip(tmp_path):
     _equal(fld, DisplacementField.load(tmp_path / "d.npz"))
     st = StressMap(x, y, *(rng.normal(0, 1e5, grid) for _ in range(5)),
                    contact_mask=count > 0, support_mask=count >= 0)
+    st.save(tmp_path / "s.npz")
+    _equal(st, StressMap.load(tmp_path / "s.npz"))  # no stretch (the draft's): read as None
+    assert StressMap.load(tmp_path / "s.npz").surface_stretch is None
+    st = replace(st, surface_stretch=rng.normal(1.0, 0.05, grid))
     st.save(tmp_path / "s.npz")
     _equal(st, StressMap.load(tmp_path / "s.npz"))
     for yy, shape in ((y, grid), (np.zeros(0), (6,))):  # a window and a profile

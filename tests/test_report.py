@@ -44,8 +44,8 @@ def test_the_report_opens_with_its_results_then_its_figures(report, tmp_path):
     assert _number(s["local_law"][1].split("τ0 = ")[1]) == pytest.approx(
         law["tau0_Pa"] / 1e6, abs=1e-4)
     assert s["warnings"][1] == "0"
-    assert set(page.figures) >= {"forces", "stress", "profiles", "tau_p", "displacement",
-                                 "detection"}
+    assert set(page.figures) >= {"forces", "stress", "profiles", "tau_p", "stretch",
+                                 "displacement", "detection"}
     md = (report / "report.md").read_text(encoding="utf-8")
     titles = re.findall(r"^## (.+)$", md, flags=re.M)
     assert titles == sections_for(["detect", "displacement", "invert", "friction"])

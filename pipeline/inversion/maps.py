@@ -53,6 +53,11 @@ class StressMap:
     support_mask: NDArray = column("", "cells where traction was solved for (the contact "
                                    "and its margin); the covariance's cell order", "y_m,x_m",
                                    kind="bool")
+    surface_stretch: NDArray | None = column(
+        "", "area stretch J_s = det(I + du/dX) of the rubber surface, from the fitted "
+        "displacement field (with large_strain, its finite-strain part included), averaged "
+        "over each traction cell; absent from the draft's Fourier maps", "y_m,x_m",
+        default=None)
     info: dict = field(default_factory=dict)
 
     def save(self, path, effects: list | None = None) -> None:
@@ -341,4 +346,5 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
     })
     return StressMap(x_m=xc, y_m=yc, shear_x_Pa=tx, shear_y_Pa=ty,
                      pressure_Pa=pres.pressure_Pa, shear_x_sd_Pa=sdx, shear_y_sd_Pa=sdy,
-                     contact_mask=contact, support_mask=support, info=info)
+                     contact_mask=contact, support_mask=support, surface_stretch=stretch,
+                     info=info)

@@ -214,6 +214,38 @@ def shear_pressure_scatter(shear_x_Pa, pressure_Pa, mask, law: dict | None):
     return fig
 
 
+def stretch_law(x_m, y_m, stretch, shear_x_Pa, contact_mask, law: dict, outline=None):
+    """The rubber surface's area stretch J_s over the contact (grey outside it), and τ
+    against J_s over the law's fit region with the fitted line τ = τ1 + β (J_s − 1)."""
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    ext = _extent_mm(x_m, y_m)
+    inside = np.asarray(contact_mask, bool)
+    js = np.where(inside, stretch, np.nan)
+    # about 1 (unstretched, white), the limits ±max|J_s − 1|; outside the contact grey
+    half = float(np.nanmax(np.abs(js - 1))) if np.isfinite(js).any() else 0.1
+    im = ax[0].imshow(js, extent=ext, cmap=_cmap("RdBu_r"), vmin=1 - half, vmax=1 + half,
+                      interpolation="nearest")
+    fig.colorbar(im, ax=ax[0], shrink=0.8, label="J_s (1: unstretched)")
+    ax[0].set_title("area stretch J_s of the rubber surface", fontsize=9)
+    _outline(ax[0], outline)
+    _axes_mm(ax[0], True)
+    X, Y = np.meshgrid(x_m, y_m)
+    fit = inside & (np.hypot(X, Y) <= law["region_radius_m"])
+    j = stretch[fit]
+    ax[1].plot(j, -1e-6 * shear_x_Pa[fit], ".", ms=2, alpha=0.5, label="cells of the fit region")
+    if j.size:
+        jj = np.linspace(float(j.min()), float(j.max()), 40)
+        ax[1].plot(jj, 1e-6 * (law["tau1_Pa"] + law["slope_Pa"] * (jj - 1)), "k-",
+                   label=f"τ = τ1 + β (J_s − 1): τ1 = {law['tau1_Pa'] / 1e6:.4f} ± "
+                         f"{law['tau1_sd_Pa'] / 1e6:.4f} MPa, β = {law['slope_Pa'] / 1e6:.3f} "
+                         f"± {law['slope_sd_Pa'] / 1e6:.3f} MPa")
+        ax[1].legend(fontsize=7)
+    ax[1].set_xlabel("local area stretch J_s")
+    ax[1].set_ylabel("local shear τ (MPa)")
+    ax[1].grid(alpha=0.3)
+    return fig
+
+
 def contact_maps(x_m, y_m, height_m, pressure_Pa):
     """Height and pressure of a contact-model solution (2-D or a 1-D profile)."""
     if height_m.ndim == 1:

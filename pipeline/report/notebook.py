@@ -359,6 +359,15 @@ def _local_friction_law(doc: Document, run: _Run) -> None:
                  f"({number(stretch['z_slope'], 2)} sd from a stretch-independent shear).  "
                  "Where the stretch runs along x with the shear's gradient the two laws are "
                  "not told apart by one contact.")
+        if st.surface_stretch is not None:
+            doc.figure("stretch", F.stretch_law(st.x_m, st.y_m, st.surface_stretch,
+                                                st.shear_x_Pa, st.contact_mask, stretch,
+                                                run.outline()),
+                       "The rubber surface's area stretch over the contact (above 1: "
+                       "stretched, at x > 0 where rubber sliding towards +x leaves the "
+                       "contact), and the "
+                       f"shear against it over r < {_mm(stretch['region_radius_m'])} with the "
+                       "fitted line.")
 
 
 def _displacement_field(doc: Document, run: _Run) -> None:
