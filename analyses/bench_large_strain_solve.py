@@ -11,8 +11,9 @@ inversion mesh (cell a/2, growth 2, halved twice about the edge) or the synthesi
   the same matrix;
 - the multigrid preconditioner's set-up, and MINRES with the preconditioner of the tangent at
   rest against one built for the strained tangent;
-- the whole correction (:meth:`LargeStrainBlock.correction`: the linear solve and the Newton
-  solve from rest in four load steps), then a warm one (an outer step's).
+- the whole correction (:meth:`LargeStrainBlock.correction`: the linear solve, then Newton
+  from the linear solution at the full load — the solve's first call), then a warm one (an
+  outer step's: Newton from the last state moved by the linear response to the new load).
 
 Run: ``OPENBLAS_NUM_THREADS=1 python3 analyses/bench_large_strain_solve.py [--synth]``.
 """
@@ -129,13 +130,13 @@ def main() -> None:
                                          "iterations": count[0], "info": int(info)}
     print(json.dumps(out), flush=True)
 
-    # the whole correction from rest, then a warm one at a 5 % larger load (an outer step)
+    # the whole correction cold, then a warm one at a 5 % larger load (an outer step)
     pts = np.linspace(-2 * a, 2 * a, 9)
     X, Y = np.meshgrid(pts, pts)
     m2 = LargeStrainBlock(block, **mesh)
     t0 = time.perf_counter()
     c = m2.correction(X, Y, shear_x=shear, pressure=pressure)
-    out["correction_from_rest"] = c.to_dict() | {"wall_s": time.perf_counter() - t0}
+    out["correction_cold"] = c.to_dict() | {"wall_s": time.perf_counter() - t0}
     t0 = time.perf_counter()
     c = m2.correction(X, Y, shear_x=lambda X, Y: 1.05 * shear(X, Y), pressure=pressure,
                       warm=True)
