@@ -18,11 +18,15 @@ The meshes are the effect's defaults (the inversion's cell a/2, the synthesis's 
 
 Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/large_strain_linear_inversion.py [CELL/a GROWTH]
       [--truth uniform|gradient]   (one truth only)
+      [--synth-halvings N]   (the synthesis's mesh halved N times about the edge, not the
+                              default 2: the gradient truth's 0.75 MPa step at the edge does
+                              not converge on a/3 halved twice; the inversion keeps 2)
 Writes analyses/out/large_strain_linear_inversion.json and prints a table.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import platform
 import sys
@@ -32,6 +36,7 @@ import numpy as np
 from bench_inversion import OUT, ROOT, metrics
 from scipy import interpolate
 
+from pipeline.effects import LargeStrain
 from pipeline.inversion import invert_displacement
 from pipeline.inversion.large_strain import LargeStrainModel
 from pipeline.mechanics.layer import Block
@@ -46,7 +51,7 @@ ELL_M = 100e-6
 
 
 def scene_for(truth: str, large_strain: bool, cell_over_a: float | None,
-              growth: float):
+              growth: float, synth_halvings: int | None = None):
     """smooth_uniform's scene with the truth's shear and no imaging effects."""
     base = load_scene(ROOT / "data_samples" / "smooth_uniform.toml")
     d = {"scene": {"name": f"{truth}{'_ls' if large_strain else ''}", "seed": 1,
@@ -62,7 +67,8 @@ def scene_for(truth: str, large_strain: bool, cell_over_a: float | None,
     if large_strain:
         a = 1.4556e-3  # the Hertz radius of these loads
         d["effect"] = {"large_strain": {"growth": growth} | (
-            {} if cell_over_a is None else {"fine_cell_m": cell_over_a * a})}
+            {} if cell_over_a is None else {"fine_cell_m": cell_over_a * a}) | (
+            {} if synth_halvings is None else {"edge_halvings": synth_halvings})}
     return scene_from_dict(d)
 
 
@@ -98,7 +104,11 @@ def invert(scene, t, large_strain: bool, method: str = "krylov"):
     if large_strain:
         block = Block(sub.length_m, sub.width_m, sub.thickness_m, sub.youngs_modulus_Pa,
                       sub.poisson_ratio)
-        model = LargeStrainModel(block, scene.params("large_strain").mesh(a, "invert"), x, y)
+        # the inversion's mesh is the effect's default about the edge, whatever the
+        # synthesis was given (--synth-halvings)
+        params = dataclasses.replace(scene.params("large_strain"),
+                                     edge_halvings=LargeStrain().edge_halvings)
+        model = LargeStrainModel(block, params.mesh(a, "invert"), x, y)
     F = -t["friction_force_N"]
     st = invert_displacement(
         x, y, ux, uy, sd, lens_radius_m=scene.lens.radius_m,
@@ -121,13 +131,17 @@ def main() -> None:
     if "--truth" in args:
         i = args.index("--truth")
         truths, args = [args[i + 1]], args[:i] + args[i + 2:]
+    synth_halvings = None
+    if "--synth-halvings" in args:
+        i = args.index("--synth-halvings")
+        synth_halvings, args = int(args[i + 1]), args[:i] + args[i + 2:]
     cell_over_a = float(args[0]) if args else None
     growth = float(args[1]) if len(args) > 1 else 2.0
     rows = []
     for truth in truths:
         for field_ls, inv in ((False, "linear"), (True, "linear"), (True, "draft"),
                               (True, "large strain")):
-            scene = scene_for(truth, field_ls, cell_over_a, growth)
+            scene = scene_for(truth, field_ls, cell_over_a, growth, synth_halvings)
             if not field_ls or inv == "linear":
                 t = dense_truth(scene)
             r = invert(scene, t, inv == "large strain",
@@ -139,7 +153,8 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "large_strain_linear_inversion.json").write_text(json.dumps(
         {"machine": platform.platform(), "python": platform.python_version(),
-         "cell_over_a": cell_over_a, "growth": growth, "rows": rows}, indent=2) + "\n")
+         "cell_over_a": cell_over_a, "growth": growth, "synth_halvings": synth_halvings,
+         "rows": rows}, indent=2) + "\n")
     print("\n| truth | field | inversion | L2 (contact) | force | α ± sd | z(α) | synth | "
           "inversion time |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:

@@ -435,6 +435,26 @@ def test_the_outer_iterations_take_a_second_order_response_off_the_field(uniform
     assert 2 <= model.calls <= 6 and not any("large_strain" in w for w in st.info["warnings"])
 
 
+def test_the_outer_iterations_damp_a_correction_too_steep_to_contract(uniform):
+    """A second-order part steep enough (ε = 0.6: the plain fixed point's slope about −1.2)
+    that t ← argmin ‖K t + Δ(t) − u‖ oscillates and grows: the loop halves its relaxation
+    when a change grows, settles within the tolerance, and recovers the truth as well as
+    the linear inversion does on linear data (a loop held at θ = 1 runs out its steps)."""
+    t = _coarse(uniform)
+    ux, uy, sig = _noisy(t, 1e-6)
+    clean = _invert(t, ux, uy, sig, margin_m=100e-6)
+    xc, yc = traction_grid(t["x_m"], t["y_m"], 2)
+    tt = _blocks(t["shear_x_Pa"], 2)
+    d = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.6)(
+        xc, yc, tt, 0 * tt, None)
+    model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.6)
+    st = _invert(t, ux + d[0], uy + d[1], sig, margin_m=100e-6, large_strain=model,
+                 max_outer=12)
+    rec = st.info["large_strain"]
+    assert rec["converged"] and min(rec["relaxation"]) < 1
+    assert _l2(st, t) < 1.1 * _l2(clean, t)
+
+
 def test_large_strain_inverts_a_neo_hookean_field_from_a_finer_mesh():
     """The finite-element round trip at the seed's contact (R = 9.4 mm, 1.4 N, E = 2.4 MPa,
     ν = 0.5, uniform 0.4 MPa) on an 8 × 8 × 2 mm block: the synthesis adds the neo-Hookean

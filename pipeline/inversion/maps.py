@@ -29,6 +29,10 @@ from pipeline.records import column, load_record, save_record
 # 1 when the σ are right; the fallbacks (σ scaled, maximum likelihood) say so themselves.
 CHI2_FAR = 3.0
 
+#: The smallest under-relaxation of the finite-strain correction in the outer iterations
+#: (:func:`invert_displacement`): 1/8 damps an oscillation 8 times as steep as a contraction.
+MIN_RELAXATION = 0.125
+
 
 @dataclass(frozen=True)
 class StressMap:
@@ -151,9 +155,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         Finite strain (Krylov path): a :class:`~pipeline.inversion.large_strain.
         LargeStrainModel` on the field's nodes.  The shear is solved again on the field less
         Δ(t) of the last maps until the maps change by less than ``large_strain_tol`` of
-        their sd (rms over the contact), at most ``max_outer`` times; the record is
-        ``info["large_strain"]`` (``converged`` false, with the last change, when the loop
-        ran out).
+        their sd (rms over the contact, divided by the step's relaxation), at most
+        ``max_outer`` times; Δ is under-relaxed (θ halved, down to
+        :data:`MIN_RELAXATION`, each time a change grows).  The record is
+        ``info["large_strain"]`` (``relaxation``: θ of each step; ``converged`` false, with
+        the last change, when the loop ran out).
 
     Raises
     ------
@@ -197,6 +203,12 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         changes: list[float] = []
         last: tuple[NDArray, NDArray] | None = None  # the maps Δ was computed from
         failure: str | None = None
+        # Under-relaxation of the fixed point t ← argmin ‖K t + Δ(t) − u‖: the field is
+        # corrected by Δ̄ ← θ Δ(t) + (1 − θ) Δ̄ (a Krasnosel'skii–Mann iteration), θ = 1
+        # while the maps' changes shrink and halved each time one grows (the map is not
+        # contracting: where Δ is steep in t, as at a contact's edge at strains near μ, the
+        # plain iteration oscillates)
+        theta, thetas = 1.0, []
         for outer in range(1 + (max_outer if large_strain is not None else 0)):
             # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and
             # the shear moves it vertically, so pressure and shear are solved in turn; the
@@ -221,22 +233,29 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             if last is not None:  # how far the maps moved since the last Δ, in their sd
                 moved = np.hypot(sh.shear_x_Pa - last[0], sh.shear_y_Pa - last[1])[contact]
                 sd = np.hypot(sh.shear_x_sd_Pa, sh.shear_y_sd_Pa)[contact]
-                changes.append(float(np.sqrt(np.mean((moved / sd) ** 2))))
+                # the change the unrelaxed step would have made: the distance to the fixed
+                # point, what the tolerance and the contraction test read
+                changes.append(float(np.sqrt(np.mean((moved / sd) ** 2))) / thetas[-1])
                 if changes[-1] < large_strain_tol:
                     break
+                if len(changes) > 1 and changes[-1] > changes[-2]:
+                    theta = max(theta / 2, MIN_RELAXATION)
             if outer == max_outer:
                 break
             try:
-                delta = large_strain(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, pres.pressure_Pa)
+                new = large_strain(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, pres.pressure_Pa)
             except ConvergenceError as e:  # the maps stand with the last Δ that was found
                 failure = str(e)
                 break
+            delta = new if last is None else theta * new + (1 - theta) * delta
+            thetas.append(theta if last is not None else 1.0)
             last = (sh.shear_x_Pa, sh.shear_y_Pa)
         if large_strain is not None:
             done = failure is None and bool(changes) and changes[-1] < large_strain_tol
             info["large_strain"] = {**large_strain.to_dict(), "outer_steps": len(changes),
-                                    "changes_in_sd": changes, "tolerance_in_sd":
-                                    large_strain_tol, "converged": done, "failed": failure}
+                                    "changes_in_sd": changes, "relaxation": thetas,
+                                    "tolerance_in_sd": large_strain_tol, "converged": done,
+                                    "failed": failure}
             if failure is not None:
                 warnings.append(
                     f"large_strain: the finite-strain solve failed after {len(changes)} outer "

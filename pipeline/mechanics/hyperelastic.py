@@ -207,7 +207,8 @@ class NeoHookeanSolver:
         self._M = mass.assemble(basis_p)
         self._pattern = _TangentPattern(basis_u, basis_p)
         self._preconditioner = None  # kept across tangents (_linear_solver)
-        self.preconditioner_rebuilds = 0
+        self.preconditioner_rebuilds = 0  # MINRES stalled on a kept one
+        self.preconditioner_resets = 0  # a load step failed with a kept one
 
     def _linear_solver(self, K):
         """The tangent system's solver (:func:`~pipeline.mechanics.solvers.saddle_solver`).
@@ -220,6 +221,7 @@ class NeoHookeanSolver:
         """
         from pipeline.mechanics.layer import _components
         from pipeline.mechanics.solvers import (
+            LinearSolveError,
             saddle_preconditioner,
             saddle_solver,
             uses_multigrid,
@@ -240,7 +242,7 @@ class NeoHookeanSolver:
         def solve(rhs: NDArray) -> NDArray:
             try:
                 return reused(rhs)
-            except RuntimeError:
+            except LinearSolveError:
                 self.preconditioner_rebuilds += 1
                 self._preconditioner = saddle_preconditioner(K, fu.size, **kw)
                 return saddle_solver(K, fu.size, method="amg",
@@ -307,6 +309,8 @@ class NeoHookeanSolver:
             No load step of at least ``min_step`` converged; the message and ``reached`` say
             how far the load got.
         """
+        from pipeline.mechanics.solvers import LinearSolveError
+
         t0 = time.perf_counter()
         nu_ = self.basis_u.N
         fr = self.free
@@ -332,7 +336,10 @@ class NeoHookeanSolver:
                     break
                 iterations += 1
                 dx = np.zeros(self.n)
-                dx[fr] = self._linear_solver(K[fr][:, fr])(-g)
+                try:
+                    dx[fr] = self._linear_solver(K[fr][:, fr])(-g)
+                except LinearSolveError:
+                    break  # a tangent past a stability limit: as no descent, a smaller step
                 # backtracking: the residual must fall and J stay positive
                 alpha = 1.0
                 while alpha > 1.0 / 64:
@@ -350,6 +357,14 @@ class NeoHookeanSolver:
                 res_rel, min_J = res / scale, jmin
                 step = min(2 * step, 1.0 - reached) if reached < 1 else step
                 continue
+            # A kept preconditioner may have steered Newton wrong near a hard state (MINRES
+            # meets its tolerance in the preconditioner's norm, not the tangent's): the retry
+            # builds its own.  Measured: the seed's gradient shear on a/3 halved twice failed
+            # at 97.3 % of the load with the first tangent's kept throughout, and converged
+            # with fresh ones.
+            if self._preconditioner is not None:
+                self._preconditioner = None
+                self.preconditioner_resets += 1
             if guessed:  # the guess was not close enough: from rest, load step by step
                 guessed, abandoned, x, step = False, True, np.zeros(self.n), 1.0 / steps
                 continue

@@ -33,6 +33,11 @@ DIRECT_MAX_UNKNOWNS = 15_000
 AMG_RTOL = 1e-13
 
 
+class LinearSolveError(RuntimeError):
+    """A tangent system the linear solver could not solve (singular, indefinite where the
+    preconditioner needs it definite, or MINRES out of iterations)."""
+
+
 def rigid_body_modes(points: NDArray, component: NDArray) -> NDArray:
     """The six rigid-body motions (3 translations, 3 rotations) on displacement dofs at
     ``points`` (3, n), m, of components ``component`` (n,) ∈ {0, 1, 2}: the near-null space
@@ -118,22 +123,30 @@ def saddle_solver(K, n_u: int, *, shear_modulus_Pa: float, pressure_mass=None,
     maxiter
         MINRES's iteration limit.
 
-    The returned function raises RuntimeError if MINRES does not converge.
+    Raises :class:`LinearSolveError` (here for a singular matrix, from the returned function
+    when MINRES does not converge or meets an indefinite preconditioner: a tangent past a
+    stability limit).
     """
     n = K.shape[0]
     iterative_possible = pressure_mass is not None and points is not None
     if not uses_multigrid(n, method, iterative_possible or preconditioner is not None):
-        return splu(K.tocsc()).solve
+        try:
+            return splu(K.tocsc()).solve
+        except RuntimeError as exc:  # SuperLU: "Factor is exactly singular"
+            raise LinearSolveError(f"SuperLU on a {n}-unknown block system: {exc}") from None
     K = K.tocsr()
     M = preconditioner if preconditioner is not None else saddle_preconditioner(
         K, n_u, shear_modulus_Pa=shear_modulus_Pa, pressure_mass=pressure_mass,
         points=points, component=component)
 
     def solve(rhs: NDArray) -> NDArray:
-        x, info = minres(K, rhs, M=M, rtol=AMG_RTOL, maxiter=maxiter)
+        try:
+            x, info = minres(K, rhs, M=M, rtol=AMG_RTOL, maxiter=maxiter)
+        except ValueError as exc:  # SciPy: "indefinite preconditioner"
+            raise LinearSolveError(f"MINRES on a {n}-unknown block system: {exc}") from None
         if info != 0:
-            raise RuntimeError(f"MINRES did not converge in {maxiter} iterations (info "
-                               f"{info}) on a {n}-unknown block system")
+            raise LinearSolveError(f"MINRES did not converge in {maxiter} iterations (info "
+                                   f"{info}) on a {n}-unknown block system")
         return x
 
     return solve

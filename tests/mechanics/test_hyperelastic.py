@@ -285,6 +285,13 @@ def test_the_solve_s_shortcuts_leave_its_answer_unchanged(monkeypatch):
     stale.correction(x, y, **loads(0.3))
     assert stale.solver.preconditioner_rebuilds > 0
     np.testing.assert_allclose(stale._state[0], u1, rtol=0, atol=1e-7 * scale)
+    # a guess that fails drops the kept preconditioner: the steps from rest build their own
+    before = amg.solver.preconditioner_resets
+    fold = np.zeros_like(u1)
+    fold[:amg.basis_u.N] = np.random.default_rng(1).normal(0, 0.5e-3, amg.basis_u.N)
+    u, rep = amg.solver.solve(amg.load_vector(**loads(0.3)), steps=4, x0=fold)
+    assert rep.guess_abandoned and amg.solver.preconditioner_resets == before + 1
+    np.testing.assert_allclose(u, u1, rtol=0, atol=1e-7 * scale)
     # a guess that folds the block (J < 0): from rest instead
     bad = np.zeros_like(u1)
     bad[:ref.basis_u.N] = np.random.default_rng(0).normal(0, 0.5e-3, ref.basis_u.N)
