@@ -319,7 +319,10 @@ def _stress_maps(doc: Document, run: _Run) -> None:
         solve_s = sum(c["nonlinear_time_s"] + c["linear_time_s"] for c in ls["solves"])
         rows.append(["finite strain (large_strain)",
                      f"{ls['outer_steps']} outer steps, the maps moving by {moved} sd "
-                     f"(tolerance {number(ls['tolerance_in_sd'], 2)}); converged "
+                     f"(tolerance {number(ls['tolerance_in_sd'], 2)}"
+                     + (f"; Δ under-relaxed down to θ = {number(min(ls['relaxation']), 2)}"
+                        if min(ls.get("relaxation") or [1.0]) < 1 else "")
+                     + "); converged "
                      f"{ls['converged']}" + (f" — {ls['failed']}" if ls.get("failed") else "")
                      + f"; neo-Hookean block of {ls['dofs']} unknowns, fine cell "
                      f"{number(1e6 * ls['fine_cell_m'], 3)} µm"
