@@ -379,10 +379,10 @@ class _QuadraticResponse:
     loop is under test here, not the finite elements: tests/test_synth.py and
     analyses/large_strain_linear_inversion.py have those)."""
 
-    def __init__(self, x, y, support, eps=0.05, tau0=0.4e6, fail_on_call=None):
+    def __init__(self, x, y, support, eps=0.05, tau0=0.4e6, fail_on_call=None, min_J=None):
         self.op = ShearOperator(x, y, support, 2, 2.4e6, 0.5)
         self.support, self.eps, self.tau0 = support, eps, tau0
-        self.fail_on_call, self.calls = fail_on_call, 0
+        self.fail_on_call, self.calls, self.min_J = fail_on_call, 0, min_J
 
     def __call__(self, xc, yc, tx, ty, p):
         from pipeline.mechanics.hyperelastic import ConvergenceError
@@ -394,7 +394,9 @@ class _QuadraticResponse:
         return self.op.apply(np.stack([v[self.support], 0 * v[self.support]]))
 
     def to_dict(self):
-        return {"calls": self.calls}
+        if self.min_J is None:
+            return {"calls": self.calls}
+        return {"calls": self.calls, "solves": [{"min_J": self.min_J}] * self.calls}
 
 
 def _coarse(t):
@@ -453,6 +455,21 @@ def test_the_outer_iterations_damp_a_correction_too_steep_to_contract(uniform):
     rec = st.info["large_strain"]
     assert rec["converged"] and min(rec["relaxation"]) < 1
     assert _l2(st, t) < 1.1 * _l2(clean, t)
+
+
+def test_a_squeezed_finite_strain_block_is_a_warning(uniform):
+    """A finite-strain solve whose incompressible block reached J = 0.2 somewhere (strains
+    its mesh does not resolve) is said, with the step; J = 0.7 is not."""
+    t = _coarse(uniform)
+    ux, uy, sig = _noisy(t, 1e-6)
+    clean = _invert(t, ux, uy, sig, margin_m=100e-6)
+    for j, said in ((0.2, True), (0.7, False)):
+        model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, min_J=j)
+        st = _invert(t, ux, uy, sig, margin_m=100e-6, large_strain=model)
+        hit = [w for w in st.info["warnings"] if "volume ratio J fell to" in w]
+        assert bool(hit) is said
+        if said:
+            assert "0.2 in outer step 1" in hit[0]
 
 
 def test_large_strain_inverts_a_neo_hookean_field_from_a_finer_mesh():

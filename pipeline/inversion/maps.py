@@ -33,6 +33,11 @@ CHI2_FAR = 3.0
 #: (:func:`invert_displacement`): 1/8 damps an oscillation 8 times as steep as a contraction.
 MIN_RELAXATION = 0.125
 
+#: The smallest volume ratio J at the finite-strain block's quadrature points that still
+#: reads as the incompressible rubber (the mixed elements hold J = 1 only on average): the
+#: seed's contact gives 0.70–0.77; its gradient shear, oscillating, 0.16–0.34.
+MIN_J_TRUSTED = 0.5
+
 
 @dataclass(frozen=True)
 class StressMap:
@@ -260,7 +265,17 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 warnings.append(
                     f"large_strain: the finite-strain solve failed after {len(changes)} outer "
                     f"steps ({failure}); the maps are those of the last correction found")
-            elif not done:
+            squeezed = [(k + 1, c["min_J"]) for k, c in
+                        enumerate(info["large_strain"].get("solves") or [])
+                        if c.get("min_J") is not None and c["min_J"] < MIN_J_TRUSTED]
+            if squeezed and poisson_ratio >= 0.49:
+                k, j = min(squeezed, key=lambda kj: kj[1])
+                warnings.append(
+                    f"large_strain: the block's volume ratio J fell to {j:.2g} in outer step "
+                    f"{k} (an incompressible rubber keeps J = 1): strains at the contact's edge "
+                    "beyond what its mesh resolves; Δ near the edge is the mesh's, not the "
+                    "rubber's (a shear near the modulus that steps to zero there)")
+            if failure is None and not done:
                 moved_by = f"{changes[-1]:.3g}" if changes else "an unmeasured amount"
                 warnings.append(
                     f"large_strain: the maps still moved by {moved_by} of their sd after "
