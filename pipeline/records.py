@@ -96,7 +96,10 @@ def save_record(obj: Any, path: str | Path, **extra: Any) -> None:
     arrays: dict[str, Any] = {}
     for name, c in columns(type(obj)).items():
         value = getattr(obj, name)
-        if value is None and not c.required:
+        if value is None:
+            if c.required:
+                raise ValueError(f"{type(obj).__name__}.{name} is None: a required column "
+                                 f"({c.description})")
             continue  # an optional column not computed: absent, read back as its default
         arrays[name] = (np.array(json.dumps(json_safe(value), allow_nan=False))
                         if c.kind == "json" else np.asarray(value))

@@ -396,7 +396,8 @@ class _QuadraticResponse:
     def to_dict(self):
         if self.min_J is None:
             return {"calls": self.calls}
-        return {"calls": self.calls, "solves": [{"min_J": self.min_J}] * self.calls}
+        return {"calls": self.calls,
+                "solves": [{"min_J": self.min_J[k % len(self.min_J)]} for k in range(self.calls)]}
 
 
 def _coarse(t):
@@ -455,6 +456,14 @@ def test_the_outer_iterations_damp_a_correction_too_steep_to_contract(uniform):
     rec = st.info["large_strain"]
     assert rec["converged"] and min(rec["relaxation"]) < 1
     assert _l2(st, t) < 1.1 * _l2(clean, t)
+    # a fixed point, not a stall of the damped steps: one plain step from the final maps
+    # moves them by a tenth of the tolerance (measured 0.0016 sd; 0.015 when the loop reads
+    # the damped change as the distance to the fixed point and stops a step early)
+    d_end = model(xc, yc, st.shear_x_Pa, st.shear_y_Pa, None)
+    again = _invert(t, ux + d[0] - d_end[0], uy + d[1] - d_end[1], sig, margin_m=100e-6)
+    moved = np.hypot(again.shear_x_Pa - st.shear_x_Pa, again.shear_y_Pa - st.shear_y_Pa)
+    sd = np.hypot(st.shear_x_sd_Pa, st.shear_y_sd_Pa)
+    assert np.sqrt(np.mean((moved / sd)[st.contact_mask] ** 2)) < 0.1 * rec["tolerance_in_sd"]
 
 
 def test_a_squeezed_finite_strain_block_is_a_warning(uniform):
@@ -463,13 +472,13 @@ def test_a_squeezed_finite_strain_block_is_a_warning(uniform):
     t = _coarse(uniform)
     ux, uy, sig = _noisy(t, 1e-6)
     clean = _invert(t, ux, uy, sig, margin_m=100e-6)
-    for j, said in ((0.2, True), (0.7, False)):
+    for j, said in (([0.4, 0.2, 0.7], True), ([0.7], False)):
         model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, min_J=j)
         st = _invert(t, ux, uy, sig, margin_m=100e-6, large_strain=model)
         hit = [w for w in st.info["warnings"] if "volume ratio J fell to" in w]
         assert bool(hit) is said
-        if said:
-            assert "0.2 in outer step 1" in hit[0]
+        if said:  # the smallest J met, and its step
+            assert model.calls >= 2 and "0.2 in outer step 2" in hit[0]
 
 
 def test_large_strain_inverts_a_neo_hookean_field_from_a_finer_mesh():

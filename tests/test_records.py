@@ -90,6 +90,9 @@ def test_the_result_types_lose_nothing_on_a_round_trip(tmp_path):
     st = replace(st, surface_stretch=rng.normal(1.0, 0.05, grid))
     st.save(tmp_path / "s.npz")
     _equal(st, StressMap.load(tmp_path / "s.npz"))
+    with pytest.raises(ValueError, match="pressure_Pa is None: a required column"):
+        replace(st, pressure_Pa=None).save(tmp_path / "s2.npz")
+    assert not (tmp_path / "s2.npz").exists()
     for yy, shape in ((y, grid), (np.zeros(0), (6,))):  # a window and a profile
         maps = ContactMaps(x, yy, rng.random(shape), rng.random(shape), rng.random(shape),
                            rng.random(shape) > 0.5)

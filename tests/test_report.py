@@ -112,3 +112,19 @@ def test_report_command(report, tmp_path, capsys):
     assert "run folder not found" in capsys.readouterr().err
     assert main(["report", str(tmp_path)]) == 2
     assert "no run.json" in capsys.readouterr().err
+
+
+def test_the_stretch_figure_draws_the_fitted_law():
+    """The line of τ against J_s is the fit's: τ1 at J_s = 1, slope β (MPa)."""
+    x = (np.arange(40) - 19.5) * 40e-6
+    X, Y = np.meshgrid(x, x)
+    inside = np.hypot(X, Y) < 0.6e-3
+    js = 1 + 0.1 * X / 0.6e-3
+    law = {"tau1_Pa": 0.4e6, "tau1_sd_Pa": 1e3, "slope_Pa": 0.3e6, "slope_sd_Pa": 2e4,
+           "region_radius_m": 0.5e-3}
+    fig = F.stretch_law(x, x, js, -(0.4e6 + 0.3e6 * (js - 1)), inside, law)
+    ax = next(a for a in fig.axes if a.get_xlabel() == "local area stretch J_s")
+    jj, tau = ax.lines[1].get_xydata().T
+    np.testing.assert_allclose(tau, 0.4 + 0.3 * (jj - 1), rtol=1e-12)
+    dots = ax.lines[0].get_xydata()
+    np.testing.assert_allclose(dots[:, 1], 0.4 + 0.3 * (dots[:, 0] - 1), rtol=1e-12)

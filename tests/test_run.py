@@ -484,3 +484,4 @@ def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path):
     assert not any("large_strain" in w for w in inv["warnings"])
     md = (tmp_path / "r" / "report" / "report.md").read_text()
     assert "finite strain (large_strain)" in md and f"{ls['dofs']} unknowns" in md
+    assert ("under-relaxed" in md) == (min(ls["relaxation"]) < 1)

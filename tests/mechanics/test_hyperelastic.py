@@ -286,11 +286,12 @@ def test_the_solve_s_shortcuts_leave_its_answer_unchanged(monkeypatch):
     assert stale.solver.preconditioner_rebuilds > 0
     np.testing.assert_allclose(stale._state[0], u1, rtol=0, atol=1e-7 * scale)
     # a guess that fails drops the kept preconditioner: the steps from rest build their own
-    before = amg.solver.preconditioner_resets
+    before, kept = amg.solver.preconditioner_resets, amg.solver._preconditioner
     fold = np.zeros_like(u1)
     fold[:amg.basis_u.N] = np.random.default_rng(1).normal(0, 0.5e-3, amg.basis_u.N)
     u, rep = amg.solver.solve(amg.load_vector(**loads(0.3)), steps=4, x0=fold)
     assert rep.guess_abandoned and amg.solver.preconditioner_resets == before + 1
+    assert kept is not None and amg.solver._preconditioner is not kept
     np.testing.assert_allclose(u, u1, rtol=0, atol=1e-7 * scale)
     # a guess that folds the block (J < 0): from rest instead
     bad = np.zeros_like(u1)
@@ -354,8 +355,12 @@ def test_the_edge_refinement_halves_the_cells_about_the_contact_s_edge():
 
     h0 = np.sqrt(3) * 0.7e-3  # the fine cell's diagonal
     assert longest_edges(base, 1.35e-3, 1.55e-3).max() == pytest.approx(h0)
+    import logging
+
+    level = logging.getLogger("skfem.mesh.mesh").level
     for n in (1, 2):
         m = refine_at_edge(base, z[-1], 1.45e-3, 0.7e-3, n)
+        assert logging.getLogger("skfem.mesh.mesh").level == level  # skfem's log restored
         assert volume(m) == pytest.approx(8e-3 * 4e-3 * 2.1e-3, rel=1e-12)
         assert longest_edges(m, 1.35e-3, 1.55e-3).max() == pytest.approx(h0 / 2**n, rel=0.01)
         assert longest_edges(m, 0.0, 0.5e-3).min() > 0.4 * h0  # the closure's reach

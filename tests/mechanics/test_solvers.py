@@ -50,3 +50,15 @@ def test_rigid_body_modes_are_null_for_the_unconstrained_stiffness():
         from pipeline.mechanics.solvers import saddle_solver
 
         saddle_solver(K, bu.N, shear_modulus_Pa=1.0, method="cg")
+
+
+def test_a_singular_system_is_a_linear_solve_error_not_a_crash():
+    """SuperLU's singular factor is the solver's own error, which Newton takes as a failed
+    step (a tangent past a stability limit), not a bare RuntimeError out of the solve."""
+    from scipy.sparse import csc_matrix
+
+    from pipeline.mechanics.solvers import LinearSolveError, saddle_solver
+
+    K = csc_matrix(np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 2.0]]))
+    with pytest.raises(LinearSolveError, match="singular"):
+        saddle_solver(K, 2, shear_modulus_Pa=1.0, method="direct")
