@@ -256,6 +256,24 @@ def test_large_strain_adds_a_small_mirror_symmetric_correction_and_records_its_m
                                atol=1e-12)
 
 
+def test_a_squeezed_synthesis_block_is_a_warning_in_synth_json(tmp_path, monkeypatch):
+    """A synthesis whose incompressible block reached a J below the trusted floor says so in
+    synth.json's warnings (the report and the run print them); above it, nothing."""
+    import json
+
+    from pipeline.mechanics import hyperelastic
+    from pipeline.synth import synthesize
+
+    scene = _large_strain_scene()
+    synthesize(scene, tmp_path / "a")
+    rec = json.loads((tmp_path / "a" / "synth.json").read_text())
+    assert "warnings" not in rec and 0.5 < rec["large_strain"]["min_J"] < 0.999
+    monkeypatch.setattr(hyperelastic, "MIN_J_TRUSTED", 0.999)
+    synthesize(scene, tmp_path / "b")
+    w = json.loads((tmp_path / "b" / "synth.json").read_text())["warnings"]
+    assert len(w) == 1 and "volume ratio J fell to" in w[0] and "in the synthesis" in w[0]
+
+
 def test_large_strain_that_cannot_converge_is_a_scene_error_naming_the_load(monkeypatch):
     """A Newton solve that cannot reach the full load stops the synthesis with the scene, the
     fraction reached and the loads (exit 2), before anything is written."""

@@ -22,7 +22,7 @@ from pipeline.inversion.operators import ShearOperator, contact_support, tractio
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
 from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import _data_mask, invert_shear
-from pipeline.mechanics.hyperelastic import ConvergenceError
+from pipeline.mechanics.hyperelastic import MIN_J_TRUSTED, ConvergenceError, squeezed_warning
 from pipeline.records import column, load_record, save_record
 
 # χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
@@ -32,11 +32,6 @@ CHI2_FAR = 3.0
 #: The smallest under-relaxation of the finite-strain correction in the outer iterations
 #: (:func:`invert_displacement`): 1/8 damps an oscillation 8 times as steep as a contraction.
 MIN_RELAXATION = 0.125
-
-#: The smallest volume ratio J at the finite-strain block's quadrature points that still
-#: reads as the incompressible rubber (the mixed elements hold J = 1 only on average): the
-#: seed's contact gives 0.70–0.77; its gradient shear, oscillating, 0.16–0.34.
-MIN_J_TRUSTED = 0.5
 
 
 @dataclass(frozen=True)
@@ -270,11 +265,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         if c.get("min_J") is not None and c["min_J"] < MIN_J_TRUSTED]
             if squeezed and poisson_ratio >= 0.49:
                 k, j = min(squeezed, key=lambda kj: kj[1])
-                warnings.append(
-                    f"large_strain: the block's volume ratio J fell to {j:.2g} in outer step "
-                    f"{k} (an incompressible rubber keeps J = 1): strains at the contact's edge "
-                    "beyond what its mesh resolves; Δ near the edge is the mesh's, not the "
-                    "rubber's (a shear near the modulus that steps to zero there)")
+                warnings.append(squeezed_warning(j, f" in outer step {k}"))
             if failure is None and not done:
                 moved_by = f"{changes[-1]:.3g}" if changes else "an unmeasured amount"
                 warnings.append(

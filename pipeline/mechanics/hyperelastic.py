@@ -49,6 +49,22 @@ Load = Callable[[NDArray, NDArray], NDArray]  # (X, Y) reference position ↦ tr
 #: 2026-12-22, one build and one correction; 109 kB at 8.3k before).
 BYTES_PER_TET = 125e3
 
+#: The smallest volume ratio J at the block's quadrature points that still reads as the
+#: incompressible rubber (the mixed elements hold J = 1 only on average): the seed's contact
+#: gives 0.70–0.77; its gradient shear 0.16 on the synthesis's finest mesh and 0.16–0.34 in
+#: an oscillating inversion loop.
+MIN_J_TRUSTED = 0.5
+
+
+def squeezed_warning(min_J: float, where: str = "") -> str:
+    """What a solve whose incompressible block reached ``min_J`` < :data:`MIN_J_TRUSTED`
+    means for its correction (``where``: e.g. " in outer step 3")."""
+    return (f"large_strain: the block's volume ratio J fell to {min_J:.2g}{where} (an "
+            "incompressible rubber keeps J = 1): strains at the contact's edge beyond what "
+            "its mesh resolves; Δ near the edge is the mesh's, not the rubber's (a shear near "
+            "the modulus that steps to zero there)")
+
+
 #: MINRES iterations allowed with a preconditioner kept from an earlier tangent before it is
 #: built again (its own tangent's solve takes ~80 at the seed's contact).
 REUSED_MAXITER = 400
