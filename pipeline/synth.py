@@ -922,11 +922,12 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
         }
         if field.large_strain is not None:
             summary["large_strain"] = field.large_strain
-            from pipeline.mechanics.hyperelastic import MIN_J_TRUSTED, squeezed_warning
+            from pipeline.mechanics.hyperelastic import squeezed_warning
 
-            j = field.large_strain["min_J"]
-            if j < MIN_J_TRUSTED and scene.substrate.poisson_ratio >= 0.49:
-                summary["warnings"] = [squeezed_warning(j, " in the synthesis")]
+            squeezed = squeezed_warning(field.large_strain["min_J"],
+                                        scene.substrate.poisson_ratio, " in the synthesis")
+            if squeezed:
+                summary["warnings"] = [squeezed]
         with open(tmp.path("synth.json"), "w", encoding="utf-8") as f:
             f.write(dumps_json(summary))
         files["synth.json"] = sha256_file(tmp.path("synth.json"))

@@ -22,7 +22,7 @@ from pipeline.inversion.operators import ShearOperator, contact_support, tractio
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
 from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import _data_mask, invert_shear
-from pipeline.mechanics.hyperelastic import MIN_J_TRUSTED, ConvergenceError, squeezed_warning
+from pipeline.mechanics.hyperelastic import ConvergenceError, squeezed_warning
 from pipeline.records import column, load_record, save_record
 
 # χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
@@ -260,12 +260,14 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 warnings.append(
                     f"large_strain: the finite-strain solve failed after {len(changes)} outer "
                     f"steps ({failure}); the maps are those of the last correction found")
-            squeezed = [(k + 1, c["min_J"]) for k, c in
-                        enumerate(info["large_strain"].get("solves") or [])
-                        if c.get("min_J") is not None and c["min_J"] < MIN_J_TRUSTED]
-            if squeezed and poisson_ratio >= 0.49:
-                k, j = min(squeezed, key=lambda kj: kj[1])
-                warnings.append(squeezed_warning(j, f" in outer step {k}"))
+            js = [(c["min_J"], k + 1) for k, c in
+                  enumerate(info["large_strain"].get("solves") or [])
+                  if c.get("min_J") is not None]
+            if js:
+                j, k = min(js)
+                squeezed = squeezed_warning(j, poisson_ratio, f" in outer step {k}")
+                if squeezed:
+                    warnings.append(squeezed)
             if failure is None and not done:
                 moved_by = f"{changes[-1]:.3g}" if changes else "an unmeasured amount"
                 warnings.append(

@@ -56,9 +56,12 @@ BYTES_PER_TET = 125e3
 MIN_J_TRUSTED = 0.5
 
 
-def squeezed_warning(min_J: float, where: str = "") -> str:
-    """What a solve whose incompressible block reached ``min_J`` < :data:`MIN_J_TRUSTED`
-    means for its correction (``where``: e.g. " in outer step 3")."""
+def squeezed_warning(min_J: float, poisson_ratio: float, where: str = "") -> str | None:
+    """The warning for a solve whose incompressible block (ν ≥ 0.49) reached ``min_J`` below
+    :data:`MIN_J_TRUSTED` — what it means for its correction (``where``: e.g. " in outer
+    step 3") — or None where J says nothing amiss (a compressible rubber changes volume)."""
+    if min_J >= MIN_J_TRUSTED or poisson_ratio < 0.49:
+        return None
     return (f"large_strain: the block's volume ratio J fell to {min_J:.2g}{where} (an "
             "incompressible rubber keeps J = 1): strains at the contact's edge beyond what "
             "its mesh resolves; Δ near the edge is the mesh's, not the rubber's (a shear near "
