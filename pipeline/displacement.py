@@ -46,6 +46,25 @@ from pipeline.records import StageSummary, column, load_record, save_record
 
 
 @dataclass(frozen=True)
+class CellSamples:
+    """A gridded field stated at its samples' mean position in each cell (SI).
+
+    Attributes
+    ----------
+    offset_m
+        Position of each cell's value relative to the cell's centre, (2, ny, nx), m (NaN
+        where the cell is empty).
+    ux_m, uy_m, sigma_m
+        The displacement there and its standard error, 2-D [y, x], m.
+    """
+
+    offset_m: NDArray[np.float64]
+    ux_m: NDArray[np.float64]
+    uy_m: NDArray[np.float64]
+    sigma_m: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
 class DisplacementField:
     """Steady lateral surface displacement on a grid in the lens frame, SI.
 
@@ -66,6 +85,10 @@ class DisplacementField:
     calibration
         Per component, the scale factors applied to the a priori sample variances
         (localisation, gradient correction) after calibration on repeatedly seen cells.
+    sample_offset_m, ux_at_samples_m, uy_at_samples_m, sigma_at_samples_m
+        The same cells stated where their samples lie: the samples' mean position relative
+        to the centre, (2, ny, nx), m, and the displacement there with its standard error
+        (:func:`grid_field`); ``None`` in files written before them.
     """
 
     x_m: NDArray[np.float64] = column("m", "cell centres along x (sliding)", "x_m")
@@ -85,6 +108,18 @@ class DisplacementField:
     calibration: tuple[dict[str, float], ...] = column(
         "1", "per component, the scale factors applied to the a priori sample variances",
         kind="json", default=())
+    sample_offset_m: NDArray[np.float64] | None = column(
+        "m", "mean position of each cell's samples relative to its centre (x, y), where the "
+        "*_at_samples values hold; NaN where empty", "2,y_m,x_m", default=None)
+    ux_at_samples_m: NDArray[np.float64] | None = column(
+        "m", "u_x at the cell's samples' mean position, NaN where empty", "y_m,x_m",
+        default=None)
+    uy_at_samples_m: NDArray[np.float64] | None = column(
+        "m", "u_y at the cell's samples' mean position, NaN where empty", "y_m,x_m",
+        default=None)
+    sigma_at_samples_m: NDArray[np.float64] | None = column(
+        "m", "standard error of the *_at_samples values, per component, NaN where empty",
+        "y_m,x_m", default=None)
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -95,6 +130,15 @@ class DisplacementField:
     def coverage(self) -> float:
         """Fraction of cells with data."""
         return float(self.mask.mean())
+
+    def at_samples(self) -> CellSamples | None:
+        """The field stated where each cell's samples lie, or ``None`` if the file has not
+        got it."""
+        if self.sample_offset_m is None or self.ux_at_samples_m is None \
+                or self.uy_at_samples_m is None or self.sigma_at_samples_m is None:
+            return None
+        return CellSamples(offset_m=self.sample_offset_m, ux_m=self.ux_at_samples_m,
+                           uy_m=self.uy_at_samples_m, sigma_m=self.sigma_at_samples_m)
 
     def save(self, path, effects: list | None = None) -> None:
         """Write ``displacement.npz`` (deterministic, atomic; each column described in the
@@ -112,14 +156,28 @@ class DisplacementField:
         seen = d["count"] > 0
         if not seen.any():
             raise InputError(f"{path}: no cell holds data (count is 0 everywhere)")
-        for k in ("ux_m", "uy_m", "sigma_m"):
-            if not np.all(np.isfinite(d[k][seen])):
-                bad = int((~np.isfinite(d[k][seen])).sum())
+        at_samples = ("sample_offset_m", "ux_at_samples_m", "uy_at_samples_m",
+                      "sigma_at_samples_m")
+        given = [k for k in at_samples if k in d]
+        if given and len(given) < len(at_samples):
+            raise InputError(f"{path}: holds {', '.join(given)} but not "
+                             f"{', '.join(k for k in at_samples if k not in d)}: the field at "
+                             "the samples' positions comes whole or not at all")
+        for k in ("ux_m", "uy_m", "sigma_m", *given):
+            v = d[k][:, seen] if k == "sample_offset_m" else d[k][seen]
+            if not np.all(np.isfinite(v)):
+                bad = int((~np.isfinite(v)).sum())
                 raise InputError(f"{path}: {k} is not finite in {bad} cells that hold data")
-        if np.any(d["sigma_m"][seen] <= 0):
-            raise InputError(f"{path}: sigma_m is zero or negative in "
-                             f"{int((d['sigma_m'][seen] <= 0).sum())} cells that hold data; a "
-                             "measured displacement has a positive standard error")
+        for k in ("sigma_m", "sigma_at_samples_m")[:1 + bool(given)]:
+            if np.any(d[k][seen] <= 0):
+                raise InputError(f"{path}: {k} is zero or negative in "
+                                 f"{int((d[k][seen] <= 0).sum())} cells that hold data; a "
+                                 "measured displacement has a positive standard error")
+        if given:
+            half = 0.5 * np.array([d["x_m"][1] - d["x_m"][0], d["y_m"][1] - d["y_m"][0]])
+            if np.any(np.abs(d["sample_offset_m"][:, seen]) > half[:, None] * (1 + 1e-9)):
+                raise InputError(f"{path}: sample_offset_m puts samples outside their cells "
+                                 "(more than half a cell from the centre)")
         cal = d.get("calibration", [])
         if not isinstance(cal, list) or not all(
                 isinstance(c, dict) and all(isinstance(v, int | float) for v in c.values())
@@ -266,7 +324,8 @@ def _cell_index(x: NDArray, y: NDArray, xc: NDArray, yc: NDArray) -> tuple[NDArr
     return ix, iy, inside
 
 
-def local_planes(X: NDArray, V: NDArray, nb: NDArray, w: NDArray) -> tuple[NDArray, NDArray]:
+def local_planes(X: NDArray, V: NDArray, nb: NDArray, w: NDArray,
+                 robust_floor: NDArray | None = None) -> tuple[NDArray, NDArray]:
     """Weighted least-squares planes v ≈ c0 + c1 Δx + c2 Δy through each point's neighbours.
 
     Parameters
@@ -279,6 +338,11 @@ def local_planes(X: NDArray, V: NDArray, nb: NDArray, w: NDArray) -> tuple[NDArr
         Neighbour indices (n, k).
     w
         Neighbour weights (n, k) (0 excludes a neighbour).
+    robust_floor
+        If given, (n,) m: the planes are refitted with Tukey's biweight (c = 4.685 robust
+        sds of the neighbours' residuals, the sd at least this floor), three times, so that
+        a few grossly wrong neighbours (a misread marker) do not tilt the plane — and, through
+        it, hide themselves by inflating every neighbour's residual.
 
     Returns
     -------
@@ -289,16 +353,33 @@ def local_planes(X: NDArray, V: NDArray, nb: NDArray, w: NDArray) -> tuple[NDArr
     dx = X[nb, 0] - X[:, None, 0]
     dy = X[nb, 1] - X[:, None, 1]
     v = V[nb]
-    S = lambda a: (w * a).sum(1)  # noqa: E731
-    A = np.stack([np.stack([S(1.0), S(dx), S(dy)], -1),
-                  np.stack([S(dx), S(dx * dx), S(dx * dy)], -1),
-                  np.stack([S(dy), S(dx * dy), S(dy * dy)], -1)], -2)
-    b = np.stack([S(v), S(v * dx), S(v * dy)], -1)
-    scale = np.maximum(A[:, 1, 1] * A[:, 2, 2], 1e-300)
-    ok = ((w > 0).sum(1) >= 4) & (np.abs(np.linalg.det(A)) > 1e-9 * scale * A[:, 0, 0])
-    c = np.full((len(X), 3), np.nan)
-    if ok.any():
-        c[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+
+    def fit(w: NDArray) -> NDArray:
+        S = lambda a: (w * a).sum(1)  # noqa: E731
+        A = np.stack([np.stack([S(1.0), S(dx), S(dy)], -1),
+                      np.stack([S(dx), S(dx * dx), S(dx * dy)], -1),
+                      np.stack([S(dy), S(dx * dy), S(dy * dy)], -1)], -2)
+        b = np.stack([S(v), S(v * dx), S(v * dy)], -1)
+        scale = np.maximum(A[:, 1, 1] * A[:, 2, 2], 1e-300)
+        ok = ((w > 0).sum(1) >= 4) & (np.abs(np.linalg.det(A)) > 1e-9 * scale * A[:, 0, 0])
+        c = np.full((len(X), 3), np.nan)
+        if ok.any():
+            c[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+        return c
+
+    c = fit(w)
+    if robust_floor is not None:
+        w0 = w
+        for _ in range(3):
+            e = np.abs(v - (c[:, :1] + c[:, 1:2] * dx + c[:, 2:] * dy))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # no plane: all-NaN rows
+                mad = np.nanmedian(np.where(w0 > 0, e, np.nan), axis=1)
+            sd = np.fmax(1.4826 * np.nan_to_num(mad, nan=np.inf), robust_floor)
+            u = e / (4.685 * sd[:, None])
+            w = np.where(np.isfinite(u) & (u < 1), w0 * (1 - u**2) ** 2, 0.0)
+            c_new = fit(w)
+            c = np.where(np.isfinite(c_new[:, :1]), c_new, c)  # a plane lost: keep the last
     return c[:, 0], c[:, 1:]
 
 
@@ -555,8 +636,8 @@ def local_quadrics(X: NDArray, V: NDArray, nb: NDArray, w: NDArray) -> NDArray:
 
 
 def neighbour_residuals(s: Samples, offsets: NDArray, neighbours: int = 16,
-                        two_sided: bool = True,
-                        quadric: bool = True) -> tuple[NDArray, NDArray]:
+                        two_sided: bool = True, quadric: bool = True,
+                        robust: bool = False) -> tuple[NDArray, NDArray]:
     """Each sample's departure from the field of the *other* markers around it, m.
 
     The local quadric (:func:`local_quadrics`; a plane, :func:`local_planes`, unless
@@ -565,7 +646,8 @@ def neighbour_residuals(s: Samples, offsets: NDArray, neighbours: int = 16,
     field, ~0.2 µm over the neighbourhood) and the marker's own errors do not.  Returns the
     residuals (n, 2) (NaN where no surface could be fitted, or, if ``two_sided``, where the
     other markers lie on one side of the sample only) and the neighbour indices (n, k), the
-    sample itself first.
+    sample itself first.  ``robust`` (planes only): the planes down-weight grossly wrong
+    neighbours (:func:`local_planes`' ``robust_floor``, the samples' σ).
     """
     X = np.column_stack([s.x_m, s.y_m])
     V = np.column_stack([s.ux_m, s.uy_m]) - offsets[s.frame]
@@ -573,8 +655,9 @@ def neighbour_residuals(s: Samples, offsets: NDArray, neighbours: int = 16,
     _, nb = cKDTree(X).query(X, k=min(neighbours + 1, len(X)))
     other = key[nb] != key[:, None]
     w = other.astype(float)
+    floor = s.sigma_m if robust else None
     r = np.column_stack([V[:, c] - (local_quadrics(X, V[:, c], nb, w) if quadric
-                                    else local_planes(X, V[:, c], nb, w)[0])
+                                    else local_planes(X, V[:, c], nb, w, floor)[0])
                          for c in range(2)])
     # interpolated, not extrapolated: other markers on both sides across the sliding
     # direction (a track at the field's border is not tested)
@@ -658,7 +741,10 @@ def screen_outliers(s: Samples, offsets: NDArray,
     # a spike is judged against its neighbours' own residuals, so a border sample's
     # extrapolated plane is fair: its neighbours are extrapolated alike (a plane: a
     # quadric's extrapolation would swing)
-    r, nb = neighbour_residuals(s, offsets, two_sided=False, quadric=False)
+    # robust planes: two misread samples of one marker next to each other (a dot merged
+    # with a reflection, 50–80 µm off) once tilted every plane around them, inflated their
+    # neighbours' residuals to 15–30 µm and passed at z ≈ 4 (lab_rough_gradient's border)
+    r, nb = neighbour_residuals(s, offsets, two_sided=False, quadric=False, robust=True)
     rn = r[nb[:, 1:]]
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN neighbourhoods: not tested
@@ -713,15 +799,27 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
 
     Within a 20 µm cell the field can change by several µm near the contact (strains ~0.4),
     and the samples need not be spread evenly over the cell (a lattice commensurate with the
-    grid puts them all near one edge), so each sample is first moved to its cell centre with
-    the local gradient: ∂/∂x along the marker's own track (the block slides along x, so the
-    same marker one frame earlier and later samples the field a step away on either side),
-    ∂/∂y from a smoothed field (normalised Gaussian convolution of the cell means,
-    ``smooth_cells`` wide, which copes with sparse cells).  Each corrected sample carries an a
-    priori variance — its localisation error plus the correction's own error (how much a twice
-    wider smoothing changes the y part) — scaled by factors calibrated on the cells seen more
-    than once (:func:`_calibrate`).  The standard error of a cell is that variance over √n, or the
+    grid puts them all near one edge), so each sample is moved with the local gradient:
+    ∂/∂x along the marker's own track (the block slides along x, so the same marker one
+    frame earlier and later samples the field a step away on either side), ∂/∂y across
+    neighbouring tracks (:func:`_cross_track_gradient`; where there are too few, from a
+    smoothed field: normalised Gaussian convolution of the cell means, ``smooth_cells``
+    wide).  Each corrected sample carries an a priori variance — its localisation error plus
+    the correction's own error — scaled by a factor calibrated on the cells seen more than
+    once (:func:`_calibrate`).  The standard error of a cell is that variance over √n, or the
     corrected samples' own scatter over √n when the cell has three or more and it is larger.
+
+    Each cell is stated twice: at its centre (``ux_m``, ``uy_m``, ``sigma_m``: every sample
+    moved there) and where its samples lie (``ux_at_samples_m``, ``uy_at_samples_m``,
+    ``sigma_at_samples_m`` at the centre + ``sample_offset_m``, their mean position: each
+    sample moved only within the cell's spread, a cell seen once not at all).  Within
+    ~40 µm of the contact's edge the field bends on a scale finer than the samples' spacing
+    (the strain's logarithmic singularity at a step of shear), a gradient read off
+    neighbours 20–100 µm away is wrong there by 20–30 %, and the move to the centre by up to
+    10 µm errs by ~1 µm, of one sign around the edge — 2–3× the cell's σ, and the contact
+    radius fitted to such a field 2 µm short at 5 of its sds.  The inversion evaluates its
+    model where the samples are (:class:`~pipeline.inversion.operators.ShearOperator`'s
+    ``offsets_m``), with its own, exact gradient.
     """
     n_frames = int(s.frame.max()) + 1 if s.frame.size else 0
     if offsets is None:
@@ -739,7 +837,10 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
 
     n = cellsum(np.ones(flat.size))
     empty = n == 0
-    out, se, calibration = [], [], []
+    # the mean position of each cell's samples relative to its centre (x, y), m
+    delta = np.stack([cellsum(off[:, k]) / np.where(empty, 1, n) for k in range(2)])
+    delta[:, empty] = np.nan
+    out, se, out_s, se_s, calibration = [], [], [], [], []
     d = xc[1] - xc[0]
 
     X_in = np.column_stack([s.x_m, s.y_m])[inside]
@@ -772,27 +873,37 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
             gy_err = np.where(no_gy, np.abs(gy_s - smooth_gradient_y(v, 2 * smooth_cells)),
                               gy_err)
             gy1 = np.where(no_gy, gy_s, gy1)
-        corr = v - gx * off[:, 0] - gy1 * off[:, 1]
+        # the cell's value at its centre (each sample moved by its offset) and where its
+        # samples lie (their mean position δ: each sample moved only within the cell's
+        # spread, none for a cell seen once); the inversion models the second, with the
+        # model's own, exact gradient, the other consumers read the first
         loc2 = sig**2
-        cor2 = ((gy_err * off[:, 1]) ** 2 + (bend * off[:, 0]) ** 2
-                + np.where(no_track, (gx * off[:, 0]) ** 2, 0.0))
-        mean = cellsum(corr) / np.where(empty, 1, n)
-        var = (cellsum(corr**2) - n * mean**2) / np.where(n > 1, n - 1, 1)
-        var = np.clip(var, 0, None)
-        a, b = _calibrate(var, cellsum(loc2) / np.where(empty, 1, n),
-                          cellsum(cor2) / np.where(empty, 1, n), n)
-        sig2 = a * loc2 + b * cor2
-        calibration.append({"localisation_scale": a, "correction_scale": b})
-        loc = cellsum(sig2) / np.where(empty, 1, n)
-        filled = n >= 3
-        v = np.where(filled, np.maximum(var, loc), loc) / np.where(empty, 1, n)
-        mean[empty] = np.nan
-        v[empty] = np.nan
-        out.append(mean)
-        se.append(np.sqrt(v))
+        moves = ((off[:, 0], off[:, 1], out, se),
+                 (off[:, 0] - delta[0].ravel()[flat], off[:, 1] - delta[1].ravel()[flat],
+                  out_s, se_s))
+        for k, (mx, my, means, ses) in enumerate(moves):
+            corr = v - gx * mx - gy1 * my
+            cor2 = ((gy_err * my) ** 2 + (bend * mx) ** 2
+                    + np.where(no_track, (gx * mx) ** 2, 0.0))
+            mean = cellsum(corr) / np.where(empty, 1, n)
+            var = (cellsum(corr**2) - n * mean**2) / np.where(n > 1, n - 1, 1)
+            var = np.clip(var, 0, None)
+            if k == 0:  # one calibration, the centred field's (the same samples' errors)
+                a, b = _calibrate(var, cellsum(loc2) / np.where(empty, 1, n),
+                                  cellsum(cor2) / np.where(empty, 1, n), n)
+                calibration.append({"localisation_scale": a, "correction_scale": b})
+            loc = cellsum(a * loc2 + b * cor2) / np.where(empty, 1, n)
+            se2 = np.where(n >= 3, np.maximum(var, loc), loc) / np.where(empty, 1, n)
+            mean[empty] = np.nan
+            se2[empty] = np.nan
+            means.append(mean)
+            ses.append(np.sqrt(se2))
     sigma = np.fmax(se[0], se[1])
     return DisplacementField(x_m=xc, y_m=yc, ux_m=out[0], uy_m=out[1], sigma_m=sigma,
                              count=n.astype(np.int64), frame_offsets_m=offsets,
+                             sample_offset_m=delta, ux_at_samples_m=out_s[0],
+                             uy_at_samples_m=out_s[1],
+                             sigma_at_samples_m=np.fmax(se_s[0], se_s[1]),
                              steady=np.ones(n_frames, bool) if steady is None else steady,
                              calibration=tuple(calibration))
 

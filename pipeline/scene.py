@@ -286,6 +286,13 @@ class InversionSettings:
         "gradient and a term proportional to the lens's pressure (both hypotheses of the "
         "friction law, favouring neither), 'linear', the mean and gradient, or 'none', a "
         "zero-mean prior", one_of("pressure", "linear", "none"), default="pressure")
+    data_positions: str = spec(
+        "where the Krylov path fits each displacement cell: 'samples', at its samples' mean "
+        "position, the model moved there by its own exact gradient (a sharp shear edge's "
+        "cells are then right: the contact radius within its sd), or 'centres', every "
+        "sample moved to its cell's centre with the field's gradient read off neighbours "
+        "(wrong by ~1 µm of one sign within ~40 µm of a sharp edge; the maps of earlier "
+        "versions)", one_of("centres", "samples"), default="samples")
 
 
 @dataclass(frozen=True)

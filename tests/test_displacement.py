@@ -121,9 +121,55 @@ def test_field_save_load_and_bad_file(tmp_path):
     assert back.calibration == res.field.calibration and len(back.calibration) == 2
     for k in ("x_m", "y_m", "ux_m", "uy_m", "sigma_m", "frame_offsets_m", "steady"):
         np.testing.assert_array_equal(getattr(back, k), getattr(res.field, k), err_msg=k)
+    for k in ("sample_offset_m", "ux_at_samples_m", "uy_at_samples_m", "sigma_at_samples_m"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(res.field, k), err_msg=k)
+    assert back.at_samples() is not None
     save_npz(tmp_path / "bad.npz", {"x_m": np.zeros(3)})
     with pytest.raises(InputError, match="missing array"):
         DisplacementField.load(tmp_path / "bad.npz")
+    # the field at the samples comes whole, with its samples inside their cells
+    import dataclasses
+
+    from pipeline.records import save_record
+
+    save_record(dataclasses.replace(res.field, sigma_at_samples_m=None), tmp_path / "part.npz")
+    with pytest.raises(InputError, match="whole or not at all"):
+        DisplacementField.load(tmp_path / "part.npz")
+    off = res.field.sample_offset_m.copy()
+    off[0][res.field.mask] *= 3
+    res.field.__class__.save(dataclasses.replace(res.field, sample_offset_m=off),
+                             tmp_path / "far.npz")
+    with pytest.raises(InputError, match="outside their cells"):
+        DisplacementField.load(tmp_path / "far.npz")
+    # a file written before the columns existed reads without them: the centres
+    old = dataclasses.replace(res.field, sample_offset_m=None, ux_at_samples_m=None,
+                              uy_at_samples_m=None, sigma_at_samples_m=None)
+    old.save(tmp_path / "old.npz")
+    assert DisplacementField.load(tmp_path / "old.npz").at_samples() is None
+
+
+def test_a_cell_seen_once_is_stated_at_its_sample():
+    """The field where the samples are: a cell seen once holds its sample, unmoved, at the
+    sample's own offset from the centre; a cell seen more often holds the samples' mean
+    position, within the cell, and its value there."""
+    res, _ = _field("smooth_uniform")
+    f, s = res.field, res.samples
+    used = res.used
+    from pipeline.displacement import _cell_index
+
+    ix, iy, inside = _cell_index(s.x_m[used], s.y_m[used], f.x_m, f.y_m)
+    ix, iy = ix[inside], iy[inside]
+    one = f.count[iy, ix] == 1
+    assert one.sum() > 1000
+    ux = (s.ux_m[used] - f.frame_offsets_m[s.frame[used], 0])[inside]
+    np.testing.assert_allclose(f.ux_at_samples_m[iy[one], ix[one]], ux[one], rtol=0,
+                               atol=1e-15)
+    np.testing.assert_allclose(f.sample_offset_m[0][iy[one], ix[one]],
+                               s.x_m[used][inside][one] - f.x_m[ix[one]], rtol=0, atol=1e-15)
+    cell = f.x_m[1] - f.x_m[0]
+    assert np.all(np.abs(f.sample_offset_m[:, f.mask]) <= 0.5 * cell)
+    assert np.isnan(f.sample_offset_m[:, ~f.mask]).all()
+    assert (f.count > 1).sum() > 10  # the other kind is there too
 
 
 def _track_samples(scale_first: float, seed: int = 0, n_frames: int = 10):

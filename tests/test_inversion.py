@@ -18,6 +18,7 @@ from pipeline.inversion import (
     traction_grid,
 )
 from pipeline.io import load_npz
+from pipeline.mechanics.greens import cell_kernel
 from tests.conftest import SAMPLES
 
 LENS = {"lens_radius_m": 9.4e-3, "normal_force_N": 1.4, "youngs_modulus_Pa": 2.4e6,
@@ -86,6 +87,45 @@ def test_operator_is_the_cell_kernel_and_its_adjoint_is_exact():
     r, s = 7, 30
     direct = sum(K[0, c, r - j + 47, s - i + 47] @ fine[c][j, i] for c in range(2))
     assert op.apply(t)[0, r, s] == pytest.approx(direct, rel=1e-10)
+
+
+def test_the_operator_states_the_field_where_the_samples_are():
+    """Data stated off the cell centres (``offsets_m``, up to half a cell): the operator adds
+    the kernel's exact gradient times the offset, its adjoint stays exact, and against the
+    cell kernel summed at the offset points it is right to a few 1e-3 of the field where the
+    centres' values are 4 % off (measured at most 3.9e-3 and 4.3e-2 of the peak on a
+    Gaussian shear of 0.15 mm width)."""
+    x = (np.arange(40) - 19.5) * 20e-6
+    xc, yc = traction_grid(x, x, 2)
+    sup = contact_support(xc, yc, 0.3e-3, 0.0)
+    rng = np.random.default_rng(1)
+    off = rng.uniform(-10e-6, 10e-6, (2, 40, 40))
+    op = ShearOperator(x, x, sup, 2, 2.4e6, 0.45, None, offsets_m=off)
+    centred = ShearOperator(x, x, sup, 2, 2.4e6, 0.45, None)
+    t, u = rng.normal(size=(2, op.n)), rng.normal(size=(2, 40, 40))
+    assert np.sum(op.apply(t) * u) == pytest.approx(np.sum(t * op.adjoint(u)), rel=1e-12)
+    p = rng.normal(size=op.n)
+    # the coupling (ν < 0.5) is stated there too
+    assert not np.allclose(op.from_pressure(p), centred.from_pressure(p), rtol=1e-3, atol=0)
+    np.testing.assert_array_equal(op.apply(t, centres=True), centred.apply(t))
+    X, Y = np.meshgrid(xc, yc)
+    tx = 1e5 * np.exp(-(X**2 + Y**2) / (0.15e-3) ** 2)[sup]
+    U, U0 = op.apply(np.stack([tx, 0 * tx])), centred.apply(np.stack([tx, 0 * tx]))
+    # the direct sum: each traction cell is 2 × 2 kernel cells
+    half = 10e-6
+    src = np.concatenate([np.column_stack([X[sup] + a, Y[sup] + b])
+                          for a in (-half, half) for b in (-half, half)])
+    Xd, Yd = np.meshgrid(x, x)
+    k = rng.choice(1600, 60, replace=False)
+    P = np.column_stack([Xd.ravel()[k] + off[0].ravel()[k], Yd.ravel()[k] + off[1].ravel()[k]])
+    K = cell_kernel(P[:, None, 0] - src[None, :, 0], P[:, None, 1] - src[None, :, 1], 20e-6,
+                    2.4e6, 0.45)
+    direct = K[0, 0] @ np.tile(tx, 4)
+    scale = np.abs(direct).max()
+    assert np.abs(U[0].ravel()[k] - direct).max() < 1e-2 * scale
+    assert np.abs(U0[0].ravel()[k] - direct).max() > 2e-2 * scale  # the offsets matter
+    with pytest.raises(ValueError, match="offsets_m has shape"):
+        ShearOperator(x, x, sup, 2, 2.4e6, 0.45, None, offsets_m=off[:, :-1])
 
 
 def test_krylov_tikhonov_matches_the_dense_solution_and_its_posterior():

@@ -82,6 +82,45 @@ def test_run_locates_a_lens_the_scene_puts_in_the_wrong_place(misplaced_smooth_r
     assert abs((w * Y).sum() / w.sum()) < 10e-6
 
 
+@pytest.mark.xdist_group("misplaced_smooth_run")
+def test_the_radius_is_within_its_sd_where_the_field_is_fitted_at_its_samples(
+        misplaced_smooth_run, tmp_path):
+    """The same images' field fitted where each cell's samples lie (``[inversion]
+    data_positions = "samples"``, the default): the contact radius within its sd of the
+    truth's.  Fitted
+    at the cell centres, the edge's cells err by ~1 µm of one sign (each sample moved up to
+    10 µm with a gradient read off neighbours 20–100 µm away, where the strain is
+    log-singular) and the radius reads 2.1 µm short at 5.7 of its sds (the correct scene:
+    −2.11 ± 0.37 µm, at the samples −0.43 ± 0.42 µm); the maps' sds against the truth, rms z
+    3.5 at the centres, 1.0 at the samples."""
+    import dataclasses
+
+    from pipeline.displacement import DisplacementField
+    from pipeline.inversion.stage import invert_scene
+    from tests.conftest import as_experiment
+
+    run = misplaced_smooth_run[0]
+    sc = as_experiment("smooth_uniform", tmp_path)
+    field = DisplacementField.load(run / "displacement" / "displacement.npz")
+    assert sc.inversion.data_positions == "samples"  # the default
+    # the centres: a file written before the samples' positions (the stage says so)
+    old = dataclasses.replace(field, sample_offset_m=None, ux_at_samples_m=None,
+                              uy_at_samples_m=None, sigma_at_samples_m=None)
+    errors = {}
+    for where, fld in (("samples", field), ("centres", old)):
+        st = invert_scene(sc, fld)
+        loc = st.info["contact_location"]
+        errors[where] = (st.info["contact_radius_m"] - 1.45565e-3, loc["radius_sd_m"])
+        assert st.info["data_positions"] == ("the mean position of each cell's samples"
+                                             if where == "samples" else "cell centres")
+        assert any("does not say where its samples lie" in w
+                   for w in st.info["warnings"]) == (where == "centres")
+    err, sd = errors["samples"]
+    assert abs(err) < 1.5e-6 and abs(err) < 3 * sd
+    err, sd = errors["centres"]
+    assert err < -1.2e-6 and abs(err) > 3 * sd  # what the samples' positions put right
+
+
 def test_a_field_that_does_not_show_the_edge_is_not_searched():
     """A field inside the contact, or one that cuts it on one side, cannot place the edge."""
     from pipeline.inversion.locate import edge_visible

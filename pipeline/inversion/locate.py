@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,6 +45,9 @@ from pipeline.errors import InputError
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import invert_shear
+
+if TYPE_CHECKING:
+    from pipeline.displacement import CellSamples
 
 
 @dataclass(frozen=True)
@@ -112,8 +116,8 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
                    *, radius_guess_m: float, youngs_modulus_Pa: float, poisson_ratio: float,
                    thickness_m: float | None = None, factor: int = 2, margin_m: float = 100e-6,
                    prior: str = "smooth", correlation_length_m: float | None = None,
-                   search: float = 1.3, sharp: float = 0.15, tol: float = 1e-3
-                   ) -> ContactLocation:
+                   search: float = 1.3, sharp: float = 0.15, tol: float = 1e-3,
+                   at_samples: CellSamples | None = None) -> ContactLocation:
     """Locate the contact's centre and radius from a lateral displacement field.
 
     Parameters
@@ -131,6 +135,9 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         Radius of the searched disc over the guess.
     sharp
         The largest edge width, as a fraction of the radius, that still determines it.
+    at_samples
+        The field stated where each cell's samples lie, fitted there (as
+        :func:`~pipeline.inversion.maps.invert_displacement` does); ``None``: the centres.
 
     Raises
     ------
@@ -143,12 +150,17 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     region = contact_support(xc, yc, search * radius_guess_m, 0.0)
     support = contact_support(xc, yc, search * radius_guess_m, margin_m)
     op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
-                       thickness_m)
+                       thickness_m,
+                       offsets_m=None if at_samples is None else at_samples.offset_m)
     # zero-mean: the searched disc straddles the edge, where a plane fitted over it means
     # nothing (the maps' trend lives on the located contact)
     pr = make_prior(prior, support, region, op.traction_cell_m, correlation_length_m,
                     trend="none")
-    sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr)
+    if at_samples is None:
+        sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr)
+    else:
+        sh = invert_shear(at_samples.ux_m, at_samples.uy_m, at_samples.sigma_m, op, tol=tol,
+                          prior=pr, centred=(ux_m, uy_m, sigma_m))
     X, Y = np.meshgrid(xc, yc)
     xs, ys = X[support], Y[support]
     tau = -sh.shear_x_Pa[support]

@@ -6,6 +6,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +25,9 @@ from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import _data_mask, invert_shear
 from pipeline.mechanics.hyperelastic import ConvergenceError, squeezed_warning
 from pipeline.records import column, load_record, save_record
+
+if TYPE_CHECKING:
+    from pipeline.displacement import CellSamples
 
 # χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
 # 1 when the σ are right; the fallbacks (σ scaled, maximum likelihood) say so themselves.
@@ -107,6 +111,15 @@ class StressMap:
         return cls(**d)
 
 
+def _moved(u: NDArray, offsets_m: NDArray | None, x_m: NDArray, y_m: NDArray) -> NDArray:
+    """A field on the cell centres, (2, ny, nx), carried to the cells' ``offsets_m`` by its
+    gradient (central differences on the grid); itself without offsets."""
+    if offsets_m is None or not np.any(u):
+        return u
+    gy, gx = np.gradient(u, y_m, x_m, axis=(1, 2))
+    return u + offsets_m[0] * gx + offsets_m[1] * gy
+
+
 def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
                         sigma_m: NDArray, *, lens_radius_m: float, normal_force_N: float,
                         youngs_modulus_Pa: float, poisson_ratio: float,
@@ -117,7 +130,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         max_iterations: int = 600, prior: str = "identity",
                         correlation_length_m: float | None = None,
                         trend: str = "pressure", large_strain=None,
-                        large_strain_tol: float = 0.1, max_outer: int = 8) -> StressMap:
+                        large_strain_tol: float = 0.1, max_outer: int = 8,
+                        at_samples: CellSamples | None = None) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -160,6 +174,12 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         :data:`MIN_RELAXATION`, each time a change grows).  The record is
         ``info["large_strain"]`` (``relaxation``: θ of each step; ``converged`` false, with
         the last change, when the loop ran out).
+    at_samples
+        The same field stated where each cell's samples lie
+        (:meth:`~pipeline.displacement.DisplacementField.at_samples`): the Krylov path fits
+        it there, its model moved by its own gradient (``info["data_positions"]``), which
+        near the contact's edge is exact where the field's own gradient is not; the draft
+        path reads the centres.
 
     Raises
     ------
@@ -193,12 +213,18 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
     if method == "krylov":
         t1 = time.perf_counter()
         op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
-                           thickness_m)
+                           thickness_m,
+                           offsets_m=None if at_samples is None else at_samples.offset_m)
         pr = make_prior(prior, support, contact, op.traction_cell_m, correlation_length_m,
                         trend, pres.pressure_Pa)
         info.update(pr.to_dict())
         info["operator_build_s"] = time.perf_counter() - t1
-        ux0, uy0 = ux_m, uy_m
+        info["data_positions"] = ("cell centres" if at_samples is None
+                                  else "the mean position of each cell's samples")
+        fields = [(ux_m, uy_m, sigma_m)]  # the data fitted, then (if not that) the centres
+        if at_samples is not None:
+            fields.insert(0, (at_samples.ux_m, at_samples.uy_m, at_samples.sigma_m))
+        (ux0, uy0, sigma_fit), centred0 = fields[0], fields[-1]
         delta = np.zeros((2, *np.shape(ux0)))  # the finite-strain part, from the last maps
         changes: list[float] = []
         last: tuple[NDArray, NDArray] | None = None  # the maps Δ was computed from
@@ -215,13 +241,18 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             # coupling is weak (∝ 1 − 2ν, or through the layer's base): on a 3 mm layer at
             # ν = 0.45 the second pass changes the shear by 1e-5 of its norm
             for _ in range(2 if coupled else 1):
-                ux_m, uy_m = ux0 - delta[0], uy0 - delta[1]
+                d_at = _moved(delta, op.offsets_m, x_m, y_m)
+                ux_m, uy_m = ux0 - d_at[0], uy0 - d_at[1]
+                centred = (centred0[0] - delta[0], centred0[1] - delta[1], centred0[2])
                 if coupled:
                     fp = op.from_pressure(pres.pressure_Pa[support])
                     ux_m, uy_m = ux_m - fp[0], uy_m - fp[1]
-                sh = invert_shear(ux_m, uy_m, sigma_m, op, friction_force_N,
+                    fc = op.from_pressure(pres.pressure_Pa[support], centres=True)
+                    centred = (centred[0] - fc[0], centred[1] - fc[1], centred[2])
+                sh = invert_shear(ux_m, uy_m, sigma_fit, op, friction_force_N,
                                   friction_force_sd_N, tol=tol,
-                                  max_iterations=max_iterations, prior=pr)
+                                  max_iterations=max_iterations, prior=pr,
+                                  centred=None if at_samples is None else centred)
                 if coupled:
                     uz = _uz_from_shear(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa,
                                         youngs_modulus_Pa, poisson_ratio, thickness_m)
@@ -319,9 +350,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                                     support_mask=support, noise_covariance=noise_cov)
         # the surface's area stretch from the fitted field (smooth and dense, unlike the
         # measured one), block-averaged onto the traction cells
-        model = op.apply(np.stack([tx[support], ty[support]]))
+        model = op.apply(np.stack([tx[support], ty[support]]), centres=True)
         if coupled:
-            model = model + op.from_pressure(pres.pressure_Pa[support])
+            model = model + op.from_pressure(pres.pressure_Pa[support], centres=True)
         model = model + delta
         nx = xc.size
         js = surface_stretch(x_m, y_m, model[0], model[1])
@@ -347,7 +378,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             warnings.append(f"the discrepancy principle cannot be met: the displacement σ "
                             f"looks {fs.noise_scale:.3g}× too small; λ and that noise scale "
                             "by maximum likelihood, the maps' sds scaled by it")
-        info.update({"lambda": fs.lam, "lambda_rule": fs.lam_rule,
+        info.update({"data_positions": "cell centres",
+                     "lambda": fs.lam, "lambda_rule": fs.lam_rule,
                      "noise_scale": fs.noise_scale, "iterations": 0,
                      "converged": True, "filled_fraction": fs.filled_fraction,
                      "force_correction_N": fs.force_correction_N.tolist(),

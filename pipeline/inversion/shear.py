@@ -216,7 +216,8 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
                  friction_force_N: tuple[float | None, float | None] | None = None,
                  friction_force_sd_N: float = 0.01, lam: float | None = None,
                  tol: float = 1e-3, max_iterations: int = 600,
-                 posterior: bool = True, prior: Prior | None = None) -> ShearInversion:
+                 posterior: bool = True, prior: Prior | None = None,
+                 centred: tuple[NDArray, NDArray, NDArray] | None = None) -> ShearInversion:
     """Tikhonov inversion of a (possibly sparse) displacement field into shear tractions.
 
     Minimises χ²(t, c) + λ‖z‖² over t = S z (S the ``prior``, :mod:`.priors`) and the rigid
@@ -247,6 +248,12 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     prior
         The tractions' prior (:func:`~pipeline.inversion.priors.make_prior`); ``None``: the
         identity (zeroth-order Tikhonov).
+    centred
+        (u_x, u_y, σ) of the same cells at their centres, m, when the data are stated where
+        their samples lie (``op.offsets_m``): the field's own noise level is read off their
+        second differences (:func:`~pipeline.inversion.noise.second_difference_scale`),
+        which the offsets' changes from cell to cell would otherwise dominate; ``None``: the
+        data are at the centres.
 
     Raises
     ------
@@ -359,7 +366,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         # the data are noisier than their σ says: read the level off the field's own second
         # differences and hold the discrepancy principle to it; keep the likelihood's λ only
         # where the field does not look noisier (then the model, not σ, misses the data)
-        rough = second_difference_scale(ux_m, uy_m, sigma_m)
+        rough = second_difference_scale(*(centred or (ux_m, uy_m, sigma_m)))
         if np.isfinite(rough) and rough > 1.0:
             res2, normal2, nu2, t2, estimator2 = solve(rough)
             if res2.rule == "discrepancy":

@@ -130,6 +130,9 @@ def invert_scene(scene, field, force_log=None,
     use_force = st.use_force_log and load.friction_force_N is not None
     cfg = PRESETS[scene.info.preset]
     thickness = sub.thickness_m if scene.has("finite_thickness") else None
+    at_samples = None
+    if st.data_positions == "samples" and cfg.inversion_method == "krylov":
+        at_samples = field.at_samples()
     location, center, c_src = None, (0.0, 0.0), "the field's origin (draft does not locate)"
     if st.contact_center_m is not None:
         center, c_src = tuple(st.contact_center_m), "[inversion] contact_center_m"
@@ -142,7 +145,7 @@ def invert_scene(scene, field, force_log=None,
                 youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
                 thickness_m=thickness, factor=cfg.traction_factor, margin_m=st.margin_m,
                 prior=st.prior, correlation_length_m=correlation_length(scene),
-                tol=cfg.inversion_tol)
+                tol=cfg.inversion_tol, at_samples=at_samples)
             center, c_src = location.center_m, "located from the shear map's edge"
             if location.radius_determined and st.contact_radius_m is None:
                 a, a_src = location.radius_m, (f"the shear map's edge (located; {a_src}: "
@@ -170,7 +173,7 @@ def invert_scene(scene, field, force_log=None,
         friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
         tol=cfg.inversion_tol, prior=st.prior,
         correlation_length_m=correlation_length(scene), trend=st.trend,
-        large_strain=large_strain)
+        large_strain=large_strain, at_samples=at_samples)
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,
@@ -196,6 +199,12 @@ def invert_scene(scene, field, force_log=None,
         info["warnings"] = [*info["warnings"], (
             "[inversion] correlation_length_m is ignored: it is the smooth prior's, and this "
             f"run uses {used}")]
+    if st.data_positions == "samples" and cfg.inversion_method == "krylov" \
+            and at_samples is None:
+        info["warnings"] = [*info["warnings"], (
+            f"{field_source} does not say where its samples lie (written before "
+            "sample_offset_m): the field is fitted at the cell centres, whose values are "
+            "~1 µm off within ~40 µm of a sharp shear edge — run the displacement stage again")]
     if load.friction_force_N is not None:
         _check_force_balance(info, load, field_source)
     return StressMap(**{**{k: getattr(out, k) for k in columns(StressMap)},
