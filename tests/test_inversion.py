@@ -169,6 +169,33 @@ def test_recovers_uniform_shear_and_the_friction_force(uniform, noise, l2_bound,
     assert 0.85 < np.mean(err < 2 * st.shear_x_sd_Pa[inside]) <= 1.0
 
 
+def test_data_at_the_samples_read_the_noise_level_off_the_centres(uniform):
+    """The field stated where its samples lie (each cell ±10 µm off its centre) with σ 25 %
+    too small: the noise level is read off the *centred* field's second differences (≈ 1.25),
+    not off the offset data, whose neighbours differ by the field's gradient times their
+    offsets (~3 µm on this shear, three times the noise): read there it would scale σ far
+    too much.  The maps then match the centred fit's."""
+    from pipeline.displacement import CellSamples
+
+    ux, uy, sig = _noisy(uniform, 1e-6, seed=4)
+    rng = np.random.default_rng(7)
+    off = rng.uniform(-10e-6, 10e-6, (2, *ux.shape))
+    x, y = uniform["x_m"], uniform["y_m"]
+    moved = []
+    for u in (uniform["ux_m"], uniform["uy_m"]):
+        gy, gx = np.gradient(u, y, x)
+        moved.append(u + gx * off[0] + gy * off[1])
+    noise = (ux - uniform["ux_m"], uy - uniform["uy_m"])
+    at = CellSamples(offset_m=off, ux_m=moved[0] + noise[0], uy_m=moved[1] + noise[1],
+                     sigma_m=sig / 1.25)
+    st = _invert(uniform, ux, uy, sig / 1.25, at_samples=at)
+    assert st.info["data_positions"] == "the mean position of each cell's samples"
+    assert st.info["lambda_rule"] == "scaled_discrepancy"
+    assert st.info["noise_scale"] == pytest.approx(1.25, rel=0.05)
+    assert _l2(st, uniform) < 0.10
+    assert st.info["friction_force_N"][0] == pytest.approx(uniform["F"], rel=0.02)
+
+
 @pytest.mark.parametrize("sample", ["rough_gradient", "hard_low_snr"])
 def test_recovers_gradient_and_amontons_shear(sample):
     t = _truth(sample)
