@@ -12,8 +12,11 @@ whose scene does not know where the apex is (``field_center_m`` = (0, 0), no
 apex against the truth, with its sd and the error in sd; the radius against Hertz's (the
 truth of a uniform shear's edge).
 
-Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/apex_location.py [scene ...]
-Writes analyses/out/apex_location.json and prints a Markdown table.
+Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/apex_location.py [--centres] [scene ...]
+      (``--centres``: ``[inversion] data_positions = "centres"``, each cell fitted at its
+      centre, as before the samples' positions were kept)
+Writes analyses/out/apex_location.json (apex_location_centres.json) and prints a Markdown
+table.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ OUT = ROOT / "analyses" / "out"
 APEX_M = (30e-6, -20e-6)  # the apex relative to the image centre
 
 
-def main(names: list[str]) -> None:
+def main(names: list[str], positions: str = "samples") -> None:
     keep_freed_memory()  # as the command line does
     rows = []
     for name in names:
@@ -56,14 +59,16 @@ def main(names: list[str]) -> None:
         d.pop("effect", None)
         d["scene"]["effects"] = []
         d["camera"]["field_center_m"] = [0.0, 0.0]
+        d["inversion"]["data_positions"] = positions
         d["inputs"] = {k: str(out / "recording" / f) for k, f in
                        (("stack", "stack.tif"), ("reference", "reference.tif"),
                         ("force_log", "force_log.csv"))}
         exp = scene_from_dict(d, out / "experiment.toml")
+        run = out / ("run" if positions == "samples" else f"run_{positions}")
         t0 = time.perf_counter()
-        run_scene(exp, out / "run", force=True, progress=False, report=False)
+        run_scene(exp, run, force=True, progress=False, report=False)
         wall = time.perf_counter() - t0
-        inv = json.loads((out / "run" / "invert" / "inversion.json").read_text())
+        inv = json.loads((run / "invert" / "inversion.json").read_text())
         c, sd = np.array(inv["contact_center_m"]), np.array(inv["contact_center_sd_m"])
         err = c - np.array(APEX_M)
         a_hertz = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m,
@@ -76,12 +81,12 @@ def main(names: list[str]) -> None:
                      "radius_sd_m": inv["contact_location"].get("radius_sd_m"),
                      "radius_determined": inv["contact_location"].get("radius_determined"),
                      "radius_hertz_m": a_hertz, "source": inv["contact_center_source"],
-                     "wall_s": wall})
+                     "data_positions": inv.get("data_positions"), "wall_s": wall})
         print(json.dumps(rows[-1]), file=sys.stderr)
     machine = {"machine": platform.machine(), "cpus": os.cpu_count(),
                "python": platform.python_version(), "date": time.strftime("%Y-%m-%d")}
-    (OUT / "apex_location.json").write_text(json.dumps({"machine": machine, "rows": rows},
-                                                       indent=1))
+    name = "apex_location.json" if positions == "samples" else f"apex_location_{positions}.json"
+    (OUT / name).write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
     print("| scene | apex − truth (µm) | apex sd (µm) | error / sd | radius − Hertz (µm) | "
           "time from the images (s) |")
     print("| --- | --- | --- | --- | --- | --- |")
@@ -90,10 +95,15 @@ def main(names: list[str]) -> None:
                                                    ("apex_error_sd", 1.0)))
         print(f"| {r['scene']} | ({e[0]:+.1f}, {e[1]:+.1f}) | ({s[0]:.1f}, {s[1]:.1f}) | "
               f"({z[0]:+.1f}, {z[1]:+.1f}) | "
-              + (f"{1e6 * (r['radius_m'] - r['radius_hertz_m']):+.1f}"
+              + (f"{1e6 * (r['radius_m'] - r['radius_hertz_m']):+.1f} ± "
+                 f"{1e6 * r['radius_sd_m']:.1f}"
                  if r["radius_determined"] else "not determined (Hertz's used)") + " | "
               f"{r['wall_s']:.0f} |")
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["smooth_uniform", "hard_low_snr", "rough_gradient"])
+    args = sys.argv[1:]
+    centres = "--centres" in args
+    args = [a for a in args if a != "--centres"]
+    main(args or ["smooth_uniform", "hard_low_snr", "rough_gradient"],
+         "centres" if centres else "samples")
