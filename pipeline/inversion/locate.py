@@ -20,9 +20,10 @@ wrong place.  The shear ends where the contact ends, so the edge of the shear ma
    on smooth_uniform's own field the apex came out 6 µm off in y, 15 of its sds, with the
    field itself right to 0.1 µm.  The same estimator (support, prior, λ, cells, weights) run
    on the noise-free field of the fitted disc measures that pull; a second run, on the disc
-   put where the corrected estimate says, measures it where it acts (a fixed point the
-   samples reach within 0.2 µm on the second run), and the change between the runs is added
-   to the sd as the part of the bias not known.
+   put where the corrected estimate says, measures it where it acts, the estimate is taken
+   halfway to where that run says (a damped fixed point: the pull can change sign with the
+   disc's place on the tracks, and the plain iteration then alternates), and that last step
+   is added to the sd as the part of the bias not known.
 
 A uniform or graded shear ends in a step (fitted edge width ≈ the prior's ℓ); an Amontons shear
 falls with the pressure to zero at the edge, so its fitted "edge" is wide and lies inside the
@@ -233,25 +234,26 @@ def _fit_edge(tau: NDArray, sd: NDArray, xs: NDArray, ys: NDArray, start: NDArra
 
 
 def _estimator_bias(p: NDArray, *, w_floor: float, op: ShearOperator, inversion,
-                    xy: tuple[NDArray, NDArray], sd: NDArray, bound: float, runs: int = 2
-                    ) -> tuple[NDArray, NDArray, float]:
+                    xy: tuple[NDArray, NDArray], sd: NDArray, bound: float, runs: int = 2,
+                    damping: float = 0.5) -> tuple[NDArray, NDArray, float]:
     """The location's bias, measured by running the same estimator (support, prior, λ, cells,
     weights: :meth:`~pipeline.inversion.shear.ShearInversion.estimate`) on the noise-free
     field of a disc.
 
     The bias depends on where the disc sits on the tracks, so it is measured on the disc
-    where the corrected estimate puts it: a fixed-point iteration q ← p − bias(q) from the
-    fit p, ``runs`` estimator runs.  The disc's true edge width is not the fitted one (the
-    prior blurs a step by about its ℓ): the first run is on a sharp disc; when the map's edge
-    is wider than what that run brings back, later runs put in the fitted width less that
-    resolution in quadrature (erfc edges are Gaussian-blurred steps, whose widths add so).
+    where the corrected estimate puts it: a fixed-point iteration for q = p − bias(q) from
+    the fit p, ``runs`` estimator runs, each step after the first damped by ``damping``.
+    The disc's true edge width is not the fitted one (the prior blurs a step by about its
+    ℓ): the first run is on a sharp disc; when the map's edge is wider than what that run
+    brings back, later runs put in the fitted width less that resolution in quadrature (erfc
+    edges are Gaussian-blurred steps, whose widths add so).
 
     Returns
     -------
     bias
         (x0, y0, a, g) as the estimator returns them less as put in: m, m, m, −.
     bias_sd
-        (x0, y0, a) the part of the bias not known, m: the last iteration's change.
+        (x0, y0, a) the part of the bias not known, m: the last (damped) step.
     w_true
         The disc's edge width the bias is measured at, m.
     """
@@ -271,11 +273,19 @@ def _estimator_bias(p: NDArray, *, w_floor: float, op: ShearOperator, inversion,
     bias, w_back = bias_at(q)
     change = np.abs(bias[:3])
     w_true = w_floor if p[3] <= 1.1 * w_back else float(np.sqrt(p[3] ** 2 - w_back**2))
+    # q ← q + ω (p − bias(q) − q) after the first step (ω = ``damping``): where the
+    # estimator's pull changes sign with where the disc sits on the tracks, the plain
+    # iteration (ω = 1) alternates about the fixed point — rough_gradient fitted at its
+    # samples: the apex in y −2.6, −1.2, −2.0 µm over 2–4 runs, each step ~0.6 of the last
+    # and of the other sign; ω = ½ takes the alternation's midpoint (two runs: −1.4 ± 1.3 µm,
+    # three: −1.6 ± 0.6, the steps 1.2 and 0.26 µm; smooth_uniform's 0.39 and 0.16 µm)
+    target = p[idx] - bias  # the next iterate's disc
     for _ in range(runs - 1):
         q_new = q.copy()
-        q_new[idx] = p[idx] - bias
+        q_new[idx] = target
         q_new[3] = w_true
-        bias_new, _ = bias_at(q_new)
-        change = np.abs(bias_new - bias)[:3]
-        q, bias = q_new, bias_new
-    return bias, change, w_true
+        bias, _ = bias_at(q_new)
+        q = q_new
+        target = q[idx] + damping * (p[idx] - bias - q[idx])
+        change = np.abs(target - q[idx])[:3]
+    return p[idx] - target, change, w_true
