@@ -90,8 +90,8 @@ def test_the_radius_is_within_its_sd_where_the_field_is_fitted_at_its_samples(
     truth's.  Fitted
     at the cell centres, the edge's cells err by ~1 µm of one sign (each sample moved up to
     10 µm with a gradient read off neighbours 20–100 µm away, where the strain is
-    log-singular) and the radius reads 2.1 µm short at 5.7 of its sds (the correct scene:
-    −2.11 ± 0.37 µm, at the samples −0.43 ± 0.42 µm); the maps' sds against the truth, rms z
+    log-singular) and the radius reads ~2 µm short at 5.5 of its sds (the correct scene:
+    −2.05 ± 0.37 µm, at the samples −0.20 ± 0.37 µm); the maps' sds against the truth, rms z
     3.5 at the centres, 1.0 at the samples."""
     import dataclasses
 
