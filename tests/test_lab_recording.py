@@ -49,6 +49,31 @@ def test_the_lab_s_field_is_calibrated_and_its_steady_window_right(lab_run):
     assert synth["first_frame_time_s"] == pytest.approx(0.37)
 
 
+def test_no_grossly_misread_sample_survives_the_screen(lab_run):
+    """Every sample the field accumulates is within 20 µm of its marker's truth (the field's σ
+    is ~0.6 µm).  On this recording one marker is misread by 51 and 83 µm in two consecutive
+    frames near the field's border; with least-squares planes every plane around it leaned on
+    it, its neighbours' residuals grew to 15–30 µm, and it passed the spike test at z 3.5 and
+    4.2 (bound 4.7) — and, fitted where the samples lie, pushed the λ rule to the likelihood's.
+    The planes are robust fits now."""
+    import pandas as pd
+    from scipy.spatial import cKDTree
+
+    truth = load_npz(lab_run / "synth" / "truth.npz")
+    fld = DisplacementField.load(lab_run / "displacement" / "displacement.npz")
+    s = pd.read_csv(lab_run / "displacement" / "samples.csv")
+    s = s[s["used"]]
+    worst = 0.0
+    for f in np.unique(s["frame"]):
+        m = truth["marker_frame"] == f
+        rows = s[s["frame"] == f]
+        _, k = cKDTree(np.column_stack([truth["marker_ref_x_m"][m], truth["marker_ref_y_m"][m]])
+                       ).query(rows[["x_m", "y_m"]].to_numpy())
+        err = rows["ux_m"].to_numpy() - fld.frame_offsets_m[f, 0] - truth["marker_ux_m"][m][k]
+        worst = max(worst, float(np.max(np.abs(err - np.median(err)))))
+    assert worst < 20e-6
+
+
 def test_the_lab_s_maps_meet_the_targets_loosely(lab_run):
     truth = load_npz(lab_run / "synth" / "truth.npz")
     inv = json.loads((lab_run / "invert" / "inversion.json").read_text())
