@@ -44,14 +44,20 @@ ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "analyses" / "out"
 
 
-def experiment(name: str, folder: Path):
-    """The sample's committed images read as an experiment (no synthesis)."""
+def experiment(name: str, folder: Path, recording: Path | None = None,
+               camera: dict | None = None):
+    """A sample's images read as an experiment (no synthesis): its committed ones, or a
+    ``recording`` folder filmed with ``camera`` (the scene's ``[camera]`` updated, the apex
+    left to be located)."""
     d = load_scene(ROOT / "data_samples" / f"{name}.toml").to_dict()
     d.pop("path")
     d.pop("synth")
     d.pop("effect", None)
     d["scene"]["effects"] = []
-    src = ROOT / "data_samples" / name
+    if camera is not None:
+        d["camera"].update(camera)
+        d.setdefault("inversion", {}).pop("contact_center_m", None)
+    src = recording or ROOT / "data_samples" / name
     d["inputs"] = {k: str(src / f) for k, f in (("stack", "stack.tif"),
                                                 ("reference", "reference.tif"),
                                                 ("force_log", "force_log.csv"))}

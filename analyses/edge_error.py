@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from data_positions import experiment as sample_experiment
 from scipy.spatial import cKDTree
 
 from pipeline.displacement import DisplacementField, Samples, grid_field
@@ -37,7 +38,6 @@ from pipeline.forcelog import read_force_log
 from pipeline.inversion.stage import invert_scene
 from pipeline.io import load_npz
 from pipeline.run import run_scene
-from pipeline.scene import load_scene, scene_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "analyses" / "out"
@@ -46,28 +46,21 @@ BANDS_M = (-np.inf, -200e-6, -100e-6, -40e-6, -20e-6, 0.0, 20e-6, 40e-6, 100e-6,
 
 def experiment(name: str, seed_camera: bool):
     """(scene, recording folder, run folder, apex in the field's frame) of a sample's images."""
-    d = load_scene(ROOT / "data_samples" / f"{name}.toml").to_dict()
-    d.pop("path")
-    d.pop("synth")
-    d.pop("effect", None)
-    d["scene"]["effects"] = []
-    apex = np.zeros(2)
     if seed_camera:  # analyses/apex_location.py's recording
         rec = OUT / "apex_location" / name / "recording"
         if not (rec / "truth.npz").is_file():
             raise SystemExit(f"{rec}: run analyses/apex_location.py {name} first")
-        d["camera"].update({"width_px": 1024, "height_px": 1024, "pixel_size_m": 8e-6,
-                            "field_center_m": [0.0, 0.0]})
-        d.setdefault("inversion", {}).pop("contact_center_m", None)
         run = OUT / "apex_location" / name / "run"
+        sc = sample_experiment(name, run.parent, rec,
+                               {"width_px": 1024, "height_px": 1024, "pixel_size_m": 8e-6,
+                                "field_center_m": [0.0, 0.0]})
         apex = np.array([30e-6, -20e-6])
     else:
         rec = ROOT / "data_samples" / name
         run = OUT / "edge_error" / name / "run"
-    d["inputs"] = {k: str(rec / f) for k, f in (("stack", "stack.tif"),
-                                                ("reference", "reference.tif"),
-                                                ("force_log", "force_log.csv"))}
-    sc = scene_from_dict(d, run.parent / f"{name}.toml")
+        run.parent.mkdir(parents=True, exist_ok=True)
+        sc = sample_experiment(name, run.parent)
+        apex = np.zeros(2)
     if not (run / "displacement" / "samples.csv").is_file():
         run_scene(sc, run, progress=False, report=False)
     return sc, rec, run, apex
