@@ -221,10 +221,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         info["operator_build_s"] = time.perf_counter() - t1
         info["data_positions"] = ("cell centres" if at_samples is None
                                   else "the mean position of each cell's samples")
-        fields = [(ux_m, uy_m, sigma_m)]  # the data fitted, then (if not that) the centres
-        if at_samples is not None:
-            fields.insert(0, (at_samples.ux_m, at_samples.uy_m, at_samples.sigma_m))
-        (ux0, uy0, sigma_fit), centred0 = fields[0], fields[-1]
+        centred0 = (ux_m, uy_m, sigma_m)  # the noise scale's field; the fitted one:
+        ux0, uy0, sigma_fit = centred0 if at_samples is None else (
+            at_samples.ux_m, at_samples.uy_m, at_samples.sigma_m)
         delta = np.zeros((2, *np.shape(ux0)))  # the finite-strain part, from the last maps
         changes: list[float] = []
         last: tuple[NDArray, NDArray] | None = None  # the maps Δ was computed from
