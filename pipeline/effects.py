@@ -32,12 +32,9 @@ class FiniteThickness:
 
 
 @dataclass(frozen=True)
-class LargeStrain:
-    """Finite strain in the block: an incompressible neo-Hookean block of ``[substrate]
-    length_m × width_m × thickness_m`` (base bonded, sides free) under the contact's dead
-    tractions.  What it does beyond the linear block on one finite-element mesh is added to
-    the analytic field by the synthesis, and taken off the measured field by the inversion,
-    iterated with the maps; the synthesis meshes ``synth_refinement`` times finer."""
+class BlockMesh:
+    """The finite-element mesh of the block about the contact that an effect's correction is
+    solved on (the fields ``large_strain`` and ``finite_block`` share)."""
 
     fine_cell_m: float | None = spec("the inversion's finite-element cell under the contact; "
                                      "default a/2", positive, "m", default=None)
@@ -48,22 +45,16 @@ class LargeStrain:
     synth_refinement: float = spec("how many times finer the synthesis meshes than the "
                                    "inversion (its data are then no inverse crime)",
                                    between(1.0, 4.0), default=1.5)
-    edge_halvings: int = spec("how many times the cell halves about the contact's edge, "
-                              "where a shear that steps to zero concentrates Δ's error "
-                              "(2: the τ–p slope unbiased at the seed's contact)",
-                              between(0, 4), default=2)
 
     #: The coarsest fine cell accepted, over the contact radius: at a/2 the correction is
     #: within 2 % of a mesh 1.4 times finer at the apex (analyses/large_strain_mesh.py);
     #: coarser than a/1.5 the contact spans fewer than three cells and Δ is not resolved.
     COARSEST_CELL = 1 / 1.5
 
-    def mesh(self, contact_radius_m: float, stage: str,
-             source: object = "the scene") -> dict:
-        """The mesh of the ``stage`` ("synth" or "invert") for a contact of radius
-        ``contact_radius_m``: the keywords ``fine_cell_m, fine_extent_m, growth,
-        edge_radius_m, edge_halvings`` of
-        :class:`~pipeline.mechanics.hyperelastic.LargeStrainBlock`.
+    def _cell_and_extent(self, contact_radius_m: float, stage: str, source: object,
+                         effect: str) -> tuple[float, float]:
+        """The fine cell (the synthesis's ``synth_refinement`` times finer) and the fine
+        region's half-width, m, checked against the contact.
 
         Raises
         ------
@@ -76,21 +67,81 @@ class LargeStrain:
         a = contact_radius_m
         if self.fine_cell_m is not None and self.fine_cell_m > self.COARSEST_CELL * a:
             raise InputError(
-                f"{source}: [effect.large_strain] fine_cell_m = {self.fine_cell_m:.4g} m does "
+                f"{source}: [effect.{effect}] fine_cell_m = {self.fine_cell_m:.4g} m does "
                 f"not resolve the contact of radius a = {a:.4g} m: at most "
                 f"a/1.5 = {self.COARSEST_CELL * a:.4g} m (the default is a/2; the value is in "
                 "metres)")
         if self.fine_extent_m is not None and self.fine_extent_m < a:
             raise InputError(
-                f"{source}: [effect.large_strain] fine_extent_m = {self.fine_extent_m:.4g} m "
+                f"{source}: [effect.{effect}] fine_extent_m = {self.fine_extent_m:.4g} m "
                 f"is smaller than the contact radius a = {a:.4g} m: the fine region must "
                 "cover the contact (the default is 2a; the value is in metres)")
-        cell = self.fine_cell_m if self.fine_cell_m is not None else contact_radius_m / 2
+        cell = self.fine_cell_m if self.fine_cell_m is not None else a / 2
         if stage == "synth":
             cell /= self.synth_refinement
-        extent = self.fine_extent_m if self.fine_extent_m is not None else 2 * contact_radius_m
+        extent = self.fine_extent_m if self.fine_extent_m is not None else 2 * a
+        return cell, extent
+
+
+@dataclass(frozen=True)
+class LargeStrain(BlockMesh):
+    """Finite strain in the block: an incompressible neo-Hookean block of ``[substrate]
+    length_m × width_m × thickness_m`` (base bonded, sides free) under the contact's dead
+    tractions.  What it does beyond the linear block on one finite-element mesh is added to
+    the analytic field by the synthesis, and taken off the measured field by the inversion,
+    iterated with the maps; the synthesis meshes ``synth_refinement`` times finer."""
+
+    edge_halvings: int = spec("how many times the cell halves about the contact's edge, "
+                              "where a shear that steps to zero concentrates Δ's error "
+                              "(2: the τ–p slope unbiased at the seed's contact)",
+                              between(0, 4), default=2)
+
+    def mesh(self, contact_radius_m: float, stage: str,
+             source: object = "the scene") -> dict:
+        """The mesh of the ``stage`` ("synth" or "invert") for a contact of radius
+        ``contact_radius_m``: the keywords ``fine_cell_m, fine_extent_m, growth,
+        edge_radius_m, edge_halvings`` of
+        :class:`~pipeline.mechanics.hyperelastic.LargeStrainBlock`.
+
+        Raises
+        ------
+        InputError
+            As :meth:`BlockMesh._cell_and_extent`.
+        """
+        cell, extent = self._cell_and_extent(contact_radius_m, stage, source, "large_strain")
         return {"fine_cell_m": cell, "fine_extent_m": extent, "growth": self.growth,
-                "edge_radius_m": a, "edge_halvings": int(self.edge_halvings)}
+                "edge_radius_m": contact_radius_m, "edge_halvings": int(self.edge_halvings)}
+
+
+@dataclass(frozen=True)
+class FiniteBlock(BlockMesh):
+    """The block's free sides: a block of ``[substrate] length_m × width_m`` is more
+    compliant than the sideways-unbounded layer of its thickness that ``finite_thickness``
+    models (name both).  The difference — the linear finite-element block less the same mesh
+    continued ``padding_thicknesses`` sideways — is added to the analytic field by the
+    synthesis and taken off the measured field by the inversion, iterated with the maps; the
+    synthesis meshes ``synth_refinement`` times finer."""
+
+    growth: float = spec("size ratio of neighbouring cells beyond the fine region",
+                         between(1.0, 3.0, lo_open=True), default=1.5)
+    padding_thicknesses: float = spec("how far the unbounded reference continues the block "
+                                      "sideways, in block thicknesses", between(1.0, 50.0),
+                                      default=5.0)
+
+    def mesh(self, contact_radius_m: float, stage: str,
+             source: object = "the scene") -> dict:
+        """The meshes of the ``stage`` ("synth" or "invert") for a contact of radius
+        ``contact_radius_m``: the keywords ``fine_cell_m, fine_extent_m, growth, padding``
+        of :class:`~pipeline.mechanics.finite_block.FiniteBlockCorrection`.
+
+        Raises
+        ------
+        InputError
+            As :meth:`BlockMesh._cell_and_extent`.
+        """
+        cell, extent = self._cell_and_extent(contact_radius_m, stage, source, "finite_block")
+        return {"fine_cell_m": cell, "fine_extent_m": extent, "growth": self.growth,
+                "padding": self.padding_thicknesses}
 
 
 @dataclass(frozen=True)
@@ -324,6 +375,7 @@ CATALOGUE: dict[str, Effect] = {
                "between asperities", NoParameters, ("contact",)),
         Effect("asperity_interaction", "physical", "elastic interaction between asperities",
                NoParameters, ("contact",)),
+        Effect("finite_block", "physical", FiniteBlock.__doc__, FiniteBlock, ("layer",)),
         Effect("large_strain", "physical", LargeStrain.__doc__, LargeStrain, ("strain",)),
         Effect("shot_noise", "imaging", ShotNoise.__doc__, ShotNoise, ("noise",)),
         Effect("read_noise", "imaging", ReadNoise.__doc__, ReadNoise, ("noise",)),

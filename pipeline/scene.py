@@ -728,6 +728,12 @@ def _check_consistency(scene: Scene, root: Where) -> None:
     """Checks that involve more than one table."""
     _check_modulus(scene, root)
     _check_effects_apply(scene, root)
+    if scene.has("finite_block") and not scene.has("finite_thickness"):
+        # the correction is the block's sides against the bonded layer of its thickness:
+        # against a half-space the thickness would be left out, not corrected
+        raise root.child("scene").error(
+            "effects", "'finite_block' corrects the bonded layer of 'finite_thickness' for the "
+            "block's free sides: name 'finite_thickness' as well")
     if scene.contact is not None:
         if scene.synth is not None or scene.inputs is not None:
             raise InputError(f"{scene.path}: a contact-model scene ([contact]) has neither "

@@ -205,6 +205,10 @@ class DisplacementGrid:
         leaves out of the steady field).
     large_strain
         The finite-element mesh and solve behind ``from_large_strain`` (SI), else ``None``.
+    finite_block
+        With ``finite_block``, the meshes and the size of the free sides' correction (SI),
+        which is included in ``from_pressure`` and ``from_shear`` (it is linear in each
+        load); else ``None``.
     """
 
     x_m: NDArray[np.float64]
@@ -213,6 +217,7 @@ class DisplacementGrid:
     from_shear: NDArray[np.float64]
     from_large_strain: NDArray[np.float64] | None = None
     large_strain: dict[str, Any] | None = None
+    finite_block: dict[str, Any] | None = None
 
     def total(self, shear_factor: float = 1.0) -> NDArray[np.float64]:
         """u = u_pressure + shear_factor · (u_shear + u_large_strain), shape (3, ny, nx), m."""
@@ -280,6 +285,21 @@ def surface_displacement(
     return DisplacementGrid(x_m=x_m, y_m=y_m, from_pressure=from_p, from_shear=from_s)
 
 
+def analytic_loads(scene: Scene, contact: HertzContact) -> tuple[Callable, Callable]:
+    """The scene's shear along x and pressure as functions (X, Y) ↦ Pa of the lens frame:
+    the loads a finite-element mesh integrates at its own quadrature points, so that it sees
+    the analytic loads, not the synthesis's cells."""
+    a = contact.radius_m
+
+    def shear_x(X: NDArray, Y: NDArray) -> NDArray:
+        return -shear_magnitude(scene, X, contact.pressure(np.hypot(X, Y)), a)
+
+    def pressure(X: NDArray, Y: NDArray) -> NDArray:
+        return contact.pressure(np.hypot(X, Y))
+
+    return shear_x, pressure
+
+
 def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
                             y_m: NDArray) -> tuple[NDArray, dict[str, Any]]:
     """What finite strain adds to the linear surface displacement on the grid (x_m, y_m).
@@ -304,13 +324,7 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     from pipeline.mechanics.layer import Block
 
     a = contact.radius_m
-
-    def shear_x(X: NDArray, Y: NDArray) -> NDArray:
-        return -shear_magnitude(scene, X, contact.pressure(np.hypot(X, Y)), a)
-
-    def pressure(X: NDArray, Y: NDArray) -> NDArray:
-        return contact.pressure(np.hypot(X, Y))
-
+    shear_x, pressure = analytic_loads(scene, contact)
     model = LargeStrainBlock(Block.of_substrate(scene.substrate),
                              **scene.params("large_strain").mesh(a, "synth", scene.path))
     try:
@@ -323,6 +337,41 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
             f"{scene.lens.normal_force_N:g}, peak pressure {contact.peak_pressure_Pa:.3g} Pa, "
             f"on [substrate] youngs_modulus_Pa = {scene.substrate.youngs_modulus_Pa:g})") from e
     return delta, corr.to_dict()
+
+
+def finite_block_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
+                            y_m: NDArray) -> tuple[NDArray, NDArray, dict[str, Any]]:
+    """What the block's free sides add to the bonded layer's surface displacement on the grid
+    (x_m, y_m): the linear finite block less the same mesh continued sideways
+    (:class:`~pipeline.mechanics.finite_block.FiniteBlockCorrection`, on the synthesis's
+    mesh of ``[effect.finite_block]``, finer than the inversion's), under the pressure and
+    under the shear separately (the start-up transient scales the shear's part alone).
+
+    Returns
+    -------
+    (3, ny, nx) the pressure's part and the shear's, m, and the meshes' record (SI).
+
+    Raises
+    ------
+    InputError
+        The grid reaches past the block, or the meshes are over the memory budget.
+    """
+    from pipeline.mechanics.finite_block import FiniteBlockCorrection
+    from pipeline.mechanics.layer import Block
+
+    shear_x, pressure = analytic_loads(scene, contact)
+    try:
+        model = FiniteBlockCorrection(
+            Block.of_substrate(scene.substrate),
+            **scene.params("finite_block").mesh(contact.radius_m, "synth", scene.path))
+        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure)
+        d_s, rs = model.correction_on_grid(x_m, y_m, shear_x=shear_x)
+    except InputError as e:
+        raise InputError(f"{scene.path}: {e}") from e
+    record = {**model.to_dict(), "solve_s": rp.solve_s + rs.solve_s,
+              "max_abs_delta_from_pressure_m": float(np.abs(d_p[:2]).max()),
+              "max_abs_delta_from_shear_m": float(np.abs(d_s[:2]).max())}
+    return d_p, d_s, record
 
 
 # --- 3. kinematics --------------------------------------------------------------------------
@@ -787,6 +836,15 @@ def memory_estimate(scene: Scene) -> Estimate:
         if fe.bytes > max(parts.values()):
             driver = f"large_strain's mesh: {fe.driver}"
         parts["large_strain"] = fe.bytes
+    if scene.has("finite_block"):
+        from pipeline.mechanics.finite_block import memory_estimate as fb_estimate
+        from pipeline.mechanics.layer import Block
+
+        fe = fb_estimate(Block.of_substrate(sub),
+                         **scene.params("finite_block").mesh(a, "synth", scene.path))
+        if fe.bytes > max(parts.values()):
+            driver = fe.driver
+        parts["finite_block"] = fe.bytes
     # the parts are allocated one after another: the peak is the largest (smooth_uniform:
     # 246 MB estimated, 250 MB measured)
     return Estimate("synth", max(parts.values()), driver)
@@ -815,6 +873,10 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
     yg = cell_centres(y0 - margin, y1 + margin, syn.grid_m)
     thickness = sub.thickness_m if scene.has("finite_thickness") else None
     field = surface_displacement(tr, xg, yg, E, nu, thickness)
+    if scene.has("finite_block"):
+        d_p, d_s, record = finite_block_correction(scene, tr.contact, xg, yg)
+        field = DisplacementGrid(x_m=xg, y_m=yg, from_pressure=field.from_pressure + d_p,
+                                 from_shear=field.from_shear + d_s, finite_block=record)
     if scene.has("large_strain"):
         delta, record = large_strain_correction(scene, tr.contact, xg, yg)
         lateral = np.hypot(field.total()[0], field.total()[1])
@@ -822,7 +884,7 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
                                                      / lateral.max())
         field = DisplacementGrid(x_m=xg, y_m=yg, from_pressure=field.from_pressure,
                                  from_shear=field.from_shear, from_large_strain=delta,
-                                 large_strain=record)
+                                 large_strain=record, finite_block=field.finite_block)
     u_max = float(np.max(np.hypot(field.total()[0], field.total()[1])))
     if u_max > margin - 5 * cam.pixel_size_m:
         raise InternalError(f"displacement {u_max:.3g} m exceeds the grid margin {margin:.3g} m")
@@ -920,6 +982,8 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
             "markers_per_frame_mean": float(np.mean([len(t.i) for t in tracks])),
             "files": files,
         }
+        if field.finite_block is not None:
+            summary["finite_block"] = field.finite_block
         if field.large_strain is not None:
             summary["large_strain"] = field.large_strain
             from pipeline.mechanics.hyperelastic import squeezed_warning

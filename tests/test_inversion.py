@@ -505,6 +505,90 @@ def test_the_outer_iterations_take_a_second_order_response_off_the_field(uniform
     assert 2 <= model.calls <= 6 and not any("large_strain" in w for w in st.info["warnings"])
 
 
+def test_two_block_corrections_are_summed_in_one_loop_and_both_recorded(uniform):
+    """``finite_block`` and ``large_strain`` given together: their Δ are added in one outer
+    loop — two halves of a second-order response recover what the whole does alone — and
+    each effect's record carries its own model's and the shared loop's."""
+    t = _coarse(uniform)
+    ux, uy, sig = _noisy(t, 1e-6)
+    clean = _invert(t, ux, uy, sig, margin_m=100e-6)
+    xc, yc = traction_grid(t["x_m"], t["y_m"], 2)
+    tt = _blocks(t["shear_x_Pa"], 2)
+    d = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask)(xc, yc, tt, 0 * tt, None)
+
+    def half():
+        return _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.025)
+
+    whole = _invert(t, ux + d[0], uy + d[1], sig, margin_m=100e-6,
+                    large_strain=_QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask))
+    fb, ls = half(), half()
+    both = _invert(t, ux + d[0], uy + d[1], sig, margin_m=100e-6, large_strain=ls,
+                   finite_block=fb)
+    scale = np.abs(whole.shear_x_Pa).max()
+    np.testing.assert_allclose(both.shear_x_Pa, whole.shear_x_Pa, atol=1e-6 * scale)
+    assert fb.calls == ls.calls >= 2
+    for name in ("finite_block", "large_strain"):
+        rec = both.info[name]
+        assert rec["converged"] and rec["calls"] == fb.calls
+        assert rec["outer_steps"] == whole.info["large_strain"]["outer_steps"]
+
+
+def test_finite_block_inverts_a_small_block_s_field_from_a_finer_mesh():
+    """The seed's contact on a 6 × 6 × 2 mm block (the sides 1.5 mm beyond the contact's
+    edge), uniform 0.4 MPa, the synthesis's free sides on a mesh 1.25× finer than the
+    inversion's, a dense field (30 µm nodes) with 1 µm of noise.  The bonded layer alone
+    misreads it — χ²/n 27, the force 1.2 % high (the free sides' extra compliance read as
+    traction); with ``finite_block`` taken off in the outer loop: χ²/n 1.5, the force
+    within 0.12 %, L2 0.048 against 0.099, settled in two steps (measured)."""
+    from scipy.interpolate import RectBivariateSpline
+
+    from pipeline.inversion.finite_block import FiniteBlockModel
+    from pipeline.mechanics.layer import Block
+    from pipeline.scene import scene_from_dict
+    from pipeline.synth import simulate_field, traction_field
+
+    scene = scene_from_dict({
+        "scene": {"name": "fb_round_trip", "seed": 1,
+                  "effects": ["finite_thickness", "finite_block"]},
+        "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
+        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5, "thickness_m": 2e-3,
+                      "length_m": 6e-3, "width_m": 6e-3},
+        "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
+        "camera": {"pixel_size_m": 10e-6, "width_px": 384, "height_px": 384,
+                   "frame_rate_Hz": 10.0, "bit_depth": 8},
+        "synth": {"n_frames": 40, "shear_model": "uniform", "shear_stress_Pa": 0.4e6},
+        "effect": {"finite_block": {"synth_refinement": 1.25}}})
+    tr, field, cam, _ = simulate_field(scene)
+    truth = traction_field(scene, scene.synth.truth_grid_m, cam.field_m())
+    x, y = truth.x_m[::3], truth.y_m[::3]
+    rng = np.random.default_rng(0)
+    ux, uy = (RectBivariateSpline(field.y_m, field.x_m, u)(y, x)
+              + rng.normal(0, 1e-6, (y.size, x.size)) for u in field.total()[:2])
+    a, F = tr.contact.radius_m, -tr.friction_force_N
+    model = FiniteBlockModel(Block.of_substrate(scene.substrate),
+                             scene.params("finite_block").mesh(a, "invert"), x, y)
+    t = {"shear_x_Pa": truth.shear_x_Pa[::3, ::3], "pressure_Pa": truth.pressure_Pa[::3, ::3]}
+    runs = {use: invert_displacement(
+        x, y, ux, uy, np.full(ux.shape, 1e-6), **LENS, thickness_m=2e-3, contact_radius_m=a,
+        friction_force_N=(F, None), friction_force_sd_N=0.003, prior="smooth",
+        correlation_length_m=100e-6, finite_block=model if use else None)
+        for use in (False, True)}
+
+    def force(st):
+        xc, yc = np.meshgrid(st.x_m, st.y_m)
+        inside = np.hypot(xc, yc) <= a + 100e-6
+        return st.shear_x_Pa[inside].sum() * float(st.x_m[1] - st.x_m[0]) ** 2
+
+    syn, rec = field.finite_block, runs[True].info["finite_block"]
+    assert syn["dofs_block"] > 1.5 * rec["dofs_block"] and rec["converged"]
+    assert syn["max_abs_delta_from_shear_m"] > 50e-6  # the sides are far above the noise
+    assert runs[False].info["chi2_per_datum"] > 10 and abs(force(runs[False]) / F - 1) > 0.008
+    assert runs[True].info["chi2_per_datum"] < 2.5
+    assert force(runs[True]) == pytest.approx(F, rel=0.005)
+    assert _l2(runs[True], t) < 0.06 < _l2(runs[False], t)
+    assert abs(runs[True].info["shear_pressure_law"]["z_uniform"]) < 3
+
+
 def test_the_outer_iterations_damp_a_correction_too_steep_to_contract(uniform):
     """A second-order part steep enough (ε = 0.6: the plain fixed point's slope about −1.2)
     that t ← argmin ‖K t + Δ(t) − u‖ oscillates and grows: the loop halves its relaxation

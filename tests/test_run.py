@@ -485,3 +485,38 @@ def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path):
     md = (tmp_path / "r" / "report" / "report.md").read_text()
     assert "finite strain (large_strain)" in md and f"{ls['dofs']} unknowns" in md
     assert ("under-relaxed" in md) == (min(ls["relaxation"]) < 1)
+
+
+def test_finite_block_runs_through_every_stage_and_is_recorded(tmp_path):
+    """``finite_block`` from the scene file to the report on a 6 × 6 × 2 mm block and coarse
+    meshes: the synthesis adds the free sides on its mesh (finer than the inversion's), the
+    inversion takes them off in its outer loop until the maps stop moving, both record their
+    meshes and the report says what was done; a cached inversion is not reused once the
+    scene stops naming the effect (the inversion's settings carry its effects)."""
+    d = scene_dict(scene={"effects": ["finite_thickness", "finite_block", "read_noise"]},
+                   camera={"width_px": 220, "height_px": 200}, synth={"n_frames": 14},
+                   substrate={"length_m": 6e-3, "width_m": 6e-3, "thickness_m": 2e-3})
+    d["effect"] = {"finite_block": {"fine_cell_m": 0.8e-3, "fine_extent_m": 1.6e-3,
+                                    "growth": 2.0}}
+    scene = write_toml(tmp_path / "fb.toml", d)
+    assert main(["run", str(scene), "--out", str(tmp_path / "r"), "-q"]) == 0
+    syn = json.loads((tmp_path / "r" / "synth" / "synth.json").read_text())["finite_block"]
+    inv = json.loads((tmp_path / "r" / "invert" / "inversion.json").read_text())
+    fb = inv["finite_block"]
+    assert syn["fine_cell_m"] == pytest.approx(fb["fine_cell_m"] / 1.5)
+    assert syn["dofs_block"] > fb["dofs_block"]
+    assert fb["converged"] is True and "large_strain" not in inv
+    assert fb["outer_steps"] == len(fb["solves"]) == len(fb["changes_in_sd"]) >= 1
+    assert fb["solves"][-1]["max_abs_delta_m"] == pytest.approx(
+        syn["max_abs_delta_from_shear_m"], rel=0.5)
+    md = (tmp_path / "r" / "report" / "report.md").read_text()
+    assert "free sides (finite_block)" in md and f"{fb['dofs_block']} and" in md
+    from pipeline.inversion.stage import stage_settings
+    from pipeline.scene import scene_from_dict
+
+    with_fb = stage_settings(scene_from_dict(d))
+    d["scene"]["effects"] = ["finite_thickness", "read_noise"]
+    d.pop("effect")
+    without = stage_settings(scene_from_dict(d))
+    assert [e["name"] for e in with_fb["effects"]] == ["finite_thickness", "finite_block"]
+    assert [e["name"] for e in without["effects"]] == ["finite_thickness"]  # not the sensor's

@@ -256,6 +256,49 @@ def test_large_strain_adds_a_small_mirror_symmetric_correction_and_records_its_m
                                atol=1e-12)
 
 
+def test_finite_block_adds_the_free_sides_to_the_layer_and_records_its_meshes():
+    """On a 6 × 6 × 2 mm block the free sides make the rubber more compliant than the bonded
+    layer: the shear's part pulls the surface further along the shear (a few per cent of
+    the field, most of it a rigid shift), the pressure's part is smaller, both keep the
+    mirror y → −y; the correction is the whole difference from the layer alone (nothing
+    else changes), and a scene without the effect computes none of it."""
+    from pipeline.synth import simulate_field
+
+    sub = {"length_m": 6e-3, "width_m": 6e-3, "thickness_m": 2e-3}
+    d = scene_dict(scene={"effects": ["finite_thickness", "finite_block"]}, substrate=sub)
+    d["effect"] = {"finite_block": {"fine_cell_m": 0.8e-3, "fine_extent_m": 1.6e-3,
+                                    "growth": 2.0, "synth_refinement": 1.0}}
+    _, field, _, _ = simulate_field(scene_from_dict(d))
+    _, layer, _, _ = simulate_field(scene_from_dict(
+        scene_dict(scene={"effects": ["finite_thickness"]}, substrate=sub)))
+    assert layer.finite_block is None
+    shear = field.from_shear - layer.from_shear
+    pres = field.from_pressure - layer.from_pressure
+    lateral = np.hypot(*layer.total()[:2]).max()
+    assert 0.01 < np.hypot(*shear[:2]).max() / lateral < 0.5
+    assert np.hypot(*pres[:2]).max() < 0.5 * np.hypot(*shear[:2]).max()
+    iy, ix = field.y_m.size // 2, field.x_m.size // 2
+    # the rubber is sheared along −x (it slides towards +x under the lens): further along −x
+    assert layer.from_shear[0][iy, ix] < 0 and shear[0][iy, ix] < 0
+    varying = shear[0] - shear[0].mean()
+    assert np.abs(varying).max() < 0.5 * np.abs(shear[0]).max()
+    scale = np.abs(shear).max()
+    np.testing.assert_allclose(shear[1], -shear[1][::-1], atol=1e-3 * scale)
+    np.testing.assert_allclose(shear[0], shear[0][::-1], atol=1e-3 * scale)
+    rec = field.finite_block
+    assert rec["fine_cell_m"] == 0.8e-3 and rec["dofs_reference"] > rec["dofs_block"] > 500
+    assert rec["max_abs_delta_from_shear_m"] == pytest.approx(np.abs(shear[:2]).max(),
+                                                              rel=1e-6)
+
+
+def test_finite_block_without_finite_thickness_is_refused():
+    from pipeline.errors import InputError
+
+    d = scene_dict(scene={"effects": ["finite_block"]})
+    with pytest.raises(InputError, match="name 'finite_thickness' as well"):
+        scene_from_dict(d)
+
+
 def test_a_squeezed_synthesis_block_is_a_warning_in_synth_json(tmp_path, monkeypatch):
     """A synthesis whose incompressible block reached a J below the trusted floor says so in
     synth.json's warnings (the report and the run print them); above it, nothing."""

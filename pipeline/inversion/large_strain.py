@@ -35,6 +35,18 @@ def cell_lookup(xc: NDArray, yc: NDArray, values: NDArray):
     return load
 
 
+def mirrored_loads(xc: NDArray, yc: NDArray, shear_x_Pa: NDArray, shear_y_Pa: NDArray,
+                   pressure_Pa: NDArray) -> dict:
+    """The maps on (xc, yc) as the half block's loads (keywords ``shear_x, shear_y,
+    pressure``): their part that keeps the mirror y → −y (shear_x and the pressure even in y,
+    shear_y odd), which a half-block mesh carries; what breaks the mirror is left to the
+    linear operator."""
+    tx, ty, p = (cell_lookup(xc, yc, v) for v in (shear_x_Pa, shear_y_Pa, pressure_Pa))
+    return {"shear_x": lambda X, Y: 0.5 * (tx(X, Y) + tx(X, -Y)),
+            "shear_y": lambda X, Y: 0.5 * (ty(X, Y) - ty(X, -Y)),
+            "pressure": lambda X, Y: 0.5 * (p(X, Y) + p(X, -Y))}
+
+
 class LargeStrainModel:
     """Δ(t) on a displacement field's nodes: the block's non-linear surface response less its
     linear one, for traction maps on the traction grid.
@@ -81,13 +93,9 @@ class LargeStrainModel:
         ConvergenceError
             The non-linear solve did not reach the maps' load.
         """
-        # the mesh is the half block (the mirror y → −y): it carries the maps' mirror-even
-        # part (shear_y's odd part); what breaks the mirror is left to the linear operator
-        tx, ty, p = (cell_lookup(xc, yc, v) for v in (shear_x_Pa, shear_y_Pa, pressure_Pa))
         delta, c = self.block.correction_on_grid(
-            self.x_m, self.y_m, shear_x=lambda X, Y: 0.5 * (tx(X, Y) + tx(X, -Y)),
-            shear_y=lambda X, Y: 0.5 * (ty(X, Y) - ty(X, -Y)),
-            pressure=lambda X, Y: 0.5 * (p(X, Y) + p(X, -Y)), warm=bool(self.calls))
+            self.x_m, self.y_m, **mirrored_loads(xc, yc, shear_x_Pa, shear_y_Pa, pressure_Pa),
+            warm=bool(self.calls))
         self.calls.append(c.to_dict())
         return delta[:2]
 
@@ -99,4 +107,4 @@ class LargeStrainModel:
                 "solves": self.calls}
 
 
-__all__ = ["LargeStrainModel", "cell_lookup"]
+__all__ = ["LargeStrainModel", "cell_lookup", "mirrored_loads"]

@@ -129,7 +129,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         friction_force_sd_N: float = 0.01, tol: float = 1e-3,
                         max_iterations: int = 600, prior: str = "identity",
                         correlation_length_m: float | None = None,
-                        trend: str = "pressure", large_strain=None,
+                        trend: str = "pressure", large_strain=None, finite_block=None,
                         large_strain_tol: float = 0.1, max_outer: int = 8,
                         at_samples: CellSamples | None = None) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
@@ -174,6 +174,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         :data:`MIN_RELAXATION`, each time a change grows).  The record is
         ``info["large_strain"]`` (``relaxation``: θ of each step; ``converged`` false, with
         the last change, when the loop ran out).
+    finite_block
+        The block's free sides (Krylov path): a :class:`~pipeline.inversion.finite_block.
+        FiniteBlockModel` on the field's nodes, its Δ(t) taken off the field in the same
+        outer loop (added to the finite strain's when both are given; the loop's record is
+        then in both ``info["finite_block"]`` and ``info["large_strain"]``).
     at_samples
         The same field stated where each cell's samples lie
         (:meth:`~pipeline.displacement.DisplacementField.at_samples`): the Krylov path fits
@@ -234,7 +239,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         # contracting: where Δ is steep in t, as at a contact's edge at strains near μ, the
         # plain iteration oscillates)
         theta, thetas = 1.0, []
-        for outer in range(1 + (max_outer if large_strain is not None else 0)):
+        models = {k: m for k, m in (("finite_block", finite_block),
+                                    ("large_strain", large_strain)) if m is not None}
+        names = " + ".join(models)
+        for outer in range(1 + (max_outer if models else 0)):
             # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and
             # the shear moves it vertically, so pressure and shear are solved in turn; the
             # coupling is weak (∝ 1 − 2ν, or through the layer's base): on a 3 mm layer at
@@ -258,7 +266,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
                                               youngs_modulus_Pa, poisson_ratio,
                                               thickness_m=thickness_m, uz_other_m=uz)
-            if large_strain is None:
+            if not models:
                 break
             if last is not None:  # how far the maps moved since the last Δ, in their sd
                 moved = np.hypot(sh.shear_x_Pa - last[0], sh.shear_y_Pa - last[1])[contact]
@@ -273,25 +281,27 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             if outer == max_outer:
                 break
             try:
-                new = large_strain(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, pres.pressure_Pa)
+                new = sum(m(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, pres.pressure_Pa)
+                          for m in models.values())
             except ConvergenceError as e:  # the maps stand with the last Δ that was found
                 failure = str(e)
                 break
             delta = new if last is None else theta * new + (1 - theta) * delta
             thetas.append(theta if last is not None else 1.0)
             last = (sh.shear_x_Pa, sh.shear_y_Pa)
-        if large_strain is not None:
+        if models:
             done = failure is None and bool(changes) and changes[-1] < large_strain_tol
-            info["large_strain"] = {**large_strain.to_dict(), "outer_steps": len(changes),
-                                    "changes_in_sd": changes, "relaxation": thetas,
-                                    "tolerance_in_sd": large_strain_tol, "converged": done,
-                                    "failed": failure}
+            loop = {"outer_steps": len(changes), "changes_in_sd": changes,
+                    "relaxation": thetas, "tolerance_in_sd": large_strain_tol,
+                    "converged": done, "failed": failure}
+            for k, m in models.items():
+                info[k] = {**m.to_dict(), **loop}
             if failure is not None:
                 warnings.append(
                     f"large_strain: the finite-strain solve failed after {len(changes)} outer "
                     f"steps ({failure}); the maps are those of the last correction found")
             js = [(c["min_J"], k + 1) for k, c in
-                  enumerate(info["large_strain"].get("solves") or [])
+                  enumerate(info.get("large_strain", {}).get("solves") or [])
                   if c.get("min_J") is not None]
             if js:
                 j, k = min(js)
@@ -301,9 +311,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             if failure is None and not done:
                 moved_by = f"{changes[-1]:.3g}" if changes else "an unmeasured amount"
                 warnings.append(
-                    f"large_strain: the maps still moved by {moved_by} of their sd after "
+                    f"{names}: the maps still moved by {moved_by} of their sd after "
                     f"{len(changes)} outer steps (tolerance {large_strain_tol:g}): the "
-                    "finite-strain correction has not settled; the maps are the last step's")
+                    "block's correction has not settled; the maps are the last step's")
         if not sh.converged:
             warnings.append(f"the Krylov solve did not settle within {sh.iterations} "
                             "iterations: the maps are the last iterate")

@@ -42,18 +42,21 @@ def memory_estimate(scene):
         if parts["hankel"] > parts["kernel"]:
             driver = (f"[substrate] thickness_m = {sub.thickness_m:g} with finite_thickness "
                       f"(a field of {r_max:.3g} m over the layer)")
-    if scene.has("large_strain"):
+    if scene.has("large_strain") or scene.has("finite_block"):
+        from pipeline.mechanics.finite_block import memory_estimate as fb_estimate
         from pipeline.mechanics.hertz import hertz_sphere
         from pipeline.mechanics.hyperelastic import memory_estimate as fe_estimate
         from pipeline.mechanics.layer import Block
 
         a = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
                          sub.poisson_ratio).radius_m
-        fe = fe_estimate(Block.of_substrate(sub),
-                         **scene.params("large_strain").mesh(a, "invert", scene.path))
-        if fe.bytes > max(parts.values()):
-            driver = f"large_strain's mesh: {fe.driver}"
-        parts["large_strain"] = fe.bytes
+        for name, estimate in (("large_strain", fe_estimate), ("finite_block", fb_estimate)):
+            if scene.has(name):
+                fe = estimate(Block.of_substrate(sub),
+                              **scene.params(name).mesh(a, "invert", scene.path))
+                if fe.bytes > max(parts.values()):
+                    driver = f"{name}'s mesh: {fe.driver}"
+                parts[name] = fe.bytes
     return Estimate("invert", max(parts.values()), driver)
 
 
@@ -150,17 +153,24 @@ def invert_scene(scene, field, force_log=None,
             if location.radius_determined and st.contact_radius_m is None:
                 a, a_src = location.radius_m, (f"the shear map's edge (located; {a_src}: "
                                                f"{a:.4g} m)")
-    large_strain = None
-    if scene.has("large_strain") and cfg.inversion_method == "krylov":
+    # the block's corrections (finite strain, free sides): finite-element models on the
+    # field's nodes in the apex's frame, iterated with the maps (the Krylov path's)
+    block_models: dict[str, Any] = {}
+    if cfg.inversion_method == "krylov":
+        from pipeline.inversion.finite_block import FiniteBlockModel
         from pipeline.inversion.large_strain import LargeStrainModel
         from pipeline.mechanics.layer import Block
 
-        mesh = scene.params("large_strain").mesh(a, "invert", scene.path)
-        try:
-            large_strain = LargeStrainModel(Block.of_substrate(sub), mesh,
-                                            field.x_m - center[0], field.y_m - center[1])
-        except InputError as e:
-            raise InputError(f"{scene.path}: {e}") from e
+        for name, model in (("large_strain", LargeStrainModel),
+                            ("finite_block", FiniteBlockModel)):
+            if not scene.has(name):
+                continue
+            mesh = scene.params(name).mesh(a, "invert", scene.path)
+            try:
+                block_models[name] = model(Block.of_substrate(sub), mesh,
+                                           field.x_m - center[0], field.y_m - center[1])
+            except InputError as e:
+                raise InputError(f"{scene.path}: {e}") from e
     # every map in the lens frame of the apex
     out = invert_displacement(
         field.x_m - center[0], field.y_m - center[1], field.ux_m, field.uy_m, field.sigma_m,
@@ -173,7 +183,8 @@ def invert_scene(scene, field, force_log=None,
         friction_force_sd_N=load.friction_force_sd_N if use_force else 0.01,
         tol=cfg.inversion_tol, prior=st.prior,
         correlation_length_m=correlation_length(scene), trend=st.trend,
-        large_strain=large_strain, at_samples=at_samples)
+        large_strain=block_models.get("large_strain"),
+        finite_block=block_models.get("finite_block"), at_samples=at_samples)
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,
@@ -187,11 +198,16 @@ def invert_scene(scene, field, force_log=None,
                  "force_constraint": use_force})
     if load.warning:
         info["warnings"] = [*info["warnings"], f"force log: {load.warning}"]
-    if scene.has("large_strain") and large_strain is None:
+    if scene.has("large_strain") and "large_strain" not in block_models:
         info["warnings"] = [*info["warnings"], (
             f"large_strain: the {scene.info.preset} preset's Fourier path is linear; the "
             "maps carry the finite-strain model error (the standard and fine presets take it "
             "off)")]
+    if scene.has("finite_block") and "finite_block" not in block_models:
+        info["warnings"] = [*info["warnings"], (
+            f"finite_block: the {scene.info.preset} preset's Fourier path has no outer loop; "
+            "the maps carry the free sides' model error (the standard and fine presets take "
+            "it off)")]
     if st.correlation_length_m is not None and (st.prior != "smooth"
                                                 or cfg.inversion_method != "krylov"):
         used = "the draft Fourier path" if cfg.inversion_method != "krylov" \
@@ -301,11 +317,18 @@ SUMMARY = InvertSummary
 
 def stage_settings(scene) -> dict:
     """What the maps depend on: ``[inversion]``, the lens, the block, the preset, the
-    plateau's tolerance and whether the block is a layer."""
+    plateau's tolerance and the effects the inversion models (the layer, the free sides,
+    finite strain) with their parameters."""
+    from pipeline.effects import CATALOGUE
+
     d = scene.section_dict("inversion", "lens", "substrate")
     d["preset"] = scene.info.preset
     d["steady_tolerance"] = scene.displacement.steady_tolerance
     d["finite_thickness"] = scene.has("finite_thickness")
+    # an experiment's field does not change when an effect is added to its scene: the
+    # effects the inversion models are its settings, or a cached map would stand
+    d["effects"] = [e for e in scene.resolved_effects()
+                    if "invert" in CATALOGUE[e["name"]].implemented_in]
     return d
 
 

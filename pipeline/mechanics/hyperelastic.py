@@ -747,22 +747,11 @@ class LargeStrainBlock:
 
 
     def check_grid(self, x_m: NDArray, y_m: NDArray) -> None:
-        """Refuse a grid (1-D axes, m, about the apex) that reaches past the block.
+        """Refuse a grid (1-D axes, m, about the apex) that reaches past the block
+        (:func:`~pipeline.mechanics.layer.check_inside`)."""
+        from pipeline.mechanics.layer import check_inside
 
-        Raises
-        ------
-        InputError
-            The grid's size and the block's named.
-        """
-        from pipeline.errors import InputError
-
-        b = self.block
-        if max(abs(x_m[0]), abs(x_m[-1])) > b.length_m / 2 or \
-                max(abs(y_m[0]), abs(y_m[-1])) > b.width_m / 2:
-            raise InputError(
-                f"large_strain: the field ({1e3 * (x_m[-1] - x_m[0]):.3g} × "
-                f"{1e3 * (y_m[-1] - y_m[0]):.3g} mm about the apex) reaches past the block "
-                f"([substrate] length_m = {b.length_m:g}, width_m = {b.width_m:g})")
+        check_inside(self.block, x_m, y_m, "large_strain")
 
     def correction_on_grid(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
                            shear_y: Load | None = None, pressure: Load | None = None,
@@ -778,18 +767,16 @@ class LargeStrainBlock:
         ConvergenceError
             As :meth:`correction`.
         """
-        from scipy import interpolate
+        from pipeline.mechanics.layer import probe_axes, spline_onto
 
         self.check_grid(x_m, y_m)
         # a few probes to the finest cell: the spline through them carries its resolution
-        step = min(self.fine_cell_m / 4, self.fine_cell_m / 2**self.edge_halvings / 2)
-        xs, ys = (np.linspace(v[0], v[-1], max(4, int(np.ceil((v[-1] - v[0]) / step)) + 1))
-                  for v in (x_m, y_m))
+        xs, ys = probe_axes(x_m, y_m, min(self.fine_cell_m / 4,
+                                          self.fine_cell_m / 2**self.edge_halvings / 2))
         X, Y = np.meshgrid(xs, ys)
         c = self.correction(X, Y, shear_x=shear_x, shear_y=shear_y, pressure=pressure,
                             warm=warm)
-        delta = np.stack([interpolate.RectBivariateSpline(ys, xs, c.delta_m[k])(y_m, x_m)
-                          for k in range(3)])
+        delta = spline_onto(c.delta_m, xs, ys, x_m, y_m)
         return delta, c
 
 

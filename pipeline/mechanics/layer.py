@@ -117,6 +117,41 @@ def block_axes(block: Block, fine_cell_m: float, fine_extent_m: float, growth: f
     return x, y, z
 
 
+def check_inside(block: Block, x_m: NDArray, y_m: NDArray, effect: str) -> None:
+    """Refuse a grid (1-D axes, m, about the apex) that reaches past the block, for the
+    finite-element correction of ``effect``.
+
+    Raises
+    ------
+    InputError
+        The grid's size and the block's named.
+    """
+    from pipeline.errors import InputError
+
+    if max(abs(x_m[0]), abs(x_m[-1])) > block.length_m / 2 or \
+            max(abs(y_m[0]), abs(y_m[-1])) > block.width_m / 2:
+        raise InputError(
+            f"{effect}: the field ({1e3 * (x_m[-1] - x_m[0]):.3g} × "
+            f"{1e3 * (y_m[-1] - y_m[0]):.3g} mm about the apex) reaches past the block "
+            f"([substrate] length_m = {block.length_m:g}, width_m = {block.width_m:g})")
+
+
+def probe_axes(x_m: NDArray, y_m: NDArray, step_m: float) -> tuple[NDArray, NDArray]:
+    """Axes spanning the grid ``x_m`` × ``y_m`` (1-D, m) at most ``step_m`` apart: where a
+    finite-element surface field is probed before :func:`spline_onto` carries it to the
+    grid (the mesh's resolution, not the grid's, limits such a field)."""
+    return tuple(np.linspace(v[0], v[-1], max(4, int(np.ceil((v[-1] - v[0]) / step_m)) + 1))
+                 for v in (x_m, y_m))
+
+
+def spline_onto(values: NDArray, xs: NDArray, ys: NDArray, x_m: NDArray,
+                y_m: NDArray) -> NDArray:
+    """(k, ny, nx) bicubic splines of ``values`` (k, ys.size, xs.size) on the grid."""
+    from scipy import interpolate
+
+    return np.stack([interpolate.RectBivariateSpline(ys, xs, v)(y_m, x_m) for v in values])
+
+
 @dataclass(frozen=True)
 class MeshSize:
     """The size of a block's tensor tetrahedral mesh, counted from its axes before it is
@@ -205,6 +240,38 @@ class SurfaceResponse:
     wall_time_s: float
 
 
+def linear_saddle(basis_u, basis_p, youngs_modulus_Pa: float, poisson_ratio: float):
+    """The linear elastic block's mixed system on Taylor–Hood bases: (K, M_p, μ).
+
+    σ = 2μ ε(u) + p I with p = λ div u gives [A Bᵀ; B −M_p/λ] [u; p] = [f; 0] (A the
+    2μ ε:ε form, B the divergence, M_p the pressure mass; 1/λ = 0 at ν = 0.5, exact
+    incompressibility).  Returns K (CSC), M_p (CSR) and μ (Pa), all dofs (none fixed).
+    """
+    from skfem import BilinearForm
+    from skfem.helpers import ddot, div, sym_grad
+
+    E, nu = youngs_modulus_Pa, poisson_ratio
+    mu = E / (2 * (1 + nu))
+    inv_lam = (1 - 2 * nu) * (1 + nu) / (E * nu)
+
+    @BilinearForm
+    def stiffness(u, v, w):
+        return 2 * mu * ddot(sym_grad(u), sym_grad(v))
+
+    @BilinearForm
+    def divergence(u, q, w):
+        return div(u) * q
+
+    @BilinearForm
+    def mass(p, q, w):
+        return p * q
+
+    A = stiffness.assemble(basis_u)
+    B = divergence.assemble(basis_u, basis_p)
+    M = mass.assemble(basis_p).tocsr()
+    return bmat([[A, B.T], [B, -M * inv_lam]], format="csc"), M, mu
+
+
 @dataclass
 class LayerModel:
     """Quarter-block Taylor–Hood model of a :class:`Block`.
@@ -267,32 +334,9 @@ class LayerModel:
         return self.basis_u.N + self.basis_p.N
 
     def _assemble(self) -> None:
-        from skfem import BilinearForm
-        from skfem.helpers import ddot, div, sym_grad
-
-        E, nu = self.block.youngs_modulus_Pa, self.block.poisson_ratio
-        mu = E / (2 * (1 + nu))
-        inv_lam = (1 - 2 * nu) * (1 + nu) / (E * nu)
-
-        @BilinearForm
-        def stiffness(u, v, w):
-            return 2 * mu * ddot(sym_grad(u), sym_grad(v))
-
-        @BilinearForm
-        def divergence(u, q, w):
-            return div(u) * q
-
-        @BilinearForm
-        def mass(p, q, w):
-            return p * q
-
-        A = stiffness.assemble(self.basis_u)
-        B = divergence.assemble(self.basis_u, self.basis_p)
-        self._mu = mu
-        self._M = mass.assemble(self.basis_p).tocsr()
-        C = self._M * inv_lam  # 1/λ = 0 at ν = 0.5: exact incompressibility
-        # σ = 2μ ε(u) + p I with p = λ div u:  [A Bᵀ; B −C/λ] [u; p] = [f; 0]
-        self._K = bmat([[A, B.T], [B, -C]], format="csc")
+        self._K, self._M, self._mu = linear_saddle(self.basis_u, self.basis_p,
+                                                   self.block.youngs_modulus_Pa,
+                                                   self.block.poisson_ratio)
 
     def _fixed(self, symmetry: str) -> NDArray[np.int64]:
         bu = self.basis_u
@@ -391,4 +435,4 @@ def hertz(peak_Pa: float, radius_m: float) -> Load:
 
 
 __all__ = ["Block", "LayerModel", "SurfaceResponse", "analytic_response", "disc", "graded_axis",
-           "hertz"]
+           "hertz", "check_inside", "linear_saddle", "probe_axes", "spline_onto"]

@@ -329,6 +329,19 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                      + (f", halved {ls['edge_halvings']}× about the contact's edge"
                         if ls.get("edge_halvings") else "")
                      + f", {number(solve_s, 3)} s"])
+    fb = inv.get("finite_block")
+    if fb:
+        moved = ", ".join(number(c, 2) for c in fb["changes_in_sd"])
+        solve_s = sum(c["solve_s"] for c in fb["solves"])
+        largest = max((c["max_abs_delta_m"] for c in fb["solves"]), default=0.0)
+        rows.append(["the block's free sides (finite_block)",
+                     f"{fb['outer_steps']} outer steps, the maps moving by {moved} sd; "
+                     f"converged {fb['converged']}; Δ up to {number(1e6 * largest, 3)} µm "
+                     f"(its uniform part the free offset's); linear blocks of "
+                     f"{fb['dofs_block']} and {fb['dofs_reference']} unknowns (the reference "
+                     f"{number(fb['padding_thicknesses'], 2)} thicknesses wider), fine cell "
+                     f"{number(1e6 * fb['fine_cell_m'], 3)} µm, "
+                     f"{number(fb['build_s'] + solve_s, 3)} s"])
     ff, fm = inv.get("friction_force_N"), inv.get("measured_friction_force_N")
     if ff and fm is not None:
         rows.append(["friction force: map vs force log",
