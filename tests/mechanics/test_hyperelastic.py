@@ -286,12 +286,21 @@ def test_the_solve_s_shortcuts_leave_its_answer_unchanged(monkeypatch):
     assert stale.solver.preconditioner_rebuilds > 0
     np.testing.assert_allclose(stale._state[0], u1, rtol=0, atol=1e-7 * scale)
     # a guess that fails drops the kept preconditioner: the steps from rest build their own
+    # (every build is a rebuild after a stalled MINRES or the fresh one after a reset: a
+    # reset that kept the old one would leave a build short)
+    from pipeline.mechanics import solvers
+
+    builds, real = [], solvers.saddle_preconditioner
+    monkeypatch.setattr(solvers, "saddle_preconditioner",
+                        lambda *a, **k: builds.append(1) or real(*a, **k))
     before, kept = amg.solver.preconditioner_resets, amg.solver._preconditioner
+    rebuilt = amg.solver.preconditioner_rebuilds
     fold = np.zeros_like(u1)
     fold[:amg.basis_u.N] = np.random.default_rng(1).normal(0, 0.5e-3, amg.basis_u.N)
     u, rep = amg.solver.solve(amg.load_vector(**loads(0.3)), steps=4, x0=fold)
     assert rep.guess_abandoned and amg.solver.preconditioner_resets == before + 1
     assert kept is not None and amg.solver._preconditioner is not kept
+    assert len(builds) == amg.solver.preconditioner_rebuilds - rebuilt + 1
     np.testing.assert_allclose(u, u1, rtol=0, atol=1e-7 * scale)
     # a guess that folds the block (J < 0): from rest instead
     bad = np.zeros_like(u1)
