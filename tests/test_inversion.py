@@ -699,3 +699,25 @@ def test_a_failing_outer_step_leaves_the_last_maps_and_says_why(uniform):
     assert any("finite-strain solve failed after 1 outer steps" in w
                for w in st.info["warnings"])
     assert np.all(np.isfinite(st.shear_x_Pa))
+
+
+def test_a_block_correction_is_carried_to_where_the_samples_lie():
+    """Fitted at the samples, the outer loop's Δ (given on the cell centres) is moved to each
+    cell's samples by its grid gradient: exact for a plane, off by the curvature's δ²/2 term
+    for a parabola (δ ≤ 10 µm: the first-order remainder), itself without offsets."""
+    from pipeline.inversion.maps import _moved
+
+    x = (np.arange(30) - 14.5) * 20e-6
+    y = (np.arange(24) - 11.5) * 20e-6
+    X, Y = np.meshgrid(x, y)
+    off = np.random.default_rng(3).uniform(-10e-6, 10e-6, (2, *X.shape))
+    plane = np.stack([1e-6 + 0.02 * X - 0.05 * Y, -2e-6 + 0.03 * X + 0.01 * Y])
+    moved = _moved(plane, off, x, y)
+    exact = np.stack([1e-6 + 0.02 * (X + off[0]) - 0.05 * (Y + off[1]),
+                      -2e-6 + 0.03 * (X + off[0]) + 0.01 * (Y + off[1])])
+    np.testing.assert_allclose(moved, exact, rtol=0, atol=1e-15)
+    c = 40.0  # 1/m: Δ = c x², its second-order term c δx² ≤ 4e-9 m
+    par = np.stack([c * X**2, 0 * X])
+    err = _moved(par, off, x, y)[0][:, 1:-1] - (c * (X + off[0]) ** 2)[:, 1:-1]
+    np.testing.assert_allclose(err, -c * off[0][:, 1:-1] ** 2, rtol=1e-9, atol=1e-18)
+    assert _moved(plane, None, x, y) is plane
