@@ -705,6 +705,33 @@ def _check_inversion_geometry(scene: Scene, root: Where) -> None:
             "the key is in metres (100 µm is 100e-6)")
 
 
+def _check_block_meshes(scene: Scene, root: Where) -> None:
+    """The block's finite-element effects, checked before anything runs: their meshes against
+    the Hertz contact (a cell that does not resolve it, a fine region smaller than it), the
+    camera's field inside the block, and a block that is a layer (no wider than thick would
+    bend as a column under the friction force, which the layer's correction does not model)."""
+    named = [n for n in ("large_strain", "finite_block") if scene.has(n)]
+    if not named:
+        return
+    lens, sub, cam = scene.lens, scene.substrate, scene.camera
+    a = (3 * lens.normal_force_N * lens.radius_m / (4 * sub.contact_modulus_Pa)) ** (1 / 3)
+    for name in named:
+        scene.params(name).mesh(a, "invert", scene.path)  # InputError naming the key
+    w, h = cam.width_px * cam.pixel_size_m, cam.height_px * cam.pixel_size_m
+    if w > sub.length_m or h > sub.width_m:
+        raise root.child("substrate").error(
+            "length_m" if w > sub.length_m else "width_m",
+            f"the camera sees {w:.3g} × {h:.3g} m but the block is {sub.length_m:g} × "
+            f"{sub.width_m:g} m: {' and '.join(named)} model the block about the contact, which "
+            "must hold the field; the keys are in metres")
+    if scene.has("finite_block") and sub.thickness_m > min(sub.length_m, sub.width_m):
+        raise root.child("substrate").error(
+            "thickness_m",
+            f"{sub.thickness_m:g} m on a {sub.length_m:g} × {sub.width_m:g} m block: a block "
+            "thicker than it is wide is a column, not the layer finite_block corrects (it "
+            "bends under the friction force); the default is the seed's 15 mm")
+
+
 def _check_effects_apply(scene: Scene, root: Where) -> None:
     """An effect the scene names must act in a stage the scene runs: a contact scene naming
     ``blur``, or an experiment naming ``shot_noise`` (nothing is simulated), would record an
@@ -758,6 +785,7 @@ def _check_consistency(scene: Scene, root: Where) -> None:
         )
     _check_field_of_view(scene, root)  # first: a pitch the camera cannot see names the pitch
     _check_hertz(scene, root)
+    _check_block_meshes(scene, root)
     _check_inversion_geometry(scene, root)
     dot_px = scene.markers.diameter_m / scene.camera.pixel_size_m
     if dot_px < 1.0:

@@ -364,8 +364,9 @@ def finite_block_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
         model = FiniteBlockCorrection(
             Block.of_substrate(scene.substrate),
             **scene.params("finite_block").mesh(contact.radius_m, "synth", scene.path))
-        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure)
-        d_s, rs = model.correction_on_grid(x_m, y_m, shear_x=shear_x)
+        grid = "the synthesis's grid (the camera's field and the markers' travel)"
+        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure, what=grid)
+        d_s, rs = model.correction_on_grid(x_m, y_m, shear_x=shear_x, what=grid)
     except InputError as e:
         raise InputError(f"{scene.path}: {e}") from e
     record = {**model.to_dict(), "solve_s": rp.solve_s + rs.solve_s,
@@ -887,6 +888,16 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
                                  large_strain=record, finite_block=field.finite_block)
     u_max = float(np.max(np.hypot(field.total()[0], field.total()[1])))
     if u_max > margin - 5 * cam.pixel_size_m:
+        named = [n for n in ("finite_block", "large_strain") if scene.has(n)]
+        if named:  # the margin is the analytic layer's: the block's corrections came after
+            b = scene.substrate
+            raise InputError(
+                f"{scene.path}: {' and '.join(named)} move the surface by up to {u_max:.3g} m, "
+                f"beyond the synthesis's margin of {margin:.3g} m (set from the bonded layer's "
+                f"field): the {1e3 * b.length_m:g} × {1e3 * b.width_m:g} × "
+                f"{1e3 * b.thickness_m:g} mm block ([substrate] length_m, width_m, "
+                "thickness_m; thickness_m defaults to the seed's 15 mm) is too slender for a "
+                "contact on a layer — it bends as a column under the friction force")
         raise InternalError(f"displacement {u_max:.3g} m exceeds the grid margin {margin:.3g} m")
     return tr, field, cam, margin
 

@@ -487,7 +487,7 @@ def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path):
     assert ("under-relaxed" in md) == (min(ls["relaxation"]) < 1)
 
 
-def test_finite_block_runs_through_every_stage_and_is_recorded(tmp_path):
+def test_finite_block_runs_through_every_stage_and_is_recorded(tmp_path, monkeypatch):
     """``finite_block`` from the scene file to the report on a 6 × 6 × 2 mm block and coarse
     meshes: the synthesis adds the free sides on its mesh (finer than the inversion's), the
     inversion takes them off in its outer loop until the maps stop moving, both record their
@@ -511,6 +511,17 @@ def test_finite_block_runs_through_every_stage_and_is_recorded(tmp_path):
         syn["max_abs_delta_from_shear_m"], rel=0.5)
     md = (tmp_path / "r" / "report" / "report.md").read_text()
     assert "free sides (finite_block)" in md and f"{fb['dofs_block']} and" in md
+    assert not any("the bonded layer alone would give" in w for w in inv["warnings"])
+    # free sides that change the field less than the bound (raised here past them) are said
+    # to be negligible
+    from pipeline.displacement import DisplacementField
+    from pipeline.inversion import stage
+    from pipeline.scene import load_scene
+
+    monkeypatch.setattr(stage, "NEGLIGIBLE_SIDES", 1e6)
+    field = DisplacementField.load(tmp_path / "r" / "displacement" / "displacement.npz")
+    again = stage.invert_scene(load_scene(scene), field, None)
+    assert any("the bonded layer alone would give" in w for w in again.info["warnings"])
     from pipeline.inversion.stage import stage_settings
     from pipeline.scene import scene_from_dict
 

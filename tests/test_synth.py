@@ -291,12 +291,37 @@ def test_finite_block_adds_the_free_sides_to_the_layer_and_records_its_meshes():
                                                               rel=1e-6)
 
 
-def test_finite_block_without_finite_thickness_is_refused():
+def test_finite_block_scenes_out_of_its_reach_are_refused_before_anything_runs(monkeypatch):
+    """Without the layer it corrects; a block thicker than it is wide (a column: the default
+    15 mm on a 6 mm block bends by 11 mm under the friction force); a block smaller than the
+    camera's field; a fine cell in mm read as m — each refused on loading the scene, the key
+    named.  Should the corrections still outgrow the synthesis's margin, that is the scene's
+    error, not an internal one."""
+    from pipeline import synth
     from pipeline.errors import InputError
 
-    d = scene_dict(scene={"effects": ["finite_block"]})
+    fb = {"effects": ["finite_thickness", "finite_block"]}
     with pytest.raises(InputError, match="name 'finite_thickness' as well"):
+        scene_from_dict(scene_dict(scene={"effects": ["finite_block"]}))
+    with pytest.raises(InputError, match="thickness_m.*column"):
+        scene_from_dict(scene_dict(scene=fb, substrate={"length_m": 6e-3, "width_m": 6e-3}))
+    with pytest.raises(InputError, match="length_m.*must hold the field"):
+        scene_from_dict(scene_dict(scene=fb, substrate={"length_m": 0.5e-3, "width_m": 6e-3,
+                                                        "thickness_m": 0.3e-3}))
+    d = scene_dict(scene=fb, substrate={"length_m": 6e-3, "width_m": 6e-3, "thickness_m": 2e-3})
+    d["effect"] = {"finite_block": {"fine_cell_m": 0.5}}
+    with pytest.raises(InputError, match="fine_cell_m = 0.5 m does not resolve the contact"):
         scene_from_dict(d)
+    d["effect"] = {"finite_block": {"fine_cell_m": 0.8e-3, "growth": 2.0}}
+    scene = scene_from_dict(d)
+
+    def huge(scene, contact, x_m, y_m):
+        big = np.full((3, y_m.size, x_m.size), 5e-3)
+        return big, 0 * big, {}
+
+    monkeypatch.setattr(synth, "finite_block_correction", huge)
+    with pytest.raises(InputError, match="finite_block move the surface.*too slender"):
+        synth.simulate_field(scene)
 
 
 def test_a_squeezed_synthesis_block_is_a_warning_in_synth_json(tmp_path, monkeypatch):

@@ -63,8 +63,12 @@ class FiniteBlockModel:
         t0 = time.perf_counter()
         delta, r = self.model.correction_on_grid(
             self.x_m, self.y_m, **mirrored_loads(xc, yc, shear_x_Pa, shear_y_Pa, pressure_Pa))
+        lateral = delta[:2]
+        # what the field sees of Δ: its uniform part is the free rigid offset's
+        varying = lateral - lateral.mean(axis=(1, 2), keepdims=True)
         self.calls.append({"solve_s": time.perf_counter() - t0,
-                           "max_abs_delta_m": float(np.abs(delta[:2]).max()),
+                           "max_abs_delta_m": float(np.abs(lateral).max()),
+                           "max_abs_varying_m": float(np.abs(varying).max()),
                            "max_abs_block_m": float(np.abs(r.block_m[:2]).max())})
         return delta[:2]
 

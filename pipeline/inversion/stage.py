@@ -14,6 +14,10 @@ from pipeline.inversion.maps import StressMap, invert_displacement
 from pipeline.presets import PRESETS
 from pipeline.records import StageSummary, columns
 
+#: Below this fraction of the field's typical σ the free sides' varying part changes nothing a
+#: reader could see, and the run says the effect could be left out.
+NEGLIGIBLE_SIDES = 0.2
+
 
 def memory_estimate(scene):
     """Peak working memory of :func:`invert_scene`, from the scene alone (an
@@ -55,7 +59,8 @@ def memory_estimate(scene):
                 fe = estimate(Block.of_substrate(sub),
                               **scene.params(name).mesh(a, "invert", scene.path))
                 if fe.bytes > max(parts.values()):
-                    driver = f"{name}'s mesh: {fe.driver}"
+                    driver = fe.driver if fe.driver.startswith(name) else \
+                        f"{name}'s mesh: {fe.driver}"
                 parts[name] = fe.bytes
     return Estimate("invert", max(parts.values()), driver)
 
@@ -203,6 +208,17 @@ def invert_scene(scene, field, force_log=None,
             f"large_strain: the {scene.info.preset} preset's Fourier path is linear; the "
             "maps carry the finite-strain model error (the standard and fine presets take it "
             "off)")]
+    fb = info.get("finite_block")
+    if fb and fb.get("solves"):
+        varying = fb["solves"][-1]["max_abs_varying_m"]
+        noise = float(np.nanmedian(np.where(np.isfinite(field.sigma_m), field.sigma_m, np.nan)))
+        if varying < NEGLIGIBLE_SIDES * noise:
+            info["warnings"] = [*info["warnings"], (
+                f"finite_block: the block's free sides change the field by at most "
+                f"{varying:.3g} m beyond a rigid shift, under {NEGLIGIBLE_SIDES:g} of its typical "
+                f"σ ({noise:.3g} m): the bonded layer alone would give the same maps, without "
+                f"the {fb['build_s'] + sum(c['solve_s'] for c in fb['solves']):.3g} s of finite "
+                "elements")]
     if scene.has("finite_block") and "finite_block" not in block_models:
         info["warnings"] = [*info["warnings"], (
             f"finite_block: the {scene.info.preset} preset's Fourier path has no outer loop; "

@@ -199,7 +199,7 @@ class FiniteBlockCorrection:
 
     def correction_on_grid(self, x_m: NDArray, y_m: NDArray, *, shear_x: Load | None = None,
                            shear_y: Load | None = None, pressure: Load | None = None,
-                           ) -> tuple[NDArray, FiniteBlockResponse]:
+                           what: str = "the field") -> tuple[NDArray, FiniteBlockResponse]:
         """:meth:`correction` on the grid ``x_m`` × ``y_m`` (1-D, m, about the apex): (3, ny,
         nx) Δ, m, probed half a fine cell apart and splined onto the grid (Δ is smooth: the
         mesh's resolution limits it, not the grid's), and the response as probed.
@@ -207,9 +207,9 @@ class FiniteBlockCorrection:
         Raises
         ------
         InputError
-            The grid reaches past the block.
+            The grid (``what``, for the message) reaches past the block.
         """
-        check_inside(self.block, x_m, y_m, "finite_block")
+        check_inside(self.block, x_m, y_m, "finite_block", what)
         xs, ys = probe_axes(x_m, y_m, self.fine_cell_m / 2)
         X, Y = np.meshgrid(xs, ys)
         r = self.correction(X, Y, shear_x=shear_x, shear_y=shear_y, pressure=pressure)

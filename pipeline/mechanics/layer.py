@@ -117,23 +117,27 @@ def block_axes(block: Block, fine_cell_m: float, fine_extent_m: float, growth: f
     return x, y, z
 
 
-def check_inside(block: Block, x_m: NDArray, y_m: NDArray, effect: str) -> None:
+def check_inside(block: Block, x_m: NDArray, y_m: NDArray, effect: str,
+                 what: str = "the field") -> None:
     """Refuse a grid (1-D axes, m, about the apex) that reaches past the block, for the
-    finite-element correction of ``effect``.
+    finite-element correction of ``effect``; ``what`` says which grid it is.
 
     Raises
     ------
     InputError
-        The grid's size and the block's named.
+        The grid's size, the block's and the smallest block that holds the grid named.
     """
     from pipeline.errors import InputError
 
-    if max(abs(x_m[0]), abs(x_m[-1])) > block.length_m / 2 or \
-            max(abs(y_m[0]), abs(y_m[-1])) > block.width_m / 2:
+    half_x = max(abs(x_m[0]), abs(x_m[-1]))
+    half_y = max(abs(y_m[0]), abs(y_m[-1]))
+    if half_x > block.length_m / 2 or half_y > block.width_m / 2:
         raise InputError(
-            f"{effect}: the field ({1e3 * (x_m[-1] - x_m[0]):.3g} × "
+            f"{effect}: {what} ({1e3 * (x_m[-1] - x_m[0]):.3g} × "
             f"{1e3 * (y_m[-1] - y_m[0]):.3g} mm about the apex) reaches past the block "
-            f"([substrate] length_m = {block.length_m:g}, width_m = {block.width_m:g})")
+            f"([substrate] length_m = {block.length_m:g}, width_m = {block.width_m:g}): the "
+            f"block must be at least {2 * half_x:.3g} × {2 * half_y:.3g} m (the values are in "
+            "metres)")
 
 
 def probe_axes(x_m: NDArray, y_m: NDArray, step_m: float) -> tuple[NDArray, NDArray]:

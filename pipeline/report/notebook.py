@@ -331,17 +331,21 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                      + f", {number(solve_s, 3)} s"])
     fb = inv.get("finite_block")
     if fb:
-        moved = ", ".join(number(c, 2) for c in fb["changes_in_sd"])
-        solve_s = sum(c["solve_s"] for c in fb["solves"])
-        largest = max((c["max_abs_delta_m"] for c in fb["solves"]), default=0.0)
+        moved = ", then ".join(number(c, 2) for c in fb["changes_in_sd"])
+        fe_s = fb["build_s"] + sum(c["solve_s"] for c in fb["solves"])
+        last = fb["solves"][-1] if fb["solves"] else {}
+        size = (f"Δ up to {number(1e6 * last['max_abs_delta_m'], 3)} µm "
+                f"({number(100 * last['max_abs_delta_m'] / last['max_abs_block_m'], 2)} % of "
+                f"the block's lateral displacement; {number(1e6 * last['max_abs_varying_m'], 3)}"
+                " µm beyond the rigid shift, which the free offset takes); " if last else "")
         rows.append(["the block's free sides (finite_block)",
-                     f"{fb['outer_steps']} outer steps, the maps moving by {moved} sd; "
-                     f"converged {fb['converged']}; Δ up to {number(1e6 * largest, 3)} µm "
-                     f"(its uniform part the free offset's); linear blocks of "
-                     f"{fb['dofs_block']} and {fb['dofs_reference']} unknowns (the reference "
-                     f"{number(fb['padding_thicknesses'], 2)} thicknesses wider), fine cell "
-                     f"{number(1e6 * fb['fine_cell_m'], 3)} µm, "
-                     f"{number(fb['build_s'] + solve_s, 3)} s"])
+                     f"{fb['outer_steps']} outer steps, the maps changing by {moved} of their "
+                     f"posterior sd between steps; converged: "
+                     f"{'yes' if fb['converged'] else 'no'}; " + size
+                     + f"linear blocks of {fb['dofs_block']} and {fb['dofs_reference']} "
+                     f"unknowns (the reference {number(fb['padding_thicknesses'], 2)} "
+                     f"thicknesses wider), fine cell {number(1e6 * fb['fine_cell_m'], 3)} µm; "
+                     f"finite elements {number(fe_s, 3)} s"])
     ff, fm = inv.get("friction_force_N"), inv.get("measured_friction_force_N")
     if ff and fm is not None:
         rows.append(["friction force: map vs force log",
