@@ -617,6 +617,29 @@ def test_the_outer_iterations_damp_a_correction_too_steep_to_contract(uniform):
     assert np.sqrt(np.mean((moved / sd)[st.contact_mask] ** 2)) < 0.1 * rec["tolerance_in_sd"]
 
 
+def test_an_outer_loop_that_diverges_stops_and_says_so(uniform):
+    """A second-order part too steep for any relaxation (ε = 0.9: its changes grow 22 → 30 →
+    85 → 333 sd as θ halves, then 12×): the loop stops as diverged instead of overflowing
+    into a linear-algebra error, the maps are those of its smallest change, finite, and the
+    record and a warning say what happened."""
+    t = _coarse(uniform)
+    ux, uy, sig = _noisy(t, 1e-6)
+    clean = _invert(t, ux, uy, sig, margin_m=100e-6)
+    xc, yc = traction_grid(t["x_m"], t["y_m"], 2)
+    tt = _blocks(t["shear_x_Pa"], 2)
+    d = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.9)(
+        xc, yc, tt, 0 * tt, None)
+    model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.9)
+    st = _invert(t, ux + d[0], uy + d[1], sig, margin_m=100e-6, large_strain=model,
+                 max_outer=12)
+    rec = st.info["large_strain"]
+    assert not rec["converged"] and "diverged" in rec["failed"]
+    assert len(rec["changes_in_sd"]) < 12
+    assert any("correction failed" in w and "diverged" in w for w in st.info["warnings"])
+    assert np.all(np.isfinite(st.shear_x_Pa))
+    assert np.all(np.isfinite(st.shear_x_sd_Pa[st.support_mask]))
+
+
 def test_a_squeezed_finite_strain_block_is_a_warning(uniform):
     """A finite-strain solve whose incompressible block reached J = 0.2 somewhere (strains
     its mesh does not resolve) is said, with the step; J = 0.7 is not."""
@@ -696,7 +719,7 @@ def test_a_failing_outer_step_leaves_the_last_maps_and_says_why(uniform):
     st = _invert(t, ux, uy, sig, margin_m=100e-6, large_strain=model)
     rec = st.info["large_strain"]
     assert not rec["converged"] and "50.0 %" in rec["failed"]
-    assert any("finite-strain solve failed after 1 outer steps" in w
+    assert any("large_strain: the block's correction failed after 1 outer steps" in w
                for w in st.info["warnings"])
     assert np.all(np.isfinite(st.shear_x_Pa))
 

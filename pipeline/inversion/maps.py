@@ -37,6 +37,12 @@ CHI2_FAR = 3.0
 #: (:func:`invert_displacement`): 1/8 damps an oscillation 8 times as steep as a contraction.
 MIN_RELAXATION = 0.125
 
+#: A change of the maps this many times the last one ends the outer loop as diverged: a
+#: linear oscillation grows by |1 − θ + θ g| a step, and the halved θ tames any it could
+#: start; a correction second order in maps that have gone wrong grows by its square
+#: (ε = 0.9 in the stand-in of tests/test_inversion.py: 4.6× and then overflow).
+DIVERGED_GROWTH = 4.0
+
 
 @dataclass(frozen=True)
 class StressMap:
@@ -239,6 +245,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         # contracting: where Δ is steep in t, as at a contact's edge at strains near μ, the
         # plain iteration oscillates)
         theta, thetas = 1.0, []
+        # the maps (and pressure) Δ was last computed from, and those whose step changed the
+        # maps least: where a diverging loop leaves its maps
+        kept = best = None
         models = {k: m for k, m in (("finite_block", finite_block),
                                     ("large_strain", large_strain)) if m is not None}
         names = " + ".join(models)
@@ -256,17 +265,34 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     ux_m, uy_m = ux_m - fp[0], uy_m - fp[1]
                     fc = op.from_pressure(pres.pressure_Pa[support], centres=True)
                     centred = (centred[0] - fc[0], centred[1] - fc[1], centred[2])
-                sh = invert_shear(ux_m, uy_m, sigma_fit, op, friction_force_N,
-                                  friction_force_sd_N, tol=tol,
-                                  max_iterations=max_iterations, prior=pr,
-                                  centred=None if at_samples is None else centred)
+                try:
+                    trial = invert_shear(ux_m, uy_m, sigma_fit, op, friction_force_N,
+                                         friction_force_sd_N, tol=tol,
+                                         max_iterations=max_iterations, prior=pr,
+                                         centred=None if at_samples is None else centred)
+                    broke = None if np.all(np.isfinite(trial.shear_x_Pa)) else "non-finite maps"
+                except np.linalg.LinAlgError as e:
+                    if last is None:  # the linear solve itself: not the loop's to handle
+                        raise
+                    broke = str(e)
+                if broke is not None and last is not None:
+                    # a correction far steeper in the load than the maps can follow grew
+                    # faster than the relaxation could damp it, and the field less it is
+                    # no longer one a traction explains
+                    failure = (f"the outer loop diverged: the field less the correction of "
+                               f"step {len(changes) + 1} broke the regularised solve ({broke}); "
+                               "the correction is too steep in the load for the fixed point; "
+                               "the maps are those of the step that changed them least")
+                    sh, pres = best if best is not None else kept
+                    break
+                sh = trial
                 if coupled:
                     uz = _uz_from_shear(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa,
                                         youngs_modulus_Pa, poisson_ratio, thickness_m)
                     pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
                                               youngs_modulus_Pa, poisson_ratio,
                                               thickness_m=thickness_m, uz_other_m=uz)
-            if not models:
+            if not models or failure is not None:
                 break
             if last is not None:  # how far the maps moved since the last Δ, in their sd
                 moved = np.hypot(sh.shear_x_Pa - last[0], sh.shear_y_Pa - last[1])[contact]
@@ -276,6 +302,17 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 changes.append(float(np.sqrt(np.mean((moved / sd) ** 2))) / thetas[-1])
                 if changes[-1] < large_strain_tol:
                     break
+                if changes[-1] == min(changes):  # the change measures the last maps' step
+                    best = kept
+                if len(changes) > 1 and changes[-1] > DIVERGED_GROWTH * changes[-2]:
+                    # growing faster than any damping of a linear oscillation explains: a
+                    # correction that grows with the square of maps gone wrong
+                    failure = (f"the outer loop diverged: the maps' change grew from "
+                               f"{changes[-2]:.3g} to {changes[-1]:.3g} sd in one step; the "
+                               "correction is too steep in the load for the fixed point; the "
+                               "maps are those of the step that changed them least")
+                    sh, pres = best
+                    break
                 if len(changes) > 1 and changes[-1] > changes[-2]:
                     theta = max(theta / 2, MIN_RELAXATION)
             if outer == max_outer:
@@ -284,11 +321,12 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 new = sum(m(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, pres.pressure_Pa)
                           for m in models.values())
             except ConvergenceError as e:  # the maps stand with the last Δ that was found
-                failure = str(e)
+                failure = f"{e}; the maps are those of the last correction found"
                 break
             delta = new if last is None else theta * new + (1 - theta) * delta
             thetas.append(theta if last is not None else 1.0)
             last = (sh.shear_x_Pa, sh.shear_y_Pa)
+            kept = (sh, pres)  # the maps Δ was computed from, should the next step diverge
         if models:
             done = failure is None and bool(changes) and changes[-1] < large_strain_tol
             loop = {"outer_steps": len(changes), "changes_in_sd": changes,
@@ -298,8 +336,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 info[k] = {**m.to_dict(), **loop}
             if failure is not None:
                 warnings.append(
-                    f"large_strain: the finite-strain solve failed after {len(changes)} outer "
-                    f"steps ({failure}); the maps are those of the last correction found")
+                    f"{names}: the block's correction failed after {len(changes)} outer "
+                    f"steps: {failure}")
             js = [(c["min_J"], k + 1) for k, c in
                   enumerate(info.get("large_strain", {}).get("solves") or [])
                   if c.get("min_J") is not None]
