@@ -589,23 +589,32 @@ def test_finite_block_inverts_a_small_block_s_field_from_a_finer_mesh():
     assert abs(runs[True].info["shear_pressure_law"]["z_uniform"]) < 3
 
 
-def test_the_outer_iterations_damp_a_correction_too_steep_to_contract(uniform):
-    """A second-order part steep enough (ε = 0.6: the plain fixed point's slope about −1.2)
-    that t ← argmin ‖K t + Δ(t) − u‖ oscillates and grows: the loop halves its relaxation
-    when a change grows, settles within the tolerance, and recovers the truth as well as
-    the linear inversion does on linear data (a loop held at θ = 1 runs out its steps)."""
+def _with_second_order_part(uniform, eps):
+    """The coarse uniform field with noise, its linear inversion, the second-order part Δ
+    of the stand-in at steepness ``eps`` for the truth (to add to the field), and a
+    stand-in model of it for the loop."""
     t = _coarse(uniform)
     ux, uy, sig = _noisy(t, 1e-6)
     clean = _invert(t, ux, uy, sig, margin_m=100e-6)
     xc, yc = traction_grid(t["x_m"], t["y_m"], 2)
     tt = _blocks(t["shear_x_Pa"], 2)
-    d = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.6)(
+    d = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=eps)(
         xc, yc, tt, 0 * tt, None)
-    model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.6)
+    model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=eps)
+    return t, ux, uy, sig, clean, d, model
+
+
+def test_the_outer_iterations_damp_a_correction_too_steep_to_contract(uniform):
+    """A second-order part steep enough (ε = 0.6: the plain fixed point's slope about −1.2)
+    that t ← argmin ‖K t + Δ(t) − u‖ oscillates and grows: the loop halves its relaxation
+    when a change grows, settles within the tolerance, and recovers the truth as well as
+    the linear inversion does on linear data (a loop held at θ = 1 runs out its steps)."""
+    t, ux, uy, sig, clean, d, model = _with_second_order_part(uniform, 0.6)
     st = _invert(t, ux + d[0], uy + d[1], sig, margin_m=100e-6, large_strain=model,
                  max_outer=12)
     rec = st.info["large_strain"]
     assert rec["converged"] and min(rec["relaxation"]) < 1
+    xc, yc = traction_grid(t["x_m"], t["y_m"], 2)
     assert _l2(st, t) < 1.1 * _l2(clean, t)
     # a fixed point, not a stall of the damped steps: one plain step from the final maps
     # moves them by a tenth of the tolerance (measured 0.0016 sd; 0.015 when the loop reads
@@ -622,14 +631,7 @@ def test_an_outer_loop_that_diverges_stops_and_says_so(uniform):
     85 → 333 sd as θ halves, then 12×): the loop stops as diverged instead of overflowing
     into a linear-algebra error, the maps are those of its smallest change, finite, and the
     record and a warning say what happened."""
-    t = _coarse(uniform)
-    ux, uy, sig = _noisy(t, 1e-6)
-    clean = _invert(t, ux, uy, sig, margin_m=100e-6)
-    xc, yc = traction_grid(t["x_m"], t["y_m"], 2)
-    tt = _blocks(t["shear_x_Pa"], 2)
-    d = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.9)(
-        xc, yc, tt, 0 * tt, None)
-    model = _QuadraticResponse(t["x_m"], t["y_m"], clean.support_mask, eps=0.9)
+    t, ux, uy, sig, _, d, model = _with_second_order_part(uniform, 0.9)
     st = _invert(t, ux + d[0], uy + d[1], sig, margin_m=100e-6, large_strain=model,
                  max_outer=12)
     rec = st.info["large_strain"]
