@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numpy as np
 from numpy.typing import NDArray
 
 from pipeline.inversion.large_strain import mirrored_loads
@@ -45,8 +46,6 @@ class FiniteBlockModel:
 
     def __init__(self, block, mesh: dict[str, Any], x_m: NDArray, y_m: NDArray,
                  max_memory: str | float | None = None) -> None:
-        import numpy as np
-
         from pipeline.mechanics.finite_block import FiniteBlockCorrection
         from pipeline.mechanics.layer import check_inside
 
@@ -58,8 +57,6 @@ class FiniteBlockModel:
     def __call__(self, xc: NDArray, yc: NDArray, shear_x_Pa: NDArray, shear_y_Pa: NDArray,
                  pressure_Pa: NDArray) -> NDArray:
         """(2, ny, nx) the lateral Δ on the field's nodes, m, for the maps on (xc, yc)."""
-        import numpy as np
-
         t0 = time.perf_counter()
         delta, r = self.model.correction_on_grid(
             self.x_m, self.y_m, **mirrored_loads(xc, yc, shear_x_Pa, shear_y_Pa, pressure_Pa))
