@@ -65,6 +65,43 @@ class CellSamples:
 
 
 @dataclass(frozen=True)
+class TrackErrors:
+    """Errors a marker shares with every cell its track crosses (SI).
+
+    A cell's mean holds e_c = Σ_m w_cm ε_m + (its own frames' errors), ε_m the error marker
+    m carries through all its frames (its measured reference position's), of sd ``sd_m``;
+    the cells' covariance is diag(σ_c² − Σ_m w_cm² s_m²) + W diag(s²) Wᵀ.
+
+    Attributes
+    ----------
+    cell
+        Flat index ([y, x] order) of the cell of each loading, (L,).
+    track
+        Index of its marker into ``sd_m``, (L,).
+    weight
+        The marker's share of the cell's samples, (L,), in (0, 1].
+    sd_m
+        Each marker's shared error, (T,), m.
+    """
+
+    cell: NDArray[np.int64]
+    track: NDArray[np.int64]
+    weight: NDArray[np.float64]
+    sd_m: NDArray[np.float64]
+
+    def columns(self) -> dict[str, NDArray]:
+        """As :class:`DisplacementField` stores them."""
+        return {"shared_cell": self.cell, "shared_track": self.track,
+                "shared_weight": self.weight, "track_shared_sd_m": self.sd_m}
+
+    def variance(self, size: int) -> NDArray[np.float64]:
+        """Σ_m w_cm² s_m² per cell, (size,) flat, m²: the shared part of each cell's σ²."""
+        out = np.zeros(size)
+        np.add.at(out, self.cell, (self.weight * self.sd_m[self.track]) ** 2)
+        return out
+
+
+@dataclass(frozen=True)
 class DisplacementField:
     """Steady lateral surface displacement on a grid in the lens frame, SI.
 
@@ -89,6 +126,10 @@ class DisplacementField:
         The same cells stated where their samples lie: the samples' mean position relative
         to the centre, (2, ny, nx), m, and the displacement there with its standard error
         (:func:`grid_field`); ``None`` in files written before them.
+    shared_cell, shared_track, shared_weight, track_shared_sd_m
+        The errors markers share along their tracks (:class:`TrackErrors`); ``None`` when
+        none is stated (fitted reference sites, files written before them).  ``sigma_m``
+        and ``sigma_at_samples_m`` include each cell's share.
     """
 
     x_m: NDArray[np.float64] = column("m", "cell centres along x (sliding)", "x_m")
@@ -120,6 +161,24 @@ class DisplacementField:
     sigma_at_samples_m: NDArray[np.float64] | None = column(
         "m", "standard error of the *_at_samples values, per component, NaN where empty",
         "y_m,x_m", default=None)
+    shared_cell: NDArray[np.int64] | None = column(
+        "1", "cell (flat [y, x] index) of each loading of a marker's shared error", "loading",
+        kind="int", default=None)
+    shared_track: NDArray[np.int64] | None = column(
+        "1", "marker (index into track_shared_sd_m) of each loading", "loading", kind="int",
+        default=None)
+    shared_weight: NDArray[np.float64] | None = column(
+        "1", "the marker's share of the cell's samples", "loading", default=None)
+    track_shared_sd_m: NDArray[np.float64] | None = column(
+        "m", "error each marker carries through every frame (its measured reference "
+        "position's), shared by the cells its track crosses", "track", default=None)
+
+    def track_errors(self) -> TrackErrors | None:
+        """The errors markers share along their tracks, or ``None`` if none is stated."""
+        if self.track_shared_sd_m is None:
+            return None
+        return TrackErrors(cell=self.shared_cell, track=self.shared_track,
+                           weight=self.shared_weight, sd_m=self.track_shared_sd_m)
 
     @property
     def mask(self) -> NDArray[np.bool_]:
@@ -178,6 +237,7 @@ class DisplacementField:
             if np.any(np.abs(d["sample_offset_m"][:, seen]) > half[:, None] * (1 + 1e-9)):
                 raise InputError(f"{path}: sample_offset_m puts samples outside their cells "
                                  "(more than half a cell from the centre)")
+        _check_track_errors(d, seen, bool(given), path)
         cal = d.get("calibration", [])
         if not isinstance(cal, list) or not all(
                 isinstance(c, dict) and all(isinstance(v, int | float) for v in c.values())
@@ -186,6 +246,40 @@ class DisplacementField:
                              f"(one per component), got {cal!r}")
         d["calibration"] = tuple(cal)
         return cls(**d)
+
+
+def _check_track_errors(d: dict[str, Any], seen: NDArray, at_samples: bool, path) -> None:
+    """The shared errors of a field file: whole or absent, on cells with data, shares in
+    (0, 1] that sum to at most 1 per cell, positive sds, and within each cell's σ."""
+    names = ("shared_cell", "shared_track", "shared_weight", "track_shared_sd_m")
+    given = [k for k in names if k in d]
+    if not given:
+        return
+    if len(given) < len(names):
+        raise InputError(f"{path}: holds {', '.join(given)} but not "
+                         f"{', '.join(k for k in names if k not in d)}: the errors shared "
+                         "along marker tracks come whole or not at all")
+    cell, track, w, sd = (np.asarray(d[k]) for k in names)
+    if not (cell.shape == track.shape == w.shape):
+        raise InputError(f"{path}: shared_cell, shared_track and shared_weight must have one "
+                         "length (one row per loading)")
+    if np.any((cell < 0) | (cell >= seen.size)) or not np.all(seen.ravel()[cell]):
+        raise InputError(f"{path}: shared_cell names cells outside the grid or without data")
+    if np.any((track < 0) | (track >= sd.size)):
+        raise InputError(f"{path}: shared_track names markers beyond track_shared_sd_m "
+                         f"({sd.size} markers)")
+    if not np.all(np.isfinite(sd)) or np.any(sd <= 0):
+        raise InputError(f"{path}: track_shared_sd_m must be finite and positive (m)")
+    total = np.bincount(cell, w, seen.size) if cell.size else np.zeros(seen.size)
+    if not np.all(np.isfinite(w)) or np.any(w <= 0) or np.any(total > 1 + 1e-9):
+        raise InputError(f"{path}: shared_weight must be shares of a cell's samples: in "
+                         "(0, 1], at most 1 summed over a cell")
+    shared = TrackErrors(cell, track, w, sd).variance(seen.size).reshape(seen.shape)
+    for k in ("sigma_m", "sigma_at_samples_m")[:1 + at_samples]:
+        if np.any(d[k][seen] ** 2 <= shared[seen]):
+            raise InputError(f"{path}: {k} is not larger than the error its markers share "
+                             f"in {int((d[k][seen] ** 2 <= shared[seen]).sum())} cells: σ "
+                             "is a cell's whole error, the shared part one part of it")
 
 
 # --- 1. rigid translation -------------------------------------------------------------------
@@ -255,7 +349,13 @@ def steady_frames(frame_times_s: NDArray, force_log: ForceLog | None,
 
 @dataclass(frozen=True)
 class Samples:
-    """One displacement sample per valid indexed marker and frame (lens frame, m)."""
+    """One displacement sample per valid indexed marker and frame (lens frame, m).
+
+    ``sigma_m`` is a sample's whole standard error (per component); ``shared_sigma_m`` the
+    part of it its marker carries through every frame — the error of its measured reference
+    position, the same in each of its samples (zeros: none, e.g. fitted lattice sites).  The
+    part of a frame alone is √(σ² − σ_shared²).
+    """
 
     frame: NDArray[np.int64]
     i: NDArray[np.int64]
@@ -265,12 +365,22 @@ class Samples:
     ux_m: NDArray[np.float64]
     uy_m: NDArray[np.float64]
     sigma_m: NDArray[np.float64]
+    shared_sigma_m: NDArray[np.float64] | None = None
+
+    def __post_init__(self) -> None:
+        if self.shared_sigma_m is None:
+            object.__setattr__(self, "shared_sigma_m", np.zeros_like(self.sigma_m))
+
+    @property
+    def frame_sigma_m(self) -> NDArray[np.float64]:
+        """The part of each sample's σ its frame alone carries, m."""
+        return np.sqrt(np.clip(self.sigma_m**2 - self.shared_sigma_m**2, 0.0, None))
 
     def table(self) -> pd.DataFrame:
         return pd.DataFrame({k: getattr(self, k) for k in _SAMPLE_FIELDS})
 
 
-_SAMPLE_FIELDS = ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m")
+_SAMPLE_FIELDS = ("frame", "i", "j", "x_m", "y_m", "ux_m", "uy_m", "sigma_m", "shared_sigma_m")
 
 
 def marker_samples(markers: pd.DataFrame, lat: LatticeFit, index: StackIndex,
@@ -299,17 +409,21 @@ def marker_samples(markers: pd.DataFrame, lat: LatticeFit, index: StackIndex,
         ref = lat.reference_positions(fi.i[valid], fi.j[valid]) + translation_px[f]
         ref_sig = np.zeros(valid.sum())
         if lat.use_measured:
+            # measured where the reference saw the marker; a marker that entered the field
+            # later sits at its fitted site, off by the lattice's irregularity
             row = lat.lookup(fi.i[valid], fi.j[valid])
-            ref_sig = np.where(row >= 0, lat.sigma_px[np.maximum(row, 0)], 0.0)
+            ref_sig = np.where(row >= 0, lat.sigma_px[np.maximum(row, 0)], lat.irregularity_px)
         X = cam.to_m(ref)
         u = (xy - ref) * cam.pixel_size_m
+        # a measured reference position's error is the marker's in every frame: kept apart,
+        # so the field's noise model can share it along the marker's track
         parts.append((np.full(valid.sum(), f), fi.i[valid], fi.j[valid], X, u,
-                      np.hypot(sig, ref_sig) * cam.pixel_size_m))
+                      np.hypot(sig, ref_sig) * cam.pixel_size_m, ref_sig * cam.pixel_size_m))
     if not parts:
         raise InputError("no indexed marker in any frame: the displacement field is empty")
-    f, i, j, X, u, s = (np.concatenate(p) for p in zip(*parts, strict=True))
+    f, i, j, X, u, s, r = (np.concatenate(p) for p in zip(*parts, strict=True))
     return Samples(frame=f.astype(np.int64), i=i, j=j, x_m=X[:, 0], y_m=X[:, 1],
-                   ux_m=u[:, 0], uy_m=u[:, 1], sigma_m=s)
+                   ux_m=u[:, 0], uy_m=u[:, 1], sigma_m=s, shared_sigma_m=r)
 
 
 # --- 4. per-frame offsets -------------------------------------------------------------------
@@ -671,9 +785,11 @@ def track_departures(s: Samples, r: NDArray) -> tuple[NDArray, NDArray, NDArray,
     """Each marker track's mean departure from its neighbours (:func:`neighbour_residuals`).
 
     Its standard error is the residuals' scatter along the track over √n, never below the
-    samples' stated σ over √n.  A marker whose every frame is biased alike — a dust grain on
-    the rubber over it, an error of its reference position — departs by that bias; a sound
-    track by its noise.
+    samples' stated σ of a frame over √n, and with the error the marker states for its whole
+    track (``shared_sigma_m``, its measured reference position's) added whole: the scatter
+    along a track cannot see it.  A marker whose every frame is biased alike — a dust grain
+    on the rubber over it, an error of its reference position — departs by that bias; a
+    sound track by its noise.
 
     Returns
     -------
@@ -689,8 +805,9 @@ def track_departures(s: Samples, r: NDArray) -> tuple[NDArray, NDArray, NDArray,
     dev2 = np.column_stack([np.bincount(inv, (r[ok, c] - mean[inv, c]) ** 2, keys.size)
                             for c in range(2)])
     var = dev2 / np.maximum(n - 1, 1)[:, None]
-    prior = np.bincount(inv, s.sigma_m[ok] ** 2, keys.size) / n
-    se = np.sqrt(np.maximum(var, prior[:, None]) / n[:, None])
+    prior = np.bincount(inv, s.frame_sigma_m[ok] ** 2, keys.size) / n
+    shared2 = np.bincount(inv, s.shared_sigma_m[ok] ** 2, keys.size) / n
+    se = np.sqrt(np.maximum(var, prior[:, None]) / n[:, None] + shared2[:, None])
     return keys, n.astype(np.int64), mean, se
 
 
@@ -830,7 +947,7 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
     flat = (iy * xc.size + ix)[inside]
     off = np.column_stack([s.x_m - xc[np.clip(ix, 0, xc.size - 1)],
                            s.y_m - yc[np.clip(iy, 0, yc.size - 1)]])[inside]
-    sig = s.sigma_m[inside]
+    sig = s.frame_sigma_m[inside]  # the scatter within a cell sees a frame's error only
 
     def cellsum(v):
         return np.bincount(flat, weights=v, minlength=xc.size * yc.size).reshape(shape)
@@ -852,6 +969,20 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
         gy = np.gradient(smooth, d, axis=0)
         return np.nan_to_num(gy.ravel()[flat])
 
+    # what each marker carries through its whole track (its measured reference position's
+    # error) is shared by every cell its samples fall in, in the share of the cell's samples
+    # it holds: stated apart (the cells' σ is the whole of their error, so a reader of σ
+    # alone reads each cell right, and the inversion reads their correlation)
+    shared = track_loadings(flat, site_key(s.i[inside], s.j[inside]),
+                            s.shared_sigma_m[inside], n.ravel())
+    extra = np.zeros(shape) if shared is None else shared.variance(n.size).reshape(shape)
+    # the scatter of a cell's samples holds the differences of its markers' shared errors:
+    # E[var] = k² (a priori) + n/(n − 1) Σ_m w_m (1 − w_m) s_m²
+    between = np.zeros(n.size)
+    if shared is not None:
+        np.add.at(between, shared.cell, shared.weight * (1 - shared.weight)
+                  * shared.sd_m[shared.track] ** 2)
+    between = (between.reshape(shape) * n / np.where(n > 1, n - 1, 1))
     track_prev, track_next = _track_neighbours(s.i[inside], s.j[inside], s.frame[inside])
     for c in range(2):
         v = U[inside, c]
@@ -890,22 +1021,55 @@ def grid_field(s: Samples, xc: NDArray, yc: NDArray, offsets: NDArray | None = N
             var = np.clip(var, 0, None)
             if k == 0:  # one calibration, the centred field's (the same samples' errors)
                 a, b = _calibrate(var, cellsum(loc2) / np.where(empty, 1, n),
-                                  cellsum(cor2) / np.where(empty, 1, n), n)
+                                  cellsum(cor2) / np.where(empty, 1, n), n, between)
                 calibration.append({"localisation_scale": a, "correction_scale": b})
             loc = cellsum(a * loc2 + b * cor2) / np.where(empty, 1, n)
-            se2 = np.where(n >= 3, np.maximum(var, loc), loc) / np.where(empty, 1, n)
+            se2 = np.where(n >= 3, np.maximum(var - between, loc), loc) / np.where(empty, 1, n)
             mean[empty] = np.nan
             se2[empty] = np.nan
             means.append(mean)
             ses.append(np.sqrt(se2))
-    sigma = np.fmax(se[0], se[1])
+    sigma = np.sqrt(np.fmax(se[0], se[1]) ** 2 + extra)
     return DisplacementField(x_m=xc, y_m=yc, ux_m=out[0], uy_m=out[1], sigma_m=sigma,
                              count=n.astype(np.int64), frame_offsets_m=offsets,
                              sample_offset_m=delta, ux_at_samples_m=out_s[0],
                              uy_at_samples_m=out_s[1],
-                             sigma_at_samples_m=np.fmax(se_s[0], se_s[1]),
+                             sigma_at_samples_m=np.sqrt(np.fmax(se_s[0], se_s[1]) ** 2 + extra),
                              steady=np.ones(n_frames, bool) if steady is None else steady,
-                             calibration=tuple(calibration))
+                             calibration=tuple(calibration),
+                             **({} if shared is None else shared.columns()))
+
+
+def track_loadings(cell: NDArray, track_key: NDArray, shared_sd_m: NDArray,
+                   count: NDArray) -> TrackErrors | None:
+    """Each marker's share of the cells its samples fall in.
+
+    Parameters
+    ----------
+    cell
+        Flat cell index of each sample ([y, x] order).
+    track_key
+        Its marker's site key.
+    shared_sd_m
+        The error its marker carries through every frame, m (the same for each sample of a
+        marker).
+    count
+        Samples per cell (flat).
+
+    Returns
+    -------
+    TrackErrors or None
+        ``None`` when no marker states a shared error.
+    """
+    has = shared_sd_m > 0
+    if not has.any():
+        return None
+    keys, track = np.unique(track_key[has], return_inverse=True)
+    sd = np.zeros(keys.size)
+    np.maximum.at(sd, track, shared_sd_m[has])
+    pair, npair = np.unique(np.column_stack([cell[has], track]), axis=0, return_counts=True)
+    return TrackErrors(cell=pair[:, 0].astype(np.int64), track=pair[:, 1].astype(np.int64),
+                       weight=npair / count[pair[:, 0]], sd_m=sd)
 
 
 def _cross_track_gradient(X: NDArray, v: NDArray, gx: NDArray, i: NDArray, j: NDArray,
@@ -972,12 +1136,16 @@ def _track_gradient(x: NDArray, v: NDArray, prev: NDArray,
     return g, bend
 
 
-def _calibrate(var: NDArray, loc: NDArray, cor: NDArray, n: NDArray) -> tuple[float, float]:
+def _calibrate(var: NDArray, loc: NDArray, cor: NDArray, n: NDArray,
+               between: NDArray | None = None) -> tuple[float, float]:
     """Scale factor (≥ 1) of the a priori variances from the scatter the data show.
 
-    In a cell seen n ≥ 2 times the sample variance estimates k² (loc + cor), the a priori
-    localisation and gradient-correction variances scaled by a common k²: the ratio
-    var / (loc + cor), divided by the median of χ²_ν/ν (ν = n − 1), has median k².  A median,
+    In a cell seen n ≥ 2 times the sample variance estimates k² (loc + cor) + ``between``,
+    the a priori localisation and gradient-correction variances scaled by a common k², and
+    the differences of the errors its markers carry through their tracks (known, not
+    scaled): k² is where the ratio var / (k² (loc + cor) + between), divided by the median of
+    χ²_ν/ν (ν = n − 1), has median 1 (without ``between``: the median of
+    var / (loc + cor) over χ²_ν/ν).  A median,
     because most such cells are seen twice (one degree of freedom each) and a few straddle
     the contact's edge; one common factor, because the two parts are not separable from so
     few samples (a two-factor fit once put 235 on a correction variance ~0 where it was not
@@ -990,8 +1158,17 @@ def _calibrate(var: NDArray, loc: NDArray, cor: NDArray, n: NDArray) -> tuple[fl
     if m.sum() < 10:
         return 1.0, 1.0
     nu = n[m] - 1
-    ratio = var[m] / (loc[m] + cor[m]) / (stats.chi2.median(nu) / nu)
-    k2 = max(1.0, float(np.median(ratio)))
+    med = stats.chi2.median(nu) / nu
+    if between is None or not np.any(between[m] > 0):
+        k2 = float(np.median(var[m] / (loc[m] + cor[m]) / med))
+    else:
+        from scipy import optimize
+
+        def excess(k2: float) -> float:
+            return float(np.median(var[m] / (k2 * (loc[m] + cor[m]) + between[m]) / med)) - 1
+        # decreasing in k²: a root above 1 when the scatter exceeds the known parts
+        k2 = 1.0 if excess(1.0) <= 0 else float(optimize.brentq(excess, 1.0, 1e6, xtol=1e-6))
+    k2 = max(1.0, k2)
     return k2, k2
 
 

@@ -236,6 +236,19 @@ class DotSizeSpread:
 
 
 @dataclass(frozen=True)
+class MarkerPlacement:
+    """Markers sit off their lattice sites (printing or moulding scatter): each by a fixed
+    offset ``sd_m · (z_x, z_y)``, z standard normals drawn once per marker (the same in every
+    frame and in the reference), clipped to ±3 sd.  Beyond the localisation noise the
+    reference lattice is irregular, so the displacement stage measures each marker's
+    reference position in the reference image — and that measurement's error is the marker's
+    in every frame: an error shared along its track."""
+
+    sd_m: float = spec("standard deviation of a marker's offset from its site, per axis",
+                       non_negative, "m", default=1e-6)
+
+
+@dataclass(frozen=True)
 class FocusMap:
     """Defocus varying across the field and drifting in time: an extra Gaussian blur of sigma
     σ_d = sigma_center_px + (sigma_corner_px − sigma_center_px) ρ² + drift_px_per_s · t
@@ -312,6 +325,7 @@ class ForceLogClock:
 SITES: dict[str, tuple[tuple[str, ...], str]] = {
     "timeline": (("synth",), "the block's translation in each frame"),
     "sites": (("synth",), "which lattice sites carry a marker"),
+    "placement": (("synth",), "where each marker sits relative to its lattice site"),
     "background": (("synth",), "the image behind the dots"),
     "optics": (("synth",), "the point-spread function of the dots"),
     "dots": (("synth",), "each dot's diameter and blur, by marker, position and time"),
@@ -382,6 +396,8 @@ CATALOGUE: dict[str, Effect] = {
         Effect("blur", "imaging", Blur.__doc__, Blur, ("optics",)),
         Effect("illumination", "imaging", Illumination.__doc__, Illumination, ("background",)),
         Effect("missing_markers", "imaging", MissingMarkers.__doc__, MissingMarkers, ("sites",)),
+        Effect("marker_placement", "imaging", MarkerPlacement.__doc__, MarkerPlacement,
+               ("placement",)),
         Effect("contact_shading", "imaging", ContactShading.__doc__, ContactShading,
                ("background",)),
         Effect("dust", "imaging", Dust.__doc__, Dust, ("background",)),

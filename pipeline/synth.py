@@ -496,7 +496,10 @@ def marker_tracks(
     for name in scene.effects_at("sites"):
         keep = EFFECTS[name](scene, scene.params(name), i, j)
         i, j = i[keep], j[keep]
-    ref = lattice.positions(i, j) + np.array([tx, ty])
+    ref = lattice.positions(i, j)
+    for name in scene.effects_at("placement"):
+        ref = ref + EFFECTS[name](scene, scene.params(name), i, j)
+    ref = ref + np.array([tx, ty])
     u = np.zeros_like(ref)
     if splines is not None:
         sp = splines
@@ -519,6 +522,7 @@ def marker_tracks(
 # its place's: after (scene, params),
 #   timeline    (translation_m (n, 2))                       → translation_m
 #   sites       (i, j)                                        → mask of the sites kept
+#   placement   (i, j)                                        → offsets from the sites (N, 2), m
 #   background  (bg, cam, xx_px, yy_px, contact_radius_m, loaded) → bg
 #   optics      (sigma_px)                                    → sigma_px
 #   dots        (i, j, xy_px, time_s, cam, diameter_px, sigma_px) → (diameter_px, sigma_px)
@@ -545,6 +549,13 @@ def _stage_jitter(scene: Scene, q: Any, trans: NDArray) -> NDArray:
 @_effect("missing_markers")
 def _missing_markers(scene: Scene, q: Any, i: NDArray, j: NDArray) -> NDArray[np.bool_]:
     return _uniform_hash(scene.seed, "missing_markers", i, j) >= q.fraction
+
+
+@_effect("marker_placement")
+def _marker_placement(scene: Scene, q: Any, i: NDArray, j: NDArray) -> NDArray:
+    z = [np.clip(special.ndtri(np.clip(_uniform_hash(scene.seed, f"marker_placement_{a}", i, j),
+                                       1e-12, 1 - 1e-12)), -3.0, 3.0) for a in "xy"]
+    return q.sd_m * np.column_stack(z)
 
 
 @_effect("illumination")

@@ -300,3 +300,40 @@ def test_the_tracks_shared_error_is_measured():
     assert 0.75 * 0.15e-6 < np.mean(sc.track_departure_sd_m) < 1.5 * 0.15e-6
     _, sc0 = screen_outliers(s, np.zeros((20, 2)))
     assert np.mean(sc0.track_departure_sd_m) < 0.5 * 0.15e-6
+
+
+def test_a_marker_s_shared_error_is_stated_apart_and_not_calibrated_away():
+    """Each marker carries one error through all its frames (a measured reference
+    position's, s = 0.3 µm, as large as a frame's): the field states each cell's share of
+    it (every sample's marker, in shares of the cell), the cells' σ is the frame's and the
+    marker's together, and the calibration, which reads the scatter of the cells several
+    markers cross (40 µm cells: ~1200 of them), takes the markers' differences as known: its
+    factor stays ~1 (read as the frames' own scatter it is ~2, the frame's σ inflated by
+    the shared part).  Without shared errors nothing is stated."""
+    from dataclasses import replace
+
+    from pipeline.displacement import grid_field
+
+    s = _track_samples(1.0, seed=5, n_frames=20)
+    rng = np.random.default_rng(8)
+    key = s.i * 1000 + s.j
+    keys, inv = np.unique(key, return_inverse=True)
+    eps = rng.normal(0, 0.3e-6, (keys.size, 2))
+    shared = replace(s, ux_m=s.ux_m + eps[inv, 0], uy_m=s.uy_m + eps[inv, 1],
+                     sigma_m=np.hypot(s.sigma_m, 0.3e-6),
+                     shared_sigma_m=np.full(s.sigma_m.size, 0.3e-6))
+    xc = yc = (np.arange(-62, 62) + 0.5) * 40e-6
+    f = grid_field(shared, xc, yc)
+    assert (f.count > 1).sum() > 500
+    te = f.track_errors()
+    assert te is not None and 0.9 * keys.size < te.sd_m.size <= keys.size  # a few off the grid
+    np.testing.assert_allclose(te.sd_m, 0.3e-6)
+    per_cell = np.bincount(te.cell, te.weight, f.count.size).reshape(f.count.shape)
+    np.testing.assert_allclose(per_cell[f.mask], 1.0)
+    scales = [c["localisation_scale"] for c in f.calibration]
+    assert max(scales) < 1.3, scales
+    once = f.count == 1
+    # (plus the move to the cell centre's own error, a few % at most cells)
+    ratio = f.sigma_m[once] / np.hypot(0.3e-6, 0.3e-6)
+    assert ratio.min() > 0.99 and np.median(ratio) < 1.1, np.percentile(ratio, [0, 50, 100])
+    assert grid_field(s, xc, yc).track_errors() is None

@@ -7,8 +7,8 @@ import pytest
 from pipeline import synth
 from pipeline.effects import CATALOGUE, SITES, Effect, NoParameters, acting_on
 
-SYNTH_PLACES = ("timeline", "sites", "background", "optics", "dots", "moving", "noise",
-                "force_log")
+SYNTH_PLACES = ("timeline", "sites", "placement", "background", "optics", "dots", "moving",
+                "noise", "force_log")
 
 
 def test_every_image_and_measurement_effect_has_its_function_in_synth():

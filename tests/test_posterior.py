@@ -183,3 +183,84 @@ def test_the_pressure_trend_holds_an_amontons_shear_without_bias():
     assert 0.75 < np.sqrt(np.mean(z**2)) < 1.33, np.sqrt(np.mean(z**2, axis=0))
     zl, _ = _z_scores(amontons, "noise", trend="linear")
     assert np.sqrt(np.mean(zl**2)) > 2
+
+
+def _tracks(shape, row_step=3, length=7):
+    """Marker tracks on the displacement grid: every ``row_step``-th row seen, cut into
+    markers ``length`` cells long (a marker's samples fall in those cells, one per cell).
+    Returns the cells seen and each seen cell's marker (−1 elsewhere)."""
+    marker = np.full(shape, -1)
+    k = 0
+    for r in range(1, shape[0], row_step):
+        for c0 in range(0, shape[1], length):
+            marker[r, c0:c0 + length] = k
+            k += 1
+    return marker >= 0, marker
+
+
+def test_errors_shared_along_a_track_are_in_the_error_bars():
+    """Each cell on a track holds its own frame's error and its marker's (a measured
+    reference position's, here twice a frame's), shared by the 7 cells the marker crosses.
+    Weighed with that correlation (``shared``), the noise-only z-scores of the mean, the
+    gradient and single cells are calibrated over 30 seeds (pooled 0.75–1.33; measured
+    0.92); weighed as independent cells of the same whole σ, the error bars are too narrow
+    (measured: pooled 1.41, the mean's 1.50, the gradient's 1.30)."""
+    from pipeline.displacement import TrackErrors
+
+    X, Y, xs, ys, inside, op, pr, p = _problem(trend="linear")
+    n = pr.n
+    L = _functionals(xs, inside)
+    seen, marker = _tracks(X.shape)
+    cells = np.flatnonzero(seen.ravel())
+    s_f = SIGMA / np.sqrt(5.0)  # a frame's; the marker's twice it; a cell's whole σ SIGMA
+    s_m = 2 * s_f
+    shared = TrackErrors(cell=cells, track=marker.ravel()[cells],
+                         weight=np.ones(cells.size), sd_m=np.full(marker.max() + 1, s_m))
+    t = _trend_truth(None, pr, xs, inside, p)
+    U = op.apply(np.stack([t, np.zeros(n)]))
+    sigma = np.full(X.shape, SIGMA)
+    z = {True: [], False: []}
+    for seed in range(30):
+        rng = np.random.default_rng(seed)
+        field = []
+        for c in range(2):
+            eps = rng.normal(0, s_m, marker.max() + 1)
+            field.append(np.where(seen, U[c] + rng.normal(0, s_f, X.shape)
+                                  + eps[np.maximum(marker, 0)], np.nan))
+        for correlated in (True, False):
+            sh = invert_shear(*field, sigma, op, prior=pr, lam=1e-3, tol=1e-8,
+                              max_iterations=2 * n, shared=shared if correlated else None)
+            C = sh.covariance(L, kind="noise")
+            z[correlated].append((L @ sh.shear_x_Pa[op.support] - L @ t) / np.sqrt(np.diag(C)))
+    rms = {k: np.sqrt(np.mean(np.array(v) ** 2, axis=0)) for k, v in z.items()}
+    assert 0.75 < np.sqrt(np.mean(rms[True] ** 2)) < 1.33, rms[True]
+    assert np.all((rms[True] > 0.55) & (rms[True] < 1.6)), rms[True]
+    assert np.sqrt(np.mean(rms[False] ** 2)) > 1.25, rms[False]
+
+
+def test_the_whitening_undoes_the_shared_errors_covariance():
+    """W C Wᵀ = I for C = diag(own) + B S Bᵀ with cells shared by two markers (shares below
+    1), markers of unequal sd and cells no marker reaches."""
+    from pipeline.displacement import TrackErrors
+    from pipeline.inversion.noise import Whitening
+
+    rng = np.random.default_rng(3)
+    size, n = 40, 30
+    cells = np.sort(rng.choice(size, n, replace=False))
+    loads = [(c, k % 5, 1.0) for k, c in enumerate(cells[:20])]  # five markers, one each
+    loads += [(c, 5 + k % 2, 0.5) for k, c in enumerate(cells[20:26])]  # shared by two:
+    loads += [(c, 6 - k % 2, 0.5) for k, c in enumerate(cells[20:26])]  # half each
+    cell, track, w = (np.array(v) for v in zip(*loads, strict=True))
+    sd = rng.uniform(0.5, 2.0, 7)
+    shared = TrackErrors(cell=cell, track=track, weight=w, sd_m=sd)
+    own = rng.uniform(0.5, 1.5, n)
+    pos = np.searchsorted(cells, cell)
+    B = np.zeros((n, 7))
+    np.add.at(B, (pos, track), w)
+    C = np.diag(own) + (B * sd**2) @ B.T
+    wh = Whitening.of(np.sqrt(np.diag(C)), cells, shared, size)
+    W = wh.matrix.toarray()
+    np.testing.assert_allclose(W @ C @ W.T, np.eye(n), atol=1e-10)
+    v = rng.normal(size=n)
+    np.testing.assert_allclose(wh.adjoint(v), W.T @ v)
+    assert wh.groups >= 5 and wh.largest_group >= 6

@@ -89,6 +89,13 @@ class LatticeFit:
         """Orientation of the first lattice vector from +x, rad."""
         return float(math.atan2(self.vectors_px[1, 0], self.vectors_px[0, 0]))
 
+    @property
+    def irregularity_px(self) -> float:
+        """The dots' scatter about their fitted sites beyond their localisation noise, per
+        axis, px: how far a marker the reference did not see may sit from its site."""
+        noise2 = float(np.mean(self.sigma_px**2)) if self.sigma_px.size else 0.0
+        return math.sqrt(max(0.5 * self.residual_px**2 - noise2, 0.0))
+
     def sites(self, i: NDArray, j: NDArray) -> NDArray[np.float64]:
         """Fitted (affine) positions of sites (i, j), shape (N, 2), px."""
         return self.origin_px + np.stack([i, j], axis=-1) @ self.vectors_px.T

@@ -48,7 +48,7 @@ from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import invert_shear
 
 if TYPE_CHECKING:
-    from pipeline.displacement import CellSamples
+    from pipeline.displacement import CellSamples, TrackErrors
 
 
 @dataclass(frozen=True)
@@ -118,7 +118,8 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
                    thickness_m: float | None = None, factor: int = 2, margin_m: float = 100e-6,
                    prior: str = "smooth", correlation_length_m: float | None = None,
                    search: float = 1.3, sharp: float = 0.15, tol: float = 1e-3,
-                   at_samples: CellSamples | None = None) -> ContactLocation:
+                   at_samples: CellSamples | None = None,
+                   shared: TrackErrors | None = None) -> ContactLocation:
     """Locate the contact's centre and radius from a lateral displacement field.
 
     Parameters
@@ -139,6 +140,8 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     at_samples
         The field stated where each cell's samples lie, fitted there (as
         :func:`~pipeline.inversion.maps.invert_displacement` does); ``None``: the centres.
+    shared
+        The errors markers share along their tracks, weighed as the maps' inversion does.
 
     Raises
     ------
@@ -158,10 +161,10 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     pr = make_prior(prior, support, region, op.traction_cell_m, correlation_length_m,
                     trend="none")
     if at_samples is None:
-        sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr)
+        sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr, shared=shared)
     else:
         sh = invert_shear(at_samples.ux_m, at_samples.uy_m, at_samples.sigma_m, op, tol=tol,
-                          prior=pr, centred=(ux_m, uy_m, sigma_m))
+                          prior=pr, centred=(ux_m, uy_m, sigma_m), shared=shared)
     X, Y = np.meshgrid(xc, yc)
     xs, ys = X[support], Y[support]
     tau = -sh.shear_x_Pa[support]

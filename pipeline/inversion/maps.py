@@ -27,7 +27,7 @@ from pipeline.mechanics.hyperelastic import ConvergenceError, squeezed_warning
 from pipeline.records import column, load_record, save_record
 
 if TYPE_CHECKING:
-    from pipeline.displacement import CellSamples
+    from pipeline.displacement import CellSamples, TrackErrors
 
 # χ²/n of the shear maps above this is a loud warning: the discrepancy principle puts it at
 # 1 when the σ are right; the fallbacks (σ scaled, maximum likelihood) say so themselves.
@@ -126,6 +126,19 @@ def _moved(u: NDArray, offsets_m: NDArray | None, x_m: NDArray, y_m: NDArray) ->
     return u + offsets_m[0] * gx + offsets_m[1] * gy
 
 
+def _track_errors_record(shared: TrackErrors | None, sh) -> dict:
+    """What the inversion made of the errors shared along marker tracks (``sh``: the Krylov
+    solve, ``None`` for the draft)."""
+    if shared is None or shared.sd_m.size == 0:
+        return {"model": "none stated: cells independent"}
+    rec = {"markers": int(shared.sd_m.size),
+           "median_shared_sd_m": float(np.median(shared.sd_m))}
+    if sh is None:
+        return {**rec, "model": "ignored: the draft (Fourier) path weighs cells as "
+                                "independent, so τ̄'s and the law's error bars are too narrow"}
+    return {**rec, "model": "correlated along each marker's track", **sh.whitening.to_dict()}
+
+
 def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
                         sigma_m: NDArray, *, lens_radius_m: float, normal_force_N: float,
                         youngs_modulus_Pa: float, poisson_ratio: float,
@@ -137,7 +150,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         correlation_length_m: float | None = None,
                         trend: str = "pressure", large_strain=None, finite_block=None,
                         large_strain_tol: float = 0.1, max_outer: int = 8,
-                        at_samples: CellSamples | None = None) -> StressMap:
+                        at_samples: CellSamples | None = None,
+                        shared: TrackErrors | None = None) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -191,6 +205,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         it there, its model moved by its own gradient (``info["data_positions"]``), which
         near the contact's edge is exact where the field's own gradient is not; the draft
         path reads the centres.
+    shared
+        The errors markers share along their tracks
+        (:meth:`~pipeline.displacement.DisplacementField.track_errors`): the Krylov path
+        weighs the misfit with their correlation (``info["track_errors"]``); the draft path
+        weighs cells as independent.
 
     Raises
     ------
@@ -269,7 +288,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     trial = invert_shear(ux_m, uy_m, sigma_fit, op, friction_force_N,
                                          friction_force_sd_N, tol=tol,
                                          max_iterations=max_iterations, prior=pr,
-                                         centred=None if at_samples is None else centred)
+                                         centred=None if at_samples is None else centred,
+                                         shared=shared)
                     broke = None if np.all(np.isfinite(trial.shear_x_Pa)) else "non-finite maps"
                 except np.linalg.LinAlgError as e:
                     if last is None:  # the linear solve itself: not the loop's to handle
@@ -381,6 +401,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 "elastic model misses the data (a wrong modulus, finite thickness, large "
                 "strains); the maps' error bars and the friction law's z-scores are not to be "
                 "trusted")
+        info["track_errors"] = _track_errors_record(shared, sh)
         info.update({"lambda": sh.lam, "lambda_rule": sh.lam_rule,
                      "noise_scale": sh.noise_scale, "chi2": sh.chi2,
                      "n_data": sh.n_data, "chi2_per_datum": chi2n,
@@ -418,6 +439,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             ux_m, uy_m = ux_m - pad[0], uy_m - pad[1]
         fs = fourier_shear(x_m, y_m, ux_m, uy_m, sigma_m, support, factor, youngs_modulus_Pa,
                            poisson_ratio, thickness_m, friction_force_N)
+        info["track_errors"] = _track_errors_record(shared, None)
         if friction_force_N is None:
             warnings.append("draft (Fourier) shear without a force log: periodic inversions "
                             "lose part of the net friction force")

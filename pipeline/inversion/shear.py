@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,9 +27,12 @@ from pipeline.inversion.krylov import (
     krylov_tikhonov,
     quadratic_forms,
 )
-from pipeline.inversion.noise import second_difference_scale
+from pipeline.inversion.noise import Whitening, second_difference_scale
 from pipeline.inversion.operators import ShearOperator
 from pipeline.inversion.priors import IdentityPrior, Prior
+
+if TYPE_CHECKING:
+    from pipeline.displacement import TrackErrors
 
 
 @dataclass(frozen=True)
@@ -59,13 +63,16 @@ class ShearInversion:
         The displacement noise over its stated σ, as the λ rule found it (1 unless
         ``lam_rule`` is ``ml``); the posterior sds and covariances include it.
     chi2, n_data
-        Misfit Σ((K t + c − u)/σ)² over the data and the number of data.
+        Misfit ‖W (K t + c − u)‖² over the data (W the whitening, diag(1/σ) for independent
+        cells) and the number of data.
     friction_force_N
         (F_x, F_y) = Σ t dA, N.
     iterations, converged
         Golub–Kahan steps and whether the solution settled within the tolerance.
     wall_time_s
         Time of the whole inversion, s.
+    whitening
+        The data's weighting (:class:`~pipeline.inversion.noise.Whitening`).
     """
 
     x_m: NDArray
@@ -89,6 +96,7 @@ class ShearInversion:
     normal: Callable[[NDArray], NDArray] | None = field(default=None, repr=False)
     nuisance: _Nuisance | None = field(default=None, repr=False)
     estimator: Callable[..., NDArray] | None = field(default=None, repr=False)
+    whitening: Whitening | None = field(default=None, repr=False)
 
     def estimate(self, ux_m: NDArray, uy_m: NDArray, friction_force_N: NDArray | None = None,
                  rtol: float = 1e-5) -> NDArray:
@@ -217,7 +225,8 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
                  friction_force_sd_N: float = 0.01, lam: float | None = None,
                  tol: float = 1e-3, max_iterations: int = 600,
                  posterior: bool = True, prior: Prior | None = None,
-                 centred: tuple[NDArray, NDArray, NDArray] | None = None) -> ShearInversion:
+                 centred: tuple[NDArray, NDArray, NDArray] | None = None,
+                 shared: TrackErrors | None = None) -> ShearInversion:
     """Tikhonov inversion of a (possibly sparse) displacement field into shear tractions.
 
     Minimises χ²(t, c) + λ‖z‖² over t = S z (S the ``prior``, :mod:`.priors`) and the rigid
@@ -254,6 +263,11 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         second differences (:func:`~pipeline.inversion.noise.second_difference_scale`),
         which the offsets' changes from cell to cell would otherwise dominate; ``None``: the
         data are at the centres.
+    shared
+        The errors markers share along their tracks
+        (:meth:`~pipeline.displacement.DisplacementField.track_errors`, included in
+        ``sigma_m``): the misfit is weighed with their correlation
+        (:class:`~pipeline.inversion.noise.Whitening`); ``None``: independent cells.
 
     Raises
     ------
@@ -283,29 +297,33 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
     trend = prior.trend()
     zero_force = np.zeros(len(fc))
 
+    wh = Whitening.of(sigma_m[data], np.flatnonzero(data.ravel()), shared, data.size)
+
     def solve(sigma_scale: float):
         """The Krylov solve with the field's σ multiplied by ``sigma_scale``."""
-        sw = 1.0 / (sigma_scale * sigma_m[data])
+        def whiten(v):
+            return wh.apply(v) / sigma_scale
 
         def forward(t):  # tractions (2, n) → the weighted data (and force rows)
             U = op.apply(t)
-            out = [sw * U[0][data], sw * U[1][data]]
+            out = [whiten(U[0][data]), whiten(U[1][data])]
             if has_force:
                 out.append(sf * dA * t.sum(axis=1)[fc])
             return np.concatenate(out)
 
         def adjoint(r):
             G = np.zeros((2, *op.shape))
-            G[0][data] = sw * r[:nd]
-            G[1][data] = sw * r[nd:2 * nd]
+            G[0][data] = wh.adjoint(r[:nd]) / sigma_scale
+            G[1][data] = wh.adjoint(r[nd:2 * nd]) / sigma_scale
             out = op.adjoint(G)
             if has_force:
                 out[fc] += (sf * dA * r[2 * nd:])[:, None]
             return out
 
         # the nuisance columns: an offset per component (no force), the trend per component
-        cols = [np.concatenate([sw, 0 * sw, zero_force]),
-                np.concatenate([0 * sw, sw, zero_force])]
+        one = whiten(np.ones(nd))
+        cols = [np.concatenate([one, 0 * one, zero_force]),
+                np.concatenate([0 * one, one, zero_force])]
         Tmap = [np.zeros(2 * n), np.zeros(2 * n)]  # the tractions each column stands for
         for c in range(2):
             for f in trend:
@@ -326,7 +344,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
 
         force = ([sf * np.array([friction_force_N[c] for c in fc], float)]
                  if has_force else [])
-        b_raw = np.concatenate([sw * ux_m[data], sw * uy_m[data], *force])
+        b_raw = np.concatenate([whiten(ux_m[data]), whiten(uy_m[data]), *force])
         b = nu.project(b_raw)
         res = krylov_tikhonov(matvec, rmatvec, b, 2 * n, target=float(b.size - Q.shape[1]),
                               lam=lam, tol=tol, max_iterations=max_iterations,
@@ -343,7 +361,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         def estimator(ux_new, uy_new, force_new, rtol):
             if res.basis is None:
                 raise ValueError("the inversion kept no Krylov basis to precondition with")
-            rows = [sw * ux_new[data], sw * uy_new[data]]
+            rows = [whiten(ux_new[data]), whiten(uy_new[data])]
             if has_force:
                 if force_new is None:
                     raise ValueError("this solve used the force log: give the other "
@@ -372,13 +390,12 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
             if res2.rule == "discrepancy":
                 res, normal, nu, t, estimator = res2, normal2, nu2, t2, estimator2
                 rule, noise_scale = "scaled_discrepancy", rough
-    sw = 1.0 / sigma_m[data]
+    # the rigid offsets by generalised least squares, and the misfit in the field's σ
     U = op.apply(t)
-    w = sw * sw
-    offset = np.array([np.sum(w * (ux_m[data] - U[0][data])),
-                       np.sum(w * (uy_m[data] - U[1][data]))]) / w.sum()
-    chi2 = float(np.sum(w * (U[0][data] + offset[0] - ux_m[data]) ** 2)
-                 + np.sum(w * (U[1][data] + offset[1] - uy_m[data]) ** 2))
+    one = wh.apply(np.ones(nd))
+    misfit = [wh.apply(u[data] - U[c][data]) for c, u in enumerate((ux_m, uy_m))]
+    offset = np.array([one @ r for r in misfit]) / (one @ one)
+    chi2 = float(sum(np.sum((r - o * one) ** 2) for r, o in zip(misfit, offset, strict=True)))
     shape = op.support.shape
     tx, ty = np.zeros(shape), np.zeros(shape)
     tx[op.support], ty[op.support] = t[0], t[1]
@@ -395,7 +412,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         chi2=chi2, n_data=2 * nd, friction_force_N=t.sum(axis=1) * dA,
         iterations=res.iterations, converged=res.converged,
         wall_time_s=time.perf_counter() - t0, krylov=res, prior=prior,
-        normal=normal, nuisance=nu, estimator=estimator)
+        normal=normal, nuisance=nu, estimator=estimator, whitening=wh)
 
 
 def posterior_variance(res: KrylovTikhonov, prior: Prior, nuisance: _Nuisance | None = None,

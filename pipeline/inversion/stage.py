@@ -153,7 +153,7 @@ def invert_scene(scene, field, force_log=None,
                 youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
                 thickness_m=thickness, factor=cfg.traction_factor, margin_m=st.margin_m,
                 prior=st.prior, correlation_length_m=correlation_length(scene),
-                tol=cfg.inversion_tol, at_samples=at_samples)
+                tol=cfg.inversion_tol, at_samples=at_samples, shared=field.track_errors())
             center, c_src = location.center_m, "located from the shear map's edge"
             if location.radius_determined and st.contact_radius_m is None:
                 a, a_src = location.radius_m, (f"the shear map's edge (located; {a_src}: "
@@ -189,7 +189,8 @@ def invert_scene(scene, field, force_log=None,
         tol=cfg.inversion_tol, prior=st.prior,
         correlation_length_m=correlation_length(scene), trend=st.trend,
         large_strain=block_models.get("large_strain"),
-        finite_block=block_models.get("finite_block"), at_samples=at_samples)
+        finite_block=block_models.get("finite_block"), at_samples=at_samples,
+        shared=field.track_errors())
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,
