@@ -148,6 +148,47 @@ def test_field_save_load_and_bad_file(tmp_path):
     assert DisplacementField.load(tmp_path / "old.npz").at_samples() is None
 
 
+def test_a_field_s_shared_errors_round_trip_and_bad_ones_are_refused(tmp_path):
+    """The errors markers share along their tracks survive a save and load; a file with
+    part of them, a share above 1, a cell without data, or a shared part larger than the
+    cell's whole σ is refused with the column named."""
+    import dataclasses
+
+    from pipeline.displacement import TrackErrors, grid_field
+
+    s = _track_samples(1.0, seed=2, n_frames=12)
+    s = dataclasses.replace(s, sigma_m=np.hypot(s.sigma_m, 0.2e-6),
+                            shared_sigma_m=np.full(s.sigma_m.size, 0.2e-6))
+    xc = yc = (np.arange(-62, 62) + 0.5) * 40e-6
+    f = grid_field(s, xc, yc)
+    f.save(tmp_path / "f.npz")
+    back = DisplacementField.load(tmp_path / "f.npz").track_errors()
+    te = f.track_errors()
+    for k in ("cell", "track", "weight", "sd_m"):
+        np.testing.assert_array_equal(getattr(back, k), getattr(te, k), err_msg=k)
+
+    def refused(match, **change):
+        bad = dataclasses.replace(f, **change)
+        bad.save(tmp_path / "bad.npz")
+        with pytest.raises(InputError, match=match):
+            DisplacementField.load(tmp_path / "bad.npz")
+
+    refused("whole or not at all", track_shared_sd_m=None)
+    refused("shared_weight", shared_weight=te.weight * 3)
+    empty = np.flatnonzero(~f.mask.ravel())[0]
+    refused("without data", shared_cell=np.r_[empty, te.cell[1:]])
+    refused("not larger than the error its markers share",
+            track_shared_sd_m=te.sd_m * 10)
+    # one marker tied to more cells than a dense factor can hold: refused, not attempted
+    from pipeline.inversion.noise import MAX_GROUP_CELLS, Whitening
+
+    m = MAX_GROUP_CELLS + 1
+    with pytest.raises(InputError, match="link"):
+        Whitening.of(np.ones(m), np.arange(m),
+                     TrackErrors(np.arange(m), np.zeros(m, np.int64), np.ones(m),
+                                 np.array([0.5])), m)
+
+
 def test_a_cell_seen_once_is_stated_at_its_sample():
     """The field where the samples are: a cell seen once holds its sample, unmoved, at the
     sample's own offset from the centre; a cell seen more often holds the samples' mean

@@ -531,3 +531,34 @@ def test_finite_block_runs_through_every_stage_and_is_recorded(tmp_path, monkeyp
     without = stage_settings(scene_from_dict(d))
     assert [e["name"] for e in with_fb["effects"]] == ["finite_thickness", "finite_block"]
     assert [e["name"] for e in without["effects"]] == ["finite_thickness"]  # not the sensor's
+
+
+def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp_path):
+    """``marker_placement`` (1 µm, ten times the localisation noise): the reference lattice
+    is irregular, so each marker's reference position is measured; the field states the
+    error each marker shares along its track, its cells' σ include it, and the Krylov
+    inversion weighs the cells with that correlation (its record, and the report's row)."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.report.notebook import write_report
+
+    path = write_toml(tmp_path / "placed.toml", scene_dict(
+        scene={"effects": ["read_noise", "marker_placement"]},
+        camera={"width_px": 220, "height_px": 200}, synth={"n_frames": 14},
+        effect={"marker_placement": {"sd_m": 1e-6}}))
+    run_scene(load_scene(path), tmp_path / "run", report=False)
+    disp = json.loads((tmp_path / "run" / "displacement" / "displacement.json").read_text())
+    assert disp["lattice"]["reference_positions"] == "measured"
+    field = DisplacementField.load(tmp_path / "run" / "displacement" / "displacement.npz")
+    te = field.track_errors()
+    assert te is not None and te.sd_m.size >= 15
+    # a dot's localisation error (~0.1–0.3 µm here), or the irregularity (~1 µm) for a
+    # marker the reference never saw
+    assert 2e-8 < np.median(te.sd_m) < 2e-6
+    shared = te.variance(field.count.size).reshape(field.count.shape)
+    assert np.all(field.sigma_m[field.mask] ** 2 > shared[field.mask])
+    inv = json.loads((tmp_path / "run" / "invert" / "inversion.json").read_text())
+    rec = inv["track_errors"]
+    assert rec["model"] == "correlated along each marker's track"
+    assert rec["markers"] == te.sd_m.size and rec["largest_group_cells"] >= 2
+    _, md = write_report(tmp_path / "run")
+    assert "errors shared along marker tracks" in md.read_text()

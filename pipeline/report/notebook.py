@@ -313,6 +313,14 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                 if inv.get("correlation_length_m") else "")],
             ["method, operator", f"{inv.get('method')}, {inv.get('operator')}"],
             ["iterations, converged", f"{inv.get('iterations')}, {inv.get('converged')}"]]
+    te = inv.get("track_errors")
+    if te and te.get("markers"):
+        rows.append(["errors shared along marker tracks",
+                     f"{te['markers']} markers carry one through every frame (median "
+                     f"{number(1e6 * te['median_shared_sd_m'], 3)} µm: their measured reference "
+                     f"positions'); {te['model']}"
+                     + (f" ({te['groups']} groups of linked cells, the largest "
+                        f"{te['largest_group_cells']} cells)" if "groups" in te else "")])
     ls = inv.get("large_strain")
     if ls:
         moved = ", ".join(number(c, 2) for c in ls["changes_in_sd"])
