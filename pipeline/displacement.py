@@ -70,7 +70,8 @@ class TrackErrors:
 
     A cell's mean holds e_c = Σ_m w_cm ε_m + (its own frames' errors), ε_m the error marker
     m carries through all its frames (its measured reference position's), of sd ``sd_m``;
-    the cells' covariance is diag(σ_c² − Σ_m w_cm² s_m²) + W diag(s²) Wᵀ.
+    the cells' covariance is diag(σ_c² − Σ_m w_cm² s_m²) + B S Bᵀ (B the shares w_cm,
+    S = diag(s_m²)).
 
     Attributes
     ----------
@@ -682,8 +683,9 @@ class OutlierScreen:
         Tracks with enough samples to be tested.
     track_departure_sd_m
         The spread (x, y) of the sound tracks' mean departures beyond what their samples'
-        scatter explains, m (robust): an upper bound on the error a typical marker carries
-        through its whole track, since it also holds the neighbour prediction's model error.
+        scatter and their markers' stated shared errors (``Samples.shared_sigma_m``)
+        explain, m (robust): an upper bound on the error a typical marker carries through
+        its whole track unstated, since it also holds the neighbour prediction's model error.
     z_sample, z_track
         The bounds beyond which a sample and a track were removed.
     """

@@ -32,6 +32,23 @@ class FiniteThickness:
 
 
 @dataclass(frozen=True)
+class LensFrameLoads:
+    """The lens presses and drags the rubber where the rubber is: a material point at
+    reference position X, now at x = X + u(X), carries the lens-frame loads t(x) J_s(X) per
+    reference area (J_s = det(I + ∂u/∂X) the surface's area stretch) — not t(X).  At the
+    seed's contact the contact sits ~0.46 mm downstream in material coordinates, distorted
+    by ~7 µm rms beyond that shift, and a uniform lens-frame shear reads as a gradient
+    g ≈ +0.15 per reference area.  The synthesis solves the fixed point u = K t(X + u) J_s;
+    the inversion states the friction law and the gradient in the lens frame, from the
+    fitted field."""
+
+    tolerance_m: float = spec("rms change of the synthesis's surface displacement between "
+                              "fixed-point steps at which it stops", positive, "m",
+                              default=1e-8)
+    max_steps: int = spec("the synthesis's fixed point's most steps", positive, default=100)
+
+
+@dataclass(frozen=True)
 class BlockMesh:
     """The finite-element mesh of the block about the contact that an effect's correction is
     solved on (the fields ``large_strain`` and ``finite_block`` share)."""
@@ -334,6 +351,8 @@ SITES: dict[str, tuple[tuple[str, ...], str]] = {
     "force_log": (("synth",), "the force readings"),
     "clock": (("synth", "displacement"), "where the frames fall on the force log's clock"),
     "layer": (("synth", "invert"), "the elastic model of the block (forward and inverse)"),
+    "loads": (("synth", "invert"), "where on the rubber the lens's loads act (forward and "
+              "inverse)"),
     "strain": (("synth", "invert"), "the block's response at finite strain (forward and "
                "inverse)"),
     "contact": (("contact",), "the contact model"),
@@ -391,6 +410,8 @@ CATALOGUE: dict[str, Effect] = {
                NoParameters, ("contact",)),
         Effect("finite_block", "physical", FiniteBlock.__doc__, FiniteBlock, ("layer",)),
         Effect("large_strain", "physical", LargeStrain.__doc__, LargeStrain, ("strain",)),
+        Effect("lens_frame_loads", "physical", LensFrameLoads.__doc__, LensFrameLoads,
+               ("loads",)),
         Effect("shot_noise", "imaging", ShotNoise.__doc__, ShotNoise, ("noise",)),
         Effect("read_noise", "imaging", ReadNoise.__doc__, ReadNoise, ("noise",)),
         Effect("blur", "imaging", Blur.__doc__, Blur, ("optics",)),

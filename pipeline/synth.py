@@ -24,6 +24,7 @@ from __future__ import annotations
 import functools
 import math
 import sys
+import time
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -133,11 +134,49 @@ def shear_magnitude(scene: Scene, x_m: NDArray, pressure_Pa: NDArray, a_m: float
     return np.where(inside, tau, 0.0)
 
 
+@dataclass(frozen=True)
+class Deformation:
+    """The rubber surface's lateral displacement and area stretch, as functions of the
+    reference position (X, Y) ↦ (u_x, u_y, J_s), for loads placed where the rubber is
+    (``lens_frame_loads``).
+
+    Attributes
+    ----------
+    ux, uy, stretch
+        Interpolants of the field on its grid ((Y, X) ↦ value).
+    reach_m
+        The largest lateral displacement, m: how far the contact moves in material
+        coordinates at most.
+    """
+
+    ux: interpolate.RectBivariateSpline
+    uy: interpolate.RectBivariateSpline
+    stretch: interpolate.RectBivariateSpline
+    reach_m: float
+
+    @classmethod
+    def of(cls, x_m: NDArray, y_m: NDArray, u: NDArray) -> Deformation:
+        """From the lateral field u (≥ 2, ny, nx) on the grid (x_m, y_m), m."""
+        from pipeline.friction import surface_stretch
+
+        J = surface_stretch(x_m, y_m, u[0], u[1])
+        # the stretch linearly: at a shear's edge the strain is log-singular, and a cubic
+        # would overshoot between the nodes
+        return cls(ux=interpolate.RectBivariateSpline(y_m, x_m, u[0]),
+                   uy=interpolate.RectBivariateSpline(y_m, x_m, u[1]),
+                   stretch=interpolate.RectBivariateSpline(y_m, x_m, J, kx=1, ky=1),
+                   reach_m=float(np.max(np.hypot(u[0], u[1]))))
+
+    def __call__(self, X: NDArray, Y: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        return self.ux.ev(Y, X), self.uy.ev(Y, X), self.stretch.ev(Y, X)
+
+
 def traction_field(
     scene: Scene,
     cell_m: float,
     extent_m: tuple[float, float, float, float] | None = None,
     subsamples: int = 8,
+    deformation: Deformation | None = None,
 ) -> TractionField:
     """Cell-averaged Hertz pressure and model shear on an aligned grid.
 
@@ -148,30 +187,41 @@ def traction_field(
     cell_m
         Cell side, m.
     extent_m
-        (x_min, x_max, y_min, y_max) to cover, m; default: the contact's bounding square.
+        (x_min, x_max, y_min, y_max) to cover, m; default: the contact's bounding square
+        (widened by the deformation's reach).
     subsamples
         Sub-samples per cell and axis for the cell averages.
+    deformation
+        Loads where the rubber is (``lens_frame_loads``): the cell at reference position X
+        carries the lens-frame loads at X + u(X), times J_s(X) (per reference area);
+        ``None``: at X.
     """
     sub = scene.substrate
     hz = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
                       sub.poisson_ratio)
     a = hz.radius_m
+    reach = 0.0 if deformation is None else deformation.reach_m
     if extent_m is None:
-        extent_m = (-a, a, -a, a)
+        extent_m = (-a - reach, a + reach, -a - reach, a + reach)
     x = cell_centres(extent_m[0], extent_m[1], cell_m)
     y = cell_centres(extent_m[2], extent_m[3], cell_m)
     off = ((np.arange(subsamples) + 0.5) / subsamples - 0.5) * cell_m
     p = np.zeros((y.size, x.size))
     tau = np.zeros_like(p)
     # only cells that touch the contact need sub-sampling
-    near_x = np.abs(x) < a + cell_m
-    near_y = np.abs(y) < a + cell_m
+    near_x = np.abs(x) < a + cell_m + reach
+    near_y = np.abs(y) < a + cell_m + reach
     xs = (x[near_x][:, None] + off[None, :]).ravel()  # (nx·s,)
     ys = (y[near_y][:, None] + off[None, :]).ravel()
     if xs.size and ys.size:
         X, Y = np.meshgrid(xs, ys)
+        J = 1.0
+        if deformation is not None:  # the lens-frame loads where each point now is
+            ux, uy, J = deformation(X, Y)
+            X, Y = X + ux, Y + uy
         P = hz.pressure(np.hypot(X, Y))
-        T = shear_magnitude(scene, X, P, a)
+        T = shear_magnitude(scene, X, P, a) * J
+        P = P * J
         ny, nx = near_y.sum(), near_x.sum()
 
         def cell_mean(v: NDArray) -> NDArray:
@@ -209,6 +259,11 @@ class DisplacementGrid:
         With ``finite_block``, the meshes and the size of the free sides' correction (SI),
         which is included in ``from_pressure`` and ``from_shear`` (it is linear in each
         load); else ``None``.
+    lens_frame_loads
+        With ``lens_frame_loads``, the fixed point that placed the loads where the rubber is
+        (steps, last change, the stretch's range), else ``None``.  Both parts are then the
+        steady state's: the start-up transient scales the shear's, while the pressure's
+        placement follows the steady field (frames of the start-up are not accumulated).
     """
 
     x_m: NDArray[np.float64]
@@ -218,6 +273,7 @@ class DisplacementGrid:
     from_large_strain: NDArray[np.float64] | None = None
     large_strain: dict[str, Any] | None = None
     finite_block: dict[str, Any] | None = None
+    lens_frame_loads: dict[str, Any] | None = None
 
     def total(self, shear_factor: float = 1.0) -> NDArray[np.float64]:
         """u = u_pressure + shear_factor · (u_shear + u_large_strain), shape (3, ny, nx), m."""
@@ -862,6 +918,56 @@ def memory_estimate(scene: Scene) -> Estimate:
     return Estimate("synth", max(parts.values()), driver)
 
 
+def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus_Pa: float,
+                           poisson_ratio: float, thickness_m: float | None
+                           ) -> tuple[TractionField, DisplacementGrid]:
+    """The loads where the rubber is: u = K t(X + u) J_s, by under-relaxed fixed-point steps
+    from the field of the loads at X (``field``).
+
+    The map u ↦ K t(X + u) J_s oscillates where J_s is steep (the strain's log singularity at
+    a shear's edge): each step goes half way (u ← (u + K t(X + u) J_s) / 2) until the rms
+    change falls below ``[effect.lens_frame_loads] tolerance_m``.
+
+    Raises
+    ------
+    InputError
+        The fixed point did not settle within ``max_steps`` (a contact whose strains are
+        too large for it).
+    """
+    q = scene.params("lens_frame_loads")
+    syn = scene.synth
+    xg, yg = field.x_m, field.y_m
+    u = field.total()[:2]
+    changes: list[float] = []
+    t0 = time.perf_counter()
+    for _ in range(q.max_steps):
+        dfm = Deformation.of(xg, yg, u)
+        tr = traction_field(scene, syn.grid_m, deformation=dfm)
+        new = surface_displacement(tr, xg, yg, youngs_modulus_Pa, poisson_ratio, thickness_m)
+        changes.append(float(np.sqrt(np.mean((new.total()[:2] - u) ** 2))))
+        if changes[-1] < q.tolerance_m:
+            break
+        u = 0.5 * (u + new.total()[:2])
+    else:
+        raise InputError(
+            f"{scene.path}: [effect.lens_frame_loads]: the loads where the rubber is did not "
+            f"settle in {q.max_steps} steps (rms changes {changes[0]:.3g} → {changes[-1]:.3g} "
+            f"m, tolerance_m = {q.tolerance_m:g}): raise max_steps or tolerance_m")
+    J = Deformation.of(xg, yg, new.total()[:2])
+    a = tr.contact.radius_m
+    P = tr.pressure_Pa
+    cx = float((P.sum(axis=0) @ tr.x_m) / P.sum()) if P.sum() > 0 else 0.0
+    X, Y = np.meshgrid(tr.x_m, tr.y_m)
+    core = np.hypot(X - cx, Y) < 0.8 * a
+    Js = J.stretch.ev(Y[core], X[core])
+    record = {"steps": len(changes), "rms_changes_m": changes,
+              "contact_centre_in_material_coordinates_m": [cx, 0.0],
+              "stretch_range_r<0.8a": [float(Js.min()), float(Js.max())],
+              "wall_time_s": time.perf_counter() - t0}
+    return tr, DisplacementGrid(x_m=xg, y_m=yg, from_pressure=new.from_pressure,
+                                from_shear=new.from_shear, lens_frame_loads=record)
+
+
 def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, CameraGeometry, float]:
     """Tractions and displacement over the camera field plus a margin.
 
@@ -885,6 +991,8 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
     yg = cell_centres(y0 - margin, y1 + margin, syn.grid_m)
     thickness = sub.thickness_m if scene.has("finite_thickness") else None
     field = surface_displacement(tr, xg, yg, E, nu, thickness)
+    if scene.has("lens_frame_loads"):
+        tr, field = lens_frame_fixed_point(scene, field, E, nu, thickness)
     if scene.has("finite_block"):
         d_p, d_s, record = finite_block_correction(scene, tr.contact, xg, yg)
         field = DisplacementGrid(x_m=xg, y_m=yg, from_pressure=field.from_pressure + d_p,
@@ -1006,6 +1114,8 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
         }
         if field.finite_block is not None:
             summary["finite_block"] = field.finite_block
+        if field.lens_frame_loads is not None:
+            summary["lens_frame_loads"] = field.lens_frame_loads
         if field.large_strain is not None:
             summary["large_strain"] = field.large_strain
             from pipeline.mechanics.hyperelastic import squeezed_warning
@@ -1042,9 +1152,12 @@ def _truth_arrays(scene: Scene, field: DisplacementGrid, tl: Timeline,
                   cam: CameraGeometry, lattice: Lattice) -> dict[str, NDArray]:
     syn = scene.synth
     x0, x1, y0, y1 = cam.field_m()
-    truth_tr = traction_field(scene, syn.truth_grid_m, (x0, x1, y0, y1))
-    X, Y = truth_tr.x_m, truth_tr.y_m
     u = field.total()
+    # the truth's tractions are those on the material points (per reference area), as the
+    # field's markers feel them: with lens_frame_loads, the lens-frame loads where each is
+    dfm = Deformation.of(field.x_m, field.y_m, u) if scene.has("lens_frame_loads") else None
+    truth_tr = traction_field(scene, syn.truth_grid_m, (x0, x1, y0, y1), deformation=dfm)
+    X, Y = truth_tr.x_m, truth_tr.y_m
     comps = [interpolate.RectBivariateSpline(field.y_m, field.x_m, u[c])(Y, X) for c in range(3)]
     counts = np.array([len(t.i) for t in tracks])
 
