@@ -81,7 +81,8 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
                        support_mask: NDArray[np.bool_] | None = None,
                        shear_sd_Pa: NDArray | None = None,
                        center_m: tuple[float, float] = (0.0, 0.0),
-                       noise_covariance: Callable[[NDArray], NDArray] | None = None
+                       noise_covariance: Callable[[NDArray], NDArray] | None = None,
+                       positions_m: tuple[NDArray, NDArray] | None = None
                        ) -> LocalFrictionLaw:
     """Least-squares τ = τ0 + α p over the cells within ``region`` × the contact radius.
 
@@ -104,8 +105,12 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
     noise_covariance
         The same for the noise-only covariance (``ShearInversion.covariance_functions``):
         gives ``tau0_noise_sd_Pa`` and ``slope_noise_sd``.
+    positions_m
+        Where each cell is (X, Y maps, m) when not at the grid's nodes — the lens-frame
+        positions of material cells (:func:`lens_frame_positions`); the region is chosen
+        there.
     """
-    X, Y = np.meshgrid(x_m, y_m)
+    X, Y = np.meshgrid(x_m, y_m) if positions_m is None else positions_m
     sel = np.hypot(X - center_m[0], Y - center_m[1]) <= region * contact_radius_m
     sel &= pressure_Pa > 0
     (tau0, slope), C, source, n = _linear_law(sel, pressure_Pa, shear_x_Pa, region, covariance,
@@ -189,12 +194,14 @@ def sliding_gradient(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, contact_ra
                      covariance: Callable[[NDArray], NDArray] | None = None,
                      support_mask: NDArray[np.bool_] | None = None,
                      shear_sd_Pa: NDArray | None = None,
-                     noise_covariance: Callable[[NDArray], NDArray] | None = None
+                     noise_covariance: Callable[[NDArray], NDArray] | None = None,
+                     positions_m: tuple[NDArray, NDArray] | None = None
                      ) -> SlidingGradient:
     """Least-squares τ = c0 + c1 x over the cells within ``region`` × a of the centre (the
     regularised map rolls off at the rim), g = c1 a / c0, with its sd by first-order
-    propagation of the coefficients' covariance (as :func:`shear_pressure_law`)."""
-    X, Y = np.meshgrid(x_m, y_m)
+    propagation of the coefficients' covariance (as :func:`shear_pressure_law`; x and the
+    region at ``positions_m`` when given)."""
+    X, Y = np.meshgrid(x_m, y_m) if positions_m is None else positions_m
     sel = np.hypot(X, Y) < region * contact_radius_m
     (c0, c1), C, source, n = _linear_law(sel, X, shear_x_Pa, region, covariance,
                                          support_mask, shear_sd_Pa)
@@ -207,6 +214,30 @@ def sliding_gradient(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, contact_ra
     return SlidingGradient(gradient=float(c1 * a / c0), gradient_sd=float(np.sqrt(J @ C @ J)),
                            tau0_Pa=float(c0), n_cells=n, region_radius_m=region * a,
                            covariance_source=source, gradient_noise_sd=noise)
+
+
+def lens_frame_positions(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
+                         apex_displacement_m: tuple[float, float]) -> tuple[NDArray, NDArray]:
+    """Where the material cells at reference positions (x_m, y_m) are now, in the lens frame
+    of the apex: ξ = X + u(X) − u_apex, u_apex the displacement of the material point the
+    apex sits on (its reference position is the grid's origin), m.
+
+    The field's absolute rigid offset is not measured; fixing the origin's material point
+    under the apex is the gauge that places the lens.
+    """
+    X, Y = np.meshgrid(x_m, y_m)
+    return X + ux_m - apex_displacement_m[0], Y + uy_m - apex_displacement_m[1]
+
+
+def per_current_area(covariance: Callable[[NDArray], NDArray] | None, stretch: NDArray,
+                     support_mask: NDArray[np.bool_]) -> Callable[[NDArray], NDArray] | None:
+    """The covariance of the tractions per current area, t / J_s, from that of the tractions
+    per reference area (``L ↦ L C Lᵀ`` over the support's cells; the stretch taken as
+    known)."""
+    if covariance is None:
+        return None
+    scale = 1.0 / stretch[support_mask]
+    return lambda L: covariance(np.asarray(L) * scale[None, :])
 
 
 def surface_stretch(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray) -> NDArray:

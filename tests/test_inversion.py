@@ -746,3 +746,50 @@ def test_a_block_correction_is_carried_to_where_the_samples_lie():
     err = _moved(par, off, x, y)[0][:, 1:-1] - (c * (X + off[0]) ** 2)[:, 1:-1]
     np.testing.assert_allclose(err, -c * off[0][:, 1:-1] ** 2, rtol=1e-9, atol=1e-18)
     assert _moved(plane, None, x, y) is plane
+
+
+def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
+    """The seed's contact with its loads where the rubber is (``lens_frame_loads``: uniform
+    0.4 MPa in the lens frame, on a material point t(X + u) J_s), a dense field (30 µm
+    nodes, 1 µm noise) in the material frame of the point under the apex.  Stated per
+    reference area, as the markers feel it, the shear grows along sliding with the area
+    stretch (g ≈ +0.15, many sds); in the lens frame (τ / J_s at X + u − u_apex) it is flat
+    (|g| < 0.03, within 3 sd), τ0 is the lens-frame 0.4 MPa, and the pressure law is flat
+    too (measured: g +0.154 ± 0.001 per reference area, −0.0001 ± 0.001 in the lens frame;
+    at 40 µm nodes, 80 µm traction cells, +0.005: the mapping's discretisation)."""
+    from scipy.interpolate import RectBivariateSpline
+
+    from pipeline.scene import scene_from_dict
+    from pipeline.synth import simulate_field
+
+    scene = scene_from_dict({
+        "scene": {"name": "lens_frame", "seed": 1, "effects": ["lens_frame_loads"]},
+        "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
+        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
+        "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
+        "camera": {"pixel_size_m": 10e-6, "width_px": 512, "height_px": 384,
+                   "frame_rate_Hz": 10.0, "bit_depth": 8},
+        "synth": {"n_frames": 40, "shear_model": "uniform", "shear_stress_Pa": 0.4e6,
+                  "grid_m": 30e-6, "truth_grid_m": 30e-6}})
+    tr, field, cam, _ = simulate_field(scene)
+    sx, sy = (RectBivariateSpline(field.y_m, field.x_m, u) for u in field.total()[:2])
+    apex = np.zeros(2)  # the material point under the apex: X = −u(X)
+    for _ in range(60):
+        apex = -np.array([sx.ev(apex[1], apex[0]), sy.ev(apex[1], apex[0])])
+    assert 300e-6 < apex[0] < 700e-6 and abs(apex[1]) < 1e-6
+    x0, x1, y0, y1 = cam.field_m()
+    x, y = np.arange(x0 + 15e-6, x1, 30e-6), np.arange(y0 + 15e-6, y1, 30e-6)
+    rng = np.random.default_rng(2)
+    ux, uy = (s(y, x) + rng.normal(0, 1e-6, (y.size, x.size)) for s in (sx, sy))
+    a, F = tr.contact.radius_m, -tr.friction_force_N
+    st = invert_displacement(x - apex[0], y - apex[1], ux, uy, np.full(ux.shape, 1e-6), **LENS,
+                             contact_radius_m=a, friction_force_N=(F, None),
+                             friction_force_sd_N=0.003, prior="smooth",
+                             correlation_length_m=100e-6, lens_frame_loads=True)
+    mat, lens = st.info["sliding_gradient"], st.info["lens_frame"]
+    g = lens["sliding_gradient"]
+    assert mat["gradient"] > 0.1 and mat["gradient"] > 5 * mat["gradient_sd"]
+    assert abs(g["gradient"]) < 0.03 and abs(g["gradient"]) < 3 * g["gradient_sd"]
+    law = lens["shear_pressure_law"]
+    assert abs(law["z_uniform"]) < 3
+    assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)

@@ -13,6 +13,8 @@ from numpy.typing import NDArray
 
 from pipeline.errors import InputError
 from pipeline.friction import (
+    lens_frame_positions,
+    per_current_area,
     shear_pressure_law,
     shear_stretch_law,
     sliding_gradient,
@@ -126,6 +128,37 @@ def _moved(u: NDArray, offsets_m: NDArray | None, x_m: NDArray, y_m: NDArray) ->
     return u + offsets_m[0] * gx + offsets_m[1] * gy
 
 
+def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDArray,
+                factor: int, stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
+                support: NDArray, contact_radius_m: float, posterior_cov, noise_cov) -> dict:
+    """The friction law and the gradient along sliding in the lens frame (see
+    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field ``model`` (on the
+    field's nodes) block-averaged onto the traction cells places each, the lens's pressure
+    map (about the apex, on the traction grid) is read there, and the tractions are divided
+    by the area stretch."""
+    from scipy import interpolate
+
+    ny, nx = yc.size, xc.size
+    u_cells = model[:2, :ny * factor, :nx * factor].reshape(
+        2, ny, factor, nx, factor).mean(axis=(2, 4))
+    at_apex = [float(interpolate.RegularGridInterpolator((y_m, x_m), model[c])((0.0, 0.0)))
+               for c in range(2)]
+    XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], (at_apex[0], at_apex[1]))
+    p_lens = interpolate.RegularGridInterpolator((yc, xc), pressure_Pa, bounds_error=False,
+                                                 fill_value=0.0)((ETA, XI))
+    tau_now = np.where(support, shear_x_Pa / stretch, 0.0)
+    cov = per_current_area(posterior_cov, stretch, support)
+    ncov = per_current_area(noise_cov, stretch, support)
+    law = shear_pressure_law(xc, yc, tau_now, p_lens, contact_radius_m, covariance=cov,
+                             support_mask=support, noise_covariance=ncov,
+                             positions_m=(XI, ETA))
+    grad = sliding_gradient(xc, yc, tau_now, contact_radius_m, covariance=cov,
+                            support_mask=support, noise_covariance=ncov, positions_m=(XI, ETA))
+    return {"apex_displacement_m": at_apex, "shear_pressure_law": law.to_dict(),
+            "sliding_gradient": grad.to_dict(),
+            "gauge": "the apex on the material point at the located contact's centre"}
+
+
 def _track_errors_record(shared: TrackErrors | None, sh) -> dict:
     """What the inversion made of the errors shared along marker tracks (``sh``: the Krylov
     solve, ``None`` for the draft)."""
@@ -151,7 +184,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         trend: str = "pressure", large_strain=None, finite_block=None,
                         large_strain_tol: float = 0.1, max_outer: int = 8,
                         at_samples: CellSamples | None = None,
-                        shared: TrackErrors | None = None) -> StressMap:
+                        shared: TrackErrors | None = None,
+                        lens_frame_loads: bool = False) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -210,6 +244,13 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         (:meth:`~pipeline.displacement.DisplacementField.track_errors`): the Krylov path
         weighs the misfit with their correlation (``info["track_errors"]``); the draft path
         weighs cells as independent.
+    lens_frame_loads
+        The lens acts where the rubber is (Krylov path): the maps stay the material cells'
+        tractions per reference area (what the field's markers feel), and the friction law
+        and the gradient along sliding are also stated in the lens frame of the apex —
+        τ / J_s at ξ = X + u(X) − u_apex against the lens's pressure at ξ, from the fitted
+        field (``info["lens_frame"]``).  The apex is taken to sit on the material point at
+        the origin (the located contact's centre).
 
     Raises
     ------
@@ -428,6 +469,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             yc.size, factor, nx, factor).mean(axis=(1, 3))
         stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
                                         covariance=posterior_cov, support_mask=support)
+        if lens_frame_loads:
+            info["lens_frame"] = _lens_frame(xc, yc, x_m, y_m, model, factor, stretch, tx,
+                                             pres.pressure_Pa, support, contact_radius_m,
+                                             posterior_cov, noise_cov)
     else:
         if coupled:
             cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,
@@ -440,6 +485,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         fs = fourier_shear(x_m, y_m, ux_m, uy_m, sigma_m, support, factor, youngs_modulus_Pa,
                            poisson_ratio, thickness_m, friction_force_N)
         info["track_errors"] = _track_errors_record(shared, None)
+        if lens_frame_loads:
+            warnings.append("lens_frame_loads: the draft (Fourier) path states the friction "
+                            "law and the gradient in material coordinates only (per reference "
+                            "area); the standard and fine presets add the lens frame's")
         if friction_force_N is None:
             warnings.append("draft (Fourier) shear without a force log: periodic inversions "
                             "lose part of the net friction force")

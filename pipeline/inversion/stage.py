@@ -190,7 +190,7 @@ def invert_scene(scene, field, force_log=None,
         correlation_length_m=correlation_length(scene), trend=st.trend,
         large_strain=block_models.get("large_strain"),
         finite_block=block_models.get("finite_block"), at_samples=at_samples,
-        shared=field.track_errors())
+        shared=field.track_errors(), lens_frame_loads=scene.has("lens_frame_loads"))
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,
