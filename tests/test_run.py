@@ -537,12 +537,14 @@ def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp
     """``marker_placement`` (1 µm, ten times the localisation noise): the reference lattice
     is irregular, so each marker's reference position is measured; the field states the
     error each marker shares along its track, its cells' σ include it, and the Krylov
-    inversion weighs the cells with that correlation (its record, and the report's row)."""
+    inversion weighs the cells with that correlation (its record, and the report's row).
+    The same run names ``lens_frame_loads``: its lens-frame law and gradient are recorded
+    and reported (their physics: ``test_inversion``)."""
     from pipeline.displacement import DisplacementField
     from pipeline.report.notebook import write_report
 
     path = write_toml(tmp_path / "placed.toml", scene_dict(
-        scene={"effects": ["read_noise", "marker_placement"]},
+        scene={"effects": ["read_noise", "marker_placement", "lens_frame_loads"]},
         camera={"width_px": 220, "height_px": 200}, synth={"n_frames": 14},
         effect={"marker_placement": {"sd_m": 1e-6}}))
     run_scene(load_scene(path), tmp_path / "run", report=False)
@@ -560,5 +562,11 @@ def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp
     rec = inv["track_errors"]
     assert rec["model"] == "correlated along each marker's track"
     assert rec["markers"] == te.sd_m.size and rec["largest_group_cells"] >= 2
+    lens = inv["lens_frame"]
+    assert np.isfinite(lens["sliding_gradient"]["gradient"])
+    assert np.isfinite(lens["shear_pressure_law"]["slope_sd"])
+    synth = json.loads((tmp_path / "run" / "synth" / "synth.json").read_text())
+    assert synth["lens_frame_loads"]["steps"] >= 2
     _, md = write_report(tmp_path / "run")
-    assert "errors shared along marker tracks" in md.read_text()
+    text = md.read_text()
+    assert "errors shared along marker tracks" in text and "in the lens frame" in text

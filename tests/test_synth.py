@@ -396,3 +396,62 @@ def test_a_large_strain_mesh_that_does_not_resolve_the_contact_is_refused(tmp_pa
         assert f"{f}: [effect.large_strain]" in err and said in err, err
         assert not (tmp_path / "run" / "run.json").exists()
         assert not list((tmp_path / "run").glob("*/*.npz"))
+
+
+def _lens_frame_scene(effects):
+    return scene_from_dict({
+        "scene": {"name": "lens_frame", "seed": 1, "effects": effects},
+        "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
+        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
+        "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
+        "camera": {"pixel_size_m": 10e-6, "width_px": 512, "height_px": 384,
+                   "frame_rate_Hz": 10.0, "bit_depth": 8},
+        "synth": {"n_frames": 40, "shear_model": "uniform", "shear_stress_Pa": 0.4e6,
+                  "grid_m": 40e-6, "truth_grid_m": 40e-6}})
+
+
+def test_loads_where_the_rubber_is_keep_the_forces_and_move_the_contact_downstream():
+    """``lens_frame_loads``: the material points carry t(X + u) J_s, a change of variables
+    of the lens-frame loads, so the net normal and friction forces are the lens frame's
+    (within 5e-4); per reference area the uniform shear grows along sliding with the
+    stretch (g 0.1–0.2); the contact sits 0.3–0.7 mm downstream in material coordinates (the
+    rubber under the lens has moved ~0.5 mm against the sliding), stretched behind and
+    compressed ahead; the fixed point is self-consistent (the field is K of the tractions
+    it placed, to its tolerance); with the block's FE corrections it is refused."""
+    from pipeline.errors import InputError
+    from pipeline.synth import (
+        Deformation,
+        simulate_field,
+        surface_displacement,
+        traction_field,
+    )
+
+    plain = simulate_field(_lens_frame_scene([]))
+    tr, field, cam, _ = simulate_field(_lens_frame_scene(["lens_frame_loads"]))
+    # (measured: 1.2e-4 at these 40 µm cells, 1e-6 at 20 µm: the stretch's differences)
+    assert tr.friction_force_N == pytest.approx(plain[0].friction_force_N, rel=5e-4)
+    assert tr.normal_force_N == pytest.approx(plain[0].normal_force_N, rel=5e-4)
+    rec = field.lens_frame_loads
+    cx = rec["contact_centre_in_material_coordinates_m"][0]
+    assert 300e-6 < cx < 700e-6
+    # per reference area the uniform lens-frame shear follows the stretch: it grows along
+    # sliding by ~15 % of itself over a contact radius
+    X, Y = np.meshgrid(tr.x_m, tr.y_m)
+    core = np.hypot(X - cx, Y) < 0.8 * tr.contact.radius_m
+    c = np.polyfit((X[core] - cx) / tr.contact.radius_m, -tr.shear_x_Pa[core], 1)
+    assert 0.1 < c[0] / c[1] < 0.2
+    lo, hi = rec["stretch_range_r<0.8a"]
+    assert lo < 0.92 and hi > 1.08
+    assert rec["rms_changes_m"][-1] < 1e-8 and rec["steps"] >= 3
+    scene = _lens_frame_scene(["lens_frame_loads"])
+    again = surface_displacement(
+        traction_field(scene, 40e-6,
+                       deformation=Deformation.of(field.x_m, field.y_m, field.total()[:2])),
+        field.x_m, field.y_m, 2.4e6, 0.5)
+    rms = float(np.sqrt(np.mean((again.total()[:2] - field.total()[:2]) ** 2)))
+    assert rms < 3e-8  # a few tolerances (the last half step)
+    d = scene.to_dict()
+    d.pop("path")
+    d["scene"]["effects"] = ["lens_frame_loads", "large_strain"]
+    with pytest.raises(InputError, match="lens_frame_loads with large_strain"):
+        scene_from_dict(d)

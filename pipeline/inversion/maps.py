@@ -144,8 +144,10 @@ def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDA
     at_apex = [float(interpolate.RegularGridInterpolator((y_m, x_m), model[c])((0.0, 0.0)))
                for c in range(2)]
     XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], (at_apex[0], at_apex[1]))
-    p_lens = interpolate.RegularGridInterpolator((yc, xc), pressure_Pa, bounds_error=False,
-                                                 fill_value=0.0)((ETA, XI))
+    # only the support's cells are estimated: the others are nowhere in the lens frame
+    XI, ETA = np.where(support, XI, np.nan), np.where(support, ETA, np.nan)
+    p_lens = np.nan_to_num(interpolate.RegularGridInterpolator(
+        (yc, xc), pressure_Pa, bounds_error=False, fill_value=0.0)((ETA, XI)))
     tau_now = np.where(support, shear_x_Pa / stretch, 0.0)
     cov = per_current_area(posterior_cov, stretch, support)
     ncov = per_current_area(noise_cov, stretch, support)

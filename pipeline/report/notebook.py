@@ -321,6 +321,17 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                      f"positions'); {te['model']}"
                      + (f" ({te['groups']} groups of linked cells, the largest "
                         f"{te['largest_group_cells']} cells)" if "groups" in te else "")])
+    lf = inv.get("lens_frame")
+    if lf:
+        g, law = lf["sliding_gradient"], lf["shear_pressure_law"]
+        rows.append(["in the lens frame (lens_frame_loads)",
+                     f"g = {number(g['gradient'], 3)} ± {number(g['gradient_sd'], 2)}, "
+                     f"τ0 = {number(1e-6 * g['tau0_Pa'], 4)} MPa, the τ–p slope "
+                     f"{number(law['slope'], 3)} ± {number(law['slope_sd'], 2)} "
+                     f"(z {number(law['z_uniform'], 2)}): τ / J_s where the rubber is now, "
+                     f"the apex on the material point that moved by "
+                     f"{number(1e6 * lf['apex_displacement_m'][0], 3)} µm (the maps and the "
+                     "rows above: per reference area, at the material points)"])
     ls = inv.get("large_strain")
     if ls:
         moved = ", ".join(number(c, 2) for c in ls["changes_in_sd"])
