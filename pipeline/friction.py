@@ -217,16 +217,14 @@ def sliding_gradient(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, contact_ra
 
 
 def lens_frame_positions(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray,
-                         apex_displacement_m: tuple[float, float]) -> tuple[NDArray, NDArray]:
+                         gauge_m: tuple[float, float]) -> tuple[NDArray, NDArray]:
     """Where the material cells at reference positions (x_m, y_m) are now, in the lens frame
-    of the apex: ξ = X + u(X) − u_apex, u_apex the displacement of the material point the
-    apex sits on (its reference position is the grid's origin), m.
-
-    The field's absolute rigid offset is not measured; fixing the origin's material point
-    under the apex is the gauge that places the lens.
+    of the apex: ξ = X + u(X) − g, m, with ``gauge_m`` g the lens-frame position of the
+    grid's origin less its displacement (the field's absolute rigid offset is not measured;
+    :func:`~pipeline.inversion.maps.invert_displacement` takes g from the contact's edge).
     """
     X, Y = np.meshgrid(x_m, y_m)
-    return X + ux_m - apex_displacement_m[0], Y + uy_m - apex_displacement_m[1]
+    return X + ux_m - gauge_m[0], Y + uy_m - gauge_m[1]
 
 
 def per_current_area(covariance: Callable[[NDArray], NDArray] | None, stretch: NDArray,

@@ -755,8 +755,10 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
     reference area, as the markers feel it, the shear grows along sliding with the area
     stretch (g ≈ +0.15, many sds); in the lens frame (τ / J_s at X + u − u_apex) it is flat
     (|g| < 0.03, within 3 sd), τ0 is the lens-frame 0.4 MPa, and the pressure law is flat
-    too (measured: g +0.154 ± 0.001 per reference area, −0.0001 ± 0.001 in the lens frame;
-    at 40 µm nodes, 80 µm traction cells, +0.005: the mapping's discretisation)."""
+    too; the apex's material point, 0.2 mm beyond the material contact's centre, is found
+    from the contact's edge (measured: g +0.150 ± 0.001 per reference area, −0.0006 ±
+    0.0008 in the lens frame, the apex within 4 µm; at 80 µm traction cells the lens frame's
+    g errs by +0.005: the mapping's discretisation)."""
     from scipy.interpolate import RectBivariateSpline
 
     from pipeline.scene import scene_from_dict
@@ -772,22 +774,34 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
         "synth": {"n_frames": 40, "shear_model": "uniform", "shear_stress_Pa": 0.4e6,
                   "grid_m": 30e-6, "truth_grid_m": 30e-6}})
     tr, field, cam, _ = simulate_field(scene)
+    a, F = tr.contact.radius_m, -tr.friction_force_N
     sx, sy = (RectBivariateSpline(field.y_m, field.x_m, u) for u in field.total()[:2])
-    apex = np.zeros(2)  # the material point under the apex: X = −u(X)
-    for _ in range(60):
-        apex = -np.array([sx.ev(apex[1], apex[0]), sy.ev(apex[1], apex[0])])
-    assert 300e-6 < apex[0] < 700e-6 and abs(apex[1]) < 1e-6
+
+    def material(x):  # the material point now at lens-frame x: X + u(X) = x
+        X = np.array(x, float)
+        for _ in range(80):
+            X = np.asarray(x) - np.array([sx.ev(X[1], X[0]), sy.ev(X[1], X[0])])
+        return X
+
+    apex = material([0.0, 0.0])
+    th = np.linspace(0, 2 * np.pi, 36, endpoint=False)
+    # the contact in material coordinates, centred as the location would centre it: the
+    # mean of its edge's material points
+    centre = np.mean([material([a * np.cos(t), a * np.sin(t)]) for t in th], axis=0)
+    assert 300e-6 < centre[0] < 700e-6 and abs(centre[1]) < 1e-6
+    assert apex[0] - centre[0] > 50e-6  # u is larger at the centre than at the edge
     x0, x1, y0, y1 = cam.field_m()
     x, y = np.arange(x0 + 15e-6, x1, 30e-6), np.arange(y0 + 15e-6, y1, 30e-6)
     rng = np.random.default_rng(2)
     ux, uy = (s(y, x) + rng.normal(0, 1e-6, (y.size, x.size)) for s in (sx, sy))
-    a, F = tr.contact.radius_m, -tr.friction_force_N
-    st = invert_displacement(x - apex[0], y - apex[1], ux, uy, np.full(ux.shape, 1e-6), **LENS,
-                             contact_radius_m=a, friction_force_N=(F, None),
+    st = invert_displacement(x - centre[0], y - centre[1], ux, uy, np.full(ux.shape, 1e-6),
+                             **LENS, contact_radius_m=a, friction_force_N=(F, None),
                              friction_force_sd_N=0.003, prior="smooth",
                              correlation_length_m=100e-6, lens_frame_loads=True)
     mat, lens = st.info["sliding_gradient"], st.info["lens_frame"]
     g = lens["sliding_gradient"]
+    # the gauge finds the apex's material point from the contact's edge
+    np.testing.assert_allclose(lens["apex_material_position_m"], apex - centre, atol=20e-6)
     assert mat["gradient"] > 0.1 and mat["gradient"] > 5 * mat["gradient_sd"]
     assert abs(g["gradient"]) < 0.03 and abs(g["gradient"]) < 3 * g["gradient_sd"]
     law = lens["shear_pressure_law"]

@@ -141,9 +141,25 @@ def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDA
     ny, nx = yc.size, xc.size
     u_cells = model[:2, :ny * factor, :nx * factor].reshape(
         2, ny, factor, nx, factor).mean(axis=(2, 4))
-    at_apex = [float(interpolate.RegularGridInterpolator((y_m, x_m), model[c])((0.0, 0.0)))
-               for c in range(2)]
-    XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], (at_apex[0], at_apex[1]))
+    u_at = [interpolate.RegularGridInterpolator((y_m, x_m), model[c], bounds_error=False,
+                                                fill_value=None) for c in range(2)]
+    # the gauge: the lens's apex is the centre of the contact's edge where it now is — the
+    # located edge (radius a about the origin, material coordinates) moved by the field.
+    # Not the origin's own displacement: u is larger at the contact's centre than at its
+    # edge, so the material point under the apex lies ~0.15 mm beyond the edge's centre at
+    # the seed's contact
+    th = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
+    edge = (contact_radius_m * np.sin(th), contact_radius_m * np.cos(th))
+    gauge = [float(np.mean(u_at[c](edge))) for c in range(2)]
+    XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], (gauge[0], gauge[1]))
+    # the material point under the apex: X + u(X) = gauge (a contraction: |∂u/∂X| < 1)
+    apex = np.zeros(2)
+    for _ in range(100):
+        new = np.array(gauge) - np.array([float(u_at[c]((apex[1], apex[0]))) for c in range(2)])
+        done = np.max(np.abs(new - apex)) < 1e-9
+        apex = new
+        if done:
+            break
     # only the support's cells are estimated: the others are nowhere in the lens frame
     XI, ETA = np.where(support, XI, np.nan), np.where(support, ETA, np.nan)
     p_lens = np.nan_to_num(interpolate.RegularGridInterpolator(
@@ -156,9 +172,10 @@ def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDA
                              positions_m=(XI, ETA))
     grad = sliding_gradient(xc, yc, tau_now, contact_radius_m, covariance=cov,
                             support_mask=support, noise_covariance=ncov, positions_m=(XI, ETA))
-    return {"apex_displacement_m": at_apex, "shear_pressure_law": law.to_dict(),
-            "sliding_gradient": grad.to_dict(),
-            "gauge": "the apex on the material point at the located contact's centre"}
+    return {"edge_displacement_m": gauge, "apex_material_position_m": apex.tolist(),
+            "shear_pressure_law": law.to_dict(), "sliding_gradient": grad.to_dict(),
+            "gauge": "the apex at the centre of the located contact's edge, moved by the "
+                     "fitted field"}
 
 
 def _track_errors_record(shared: TrackErrors | None, sh) -> dict:
@@ -251,8 +268,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         tractions per reference area (what the field's markers feel), and the friction law
         and the gradient along sliding are also stated in the lens frame of the apex —
         τ / J_s at ξ = X + u(X) − u_apex against the lens's pressure at ξ, from the fitted
-        field (``info["lens_frame"]``).  The apex is taken to sit on the material point at
-        the origin (the located contact's centre).
+        field (``info["lens_frame"]``).  The apex is the centre of the located contact's
+        edge (radius ``contact_radius_m`` about the origin) where the field has moved it:
+        the field's absolute rigid offset is not measured, the contact's edge is.
 
     Raises
     ------

@@ -328,10 +328,11 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                      f"g = {number(g['gradient'], 3)} ± {number(g['gradient_sd'], 2)}, "
                      f"τ0 = {number(1e-6 * g['tau0_Pa'], 4)} MPa, the τ–p slope "
                      f"{number(law['slope'], 3)} ± {number(law['slope_sd'], 2)} "
-                     f"(z {number(law['z_uniform'], 2)}): τ / J_s where the rubber is now, "
-                     f"the apex on the material point that moved by "
-                     f"{number(1e6 * lf['apex_displacement_m'][0], 3)} µm (the maps and the "
-                     "rows above: per reference area, at the material points)"])
+                     f"(z {number(law['z_uniform'], 2)}): τ / J_s where the rubber is now; "
+                     f"the apex is over the material point at "
+                     f"x = {number(1e6 * lf['apex_material_position_m'][0], 3)} µm of the "
+                     "located contact's centre (the maps and the rows above: per reference "
+                     "area, at the material points)"])
     ls = inv.get("large_strain")
     if ls:
         moved = ", ".join(number(c, 2) for c in ls["changes_in_sd"])
