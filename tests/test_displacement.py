@@ -350,7 +350,8 @@ def test_a_marker_s_shared_error_is_stated_apart_and_not_calibrated_away():
     marker's together, and the calibration, which reads the scatter of the cells several
     markers cross (40 µm cells: ~1200 of them), takes the markers' differences as known: its
     factor stays ~1 (read as the frames' own scatter it is ~2, the frame's σ inflated by
-    the shared part).  Without shared errors nothing is stated."""
+    the shared part), in cells seen twice as well as once.  Without shared errors nothing is
+    stated."""
     from dataclasses import replace
 
     from pipeline.displacement import grid_field
@@ -377,4 +378,9 @@ def test_a_marker_s_shared_error_is_stated_apart_and_not_calibrated_away():
     # (plus the move to the cell centre's own error, a few % at most cells)
     ratio = f.sigma_m[once] / np.hypot(0.3e-6, 0.3e-6)
     assert ratio.min() > 0.99 and np.median(ratio) < 1.1, np.percentile(ratio, [0, 50, 100])
+    # a cell seen twice holds two markers' samples (a marker's frames are 100 µm apart):
+    # σ² = (f² + s²)/2, each marker's share w = ½ entering its shared part as w² s²
+    twice = f.count == 2
+    ratio = np.median(f.sigma_m[twice] / np.sqrt((0.3e-6**2 + 0.3e-6**2) / 2))
+    assert twice.sum() > 500 and 0.92 < ratio < 1.12, ratio
     assert grid_field(s, xc, yc).track_errors() is None

@@ -214,3 +214,33 @@ def test_the_shear_stretch_law_round_trips_through_the_forward_model(name, slope
     err = (st.surface_stretch - js)[region]
     assert np.sqrt(np.mean(err**2)) < 0.2 * np.sqrt(np.mean((js[region] - 1) ** 2))
     assert np.corrcoef(st.surface_stretch[region], js[region])[0, 1] > 0.98
+
+
+def test_tractions_per_current_area_carry_their_covariance_through_the_stretch():
+    """τ / J_s is a linear map of the tractions per reference area, so its covariance is
+    C with the rows divided by J_s: checked on a random C, and a dimensionless gradient's
+    sd is unchanged by a uniform stretch (the traction rescales, g does not)."""
+    from pipeline.friction import per_current_area, sliding_gradient
+
+    rng = np.random.default_rng(0)
+    x = (np.arange(-20, 20) + 0.5) * 50e-6
+    X, Y = np.meshgrid(x, x)
+    support = np.hypot(X, Y) < 0.9e-3
+    n = int(support.sum())
+    A = rng.normal(size=(n, n))
+    C = 1e6 * (A @ A.T) / n
+
+    def cov(L):
+        return L @ C @ L.T
+
+    J = np.where(support, rng.uniform(0.8, 1.2, X.shape), 1.0)
+    L = rng.normal(size=(3, n))
+    np.testing.assert_allclose(per_current_area(cov, J, support)(L),
+                               cov(L / J[support][None, :]), rtol=1e-12)
+    tau = np.where(support, -0.4e6 * (1 + 0.1 * X / 1e-3), 0.0)
+    ref = sliding_gradient(x, x, tau, 1e-3, covariance=cov, support_mask=support)
+    J = np.full(X.shape, 1.25)
+    now = sliding_gradient(x, x, tau / J, 1e-3, covariance=per_current_area(cov, J, support),
+                           support_mask=support)
+    assert now.gradient == pytest.approx(ref.gradient, rel=1e-12)
+    assert now.gradient_sd == pytest.approx(ref.gradient_sd, rel=1e-9)

@@ -748,17 +748,11 @@ def test_a_block_correction_is_carried_to_where_the_samples_lie():
     assert _moved(plane, None, x, y) is plane
 
 
-def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
-    """The seed's contact with its loads where the rubber is (``lens_frame_loads``: uniform
-    0.4 MPa in the lens frame, on a material point t(X + u) J_s), a dense field (30 µm
-    nodes, 1 µm noise) in the material frame of the point under the apex.  Stated per
-    reference area, as the markers feel it, the shear grows along sliding with the area
-    stretch (g ≈ +0.15, many sds); in the lens frame (τ / J_s at X + u − u_apex) it is flat
-    (|g| < 0.03, within 3 sd), τ0 is the lens-frame 0.4 MPa, and the pressure law is flat
-    too; the apex's material point, 0.2 mm beyond the material contact's centre, is found
-    from the contact's edge (measured: g +0.150 ± 0.001 per reference area, −0.0006 ±
-    0.0008 in the lens frame, the apex within 4 µm; at 80 µm traction cells the lens frame's
-    g errs by +0.005: the mapping's discretisation)."""
+def _lens_frame_run(synth: dict):
+    """The seed's contact with ``lens_frame_loads`` and the [synth] shear ``synth``: a dense
+    field (30 µm nodes, 1 µm noise) in material coordinates centred on the material contact
+    (the mean of its edge's material points, as the location centres it), inverted with the
+    lens frame.  Returns the maps, the apex's material point and the material centre."""
     from scipy.interpolate import RectBivariateSpline
 
     from pipeline.scene import scene_from_dict
@@ -771,8 +765,7 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
         "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
         "camera": {"pixel_size_m": 10e-6, "width_px": 512, "height_px": 384,
                    "frame_rate_Hz": 10.0, "bit_depth": 8},
-        "synth": {"n_frames": 40, "shear_model": "uniform", "shear_stress_Pa": 0.4e6,
-                  "grid_m": 30e-6, "truth_grid_m": 30e-6}})
+        "synth": {"n_frames": 40, "grid_m": 30e-6, "truth_grid_m": 30e-6, **synth}})
     tr, field, cam, _ = simulate_field(scene)
     a, F = tr.contact.radius_m, -tr.friction_force_N
     sx, sy = (RectBivariateSpline(field.y_m, field.x_m, u) for u in field.total()[:2])
@@ -785,11 +778,7 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
 
     apex = material([0.0, 0.0])
     th = np.linspace(0, 2 * np.pi, 36, endpoint=False)
-    # the contact in material coordinates, centred as the location would centre it: the
-    # mean of its edge's material points
     centre = np.mean([material([a * np.cos(t), a * np.sin(t)]) for t in th], axis=0)
-    assert 300e-6 < centre[0] < 700e-6 and abs(centre[1]) < 1e-6
-    assert apex[0] - centre[0] > 50e-6  # u is larger at the centre than at the edge
     x0, x1, y0, y1 = cam.field_m()
     x, y = np.arange(x0 + 15e-6, x1, 30e-6), np.arange(y0 + 15e-6, y1, 30e-6)
     rng = np.random.default_rng(2)
@@ -798,12 +787,41 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
                              **LENS, contact_radius_m=a, friction_force_N=(F, None),
                              friction_force_sd_N=0.003, prior="smooth",
                              correlation_length_m=100e-6, lens_frame_loads=True)
+    return st, apex, centre
+
+
+def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
+    """The seed's contact with its loads where the rubber is (``lens_frame_loads``: uniform
+    0.4 MPa in the lens frame, on a material point t(X + u) J_s).  Stated per reference
+    area, as the markers feel it, the shear grows along sliding with the area stretch
+    (g ≈ +0.15, many sds); in the lens frame (τ / J_s at X + u − u_apex) it is flat (|g| <
+    0.03, within 3 sd), τ0 is the lens-frame 0.4 MPa, and the pressure law is flat too; the
+    apex's material point, 0.2 mm beyond the material contact's centre, is found from the
+    contact's edge (measured: g +0.150 ± 0.001 per reference area, −0.0006 ± 0.0008 in the
+    lens frame, the apex within 4 µm; at 80 µm traction cells the lens frame's g errs by
+    +0.005: the mapping's discretisation)."""
+    st, apex, centre = _lens_frame_run({"shear_model": "uniform", "shear_stress_Pa": 0.4e6})
+    assert 300e-6 < centre[0] < 700e-6 and abs(centre[1]) < 1e-6
+    assert apex[0] - centre[0] > 50e-6  # u is larger at the centre than at the edge
     mat, lens = st.info["sliding_gradient"], st.info["lens_frame"]
-    g = lens["sliding_gradient"]
-    # the gauge finds the apex's material point from the contact's edge
     np.testing.assert_allclose(lens["apex_material_position_m"], apex - centre, atol=20e-6)
+    g = lens["sliding_gradient"]
     assert mat["gradient"] > 0.1 and mat["gradient"] > 5 * mat["gradient_sd"]
     assert abs(g["gradient"]) < 0.03 and abs(g["gradient"]) < 3 * g["gradient_sd"]
-    law = lens["shear_pressure_law"]
-    assert abs(law["z_uniform"]) < 3
+    assert abs(lens["shear_pressure_law"]["z_uniform"]) < 3
     assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
+
+
+def test_an_amontons_shear_reads_its_coefficient_in_the_lens_frame():
+    """τ = p in the lens frame (μ = 1), its loads where the rubber is: the lens-frame law
+    reads the lens's pressure where each material cell now is, so its slope is μ (within
+    2 %) with τ0 ≈ 0 (|z_amontons| < 3), and its gradient along sliding is that of a
+    pressure symmetric about the apex (|g| < 0.03).  Measured: slope 0.999, z_amontons 0.2,
+    g +0.012 ± 0.0007 (a bias: the prior's pressure trend is still the lens's at X); the
+    material frame reads slope 0.91, z_amontons 20, g +0.25."""
+    st, _, _ = _lens_frame_run({"shear_model": "amontons", "friction_coefficient": 1.0})
+    lens = st.info["lens_frame"]
+    law = lens["shear_pressure_law"]
+    assert law["slope"] == pytest.approx(1.0, rel=0.02)
+    assert abs(law["z_amontons"]) < 3
+    assert abs(lens["sliding_gradient"]["gradient"]) < 0.03

@@ -264,3 +264,52 @@ def test_the_whitening_undoes_the_shared_errors_covariance():
     v = rng.normal(size=n)
     np.testing.assert_allclose(wh.adjoint(v), W.T @ v)
     assert wh.groups >= 5 and wh.largest_group >= 6
+
+
+def test_correlated_errors_keep_the_rigid_offset_free_and_the_noise_level_read_right():
+    """With the markers' shared errors in the weighting a rigid translation of the field is
+    still no traction: adding (3, −1) µm leaves the map and χ² unchanged and moves the fitted
+    offsets by exactly that; and the field's noise level read off its second differences is
+    its stated one (~1), the shared part cancelling along a marker's track (read as
+    independent cells it is ~0.5, and σ underestimated 2× would pass unseen)."""
+    from pipeline.displacement import TrackErrors
+    from pipeline.inversion.noise import second_difference_scale
+
+    X, Y, xs, ys, inside, op, pr, p = _problem(trend="linear")
+    n = pr.n
+    seen, marker = _tracks(X.shape)
+    cells = np.flatnonzero(seen.ravel())
+    s_f = SIGMA / np.sqrt(5.0)
+    s_m = 2 * s_f
+    shared = TrackErrors(cell=cells, track=marker.ravel()[cells],
+                         weight=np.ones(cells.size), sd_m=np.full(marker.max() + 1, s_m))
+    t = _trend_truth(None, pr, xs, inside, p)
+    U = op.apply(np.stack([t, np.zeros(n)]))
+    rng = np.random.default_rng(4)
+    field = []
+    for c in range(2):
+        eps = rng.normal(0, s_m, marker.max() + 1)
+        field.append(np.where(seen, U[c] + rng.normal(0, s_f, X.shape)
+                              + eps[np.maximum(marker, 0)], np.nan))
+    sigma = np.full(X.shape, SIGMA)
+    kw = {"prior": pr, "lam": 1e-3, "tol": 1e-10, "max_iterations": 2 * n, "shared": shared}
+    a = invert_shear(*field, sigma, op, **kw)
+    b = invert_shear(field[0] + 3e-6, field[1] - 1e-6, sigma, op, **kw)
+    np.testing.assert_allclose(b.shear_x_Pa, a.shear_x_Pa, rtol=0,
+                               atol=1e-6 * np.abs(a.shear_x_Pa).max())
+    np.testing.assert_allclose(b.offset_m - a.offset_m, [3e-6, -1e-6], rtol=0, atol=1e-12)
+    assert b.chi2 == pytest.approx(a.chi2, rel=1e-6)
+    # many seeds for a stable median: the second differences along and across the tracks
+    zs = []
+    for seed in range(6):
+        rng = np.random.default_rng(10 + seed)
+        f = []
+        for _ in range(2):
+            eps = rng.normal(0, s_m, marker.max() + 1)
+            f.append(np.where(seen, rng.normal(0, s_f, X.shape) + eps[np.maximum(marker, 0)],
+                              np.nan))
+        zs.append((second_difference_scale(*f, sigma, shared=shared),
+                   second_difference_scale(*f, sigma)))
+    with_shared, without = np.median(zs, axis=0)
+    assert 0.85 < with_shared < 1.15, zs
+    assert without < 0.7, zs

@@ -553,9 +553,12 @@ def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp
     field = DisplacementField.load(tmp_path / "run" / "displacement" / "displacement.npz")
     te = field.track_errors()
     assert te is not None and te.sd_m.size >= 15
-    # a dot's localisation error (~0.1–0.3 µm here), or the irregularity (~1 µm) for a
-    # marker the reference never saw
+    # a dot's localisation error (~0.1–0.3 µm here), or the lattice's irregularity (the
+    # placement's 1 µm) for a marker the reference never saw: it slid into view later
     assert 2e-8 < np.median(te.sd_m) < 2e-6
+    unseen = te.sd_m > 0.5e-6
+    assert unseen.sum() >= 3
+    np.testing.assert_allclose(te.sd_m[unseen], 1e-6, rtol=0.3)
     shared = te.variance(field.count.size).reshape(field.count.shape)
     assert np.all(field.sigma_m[field.mask] ** 2 > shared[field.mask])
     inv = json.loads((tmp_path / "run" / "invert" / "inversion.json").read_text())
@@ -567,6 +570,13 @@ def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp
     assert np.isfinite(lens["shear_pressure_law"]["slope_sd"])
     synth = json.loads((tmp_path / "run" / "synth" / "synth.json").read_text())
     assert synth["lens_frame_loads"]["steps"] >= 2
+    # the truth's maps are the material points': its pressure sits downstream, as the
+    # rubber under the lens has moved against the sliding
+    from pipeline.io import load_npz
+
+    truth = load_npz(tmp_path / "run" / "synth" / "truth.npz")
+    p = truth["pressure_Pa"]
+    assert float(p.sum(axis=0) @ truth["x_m"] / p.sum()) > 100e-6
     _, md = write_report(tmp_path / "run")
     text = md.read_text()
     assert "errors shared along marker tracks" in text and "in the lens frame" in text

@@ -33,7 +33,8 @@ if TYPE_CHECKING:
 MIN_DIFFERENCES = 50
 
 
-def second_difference_scale(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> float:
+def second_difference_scale(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray,
+                            shared: TrackErrors | None = None) -> float:
     """Ratio of the field's noise to its stated σ, from second differences between cells.
 
     Parameters
@@ -41,6 +42,10 @@ def second_difference_scale(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> f
     ux_m, uy_m, sigma_m
         The displacement field and its stated standard error per cell, 2-D [y, x], m; NaN
         where a cell has no data.
+    shared
+        The errors markers share along their tracks (included in ``sigma_m``): three cells
+        of one marker's track share its error, which their second difference cancels, so
+        its variance is Σ c_i² σ_own,i² + Σ_m s_m² (Σ c_i w_im)², c = (1, −2, 1).
 
     Returns
     -------
@@ -50,6 +55,12 @@ def second_difference_scale(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> f
         :data:`MIN_DIFFERENCES`.
     """
     ok = np.isfinite(ux_m) & np.isfinite(uy_m) & np.isfinite(sigma_m) & (sigma_m > 0)
+    B = None
+    if shared is not None and shared.cell.size:
+        B = sparse.csr_matrix((shared.weight, (shared.cell, shared.track)),
+                              shape=(ok.size, shared.sd_m.size))
+        s2 = shared.sd_m**2
+        own = np.nan_to_num(sigma_m.ravel() ** 2) - shared.variance(ok.size)
     z = []
     for axis in (0, 1):
         def sl(k, n, axis=axis):
@@ -61,7 +72,15 @@ def second_difference_scale(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray) -> f
         if n < 3:
             continue
         both = ok[sl(0, n)] & ok[sl(1, n)] & ok[sl(2, n)]
-        var = sigma_m[sl(0, n)] ** 2 + 4 * sigma_m[sl(1, n)] ** 2 + sigma_m[sl(2, n)] ** 2
+        if B is None:
+            var = sigma_m[sl(0, n)] ** 2 + 4 * sigma_m[sl(1, n)] ** 2 + sigma_m[sl(2, n)] ** 2
+        else:
+            flat = np.arange(ok.size).reshape(ok.shape)
+            idx = [flat[sl(k, n)][both] for k in range(3)]
+            V = B[idx[0]] - 2 * B[idx[1]] + B[idx[2]]
+            var = np.ones(both.shape)
+            var[both] = (own[idx[0]] + 4 * own[idx[1]] + own[idx[2]]
+                         + np.asarray(V.multiply(V) @ s2).ravel())
         for u in (ux_m, uy_m):
             d = u[sl(0, n)] - 2 * u[sl(1, n)] + u[sl(2, n)]
             z.append((d / np.sqrt(np.where(both, var, 1.0)))[both])

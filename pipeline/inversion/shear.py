@@ -384,7 +384,7 @@ def invert_shear(ux_m: NDArray, uy_m: NDArray, sigma_m: NDArray, op: ShearOperat
         # the data are noisier than their σ says: read the level off the field's own second
         # differences and hold the discrepancy principle to it; keep the likelihood's λ only
         # where the field does not look noisier (then the model, not σ, misses the data)
-        rough = second_difference_scale(*(centred or (ux_m, uy_m, sigma_m)))
+        rough = second_difference_scale(*(centred or (ux_m, uy_m, sigma_m)), shared=shared)
         if np.isfinite(rough) and rough > 1.0:
             res2, normal2, nu2, t2, estimator2 = solve(rough)
             if res2.rule == "discrepancy":
