@@ -490,6 +490,12 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
                                         covariance=posterior_cov, support_mask=support)
         if lens_frame_loads:
+            if coupled:
+                warnings.append(
+                    "lens_frame_loads: the lateral displacement the pressure causes (a finite "
+                    "layer or ν < 0.5) is taken off with the lens's pressure at the material "
+                    "points' reference positions, not where the rubber is: the maps carry "
+                    "that part of the placement's error")
             info["lens_frame"] = _lens_frame(xc, yc, x_m, y_m, model, factor, stretch, tx,
                                              pres.pressure_Pa, support, contact_radius_m,
                                              posterior_cov, noise_cov)
