@@ -82,7 +82,8 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
                        shear_sd_Pa: NDArray | None = None,
                        center_m: tuple[float, float] = (0.0, 0.0),
                        noise_covariance: Callable[[NDArray], NDArray] | None = None,
-                       positions_m: tuple[NDArray, NDArray] | None = None
+                       positions_m: tuple[NDArray, NDArray] | None = None,
+                       area_weights: NDArray | None = None
                        ) -> LocalFrictionLaw:
     """Least-squares τ = τ0 + α p over the cells within ``region`` × the contact radius.
 
@@ -109,17 +110,20 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
         Where each cell is (X, Y maps, m) when not at the grid's nodes — the lens-frame
         positions of material cells (:func:`lens_frame_positions`); the region is chosen
         there.
+    area_weights
+        Each cell's area where it is (the material cells' J_s in the lens frame): the fit
+        weighs the cells by it, as one over an even grid there would; equal by default.
     """
     X, Y = np.meshgrid(x_m, y_m) if positions_m is None else positions_m
     sel = np.hypot(X - center_m[0], Y - center_m[1]) <= region * contact_radius_m
     sel &= pressure_Pa > 0
     (tau0, slope), C, source, n = _linear_law(sel, pressure_Pa, shear_x_Pa, region, covariance,
-                                              support_mask, shear_sd_Pa)
+                                              support_mask, shear_sd_Pa, area_weights)
     sd0, sda = float(np.sqrt(C[0, 0])), float(np.sqrt(C[1, 1]))
     noise0 = noisea = None
     if noise_covariance is not None and covariance is not None:
         Cn = _linear_law(sel, pressure_Pa, shear_x_Pa, region, noise_covariance,
-                         support_mask, None)[1]
+                         support_mask, None, area_weights)[1]
         noise0, noisea = float(np.sqrt(Cn[0, 0])), float(np.sqrt(Cn[1, 1]))
     return LocalFrictionLaw(tau0_Pa=float(tau0), slope=float(slope), tau0_sd_Pa=sd0,
                             slope_sd=sda, correlation=float(C[0, 1] / (sd0 * sda)),
@@ -132,15 +136,18 @@ def shear_pressure_law(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, pressure
 def _linear_law(sel: NDArray[np.bool_], regressor: NDArray, shear_x_Pa: NDArray, region: float,
                 covariance: Callable[[NDArray], NDArray] | None,
                 support_mask: NDArray[np.bool_] | None,
-                shear_sd_Pa: NDArray | None) -> tuple[NDArray, NDArray, str, int]:
-    """Least squares τ = c0 + c1 r over the cells ``sel`` (τ = −shear_x, r the regressor):
-    the coefficients, their covariance from the maps' posterior (or independent cells), its
-    source and the number of cells."""
+                shear_sd_Pa: NDArray | None,
+                area_weights: NDArray | None = None) -> tuple[NDArray, NDArray, str, int]:
+    """Least squares τ = c0 + c1 r over the cells ``sel`` (τ = −shear_x, r the regressor),
+    each cell weighed by its area (``area_weights``; equal by default): the coefficients,
+    their covariance from the maps' posterior (or independent cells), its source and the
+    number of cells."""
     n = int(sel.sum())
     if n < 3:
         raise ValueError(f"only {n} cells inside {region} × the contact radius: no fit")
     A = np.column_stack([np.ones(n), regressor[sel]])
-    M = np.linalg.solve(A.T @ A, A.T)  # (2, n): [c0, c1] = M τ
+    Aw = A if area_weights is None else A * area_weights[sel][:, None]
+    M = np.linalg.solve(Aw.T @ A, Aw.T)  # (2, n): [c0, c1] = M τ
     coef = M @ (-shear_x_Pa[sel])
     if covariance is not None:
         if support_mask is None:
@@ -195,21 +202,23 @@ def sliding_gradient(x_m: NDArray, y_m: NDArray, shear_x_Pa: NDArray, contact_ra
                      support_mask: NDArray[np.bool_] | None = None,
                      shear_sd_Pa: NDArray | None = None,
                      noise_covariance: Callable[[NDArray], NDArray] | None = None,
-                     positions_m: tuple[NDArray, NDArray] | None = None
+                     positions_m: tuple[NDArray, NDArray] | None = None,
+                     area_weights: NDArray | None = None
                      ) -> SlidingGradient:
     """Least-squares τ = c0 + c1 x over the cells within ``region`` × a of the centre (the
     regularised map rolls off at the rim), g = c1 a / c0, with its sd by first-order
     propagation of the coefficients' covariance (as :func:`shear_pressure_law`; x and the
-    region at ``positions_m`` when given)."""
+    region at ``positions_m``, the cells weighed by ``area_weights``, when given)."""
     X, Y = np.meshgrid(x_m, y_m) if positions_m is None else positions_m
     sel = np.hypot(X, Y) < region * contact_radius_m
     (c0, c1), C, source, n = _linear_law(sel, X, shear_x_Pa, region, covariance,
-                                         support_mask, shear_sd_Pa)
+                                         support_mask, shear_sd_Pa, area_weights)
     a = contact_radius_m
     J = np.array([-c1 * a / c0**2, a / c0])  # ∂g/∂(c0, c1)
     noise = None
     if noise_covariance is not None and covariance is not None:
-        Cn = _linear_law(sel, X, shear_x_Pa, region, noise_covariance, support_mask, None)[1]
+        Cn = _linear_law(sel, X, shear_x_Pa, region, noise_covariance, support_mask, None,
+                         area_weights)[1]
         noise = float(np.sqrt(J @ Cn @ J))
     return SlidingGradient(gradient=float(c1 * a / c0), gradient_sd=float(np.sqrt(J @ C @ J)),
                            tau0_Pa=float(c0), n_cells=n, region_radius_m=region * a,

@@ -795,7 +795,7 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
     0.4 MPa in the lens frame, on a material point t(X + u) J_s).  Stated per reference
     area, as the markers feel it, the shear grows along sliding with the area stretch
     (g ≈ +0.15, many sds); in the lens frame (τ / J_s at X + u − u_apex) it is flat (|g| <
-    0.03, within 3 sd), τ0 is the lens-frame 0.4 MPa, and the pressure law is flat too; the
+    0.01, within 3 sd), τ0 is the lens-frame 0.4 MPa, and the pressure law is flat too; the
     apex's material point, 0.2 mm beyond the material contact's centre, is found from the
     contact's edge (measured: g +0.150 ± 0.001 per reference area, −0.0006 ± 0.0008 in the
     lens frame, the apex within 4 µm; at 80 µm traction cells the lens frame's g errs by
@@ -807,7 +807,7 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
     np.testing.assert_allclose(lens["apex_material_position_m"], apex - centre, atol=20e-6)
     g = lens["sliding_gradient"]
     assert mat["gradient"] > 0.1 and mat["gradient"] > 5 * mat["gradient_sd"]
-    assert abs(g["gradient"]) < 0.03 and abs(g["gradient"]) < 3 * g["gradient_sd"]
+    assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]
     assert abs(lens["shear_pressure_law"]["z_uniform"]) < 3
     assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
 
@@ -816,12 +816,13 @@ def test_an_amontons_shear_reads_its_coefficient_in_the_lens_frame():
     """τ = p in the lens frame (μ = 1), its loads where the rubber is: the lens-frame law
     reads the lens's pressure where each material cell now is, so its slope is μ (within
     2 %) with τ0 ≈ 0 (|z_amontons| < 3), and its gradient along sliding is that of a
-    pressure symmetric about the apex (|g| < 0.03).  Measured: slope 0.999, z_amontons 0.2,
-    g +0.012 ± 0.0007 (a bias: the prior's pressure trend is still the lens's at X); the
-    material frame reads slope 0.91, z_amontons 20, g +0.25."""
+    pressure symmetric about the apex (|g| < 0.01, within 3 sd: the fits weigh each cell by
+    its lens-frame area J_s — unweighted, the cells crowd where the rubber is compressed and
+    the curved law tilts, g +0.012 at 18 sd).  Measured: slope 0.9995, z_amontons 0.1, g
+    −0.0003 ± 0.0007; the material frame reads slope 0.91, z_amontons 20, g +0.25."""
     st, _, _ = _lens_frame_run({"shear_model": "amontons", "friction_coefficient": 1.0})
     lens = st.info["lens_frame"]
-    law = lens["shear_pressure_law"]
+    law, g = lens["shear_pressure_law"], lens["sliding_gradient"]
     assert law["slope"] == pytest.approx(1.0, rel=0.02)
     assert abs(law["z_amontons"]) < 3
-    assert abs(lens["sliding_gradient"]["gradient"]) < 0.03
+    assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]

@@ -128,14 +128,26 @@ def _moved(u: NDArray, offsets_m: NDArray | None, x_m: NDArray, y_m: NDArray) ->
     return u + offsets_m[0] * gx + offsets_m[1] * gy
 
 
-def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDArray,
-                factor: int, stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
-                support: NDArray, contact_radius_m: float, posterior_cov, noise_cov) -> dict:
-    """The friction law and the gradient along sliding in the lens frame (see
-    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field ``model`` (on the
-    field's nodes) block-averaged onto the traction cells places each, the lens's pressure
-    map (about the apex, on the traction grid) is read there, and the tractions are divided
-    by the area stretch."""
+def _fitted_field(op: ShearOperator, sh, support: NDArray, delta: NDArray | None,
+                  coupled_pressure_Pa: NDArray | None) -> NDArray:
+    """The fitted (dense, smooth) lateral field on the displacement grid's nodes, m."""
+    model = op.apply(np.stack([sh.shear_x_Pa[support], sh.shear_y_Pa[support]]), centres=True)
+    if coupled_pressure_Pa is not None:
+        model = model + op.from_pressure(coupled_pressure_Pa[support], centres=True)
+    return model if delta is None else model + delta
+
+
+def _pressure_at(xc, yc, pressure_Pa, XI, ETA) -> NDArray:
+    """The lens's pressure map (about the apex, on the traction grid) read at (ξ, η), Pa."""
+    from scipy import interpolate
+
+    return np.nan_to_num(interpolate.RegularGridInterpolator(
+        (yc, xc), pressure_Pa, bounds_error=False, fill_value=0.0)((ETA, XI)))
+
+
+def _lens_frame_cells(xc, yc, x_m, y_m, model, factor, support, contact_radius_m):
+    """Where each traction cell is in the lens frame (ξ, η; NaN off the support), and the
+    gauge (see :func:`_lens_frame`)."""
     from scipy import interpolate
 
     ny, nx = yc.size, xc.size
@@ -146,12 +158,27 @@ def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDA
     # the gauge: the lens's apex is the centre of the contact's edge where it now is — the
     # located edge (radius a about the origin, material coordinates) moved by the field.
     # Not the origin's own displacement: u is larger at the contact's centre than at its
-    # edge, so the material point under the apex lies ~0.15 mm beyond the edge's centre at
+    # edge, so the material point under the apex lies ~0.2 mm beyond the edge's centre at
     # the seed's contact
     th = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
     edge = (contact_radius_m * np.sin(th), contact_radius_m * np.cos(th))
     gauge = [float(np.mean(u_at[c](edge))) for c in range(2)]
     XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], (gauge[0], gauge[1]))
+    # only the support's cells are estimated: the others are nowhere in the lens frame
+    XI, ETA = np.where(support, XI, np.nan), np.where(support, ETA, np.nan)
+    return XI, ETA, (gauge, u_at)
+
+
+def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDArray,
+                factor: int, stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
+                support: NDArray, contact_radius_m: float, posterior_cov, noise_cov) -> dict:
+    """The friction law and the gradient along sliding in the lens frame (see
+    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field ``model`` (on the
+    field's nodes) block-averaged onto the traction cells places each, the lens's pressure
+    map (about the apex, on the traction grid) is read there, and the tractions are divided
+    by the area stretch."""
+    XI, ETA, (gauge, u_at) = _lens_frame_cells(xc, yc, x_m, y_m, model, factor, support,
+                                               contact_radius_m)
     # the material point under the apex: X + u(X) = gauge (a contraction: |∂u/∂X| < 1)
     apex = np.zeros(2)
     for _ in range(100):
@@ -160,18 +187,19 @@ def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDA
         apex = new
         if done:
             break
-    # only the support's cells are estimated: the others are nowhere in the lens frame
-    XI, ETA = np.where(support, XI, np.nan), np.where(support, ETA, np.nan)
-    p_lens = np.nan_to_num(interpolate.RegularGridInterpolator(
-        (yc, xc), pressure_Pa, bounds_error=False, fill_value=0.0)((ETA, XI)))
+    p_lens = _pressure_at(xc, yc, pressure_Pa, XI, ETA)
     tau_now = np.where(support, shear_x_Pa / stretch, 0.0)
     cov = per_current_area(posterior_cov, stretch, support)
     ncov = per_current_area(noise_cov, stretch, support)
+    # a material cell covers J_s times its reference area in the lens frame: the fits weigh
+    # it so (unweighted, the cells crowd where the rubber is compressed, and a curved law —
+    # Amontons' — tilts: g +0.012 instead of 0 at the seed's contact)
     law = shear_pressure_law(xc, yc, tau_now, p_lens, contact_radius_m, covariance=cov,
                              support_mask=support, noise_covariance=ncov,
-                             positions_m=(XI, ETA))
+                             positions_m=(XI, ETA), area_weights=stretch)
     grad = sliding_gradient(xc, yc, tau_now, contact_radius_m, covariance=cov,
-                            support_mask=support, noise_covariance=ncov, positions_m=(XI, ETA))
+                            support_mask=support, noise_covariance=ncov, positions_m=(XI, ETA),
+                            area_weights=stretch)
     return {"edge_displacement_m": gauge, "apex_material_position_m": apex.tolist(),
             "shear_pressure_law": law.to_dict(), "sliding_gradient": grad.to_dict(),
             "gauge": "the apex at the centre of the located contact's edge, moved by the "
@@ -479,10 +507,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                                     support_mask=support, noise_covariance=noise_cov)
         # the surface's area stretch from the fitted field (smooth and dense, unlike the
         # measured one), block-averaged onto the traction cells
-        model = op.apply(np.stack([tx[support], ty[support]]), centres=True)
-        if coupled:
-            model = model + op.from_pressure(pres.pressure_Pa[support], centres=True)
-        model = model + delta
+        model = _fitted_field(op, sh, support, delta, pres.pressure_Pa if coupled else None)
         nx = xc.size
         js = surface_stretch(x_m, y_m, model[0], model[1])
         stretch = js[:yc.size * factor, :nx * factor].reshape(
