@@ -946,22 +946,22 @@ def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus
         dfm = Deformation.of(xg, yg, u)
         tr = traction_field(scene, syn.grid_m, deformation=dfm)
         new = surface_displacement(tr, xg, yg, youngs_modulus_Pa, poisson_ratio, thickness_m)
-        changes.append(float(np.sqrt(np.mean((new.total()[:2] - u) ** 2))))
+        placed = new.total()[:2]
+        changes.append(float(np.sqrt(np.mean((placed - u) ** 2))))
         if changes[-1] < q.tolerance_m:
             break
-        u = 0.5 * (u + new.total()[:2])
+        u = 0.5 * (u + placed)
     else:
         raise InputError(
             f"{scene.path}: [effect.lens_frame_loads]: the loads where the rubber is did not "
             f"settle in {q.max_steps} steps (rms changes {changes[0]:.3g} → {changes[-1]:.3g} "
             f"m, tolerance_m = {q.tolerance_m:g}): raise max_steps or tolerance_m")
-    J = Deformation.of(xg, yg, new.total()[:2])
     a = tr.contact.radius_m
     P = tr.pressure_Pa
     cx = float((P.sum(axis=0) @ tr.x_m) / P.sum()) if P.sum() > 0 else 0.0
     X, Y = np.meshgrid(tr.x_m, tr.y_m)
     core = np.hypot(X - cx, Y) < 0.8 * a
-    Js = J.stretch.ev(Y[core], X[core])
+    Js = Deformation.of(xg, yg, placed).on_grid(tr.x_m, tr.y_m)[2][core]
     record = {"steps": len(changes), "rms_changes_m": changes,
               "contact_centre_in_material_coordinates_m": [cx, 0.0],
               "stretch_range_r<0.8a": [float(Js.min()), float(Js.max())],
