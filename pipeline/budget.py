@@ -76,9 +76,12 @@ def budget_bytes(max_memory: str | float | None = None) -> float:
     """The budget: ``max_memory`` if given, else the environment's, else the default
     fraction of physical memory."""
     if max_memory is None:
-        max_memory = os.environ.get(ENV)
-    if max_memory is None:
-        return DEFAULT_FRACTION * physical_memory_bytes()
+        if os.environ.get(ENV) is None:
+            return DEFAULT_FRACTION * physical_memory_bytes()
+        try:
+            return parse_size(os.environ[ENV])
+        except InputError as e:  # name where the size came from: it is in no file
+            raise InputError(f"${ENV}: {e}") from e
     if isinstance(max_memory, int | float):
         if max_memory <= 0:
             raise InputError(f"max_memory must be positive, got {max_memory}")

@@ -431,6 +431,17 @@ def test_a_sweep_reruns_the_points_whose_base_scene_changed(tmp_path):
                for a, b in zip(first, changed, strict=True))
 
 
+def test_a_memory_budget_in_the_environment_that_is_no_size_is_named(tmp_path, capsys,
+                                                                     monkeypatch):
+    """$FRICTION_PIPELINE_MAX_MEMORY is in no file: its error names the variable (exit 2,
+    nothing run)."""
+    scene = write_toml(tmp_path / "c.toml", CONTACT)
+    monkeypatch.setenv("FRICTION_PIPELINE_MAX_MEMORY", "lots")
+    assert main(["run", str(scene), "--out", str(tmp_path / "r")]) == 2
+    one_line_error(capsys, "$FRICTION_PIPELINE_MAX_MEMORY", "'lots'", "e.g. 8GB")
+    assert not (tmp_path / "r" / "contact").exists()
+
+
 def test_a_failed_point_fails_the_sweep_and_is_retried(tmp_path, monkeypatch, capsys):
     """A point over the memory budget fails the sweep (exit 1, its traceback kept); with the
     budget raised, the next run retries it and keeps the point that had succeeded."""

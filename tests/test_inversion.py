@@ -748,11 +748,12 @@ def test_a_block_correction_is_carried_to_where_the_samples_lie():
     assert _moved(plane, None, x, y) is plane
 
 
-def _lens_frame_run(synth: dict):
+def _lens_frame_field(synth: dict):
     """The seed's contact with ``lens_frame_loads`` and the [synth] shear ``synth``: a dense
-    field (30 µm nodes, 1 µm noise) in material coordinates centred on the material contact
-    (the mean of its edge's material points, as the location centres it), inverted with the
-    lens frame.  Returns the maps, the apex's material point and the material centre."""
+    field (30 µm nodes, 1 µm noise) in material coordinates, about the synthesis's lens
+    frame's origin (the apex where the lens is).  Returns the truth, the field (x, y, u_x,
+    u_y), the apex's material point and the material contact's centre (the mean of its
+    edge's material points)."""
     from scipy.interpolate import RectBivariateSpline
 
     from pipeline.scene import scene_from_dict
@@ -767,7 +768,7 @@ def _lens_frame_run(synth: dict):
                    "frame_rate_Hz": 10.0, "bit_depth": 8},
         "synth": {"n_frames": 40, "grid_m": 30e-6, "truth_grid_m": 30e-6, **synth}})
     tr, field, cam, _ = simulate_field(scene)
-    a, F = tr.contact.radius_m, -tr.friction_force_N
+    a = tr.contact.radius_m
     sx, sy = (RectBivariateSpline(field.y_m, field.x_m, u) for u in field.total()[:2])
 
     def material(x):  # the material point now at lens-frame x: X + u(X) = x
@@ -783,11 +784,101 @@ def _lens_frame_run(synth: dict):
     x, y = np.arange(x0 + 15e-6, x1, 30e-6), np.arange(y0 + 15e-6, y1, 30e-6)
     rng = np.random.default_rng(2)
     ux, uy = (s(y, x) + rng.normal(0, 1e-6, (y.size, x.size)) for s in (sx, sy))
-    st = invert_displacement(x - centre[0], y - centre[1], ux, uy, np.full(ux.shape, 1e-6),
-                             **LENS, contact_radius_m=a, friction_force_N=(F, None),
+    return tr, (x, y, ux, uy), apex, centre
+
+
+def _lens_frame_run(synth: dict, apex_m=None, origin_m=None):
+    """:func:`_lens_frame_field`'s field inverted with the lens frame, centred on
+    ``origin_m`` (default: the material contact's true centre, where the location centres
+    it) with the apex at ``apex_m`` (field frame; default: from the contact's edge).
+    Returns the maps, the apex's material point and the material centre."""
+    tr, (x, y, ux, uy), apex, centre = _lens_frame_field(synth)
+    o = centre if origin_m is None else np.asarray(origin_m)
+    st = invert_displacement(x - o[0], y - o[1], ux, uy, np.full(ux.shape, 1e-6),
+                             **LENS, contact_radius_m=tr.contact.radius_m,
+                             friction_force_N=(-tr.friction_force_N, None),
                              friction_force_sd_N=0.003, prior="smooth",
-                             correlation_length_m=100e-6, lens_frame_loads=True)
+                             correlation_length_m=100e-6, lens_frame_loads=True,
+                             lens_frame_apex_m=None if apex_m is None else
+                             (apex_m[0] - o[0], apex_m[1] - o[1]))
     return st, apex, centre
+
+
+@pytest.mark.parametrize("synth", [{"shear_model": "uniform", "shear_stress_Pa": 0.4e6},
+                                   {"shear_model": "amontons", "friction_coefficient": 1.0}],
+                         ids=["uniform", "amontons"])
+def test_the_contact_is_located_where_the_rubber_is(synth):
+    """With its loads where the rubber is, the seed's contact is a disc in the lens frame
+    and an egg in material coordinates (its edge 1.44–1.52 mm from its centre, a = 1.46
+    mm).  Located as a disc where the cells now are (X + u of the search's fitted field,
+    times J_s), the apex comes out where the lens is (the synthesis's origin) within 5 µm,
+    the material contact's centre and the apex's material point within 5 µm of the truth's
+    — a disc fitted in material coordinates sits 30–50 µm off that centre (the mutant that
+    ignores the lens frame).  Measured: apex (0.4 ± 0.3, 0.1 ± 0.2) µm uniform, (2.6 ±
+    0.5, 0.5 ± 0.2) µm Amontons; the material fit 49 and 31 µm off."""
+    from pipeline.inversion.locate import locate_contact
+
+    tr, (x, y, ux, uy), apex, centre = _lens_frame_field(synth)
+    a = tr.contact.radius_m
+    kw = dict(radius_guess_m=a, youngs_modulus_Pa=LENS["youngs_modulus_Pa"],
+              poisson_ratio=LENS["poisson_ratio"], correlation_length_m=100e-6)
+    loc = locate_contact(x, y, ux, uy, np.full(ux.shape, 1e-6), lens_frame_loads=True, **kw)
+    lf = loc.lens_frame
+    assert np.hypot(*loc.center_m) < 5e-6
+    np.testing.assert_allclose(lf["material_center_m"], centre, atol=5e-6)
+    np.testing.assert_allclose(lf["apex_material_position_m"], apex, atol=5e-6)
+    lo, hi = lf["material_edge_radius_m"]
+    assert lo < a < hi and hi - lo > 40e-6
+    # the edge model describes the map where the rubber is (J_s times a lens-frame disc):
+    # the bias runs take off only the prior's pull, not the stretch's +0.15 gradient
+    assert abs(loc.estimator_bias["gradient"]) < 0.02
+    if synth["shear_model"] == "uniform":  # a step edge: the radius is determined
+        assert loc.radius_determined and abs(loc.radius_m - a) < 3e-6
+        assert abs(loc.gradient) < 0.02  # flat in the lens frame (+0.19 in material terms)
+    plain = locate_contact(x, y, ux, uy, np.full(ux.shape, 1e-6), **kw)
+    assert plain.lens_frame is None
+    assert abs(plain.center_m[0] - centre[0]) > 20e-6
+
+
+def test_the_stage_locates_the_contact_where_the_rubber_is_and_centres_the_maps():
+    """The invert stage under ``lens_frame_loads`` (standard, the contact located): the apex
+    it reports is where the lens is (within 5 µm of the synthesis's origin, the field's
+    frame), the maps are centred on the material contact (``maps_origin_m`` within 5 µm of
+    its true centre, 0.35 mm downstream), the lens frame's gauge is the located apex, and a
+    uniform lens-frame shear reads flat there (|g| < 0.01, within 3 sd; τ0 = 0.4 MPa), the
+    apex's material point within 10 µm."""
+    from pipeline.displacement import DisplacementField
+    from pipeline.inversion.stage import invert_scene
+    from pipeline.scene import scene_from_dict
+
+    tr, (x, y, ux, uy), apex, centre = _lens_frame_field(
+        {"shear_model": "uniform", "shear_stress_Pa": 0.4e6})
+    field = DisplacementField(x_m=x, y_m=y, ux_m=ux, uy_m=uy,
+                              sigma_m=np.full(ux.shape, 1e-6),
+                              count=np.full(ux.shape, 4, dtype=np.int64))
+    scene = scene_from_dict({
+        "scene": {"name": "lens_frame", "seed": 1, "effects": ["lens_frame_loads"],
+                  "preset": "standard"},
+        "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
+        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
+        "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
+        "camera": {"pixel_size_m": 10e-6, "width_px": 512, "height_px": 384,
+                   "frame_rate_Hz": 10.0, "bit_depth": 8},
+        "synth": {"n_frames": 40},
+        "inversion": {"correlation_length_m": 100e-6, "data_positions": "centres"}})
+    st = invert_scene(scene, field)
+    info = st.info
+    assert info["contact_center_source"].endswith("where the rubber is (lens_frame_loads)")
+    assert np.hypot(*info["contact_center_m"]) < 5e-6
+    o = info["maps_origin_m"]
+    np.testing.assert_allclose(o, centre, atol=5e-6)
+    lens = info["lens_frame"]
+    np.testing.assert_allclose(lens["apex_m"], np.subtract(info["contact_center_m"], o),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.add(lens["apex_material_position_m"], o), apex, atol=10e-6)
+    g = lens["sliding_gradient"]
+    assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]
+    assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
 
 
 def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():

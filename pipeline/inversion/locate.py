@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from scipy import optimize, special
 
 from pipeline.errors import InputError
+from pipeline.inversion.lens_frame import FittedMotion
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import invert_shear
@@ -59,7 +60,8 @@ class ContactLocation:
     ----------
     center_m, center_sd_m
         The apex (x0, y0) in the field's frame, the estimator's bias taken off, and its sd
-        (the posterior's and the bias's unknown part), m.
+        (the posterior's and the bias's unknown part), m; with ``lens_frame_loads`` where
+        the lens is (X + u(X) = (x0, y0) for the apex's material point X).
     radius_m, radius_sd_m
         The radius of the shear's edge (likewise) and its sd, m.
     radius_determined
@@ -78,6 +80,14 @@ class ContactLocation:
         ``sd`` (m), the fit before the correction, and the disc's edge width the bias was
         measured at (m); or ``failed``, why the bias runs failed and the fit stands
         uncorrected.
+    lens_frame
+        With ``lens_frame_loads``: where the contact fitted in the lens frame lies in
+        material coordinates — ``material_center_m`` (the centre of its edge's material
+        points: the maps' origin), ``apex_material_position_m``, ``material_edge_radius_m``
+        (the least and greatest distance of the edge's material points from that centre),
+        ``radius_m`` (the lens-frame radius they are of: the located one where determined,
+        else the guess, as the caller keeps it);
+        ``None`` when the loads act at X (the two frames are one).
     """
 
     center_m: tuple[float, float]
@@ -90,6 +100,7 @@ class ContactLocation:
     chi2_per_cell: float
     wall_time_s: float
     estimator_bias: dict | None = None
+    lens_frame: dict | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -119,7 +130,8 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
                    prior: str = "smooth", correlation_length_m: float | None = None,
                    search: float = 1.3, sharp: float = 0.15, tol: float = 1e-3,
                    at_samples: CellSamples | None = None,
-                   shared: TrackErrors | None = None) -> ContactLocation:
+                   shared: TrackErrors | None = None,
+                   lens_frame_loads: bool = False) -> ContactLocation:
     """Locate the contact's centre and radius from a lateral displacement field.
 
     Parameters
@@ -142,6 +154,16 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         :func:`~pipeline.inversion.maps.invert_displacement` does); ``None``: the centres.
     shared
         The errors markers share along their tracks, weighed as the maps' inversion does.
+    lens_frame_loads
+        The lens acts where the rubber is: the contact is a disc where the material points
+        are now, X + u(X) (u the search's fitted field), and in material coordinates a
+        distorted one (at the seed's contact its edge lies 1.44–1.52 mm from its centre for
+        a = 1.46 mm, and a disc fitted there sits 50 µm off that centre).  The edge model is
+        fitted at the cells' lens-frame positions, times their area stretch J_s (a uniform
+        lens-frame shear is J_s τ per reference area); the bias runs put the disc there too.
+        ``center_m`` is then the apex where the lens is (the field's frame, the fitted
+        field's absolute displacement: the data's rigid offset is not measured), and
+        ``lens_frame`` says where that contact lies in material coordinates.
 
     Raises
     ------
@@ -176,6 +198,17 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     a0 = radius_guess_m
     start = np.array([0.0, 0.0, a0, 0.05 * a0, level, 0.0, 0.0])
     p, J, misfit = _fit_edge(tau, sd, xs, ys, start, search * a0)
+    positions, stretch, motion = (xs, ys), None, None
+    if lens_frame_loads:
+        motion = FittedMotion(x_m, y_m, op.apply(
+            np.stack([sh.shear_x_Pa[support], sh.shear_y_Pa[support]]), centres=True))
+        u_cells, js = motion.on_cells(X.shape, factor)
+        positions = (xs + u_cells[0][support], ys + u_cells[1][support])
+        stretch = js[support]
+        # started from the material disc's edge where the rubber now is
+        start = p.copy()
+        start[:2] += np.mean(motion.at(*_circle(p[:2], p[2])), axis=1)
+        p, J, misfit = _fit_edge(tau, sd, *positions, start, search * a0, stretch=stretch)
     # p moves with the map as δp = (JᵀJ)⁻¹ Jᵀ δτ/sd: a linear functional of τ = −t_x
     H = J.T @ J
     L = -np.linalg.solve(H, (J / sd[:, None]).T)[:3]
@@ -188,8 +221,8 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     # cell centres would move by whole cells, and its bias with it
     try:
         bias, bias_sd, w_true = _estimator_bias(p, w_floor=0.5 * op.traction_cell_m, op=op,
-                                                inversion=sh, xy=(X, Y), sd=sd,
-                                                bound=search * a0)
+                                                inversion=sh, positions=positions,
+                                                stretch=stretch, sd=sd, bound=search * a0)
     except (InputError, RuntimeError) as exc:
         # the fit stands uncorrected, and the record says why (the report repeats it)
         record: dict = {"failed": f"the bias runs failed ({exc}): the fit is not corrected "
@@ -203,17 +236,44 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         p = p.copy()
         p[[0, 1, 2, 5]] -= bias
     a, w = float(p[2]), float(p[3])
+    determined = bool(w <= sharp * a)
+    # the material contact of the radius the maps will take (the guess where the edge does
+    # not give one)
+    lens = None if motion is None else _material_contact(
+        motion, p[:2], a if determined else radius_guess_m)
     return ContactLocation(
         center_m=(float(p[0]), float(p[1])), center_sd_m=(float(sdp[0]), float(sdp[1])),
-        radius_m=a, radius_sd_m=float(sdp[2]), radius_determined=bool(w <= sharp * a),
+        radius_m=a, radius_sd_m=float(sdp[2]), radius_determined=determined,
         edge_width_m=w, gradient=float(p[5]), chi2_per_cell=misfit, estimator_bias=record,
-        wall_time_s=time.perf_counter() - t0)
+        lens_frame=lens, wall_time_s=time.perf_counter() - t0)
+
+
+def _circle(center: NDArray, radius: float, n: int = 72) -> tuple[NDArray, NDArray]:
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return center[0] + radius * np.cos(th), center[1] + radius * np.sin(th)
+
+
+def _material_contact(motion: FittedMotion, apex: NDArray, radius: float) -> dict:
+    """Where the lens-frame contact (``radius`` about ``apex``) lies in material
+    coordinates: the apex's material point, the centre of the edge's material points and
+    their distances from it (m)."""
+    edge = motion.edge((float(apex[0]), float(apex[1])), radius)
+    centre = edge.mean(axis=1)
+    r = np.hypot(edge[0] - centre[0], edge[1] - centre[1])
+    under = motion.material_points(np.array(apex[0]), np.array(apex[1]))
+    return {"material_center_m": [float(centre[0]), float(centre[1])], "radius_m": radius,
+            "apex_material_position_m": [float(under[0]), float(under[1])],
+            "material_edge_radius_m": [float(r.min()), float(r.max())],
+            "frame": "the disc fitted where the rubber is, X + u(X), u the fitted field "
+                     "(absolute: the data's rigid offset is not measured)"}
 
 
 def _fit_edge(tau: NDArray, sd: NDArray, xs: NDArray, ys: NDArray, start: NDArray,
-              a_max: float) -> tuple[NDArray, NDArray, float]:
+              a_max: float, stretch: NDArray | None = None) -> tuple[NDArray, NDArray, float]:
     """The edge model fitted to the map τ ± sd at (xs, ys) from ``start``: the parameters,
-    the Jacobian of the weighted residual in them, and the misfit per cell.
+    the Jacobian of the weighted residual in them, and the misfit per cell.  With
+    ``stretch`` J_s (the lens frame: (xs, ys) where the cells now are) the model is J_s times
+    the edge, the lens-frame shear per reference area.
 
     Raises
     ------
@@ -227,7 +287,8 @@ def _fit_edge(tau: NDArray, sd: NDArray, xs: NDArray, ys: NDArray, start: NDArra
     lo = np.array([start[0] - 0.5 * a0, start[1] - 0.5 * a0, 0.3 * a0, 1e-3 * a0, -np.inf,
                    -2, -np.inf])
     hi = np.array([start[0] + 0.5 * a0, start[1] + 0.5 * a0, a_max, a0, np.inf, 2, np.inf])
-    fit = optimize.least_squares(lambda q: (_edge_model(q * scale, xs, ys) - tau) / sd,
+    js = 1.0 if stretch is None else stretch
+    fit = optimize.least_squares(lambda q: (js * _edge_model(q * scale, xs, ys) - tau) / sd,
                                  np.clip(start, lo, hi) / scale, bounds=(lo / scale, hi / scale))
     if not fit.success:
         raise InputError(f"the contact's edge could not be fitted in the shear map "
@@ -237,11 +298,13 @@ def _fit_edge(tau: NDArray, sd: NDArray, xs: NDArray, ys: NDArray, start: NDArra
 
 
 def _estimator_bias(p: NDArray, *, w_floor: float, op: ShearOperator, inversion,
-                    xy: tuple[NDArray, NDArray], sd: NDArray, bound: float, runs: int = 2,
+                    positions: tuple[NDArray, NDArray], stretch: NDArray | None, sd: NDArray,
+                    bound: float, runs: int = 2,
                     damping: float = 0.5) -> tuple[NDArray, NDArray, float]:
     """The location's bias, measured by running the same estimator (support, prior, λ, cells,
     weights: :meth:`~pipeline.inversion.shear.ShearInversion.estimate`) on the noise-free
-    field of a disc.
+    field of a disc (at the support cells' ``positions``, times ``stretch`` in the lens
+    frame, as :func:`_fit_edge` models it).
 
     The bias depends on where the disc sits on the tracks, so it is measured on the disc
     where the corrected estimate puts it: a fixed-point iteration for q = p − bias(q) from
@@ -260,14 +323,14 @@ def _estimator_bias(p: NDArray, *, w_floor: float, op: ShearOperator, inversion,
     w_true
         The disc's edge width the bias is measured at, m.
     """
-    X, Y = xy
-    sup = op.support
+    px, py = positions
+    js = 1.0 if stretch is None else stretch
 
     def bias_at(q: NDArray) -> tuple[NDArray, float]:
-        tx = -_edge_model(q, X[sup], Y[sup])
+        tx = -js * _edge_model(q, px, py)
         U = op.apply(np.stack([tx, np.zeros_like(tx)]))
         t_back = inversion.estimate(U[0], U[1])
-        back, _, _ = _fit_edge(-t_back[0], sd, X[sup], Y[sup], q, bound)
+        back, _, _ = _fit_edge(-t_back[0], sd, px, py, q, bound, stretch=stretch)
         return (back - q)[[0, 1, 2, 5]], float(back[3])
 
     idx = [0, 1, 2, 5]

@@ -18,9 +18,9 @@ from pipeline.friction import (
     shear_pressure_law,
     shear_stretch_law,
     sliding_gradient,
-    surface_stretch,
 )
 from pipeline.inversion.fourier import fourier_shear
+from pipeline.inversion.lens_frame import FittedMotion
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
 from pipeline.inversion.priors import make_prior
@@ -145,48 +145,34 @@ def _pressure_at(xc, yc, pressure_Pa, XI, ETA) -> NDArray:
         (yc, xc), pressure_Pa, bounds_error=False, fill_value=0.0)((ETA, XI)))
 
 
-def _lens_frame_cells(xc, yc, x_m, y_m, model, factor, support, contact_radius_m):
-    """Where each traction cell is in the lens frame (ξ, η; NaN off the support), and the
-    gauge (see :func:`_lens_frame`)."""
-    from scipy import interpolate
-
-    ny, nx = yc.size, xc.size
-    u_cells = model[:2, :ny * factor, :nx * factor].reshape(
-        2, ny, factor, nx, factor).mean(axis=(2, 4))
-    u_at = [interpolate.RegularGridInterpolator((y_m, x_m), model[c], bounds_error=False,
-                                                fill_value=None) for c in range(2)]
-    # the gauge: the lens's apex is the centre of the contact's edge where it now is — the
-    # located edge (radius a about the origin, material coordinates) moved by the field.
-    # Not the origin's own displacement: u is larger at the contact's centre than at its
-    # edge, so the material point under the apex lies ~0.2 mm beyond the edge's centre at
-    # the seed's contact
-    th = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
-    edge = (contact_radius_m * np.sin(th), contact_radius_m * np.cos(th))
-    gauge = [float(np.mean(u_at[c](edge))) for c in range(2)]
-    XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], (gauge[0], gauge[1]))
+def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
+                stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
+                support: NDArray, contact_radius_m: float, posterior_cov, noise_cov,
+                apex_m: tuple[float, float] | None) -> dict:
+    """The friction law and the gradient along sliding in the lens frame (see
+    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field (``motion``)
+    block-averaged onto the traction cells places each, the lens's pressure map (about the
+    apex, on the traction grid) is read there, and the tractions are divided by the area
+    stretch."""
+    u_cells, _ = motion.on_cells(shear_x_Pa.shape, factor)
+    if apex_m is None:
+        # the lens's apex is the centre of the contact's edge where it now is — the edge
+        # (radius a about the origin, material coordinates) moved by the field.  Not the
+        # origin's own displacement: u is larger at the contact's centre than at its edge,
+        # so the material point under the apex lies ~0.2 mm beyond the edge's centre at the
+        # seed's contact
+        th = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
+        moved = motion.at(contact_radius_m * np.cos(th), contact_radius_m * np.sin(th))
+        gauge = (float(np.mean(moved[0])), float(np.mean(moved[1])))
+        source = ("the centre of the contact's edge (radius a about the maps' origin), moved "
+                  "by the fitted field")
+    else:
+        gauge = (float(apex_m[0]), float(apex_m[1]))
+        source = "the contact located where the rubber is (its disc fitted at X + u)"
+    XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], gauge)
     # only the support's cells are estimated: the others are nowhere in the lens frame
     XI, ETA = np.where(support, XI, np.nan), np.where(support, ETA, np.nan)
-    return XI, ETA, (gauge, u_at)
-
-
-def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDArray,
-                factor: int, stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
-                support: NDArray, contact_radius_m: float, posterior_cov, noise_cov) -> dict:
-    """The friction law and the gradient along sliding in the lens frame (see
-    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field ``model`` (on the
-    field's nodes) block-averaged onto the traction cells places each, the lens's pressure
-    map (about the apex, on the traction grid) is read there, and the tractions are divided
-    by the area stretch."""
-    XI, ETA, (gauge, u_at) = _lens_frame_cells(xc, yc, x_m, y_m, model, factor, support,
-                                               contact_radius_m)
-    # the material point under the apex: X + u(X) = gauge (a contraction: |∂u/∂X| < 1)
-    apex = np.zeros(2)
-    for _ in range(100):
-        new = np.array(gauge) - np.array([float(u_at[c]((apex[1], apex[0]))) for c in range(2)])
-        done = np.max(np.abs(new - apex)) < 1e-9
-        apex = new
-        if done:
-            break
+    apex = motion.material_points(np.array(gauge[0]), np.array(gauge[1]))
     p_lens = _pressure_at(xc, yc, pressure_Pa, XI, ETA)
     tau_now = np.where(support, shear_x_Pa / stretch, 0.0)
     cov = per_current_area(posterior_cov, stretch, support)
@@ -200,10 +186,9 @@ def _lens_frame(xc: NDArray, yc: NDArray, x_m: NDArray, y_m: NDArray, model: NDA
     grad = sliding_gradient(xc, yc, tau_now, contact_radius_m, covariance=cov,
                             support_mask=support, noise_covariance=ncov, positions_m=(XI, ETA),
                             area_weights=stretch)
-    return {"edge_displacement_m": gauge, "apex_material_position_m": apex.tolist(),
+    return {"apex_m": list(gauge), "apex_material_position_m": apex.tolist(),
             "shear_pressure_law": law.to_dict(), "sliding_gradient": grad.to_dict(),
-            "gauge": "the apex at the centre of the located contact's edge, moved by the "
-                     "fitted field"}
+            "gauge": f"the apex (X + u(X) = apex_m, u the fitted field) at {source}"}
 
 
 def _track_errors_record(shared: TrackErrors | None, sh) -> dict:
@@ -232,7 +217,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         large_strain_tol: float = 0.1, max_outer: int = 8,
                         at_samples: CellSamples | None = None,
                         shared: TrackErrors | None = None,
-                        lens_frame_loads: bool = False) -> StressMap:
+                        lens_frame_loads: bool = False,
+                        lens_frame_apex_m: tuple[float, float] | None = None) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -296,9 +282,13 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         tractions per reference area (what the field's markers feel), and the friction law
         and the gradient along sliding are also stated in the lens frame of the apex —
         τ / J_s at ξ = X + u(X) − u_apex against the lens's pressure at ξ, from the fitted
-        field (``info["lens_frame"]``).  The apex is the centre of the located contact's
-        edge (radius ``contact_radius_m`` about the origin) where the field has moved it:
-        the field's absolute rigid offset is not measured, the contact's edge is.
+        field (``info["lens_frame"]``).
+    lens_frame_apex_m
+        Where the lens's apex is, in the field's frame where the rubber is (X + u(X), u the
+        fitted field: :func:`~pipeline.inversion.locate.locate_contact` with
+        ``lens_frame_loads``), m; ``None``: the centre of the contact's edge (radius
+        ``contact_radius_m`` about the origin) where the field has moved it.  The field's
+        absolute rigid offset is not measured, the contact's edge is.
 
     Raises
     ------
@@ -507,11 +497,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                                     support_mask=support, noise_covariance=noise_cov)
         # the surface's area stretch from the fitted field (smooth and dense, unlike the
         # measured one), block-averaged onto the traction cells
-        model = _fitted_field(op, sh, support, delta, pres.pressure_Pa if coupled else None)
-        nx = xc.size
-        js = surface_stretch(x_m, y_m, model[0], model[1])
-        stretch = js[:yc.size * factor, :nx * factor].reshape(
-            yc.size, factor, nx, factor).mean(axis=(1, 3))
+        motion = FittedMotion(x_m, y_m, _fitted_field(op, sh, support, delta,
+                                                      pres.pressure_Pa if coupled else None))
+        _, stretch = motion.on_cells(tx.shape, factor)
         stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
                                         covariance=posterior_cov, support_mask=support)
         if lens_frame_loads:
@@ -521,9 +509,9 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     "layer or ν < 0.5) is taken off with the lens's pressure at the material "
                     "points' reference positions, not where the rubber is: the maps carry "
                     "that part of the placement's error")
-            info["lens_frame"] = _lens_frame(xc, yc, x_m, y_m, model, factor, stretch, tx,
+            info["lens_frame"] = _lens_frame(xc, yc, motion, factor, stretch, tx,
                                              pres.pressure_Pa, support, contact_radius_m,
-                                             posterior_cov, noise_cov)
+                                             posterior_cov, noise_cov, lens_frame_apex_m)
     else:
         if coupled:
             cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,

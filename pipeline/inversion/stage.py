@@ -142,6 +142,7 @@ def invert_scene(scene, field, force_log=None,
     if st.data_positions == "samples" and cfg.inversion_method == "krylov":
         at_samples = field.at_samples()
     location, center, c_src = None, (0.0, 0.0), "the field's origin (draft does not locate)"
+    origin: tuple[float, float] | None = None  # the maps' origin, where not the apex
     if st.contact_center_m is not None:
         center, c_src = tuple(st.contact_center_m), "[inversion] contact_center_m"
     elif cfg.inversion_method == "krylov":
@@ -153,11 +154,19 @@ def invert_scene(scene, field, force_log=None,
                 youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
                 thickness_m=thickness, factor=cfg.traction_factor, margin_m=st.margin_m,
                 prior=st.prior, correlation_length_m=correlation_length(scene),
-                tol=cfg.inversion_tol, at_samples=at_samples, shared=field.track_errors())
+                tol=cfg.inversion_tol, at_samples=at_samples, shared=field.track_errors(),
+                lens_frame_loads=scene.has("lens_frame_loads"))
             center, c_src = location.center_m, "located from the shear map's edge"
+            if location.lens_frame is not None:
+                # the apex is where the lens is; the maps (material points) are centred on
+                # the material contact, the disc's edge carried back to the material points
+                origin = tuple(location.lens_frame["material_center_m"])
+                c_src += " where the rubber is (lens_frame_loads)"
             if location.radius_determined and st.contact_radius_m is None:
                 a, a_src = location.radius_m, (f"the shear map's edge (located; {a_src}: "
                                                f"{a:.4g} m)")
+    lens_apex = None if origin is None else (center[0] - origin[0], center[1] - origin[1])
+    origin = center if origin is None else origin
     # the block's corrections (finite strain, free sides): finite-element models on the
     # field's nodes in the apex's frame, iterated with the maps (the Krylov path's)
     block_models: dict[str, Any] = {}
@@ -173,12 +182,13 @@ def invert_scene(scene, field, force_log=None,
             mesh = scene.params(name).mesh(a, "invert", scene.path)
             try:
                 block_models[name] = model(Block.of_substrate(sub), mesh,
-                                           field.x_m - center[0], field.y_m - center[1])
+                                           field.x_m - origin[0], field.y_m - origin[1])
             except InputError as e:
                 raise InputError(f"{scene.path}: {e}") from e
-    # every map in the lens frame of the apex
+    # every map in the lens frame of the apex (of the material contact's centre when the
+    # loads act where the rubber is)
     out = invert_displacement(
-        field.x_m - center[0], field.y_m - center[1], field.ux_m, field.uy_m, field.sigma_m,
+        field.x_m - origin[0], field.y_m - origin[1], field.ux_m, field.uy_m, field.sigma_m,
         lens_radius_m=scene.lens.radius_m, normal_force_N=load.normal_force_N,
         youngs_modulus_Pa=sub.youngs_modulus_Pa, poisson_ratio=sub.poisson_ratio,
         contact_radius_m=a, margin_m=st.margin_m, factor=cfg.traction_factor,
@@ -190,10 +200,12 @@ def invert_scene(scene, field, force_log=None,
         correlation_length_m=correlation_length(scene), trend=st.trend,
         large_strain=block_models.get("large_strain"),
         finite_block=block_models.get("finite_block"), at_samples=at_samples,
-        shared=field.track_errors(), lens_frame_loads=scene.has("lens_frame_loads"))
+        shared=field.track_errors(), lens_frame_loads=scene.has("lens_frame_loads"),
+        lens_frame_apex_m=lens_apex)
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,
+                 "maps_origin_m": list(origin),
                  "contact_center_sd_m": None if location is None
                  else list(location.center_sd_m),
                  "contact_location": None if location is None else location.to_dict(),

@@ -156,10 +156,11 @@ def stress_maps(x_m, y_m, shear_x_Pa, pressure_Pa, shear_x_sd_Pa, support_mask,
 
 
 def stress_profiles(x_m, y_m, shear_x_Pa, shear_x_sd_Pa, pressure_Pa, support_mask,
-                    truth=None):
+                    truth=None, truth_origin_m=(0.0, 0.0)):
     """Profiles through the contact centre, along and across sliding: τ = −τ_x with ±2
     posterior sd where it was estimated, p, and the truth on a synthetic scene (``truth``:
-    ``x_m``, ``y_m``, ``shear_x_Pa``, ``pressure_Pa`` on its own grid)."""
+    ``x_m``, ``y_m``, ``shear_x_Pa``, ``pressure_Pa`` on its own grid, in the field's frame,
+    whose point ``truth_origin_m`` is the maps' origin)."""
     fig, ax = plt.subplots(1, 2, figsize=(11, 3.8), constrained_layout=True)
     iy, ix = int(np.argmin(np.abs(y_m))), int(np.argmin(np.abs(x_m)))
     keep = np.asarray(support_mask, bool)
@@ -174,7 +175,8 @@ def stress_profiles(x_m, y_m, shear_x_Pa, shear_x_sd_Pa, pressure_Pa, support_ma
                        label="±2 posterior sd")
         a.plot(c, 1e-6 * pressure_Pa[sl], color="tab:red", label="p")
         if truth is not None:
-            tx, ty = np.asarray(truth["x_m"]), np.asarray(truth["y_m"])
+            tx = np.asarray(truth["x_m"]) - truth_origin_m[0]
+            ty = np.asarray(truth["y_m"]) - truth_origin_m[1]
             tsl = (np.s_[int(np.argmin(np.abs(ty))), :] if k == 0
                    else np.s_[:, int(np.argmin(np.abs(tx)))])
             tc = 1e3 * (tx if k == 0 else ty)

@@ -171,7 +171,8 @@ def _summary_rows(run: _Run) -> list[tuple[str, str, str, str]]:
     if inv.get("contact_center_m") is not None:
         (x0, y0) = inv["contact_center_m"]
         (sx, sy) = inv.get("contact_center_sd_m") or (None, None)
-        rows.append(("contact_center", "apex (x0, y0) in the field's frame",
+        rows.append(("contact_center", "apex (x0, y0) in the field's frame"
+                     + (" (where the rubber is)" if inv.get("lens_frame") else ""),
                      f"({pm(x0, sx, '', 1e6)}, {pm(y0, sy, '', 1e6)}) µm",
                      str(inv.get("contact_center_source", ""))))
     if con:
@@ -269,6 +270,17 @@ def _bias_sentence(bias: dict | None) -> str:
             "is in the sd.  ")
 
 
+def _material_sentence(lens: dict | None) -> str:
+    """Where a contact located where the rubber is (``lens_frame_loads``) lies in material
+    coordinates."""
+    if not lens:
+        return ""
+    (mx, my), (r0, r1) = lens["material_center_m"], lens["material_edge_radius_m"]
+    return (f"The disc was fitted where the rubber is (lens_frame_loads); in material "
+            f"coordinates its edge lies {_mm(r0)}–{_mm(r1)} from its centre "
+            f"({number(1e6 * mx, 4)}, {number(1e6 * my, 3)}) µm, the maps' origin.  ")
+
+
 def _stress_maps(doc: Document, run: _Run) -> None:
     from pipeline.report import figures as F
 
@@ -285,6 +297,7 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                  f"{pm(y0, sy, '', 1e6)}) µm in the field's frame, {radius}; gradient along "
                  f"sliding {number(loc['gradient'], 3)}, edge χ² per cell "
                  f"{number(loc['chi2_per_cell'], 3)}, {number(loc['wall_time_s'], 2)} s.  "
+                 + _material_sentence(loc.get("lens_frame"))
                  + _bias_sentence(loc.get("estimator_bias"))
                  + "The sd's noise part assumes white displacement errors.")
     f = run.field()
@@ -302,8 +315,9 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                f"pressure {source}, and the shear's posterior sd; grey: not estimated "
                "(outside the contact and its margin); the contact outlined.")
     truth = run.truth()
+    origin = inv.get("maps_origin_m") or inv.get("contact_center_m") or (0.0, 0.0)
     doc.figure("profiles", F.stress_profiles(st.x_m, st.y_m, st.shear_x_Pa, st.shear_x_sd_Pa,
-                                             st.pressure_Pa, st.support_mask, truth),
+                                             st.pressure_Pa, st.support_mask, truth, origin),
                "Profiles through the contact centre with ±2 posterior sd"
                + ("; dashed: the synthetic scene's truth." if truth is not None else "."))
     rows = [["shear maps: χ² per datum", number(inv.get("chi2_per_datum"), 4)],
