@@ -748,7 +748,7 @@ def test_a_block_correction_is_carried_to_where_the_samples_lie():
     assert _moved(plane, None, x, y) is plane
 
 
-def _lens_frame_field(synth: dict):
+def _lens_frame_field(synth: dict, poisson_ratio: float = 0.5):
     """The seed's contact with ``lens_frame_loads`` and the [synth] shear ``synth``: a dense
     field (30 µm nodes, 1 µm noise) in material coordinates, about the synthesis's lens
     frame's origin (the apex where the lens is).  Returns the truth, the field (x, y, u_x,
@@ -762,7 +762,7 @@ def _lens_frame_field(synth: dict):
     scene = scene_from_dict({
         "scene": {"name": "lens_frame", "seed": 1, "effects": ["lens_frame_loads"]},
         "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
-        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
+        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": poisson_ratio},
         "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
         "camera": {"pixel_size_m": 10e-6, "width_px": 512, "height_px": 384,
                    "frame_rate_Hz": 10.0, "bit_depth": 8},
@@ -879,6 +879,28 @@ def test_the_stage_locates_the_contact_where_the_rubber_is_and_centres_the_maps(
     g = lens["sliding_gradient"]
     assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]
     assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
+
+
+def test_a_compressible_rubber_s_pressure_pushes_it_where_it_is():
+    """ν = 0.45: the lens's pressure moves the surface sideways (∝ 1 − 2ν), and with the
+    loads where the rubber is it acts there, J_s p(ξ) on a material cell, 0.46 mm from
+    where p(X) would put it.  The inversion takes that part off with the pressure placed by
+    its first pass's fitted field: a uniform lens-frame shear reads a flat τ–p law (|z| <
+    2) and gradient (|g| < 0.002).  Measured: z 0.2, g −0.0010 ± 0.0008; with p at X (the
+    mutant) z −3.4, g −0.0027 ± 0.0008."""
+    tr, (x, y, ux, uy), apex, centre = _lens_frame_field(
+        {"shear_model": "uniform", "shear_stress_Pa": 0.4e6}, poisson_ratio=0.45)
+    st = invert_displacement(x - centre[0], y - centre[1], ux, uy, np.full(ux.shape, 1e-6),
+                             **{**LENS, "poisson_ratio": 0.45},
+                             contact_radius_m=tr.contact.radius_m,
+                             friction_force_N=(-tr.friction_force_N, None),
+                             friction_force_sd_N=0.003, prior="smooth",
+                             correlation_length_m=100e-6, lens_frame_loads=True,
+                             lens_frame_apex_m=(-centre[0], -centre[1]))
+    assert st.info["pressure_shear_coupling"]
+    lens = st.info["lens_frame"]
+    assert abs(lens["shear_pressure_law"]["z_uniform"]) < 2
+    assert abs(lens["sliding_gradient"]["gradient"]) < 0.002
 
 
 def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():

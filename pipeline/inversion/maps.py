@@ -145,16 +145,12 @@ def _pressure_at(xc, yc, pressure_Pa, XI, ETA) -> NDArray:
         (yc, xc), pressure_Pa, bounds_error=False, fill_value=0.0)((ETA, XI)))
 
 
-def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
-                stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
-                support: NDArray, contact_radius_m: float, posterior_cov, noise_cov,
-                apex_m: tuple[float, float] | None) -> dict:
-    """The friction law and the gradient along sliding in the lens frame (see
-    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field (``motion``)
-    block-averaged onto the traction cells places each, the lens's pressure map (about the
-    apex, on the traction grid) is read there, and the tractions are divided by the area
-    stretch."""
-    u_cells, _ = motion.on_cells(shear_x_Pa.shape, factor)
+def _lens_frame_cells(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
+                      contact_radius_m: float, apex_m: tuple[float, float] | None
+                      ) -> tuple[NDArray, NDArray, tuple[float, float], str]:
+    """Where each traction cell is now in the lens frame of the apex (ξ, η; m), the gauge
+    (the apex's position in X + u, m) and where it comes from."""
+    u_cells, _ = motion.on_cells((yc.size, xc.size), factor)
     if apex_m is None:
         # the lens's apex is the centre of the contact's edge where it now is — the edge
         # (radius a about the origin, material coordinates) moved by the field.  Not the
@@ -170,6 +166,31 @@ def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
         gauge = (float(apex_m[0]), float(apex_m[1]))
         source = "the contact located where the rubber is (its disc fitted at X + u)"
     XI, ETA = lens_frame_positions(xc, yc, u_cells[0], u_cells[1], gauge)
+    return XI, ETA, gauge, source
+
+
+def _pressure_where_the_rubber_is(xc, yc, motion: FittedMotion, factor: int,
+                                  pressure_Pa: NDArray, contact_radius_m: float,
+                                  apex_m: tuple[float, float] | None) -> NDArray:
+    """The lens's pressure on each material cell per reference area, J_s p(ξ), Pa: the
+    load whose lateral displacement a coupled substrate (a layer, ν < 0.5) adds to the
+    field, under ``lens_frame_loads``."""
+    XI, ETA, _, _ = _lens_frame_cells(xc, yc, motion, factor, contact_radius_m, apex_m)
+    _, stretch = motion.on_cells((yc.size, xc.size), factor)
+    return stretch * _pressure_at(xc, yc, pressure_Pa, XI, ETA)
+
+
+def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
+                stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
+                support: NDArray, contact_radius_m: float, posterior_cov, noise_cov,
+                apex_m: tuple[float, float] | None) -> dict:
+    """The friction law and the gradient along sliding in the lens frame (see
+    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field (``motion``)
+    block-averaged onto the traction cells places each, the lens's pressure map (about the
+    apex, on the traction grid) is read there, and the tractions are divided by the area
+    stretch."""
+    XI, ETA, gauge, source = _lens_frame_cells(xc, yc, motion, factor, contact_radius_m,
+                                               apex_m)
     # only the support's cells are estimated: the others are nowhere in the lens frame
     XI, ETA = np.where(support, XI, np.nan), np.where(support, ETA, np.nan)
     apex = motion.material_points(np.array(gauge[0]), np.array(gauge[1]))
@@ -353,15 +374,20 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             # coupled (finite layer or ν < 0.5): the pressure moves the surface sideways and
             # the shear moves it vertically, so pressure and shear are solved in turn; the
             # coupling is weak (∝ 1 − 2ν, or through the layer's base): on a 3 mm layer at
-            # ν = 0.45 the second pass changes the shear by 1e-5 of its norm
+            # ν = 0.45 the second pass changes the shear by 1e-5 of its norm.  With the
+            # lens's loads where the rubber is, its pressure acts on the material cells as
+            # J_s p(ξ), placed by the first pass's fitted field (the first takes p at X,
+            # 0.46 mm off at the seed's contact: on a 3 mm layer χ²/n 1.06 and no λ by the
+            # discrepancy; the second 1.000; a third changes τ0 by 1e-6 of itself)
+            p_lateral = pres.pressure_Pa
             for _ in range(2 if coupled else 1):
                 d_at = _moved(delta, op.offsets_m, x_m, y_m)
                 ux_m, uy_m = ux0 - d_at[0], uy0 - d_at[1]
                 centred = (centred0[0] - delta[0], centred0[1] - delta[1], centred0[2])
                 if coupled:
-                    fp = op.from_pressure(pres.pressure_Pa[support])
+                    fp = op.from_pressure(p_lateral[support])
                     ux_m, uy_m = ux_m - fp[0], uy_m - fp[1]
-                    fc = op.from_pressure(pres.pressure_Pa[support], centres=True)
+                    fc = op.from_pressure(p_lateral[support], centres=True)
                     centred = (centred[0] - fc[0], centred[1] - fc[1], centred[2])
                 try:
                     trial = invert_shear(ux_m, uy_m, sigma_fit, op, friction_force_N,
@@ -391,6 +417,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
                                               youngs_modulus_Pa, poisson_ratio,
                                               thickness_m=thickness_m, uz_other_m=uz)
+                    p_lateral = pres.pressure_Pa if not lens_frame_loads else \
+                        _pressure_where_the_rubber_is(
+                            xc, yc, FittedMotion(x_m, y_m, _fitted_field(
+                                op, sh, support, delta, p_lateral)),
+                            factor, pres.pressure_Pa, contact_radius_m, lens_frame_apex_m)
             if not models or failure is not None:
                 break
             if last is not None:  # how far the maps moved since the last Δ, in their sd
@@ -498,17 +529,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         # the surface's area stretch from the fitted field (smooth and dense, unlike the
         # measured one), block-averaged onto the traction cells
         motion = FittedMotion(x_m, y_m, _fitted_field(op, sh, support, delta,
-                                                      pres.pressure_Pa if coupled else None))
+                                                      p_lateral if coupled else None))
         _, stretch = motion.on_cells(tx.shape, factor)
         stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
                                         covariance=posterior_cov, support_mask=support)
         if lens_frame_loads:
-            if coupled:
-                warnings.append(
-                    "lens_frame_loads: the lateral displacement the pressure causes (a finite "
-                    "layer or ν < 0.5) is taken off with the lens's pressure at the material "
-                    "points' reference positions, not where the rubber is: the maps carry "
-                    "that part of the placement's error")
             info["lens_frame"] = _lens_frame(xc, yc, motion, factor, stretch, tx,
                                              pres.pressure_Pa, support, contact_radius_m,
                                              posterior_cov, noise_cov, lens_frame_apex_m)
