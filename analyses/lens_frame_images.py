@@ -9,16 +9,21 @@ synthesis's origin.  Reported: the located apex against the truth, the maps' ori
 apex's material point against theirs, the radius, and the gradient and τ–p law per reference
 area and in the lens frame.
 
-Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/lens_frame_images.py
-Writes analyses/out/lens_frame_images.json (the run itself under analyses/out/lens_frame_run).
+With ``--normal`` the scene names ``lens_normal_pressure`` too (the lens presses along its
+own normal; the truth's apex and material points are unchanged by it).
+
+Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/lens_frame_images.py [--normal]
+Writes analyses/out/lens_frame_images[_normal].json (the run under analyses/out/).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
 import shutil
+import sys
 import time
 import tomllib
 from pathlib import Path
@@ -34,10 +39,15 @@ HERE = Path(__file__).resolve().parent
 OUT = HERE / "out"
 
 
-def main() -> None:
+def main(argv: list[str]) -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--normal", action="store_true", help="name lens_normal_pressure too")
+    args = ap.parse_args(argv)
+    tag = "_normal" if args.normal else ""
     d = tomllib.loads((HERE.parent / "data_samples" / "smooth_uniform.toml").read_text())
-    d["scene"]["effects"] = [*d["scene"]["effects"], "lens_frame_loads"]
-    run = OUT / "lens_frame_run"
+    d["scene"]["effects"] = [*d["scene"]["effects"], "lens_frame_loads"] + (
+        ["lens_normal_pressure"] if args.normal else [])
+    run = OUT / f"lens_frame_run{tag}"
     shutil.rmtree(run, ignore_errors=True)
     t0 = time.perf_counter()
     run_scene(scene_from_dict(d), run, report=False)
@@ -70,7 +80,7 @@ def main() -> None:
                     "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")},
     }
     OUT.mkdir(exist_ok=True)
-    (OUT / "lens_frame_images.json").write_text(json.dumps(out, indent=1))
+    (OUT / f"lens_frame_images{tag}.json").write_text(json.dumps(out, indent=1))
     um = 1e6
     c, sd = np.array(out["contact_center_m"]), np.array(out["contact_center_sd_m"])
     print(f"apex located at ({c[0] * um:+.2f} ± {sd[0] * um:.2f}, {c[1] * um:+.2f} ± "
@@ -85,4 +95,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

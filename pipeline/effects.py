@@ -49,6 +49,18 @@ class LensFrameLoads:
 
 
 @dataclass(frozen=True)
+class LensNormalPressure:
+    """The lens presses along its own normal, not along −z: a frictionless lens's pressure
+    p on the rubber has the lateral part p ξ/R, ξ the lateral position from the apex on a
+    lens of radius R (the sphere's normal is (ξ, −√(R² − ξ²))/R), radially outward.  In
+    linear theory that part is second order; at the seed's contact (a/R = 0.155) it reaches
+    0.024 MPa, moves the surface by 7.8 µm, and read as friction it is a gradient along
+    sliding of −0.10.  The synthesis adds its displacement to the pressure's; the inversion
+    takes it off with the lens's pressure, so the shear maps are the friction (tangential to
+    the lens).  The vertical part p √(1 − ξ²/R²) is taken as p (1.2 % at the edge)."""
+
+
+@dataclass(frozen=True)
 class BlockMesh:
     """The finite-element mesh of the block about the contact that an effect's correction is
     solved on (the fields ``large_strain`` and ``finite_block`` share)."""
@@ -412,6 +424,8 @@ CATALOGUE: dict[str, Effect] = {
         Effect("large_strain", "physical", LargeStrain.__doc__, LargeStrain, ("strain",)),
         Effect("lens_frame_loads", "physical", LensFrameLoads.__doc__, LensFrameLoads,
                ("loads",)),
+        Effect("lens_normal_pressure", "physical", LensNormalPressure.__doc__,
+               LensNormalPressure, ("loads",)),
         Effect("shot_noise", "imaging", ShotNoise.__doc__, ShotNoise, ("noise",)),
         Effect("read_noise", "imaging", ReadNoise.__doc__, ReadNoise, ("noise",)),
         Effect("blur", "imaging", Blur.__doc__, Blur, ("optics",)),

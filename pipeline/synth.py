@@ -97,6 +97,10 @@ class TractionField:
         Cell side, m.
     contact
         The Hertz contact the pressure comes from.
+    pressure_lateral_Pa
+        (2, ny, nx) the lateral part of the lens's pressure where it presses along its own
+        normal (``lens_normal_pressure``: p ξ/R, radially outward), Pa; ``None``: the
+        pressure acts along −z.  Not friction: the shear maps leave it out.
     """
 
     x_m: NDArray[np.float64]
@@ -106,6 +110,7 @@ class TractionField:
     pressure_Pa: NDArray[np.float64]
     cell_m: float
     contact: HertzContact
+    pressure_lateral_Pa: NDArray[np.float64] | None = None
 
     @property
     def normal_force_N(self) -> float:
@@ -197,6 +202,9 @@ def traction_field(
         Loads where the rubber is (``lens_frame_loads``): the cell at reference position X
         carries the lens-frame loads at X + u(X), times J_s(X) (per reference area);
         ``None``: at X.
+
+    With ``lens_normal_pressure`` the pressure's lateral part p ξ/R (ξ the lens-frame
+    position, R the lens radius) is averaged too (``pressure_lateral_Pa``).
     """
     sub = scene.substrate
     hz = hertz_sphere(scene.lens.normal_force_N, scene.lens.radius_m, sub.youngs_modulus_Pa,
@@ -210,6 +218,7 @@ def traction_field(
     off = ((np.arange(subsamples) + 0.5) / subsamples - 0.5) * cell_m
     p = np.zeros((y.size, x.size))
     tau = np.zeros_like(p)
+    lateral = np.zeros((2, *p.shape)) if scene.has("lens_normal_pressure") else None
     # only cells that touch the contact need sub-sampling
     near_x = np.abs(x) < a + cell_m + reach
     near_y = np.abs(y) < a + cell_m + reach
@@ -231,8 +240,11 @@ def traction_field(
 
         p[np.ix_(near_y, near_x)] = cell_mean(P)
         tau[np.ix_(near_y, near_x)] = cell_mean(T)
+        if lateral is not None:  # the lens's normal at the lens-frame position (X, Y)
+            for c, xi in enumerate((X, Y)):
+                lateral[c][np.ix_(near_y, near_x)] = cell_mean(P * xi / scene.lens.radius_m)
     return TractionField(x_m=x, y_m=y, shear_x_Pa=-tau, shear_y_Pa=np.zeros_like(tau),
-                         pressure_Pa=p, cell_m=cell_m, contact=hz)
+                         pressure_Pa=p, cell_m=cell_m, contact=hz, pressure_lateral_Pa=lateral)
 
 
 # --- 2. displacement ------------------------------------------------------------------------
@@ -339,6 +351,10 @@ def surface_displacement(
     t = (tractions.shear_x_Pa, tractions.shear_y_Pa)
     p = tractions.pressure_Pa
     from_p = np.stack([conv(K[i, 2], p) for i in range(3)])
+    if tractions.pressure_lateral_Pa is not None:  # the pressure's: it is not friction
+        q = tractions.pressure_lateral_Pa
+        from_p = from_p + np.stack([conv(K[i, 0], q[0]) + conv(K[i, 1], q[1])
+                                    for i in range(3)])
     from_s = np.stack([conv(K[i, 0], t[0]) + conv(K[i, 1], t[1]) for i in range(3)])
     return DisplacementGrid(x_m=x_m, y_m=y_m, from_pressure=from_p, from_shear=from_s)
 
@@ -1118,6 +1134,10 @@ def synthesize(scene: Scene, out_dir: str | Path, progress: bool | None = None,
             summary["finite_block"] = field.finite_block
         if field.lens_frame_loads is not None:
             summary["lens_frame_loads"] = field.lens_frame_loads
+        if tr.pressure_lateral_Pa is not None:
+            summary["lens_normal_pressure"] = {
+                "max_lateral_traction_Pa": float(np.max(np.hypot(*tr.pressure_lateral_Pa))),
+                "lens_radius_m": scene.lens.radius_m}
         if field.large_strain is not None:
             summary["large_strain"] = field.large_strain
             from pipeline.mechanics.hyperelastic import squeezed_warning

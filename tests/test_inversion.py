@@ -748,7 +748,8 @@ def test_a_block_correction_is_carried_to_where_the_samples_lie():
     assert _moved(plane, None, x, y) is plane
 
 
-def _lens_frame_field(synth: dict, poisson_ratio: float = 0.5):
+def _lens_frame_field(synth: dict, poisson_ratio: float = 0.5,
+                      effects: tuple[str, ...] = ("lens_frame_loads",)):
     """The seed's contact with ``lens_frame_loads`` and the [synth] shear ``synth``: a dense
     field (30 µm nodes, 1 µm noise) in material coordinates, about the synthesis's lens
     frame's origin (the apex where the lens is).  Returns the truth, the field (x, y, u_x,
@@ -760,7 +761,7 @@ def _lens_frame_field(synth: dict, poisson_ratio: float = 0.5):
     from pipeline.synth import simulate_field
 
     scene = scene_from_dict({
-        "scene": {"name": "lens_frame", "seed": 1, "effects": ["lens_frame_loads"]},
+        "scene": {"name": "lens_frame", "seed": 1, "effects": list(effects)},
         "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
         "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": poisson_ratio},
         "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
@@ -772,6 +773,8 @@ def _lens_frame_field(synth: dict, poisson_ratio: float = 0.5):
     sx, sy = (RectBivariateSpline(field.y_m, field.x_m, u) for u in field.total()[:2])
 
     def material(x):  # the material point now at lens-frame x: X + u(X) = x
+        if "lens_frame_loads" not in effects:  # the loads act at X: the frames are one
+            return np.array(x, float)
         X = np.array(x, float)
         for _ in range(80):
             X = np.asarray(x) - np.array([sx.ev(X[1], X[0]), sy.ev(X[1], X[0])])
@@ -841,23 +844,25 @@ def test_the_contact_is_located_where_the_rubber_is(synth):
 
 
 def test_the_stage_locates_the_contact_where_the_rubber_is_and_centres_the_maps():
-    """The invert stage under ``lens_frame_loads`` (standard, the contact located): the apex
-    it reports is where the lens is (within 5 µm of the synthesis's origin, the field's
-    frame), the maps are centred on the material contact (``maps_origin_m`` within 5 µm of
-    its true centre, 0.35 mm downstream), the lens frame's gauge is the located apex, and a
-    uniform lens-frame shear reads flat there (|g| < 0.01, within 3 sd; τ0 = 0.4 MPa), the
-    apex's material point within 10 µm."""
+    """The invert stage under ``lens_frame_loads`` and ``lens_normal_pressure`` (standard,
+    the contact located): the apex it reports is where the lens is (within 2 µm of the
+    synthesis's origin, the field's frame), the maps are centred on the material contact
+    (``maps_origin_m`` within 5 µm of its true centre, 0.35 mm downstream), the lens
+    frame's gauge is the located apex, and a uniform lens-frame shear reads flat there
+    (|g| < 0.01, within 3 sd; τ0 = 0.4 MPa), the apex's material point within 10 µm."""
     from pipeline.displacement import DisplacementField
     from pipeline.inversion.stage import invert_scene
     from pipeline.scene import scene_from_dict
 
     tr, (x, y, ux, uy), apex, centre = _lens_frame_field(
-        {"shear_model": "uniform", "shear_stress_Pa": 0.4e6})
+        {"shear_model": "uniform", "shear_stress_Pa": 0.4e6},
+        effects=("lens_frame_loads", "lens_normal_pressure"))
     field = DisplacementField(x_m=x, y_m=y, ux_m=ux, uy_m=uy,
                               sigma_m=np.full(ux.shape, 1e-6),
                               count=np.full(ux.shape, 4, dtype=np.int64))
     scene = scene_from_dict({
-        "scene": {"name": "lens_frame", "seed": 1, "effects": ["lens_frame_loads"],
+        "scene": {"name": "lens_frame", "seed": 1,
+                  "effects": ["lens_frame_loads", "lens_normal_pressure"],
                   "preset": "standard"},
         "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
         "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
@@ -869,7 +874,9 @@ def test_the_stage_locates_the_contact_where_the_rubber_is_and_centres_the_maps(
     st = invert_scene(scene, field)
     info = st.info
     assert info["contact_center_source"].endswith("where the rubber is (lens_frame_loads)")
-    assert np.hypot(*info["contact_center_m"]) < 5e-6
+    # (measured 0.6 µm; 3.0 µm when the location reads the pressure's lateral part as shear)
+    assert np.hypot(*info["contact_center_m"]) < 2e-6
+    assert info["lens_normal_pressure"]["placed"].startswith("where the rubber is")
     o = info["maps_origin_m"]
     np.testing.assert_allclose(o, centre, atol=5e-6)
     lens = info["lens_frame"]
@@ -879,6 +886,61 @@ def test_the_stage_locates_the_contact_where_the_rubber_is_and_centres_the_maps(
     g = lens["sliding_gradient"]
     assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]
     assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
+
+
+@pytest.mark.parametrize("effects", [("lens_normal_pressure",),
+                                     ("lens_frame_loads", "lens_normal_pressure")],
+                         ids=["at_X", "where_the_rubber_is"])
+def test_the_pressure_along_the_lens_normal_is_not_read_as_friction(effects):
+    """``lens_normal_pressure``: the lens's pressure has the lateral part p ξ/R (radially
+    outward, 24 kPa at most at the seed's contact).  Read as shear it is a gradient along
+    sliding of −0.09 (many sds: the mutant, a pipeline not told); taken off as a known load,
+    a uniform friction reads flat (|g| < 0.01, within 3 sd — in the lens frame where the
+    rubber is) and τ0 = 0.4 MPa.  Measured: g −0.0012 ± 0.0008 at X, −0.0007 ± 0.0008 in
+    the lens frame; not told −0.093 and −0.092."""
+    lf = "lens_frame_loads" in effects
+    tr, (x, y, ux, uy), apex, centre = _lens_frame_field(
+        {"shear_model": "uniform", "shear_stress_Pa": 0.4e6}, effects=effects)
+    o = centre if lf else np.zeros(2)
+
+    def invert(told: bool):
+        return invert_displacement(x - o[0], y - o[1], ux, uy, np.full(ux.shape, 1e-6),
+                                   **LENS, contact_radius_m=tr.contact.radius_m,
+                                   friction_force_N=(-tr.friction_force_N, None),
+                                   friction_force_sd_N=0.003, prior="smooth",
+                                   correlation_length_m=100e-6, lens_frame_loads=lf,
+                                   lens_frame_apex_m=(-o[0], -o[1]) if lf else None,
+                                   lens_normal_pressure=told)
+
+    def gradient(st):
+        return (st.info["lens_frame"] if lf else st.info)["sliding_gradient"]
+
+    st = invert(True)
+    g = gradient(st)
+    assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]
+    assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
+    rec = st.info["lens_normal_pressure"]
+    hz = tr.contact
+    assert rec["max_lateral_traction_Pa"] == pytest.approx(
+        hz.peak_pressure_Pa * hz.radius_m / (2 * 9.4e-3), rel=0.2)  # J_s raises it
+    assert gradient(invert(False))["gradient"] < -0.07
+
+
+def test_the_contact_is_located_with_the_lens_pressing_along_its_normal():
+    """The location takes the lateral part of the lens's pressure off the search's map
+    before fitting the edge: the apex within 1.5 µm (measured 0.15 µm; read as shear the
+    pressure's part puts it 2.7 µm off, 9 sds, with an edge gradient of −0.07)."""
+    from pipeline.inversion.locate import locate_contact
+
+    tr, (x, y, ux, uy), _, _ = _lens_frame_field(
+        {"shear_model": "uniform", "shear_stress_Pa": 0.4e6}, effects=("lens_normal_pressure",))
+    loc = locate_contact(x, y, ux, uy, np.full(ux.shape, 1e-6),
+                         radius_guess_m=tr.contact.radius_m,
+                         youngs_modulus_Pa=LENS["youngs_modulus_Pa"],
+                         poisson_ratio=LENS["poisson_ratio"], correlation_length_m=100e-6,
+                         lens_normal=(LENS["lens_radius_m"], LENS["normal_force_N"]))
+    assert np.hypot(*loc.center_m) < 1.5e-6
+    assert abs(loc.gradient) < 0.02 and abs(loc.radius_m - tr.contact.radius_m) < 3e-6
 
 
 def test_a_compressible_rubber_s_pressure_pushes_it_where_it_is():

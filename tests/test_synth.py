@@ -455,3 +455,38 @@ def test_loads_where_the_rubber_is_keep_the_forces_and_move_the_contact_downstre
     d["scene"]["effects"] = ["lens_frame_loads", "large_strain"]
     with pytest.raises(InputError, match="lens_frame_loads with large_strain"):
         scene_from_dict(d)
+
+
+def test_a_lens_pressing_along_its_normal_pushes_the_rubber_outward():
+    """``lens_normal_pressure``: the frictionless lens's pressure acts along its normal,
+    whose lateral part on a sphere is ξ/R, so the rubber carries p ξ/R radially outward:
+    at most p0 a/(2R) (Hertz, at r = a/√2; 24.4 kPa at the seed's contact), zero net force,
+    and neither the friction nor the normal load nor the truth's shear maps change.  Its
+    field is the pressure's (steady through the start-up), odd in x along the sliding axis
+    and outward (measured max 7.8 µm); with the block's FE corrections it is refused."""
+    from pipeline.errors import InputError
+    from pipeline.synth import simulate_field
+
+    plain = simulate_field(_lens_frame_scene([]))
+    tr, field, _, _ = simulate_field(_lens_frame_scene(["lens_normal_pressure"]))
+    hz, R = tr.contact, 9.4e-3
+    assert tr.friction_force_N == plain[0].friction_force_N
+    assert tr.normal_force_N == plain[0].normal_force_N
+    np.testing.assert_array_equal(tr.shear_x_Pa, plain[0].shear_x_Pa)
+    q = tr.pressure_lateral_Pa
+    assert np.max(np.hypot(*q)) == pytest.approx(hz.peak_pressure_Pa * hz.radius_m / (2 * R),
+                                                 rel=0.03)
+    assert abs(q[0].sum()) < 1e-6 * np.abs(q[0]).sum()
+    assert abs(q[1].sum()) < 1e-6 * np.abs(q[1]).sum()
+    np.testing.assert_array_equal(field.from_shear, plain[1].from_shear)
+    du = field.total()[:2] - plain[1].total()[:2]
+    assert 5e-6 < np.max(np.hypot(*du)) < 10e-6
+    iy = int(np.argmin(np.abs(field.y_m)))
+    ix = [int(np.argmin(np.abs(field.x_m - s * 0.5 * hz.radius_m))) for s in (1, -1)]
+    assert du[0][iy, ix[0]] > 2e-6 and du[0][iy, ix[1]] < -2e-6  # outward both ways
+    assert du[0][iy, ix[0]] == pytest.approx(-du[0][iy, ix[1]], rel=0.02)
+    d = _lens_frame_scene(["lens_normal_pressure"]).to_dict()
+    d.pop("path")
+    d["scene"]["effects"] = ["lens_normal_pressure", "large_strain"]
+    with pytest.raises(InputError, match="lens_normal_pressure with large_strain"):
+        scene_from_dict(d)

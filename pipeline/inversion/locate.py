@@ -131,7 +131,8 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
                    search: float = 1.3, sharp: float = 0.15, tol: float = 1e-3,
                    at_samples: CellSamples | None = None,
                    shared: TrackErrors | None = None,
-                   lens_frame_loads: bool = False) -> ContactLocation:
+                   lens_frame_loads: bool = False,
+                   lens_normal: tuple[float, float] | None = None) -> ContactLocation:
     """Locate the contact's centre and radius from a lateral displacement field.
 
     Parameters
@@ -164,6 +165,12 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         ``center_m`` is then the apex where the lens is (the field's frame, the fitted
         field's absolute displacement: the data's rigid offset is not measured), and
         ``lens_frame`` says where that contact lies in material coordinates.
+    lens_normal
+        (lens radius, normal force) (m, N) where the lens presses along its own normal
+        (``lens_normal_pressure``): the lateral part of its pressure, p ξ/R about the fitted
+        apex (radially outward: read as shear it is a gradient of −0.1 and puts the apex
+        3 µm off at the seed's contact), is taken off the map — the same estimator run on
+        its field, by linearity — and the edge fitted again.
 
     Raises
     ------
@@ -209,6 +216,13 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         start = p.copy()
         start[:2] += np.mean(motion.at(*_circle(p[:2], p[2])), axis=1)
         p, J, misfit = _fit_edge(tau, sd, *positions, start, search * a0, stretch=stretch)
+    if lens_normal is not None:
+        tau = tau + _lens_normal_shear(p, lens_normal, op=op, inversion=sh, grid=(xc, yc),
+                                       positions=positions, stretch=stretch,
+                                       radius_m=p[2] if p[3] <= sharp * p[2] else a0,
+                                       youngs_modulus_Pa=youngs_modulus_Pa,
+                                       poisson_ratio=poisson_ratio, thickness_m=thickness_m)
+        p, J, misfit = _fit_edge(tau, sd, *positions, p, search * a0, stretch=stretch)
     # p moves with the map as δp = (JᵀJ)⁻¹ Jᵀ δτ/sd: a linear functional of τ = −t_x
     H = J.T @ J
     L = -np.linalg.solve(H, (J / sd[:, None]).T)[:3]
@@ -246,6 +260,31 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         radius_m=a, radius_sd_m=float(sdp[2]), radius_determined=determined,
         edge_width_m=w, gradient=float(p[5]), chi2_per_cell=misfit, estimator_bias=record,
         lens_frame=lens, wall_time_s=time.perf_counter() - t0)
+
+
+def _lens_normal_shear(p: NDArray, lens_normal: tuple[float, float], *, op: ShearOperator,
+                       inversion, grid: tuple[NDArray, NDArray],
+                       positions: tuple[NDArray, NDArray], stretch: NDArray | None,
+                       radius_m: float, youngs_modulus_Pa: float, poisson_ratio: float,
+                       thickness_m: float | None) -> NDArray:
+    """What the lateral part of the lens's pressure (p ξ/R on each support cell, J_s times
+    it in the lens frame; p the lens's pressure on a contact of ``radius_m`` about the
+    fitted apex p[:2]) puts into the estimator's map of τ = −t_x, Pa: to be added back."""
+    from scipy import interpolate
+
+    from pipeline.inversion.pressure import pressure_from_lens
+
+    lens_radius_m, normal_force_N = lens_normal
+    xc, yc = grid
+    pmap = pressure_from_lens(xc, yc, contact_support(xc, yc, radius_m, 0.0), lens_radius_m,
+                              normal_force_N, youngs_modulus_Pa, poisson_ratio,
+                              thickness_m=thickness_m).pressure_Pa  # about the origin
+    xi = (positions[0] - p[0], positions[1] - p[1])
+    pc = interpolate.RegularGridInterpolator((yc, xc), pmap, bounds_error=False,
+                                             fill_value=0.0)((xi[1], xi[0]))
+    pc = pc if stretch is None else pc * stretch
+    U = op.apply(np.stack([pc * xi[0], pc * xi[1]]) / lens_radius_m)
+    return inversion.estimate(U[0], U[1])[0]
 
 
 def _circle(center: NDArray, radius: float, n: int = 72) -> tuple[NDArray, NDArray]:

@@ -129,12 +129,36 @@ def _moved(u: NDArray, offsets_m: NDArray | None, x_m: NDArray, y_m: NDArray) ->
 
 
 def _fitted_field(op: ShearOperator, sh, support: NDArray, delta: NDArray | None,
-                  coupled_pressure_Pa: NDArray | None) -> NDArray:
-    """The fitted (dense, smooth) lateral field on the displacement grid's nodes, m."""
+                  known: NDArray | None) -> NDArray:
+    """The fitted (dense, smooth) lateral field on the displacement grid's nodes, m: the
+    shear maps' field, plus the ``known`` loads' (the lens's pressure's, on the nodes) and
+    the block's correction ``delta``."""
     model = op.apply(np.stack([sh.shear_x_Pa[support], sh.shear_y_Pa[support]]), centres=True)
-    if coupled_pressure_Pa is not None:
-        model = model + op.from_pressure(coupled_pressure_Pa[support], centres=True)
+    if known is not None:
+        model = model + known[:2]
     return model if delta is None else model + delta
+
+
+def _known_loads_field(op: ShearOperator, support: NDArray, pressure_Pa: NDArray,
+                       positions_m: tuple[NDArray, NDArray], lens_radius_m: float,
+                       coupled: bool, lens_normal: bool) -> tuple[NDArray, NDArray] | None:
+    """The lateral field of the lens's pressure on the material cells (``pressure_Pa``, per
+    reference area), at the data's positions and on the nodes (m; ``None`` when it has
+    none): through the substrate's coupling (a layer, ν < 0.5) and, pressing along the
+    lens's normal (``lens_normal_pressure``), through its lateral part p ξ/R at the cells'
+    lens-frame ``positions_m`` ξ."""
+    if not (coupled or lens_normal):
+        return None
+    parts = []
+    for centres in (False, True):
+        u = 0.0
+        if coupled:
+            u = u + op.from_pressure(pressure_Pa[support], centres=centres)
+        if lens_normal:
+            q = np.stack([pressure_Pa * positions_m[c] / lens_radius_m for c in range(2)])
+            u = u + op.apply(np.stack([q[0][support], q[1][support]]), centres=centres)
+        parts.append(u)
+    return parts[0], parts[1]
 
 
 def _pressure_at(xc, yc, pressure_Pa, XI, ETA) -> NDArray:
@@ -171,13 +195,15 @@ def _lens_frame_cells(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: in
 
 def _pressure_where_the_rubber_is(xc, yc, motion: FittedMotion, factor: int,
                                   pressure_Pa: NDArray, contact_radius_m: float,
-                                  apex_m: tuple[float, float] | None) -> NDArray:
-    """The lens's pressure on each material cell per reference area, J_s p(ξ), Pa: the
-    load whose lateral displacement a coupled substrate (a layer, ν < 0.5) adds to the
-    field, under ``lens_frame_loads``."""
+                                  apex_m: tuple[float, float] | None
+                                  ) -> tuple[NDArray, tuple[NDArray, NDArray]]:
+    """The lens's pressure on each material cell per reference area, J_s p(ξ), Pa, and
+    the cells' lens-frame positions ξ (m): the load whose lateral displacement a coupled
+    substrate (a layer, ν < 0.5) or the lens's normal adds to the field, under
+    ``lens_frame_loads``."""
     XI, ETA, _, _ = _lens_frame_cells(xc, yc, motion, factor, contact_radius_m, apex_m)
     _, stretch = motion.on_cells((yc.size, xc.size), factor)
-    return stretch * _pressure_at(xc, yc, pressure_Pa, XI, ETA)
+    return stretch * _pressure_at(xc, yc, pressure_Pa, XI, ETA), (XI, ETA)
 
 
 def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
@@ -239,7 +265,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                         at_samples: CellSamples | None = None,
                         shared: TrackErrors | None = None,
                         lens_frame_loads: bool = False,
-                        lens_frame_apex_m: tuple[float, float] | None = None) -> StressMap:
+                        lens_frame_apex_m: tuple[float, float] | None = None,
+                        lens_normal_pressure: bool = False) -> StressMap:
     """Pressure from the lens, then shear from the lateral field: the stress maps.
 
     1. The contact (radius ``contact_radius_m`` about the lens apex) is pressed by the lens:
@@ -310,6 +337,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         ``lens_frame_loads``), m; ``None``: the centre of the contact's edge (radius
         ``contact_radius_m`` about the origin) where the field has moved it.  The field's
         absolute rigid offset is not measured, the contact's edge is.
+    lens_normal_pressure
+        The lens presses along its own normal (Krylov path): the lateral part of its
+        pressure, p ξ/R at each cell's lens-frame position ξ (radially outward, zero net),
+        is a known load whose field is taken off with the pressure's, so the shear maps are
+        the friction (tangential to the lens); ``info["lens_normal_pressure"]``.
 
     Raises
     ------
@@ -367,6 +399,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         # the maps (and pressure) Δ was last computed from, and those whose step changed the
         # maps least: where a diverging loop leaves its maps
         kept = best = None
+        passes = 2 if coupled or (lens_normal_pressure and lens_frame_loads) else 1
         models = {k: m for k, m in (("finite_block", finite_block),
                                     ("large_strain", large_strain)) if m is not None}
         names = " + ".join(models)
@@ -378,17 +411,20 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             # lens's loads where the rubber is, its pressure acts on the material cells as
             # J_s p(ξ), placed by the first pass's fitted field (the first takes p at X,
             # 0.46 mm off at the seed's contact: on a 3 mm layer χ²/n 1.06 and no λ by the
-            # discrepancy; the second 1.000; a third changes τ0 by 1e-6 of itself)
-            p_lateral = pres.pressure_Pa
-            for _ in range(2 if coupled else 1):
+            # discrepancy; the second 1.000; a third changes τ0 by 1e-6 of itself).  ξ, where
+            # the cells are in the lens frame, also gives the lateral part of a pressure
+            # along the lens's normal (``lens_normal_pressure``), p ξ/R
+            p_material, xi = pres.pressure_Pa, np.meshgrid(xc, yc)
+            for _ in range(passes):
                 d_at = _moved(delta, op.offsets_m, x_m, y_m)
                 ux_m, uy_m = ux0 - d_at[0], uy0 - d_at[1]
                 centred = (centred0[0] - delta[0], centred0[1] - delta[1], centred0[2])
-                if coupled:
-                    fp = op.from_pressure(p_lateral[support])
-                    ux_m, uy_m = ux_m - fp[0], uy_m - fp[1]
-                    fc = op.from_pressure(p_lateral[support], centres=True)
-                    centred = (centred[0] - fc[0], centred[1] - fc[1], centred[2])
+                known = _known_loads_field(op, support, p_material, xi, lens_radius_m,
+                                           coupled, lens_normal_pressure)
+                if known is not None:
+                    ux_m, uy_m = ux_m - known[0][0], uy_m - known[0][1]
+                    centred = (centred[0] - known[1][0], centred[1] - known[1][1],
+                               centred[2])
                 try:
                     trial = invert_shear(ux_m, uy_m, sigma_fit, op, friction_force_N,
                                          friction_force_sd_N, tol=tol,
@@ -417,11 +453,12 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
                                               youngs_modulus_Pa, poisson_ratio,
                                               thickness_m=thickness_m, uz_other_m=uz)
-                    p_lateral = pres.pressure_Pa if not lens_frame_loads else \
-                        _pressure_where_the_rubber_is(
-                            xc, yc, FittedMotion(x_m, y_m, _fitted_field(
-                                op, sh, support, delta, p_lateral)),
-                            factor, pres.pressure_Pa, contact_radius_m, lens_frame_apex_m)
+                p_material = pres.pressure_Pa
+                if lens_frame_loads and known is not None:
+                    p_material, xi = _pressure_where_the_rubber_is(
+                        xc, yc, FittedMotion(x_m, y_m, _fitted_field(
+                            op, sh, support, delta, known[1])),
+                        factor, pres.pressure_Pa, contact_radius_m, lens_frame_apex_m)
             if not models or failure is not None:
                 break
             if last is not None:  # how far the maps moved since the last Δ, in their sd
@@ -529,8 +566,15 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         # the surface's area stretch from the fitted field (smooth and dense, unlike the
         # measured one), block-averaged onto the traction cells
         motion = FittedMotion(x_m, y_m, _fitted_field(op, sh, support, delta,
-                                                      p_lateral if coupled else None))
+                                                      None if known is None else known[1]))
         _, stretch = motion.on_cells(tx.shape, factor)
+        if lens_normal_pressure:
+            lateral = np.hypot(*xi) * p_material / lens_radius_m
+            info["lens_normal_pressure"] = {
+                "max_lateral_traction_Pa": float(np.max(np.where(support, lateral, 0.0))),
+                "lens_radius_m": lens_radius_m,
+                "placed": "where the rubber is (the fitted field)" if lens_frame_loads
+                          else "at the cells' reference positions about the apex"}
         stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
                                         covariance=posterior_cov, support_mask=support)
         if lens_frame_loads:
@@ -553,6 +597,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             warnings.append("lens_frame_loads: the draft (Fourier) path states the friction "
                             "law and the gradient in material coordinates only (per reference "
                             "area); the standard and fine presets add the lens frame's")
+        if lens_normal_pressure:
+            warnings.append("lens_normal_pressure: the draft (Fourier) path leaves the lateral "
+                            "part of the lens's pressure (p ξ/R, radially outward) in the shear "
+                            "maps; the standard and fine presets take it off")
         if friction_force_N is None:
             warnings.append("draft (Fourier) shear without a force log: periodic inversions "
                             "lose part of the net friction force")

@@ -155,7 +155,9 @@ def invert_scene(scene, field, force_log=None,
                 thickness_m=thickness, factor=cfg.traction_factor, margin_m=st.margin_m,
                 prior=st.prior, correlation_length_m=correlation_length(scene),
                 tol=cfg.inversion_tol, at_samples=at_samples, shared=field.track_errors(),
-                lens_frame_loads=scene.has("lens_frame_loads"))
+                lens_frame_loads=scene.has("lens_frame_loads"),
+                lens_normal=((scene.lens.radius_m, load.normal_force_N)
+                             if scene.has("lens_normal_pressure") else None))
             center, c_src = location.center_m, "located from the shear map's edge"
             if location.lens_frame is not None:
                 # the apex is where the lens is; the maps (material points) are centred on
@@ -201,7 +203,7 @@ def invert_scene(scene, field, force_log=None,
         large_strain=block_models.get("large_strain"),
         finite_block=block_models.get("finite_block"), at_samples=at_samples,
         shared=field.track_errors(), lens_frame_loads=scene.has("lens_frame_loads"),
-        lens_frame_apex_m=lens_apex)
+        lens_frame_apex_m=lens_apex, lens_normal_pressure=scene.has("lens_normal_pressure"))
     info = dict(out.info)
     info.update({"preset": scene.info.preset, "contact_radius_source": a_src,
                  "contact_center_m": list(center), "contact_center_source": c_src,

@@ -347,6 +347,13 @@ def _stress_maps(doc: Document, run: _Run) -> None:
                      f"x = {number(1e6 * lf['apex_material_position_m'][0], 3)} µm of the "
                      "located contact's centre (the maps and the rows above: per reference "
                      "area, at the material points)"])
+    ln = inv.get("lens_normal_pressure")
+    if ln:
+        rows.append(["the lens's pressure along its normal (lens_normal_pressure)",
+                     f"its lateral part p ξ/R, up to "
+                     f"{number(1e-3 * ln['max_lateral_traction_Pa'], 3)} kPa radially outward "
+                     f"(R = {_mm(ln['lens_radius_m'])}), placed {ln['placed']}, taken off as "
+                     "a known load: the shear maps are the friction, tangential to the lens"])
     ls = inv.get("large_strain")
     if ls:
         moved = ", ".join(number(c, 2) for c in ls["changes_in_sd"])
