@@ -435,6 +435,37 @@ def test_one_lambda_rule_for_every_path():
     assert rule == "gcv"
     assert gcv(np.log(lam)) <= min(gcv(v) for v in grid) * (1 + 1e-3)
     assert choose_lambda(misfit, gcv, None, np.log(1e-14), np.log(1e4))[1] == "gcv"
+    # a target above the misfit even at the strongest λ, within the noise's χ² spread: the
+    # data are within their noise of what the prior leaves unpenalised — the largest λ, not
+    # a noise scale fitted to them; far above (a σ stated too large): the likelihood's scale
+    hi = misfit(np.log(1e4))
+    lam, rule, scale = choose_lambda(misfit, gcv, 1.01 * hi, np.log(1e-14), np.log(1e4),
+                                     dof=n, likelihood=lambda v: (misfit(v), 1.0))
+    assert rule == "smoothest" and lam == pytest.approx(1e4) and scale == 1.0
+    far = choose_lambda(misfit, gcv, 3 * hi, np.log(1e-14), np.log(1e4), dof=n,
+                        likelihood=lambda v: (misfit(v), 1.0))
+    assert far.rule == "ml"
+
+
+def test_a_truth_the_trend_holds_is_not_a_model_that_misses_the_data():
+    """An Amontons shear (τ = p) under the smooth prior with the pressure in its trend: the
+    trend alone explains the field to its noise, so for about half the noise draws no λ
+    reaches the discrepancy (χ²/n < 1 at every λ).  That is Morozov's limit (λ largest,
+    ``smoothest``), not noisier data: no noise scale is fitted, no warning says the model
+    misses the data, the Krylov solve settles, and μ comes out.  Measured on this draw:
+    before, maximum likelihood, 600 Krylov steps unsettled, two warnings; μ 1.0018."""
+    tr, (x, y, ux, uy), _, _ = _lens_frame_field(
+        {"shear_model": "amontons", "friction_coefficient": 1.0}, effects=())
+    st = invert_displacement(x, y, ux, uy, np.full(ux.shape, 1e-6), **LENS,
+                             contact_radius_m=tr.contact.radius_m,
+                             friction_force_N=(-tr.friction_force_N, None),
+                             friction_force_sd_N=0.003, prior="smooth",
+                             correlation_length_m=100e-6)
+    info = st.info
+    assert info["lambda_rule"] == "smoothest" and info["noise_scale"] == 1.0
+    assert info["converged"] and info["chi2_per_datum"] < 1.0
+    assert not [w for w in info["warnings"] if "cannot be met" in w or "did not settle" in w]
+    assert info["shear_pressure_law"]["slope"] == pytest.approx(1.0, rel=0.01)
 
 
 # --- the outer iterations of a model beyond the linear one (large_strain) -------------------
@@ -924,6 +955,25 @@ def test_the_pressure_along_the_lens_normal_is_not_read_as_friction(effects):
     assert rec["max_lateral_traction_Pa"] == pytest.approx(
         hz.peak_pressure_Pa * hz.radius_m / (2 * 9.4e-3), rel=0.2)  # J_s raises it
     assert gradient(invert(False))["gradient"] < -0.07
+
+
+def test_the_draft_path_takes_the_lens_normal_part_off_too():
+    """The Fourier draft takes the lateral part of the lens's pressure off with its own
+    kernel: a uniform friction's gradient comes out flat where, not told, it reads the
+    pressure's part as a gradient.  Measured: told −0.0009, not told −0.092."""
+    tr, (x, y, ux, uy), _, _ = _lens_frame_field(
+        {"shear_model": "uniform", "shear_stress_Pa": 0.4e6}, effects=("lens_normal_pressure",))
+
+    def gradient(told: bool) -> float:
+        st = invert_displacement(x, y, ux, uy, np.full(ux.shape, 1e-6), **LENS,
+                                 contact_radius_m=tr.contact.radius_m, method="fourier",
+                                 friction_force_N=(-tr.friction_force_N, None),
+                                 lens_normal_pressure=told)
+        assert ("lens_normal_pressure" in st.info) == told
+        return st.info["sliding_gradient"]["gradient"]
+
+    told, not_told = gradient(True), gradient(False)
+    assert abs(told) < 0.02 and not_told < -0.06
 
 
 def test_the_contact_is_located_with_the_lens_pressing_along_its_normal():

@@ -338,10 +338,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         ``contact_radius_m`` about the origin) where the field has moved it.  The field's
         absolute rigid offset is not measured, the contact's edge is.
     lens_normal_pressure
-        The lens presses along its own normal (Krylov path): the lateral part of its
-        pressure, p ξ/R at each cell's lens-frame position ξ (radially outward, zero net),
-        is a known load whose field is taken off with the pressure's, so the shear maps are
-        the friction (tangential to the lens); ``info["lens_normal_pressure"]``.
+        The lens presses along its own normal: the lateral part of its pressure, p ξ/R at
+        each cell's lens-frame position ξ (radially outward, zero net), is a known load whose
+        field is taken off with the pressure's, so the shear maps are the friction
+        (tangential to the lens); ``info["lens_normal_pressure"]``.  The draft path places
+        it at X (its maps are the material frame's).
 
     Raises
     ------
@@ -582,9 +583,13 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                                              pres.pressure_Pa, support, contact_radius_m,
                                              posterior_cov, noise_cov, lens_frame_apex_m)
     else:
-        if coupled:
-            cpl = _fourier_coupling(xc, yc, pres.pressure_Pa, youngs_modulus_Pa, poisson_ratio,
-                                    thickness_m)
+        if coupled or lens_normal_pressure:
+            X, Y = np.meshgrid(xc, yc)
+            cpl = _fourier_coupling(
+                xc, yc, pres.pressure_Pa if coupled else np.zeros_like(pres.pressure_Pa),
+                youngs_modulus_Pa, poisson_ratio, thickness_m,
+                lateral=np.stack([pres.pressure_Pa * X, pres.pressure_Pa * Y]) / lens_radius_m
+                if lens_normal_pressure else None)
             fine = [np.repeat(np.repeat(c, factor, 0), factor, 1) for c in cpl]
             pad = [np.zeros_like(ux_m) for _ in range(2)]
             for c in range(2):
@@ -593,14 +598,16 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         fs = fourier_shear(x_m, y_m, ux_m, uy_m, sigma_m, support, factor, youngs_modulus_Pa,
                            poisson_ratio, thickness_m, friction_force_N)
         info["track_errors"] = _track_errors_record(shared, None)
+        if lens_normal_pressure:
+            lateral = np.hypot(*np.meshgrid(xc, yc)) * pres.pressure_Pa / lens_radius_m
+            info["lens_normal_pressure"] = {
+                "max_lateral_traction_Pa": float(np.max(lateral)),
+                "lens_radius_m": lens_radius_m,
+                "placed": "at the cells' reference positions about the apex"}
         if lens_frame_loads:
             warnings.append("lens_frame_loads: the draft (Fourier) path states the friction "
                             "law and the gradient in material coordinates only (per reference "
                             "area); the standard and fine presets add the lens frame's")
-        if lens_normal_pressure:
-            warnings.append("lens_normal_pressure: the draft (Fourier) path leaves the lateral "
-                            "part of the lens's pressure (p ξ/R, radially outward) in the shear "
-                            "maps; the standard and fine presets take it off")
         if friction_force_N is None:
             warnings.append("draft (Fourier) shear without a force log: periodic inversions "
                             "lose part of the net friction force")

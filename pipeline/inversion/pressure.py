@@ -115,12 +115,17 @@ def _uz_from_shear(x_m, y_m, tx, ty, E, nu, h):
     return sfft.irfft2(acc, L)[ny - 1:2 * ny - 1, nx - 1:2 * nx - 1]
 
 
-def _fourier_coupling(x_m, y_m, p, E, nu, h):
-    """Lateral displacement of a pressure map on the traction grid, Fourier (draft path)."""
+def _fourier_coupling(x_m, y_m, p, E, nu, h, lateral=None):
+    """Lateral displacement of a pressure map on the traction grid, Fourier (draft path):
+    through the substrate's normal–tangential coupling and, with ``lateral`` (2, ny, nx),
+    Pa, through that lateral part of the pressure's traction (a lens pressing along its
+    normal)."""
     ny, nx = p.shape
     D = float(x_m[1] - x_m[0])
     KX, KY = np.meshgrid(2 * np.pi * sfft.rfftfreq(2 * nx, D),
                          2 * np.pi * sfft.fftfreq(2 * ny, D))
     G = fourier_tensor(KX, KY, E, nu, h)
     P = sfft.rfft2(p, (2 * ny, 2 * nx))
-    return [sfft.irfft2(G[c, 2] * P, (2 * ny, 2 * nx))[:ny, :nx] for c in range(2)]
+    Q = [0.0, 0.0] if lateral is None else [sfft.rfft2(q, (2 * ny, 2 * nx)) for q in lateral]
+    return [sfft.irfft2(G[c, 2] * P + G[c, 0] * Q[0] + G[c, 1] * Q[1],
+                        (2 * ny, 2 * nx))[:ny, :nx] for c in range(2)]
