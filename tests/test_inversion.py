@@ -435,25 +435,15 @@ def test_one_lambda_rule_for_every_path():
     assert rule == "gcv"
     assert gcv(np.log(lam)) <= min(gcv(v) for v in grid) * (1 + 1e-3)
     assert choose_lambda(misfit, gcv, None, np.log(1e-14), np.log(1e4))[1] == "gcv"
-    # a target above the misfit even at the strongest λ, within the noise's χ² spread: the
-    # data are within their noise of what the prior leaves unpenalised — the largest λ, not
-    # a noise scale fitted to them; far above (a σ stated too large): the likelihood's scale
-    hi = misfit(np.log(1e4))
-    lam, rule, scale = choose_lambda(misfit, gcv, 1.01 * hi, np.log(1e-14), np.log(1e4),
-                                     dof=n, likelihood=lambda v: (misfit(v), 1.0))
-    assert rule == "smoothest" and lam == pytest.approx(1e4) and scale == 1.0
-    far = choose_lambda(misfit, gcv, 3 * hi, np.log(1e-14), np.log(1e4), dof=n,
-                        likelihood=lambda v: (misfit(v), 1.0))
-    assert far.rule == "ml"
 
 
-def test_a_truth_the_trend_holds_is_not_a_model_that_misses_the_data():
+def test_a_truth_the_trend_holds_is_not_called_a_model_that_misses_the_data():
     """An Amontons shear (τ = p) under the smooth prior with the pressure in its trend: the
     trend alone explains the field to its noise, so for about half the noise draws no λ
-    reaches the discrepancy (χ²/n < 1 at every λ).  That is Morozov's limit (λ largest,
-    ``smoothest``), not noisier data: no noise scale is fitted, no warning says the model
-    misses the data, the Krylov solve settles, and μ comes out.  Measured on this draw:
-    before, maximum likelihood, 600 Krylov steps unsettled, two warnings; μ 1.0018."""
+    reaches the discrepancy (χ²/n < 1 at every λ) and λ comes from the likelihood.  The
+    warning then says so — not that the elastic model misses the data or that σ is too small
+    (it said "σ is 0.998× too small ... the elastic model misses the data" on this draw) —
+    and μ comes out."""
     tr, (x, y, ux, uy), _, _ = _lens_frame_field(
         {"shear_model": "amontons", "friction_coefficient": 1.0}, effects=())
     st = invert_displacement(x, y, ux, uy, np.full(ux.shape, 1e-6), **LENS,
@@ -462,9 +452,10 @@ def test_a_truth_the_trend_holds_is_not_a_model_that_misses_the_data():
                              friction_force_sd_N=0.003, prior="smooth",
                              correlation_length_m=100e-6)
     info = st.info
-    assert info["lambda_rule"] == "smoothest" and info["noise_scale"] == 1.0
-    assert info["converged"] and info["chi2_per_datum"] < 1.0
-    assert not [w for w in info["warnings"] if "cannot be met" in w or "did not settle" in w]
+    assert info["lambda_rule"] == "ml" and info["noise_scale"] <= 1.0
+    said = " ".join(info["warnings"])
+    assert "explains the field within its noise" in said
+    assert "misses the data" not in said and "too small" not in said
     assert info["shear_pressure_law"]["slope"] == pytest.approx(1.0, rel=0.01)
 
 

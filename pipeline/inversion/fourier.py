@@ -146,7 +146,7 @@ def fourier_shear(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sigm
     # it cannot be met
     lam, rule, noise_scale = choose_lambda(misfit, gcv, m * s2, np.log(scale) + np.log(1e-12),
                                            np.log(scale), grid_points=97, xtol=1e-3,
-                                           likelihood=likelihood, dof=m)
+                                           likelihood=likelihood)
     s2 *= noise_scale**2  # the noise the data show, where the rule had to find it
     t_par, t_perp = g_par * u_par / (g_par**2 + lam), g_perp * u_perp / (g_perp**2 + lam)
     Tx, Ty = cx * t_par - cy * t_perp, cy * t_par + cx * t_perp

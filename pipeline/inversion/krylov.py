@@ -25,10 +25,8 @@ class KrylovTikhonov:
     lam
         λ (absolute: the penalty is λ‖x‖²).
     rule
-        ``"given"``, ``"discrepancy"``, ``"smoothest"`` (every λ fits the data within
-        their noise: the largest), ``"ml"`` (discrepancy unattainable, the data noisier than
-        their σ: λ and the noise scale by maximum likelihood) or ``"gcv"`` (no noise level
-        given).
+        ``"given"``, ``"discrepancy"``, ``"ml"`` (discrepancy unattainable: λ and the noise
+        scale by maximum likelihood) or ``"gcv"`` (no noise level given).
     residual2
         ‖A x − b‖².
     iterations
@@ -213,15 +211,12 @@ def choose_lambda(misfit: Callable[[float], float], gcv: Callable[[float], float
                   target: float | None, log_lo: float, log_hi: float, *,
                   misfit_hi: float | None = None, grid_points: int = 181,
                   xtol: float = 1e-4,
-                  likelihood: Callable[[float], tuple[float, float]] | None = None,
-                  dof: float | None = None) -> LambdaChoice:
+                  likelihood: Callable[[float], tuple[float, float]] | None = None
+                  ) -> LambdaChoice:
     """The regularisation weight λ — one rule for every inversion path.
 
     1. Morozov's discrepancy principle (misfit = the noise's expectation) where it can be
-       met; where even the strongest regularisation fits the data within their noise —
-       a misfit at most the target and within 3 sd of the noise's χ² below it (a truth the
-       prior's unpenalised trend holds, as an Amontons shear is for the pressure trend:
-       half the noise draws) — its limit, the largest λ searched (``"smoothest"``).
+       met.
     2. Where it cannot — the misfit at the weakest regularisation already exceeds the
        target: the data are noisier than their stated σ (errors shared along a marker's
        track, fixed-pattern noise) — λ and a common noise scale s by maximum likelihood
@@ -249,26 +244,13 @@ def choose_lambda(misfit: Callable[[float], float], gcv: Callable[[float], float
     likelihood
         ln λ ↦ (negative log-likelihood profiled over the noise scale, the noise variance
         factor s² at that λ).
-    dof
-        The noise's degrees of freedom (default ``target``: a misfit in units of σ²): its
-        χ² spreads by √(2 dof), which bounds how far below the target the strongest
-        regularisation's misfit may fall and still be ``"smoothest"`` (further: the stated
-        σ is too large, and the likelihood fits the scale).
 
     Returns
     -------
     LambdaChoice
-        ``(lam, rule, noise_scale)``, rule ``"discrepancy"``, ``"smoothest"``, ``"ml"`` or
-        ``"gcv"``.
+        ``(lam, rule, noise_scale)``, rule ``"discrepancy"``, ``"ml"`` or ``"gcv"``.
     """
     hi_value = misfit(log_hi) if misfit_hi is None else misfit_hi
-    n = target if dof is None else dof
-    if target is not None and target * (1 - 3 * np.sqrt(2 / max(n, 1.0))) <= hi_value <= target:
-        # every λ fits the data within their noise, and the misfit at the strongest is
-        # within 3 sd of the noise's χ² (not a σ stated far too large): what the prior
-        # leaves unpenalised (its trend, the offsets) already explains the data —
-        # Morozov's principle at its limit
-        return LambdaChoice(float(np.exp(log_hi)), "smoothest")
     if target is not None and misfit(log_lo) < target < hi_value:
         root = optimize.brentq(lambda ll: np.log(misfit(ll) / target), log_lo, log_hi,
                                xtol=xtol)
@@ -407,9 +389,7 @@ def krylov_tikhonov(matvec: Callable[[NDArray], NDArray], rmatvec: Callable[[NDA
                 # the basis has stopped taking signal out of that part (it settles)
                 if result[2] == "ml":
                     settled = settled and abs(floor - floor_prev) <= 0.01 * floor
-                # at the smoothest λ the penalised part is damped ≥ 10⁴-fold: its relative
-                # changes mean nothing, λ settling (with s_max) is the stop
-                converged = (dx <= tol or result[2] == "smoothest") and settled
+                converged = dx <= tol and settled
             x_prev, lam_prev, floor_prev = y, lam_k, floor
             if converged or breakdown or k == kmax:
                 converged = converged or breakdown

@@ -530,7 +530,16 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                 "(errors shared along a marker's track, fixed-pattern noise, a lossy codec); "
                 "λ by the discrepancy with σ scaled by that, the maps' sds too — the field's "
                 "error model needs looking at")
-        if sh.lam_rule == "ml":
+        if sh.lam_rule == "ml" and sh.noise_scale <= 1.0:
+            # the misfit stays below its target at every λ: not a model that misses the data
+            warnings.append(
+                f"the discrepancy principle cannot be met from above: what the prior leaves "
+                f"unpenalised (its trend, the offsets) explains the field within its noise "
+                f"(the likelihood's noise scale {sh.noise_scale:.3g}), so Morozov's λ would "
+                "be infinite and the error bars the trend's alone; λ and the noise scale by "
+                "maximum likelihood, the maps' sds scaled by it"
+                + ("; the field's σ may be stated too large" if sh.noise_scale < 0.9 else ""))
+        elif sh.lam_rule == "ml":
             warnings.append(
                 f"the discrepancy principle cannot be met, not even with σ scaled to the "
                 f"field's own noise: the misfit says σ is {sh.noise_scale:.3g}× too small, "
@@ -613,8 +622,12 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                             "lose part of the net friction force")
         if fs.lam_rule == "ml":
             warnings.append(f"the discrepancy principle cannot be met: the displacement σ "
-                            f"looks {fs.noise_scale:.3g}× too small; λ and that noise scale "
-                            "by maximum likelihood, the maps' sds scaled by it")
+                            f"looks {fs.noise_scale:.3g}× too "
+                            + ("small" if fs.noise_scale > 1.0 else
+                               "large (even the strongest regularisation fits the field "
+                               "within its stated noise)")
+                            + "; λ and that noise scale by maximum likelihood, the maps' sds "
+                            "scaled by it")
         info.update({"data_positions": "cell centres",
                      "lambda": fs.lam, "lambda_rule": fs.lam_rule,
                      "noise_scale": fs.noise_scale, "iterations": 0,
