@@ -11,12 +11,16 @@ each it reports the gradient along sliding g and the τ–p slope with their sds
 material frame (per reference area, what the maps hold) and, where the inversion was told
 ``lens_frame_loads``, in the lens frame.
 
-Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/lens_effects.py
-Writes analyses/out/lens_effects.json and prints the table (Markdown).
+With ``--loads`` the contact with both effects is read at each normal load (the seed's
+1.4, 3.4 and 5.3 N), the camera widened with the contact (its half-width 1.75 a).
+
+Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/lens_effects.py [--loads 1.4 3.4 5.3]
+Writes analyses/out/lens_effects[_loads].json and prints the table (Markdown).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -37,15 +41,17 @@ LENS = {"lens_radius_m": 9.4e-3, "normal_force_N": 1.4, "youngs_modulus_Pa": 2.4
         "poisson_ratio": 0.5}
 
 
-def field_of(effects: tuple[str, ...]):
-    """The dense noisy field of the scene with ``effects``, its truth and its material
-    contact's centre."""
+def field_of(effects: tuple[str, ...], load_N: float = 1.4,
+             camera_px: tuple[int, int] = (512, 384)):
+    """The dense noisy field of the scene with ``effects`` at ``load_N``, its truth and its
+    material contact's centre."""
     scene = scene_from_dict({
         "scene": {"name": "lens_effects", "seed": 1, "effects": list(effects)},
-        "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
+        "lens": {"radius_m": 9.4e-3, "normal_force_N": load_N},
+        "sliding": {"velocity_m_s": 1e-3},
         "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5},
         "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
-        "camera": {"pixel_size_m": 10e-6, "width_px": 512, "height_px": 384,
+        "camera": {"pixel_size_m": 10e-6, "width_px": camera_px[0], "height_px": camera_px[1],
                    "frame_rate_Hz": 10.0, "bit_depth": 8},
         "synth": {"n_frames": 40, "grid_m": 30e-6, "truth_grid_m": 30e-6,
                   "shear_model": "uniform", "shear_stress_Pa": 0.4e6}})
@@ -62,12 +68,13 @@ def field_of(effects: tuple[str, ...]):
     return tr, (x, y, ux, uy), centre
 
 
-def read(tr, data, centre, told: tuple[str, ...]) -> dict:
+def read(tr, data, centre, told: tuple[str, ...], load_N: float = 1.4) -> dict:
     x, y, ux, uy = data
     lf = "lens_frame_loads" in told
     t0 = time.perf_counter()
     st = invert_displacement(x - centre[0], y - centre[1], ux, uy, np.full(ux.shape, 1e-6),
-                             **LENS, contact_radius_m=tr.contact.radius_m,
+                             **{**LENS, "normal_force_N": load_N},
+                             contact_radius_m=tr.contact.radius_m,
                              friction_force_N=(-tr.friction_force_N, None),
                              friction_force_sd_N=0.003, prior="smooth",
                              correlation_length_m=100e-6, lens_frame_loads=lf,
@@ -84,20 +91,33 @@ def read(tr, data, centre, told: tuple[str, ...]) -> dict:
     return out
 
 
-def main() -> None:
+def main(argv: list[str]) -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--loads", type=float, nargs="+", help="normal loads, N (both effects)")
+    args = ap.parse_args(argv)
     rows = []
-    for effects in ((), ("lens_frame_loads",), ("lens_normal_pressure",),
-                    ("lens_frame_loads", "lens_normal_pressure")):
-        tr, data, centre = field_of(effects)
-        for told in sorted({(), effects}):
-            rows.append({"data": list(effects), "told": list(told),
-                         **read(tr, data, centre, told)})
+    both = ("lens_frame_loads", "lens_normal_pressure")
+    if args.loads:
+        for load in args.loads:
+            a = (3 * load * 9.4e-3 / (4 * 2.4e6 / 0.75)) ** (1 / 3)  # Hertz, ν = 0.5
+            px = int(np.ceil(3.5 * a / 10e-6 / 16)) * 16
+            tr, data, centre = field_of(both, load, (px, px))
+            for told in ((), both):
+                rows.append({"load_N": load, "contact_radius_m": a, "data": list(both),
+                             "told": list(told), **read(tr, data, centre, told, load)})
+    else:
+        for effects in ((), ("lens_frame_loads",), ("lens_normal_pressure",), both):
+            tr, data, centre = field_of(effects)
+            for told in sorted({(), effects}):
+                rows.append({"data": list(effects), "told": list(told),
+                             **read(tr, data, centre, told)})
     out = {"rows": rows,
            "machine": {"machine": platform.machine(), "cpus": os.cpu_count(),
                        "python": platform.python_version(), "date": time.strftime("%Y-%m-%d"),
                        "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS")}}
     OUT.mkdir(exist_ok=True)
-    (OUT / "lens_effects.json").write_text(json.dumps(out, indent=1))
+    tag = "_loads" if args.loads else ""
+    (OUT / f"lens_effects{tag}.json").write_text(json.dumps(out, indent=1))
 
     def cell(r: dict | None, key: str) -> str:
         if r is None:
@@ -106,14 +126,17 @@ def main() -> None:
         z = "" if key == "g" else f" (z {r['z_uniform']:.1f})"
         return f"{v:+.4f} ± {sd:.4f}{z}".replace("-", "−")
 
-    print("| the data carry | the inversion told | g, per reference area | τ–p slope, per "
-          "reference area | g, lens frame | τ–p slope, lens frame |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    load = "| F_N " if args.loads else ""
+    print(f"{load}| the data carry | the inversion told | g, per reference area | τ–p slope, "
+          "per reference area | g, lens frame | τ–p slope, lens frame |")
+    print("| --- " * (6 + bool(args.loads)) + "|")
     for r in rows:
-        print(f"| {', '.join(r['data']) or 'neither'} | {', '.join(r['told']) or 'nothing'} | "
+        first = f"| {r['load_N']:g} N " if args.loads else ""
+        print(f"{first}| {', '.join(r['data']) or 'neither'} | "
+              f"{', '.join(r['told']) or 'nothing'} | "
               f"{cell(r['material'], 'g')} | {cell(r['material'], 'slope')} | "
               f"{cell(r.get('lens'), 'g')} | {cell(r.get('lens'), 'slope')} |")
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))
