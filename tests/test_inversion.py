@@ -456,6 +456,7 @@ def test_a_truth_the_trend_holds_is_not_called_a_model_that_misses_the_data():
     said = " ".join(info["warnings"])
     assert "explains the field within its noise" in said
     assert "misses the data" not in said and "too small" not in said
+    assert "too large" not in said  # a noise scale of 0.998 is the stated σ
     assert info["shear_pressure_law"]["slope"] == pytest.approx(1.0, rel=0.01)
 
 
@@ -961,6 +962,10 @@ def test_the_draft_path_takes_the_lens_normal_part_off_too():
                                  friction_force_N=(-tr.friction_force_N, None),
                                  lens_normal_pressure=told)
         assert ("lens_normal_pressure" in st.info) == told
+        if told:  # p0 a/(2R), Hertz's at r = a/√2
+            hz = tr.contact
+            assert st.info["lens_normal_pressure"]["max_lateral_traction_Pa"] == pytest.approx(
+                hz.peak_pressure_Pa * hz.radius_m / (2 * 9.4e-3), rel=0.05)
         return st.info["sliding_gradient"]["gradient"]
 
     told, not_told = gradient(True), gradient(False)
@@ -969,19 +974,63 @@ def test_the_draft_path_takes_the_lens_normal_part_off_too():
 
 def test_the_contact_is_located_with_the_lens_pressing_along_its_normal():
     """The location takes the lateral part of the lens's pressure off the search's map
-    before fitting the edge: the apex within 1.5 µm (measured 0.15 µm; read as shear the
-    pressure's part puts it 2.7 µm off, 9 sds, with an edge gradient of −0.07)."""
+    before fitting the edge, radial about the fitted apex (here 350 µm off the field's
+    origin): the apex within 1.5 µm (measured 0.15 µm with the apex at the origin; read as
+    shear the pressure's part puts it 2.7 µm off, 9 sds, with an edge gradient of −0.07;
+    taken about the origin, 2.9 µm)."""
     from pipeline.inversion.locate import locate_contact
 
     tr, (x, y, ux, uy), _, _ = _lens_frame_field(
         {"shear_model": "uniform", "shear_stress_Pa": 0.4e6}, effects=("lens_normal_pressure",))
-    loc = locate_contact(x, y, ux, uy, np.full(ux.shape, 1e-6),
+    d = 350e-6  # the apex off the field's origin: the lens's normal is radial about it
+    loc = locate_contact(x + d, y, ux, uy, np.full(ux.shape, 1e-6),
                          radius_guess_m=tr.contact.radius_m,
                          youngs_modulus_Pa=LENS["youngs_modulus_Pa"],
                          poisson_ratio=LENS["poisson_ratio"], correlation_length_m=100e-6,
                          lens_normal=(LENS["lens_radius_m"], LENS["normal_force_N"]))
-    assert np.hypot(*loc.center_m) < 1.5e-6
+    assert np.hypot(loc.center_m[0] - d, loc.center_m[1]) < 1.5e-6
     assert abs(loc.gradient) < 0.02 and abs(loc.radius_m - tr.contact.radius_m) < 3e-6
+
+
+def test_the_lens_normal_load_is_placed_about_the_apex_and_scaled_by_the_stretch():
+    """The pieces of the lens's lateral pressure load: its known field is taken off where
+    the data are stated (at the samples' offsets, not the cell centres: ∇u is large there);
+    the pressure where the rubber is sits about the located apex; the location's correction
+    is linear in the stretch (a load per reference area is J_s times the lens frame's)."""
+    from pipeline.inversion.lens_frame import FittedMotion
+    from pipeline.inversion.locate import _lens_normal_shear
+    from pipeline.inversion.maps import _known_loads_field, _pressure_where_the_rubber_is
+    from pipeline.inversion.pressure import pressure_from_lens
+
+    x = (np.arange(48) - 23.5) * 40e-6
+    xc, yc = traction_grid(x, x, 2)
+    sup = contact_support(xc, yc, 0.5e-3, 80e-6)
+    rng = np.random.default_rng(3)
+    off = rng.uniform(-15e-6, 15e-6, (2, 48, 48))
+    op = ShearOperator(x, x, sup, 2, 2.4e6, 0.5, None, offsets_m=off)
+    p = pressure_from_lens(xc, yc, contact_support(xc, yc, 0.5e-3, 0.0), 9.4e-3, 0.05,
+                           2.4e6, 0.5).pressure_Pa
+    XI = np.meshgrid(xc, yc)
+    at, centres = _known_loads_field(op, sup, p, XI, 9.4e-3, False, True)
+    q = np.stack([p * XI[0], p * XI[1]])[:, sup] / 9.4e-3
+    np.testing.assert_allclose(at, op.apply(q), rtol=0, atol=1e-18)
+    np.testing.assert_allclose(centres, op.apply(q, centres=True), rtol=0, atol=1e-18)
+    assert np.abs(at - centres).max() > 0.05 * np.abs(centres).max()
+    still = FittedMotion(x, x, np.zeros((2, 48, 48)))
+    pm, (xi, _) = _pressure_where_the_rubber_is(xc, yc, still, 2, p, 0.5e-3, (100e-6, 0.0))
+    X = np.meshgrid(xc, yc)[0]
+    assert float((pm * X).sum() / pm.sum()) == pytest.approx(100e-6, rel=0.05)
+    np.testing.assert_allclose(xi, X - 100e-6, rtol=0, atol=1e-12)
+    ux, uy = op.apply(np.stack([np.full(sup.sum(), -2e5), np.zeros(sup.sum())]))
+    sh = invert_shear(ux, uy, np.full(ux.shape, 1e-7), op)
+    Xs, Ys = np.meshgrid(xc, yc)
+    pos = (Xs[sup], Ys[sup])
+    kw = dict(op=op, inversion=sh, grid=(xc, yc), positions=pos, radius_m=0.5e-3,
+              youngs_modulus_Pa=2.4e6, poisson_ratio=0.5, thickness_m=None)
+    fit = np.array([30e-6, 0.0, 0.5e-3, 20e-6, 2e5, 0.0, 0.0])
+    one = _lens_normal_shear(fit, (9.4e-3, 0.05), stretch=None, **kw)
+    two = _lens_normal_shear(fit, (9.4e-3, 0.05), stretch=np.full(sup.sum(), 2.0), **kw)
+    np.testing.assert_allclose(two, 2 * one, rtol=1e-3, atol=1e-6 * np.abs(one).max())
 
 
 def test_a_compressible_rubber_s_pressure_pushes_it_where_it_is():

@@ -92,6 +92,26 @@ def test_maps_are_centred_on_zero_and_grey_where_nothing_is_estimated():
     assert lo == pytest.approx(-hi) and hi == pytest.approx(300)  # µm, not centred on the mean
 
 
+def test_the_truth_s_profile_is_drawn_in_the_maps_frame():
+    """The truth lies in the field's frame; the maps are centred on the located contact (the
+    material contact, 0.35 mm downstream under lens_frame_loads): the truth's profile is
+    drawn shifted by the maps' origin, its step where the maps' is."""
+    x = y = np.linspace(-1e-3, 1e-3, 41)
+    X, Y = np.meshgrid(x, y)
+    o = 0.3e-3  # the maps' origin in the field's frame
+    support = np.hypot(X, Y) < 0.6e-3
+    shear = np.where(np.hypot(X, Y) < 0.5e-3, -4e5, 0.0)
+    truth = {"x_m": x, "y_m": y, "shear_x_Pa": np.where(np.hypot(X - o, Y) < 0.5e-3, -4e5, 0.0),
+             "pressure_Pa": np.zeros_like(X)}
+    fig = F.stress_profiles(x, y, shear, np.full_like(X, 1e4), np.zeros_like(X), support,
+                            truth, (o, 0.0))
+    line = [ln for ln in fig.axes[0].lines if ln.get_label() == "τ, truth"][0]
+    xs, ts = np.asarray(line.get_xdata()), np.asarray(line.get_ydata())
+    inside = xs[ts > 0.2]  # mm, where the truth's τ is 0.4 MPa
+    assert inside.min() == pytest.approx(-0.5, abs=0.06) and inside.max() == pytest.approx(
+        0.5, abs=0.06)
+
+
 def test_the_friction_law_band_spans_the_fitted_pressures_only():
     p = np.linspace(0.2e6, 0.3e6, 50)
     tau = -(4e5 + 0.05 * p)

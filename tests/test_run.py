@@ -538,13 +538,15 @@ def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp
     is irregular, so each marker's reference position is measured; the field states the
     error each marker shares along its track, its cells' σ include it, and the Krylov
     inversion weighs the cells with that correlation (its record, and the report's row).
-    The same run names ``lens_frame_loads``: its lens-frame law and gradient are recorded
-    and reported (their physics: ``test_inversion``)."""
+    The same run names ``lens_frame_loads`` and ``lens_normal_pressure``: the lens-frame law
+    and gradient and the pressure's lateral part are recorded and reported (their physics:
+    ``test_inversion``, ``test_synth``)."""
     from pipeline.displacement import DisplacementField
     from pipeline.report.notebook import write_report
 
     path = write_toml(tmp_path / "placed.toml", scene_dict(
-        scene={"effects": ["read_noise", "marker_placement", "lens_frame_loads"]},
+        scene={"effects": ["read_noise", "marker_placement", "lens_frame_loads",
+                           "lens_normal_pressure"]},
         camera={"width_px": 220, "height_px": 200}, synth={"n_frames": 14},
         effect={"marker_placement": {"sd_m": 1e-6}}))
     run_scene(load_scene(path), tmp_path / "run", report=False)
@@ -570,6 +572,12 @@ def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp
     assert np.isfinite(lens["shear_pressure_law"]["slope_sd"])
     synth = json.loads((tmp_path / "run" / "synth" / "synth.json").read_text())
     assert synth["lens_frame_loads"]["steps"] >= 2
+    # the lens's lateral pressure: p0 a/(2R) at most, J_s raising it where the rubber is
+    ln = synth["lens_normal_pressure"]
+    assert ln["lens_radius_m"] == 9.4e-3
+    assert ln["max_lateral_traction_Pa"] == pytest.approx(
+        synth["peak_pressure_Pa"] * synth["contact_radius_m"] / (2 * 9.4e-3), rel=0.2)
+    assert inv["lens_normal_pressure"]["placed"].startswith("where the rubber is")
     # the truth's maps are the material points': its pressure sits downstream, as the
     # rubber under the lens has moved against the sliding
     from pipeline.io import load_npz
@@ -580,3 +588,4 @@ def test_markers_off_their_sites_carry_their_reference_error_through_the_run(tmp
     _, md = write_report(tmp_path / "run")
     text = md.read_text()
     assert "errors shared along marker tracks" in text and "in the lens frame" in text
+    assert "the lens's pressure along its normal" in text
