@@ -12,11 +12,12 @@ whose scene does not know where the apex is (``field_center_m`` = (0, 0), no
 apex against the truth, with its sd and the error in sd; the radius against Hertz's (the
 truth of a uniform shear's edge).
 
-Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/apex_location.py [--centres] [scene ...]
+Run:  OPENBLAS_NUM_THREADS=1 python3 analyses/apex_location.py [--centres] [--lens] [scene ...]
       (``--centres``: ``[inversion] data_positions = "centres"``, each cell fitted at its
-      centre, as before the samples' positions were kept)
-Writes analyses/out/apex_location.json (apex_location_centres.json) and prints a Markdown
-table.
+      centre, as before the samples' positions were kept; ``--lens``: the recording and the
+      experiment name ``lens_frame_loads`` and ``lens_normal_pressure``, the lens's loads
+      where the rubber is and along its normal)
+Writes analyses/out/apex_location[_centres][_lens].json and prints a Markdown table.
 """
 
 from __future__ import annotations
@@ -41,23 +42,28 @@ OUT = ROOT / "analyses" / "out"
 APEX_M = (30e-6, -20e-6)  # the apex relative to the image centre
 
 
-def main(names: list[str], positions: str = "samples") -> None:
+LENS_EFFECTS = ["lens_frame_loads", "lens_normal_pressure"]
+
+
+def main(names: list[str], positions: str = "samples", lens: bool = False) -> None:
     keep_freed_memory()  # as the command line does
     rows = []
     for name in names:
         d = load_scene(ROOT / "data_samples" / f"{name}.toml").to_dict()
         d.pop("path")
+        if lens:
+            d["scene"]["effects"] = [*d["scene"]["effects"], *LENS_EFFECTS]
         d["camera"].update({"width_px": 1024, "height_px": 1024, "pixel_size_m": 8e-6,
                             "field_center_m": [-APEX_M[0], -APEX_M[1]]})
         d.setdefault("inversion", {}).pop("contact_center_m", None)
         scene = scene_from_dict(d)
-        out = OUT / "apex_location" / name
+        out = OUT / ("apex_location_lens" if lens else "apex_location") / name
         if not (out / "recording" / "stack.tif").is_file():
             synthesize(scene, out / "recording", progress=False)
         # the experiment: the same recording, its scene ignorant of the apex
         d.pop("synth")
         d.pop("effect", None)
-        d["scene"]["effects"] = []
+        d["scene"]["effects"] = LENS_EFFECTS if lens else []  # the inversion's physics
         d["camera"]["field_center_m"] = [0.0, 0.0]
         d["inversion"]["data_positions"] = positions
         d["inputs"] = {k: str(out / "recording" / f) for k, f in
@@ -85,7 +91,8 @@ def main(names: list[str], positions: str = "samples") -> None:
         print(json.dumps(rows[-1]), file=sys.stderr)
     machine = {"machine": platform.machine(), "cpus": os.cpu_count(),
                "python": platform.python_version(), "date": time.strftime("%Y-%m-%d")}
-    name = "apex_location.json" if positions == "samples" else f"apex_location_{positions}.json"
+    name = ("apex_location" + ("" if positions == "samples" else f"_{positions}")
+            + ("_lens" if lens else "") + ".json")
     (OUT / name).write_text(json.dumps({"machine": machine, "rows": rows}, indent=1))
     print("| scene | apex − truth (µm) | apex sd (µm) | error / sd | radius − Hertz (µm) | "
           "time from the images (s) |")
@@ -103,7 +110,7 @@ def main(names: list[str], positions: str = "samples") -> None:
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    centres = "--centres" in args
-    args = [a for a in args if a != "--centres"]
+    centres, lens = "--centres" in args, "--lens" in args
+    args = [a for a in args if a not in ("--centres", "--lens")]
     main(args or ["smooth_uniform", "hard_low_snr", "rough_gradient"],
-         "centres" if centres else "samples")
+         "centres" if centres else "samples", lens)
