@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import interpolate
 
+from pipeline.errors import InputError
 from pipeline.friction import surface_stretch
 
 
@@ -74,8 +75,10 @@ class FittedMotion:
 
         Raises
         ------
-        RuntimeError
-            When the iteration does not settle to ``tol_m`` (a field that folds the rubber).
+        InputError
+            When the iteration does not settle to ``tol_m``: a fitted field whose gradient
+            folds the rubber (|∂u/∂X| ≥ 1) is no contact's — the field, not the code, is
+            at fault.
         """
         target = np.stack([np.asarray(xi_m, float), np.asarray(eta_m, float)])
         X = target.copy()
@@ -85,9 +88,11 @@ class FittedMotion:
             X = new
             if step < tol_m:
                 return X
-        raise RuntimeError(f"the material point under a lens-frame position did not settle "
-                           f"in {max_steps} steps (last step {step:.3g} m): the fitted field "
-                           "folds the rubber")
+        raise InputError(f"lens_frame_loads: the material point under a lens-frame position "
+                         f"did not settle in {max_steps} steps (last step {step:.3g} m): the "
+                         "fitted displacement field folds the rubber (a gradient of 1 or "
+                         "more), which no contact does — check the field's units and "
+                         "[substrate] youngs_modulus_Pa")
 
     def edge(self, center_m: tuple[float, float], radius_m: float,
              n: int = 72) -> NDArray:
