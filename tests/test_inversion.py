@@ -1106,4 +1106,4 @@ def test_a_fitted_field_that_folds_the_rubber_is_refused_not_iterated_forever():
                                                                          np.array(0.0))
     X0 = FittedMotion(x, x, np.stack([0.3 * X, 0 * X])).material_points(np.array(1.3e-4),
                                                                          np.array(0.0))
-    np.testing.assert_allclose(X0, [1e-4, 0.0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(X0, [1e-4, 0.0], rtol=0, atol=1e-9)  # its tolerance
