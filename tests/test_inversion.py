@@ -1093,17 +1093,19 @@ def test_an_amontons_shear_reads_its_coefficient_in_the_lens_frame():
     assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]
 
 
-def test_a_fitted_field_that_folds_the_rubber_is_refused_not_iterated_forever():
-    """The material point under a lens-frame place solves X + u(X) = ξ by X ← ξ − u(X), a
-    contraction while |∂u/∂X| < 1: a field steeper than that is no contact's (a field in the
-    wrong units), and it is refused as such; a gentle one is inverted exactly."""
+def test_a_fitted_field_that_folds_the_rubber_is_refused_and_a_steep_one_mapped_back():
+    """The material point under a lens-frame place solves X + u(X) = ξ.  A field that folds
+    the rubber (det(I + ∂u/∂X) ≤ 0: no contact's, a field in the wrong units) is refused as
+    such; a steep stretch (∂u/∂X = 1.5, where the plain iteration X ← ξ − u(X) diverges —
+    rough_gradient's edge at the seed's camera cycled so) is mapped back exactly."""
     from pipeline.inversion.lens_frame import FittedMotion
 
     x = np.linspace(-1e-3, 1e-3, 21)
-    X, _ = np.meshgrid(x, x)
+    X, Y = np.meshgrid(x, x)
     with pytest.raises(InputError, match="folds the rubber"):
         FittedMotion(x, x, np.stack([-3 * X, 0 * X])).material_points(np.array(1e-4),
                                                                          np.array(0.0))
-    X0 = FittedMotion(x, x, np.stack([0.3 * X, 0 * X])).material_points(np.array(1.3e-4),
-                                                                         np.array(0.0))
-    np.testing.assert_allclose(X0, [1e-4, 0.0], rtol=0, atol=1e-9)  # its tolerance
+    for k in (0.3, 1.5):
+        X0 = FittedMotion(x, x, np.stack([k * X, 0.2 * Y])).material_points(
+            np.array([(1 + k) * 1e-4, 0.0]), np.array([0.0, 1.2e-4]))
+        np.testing.assert_allclose(X0, [[1e-4, 0.0], [0.0, 1e-4]], rtol=0, atol=1e-9)

@@ -18,6 +18,7 @@ gradient in the lens frame) read their geometry from here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,39 +61,59 @@ class FittedMotion:
         js = js[:ny * factor, :nx * factor].reshape(ny, factor, nx, factor)
         return u.mean(axis=(2, 4)), js.mean(axis=(1, 3))
 
+    @cached_property
+    def _interpolants(self) -> list[interpolate.RegularGridInterpolator]:
+        """Bilinear interpolants of u_x, u_y and of their four derivatives ∂u_i/∂X_j (central
+        differences on the grid), extrapolated beyond it."""
+        grads = [g for c in range(2)
+                 for g in reversed(np.gradient(self.u_m[c], self.y_m, self.x_m))]
+        return [interpolate.RegularGridInterpolator((self.y_m, self.x_m), v,
+                                                    bounds_error=False, fill_value=None)
+                for v in (self.u_m[0], self.u_m[1], *grads)]
+
     def at(self, x_m: NDArray, y_m: NDArray) -> NDArray:
         """The field at points (x_m, y_m) (bilinear; extrapolated beyond the grid), m:
         (2, *shape)."""
         pts = (np.asarray(y_m, float), np.asarray(x_m, float))
-        return np.stack([interpolate.RegularGridInterpolator(
-            (self.y_m, self.x_m), self.u_m[c], bounds_error=False, fill_value=None)(pts)
-            for c in range(2)])
+        return np.stack([f(pts) for f in self._interpolants[:2]])
 
     def material_points(self, xi_m: NDArray, eta_m: NDArray, tol_m: float = 1e-9,
-                        max_steps: int = 200) -> NDArray:
-        """The material points now at (ξ, η): X + u(X) = (ξ, η), by X ← (ξ, η) − u(X) (a
-        contraction where |∂u/∂X| < 1), m: (2, *shape).
+                        max_steps: int = 50) -> NDArray:
+        """The material points now at (ξ, η): X + u(X) = (ξ, η), m: (2, *shape).
+
+        Newton's method with the field's gradient, X ← X + (I + ∂u/∂X)⁻¹ (ξ − X − u(X)),
+        from X = ξ − u(ξ).  Not the plain iteration X ← ξ − u(X): it contracts only where
+        |∂u/∂X| < 1, and at a steep shear's edge the rubber is stretched more than that
+        (rough_gradient's 0.6–0.75 MPa at the seed's camera: the plain steps cycled 0.1 mm
+        apart); Newton needs only that the map does not fold, det(I + ∂u/∂X) > 0.
 
         Raises
         ------
         InputError
-            When the iteration does not settle to ``tol_m``: a fitted field whose gradient
-            folds the rubber (|∂u/∂X| ≥ 1) is no contact's — the field, not the code, is
-            at fault.
+            Where the fitted field folds the rubber (det(I + ∂u/∂X) ≤ 0, which no contact
+            does: a field in the wrong units) or Newton does not settle to ``tol_m``.
         """
         target = np.stack([np.asarray(xi_m, float), np.asarray(eta_m, float)])
-        X = target.copy()
+        X = target - self.at(target[0], target[1])
+        f = self._interpolants
         for _ in range(max_steps):
-            new = target - self.at(X[0], X[1])
-            step = float(np.max(np.abs(new - X)))
-            X = new
-            if step < tol_m:
+            r = target - X - self.at(X[0], X[1])
+            if float(np.max(np.abs(r))) < tol_m:
                 return X
+            pts = (X[1], X[0])
+            a, b, c, d = (1.0 + f[2](pts), f[3](pts), f[4](pts), 1.0 + f[5](pts))
+            det = a * d - b * c
+            if np.any(det <= 0):
+                raise InputError(
+                    "lens_frame_loads: the fitted displacement field folds the rubber "
+                    f"(det(I + ∂u/∂X) = {float(np.min(det)):.3g} ≤ 0 where the lens frame "
+                    "is mapped back to the material points), which no contact does — check "
+                    "the field's units and [substrate] youngs_modulus_Pa")
+            X = X + np.stack([d * r[0] - b * r[1], a * r[1] - c * r[0]]) / det
         raise InputError(f"lens_frame_loads: the material point under a lens-frame position "
-                         f"did not settle in {max_steps} steps (last step {step:.3g} m): the "
-                         "fitted displacement field folds the rubber (a gradient of 1 or "
-                         "more), which no contact does — check the field's units and "
-                         "[substrate] youngs_modulus_Pa")
+                         f"did not settle in {max_steps} Newton steps (last residual "
+                         f"{float(np.max(np.abs(r))):.3g} m): the fitted displacement field is "
+                         "too rough to map back — check the field and its σ")
 
     def edge(self, center_m: tuple[float, float], radius_m: float,
              n: int = 72) -> NDArray:
