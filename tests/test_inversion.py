@@ -1093,19 +1093,20 @@ def test_an_amontons_shear_reads_its_coefficient_in_the_lens_frame():
     assert abs(g["gradient"]) < 0.01 and abs(g["gradient"]) < 3 * g["gradient_sd"]
 
 
-def test_a_fitted_field_that_folds_the_rubber_is_refused_and_a_steep_one_mapped_back():
-    """The material point under a lens-frame place solves X + u(X) = ξ.  A field that folds
-    the rubber (det(I + ∂u/∂X) ≤ 0: no contact's, a field in the wrong units) is refused as
-    such; a steep stretch (∂u/∂X = 1.5, where the plain iteration X ← ξ − u(X) diverges —
-    rough_gradient's edge at the seed's camera cycled so) is mapped back exactly."""
+def test_a_field_no_material_point_maps_is_refused_and_a_steep_one_mapped_back():
+    """The material point under a lens-frame place solves X + u(X) = ξ.  A field under which
+    no material point reaches ξ (u = −X: every point at the origin — no contact's, a field
+    in the wrong units) is refused as such; a steep stretch (∂u/∂X = 1.5, where the plain
+    iteration X ← ξ − u(X) diverges — rough_gradient's edge at the seed's camera cycled so)
+    and a fold (∂u/∂X = −3, where Newton's determinant changes sign) are mapped back."""
     from pipeline.inversion.lens_frame import FittedMotion
 
     x = np.linspace(-1e-3, 1e-3, 21)
     X, Y = np.meshgrid(x, x)
-    with pytest.raises(InputError, match="folds the rubber"):
-        FittedMotion(x, x, np.stack([-3 * X, 0 * X])).material_points(np.array(1e-4),
-                                                                         np.array(0.0))
-    for k in (0.3, 1.5):
+    with pytest.raises(InputError, match="no material point reaches"):
+        FittedMotion(x, x, np.stack([-X, 0 * X])).material_points(np.array(1e-4),
+                                                                   np.array(0.0))
+    for k in (0.3, 1.5, -3.0):
         X0 = FittedMotion(x, x, np.stack([k * X, 0.2 * Y])).material_points(
             np.array([(1 + k) * 1e-4, 0.0]), np.array([0.0, 1.2e-4]))
         np.testing.assert_allclose(X0, [[1e-4, 0.0], [0.0, 1e-4]], rtol=0, atol=1e-9)

@@ -78,42 +78,51 @@ class FittedMotion:
         return np.stack([f(pts) for f in self._interpolants[:2]])
 
     def material_points(self, xi_m: NDArray, eta_m: NDArray, tol_m: float = 1e-9,
-                        max_steps: int = 50) -> NDArray:
+                        max_steps: int = 100) -> NDArray:
         """The material points now at (ξ, η): X + u(X) = (ξ, η), m: (2, *shape).
 
-        Newton's method with the field's gradient, X ← X + (I + ∂u/∂X)⁻¹ (ξ − X − u(X)),
-        from X = ξ − u(ξ).  Not the plain iteration X ← ξ − u(X): it contracts only where
-        |∂u/∂X| < 1, and at a steep shear's edge the rubber is stretched more than that
+        Levenberg–Marquardt on each point's 2 × 2 system with the field's gradient (Newton's
+        step where I + ∂u/∂X is well conditioned, a shorter one along the gradient where it
+        is not), from X = ξ − u(ξ).  Not the plain iteration X ← ξ − u(X): it contracts only
+        where |∂u/∂X| < 1, and at a steep shear's edge the rubber is stretched more than that
         (rough_gradient's 0.6–0.75 MPa at the seed's camera: the plain steps cycled 0.1 mm
-        apart); Newton needs only that the map does not fold, det(I + ∂u/∂X) > 0.
+        apart); nor plain Newton: there the linear field's strain is log-singular and
+        det(I + ∂u/∂X) changes sign in a thin band on the grid, which Newton's path crossed.
 
         Raises
         ------
         InputError
-            Where the fitted field folds the rubber (det(I + ∂u/∂X) ≤ 0, which no contact
-            does: a field in the wrong units) or Newton does not settle to ``tol_m``.
+            Where no material point reaches (ξ, η) to ``tol_m`` (a field so far from a
+            contact's that it maps no neighbourhood there: in the wrong units).
         """
         target = np.stack([np.asarray(xi_m, float), np.asarray(eta_m, float)])
-        X = target - self.at(target[0], target[1])
         f = self._interpolants
+        X = target - self.at(target[0], target[1])
+        r = target - X - self.at(X[0], X[1])
+        cost = r[0] ** 2 + r[1] ** 2
+        mu = np.full(cost.shape, 1e-6)
         for _ in range(max_steps):
-            r = target - X - self.at(X[0], X[1])
             if float(np.max(np.abs(r))) < tol_m:
                 return X
             pts = (X[1], X[0])
             a, b, c, d = (1.0 + f[2](pts), f[3](pts), f[4](pts), 1.0 + f[5](pts))
-            det = a * d - b * c
-            if np.any(det <= 0):
-                raise InputError(
-                    "lens_frame_loads: the fitted displacement field folds the rubber "
-                    f"(det(I + ∂u/∂X) = {float(np.min(det)):.3g} ≤ 0 where the lens frame "
-                    "is mapped back to the material points), which no contact does — check "
-                    "the field's units and [substrate] youngs_modulus_Pa")
-            X = X + np.stack([d * r[0] - b * r[1], a * r[1] - c * r[0]]) / det
-        raise InputError(f"lens_frame_loads: the material point under a lens-frame position "
-                         f"did not settle in {max_steps} Newton steps (last residual "
-                         f"{float(np.max(np.abs(r))):.3g} m): the fitted displacement field is "
-                         "too rough to map back — check the field and its σ")
+            n00, n01, n11 = a * a + c * c, a * b + c * d, b * b + d * d
+            g0, g1 = a * r[0] + c * r[1], b * r[0] + d * r[1]
+            lam = mu * 0.5 * (n00 + n11)
+            det = (n00 + lam) * (n11 + lam) - n01 * n01
+            trial = X + np.stack([(n11 + lam) * g0 - n01 * g1,
+                                  (n00 + lam) * g1 - n01 * g0]) / det
+            rt = target - trial - self.at(trial[0], trial[1])
+            ct = rt[0] ** 2 + rt[1] ** 2
+            better = ct < cost
+            X, r = np.where(better, trial, X), np.where(better, rt, r)
+            cost = np.where(better, ct, cost)
+            mu = np.where(better, mu * 0.1, mu * 10.0)
+        raise InputError(f"lens_frame_loads: no material point reaches a lens-frame position "
+                         f"within {tol_m:g} m in {max_steps} steps (residual "
+                         f"{float(np.max(np.abs(r))):.3g} m): the fitted displacement field "
+                         "is not one a contact makes — check the field's units and "
+                         "[substrate] youngs_modulus_Pa")
 
     def edge(self, center_m: tuple[float, float], radius_m: float,
              n: int = 72) -> NDArray:
