@@ -855,6 +855,7 @@ def test_the_contact_is_located_where_the_rubber_is(synth):
     np.testing.assert_allclose(lf["apex_material_position_m"], apex, atol=5e-6)
     lo, hi = lf["material_edge_radius_m"]
     assert lo < a < hi and hi - lo > 40e-6
+    assert lf["edge_map_miss_m"] < 1e-8  # every edge place is reached on this contact
     # the edge model describes the map where the rubber is (J_s times a lens-frame disc):
     # the bias runs take off only the prior's pull, not the stretch's +0.15 gradient
     assert abs(loc.estimator_bias["gradient"]) < 0.02

@@ -78,7 +78,7 @@ class FittedMotion:
         return np.stack([f(pts) for f in self._interpolants[:2]])
 
     def material_points(self, xi_m: NDArray, eta_m: NDArray, tol_m: float = 1e-9,
-                        max_steps: int = 100) -> NDArray:
+                        max_steps: int = 100, accept_m: float = 0.0) -> NDArray:
         """The material points now at (ξ, η): X + u(X) = (ξ, η), m: (2, *shape).
 
         Levenberg–Marquardt on each point's 2 × 2 system with the field's gradient (Newton's
@@ -89,11 +89,14 @@ class FittedMotion:
         apart); nor plain Newton: there the linear field's strain is log-singular and
         det(I + ∂u/∂X) changes sign in a thin band on the grid, which Newton's path crossed.
 
+        Where a folded band leaves a gap in the map, no point reaches (ξ, η); the closest
+        is returned when it misses by at most ``accept_m``.
+
         Raises
         ------
         InputError
-            Where no material point reaches (ξ, η) to ``tol_m`` (a field so far from a
-            contact's that it maps no neighbourhood there: in the wrong units).
+            Where no material point comes within ``accept_m`` of (ξ, η) (a field so far
+            from a contact's that it maps no neighbourhood there: in the wrong units).
         """
         target = np.stack([np.asarray(xi_m, float), np.asarray(eta_m, float)])
         f = self._interpolants
@@ -118,6 +121,8 @@ class FittedMotion:
             X, r = np.where(better, trial, X), np.where(better, rt, r)
             cost = np.where(better, ct, cost)
             mu = np.where(better, mu * 0.1, mu * 10.0)
+        if float(np.max(np.abs(r))) <= accept_m:
+            return X
         raise InputError(f"lens_frame_loads: no material point reaches a lens-frame position "
                          f"within {tol_m:g} m in {max_steps} steps (residual "
                          f"{float(np.max(np.abs(r))):.3g} m): the fitted displacement field "
@@ -127,7 +132,17 @@ class FittedMotion:
     def edge(self, center_m: tuple[float, float], radius_m: float,
              n: int = 72) -> NDArray:
         """The material points of the circle of ``radius_m`` about ``center_m`` where the
-        rubber is (the contact's edge in the lens frame), m: (2, n)."""
+        rubber is (the contact's edge in the lens frame), m: (2, n).  At a steep edge the
+        linear field's log-singular strain can fold a band a node or two wide and leave
+        lens-frame places no point reaches: the closest point is taken there when it misses
+        by at most two node spacings (:meth:`miss_m` says by how much)."""
         th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
         return self.material_points(center_m[0] + radius_m * np.cos(th),
-                                    center_m[1] + radius_m * np.sin(th))
+                                    center_m[1] + radius_m * np.sin(th),
+                                    accept_m=2.0 * float(self.x_m[1] - self.x_m[0]))
+
+    def miss_m(self, X: NDArray, xi_m: NDArray, eta_m: NDArray) -> float:
+        """The largest distance between the places material points X now are and the
+        lens-frame places (ξ, η) they were sought for, m."""
+        moved = X + self.at(X[0], X[1])
+        return float(np.max(np.hypot(moved[0] - xi_m, moved[1] - eta_m)))

@@ -85,6 +85,8 @@ class ContactLocation:
         material coordinates — ``material_center_m`` (the centre of its edge's material
         points: the maps' origin), ``apex_material_position_m``, ``material_edge_radius_m``
         (the least and greatest distance of the edge's material points from that centre),
+        ``edge_map_miss_m`` (how far the worst of them misses its lens-frame place: 0 but
+        where a steep edge's folded band leaves a gap, up to two node spacings),
         ``radius_m`` (the lens-frame radius they are of: the located one where determined,
         else the guess, as the caller keeps it);
         ``None`` when the loads act at X (the two frames are one).
@@ -297,12 +299,15 @@ def _material_contact(motion: FittedMotion, apex: NDArray, radius: float) -> dic
     coordinates: the apex's material point, the centre of the edge's material points and
     their distances from it (m)."""
     edge = motion.edge((float(apex[0]), float(apex[1])), radius)
+    th = np.linspace(0.0, 2 * np.pi, edge.shape[1], endpoint=False)
+    miss = motion.miss_m(edge, apex[0] + radius * np.cos(th), apex[1] + radius * np.sin(th))
     centre = edge.mean(axis=1)
     r = np.hypot(edge[0] - centre[0], edge[1] - centre[1])
     under = motion.material_points(np.array(apex[0]), np.array(apex[1]))
     return {"material_center_m": [float(centre[0]), float(centre[1])], "radius_m": radius,
             "apex_material_position_m": [float(under[0]), float(under[1])],
             "material_edge_radius_m": [float(r.min()), float(r.max())],
+            "edge_map_miss_m": miss,
             "frame": "the disc fitted where the rubber is, X + u(X), u the fitted field "
                      "(absolute: the data's rigid offset is not measured)"}
 
