@@ -28,6 +28,13 @@ from pipeline.errors import InputError
 from pipeline.friction import surface_stretch
 
 
+def circle(center_m: tuple[float, float], radius_m: float,
+           n: int = 72) -> tuple[NDArray, NDArray]:
+    """``n`` points evenly round the circle of ``radius_m`` about ``center_m``, m."""
+    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    return center_m[0] + radius_m * np.cos(th), center_m[1] + radius_m * np.sin(th)
+
+
 @dataclass(frozen=True)
 class FittedMotion:
     """A fitted lateral field u(X) on the displacement grid's nodes.
@@ -136,9 +143,7 @@ class FittedMotion:
         linear field's log-singular strain can fold a band a node or two wide and leave
         lens-frame places no point reaches: the closest point is taken there when it misses
         by at most two node spacings (:meth:`miss_m` says by how much)."""
-        th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-        return self.material_points(center_m[0] + radius_m * np.cos(th),
-                                    center_m[1] + radius_m * np.sin(th),
+        return self.material_points(*circle(center_m, radius_m, n),
                                     accept_m=2.0 * float(self.x_m[1] - self.x_m[0]))
 
     def miss_m(self, X: NDArray, xi_m: NDArray, eta_m: NDArray) -> float:

@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from scipy import optimize, special
 
 from pipeline.errors import InputError
-from pipeline.inversion.lens_frame import FittedMotion
+from pipeline.inversion.lens_frame import FittedMotion, circle
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.priors import make_prior
 from pipeline.inversion.shear import invert_shear
@@ -216,7 +216,7 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         stretch = js[support]
         # started from the material disc's edge where the rubber now is
         start = p.copy()
-        start[:2] += np.mean(motion.at(*_circle(p[:2], p[2])), axis=1)
+        start[:2] += np.mean(motion.at(*circle((p[0], p[1]), p[2])), axis=1)
         p, J, misfit = _fit_edge(tau, sd, *positions, start, search * a0, stretch=stretch)
     if lens_normal is not None:
         tau = tau + _lens_normal_shear(p, lens_normal, op=op, inversion=sh, grid=(xc, yc),
@@ -289,18 +289,13 @@ def _lens_normal_shear(p: NDArray, lens_normal: tuple[float, float], *, op: Shea
     return inversion.estimate(U[0], U[1])[0]
 
 
-def _circle(center: NDArray, radius: float, n: int = 72) -> tuple[NDArray, NDArray]:
-    th = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
-    return center[0] + radius * np.cos(th), center[1] + radius * np.sin(th)
-
-
 def _material_contact(motion: FittedMotion, apex: NDArray, radius: float) -> dict:
     """Where the lens-frame contact (``radius`` about ``apex``) lies in material
     coordinates: the apex's material point, the centre of the edge's material points and
     their distances from it (m)."""
-    edge = motion.edge((float(apex[0]), float(apex[1])), radius)
-    th = np.linspace(0.0, 2 * np.pi, edge.shape[1], endpoint=False)
-    miss = motion.miss_m(edge, apex[0] + radius * np.cos(th), apex[1] + radius * np.sin(th))
+    c = (float(apex[0]), float(apex[1]))
+    edge = motion.edge(c, radius)
+    miss = motion.miss_m(edge, *circle(c, radius))
     centre = edge.mean(axis=1)
     r = np.hypot(edge[0] - centre[0], edge[1] - centre[1])
     under = motion.material_points(np.array(apex[0]), np.array(apex[1]))

@@ -20,7 +20,7 @@ from pipeline.friction import (
     sliding_gradient,
 )
 from pipeline.inversion.fourier import fourier_shear
-from pipeline.inversion.lens_frame import FittedMotion
+from pipeline.inversion.lens_frame import FittedMotion, circle
 from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
 from pipeline.inversion.pressure import _fourier_coupling, _uz_from_shear, pressure_from_lens
 from pipeline.inversion.priors import make_prior
@@ -169,20 +169,19 @@ def _pressure_at(xc, yc, pressure_Pa, XI, ETA) -> NDArray:
         (yc, xc), pressure_Pa, bounds_error=False, fill_value=0.0)((ETA, XI)))
 
 
-def _lens_frame_cells(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
+def _lens_frame_cells(xc: NDArray, yc: NDArray, motion: FittedMotion, u_cells: NDArray,
                       contact_radius_m: float, apex_m: tuple[float, float] | None
                       ) -> tuple[NDArray, NDArray, tuple[float, float], str]:
-    """Where each traction cell is now in the lens frame of the apex (ξ, η; m), the gauge
-    (the apex's position in X + u, m) and where it comes from."""
-    u_cells, _ = motion.on_cells((yc.size, xc.size), factor)
+    """Where each traction cell (its mean displacement ``u_cells``) is now in the lens
+    frame of the apex (ξ, η; m), the gauge (the apex's position in X + u, m) and where it
+    comes from."""
     if apex_m is None:
         # the lens's apex is the centre of the contact's edge where it now is — the edge
         # (radius a about the origin, material coordinates) moved by the field.  Not the
         # origin's own displacement: u is larger at the contact's centre than at its edge,
         # so the material point under the apex lies ~0.2 mm beyond the edge's centre at the
         # seed's contact
-        th = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
-        moved = motion.at(contact_radius_m * np.cos(th), contact_radius_m * np.sin(th))
+        moved = motion.at(*circle((0.0, 0.0), contact_radius_m))
         gauge = (float(np.mean(moved[0])), float(np.mean(moved[1])))
         source = ("the centre of the contact's edge (radius a about the maps' origin), moved "
                   "by the fitted field")
@@ -201,21 +200,21 @@ def _pressure_where_the_rubber_is(xc, yc, motion: FittedMotion, factor: int,
     the cells' lens-frame positions ξ (m): the load whose lateral displacement a coupled
     substrate (a layer, ν < 0.5) or the lens's normal adds to the field, under
     ``lens_frame_loads``."""
-    XI, ETA, _, _ = _lens_frame_cells(xc, yc, motion, factor, contact_radius_m, apex_m)
-    _, stretch = motion.on_cells((yc.size, xc.size), factor)
+    u_cells, stretch = motion.on_cells((yc.size, xc.size), factor)
+    XI, ETA, _, _ = _lens_frame_cells(xc, yc, motion, u_cells, contact_radius_m, apex_m)
     return stretch * _pressure_at(xc, yc, pressure_Pa, XI, ETA), (XI, ETA)
 
 
-def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, factor: int,
+def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, u_cells: NDArray,
                 stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
                 support: NDArray, contact_radius_m: float, posterior_cov, noise_cov,
                 apex_m: tuple[float, float] | None) -> dict:
     """The friction law and the gradient along sliding in the lens frame (see
-    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field (``motion``)
-    block-averaged onto the traction cells places each, the lens's pressure map (about the
-    apex, on the traction grid) is read there, and the tractions are divided by the area
-    stretch."""
-    XI, ETA, gauge, source = _lens_frame_cells(xc, yc, motion, factor, contact_radius_m,
+    :func:`invert_displacement`'s ``lens_frame_loads``): the fitted field (``motion``;
+    ``u_cells`` and ``stretch`` block-averaged onto the traction cells) places each, the
+    lens's pressure map (about the apex, on the traction grid) is read there, and the
+    tractions are divided by the area stretch."""
+    XI, ETA, gauge, source = _lens_frame_cells(xc, yc, motion, u_cells, contact_radius_m,
                                                apex_m)
     # only the support's cells are estimated: the others are nowhere in the lens frame
     XI, ETA = np.where(support, XI, np.nan), np.where(support, ETA, np.nan)
@@ -416,7 +415,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             # the cells are in the lens frame, also gives the lateral part of a pressure
             # along the lens's normal (``lens_normal_pressure``), p ξ/R
             p_material, xi = pres.pressure_Pa, np.meshgrid(xc, yc)
-            for _ in range(passes):
+            for k in range(passes):
                 d_at = _moved(delta, op.offsets_m, x_m, y_m)
                 ux_m, uy_m = ux0 - d_at[0], uy0 - d_at[1]
                 centred = (centred0[0] - delta[0], centred0[1] - delta[1], centred0[2])
@@ -454,6 +453,8 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     pres = pressure_from_lens(xc, yc, contact, lens_radius_m, normal_force_N,
                                               youngs_modulus_Pa, poisson_ratio,
                                               thickness_m=thickness_m, uz_other_m=uz)
+                if k == passes - 1:  # the known loads stay those the last solve took off
+                    break
                 p_material = pres.pressure_Pa
                 if lens_frame_loads and known is not None:
                     p_material, xi = _pressure_where_the_rubber_is(
@@ -577,7 +578,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         # measured one), block-averaged onto the traction cells
         motion = FittedMotion(x_m, y_m, _fitted_field(op, sh, support, delta,
                                                       None if known is None else known[1]))
-        _, stretch = motion.on_cells(tx.shape, factor)
+        u_cells, stretch = motion.on_cells(tx.shape, factor)
         if lens_normal_pressure:
             lateral = np.hypot(*xi) * p_material / lens_radius_m
             info["lens_normal_pressure"] = {
@@ -588,7 +589,7 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         stretch_law = shear_stretch_law(xc, yc, tx, stretch, contact_radius_m,
                                         covariance=posterior_cov, support_mask=support)
         if lens_frame_loads:
-            info["lens_frame"] = _lens_frame(xc, yc, motion, factor, stretch, tx,
+            info["lens_frame"] = _lens_frame(xc, yc, motion, u_cells, stretch, tx,
                                              pres.pressure_Pa, support, contact_radius_m,
                                              posterior_cov, noise_cov, lens_frame_apex_m)
     else:
