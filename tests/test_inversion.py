@@ -831,8 +831,10 @@ def _lens_frame_run(synth: dict, apex_m=None, origin_m=None):
 
 
 @pytest.mark.parametrize("synth", [{"shear_model": "uniform", "shear_stress_Pa": 0.4e6},
-                                   {"shear_model": "amontons", "friction_coefficient": 1.0}],
-                         ids=["uniform", "amontons"])
+                                   {"shear_model": "amontons", "friction_coefficient": 1.0},
+                                   {"shear_model": "gradient", "shear_stress_Pa": 0.6e6,
+                                    "shear_gradient": 0.25}],
+                         ids=["uniform", "amontons", "gradient"])
 def test_the_contact_is_located_where_the_rubber_is(synth):
     """With its loads where the rubber is, the seed's contact is a disc in the lens frame
     and an egg in material coordinates (its edge 1.44–1.52 mm from its centre, a = 1.46
@@ -841,7 +843,13 @@ def test_the_contact_is_located_where_the_rubber_is(synth):
     the material contact's centre and the apex's material point within 5 µm of the truth's
     — a disc fitted in material coordinates sits 30–50 µm off that centre (the mutant that
     ignores the lens frame).  Measured: apex (0.4 ± 0.3, 0.1 ± 0.2) µm uniform, (2.6 ±
-    0.5, 0.5 ± 0.2) µm Amontons; the material fit 49 and 31 µm off."""
+    0.5, 0.5 ± 0.2) µm Amontons; the material fit 49 and 31 µm off.
+
+    rough_gradient's shear, 0.6 MPa (1 + 0.25 x/a), carries the material contact 0.51 mm
+    upstream of the lens and its downstream edge past the disc searched about the lens;
+    searched again about the material contact: apex (0.7 ± 0.2, −0.1 ± 0.2) µm, g 0.244;
+    searched about the lens only (the mutant): the cut's garbage reads g 0.364 and puts
+    the apex's material point 5.7 µm off (the seed's camera: the apex 21 µm off)."""
     from pipeline.inversion.locate import locate_contact
 
     tr, (x, y, ux, uy), apex, centre = _lens_frame_field(synth)
@@ -859,9 +867,10 @@ def test_the_contact_is_located_where_the_rubber_is(synth):
     # the edge model describes the map where the rubber is (J_s times a lens-frame disc):
     # the bias runs take off only the prior's pull, not the stretch's +0.15 gradient
     assert abs(loc.estimator_bias["gradient"]) < 0.02
-    if synth["shear_model"] == "uniform":  # a step edge: the radius is determined
+    if synth["shear_model"] != "amontons":  # a step edge: the radius is determined
         assert loc.radius_determined and abs(loc.radius_m - a) < 3e-6
-        assert abs(loc.gradient) < 0.02  # flat in the lens frame (+0.19 in material terms)
+        # flat in the lens frame (+0.19 in material terms), or the truth's gradient
+        assert abs(loc.gradient - synth.get("shear_gradient", 0.0)) < 0.02
     plain = locate_contact(x, y, ux, uy, np.full(ux.shape, 1e-6), **kw)
     assert plain.lens_frame is None
     assert abs(plain.center_m[0] - centre[0]) > 20e-6

@@ -6,7 +6,8 @@ wrong place.  The shear ends where the contact ends, so the edge of the shear ma
 
 1. invert the field on a generous support (``search`` × the guessed radius, plus the margin)
    about the image's lens-frame origin, with the scene's prior (the smooth prior's region is
-   that generous disc, so no edge is imposed where the contact is being looked for);
+   that generous disc, so no edge is imposed where the contact is being looked for); with
+   ``lens_frame_loads`` once more about the disc so found, where the material contact lies;
 2. fit the map τ = −t_x over the support by a disc with a blurred edge and a gradient along
    sliding, τ = b + c (1 + g (x − x0)/a) · ½ erfc((r − a)/w), r the distance to (x0, y0),
    weighted by the map's sd (the contact-zone fit of :mod:`pipeline.imaging.contact_area`
@@ -88,7 +89,8 @@ class ContactLocation:
         ``edge_map_miss_m`` (how far the worst of them misses its lens-frame place: 0 but
         where a steep edge's folded band leaves a gap, up to two node spacings),
         ``radius_m`` (the lens-frame radius they are of: the located one where determined,
-        else the guess, as the caller keeps it);
+        else the guess, as the caller keeps it), ``searched_about_m`` (the centre of the
+        disc searched, the contact first fitted in material coordinates);
         ``None`` when the loads act at X (the two frames are one).
     """
 
@@ -164,6 +166,10 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         a = 1.46 mm, and a disc fitted there sits 50 µm off that centre).  The edge model is
         fitted at the cells' lens-frame positions, times their area stretch J_s (a uniform
         lens-frame shear is J_s τ per reference area); the bias runs put the disc there too.
+        The search is run twice: about the origin, then about the disc fitted there in
+        material coordinates (the material contact lies upstream of the lens by about the
+        displacement under it, 0.4–0.6 mm at the seed's shears, and the first disc can cut
+        it).
         ``center_m`` is then the apex where the lens is (the field's frame, the fitted
         field's absolute displacement: the data's rigid offset is not measured), and
         ``lens_frame`` says where that contact lies in material coordinates.
@@ -182,21 +188,29 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     """
     t0 = time.perf_counter()
     xc, yc = traction_grid(x_m, y_m, factor)
-    region = contact_support(xc, yc, search * radius_guess_m, 0.0)
-    support = contact_support(xc, yc, search * radius_guess_m, margin_m)
-    op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
-                       thickness_m,
-                       offsets_m=None if at_samples is None else at_samples.offset_m)
-    # zero-mean: the searched disc straddles the edge, where a plane fitted over it means
-    # nothing (the maps' trend lives on the located contact)
-    pr = make_prior(prior, support, region, op.traction_cell_m, correlation_length_m,
-                    trend="none")
-    if at_samples is None:
-        sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr, shared=shared)
-    else:
-        sh = invert_shear(at_samples.ux_m, at_samples.uy_m, at_samples.sigma_m, op, tol=tol,
-                          prior=pr, centred=(ux_m, uy_m, sigma_m), shared=shared)
     X, Y = np.meshgrid(xc, yc)
+    a0 = radius_guess_m
+
+    def search_about(center: tuple[float, float]):
+        """The search inversion on the disc of ``search`` × the guess about ``center``."""
+        region = contact_support(xc, yc, search * a0, 0.0, center)
+        support = contact_support(xc, yc, search * a0, margin_m, center)
+        op = ShearOperator(x_m, y_m, support, factor, youngs_modulus_Pa, poisson_ratio,
+                           thickness_m,
+                           offsets_m=None if at_samples is None else at_samples.offset_m)
+        # zero-mean: the searched disc straddles the edge, where a plane fitted over it
+        # means nothing (the maps' trend lives on the located contact)
+        pr = make_prior(prior, support, region, op.traction_cell_m, correlation_length_m,
+                        trend="none")
+        if at_samples is None:
+            sh = invert_shear(ux_m, uy_m, sigma_m, op, tol=tol, prior=pr, shared=shared)
+        else:
+            sh = invert_shear(at_samples.ux_m, at_samples.uy_m, at_samples.sigma_m, op,
+                              tol=tol, prior=pr, centred=(ux_m, uy_m, sigma_m),
+                              shared=shared)
+        return op, sh, support
+
+    op, sh, support = search_about((0.0, 0.0))
     xs, ys = X[support], Y[support]
     tau = -sh.shear_x_Pa[support]
     sd = sh.shear_x_sd_Pa[support]
@@ -204,20 +218,25 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     level = float(np.median(tau[inner])) if inner.any() else float(np.median(tau))
     if not np.isfinite(level) or level == 0.0:
         raise InputError("the shear map holds no contact to locate")
-    a0 = radius_guess_m
     start = np.array([0.0, 0.0, a0, 0.05 * a0, level, 0.0, 0.0])
     p, J, misfit = _fit_edge(tau, sd, xs, ys, start, search * a0)
     positions, stretch, motion = (xs, ys), None, None
     if lens_frame_loads:
-        motion = FittedMotion(x_m, y_m, op.apply(
-            np.stack([sh.shear_x_Pa[support], sh.shear_y_Pa[support]]), centres=True))
-        u_cells, js = motion.on_cells(X.shape, factor)
-        positions = (xs + u_cells[0][support], ys + u_cells[1][support])
-        stretch = js[support]
-        # started from the material disc's edge where the rubber now is
-        start = p.copy()
-        start[:2] += np.mean(motion.at(*circle((p[0], p[1]), p[2])), axis=1)
-        p, J, misfit = _fit_edge(tau, sd, *positions, start, search * a0, stretch=stretch)
+        # The material contact sits where the rubber came from, upstream of the lens by
+        # about the displacement under it (0.38 mm at smooth_uniform's 0.4 MPa, 0.57 mm at
+        # rough_gradient's 0.6 MPa, whose downstream edge then lay at 2.0 mm, beyond the
+        # 1.99 mm disc searched about the lens: the map's garbage at the cut put the apex
+        # 21 µm off): the search is run again about the disc fitted in material
+        # coordinates (tens of µm from the material contact's centre: room enough), and
+        # the edge fitted where the rubber is from there.
+        searched = (float(p[0]), float(p[1]))
+        op, sh, support = search_about(searched)
+        xs, ys = X[support], Y[support]
+        tau = -sh.shear_x_Pa[support]
+        sd = sh.shear_x_sd_Pa[support]
+        p, J, misfit = _fit_edge(tau, sd, xs, ys, p, search * a0)
+        p, J, misfit, motion, (positions, stretch) = _lens_frame_fit(
+            p, tau, sd, op, sh, support, x_m, y_m, search * a0)
     if lens_normal is not None:
         tau = tau + _lens_normal_shear(p, lens_normal, op=op, inversion=sh, grid=(xc, yc),
                                        positions=positions, stretch=stretch,
@@ -255,13 +274,36 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     determined = bool(w <= sharp * a)
     # the material contact of the radius the maps will take (the guess where the edge does
     # not give one)
-    lens = None if motion is None else _material_contact(
-        motion, p[:2], a if determined else radius_guess_m)
+    lens = None
+    if motion is not None:
+        lens = _material_contact(motion, p[:2], a if determined else radius_guess_m)
+        lens["searched_about_m"] = list(searched)
     return ContactLocation(
         center_m=(float(p[0]), float(p[1])), center_sd_m=(float(sdp[0]), float(sdp[1])),
         radius_m=a, radius_sd_m=float(sdp[2]), radius_determined=determined,
         edge_width_m=w, gradient=float(p[5]), chi2_per_cell=misfit, estimator_bias=record,
         lens_frame=lens, wall_time_s=time.perf_counter() - t0)
+
+
+def _lens_frame_fit(p: NDArray, tau: NDArray, sd: NDArray, op: ShearOperator, sh,
+                    support: NDArray, x_m: NDArray, y_m: NDArray, a_max: float):
+    """The edge model fitted where the support's cells now are (X + u of the search's
+    fitted field, times J_s), from the material fit ``p`` carried to the lens frame.
+
+    Returns the parameters, the Jacobian and misfit as :func:`_fit_edge` does, the
+    :class:`FittedMotion` and the cells' (positions, stretch)."""
+    motion = FittedMotion(x_m, y_m, op.apply(
+        np.stack([sh.shear_x_Pa[support], sh.shear_y_Pa[support]]), centres=True))
+    X, Y = np.meshgrid(op.x_m, op.y_m)
+    u_cells, js = motion.on_cells(X.shape, op.factor)
+    positions = (X[support] + u_cells[0][support], Y[support] + u_cells[1][support])
+    stretch = js[support]
+    # started from the material disc's edge where the rubber now is
+    start = p.copy()
+    start[:2] += np.mean(motion.at(*circle((p[0], p[1]), p[2])), axis=1)
+    start[5] = 0.0
+    q, J, misfit = _fit_edge(tau, sd, *positions, start, a_max, stretch=stretch)
+    return q, J, misfit, motion, (positions, stretch)
 
 
 def _lens_normal_shear(p: NDArray, lens_normal: tuple[float, float], *, op: ShearOperator,
