@@ -9,9 +9,14 @@ Per frame:
 3. **Candidates** — local maxima of the darkness filtered by a Gaussian matched to the dot, above
    ``threshold_snr`` times the filtered noise.  Thresholds come from the frame's own noise, so
    8- and 16-bit, dim and bright stacks need no re-tuning.
-4. **Sub-pixel fit** — a pixel-integrated Gaussian (erf differences) plus a constant offset,
-   fitted by Levenberg–Marquardt on the raw grey levels of a small window, vectorised over all
-   dots of the frame.  The fit gives each dot's covariance, hence ``sigma_px``.
+4. **Sub-pixel fit** — a pixel-integrated Gaussian (erf differences) on a background plane
+   (a level and two slopes), fitted by Levenberg–Marquardt on the raw grey levels of a small
+   window, vectorised over all dots of the frame.  The fit gives each dot's covariance, hence
+   ``sigma_px``.  The plane, not a constant: a background that changes across the window
+   pulls a constant-offset fit's centre toward its dark side — at the contact zone's shaded
+   edge (6 % over 40 µm, dots of 2.5 px at 8 µm/px) by 0.12 px, a marker's whole sd, the same
+   way for every marker that crosses it, which put the apex 17–28 µm off on hard_low_snr's
+   recording at the seed's camera.
 5. **Quality** — weaker candidates on a dot's flank are dropped (noise); dots are rejected as
    merged (another candidate at least half as strong within 1.5 fit windows), saturated (a
    window pixel at 0 or full scale), non-converged, outliers in width or contrast against
@@ -136,11 +141,21 @@ class DetectionSettings:
         return math.sqrt((0.5 * self.dot_diameter_px) ** 2 / 4.0 + 0.7**2)
 
     @property
+    def dot_half_extent(self) -> int:
+        """Half-width of the square that holds the dot itself (±2.5 σ, at least 3 px), px:
+        two candidates closer than 1.5 of it are merged (a dot's fit would hold the other's
+        core)."""
+        return max(3, int(round(2.5 * self.expected_width_px)))
+
+    @property
     def half_window(self) -> int:
         if self.window_px is not None:
             return int(self.window_px)
-        # ±2.5 σ holds the dot; wider windows only add background pixels (and time)
-        return max(3, int(round(2.5 * self.expected_width_px)))
+        # ±2.5 σ holds the dot, but the background's slopes, fitted with it, then share its
+        # centre's information (the dot's ∂/∂x0 and a slope are both odd across the window):
+        # at ±3 px a dot's rms error was 1.06–1.13 of the Cramér–Rao bound of a level
+        # background, at ±5 px 0.99–1.01 (a level fit's: 0.97–1.01 at any size)
+        return max(5, int(round(4.0 * self.expected_width_px)))
 
 
 def frame_noise(image: NDArray) -> float:
@@ -292,56 +307,64 @@ def _pixel_basis(edges: NDArray, c: NDArray, s: NDArray) -> NDArray:
     return B
 
 
-# The Jacobian's columns (b, N, x0, y0, s) as separable products By[j] ⊗ Bx[i] of the 1-D
-# bases (0: 1, 1: g, 2: ∂g/∂c, 3: ∂g/∂s): c0 = 1⊗1, c1 = g⊗g, c2 = g⊗∂g/∂c (x0),
-# c3 = ∂g/∂c⊗g (y0), c4 = ∂g/∂s⊗g + g⊗∂g/∂s (width) — the last a sum of two pairs.  The
-# true columns are c0, −c1, −N c2, −N c3, −N c4.
-_PAIR_Y = np.array([0, 1, 1, 2, 3, 1])
-_PAIR_X = np.array([0, 1, 2, 1, 1, 3])
+# The Jacobian's columns (b, N, x0, y0, s, β_x, β_y) as separable products By[j] ⊗ Bx[i] of
+# the 1-D bases (0: 1, 1: g, 2: ∂g/∂c, 3: ∂g/∂s, 4: ℓ, the pixel's offset from the window's
+# centre): c0 = 1⊗1, c1 = g⊗g, c2 = g⊗∂g/∂c (x0), c3 = ∂g/∂c⊗g (y0), c4 = ∂g/∂s⊗g +
+# g⊗∂g/∂s (width) — a sum of two pairs —, c5 = 1⊗ℓ and c6 = ℓ⊗1 (the background's slopes).
+# The true columns are c0, −c1, −N c2, −N c3, −N c4, c5, c6.
+_PAIR_Y = np.array([0, 1, 1, 2, 3, 1, 0, 4])
+_PAIR_X = np.array([0, 1, 2, 1, 1, 3, 4, 0])
+# pairs → columns (c4 the sum of pairs 4 and 5)
+_PAIR_COLUMN = np.zeros((7, 8))
+_PAIR_COLUMN[[0, 1, 2, 3, 4, 4, 5, 6], np.arange(8)] = 1.0
 
 
 def _normal_equations(th: NDArray, win: NDArray, win_sums: tuple[NDArray, NDArray],
                       edges: NDArray, linear: bool = False) -> tuple[NDArray, NDArray, NDArray]:
-    """Sum of squared residuals, JᵀJ and Jᵀr of the spot model μ = b − N·g_y ⊗ g_x.
+    """Sum of squared residuals, JᵀJ and Jᵀr of the spot model on a sloping background,
+    μ = b + β_x ℓ_x + β_y ℓ_y − N·g_y ⊗ g_x (ℓ the pixel's offset from the window's centre).
 
     The model is separable, so the inner product of two Jacobian columns is a product of
     1-D sums, and that of a column with the data needs the window contracted along x with
-    three vectors only.  The residual is never formed: μ is itself a combination of columns,
+    four vectors only.  The residual is never formed: μ is itself a combination of columns,
     so Jᵀr = Jᵀd − Jᵀμ and Σr² = Σd² − 2 dᵀμ + Σμ².  Arrays are laid out spot-last, ``th``
-    (5, n) = (b, N, x0, y0, s), so the 5 × 5 algebra is a few dozen operations on
+    (7, n) = (b, N, x0, y0, s, β_x, β_y), so the 7 × 7 algebra is a few dozen operations on
     length-n vectors rather than n tiny matrix products (whose per-call cost dominates).
 
     ``win`` (n, w, w) is the data less a per-spot constant (which keeps Σd² small, so the
     expanded sum of squares loses no digits), ``win_sums`` its (Σd², Σd); ``edges``
     (2, n, w + 1) the pixel edges along x and y.  With ``linear``, the offset b and the
     amplitude N of ``th`` are first replaced, in place, by their least-squares values at its
-    centre and width (the model is linear in them: a 2 × 2 solve from sums already formed),
-    where N comes out positive.
+    centre and width and a level background (the model is linear in them: a 2 × 2 solve
+    from sums already formed), where N comes out positive.
 
-    Returns ``ssq`` (n,), ``JtJ`` (5, 5, n) and ``Jtr`` (5, n).
+    Returns ``ssq`` (n,), ``JtJ`` (7, 7, n) and ``Jtr`` (7, n).
     """
-    b, N, _, _, s = th
+    b, N, _, _, s, bx, by = th
     d2, d1 = win_sums
+    n, w = win.shape[0], win.shape[-1]
     B = _pixel_basis(edges, th[2:4], s)
+    ell = np.arange(w) - 0.5 * (w - 1)
     # every 1-D sum, along x (t = 0) and y (t = 1), of two basis vectors: 1 (index 0), g,
-    # ∂g/∂c, ∂g/∂s
-    S = np.empty((2, 4, 4, len(b)))
-    S[:, 1:, 1:] = np.einsum("tanw,tbnw->tabn", B, B)
-    S[:, 0, 1:] = S[:, 1:, 0] = B.sum(axis=-1)
-    S[:, 0, 0] = B.shape[-1]
+    # ∂g/∂c, ∂g/∂s, ℓ (index 4)
+    S = np.empty((2, 5, 5, n))
+    S[:, 1:4, 1:4] = np.einsum("tanw,tbnw->tabn", B, B)
+    S[:, 0, 1:4] = S[:, 1:4, 0] = B.sum(axis=-1)
+    S[:, 4, 1:4] = S[:, 1:4, 4] = B @ ell
+    S[:, 0, 0] = w
+    S[:, 0, 4] = S[:, 4, 0] = 0.0  # Σℓ over a centred window
+    S[:, 4, 4] = ell @ ell
     K = S[1][_PAIR_Y[:, None], _PAIR_Y[None, :]] * S[0][_PAIR_X[:, None], _PAIR_X[None, :]]
-    # pairs → columns: c4 is the sum of the last two pairs
-    C = K[:5, :5].copy()
-    C[4] += K[5, :5]
-    C[:, 4] += K[:5, 5]
-    C[4, 4] += K[5, 5]
+    C = np.einsum("ip,pqn,jq->ijn", _PAIR_COLUMN, K, _PAIR_COLUMN)
     # the data against the pairs: contracted along x with g, ∂g/∂c, ∂g/∂s, then along y
     D = np.matmul(win, B[0].transpose(1, 2, 0)).transpose(2, 0, 1)  # (3, n, w)
-    q = np.einsum("any,any->an", B[1, _PAIR_Y[1:] - 1], D[_PAIR_X[1:] - 1])
-    r = np.empty((5, len(b)))
+    q = np.einsum("any,any->an", B[1, _PAIR_Y[1:6] - 1], D[_PAIR_X[1:6] - 1])
+    r = np.empty((7, n))
     r[0] = d1
     r[1:4] = q[:3]
     r[4] = q[3] + q[4]
+    r[5] = (win @ ell).sum(axis=1)  # Σ d ℓ_x
+    r[6] = win.sum(axis=2) @ ell  # Σ d ℓ_y
     if linear:  # b C00 − N C01 = Σd, b C01 − N C11 = Σ g d
         det = C[0, 1] ** 2 - C[0, 0] * C[1, 1]
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -349,21 +372,24 @@ def _normal_equations(th: NDArray, win: NDArray, win_sums: tuple[NDArray, NDArra
             N_ls = (C[0, 0] * q[0] - C[0, 1] * d1) / det
         ok = np.isfinite(b_ls) & (N_ls > 0)
         th[0], th[1] = np.where(ok, b_ls, b), np.where(ok, N_ls, N)
-        b, N = th[0], th[1]
-    d_mu = b * d1 - N * q[0]
-    mu2 = b * b * C[0, 0] - 2.0 * b * N * C[0, 1] + N * N * C[1, 1]
-    ssq = np.maximum(d2 - 2.0 * d_mu + mu2, 0.0)
-    r -= b * C[:, 0] - N * C[:, 1]  # μ = b c0 − N c1: its projections are C's columns 0, 1
-    scale = np.empty((5, len(b)))
-    scale[0] = 1.0
+        th[5:7] = np.where(ok, 0.0, th[5:7])
+        b, N, bx, by = th[0], th[1], th[5], th[6]
+    # μ = b c0 − N c1 + β_x c5 + β_y c6: its projections are C's columns 0, 1, 5, 6
+    coef = np.zeros((7, n))
+    coef[0], coef[1], coef[5], coef[6] = b, -N, bx, by
+    C_mu = np.einsum("ijn,jn->in", C, coef)
+    ssq = np.maximum(d2 - 2.0 * np.einsum("in,in->n", coef, r)
+                     + np.einsum("in,in->n", coef, C_mu), 0.0)
+    r -= C_mu
+    scale = np.ones((7, n))
     scale[1] = -1.0
-    scale[2:] = -N
+    scale[2:5] = -N
     C *= scale[:, None] * scale[None, :]
     return ssq, C, r * scale
 
 
 def _cholesky(A: NDArray) -> list[list[NDArray]]:
-    """Lower Cholesky factors of n symmetric positive 5 × 5 matrices ``A`` (5, 5, n)."""
+    """Lower Cholesky factors of n symmetric positive m × m matrices ``A`` (m, m, n)."""
     m = A.shape[0]
     L = [[None] * m for _ in range(m)]
     for j in range(m):
@@ -376,7 +402,7 @@ def _cholesky(A: NDArray) -> list[list[NDArray]]:
 
 
 def _inverse_diagonal(L: list[list[NDArray]]) -> NDArray:
-    """The diagonal of (L Lᵀ)⁻¹ for each spot, (5, n): the squared columns of L⁻¹ summed."""
+    """The diagonal of (L Lᵀ)⁻¹ for each spot, (m, n): the squared columns of L⁻¹ summed."""
     m = len(L)
     inv = [[None] * m for _ in range(m)]
     for j in range(m):
@@ -387,7 +413,7 @@ def _inverse_diagonal(L: list[list[NDArray]]) -> NDArray:
 
 
 def _cho_solve(L: list[list[NDArray]], b: NDArray) -> NDArray:
-    """Solve L Lᵀ x = b for each spot (``b`` of shape (5, n))."""
+    """Solve L Lᵀ x = b for each spot (``b`` of shape (m, n))."""
     m = len(L)
     y = [None] * m
     for i in range(m):
@@ -420,7 +446,8 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
               width_prior: float | None = None, start_xy: NDArray | None = None) -> SpotFit:
     """Levenberg–Marquardt fit of pixel-integrated Gaussians, vectorised over spots.
 
-    Model in each (2·half + 1)² window: b − N · G_x(x0, s) · G_y(y0, s).
+    Model in each (2·half + 1)² window: b + β_x ℓ_x + β_y ℓ_y − N · G_x(x0, s) · G_y(y0, s),
+    ℓ the pixel's offset from the window's centre (a background plane: see the module's notes).
 
     Parameters
     ----------
@@ -461,7 +488,8 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         y = (dark.sum(axis=2) * (cy[:, None] + offs)).sum(axis=1) / tot
     else:
         x, y = (np.asarray(v, float) for v in np.asarray(start_xy).T)
-    theta = np.stack([b, tot, x, y, np.full(n, width0)])  # (5, n): b, N, x0, y0, s
+    # (7, n): b, N, x0, y0, s and the background's slopes β_x, β_y (DN/px)
+    theta = np.stack([b, tot, x, y, np.full(n, width0), np.zeros(n), np.zeros(n)])
     lam = np.full(n, 1e-3)
     # (2, n, w + 1) pixel edges of the windows along x and y
     edges = np.stack([cx, cy])[:, :, None] + (np.arange(-half, half + 2) - 0.5)
@@ -486,16 +514,16 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
     # start from the least-squares offset and amplitude at the starting centre and width
     ssq, cost, JtJ, Jtr = normal(theta, every, linear=True)
     done = np.zeros(n, bool)
-    diag5 = np.arange(5)
-    dof = (2 * half + 1) ** 2 - 5
+    diag_idx = np.arange(7)
+    dof = (2 * half + 1) ** 2 - 7
     for _ in range(max_iterations):
         a = np.flatnonzero(~done)  # iterate only the spots still moving
         if a.size == 0:
             break
         A = JtJ[:, :, a]
-        diag = A[diag5, diag5]
+        diag = A[diag_idx, diag_idx]
         # Marquardt damping, plus a tiny ridge so a degenerate window cannot be singular
-        A[diag5, diag5] = diag * (1.0 + lam[a]) + 1e-12 * diag.max(axis=0) + 1e-300
+        A[diag_idx, diag_idx] = diag * (1.0 + lam[a]) + 1e-12 * diag.max(axis=0) + 1e-300
         with np.errstate(invalid="ignore", divide="ignore"):
             L = _cholesky(A)
             step = _cho_solve(L, Jtr[:, a])
@@ -528,17 +556,31 @@ def fit_spots(image: NDArray, xy0: NDArray, half: int, width0: float,
         lam[a] = np.where(better, lam[a] * 0.3, lam[a] * 10.0)
         done[a] = lam[a] > 1e8  # damping has given up
     s2 = ssq / dof
-    diag = JtJ[diag5, diag5]
-    JtJ[diag5, diag5] = diag + 1e-12 * diag.max(axis=0) + 1e-300
+    diag = JtJ[diag_idx, diag_idx]
+    JtJ[diag_idx, diag_idx] = diag + 1e-12 * diag.max(axis=0) + 1e-300
     with np.errstate(invalid="ignore", divide="ignore"):
         var = _inverse_diagonal(_cholesky(JtJ))[1:] * s2
     sd = np.sqrt(np.where(var >= 0, var, np.nan))
-    b, N, x, y, s = theta
+    b, N, x, y, s = theta[:5]
     b = b + b_border
     inside = (np.abs(x - cx) < half / 2) & (np.abs(y - cy) < half / 2)
     return SpotFit(x=x, y=y, amplitude=N, width=s, offset=b, sigma_x=sd[1], sigma_y=sd[2],
                    sigma_width=sd[3], sigma_amplitude=sd[0],
                    chi2=s2 / max(noise_sd**2, 1e-12), converged=done & inside & (N > 0))
+
+
+def _scatter_fits(parts: list[tuple[NDArray, SpotFit]], n: int) -> SpotFit:
+    """One :class:`SpotFit` of ``n`` spots from fits of disjoint subsets (index, fit)."""
+    if len(parts) == 1 and parts[0][0].size == n:
+        return parts[0][1]
+    cols = {}
+    for name in SpotFit.__dataclass_fields__:
+        first = getattr(parts[0][1], name)
+        out = np.empty(n, dtype=first.dtype)
+        for sel, f in parts:
+            out[sel] = getattr(f, name)
+        cols[name] = out
+    return SpotFit(**cols)
 
 
 def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float | None = None,
@@ -583,19 +625,29 @@ def detect_frame(frame: NDArray, settings: DetectionSettings, full_scale: float 
     empty = pd.DataFrame({c: np.zeros(0) for c in COLUMNS})
     if len(cand) == 0:
         return empty, {"edge": 0}
-    kept, merged = suppress(cand, strength, 1.5 * h)
+    kept, merged = suppress(cand, strength, 1.5 * settings.dot_half_extent)
     cand, start = cand[kept], start[kept]
-    ok = ((cand[:, 0] >= h) & (cand[:, 0] < W - h) & (cand[:, 1] >= h) & (cand[:, 1] < H - h))
+    def inside(c: NDArray, k: int) -> NDArray[np.bool_]:
+        return (c[:, 0] >= k) & (c[:, 0] < W - k) & (c[:, 1] >= k) & (c[:, 1] < H - k)
+
+    # a dot whose full window leaves the frame is fitted on the square of its own extent
+    h0 = min(settings.dot_half_extent, h)
+    ok = inside(cand, h0)
     rejected = {"edge": int((~ok).sum())}
     cand, start, merged = cand[ok], start[ok], merged[ok]
     if len(cand) == 0:
         return empty, rejected
-    wins = _windows(frame, cand[:, 0], cand[:, 1], h)
-    saturated = (wins.reshape(len(cand), -1).min(axis=1) <= 0) | \
-        (wins.reshape(len(cand), -1).max(axis=1) >= full_scale)
     prior = 0.08 if settings.width_px is not None else None  # width measured on the stack
-    fit = fit_spots(img, cand, h, settings.expected_width_px, noise, settings.max_iterations,
-                    prior, start_xy=start)
+    full = inside(cand, h)
+    parts, saturated = [], np.zeros(len(cand), bool)
+    for k, sel in ((h, np.flatnonzero(full)), (h0, np.flatnonzero(~full))):
+        if sel.size == 0:
+            continue
+        wins = _windows(frame, cand[sel, 0], cand[sel, 1], k).reshape(sel.size, -1)
+        saturated[sel] = (wins.min(axis=1) <= 0) | (wins.max(axis=1) >= full_scale)
+        parts.append((sel, fit_spots(img, cand[sel], k, settings.expected_width_px, noise,
+                                     settings.max_iterations, prior, start_xy=start[sel])))
+    fit = _scatter_fits(parts, len(cand))
     contrast = fit.amplitude / np.maximum(fit.offset, 1e-9)
     good = fit.converged & ~merged & ~saturated & np.isfinite(fit.sigma_x + fit.sigma_y)
     if good.sum() >= 3:

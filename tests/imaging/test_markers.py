@@ -266,20 +266,24 @@ def test_separable_normal_equations_match_a_finite_difference_jacobian():
     w = 2 * half + 1
     cx, cy = rng.integers(10, 50, n), rng.integers(10, 50, n)
     th = np.stack([rng.normal(0, 3, n), rng.uniform(200, 900, n), cx + rng.uniform(-.6, .6, n),
-                   cy + rng.uniform(-.6, .6, n), rng.uniform(0.7, 1.8, n)])
+                   cy + rng.uniform(-.6, .6, n), rng.uniform(0.7, 1.8, n),
+                   rng.normal(0, 2, n), rng.normal(0, 2, n)])
     edges = np.stack([cx, cy])[:, :, None] + (np.arange(-half, half + 2) - 0.5)
+    ell = np.arange(-half, half + 1.0)
 
-    def model(t):  # b − N ∫∫ Gaussian over each pixel, directly
-        b, N, x0, y0, s = t
+    def model(t):  # b + β·ℓ − N ∫∫ Gaussian over each pixel, directly
+        b, N, x0, y0, s, bx, by = t
         g = [0.5 * np.diff(special.erf((edges[k] - c[:, None]) / (np.sqrt(2) * s[:, None])))
              for k, c in ((0, x0), (1, y0))]
-        return b[:, None, None] - N[:, None, None] * g[1][:, :, None] * g[0][:, None, :]
+        plane = (b[:, None, None] + bx[:, None, None] * ell[None, None, :]
+                 + by[:, None, None] * ell[None, :, None])
+        return plane - N[:, None, None] * g[1][:, :, None] * g[0][:, None, :]
 
     win = model(th) + rng.normal(0, 2.0, (n, w, w))
     r = (win - model(th)).reshape(n, -1)
-    J = np.empty((n, 5, w * w))
-    for p in range(5):
-        h = np.zeros((5, 1))
+    J = np.empty((n, 7, w * w))
+    for p in range(7):
+        h = np.zeros((7, 1))
         h[p] = 1e-6 * max(1.0, np.abs(th[p]).max())
         J[:, p] = ((model(th + h) - model(th - h)) / (2 * h[p])).reshape(n, -1)
     ssq, JtJ, Jtr = _normal_equations(th, win, ((win**2).sum((1, 2)), win.sum((1, 2))), edges)
@@ -312,7 +316,8 @@ def test_the_fit_starts_from_the_least_squares_offset_and_amplitude():
     n, half = 5, 3
     cx, cy = rng.integers(10, 50, n), rng.integers(10, 50, n)
     th = np.stack([np.zeros(n), np.full(n, 100.0), cx + rng.uniform(-.4, .4, n),
-                   cy + rng.uniform(-.4, .4, n), rng.uniform(0.8, 1.5, n)])
+                   cy + rng.uniform(-.4, .4, n), rng.uniform(0.8, 1.5, n), np.zeros(n),
+                   np.zeros(n)])
     edges = np.stack([cx, cy])[:, :, None] + (np.arange(-half, half + 2) - 0.5)
     g = [0.5 * np.diff(special.erf((edges[k] - th[2 + k][:, None]) / (np.sqrt(2) * th[4][:, None])))
          for k in (0, 1)]
@@ -347,13 +352,14 @@ def test_the_fit_converges_to_scipy_s_least_squares_answer():
         win = img[cy - half:cy + half + 1, cx - half:cx + half + 1]
 
         def resid(p, cx=cx, cy=cy, win=win):
-            b, N, x0, y0, s = p
+            b, N, x0, y0, s, bx, by = p
             gx, gy = (0.5 * (special.erf((c + offs + 0.5 - c0) / (np.sqrt(2) * s))
                              - special.erf((c + offs - 0.5 - c0) / (np.sqrt(2) * s)))
                       for c, c0 in ((cx, x0), (cy, y0)))
-            return (win - (b - N * np.outer(gy, gx))).ravel()
+            plane = b + bx * offs[None, :] + by * offs[:, None]
+            return (win - (plane - N * np.outer(gy, gx))).ravel()
 
-        p0 = [fit.offset[k], fit.amplitude[k], cx + 0.1, cy - 0.1, w0]
+        p0 = [fit.offset[k], fit.amplitude[k], cx + 0.1, cy - 0.1, w0, 0.0, 0.0]
         ref = optimize.least_squares(resid, p0, xtol=1e-12, ftol=1e-12, gtol=1e-12).x
         dx.append((fit.x[k] - ref[2]) / fit.sigma_x[k])
         dy.append((fit.y[k] - ref[3]) / fit.sigma_y[k])
@@ -361,3 +367,43 @@ def test_the_fit_converges_to_scipy_s_least_squares_answer():
     # measured 0.004 sd (centres) and 0.009 sd (width); stopping at one sd instead of a
     # tenth leaves 0.024 and 0.047
     assert max(np.abs(dx).max(), np.abs(dy).max()) < 0.015 and np.abs(dw).max() < 0.03
+
+
+def test_a_shaded_contact_edge_does_not_pull_the_dots():
+    """The contact zone seen through the rubber is 6 % darker inside a 40 µm edge (5 px at the
+    seed's 8 µm/px); a dot (20 µm, blurred) on that edge sits on a background that changes
+    across its window.  Fitted on a level background its centre is pulled toward the dark
+    side, radially inward by 0.12 px at the edge (measured, 8-bit, 5000 e⁻ full well): the
+    same way for every marker crossing it, a systematic error where the contact is located.
+    The background plane fitted with each dot leaves < 0.04 px (measured +0.006 ± 0.008 px
+    over the 136 dots within 4 px of the edge; the level fit −0.106)."""
+    from scipy import special
+
+    rng = np.random.default_rng(1)
+    m = SpotModel(2.5, 0.9, 0.4)
+    yy, xx = np.mgrid[0:600, 0:600].astype(float)
+    R = 200.0
+    bg = 0.55 * 255 * (1 - 0.06 * 0.5 * special.erfc((np.hypot(xx - 300, yy - 300) - R) / 5.0))
+    radial, at, spurious = [], [], 0
+    for _ in range(8):  # 48 dots round the edge, within 12 px of it, 26 px or more apart
+        a = (np.arange(48) + rng.uniform(0, 1)) * 2 * np.pi / 48
+        r = R + rng.uniform(-12, 12, a.size)
+        true = np.stack([300 + r * np.cos(a), 300 + r * np.sin(a)], axis=1)
+        img = quantize(add_noise(render_spots(bg, true, m), rng, 255, 5000, 3.0), 8)
+        table, _ = detect_frame(img, DetectionSettings(2.5))
+        e, false, found = _match(table, true)
+        # the edge hides no dot; the coarse background, smoother than the edge, leaves a
+        # faint dark band inside it where a noise peak can pass for a dot (1 in 8 frames
+        # here: the lattice indexing drops it)
+        assert found == 48 and false <= 1
+        spurious += false
+        xy = table[["x_px", "y_px"]].to_numpy()
+        d, k = cKDTree(true).query(xy)
+        centre = true[k[d < 1]] - 300.0  # the matched dots' true positions, about the zone
+        rho = np.hypot(*centre.T)
+        radial.append(np.sum(e * centre, axis=1) / rho)
+        at.append(rho - R)
+    radial, at = np.concatenate(radial), np.concatenate(at)
+    on_edge = np.abs(at) < 4
+    assert on_edge.sum() > 100 and spurious <= 2
+    assert abs(radial[on_edge].mean()) < 0.04
