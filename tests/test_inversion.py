@@ -846,7 +846,7 @@ def test_the_contact_is_located_where_the_rubber_is(synth):
     0.5, 0.5 ± 0.2) µm Amontons; the material fit 49 and 31 µm off.
 
     rough_gradient's shear, 0.6 MPa (1 + 0.25 x/a), carries the material contact 0.51 mm
-    upstream of the lens and its downstream edge past the disc searched about the lens;
+    downstream of the lens and its far edge past the disc searched about the lens;
     searched again about the material contact: apex (0.7 ± 0.2, −0.1 ± 0.2) µm, g 0.244;
     searched about the lens only (the mutant): the cut's garbage reads g 0.364 and puts
     the apex's material point 5.7 µm off (the seed's camera: the apex 21 µm off)."""

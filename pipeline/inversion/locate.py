@@ -167,9 +167,9 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         fitted at the cells' lens-frame positions, times their area stretch J_s (a uniform
         lens-frame shear is J_s τ per reference area); the bias runs put the disc there too.
         The search is run twice: about the origin, then about the disc fitted there in
-        material coordinates (the material contact lies upstream of the lens by about the
-        displacement under it, 0.4–0.6 mm at the seed's shears, and the first disc can cut
-        it).
+        material coordinates (the material contact lies downstream of the lens by about
+        the displacement under it, 0.4–0.6 mm at the seed's shears, and the first disc can
+        cut it).
         ``center_m`` is then the apex where the lens is (the field's frame, the fitted
         field's absolute displacement: the data's rigid offset is not measured), and
         ``lens_frame`` says where that contact lies in material coordinates.
@@ -222,11 +222,11 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     p, J, misfit = _fit_edge(tau, sd, xs, ys, start, search * a0)
     positions, stretch, motion = (xs, ys), None, None
     if lens_frame_loads:
-        # The material contact sits where the rubber came from, upstream of the lens by
-        # about the displacement under it (0.38 mm at smooth_uniform's 0.4 MPa, 0.57 mm at
-        # rough_gradient's 0.6 MPa, whose downstream edge then lay at 2.0 mm, beyond the
-        # 1.99 mm disc searched about the lens: the map's garbage at the cut put the apex
-        # 21 µm off): the search is run again about the disc fitted in material
+        # The material contact sits where the rubber under the lens came from, downstream
+        # of it by about the (dragged-back) displacement there: 0.38 mm at smooth_uniform's
+        # 0.4 MPa, 0.57 mm at rough_gradient's 0.6 MPa, whose far edge then lay at 2.05 mm,
+        # past the 1.99 mm disc searched about the lens (the map's garbage at the cut put
+        # the apex 21 µm off).  The search is run again about the disc fitted in material
         # coordinates (tens of µm from the material contact's centre: room enough), and
         # the edge fitted where the rubber is from there.
         searched = (float(p[0]), float(p[1]))
