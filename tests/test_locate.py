@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy import special
 
 from pipeline.inversion.locate import locate_contact
 from tests.conftest import MISPLACED_APEX as APEX  # the lens apex in the field's frame
@@ -162,3 +163,44 @@ def test_a_failed_bias_run_leaves_the_fit_uncorrected_and_says_so(monkeypatch):
     loc = locate_contact(x, x, ux, uy, sig, **kw)
     assert "did not converge" in loc.estimator_bias["failed"]
     assert loc.center_m == tuple(good.estimator_bias["fitted_center_m"])
+
+
+def test_the_lens_frame_centre_moves_with_the_fitted_field_that_places_the_cells():
+    """With ``lens_frame_loads`` the edge is fitted at the cells' positions X + u, u = K t the
+    search's fitted field, whose own error then moves the fitted disc: the centre's and the
+    radius's linear functionals of t through the positions (``_position_functionals``)
+    against refitting the same map with the cells moved by K δt (a finite difference; the
+    stretch held, as the functionals leave its change out)."""
+    from pipeline.inversion.lens_frame import FittedMotion
+    from pipeline.inversion.locate import _fit_edge, _position_functionals
+    from pipeline.inversion.operators import ShearOperator, contact_support, traction_grid
+
+    x = np.arange(-1.2e-3, 1.2e-3, 40e-6)
+    xc, yc = traction_grid(x, x, 2)
+    support = contact_support(xc, yc, 0.8e-3, 0.0)
+    op = ShearOperator(x, x, support, 2, 2.4e6, 0.5, None)
+    X, Y = np.meshgrid(xc, yc)
+    r = np.hypot(X[support], Y[support])
+    t0 = np.stack([-0.3e6 * (r < 0.6e-3), np.zeros(r.size)])  # a disc of shear
+
+    def positions(t):
+        u, js = FittedMotion(x, x, op.apply(t, centres=True)).on_cells(X.shape, 2)
+        return (X[support] + u[0][support], Y[support] + u[1][support]), js[support]
+
+    pos0, js = positions(t0)
+    # a map: the disc where the cells are, shifted off the origin
+    tau = js * 0.3e6 * 0.5 * special.erfc((np.hypot(pos0[0] - 20e-6, pos0[1] + 10e-6)
+                                           - 0.6e-3) / 30e-6)
+    sd = np.full(r.size, 1e4)
+    start = np.array([0.0, 0.0, 0.6e-3, 30e-6, 0.3e6, 0.0, 0.0])
+    p0, J, _ = _fit_edge(tau, sd, *pos0, start, 1.0e-3, stretch=js)
+    Lx, Ly = _position_functionals(J, J.T @ J, op, support)
+    rng = np.random.default_rng(3)
+    for scale in (1e3, 3e3):
+        dt = np.stack([rng.normal(0, scale, r.size), rng.normal(0, scale, r.size)])
+        pos1, _ = positions(t0 + dt)
+        p1, _, _ = _fit_edge(tau, sd, *pos1, p0, 1.0e-3, stretch=js)
+        predicted = Lx @ dt[0] + Ly @ dt[1]
+        assert np.abs(predicted[:2]).max() > 2e-8  # the field's error does move the disc
+        np.testing.assert_allclose(p1[:3] - p0[:3], predicted, rtol=0.05,
+                                   atol=0.02 * np.abs(predicted).max())

@@ -62,7 +62,8 @@ class ContactLocation:
     center_m, center_sd_m
         The apex (x0, y0) in the field's frame, the estimator's bias taken off, and its sd
         (the posterior's and the bias's unknown part), m; with ``lens_frame_loads`` where
-        the lens is (X + u(X) = (x0, y0) for the apex's material point X).
+        the lens is (X + u(X) = (x0, y0) for the apex's material point X), the sd then
+        including the fitted field's error in the cells' positions X + u.
     radius_m, radius_sd_m
         The radius of the shear's edge (likewise) and its sd, m.
     radius_determined
@@ -247,7 +248,12 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
     # p moves with the map as δp = (JᵀJ)⁻¹ Jᵀ δτ/sd: a linear functional of τ = −t_x
     H = J.T @ J
     L = -np.linalg.solve(H, (J / sd[:, None]).T)[:3]
-    cov = sh.covariance(L, rtol=1e-2)  # sds to 0.5 %
+    if motion is None:
+        cov = sh.covariance(L, rtol=1e-2)  # sds to 0.5 %
+    else:
+        # where the rubber is, X + u, is itself fitted: its error moves the disc with it
+        Px, Py = _position_functionals(J, H, op, support)
+        cov = sh.covariance(L + Px, Py, rtol=1e-2)
     sdp = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     # the regularised map's edge is where the tracks cross it, pulled by the prior between
     # them: the same estimator run on the fitted disc's own noise-free field measures that
@@ -304,6 +310,34 @@ def _lens_frame_fit(p: NDArray, tau: NDArray, sd: NDArray, op: ShearOperator, sh
     start[5] = 0.0
     q, J, misfit = _fit_edge(tau, sd, *positions, start, a_max, stretch=stretch)
     return q, J, misfit, motion, (positions, stretch)
+
+
+def _position_functionals(J: NDArray, H: NDArray, op: ShearOperator,
+                          support: NDArray) -> tuple[NDArray, NDArray]:
+    """(x0, y0, a) of the lens-frame fit as linear functionals (3 × support cells, on t_x and
+    on t_y) of the fitted field's error at the cells' positions X + u.
+
+    The model depends on a cell's position ξ through ξ − (x0, y0), so ∂r/∂ξ_c is minus the
+    centre's column of the residual's Jacobian J, and δp = H⁻¹ Jᵀ (J_x0 δξ_x + J_y0 δξ_y)
+    (H = JᵀJ): a shift of every cell by Δ moves the centre by Δ.  δξ_c is the cells' block
+    mean of u = K t (:meth:`FittedMotion.on_cells`), so its functional on t is the operator's
+    adjoint of the weights spread over each cell's nodes (the stretch's change is left out:
+    second order in the centre)."""
+    f = op.factor
+    ny, nx = support.shape
+    out = []
+    for col in (0, 1):
+        W = np.linalg.solve(H, (J * J[:, [col]]).T)[:3]  # (3, cells): δp per δξ_col
+        cells = np.zeros((3, ny, nx))
+        cells[:, support] = W
+        nodes = np.zeros((3, 2, *op.shape))
+        spread = np.repeat(np.repeat(cells, f, axis=1), f, axis=2) / f**2
+        nodes[:, col, :ny * f, :nx * f] = spread
+        out.append(np.stack([op.adjoint(nodes[k], centres=True) for k in range(3)]))
+    # (3, 2, n) each: the x part weighs t_x and t_y, likewise the y part
+    Lx = out[0][:, 0] + out[1][:, 0]
+    Ly = out[0][:, 1] + out[1][:, 1]
+    return Lx, Ly
 
 
 def _lens_normal_shear(p: NDArray, lens_normal: tuple[float, float], *, op: ShearOperator,

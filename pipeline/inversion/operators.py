@@ -178,8 +178,9 @@ class ShearOperator:
         fine = self._prolong(t)
         return self._convolve([fine[0], fine[1]], (0, 1), centres)
 
-    def adjoint(self, u: NDArray) -> NDArray:
-        """Kᵀ u on the support, (2, n), for u (2, ny, nx)."""
+    def adjoint(self, u: NDArray, centres: bool = False) -> NDArray:
+        """Kᵀ u on the support, (2, n), for u (2, ny, nx): the adjoint of :meth:`apply` (with
+        the same ``centres``)."""
         ny, nx = self.shape
         sy, sx = self._s
 
@@ -191,11 +192,11 @@ class ShearOperator:
         U = [transform(u[c]) for c in range(2)]
         # the offsets' part: Σ_k G_kᵀ (δ_k u)
         V = [[transform(self.offsets_m[k] * u[c]) for c in range(2)]
-             for k in range(len(self._G))]
+             for k in range(0 if centres else len(self._G))]
         fine = np.empty((2, sy, sx))
         for j in range(2):
             acc = np.conj(self._K[0][j]) * U[0] + np.conj(self._K[1][j]) * U[1]
-            for G, Vk in zip(self._G, V, strict=True):
+            for G, Vk in zip(self._G[:len(V)], V, strict=True):
                 acc = acc + np.conj(G[0][j]) * Vk[0] + np.conj(G[1][j]) * Vk[1]
             fine[j] = sfft.irfft2(acc, self._L)[:sy, :sx]
         return self._restrict(fine)
