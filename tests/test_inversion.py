@@ -1087,6 +1087,20 @@ def test_a_uniform_lens_frame_shear_reads_flat_in_the_lens_frame():
     assert g["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
 
 
+def test_the_seed_s_gradient_along_sliding_reads_in_the_lens_frame():
+    """rough_gradient's shear, 0.6 MPa (1 + 0.25 ξ/a) in the lens frame, its loads where the
+    rubber is: per reference area, as the markers feel it, the stretch adds to the gradient
+    (g 0.41); in the lens frame it is the truth's 0.25 within 0.01 and τ0 its 0.6 MPa
+    within 1 %.  Measured: 0.2539 ± 0.0011, τ0 598.1 kPa (from the seed camera's images,
+    where the field is sparse: 0.271 ± 0.004)."""
+    st, _, _ = _lens_frame_run({"shear_model": "gradient", "shear_stress_Pa": 0.6e6,
+                                "shear_gradient": 0.25})
+    mat, g = st.info["sliding_gradient"], st.info["lens_frame"]["sliding_gradient"]
+    assert mat["gradient"] > 0.35
+    assert g["gradient"] == pytest.approx(0.25, abs=0.01)
+    assert g["tau0_Pa"] == pytest.approx(0.6e6, rel=0.01)
+
+
 def test_an_amontons_shear_reads_its_coefficient_in_the_lens_frame():
     """τ = p in the lens frame (μ = 1), its loads where the rubber is: the lens-frame law
     reads the lens's pressure where each material cell now is, so its slope is μ (within
