@@ -231,6 +231,7 @@ def locate_contact(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray, sig
         # coordinates (tens of µm from the material contact's centre: room enough), and
         # the edge fitted where the rubber is from there.
         searched = (float(p[0]), float(p[1]))
+        del op, sh  # the first search's operator and basis go before the second's come
         op, sh, support = search_about(searched)
         xs, ys = X[support], Y[support]
         tau = -sh.shear_x_Pa[support]
