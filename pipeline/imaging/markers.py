@@ -14,11 +14,12 @@ Per frame:
    window, vectorised over all dots of the frame.  The fit gives each dot's covariance, hence
    ``sigma_px``.  The plane, not a constant: a background that changes across the window
    pulls a constant-offset fit's centre toward its dark side — at the contact zone's shaded
-   edge (6 % over 40 µm, dots of 2.5 px at 8 µm/px) by 0.12 px, a marker's whole sd, the same
-   way for every marker that crosses it, which put the apex 17–28 µm off on hard_low_snr's
-   recording at the seed's camera.
+   edge (6 % over 40 µm, dots of 2.5 px at 8 µm/px) by 0.11–0.13 px, a marker's whole sd,
+   the same way for every marker that crosses it, which put the apex 17 µm off on
+   hard_low_snr's recording at the seed's camera.
 5. **Quality** — weaker candidates on a dot's flank are dropped (noise); dots are rejected as
-   merged (another candidate at least half as strong within 1.5 fit windows), saturated (a
+   merged (another candidate at least half as strong within 1.5 × the dot's own extent,
+   ±2.5 σ: the fit window is wider, for the slopes), saturated (a
    window pixel at 0 or full scale), non-converged, outliers in width or contrast against
    the frame's median dot (dust is larger or smaller, lighter or darker) by more than the
    tolerance and four of their own standard errors, or outliers in shape: a residual
