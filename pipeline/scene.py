@@ -711,12 +711,6 @@ def _check_block_meshes(scene: Scene, root: Where) -> None:
     camera's field inside the block, and a block that is a layer (no wider than thick would
     bend as a column under the friction force, which the layer's correction does not model)."""
     named = [n for n in ("large_strain", "finite_block") if scene.has(n)]
-    for loads in ("lens_frame_loads", "lens_normal_pressure"):
-        if named and scene.has(loads):
-            raise root.child("scene").error(
-                "effects", f"{loads} with {' and '.join(named)}: not built — the block's "
-                "finite-element corrections take the lens's pressure along −z at the material "
-                "points' reference positions; name one or the other")
     if not named:
         return
     lens, sub, cam = scene.lens, scene.substrate, scene.camera

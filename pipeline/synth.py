@@ -177,6 +177,11 @@ class Deformation:
         a tensor-product evaluation: 18× faster than at the same points scattered)."""
         return self.ux(y_m, x_m), self.uy(y_m, x_m), self.stretch(y_m, x_m)
 
+    def at(self, X: NDArray, Y: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """(u_x, u_y, J_s) at scattered reference points (X, Y) (arrays of one shape, m):
+        where a finite-element mesh integrates its loads."""
+        return self.ux.ev(Y, X), self.uy.ev(Y, X), self.stretch.ev(Y, X)
+
 
 def traction_field(
     scene: Scene,
@@ -359,50 +364,112 @@ def surface_displacement(
     return DisplacementGrid(x_m=x_m, y_m=y_m, from_pressure=from_p, from_shear=from_s)
 
 
-def analytic_loads(scene: Scene, contact: HertzContact) -> tuple[Callable, Callable]:
-    """The scene's shear along x and pressure as functions (X, Y) ↦ Pa of the lens frame:
-    the loads a finite-element mesh integrates at its own quadrature points, so that it sees
-    the analytic loads, not the synthesis's cells."""
-    a = contact.radius_m
+def analytic_loads(scene: Scene, contact: HertzContact,
+                   deformation: Deformation | None = None
+                   ) -> tuple[Callable, Callable, tuple[Callable, Callable] | None]:
+    """The scene's loads as functions (X, Y) ↦ Pa of the reference position: the friction
+    along x, the pressure and (``lens_normal_pressure``) the pressure's lateral part p ξ/R
+    along x and y, else ``None`` — what a finite-element mesh integrates at its own
+    quadrature points, so that it sees the analytic loads, not the synthesis's cells.
+
+    With ``deformation`` (``lens_frame_loads``) the point X carries the lens-frame loads at
+    ξ = X + u(X) times the area stretch J_s(X) (per reference area, as
+    :func:`traction_field`); without, ξ = X.
+    """
+    a, R = contact.radius_m, scene.lens.radius_m
+
+    def lens_frame(X: NDArray, Y: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """ξ, η, the lens's pressure there and J_s."""
+        if deformation is None:
+            return X, Y, contact.pressure(np.hypot(X, Y)), np.ones(np.shape(X))
+        ux, uy, J = deformation.at(X, Y)
+        xi, eta = X + ux, Y + uy
+        return xi, eta, contact.pressure(np.hypot(xi, eta)), J
 
     def shear_x(X: NDArray, Y: NDArray) -> NDArray:
-        return -shear_magnitude(scene, X, contact.pressure(np.hypot(X, Y)), a)
+        xi, _, P, J = lens_frame(X, Y)
+        return -shear_magnitude(scene, xi, P, a) * J
 
     def pressure(X: NDArray, Y: NDArray) -> NDArray:
-        return contact.pressure(np.hypot(X, Y))
+        _, _, P, J = lens_frame(X, Y)
+        return P * J
 
-    return shear_x, pressure
+    if not scene.has("lens_normal_pressure"):
+        return shear_x, pressure, None
+
+    def lateral_x(X: NDArray, Y: NDArray) -> NDArray:
+        xi, _, P, J = lens_frame(X, Y)
+        return P * xi / R * J
+
+    def lateral_y(X: NDArray, Y: NDArray) -> NDArray:
+        _, eta, P, J = lens_frame(X, Y)
+        return P * eta / R * J
+
+    return shear_x, pressure, (lateral_x, lateral_y)
+
+
+def _summed(*loads: Callable | None) -> Callable | None:
+    """One load (X, Y) ↦ Pa, the sum of those given (``None`` where none is)."""
+    given = [f for f in loads if f is not None]
+    if not given:
+        return None
+    return lambda X, Y: sum(f(X, Y) for f in given)
 
 
 def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
-                            y_m: NDArray) -> tuple[NDArray, dict[str, Any]]:
+                            y_m: NDArray, deformation: Deformation | None = None,
+                            model=None, edge_centre_x_m: float = 0.0
+                            ) -> tuple[NDArray, dict[str, Any], Any]:
     """What finite strain adds to the linear surface displacement on the grid (x_m, y_m).
 
     The neo-Hookean block's surface displacement less the linear block's, both solved on one
     finite-element mesh (``[effect.large_strain]``, the synthesis's: finer than the
-    inversion's) under the scene's dead tractions — the Hertz pressure and the shear model
-    evaluated at the quadrature points, so that the mesh sees the analytic loads, not the
-    cells': :meth:`~pipeline.mechanics.hyperelastic.LargeStrainBlock.correction_on_grid`.
+    inversion's) under the scene's dead tractions — the Hertz pressure, the shear model and
+    (``lens_normal_pressure``) the pressure's lateral part evaluated at the quadrature
+    points, so that the mesh sees the analytic loads, not the cells', and placed where the
+    rubber is by ``deformation`` (``lens_frame_loads``; :func:`analytic_loads`):
+    :meth:`~pipeline.mechanics.hyperelastic.LargeStrainBlock.correction_on_grid`.
+
+    Parameters
+    ----------
+    model
+        The block an earlier call built (its mesh and set-up kept; Newton starts from its
+        last solution moved by the linear response to the change of load); ``None``: built
+        here, refined about the contact's edge centred at ``edge_centre_x_m`` (m: the
+        material contact's centre when the loads act where the rubber is).
 
     Returns
     -------
-    (3, ny, nx) correction, m, and the mesh and solve's record (SI).
+    (3, ny, nx) correction, m, the mesh and solve's record (SI), and the block.
 
     Raises
     ------
     InputError
-        The grid reaches past the block, or the non-linear solve does not reach the full load
-        (the fraction reached and the smallest J met are said).
+        The grid reaches past the block, the material contact past the fine region, or the
+        non-linear solve does not reach the full load (the fraction reached and the
+        smallest J met are said).
     """
     from pipeline.mechanics.hyperelastic import ConvergenceError, LargeStrainBlock
     from pipeline.mechanics.layer import Block
 
     a = contact.radius_m
-    shear_x, pressure = analytic_loads(scene, contact)
-    model = LargeStrainBlock(Block.of_substrate(scene.substrate),
-                             **scene.params("large_strain").mesh(a, "synth", scene.path))
+    shear_x, pressure, lateral = analytic_loads(scene, contact, deformation)
+    warm = model is not None
+    if model is None:
+        mesh = scene.params("large_strain").mesh(a, "synth", scene.path)
+        if abs(edge_centre_x_m) + a > mesh["fine_extent_m"]:
+            raise InputError(
+                f"{scene.path}: [effect.large_strain] fine_extent_m = "
+                f"{mesh['fine_extent_m']:.4g} m does not cover the material contact, of "
+                f"radius {a:.4g} m about x = {edge_centre_x_m:.4g} m where the rubber under "
+                f"the lens now is (lens_frame_loads): at least "
+                f"{abs(edge_centre_x_m) + a:.4g} m (the value is in metres)")
+        model = LargeStrainBlock(Block.of_substrate(scene.substrate), **mesh,
+                                 edge_centre_x_m=edge_centre_x_m)
     try:
-        delta, corr = model.correction_on_grid(x_m, y_m, shear_x=shear_x, pressure=pressure)
+        delta, corr = model.correction_on_grid(
+            x_m, y_m, shear_x=_summed(shear_x, lateral and lateral[0]),
+            shear_y=lateral and lateral[1], pressure=pressure, warm=warm)
     except InputError as e:
         raise InputError(f"{scene.path}: {e}") from e
     except ConvergenceError as e:
@@ -410,20 +477,24 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
             f"{scene.path}: large_strain: {e} (the scene's loads: [lens] normal_force_N = "
             f"{scene.lens.normal_force_N:g}, peak pressure {contact.peak_pressure_Pa:.3g} Pa, "
             f"on [substrate] youngs_modulus_Pa = {scene.substrate.youngs_modulus_Pa:g})") from e
-    return delta, corr.to_dict()
+    return delta, corr.to_dict(), model
 
 
 def finite_block_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
-                            y_m: NDArray) -> tuple[NDArray, NDArray, dict[str, Any]]:
+                            y_m: NDArray, deformation: Deformation | None = None,
+                            model=None) -> tuple[NDArray, NDArray, dict[str, Any], Any]:
     """What the block's free sides add to the bonded layer's surface displacement on the grid
     (x_m, y_m): the linear finite block less the same mesh continued sideways
     (:class:`~pipeline.mechanics.finite_block.FiniteBlockCorrection`, on the synthesis's
-    mesh of ``[effect.finite_block]``, finer than the inversion's), under the pressure and
-    under the shear separately (the start-up transient scales the shear's part alone).
+    mesh of ``[effect.finite_block]``, finer than the inversion's), under the pressure (with
+    its lateral part, ``lens_normal_pressure``) and under the shear separately (the start-up
+    transient scales the shear's part alone), placed by ``deformation`` as
+    :func:`large_strain_correction`'s.
 
     Returns
     -------
-    (3, ny, nx) the pressure's part and the shear's, m, and the meshes' record (SI).
+    (3, ny, nx) the pressure's part and the shear's, m, the meshes' record (SI) and the
+    correction's model (``model``: one built by an earlier call, kept).
 
     Raises
     ------
@@ -433,20 +504,23 @@ def finite_block_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     from pipeline.mechanics.finite_block import FiniteBlockCorrection
     from pipeline.mechanics.layer import Block
 
-    shear_x, pressure = analytic_loads(scene, contact)
+    shear_x, pressure, lateral = analytic_loads(scene, contact, deformation)
     try:
-        model = FiniteBlockCorrection(
-            Block.of_substrate(scene.substrate),
-            **scene.params("finite_block").mesh(contact.radius_m, "synth", scene.path))
+        if model is None:
+            model = FiniteBlockCorrection(
+                Block.of_substrate(scene.substrate),
+                **scene.params("finite_block").mesh(contact.radius_m, "synth", scene.path))
         grid = "the synthesis's grid (the camera's field and the markers' travel)"
-        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure, what=grid)
+        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure,
+                                           shear_x=lateral and lateral[0],
+                                           shear_y=lateral and lateral[1], what=grid)
         d_s, rs = model.correction_on_grid(x_m, y_m, shear_x=shear_x, what=grid)
     except InputError as e:
         raise InputError(f"{scene.path}: {e}") from e
     record = {**model.to_dict(), "solve_s": rp.solve_s + rs.solve_s,
               "max_abs_delta_from_pressure_m": float(np.abs(d_p[:2]).max()),
               "max_abs_delta_from_shear_m": float(np.abs(d_s[:2]).max())}
-    return d_p, d_s, record
+    return d_p, d_s, record, model
 
 
 # --- 3. kinematics --------------------------------------------------------------------------
@@ -937,14 +1011,17 @@ def memory_estimate(scene: Scene) -> Estimate:
 
 
 def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus_Pa: float,
-                           poisson_ratio: float, thickness_m: float | None
+                           poisson_ratio: float, thickness_m: float | None,
+                           extra: NDArray | None = None
                            ) -> tuple[TractionField, DisplacementGrid]:
     """The loads where the rubber is: u = K t(X + u) J_s, by under-relaxed fixed-point steps
-    from the field of the loads at X (``field``).
+    from ``field`` (the field of the loads at X, or an earlier fixed point's).
 
     The map u ↦ K t(X + u) J_s oscillates where J_s is steep (the strain's log singularity at
     a shear's edge): each step goes half way (u ← (u + K t(X + u) J_s) / 2) until the rms
-    change falls below ``[effect.lens_frame_loads] tolerance_m``.
+    change falls below ``[effect.lens_frame_loads] tolerance_m``.  ``extra`` (2, ny, nx),
+    m: what the block's finite-element corrections add to the surface, held fixed: the
+    rubber is then at X + u + extra, and the field returned is the linear part u.
 
     Raises
     ------
@@ -955,14 +1032,15 @@ def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus
     q = scene.params("lens_frame_loads")
     syn = scene.synth
     xg, yg = field.x_m, field.y_m
-    u = field.total()[:2]
+    extra = np.zeros((2, yg.size, xg.size)) if extra is None else extra
+    u = field.total()[:2] + extra
     changes: list[float] = []
     t0 = time.perf_counter()
     for _ in range(q.max_steps):
         dfm = Deformation.of(xg, yg, u)
         tr = traction_field(scene, syn.grid_m, deformation=dfm)
         new = surface_displacement(tr, xg, yg, youngs_modulus_Pa, poisson_ratio, thickness_m)
-        placed = new.total()[:2]
+        placed = new.total()[:2] + extra
         changes.append(float(np.sqrt(np.mean((placed - u) ** 2))))
         if changes[-1] < q.tolerance_m:
             break
@@ -984,6 +1062,81 @@ def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus
               "wall_time_s": time.perf_counter() - t0}
     return tr, DisplacementGrid(x_m=xg, y_m=yg, from_pressure=new.from_pressure,
                                 from_shear=new.from_shear, lens_frame_loads=record)
+
+
+def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGrid,
+                          youngs_modulus_Pa: float, poisson_ratio: float,
+                          thickness_m: float | None
+                          ) -> tuple[TractionField, DisplacementGrid]:
+    """The analytic ``field`` with the block's finite-element corrections the scene names
+    (``finite_block``: the free sides, linear in each load; ``large_strain``: Δ = u_NL −
+    u_lin) added.
+
+    With ``lens_frame_loads`` the corrections move the rubber too, and so where the lens's
+    loads act: the fixed point u = K t(X + u) J_s + C(t(X + u) J_s) is found by alternating
+    the corrections C at the loads placed by the whole field (one warm-started solve each,
+    the meshes built once, refined about the material contact found by the linear fixed
+    point) and the linear fixed point with C held (:func:`lens_frame_fixed_point`), until
+    C changes by less than ``[effect.lens_frame_loads] tolerance_m`` (rms).  C is a few per
+    cent of the field and depends on the placement weakly: two to three rounds.
+
+    Raises
+    ------
+    InputError
+        As the corrections, or the alternation did not settle in ``max_steps`` rounds.
+    """
+    xg, yg = field.x_m, field.y_m
+    lens = scene.has("lens_frame_loads")
+    q = scene.params("lens_frame_loads") if lens else None
+    centre = field.lens_frame_loads["contact_centre_in_material_coordinates_m"][0] if lens \
+        else 0.0
+    models: dict[str, Any] = {}
+    held = np.zeros((2, yg.size, xg.size))  # the corrections' lateral part the field holds
+    changes: list[float] = []
+    for _ in range(q.max_steps if lens else 1):
+        dfm = Deformation.of(xg, yg, field.total()[:2] + held) if lens else None
+        d_p = d_s = delta = None
+        if scene.has("finite_block"):
+            d_p, d_s, fb_record, models["finite_block"] = finite_block_correction(
+                scene, tr.contact, xg, yg, deformation=dfm, model=models.get("finite_block"))
+        if scene.has("large_strain"):
+            delta, ls_record, models["large_strain"] = large_strain_correction(
+                scene, tr.contact, xg, yg, deformation=dfm, model=models.get("large_strain"),
+                edge_centre_x_m=centre)
+        new = sum(d[:2] for d in (d_p, d_s, delta) if d is not None)
+        changes.append(float(np.sqrt(np.mean((new - held) ** 2))))
+        held = new
+        if not lens:
+            break
+        tr, field = lens_frame_fixed_point(scene, field, youngs_modulus_Pa, poisson_ratio,
+                                           thickness_m, extra=held)
+        if changes[-1] < q.tolerance_m:
+            break
+    else:
+        raise InputError(
+            f"{scene.path}: [effect.lens_frame_loads]: the loads where the rubber is did not "
+            f"settle with the block's corrections in {q.max_steps} rounds (rms changes of the "
+            f"corrections {changes[0]:.3g} → {changes[-1]:.3g} m, tolerance_m = "
+            f"{q.tolerance_m:g}): raise max_steps or tolerance_m")
+    lens_record = field.lens_frame_loads
+    if lens:
+        lens_record = {**lens_record, "block_correction_rounds": len(changes),
+                       "block_correction_rms_changes_m": changes}
+    fb_rec = ls_rec = None
+    if d_p is not None:
+        fb_rec = fb_record
+    if delta is not None:
+        ls_rec = ls_record
+        # against the field without it (the analytic one and the free sides')
+        lateral = np.hypot(*(field.total()[:2] + held - delta[:2]))
+        ls_rec["max_delta_over_max_lateral"] = float(np.hypot(delta[0], delta[1]).max()
+                                                     / lateral.max())
+    return tr, DisplacementGrid(
+        x_m=xg, y_m=yg,
+        from_pressure=field.from_pressure + (0.0 if d_p is None else d_p),
+        from_shear=field.from_shear + (0.0 if d_s is None else d_s),
+        from_large_strain=delta, large_strain=ls_rec, finite_block=fb_rec,
+        lens_frame_loads=lens_record)
 
 
 def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, CameraGeometry, float]:
@@ -1011,18 +1164,8 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
     field = surface_displacement(tr, xg, yg, E, nu, thickness)
     if scene.has("lens_frame_loads"):
         tr, field = lens_frame_fixed_point(scene, field, E, nu, thickness)
-    if scene.has("finite_block"):
-        d_p, d_s, record = finite_block_correction(scene, tr.contact, xg, yg)
-        field = DisplacementGrid(x_m=xg, y_m=yg, from_pressure=field.from_pressure + d_p,
-                                 from_shear=field.from_shear + d_s, finite_block=record)
-    if scene.has("large_strain"):
-        delta, record = large_strain_correction(scene, tr.contact, xg, yg)
-        lateral = np.hypot(field.total()[0], field.total()[1])
-        record["max_delta_over_max_lateral"] = float(np.hypot(delta[0], delta[1]).max()
-                                                     / lateral.max())
-        field = DisplacementGrid(x_m=xg, y_m=yg, from_pressure=field.from_pressure,
-                                 from_shear=field.from_shear, from_large_strain=delta,
-                                 large_strain=record, finite_block=field.finite_block)
+    if scene.has("finite_block") or scene.has("large_strain"):
+        tr, field = block_corrected_field(scene, tr, field, E, nu, thickness)
     u_max = float(np.max(np.hypot(field.total()[0], field.total()[1])))
     if u_max > margin - 5 * cam.pixel_size_m:
         named = [n for n in ("finite_block", "large_strain") if scene.has(n)]

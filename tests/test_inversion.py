@@ -736,6 +736,74 @@ def test_large_strain_inverts_a_neo_hookean_field_from_a_finer_mesh():
     assert abs(st.info["shear_pressure_law"]["z_uniform"]) < 3
 
 
+def test_large_strain_with_the_loads_where_the_rubber_is():
+    """``large_strain`` with ``lens_frame_loads``: the seed's loads on an 8 × 8 × 2 mm
+    block, uniform 0.4 MPa in the lens frame, synthesised with Δ at the loads placed by the
+    whole field (the material contact 0.48 mm downstream) on a mesh a/1.5 halved twice, and
+    inverted on a coarser one (a/1.5 halved twice, 1.5× fewer unknowns; the dense field,
+    1 µm noise).  The block's loads are the material cells' — the lens's pressure placed
+    where the rubber is, J_s p(ξ) — and the lens frame's law reads no pressure dependence
+    (|z| < 3) and no gradient (|g| < 0.008), the force within 1 %.  Measured: z +1.0,
+    g −0.0026 ± 0.0009, force −0.24 %; the mutant that gives the block the pressure at X
+    reads z −4.0 and g −0.0136 ± 0.0009, the linear inversion z −2.4, g +0.087 and the
+    force −2.7 %."""
+    from scipy.interpolate import RectBivariateSpline
+
+    from pipeline.inversion.large_strain import LargeStrainModel
+    from pipeline.mechanics.layer import Block
+    from pipeline.scene import scene_from_dict
+    from pipeline.synth import simulate_field
+
+    a = 1.4556e-3  # the Hertz radius of these loads
+    scene = scene_from_dict({
+        "scene": {"name": "ls_lens_frame", "seed": 1,
+                  "effects": ["large_strain", "lens_frame_loads"]},
+        "lens": {"radius_m": 9.4e-3, "normal_force_N": 1.4}, "sliding": {"velocity_m_s": 1e-3},
+        "substrate": {"youngs_modulus_Pa": 2.4e6, "poisson_ratio": 0.5, "thickness_m": 2e-3,
+                      "length_m": 8e-3, "width_m": 8e-3},
+        "markers": {"pitch_m": 400e-6, "diameter_m": 20e-6},
+        "camera": {"pixel_size_m": 10e-6, "width_px": 448, "height_px": 384,
+                   "frame_rate_Hz": 10.0, "bit_depth": 8},
+        "synth": {"n_frames": 40, "shear_model": "uniform", "shear_stress_Pa": 0.4e6,
+                  "grid_m": 30e-6, "truth_grid_m": 30e-6},
+        "effect": {"large_strain": {"fine_cell_m": a / 1.5, "edge_halvings": 2}}})
+    tr, field, cam, _ = simulate_field(scene)
+    sx, sy = (RectBivariateSpline(field.y_m, field.x_m, u) for u in field.total()[:2])
+
+    def material(x):  # the material point now at lens-frame x: X + u(X) = x
+        X = np.array(x, float)
+        for _ in range(80):
+            X = np.asarray(x) - np.array([sx.ev(X[1], X[0]), sy.ev(X[1], X[0])])
+        return X
+
+    th = np.linspace(0, 2 * np.pi, 36, endpoint=False)
+    o = np.mean([material([a * np.cos(t), a * np.sin(t)]) for t in th], axis=0)
+    x0, x1, y0, y1 = cam.field_m()
+    x, y = np.arange(x0 + 15e-6, x1, 30e-6), np.arange(y0 + 15e-6, y1, 30e-6)
+    rng = np.random.default_rng(2)
+    ux, uy = (s(y, x) + rng.normal(0, 1e-6, (y.size, x.size)) for s in (sx, sy))
+    sub = scene.substrate
+    model = LargeStrainModel(Block(sub.length_m, sub.width_m, sub.thickness_m,
+                                   sub.youngs_modulus_Pa, sub.poisson_ratio),
+                             scene.params("large_strain").mesh(tr.contact.radius_m, "invert"),
+                             x - o[0], y - o[1])
+    st = invert_displacement(x - o[0], y - o[1], ux, uy, np.full(ux.shape, 1e-6), **LENS,
+                             contact_radius_m=tr.contact.radius_m,
+                             friction_force_N=(-tr.friction_force_N, None),
+                             friction_force_sd_N=0.003, prior="smooth",
+                             correlation_length_m=100e-6, lens_frame_loads=True,
+                             large_strain=model)
+    rec, lf = st.info["large_strain"], st.info["lens_frame"]
+    assert 300e-6 < o[0] < 700e-6 and rec["converged"]
+    assert field.large_strain["dofs"] > 1.4 * rec["dofs"]
+    law, grad = lf["shear_pressure_law"], lf["sliding_gradient"]
+    assert abs(law["z_uniform"]) < 3 and abs(grad["gradient"]) < 0.008
+    assert law["tau0_Pa"] == pytest.approx(0.4e6, rel=0.02)
+    cell = float(st.x_m[1] - st.x_m[0])
+    force = st.shear_x_Pa[st.support_mask].sum() * cell**2
+    assert force == pytest.approx(-tr.friction_force_N, rel=0.01)
+
+
 def test_a_failing_outer_step_leaves_the_last_maps_and_says_why(uniform):
     t = _coarse(uniform)
     ux, uy, sig = _noisy(t, 1e-6)

@@ -315,9 +315,9 @@ def test_finite_block_scenes_out_of_its_reach_are_refused_before_anything_runs(m
     d["effect"] = {"finite_block": {"fine_cell_m": 0.8e-3, "growth": 2.0}}
     scene = scene_from_dict(d)
 
-    def huge(scene, contact, x_m, y_m):
+    def huge(scene, contact, x_m, y_m, **_):
         big = np.full((3, y_m.size, x_m.size), 5e-3)
-        return big, 0 * big, {}
+        return big, 0 * big, {}, None
 
     monkeypatch.setattr(synth, "finite_block_correction", huge)
     with pytest.raises(InputError, match="finite_block move the surface.*too slender"):
@@ -417,7 +417,7 @@ def test_loads_where_the_rubber_is_keep_the_forces_and_move_the_contact_downstre
     stretch (g 0.1–0.2); the contact sits 0.3–0.7 mm downstream in material coordinates (the
     rubber under the lens has moved ~0.5 mm against the sliding), stretched behind and
     compressed ahead; the fixed point is self-consistent (the field is K of the tractions
-    it placed, to its tolerance); with the block's FE corrections it is refused."""
+    it placed, to its tolerance); one held to fewer steps than it needs is a scene error."""
     from pipeline.errors import InputError
     from pipeline.synth import (
         Deformation,
@@ -450,11 +450,12 @@ def test_loads_where_the_rubber_is_keep_the_forces_and_move_the_contact_downstre
         field.x_m, field.y_m, 2.4e6, 0.5)
     rms = float(np.sqrt(np.mean((again.total()[:2] - field.total()[:2]) ** 2)))
     assert rms < 3e-8  # a few tolerances (the last half step)
-    d = scene.to_dict()
-    d.pop("path")
-    d["scene"]["effects"] = ["lens_frame_loads", "large_strain"]
-    with pytest.raises(InputError, match="lens_frame_loads with large_strain"):
-        scene_from_dict(d)
+    with pytest.raises(InputError, match=r"lens_frame_loads\]: the loads where the rubber "
+                                         r"is did not settle in 2 steps"):
+        d = scene.to_dict()
+        d.pop("path")
+        d["effect"] = {"lens_frame_loads": {"max_steps": 2}}
+        simulate_field(scene_from_dict(d))
 
 
 def test_a_lens_pressing_along_its_normal_pushes_the_rubber_outward():
@@ -463,8 +464,7 @@ def test_a_lens_pressing_along_its_normal_pushes_the_rubber_outward():
     at most p0 a/(2R) (Hertz, at r = a/√2; 24.4 kPa at the seed's contact), zero net force,
     and neither the friction nor the normal load nor the truth's shear maps change.  Its
     field is the pressure's (steady through the start-up), odd in x along the sliding axis
-    and outward (measured max 7.8 µm); with the block's FE corrections it is refused."""
-    from pipeline.errors import InputError
+    and outward (measured max 7.8 µm)."""
     from pipeline.synth import simulate_field
 
     plain = simulate_field(_lens_frame_scene([]))
@@ -485,8 +485,73 @@ def test_a_lens_pressing_along_its_normal_pushes_the_rubber_outward():
     ix = [int(np.argmin(np.abs(field.x_m - s * 0.5 * hz.radius_m))) for s in (1, -1)]
     assert du[0][iy, ix[0]] > 2e-6 and du[0][iy, ix[1]] < -2e-6  # outward both ways
     assert du[0][iy, ix[0]] == pytest.approx(-du[0][iy, ix[1]], rel=0.02)
-    d = _lens_frame_scene(["lens_normal_pressure"]).to_dict()
+
+
+def _lens_frame_block_scene(effects):
+    """:func:`_lens_frame_scene` on an 8 × 8 × 2 mm block with ``large_strain`` on a coarse
+    mesh, its fine region wide enough for the material contact (0.47 mm downstream)."""
+    d = _lens_frame_scene(effects).to_dict()
     d.pop("path")
-    d["scene"]["effects"] = ["lens_normal_pressure", "large_strain"]
-    with pytest.raises(InputError, match="lens_normal_pressure with large_strain"):
-        scene_from_dict(d)
+    d["substrate"].update({"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
+    d["effect"] = {"large_strain": {"fine_cell_m": 0.8e-3, "fine_extent_m": 2.4e-3,
+                                    "growth": 2.0, "synth_refinement": 1.0,
+                                    "edge_halvings": 1}}
+    return scene_from_dict(d)
+
+
+def test_the_block_s_loads_are_the_synthesis_s_cells_where_the_rubber_is():
+    """The finite-element meshes integrate the loads as functions of the reference position
+    (:func:`~pipeline.synth.analytic_loads`); averaged over a truth cell they are the cell's
+    tractions — the friction, the pressure and its lateral part p ξ/R, each at ξ = X + u
+    times J_s — so the block's correction and the linear field feel one load (to the
+    cells' sub-sampling, 1e-3 of the peak)."""
+    from pipeline.synth import Deformation, analytic_loads, simulate_field, traction_field
+
+    scene = _lens_frame_scene(["lens_frame_loads", "lens_normal_pressure"])
+    _, field, _, _ = simulate_field(scene)
+    dfm = Deformation.of(field.x_m, field.y_m, field.total()[:2])
+    cell, n = 40e-6, 8
+    tr = traction_field(scene, cell, subsamples=n, deformation=dfm)
+    shear_x, pressure, lateral = analytic_loads(scene, tr.contact, dfm)
+    off = ((np.arange(n) + 0.5) / n - 0.5) * cell
+    xs, ys = (np.add.outer(v, off).ravel() for v in (tr.x_m, tr.y_m))
+    X, Y = np.meshgrid(xs, ys)
+
+    def cells(f):
+        return f(X, Y).reshape(tr.y_m.size, n, tr.x_m.size, n).mean(axis=(1, 3))
+
+    peak = tr.pressure_Pa.max()
+    for got, want in ((cells(shear_x), tr.shear_x_Pa), (cells(pressure), tr.pressure_Pa),
+                      (cells(lateral[0]), tr.pressure_lateral_Pa[0]),
+                      (cells(lateral[1]), tr.pressure_lateral_Pa[1])):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-3 * peak)
+    # where the rubber is, not at X: the same loads at X differ by the contact's shift
+    at_x = analytic_loads(scene, tr.contact)[1]
+    assert np.abs(cells(at_x) - tr.pressure_Pa).max() > 0.3 * peak
+
+
+def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
+    """``lens_frame_loads`` with ``large_strain``: the neo-Hookean correction Δ moves the
+    rubber too, so the loads are placed by the whole field, u = K t(X + u) J_s + Δ.  The
+    alternation of Δ and the linear fixed point settles (Δ changes by 4 µm, then 0.08 µm,
+    ...), the mesh is refined about the material contact where the linear fixed point put
+    it, and the placement is the whole field's: the lens's pressure, carried to where each
+    material cell now is (X + u), is centred on the lens (measured 0.3 µm off), where the
+    placement by the linear part alone leaves it off by Δ's share, 7.3 µm."""
+    from pipeline.synth import Deformation, simulate_field
+
+    tr, field, _, _ = simulate_field(_lens_frame_block_scene(["lens_frame_loads",
+                                                              "large_strain"]))
+    rec, ls = field.lens_frame_loads, field.large_strain
+    changes = rec["block_correction_rms_changes_m"]
+    assert rec["block_correction_rounds"] >= 2 and changes[-1] < 1e-8 < changes[0]
+    centre = rec["contact_centre_in_material_coordinates_m"][0]
+    assert 300e-6 < centre < 700e-6 and ls["edge_centre_x_m"] == pytest.approx(centre,
+                                                                                abs=20e-6)
+    assert 0.005 < ls["max_delta_over_max_lateral"] < 0.1
+    X, _ = np.meshgrid(tr.x_m, tr.y_m)
+    ux = Deformation.of(field.x_m, field.y_m, field.total()[:2]).on_grid(tr.x_m, tr.y_m)[0]
+    dx = Deformation.of(field.x_m, field.y_m, field.from_large_strain[:2]).on_grid(
+        tr.x_m, tr.y_m)[0]
+    p = tr.pressure_Pa / tr.pressure_Pa.sum()
+    assert abs(np.sum(p * (X + ux))) < 1.5e-6 < 3e-6 < abs(np.sum(p * dx))

@@ -205,6 +205,25 @@ def _pressure_where_the_rubber_is(xc, yc, motion: FittedMotion, factor: int,
     return stretch * _pressure_at(xc, yc, pressure_Pa, XI, ETA), (XI, ETA)
 
 
+def _block_loads(xc: NDArray, yc: NDArray, sh, pressure_Pa: NDArray, lens_radius_m: float,
+                 motion: FittedMotion | None, factor: int, contact_radius_m: float,
+                 apex_m: tuple[float, float] | None, lens_normal: bool
+                 ) -> tuple[NDArray, NDArray, NDArray]:
+    """The material cells' loads per reference area that the block's finite-element models
+    take (shear x, shear y, pressure; Pa): the shear maps, plus with ``lens_normal`` the
+    pressure's lateral part p ξ/R; the lens's pressure placed where the rubber is, J_s p(ξ),
+    by the fitted field ``motion`` (``lens_frame_loads``; ``None``: at X, ξ = X)."""
+    if motion is None:
+        p, xi = pressure_Pa, np.meshgrid(xc, yc)
+    else:
+        p, xi = _pressure_where_the_rubber_is(xc, yc, motion, factor, pressure_Pa,
+                                              contact_radius_m, apex_m)
+    if not lens_normal:
+        return sh.shear_x_Pa, sh.shear_y_Pa, p
+    return (sh.shear_x_Pa + p * xi[0] / lens_radius_m,
+            sh.shear_y_Pa + p * xi[1] / lens_radius_m, p)
+
+
 def _lens_frame(xc: NDArray, yc: NDArray, motion: FittedMotion, u_cells: NDArray,
                 stretch: NDArray, shear_x_Pa: NDArray, pressure_Pa: NDArray,
                 support: NDArray, contact_radius_m: float, posterior_cov, noise_cov,
@@ -486,9 +505,15 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     theta = max(theta / 2, MIN_RELAXATION)
             if outer == max_outer:
                 break
+            loads = _block_loads(xc, yc, sh, pres.pressure_Pa, lens_radius_m,
+                                 FittedMotion(x_m, y_m, _fitted_field(
+                                     op, sh, support, delta,
+                                     None if known is None else known[1]))
+                                 if lens_frame_loads else None,
+                                 factor, contact_radius_m, lens_frame_apex_m,
+                                 lens_normal_pressure)
             try:
-                new = sum(m(xc, yc, sh.shear_x_Pa, sh.shear_y_Pa, pres.pressure_Pa)
-                          for m in models.values())
+                new = sum(m(xc, yc, *loads) for m in models.values())
             except ConvergenceError as e:  # the maps stand with the last Δ that was found
                 failure = f"{e}; the maps are those of the last correction found"
                 break
