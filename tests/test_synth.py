@@ -538,10 +538,10 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     it, and the placement is the whole field's: the lens's pressure, carried to where each
     material cell now is (X + u), is centred on the lens (measured 0.3 µm off), where the
     placement by the linear part alone leaves it off by Δ's share, 7.3 µm."""
-    from pipeline.synth import Deformation, simulate_field
+    from pipeline.synth import Deformation, large_strain_correction, simulate_field
 
-    tr, field, _, _ = simulate_field(_lens_frame_block_scene(["lens_frame_loads",
-                                                              "large_strain"]))
+    scene = _lens_frame_block_scene(["lens_frame_loads", "large_strain"])
+    tr, field, _, _ = simulate_field(scene)
     rec, ls = field.lens_frame_loads, field.large_strain
     changes = rec["block_correction_rms_changes_m"]
     assert rec["block_correction_rounds"] >= 2 and changes[-1] < 1e-8 < changes[0]
@@ -555,3 +555,10 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
         tr.x_m, tr.y_m)[0]
     p = tr.pressure_Pa / tr.pressure_Pa.sum()
     assert abs(np.sum(p * (X + ux))) < 1.5e-6 < 3e-6 < abs(np.sum(p * dx))
+    # and Δ is the block's response to the loads the whole field places (a fixed point to
+    # its tolerance): placed by the linear part alone, Δ differs by 7.5e-8 m rms
+    again, _, _ = large_strain_correction(
+        scene, tr.contact, field.x_m, field.y_m,
+        deformation=Deformation.of(field.x_m, field.y_m, field.total()[:2]),
+        edge_centre_x_m=ls["edge_centre_x_m"])
+    assert np.sqrt(np.mean((again[:2] - field.from_large_strain[:2]) ** 2)) < 2e-8
