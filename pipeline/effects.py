@@ -38,9 +38,11 @@ class LensFrameLoads:
     reference area (J_s = det(I + ∂u/∂X) the surface's area stretch) — not t(X).  At the
     seed's contact the contact sits ~0.46 mm downstream in material coordinates, distorted
     by ~7 µm rms beyond that shift, and a uniform lens-frame shear reads as a gradient
-    g ≈ +0.15 per reference area.  The synthesis solves the fixed point u = K t(X + u) J_s;
-    the inversion states the friction law and the gradient in the lens frame, from the
-    fitted field."""
+    g ≈ +0.15 per reference area.  The synthesis solves the fixed point u = K t(X + u) J_s
+    (with ``large_strain`` or ``finite_block``, u = K t + C(t) with the block's correction C
+    at the same placed loads); the inversion states the friction law and the gradient in the
+    lens frame, from the fitted field, and gives the block's models the lens's pressure
+    where the rubber is."""
 
     tolerance_m: float = spec("rms change of the synthesis's surface displacement between "
                               "fixed-point steps at which it stops", positive, "m",

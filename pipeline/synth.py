@@ -177,6 +177,16 @@ class Deformation:
         a tensor-product evaluation: 18× faster than at the same points scattered)."""
         return self.ux(y_m, x_m), self.uy(y_m, x_m), self.stretch(y_m, x_m)
 
+    def material_points(self, x: NDArray, y: NDArray, steps: int = 60
+                        ) -> tuple[NDArray, NDArray]:
+        """The reference positions X of the material points now at (x, y) (X + u(X) = x,
+        m): X ← x − u(X) from X = x, a contraction where |∂u/∂X| < 1 (the rubber does not
+        fold)."""
+        X, Y = np.asarray(x, float), np.asarray(y, float)
+        for _ in range(steps):
+            X, Y = x - self.ux.ev(Y, X), y - self.uy.ev(Y, X)
+        return X, Y
+
     def at(self, X: NDArray, Y: NDArray) -> tuple[NDArray, NDArray, NDArray]:
         """(u_x, u_y, J_s) at scattered reference points (X, Y) (arrays of one shape, m):
         where a finite-element mesh integrates its loads."""
@@ -1055,9 +1065,14 @@ def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus
     cx = float((P.sum(axis=0) @ tr.x_m) / P.sum()) if P.sum() > 0 else 0.0
     X, Y = np.meshgrid(tr.x_m, tr.y_m)
     core = np.hypot(X - cx, Y) < 0.8 * a
-    Js = Deformation.of(xg, yg, placed).on_grid(tr.x_m, tr.y_m)[2][core]
+    moved = Deformation.of(xg, yg, placed)
+    Js = moved.on_grid(tr.x_m, tr.y_m)[2][core]
+    # the contact's edge, a circle in the lens frame, carried back to the material points
+    th = np.linspace(0.0, 2 * np.pi, 72, endpoint=False)
+    edge = moved.material_points(a * np.cos(th), a * np.sin(th))
     record = {"steps": len(changes), "rms_changes_m": changes,
               "contact_centre_in_material_coordinates_m": [cx, 0.0],
+              "edge_centre_in_material_coordinates_m": [float(np.mean(edge[0])), 0.0],
               "stretch_range_r<0.8a": [float(Js.min()), float(Js.max())],
               "wall_time_s": time.perf_counter() - t0}
     return tr, DisplacementGrid(x_m=xg, y_m=yg, from_pressure=new.from_pressure,
@@ -1088,7 +1103,8 @@ def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGr
     xg, yg = field.x_m, field.y_m
     lens = scene.has("lens_frame_loads")
     q = scene.params("lens_frame_loads") if lens else None
-    centre = field.lens_frame_loads["contact_centre_in_material_coordinates_m"][0] if lens \
+    # the mesh is refined about the contact's edge where the rubber under the lens's edge is
+    centre = field.lens_frame_loads["edge_centre_in_material_coordinates_m"][0] if lens \
         else 0.0
     models: dict[str, Any] = {}
     held = np.zeros((2, yg.size, xg.size))  # the corrections' lateral part the field holds

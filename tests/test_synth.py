@@ -534,10 +534,11 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     """``lens_frame_loads`` with ``large_strain``: the neo-Hookean correction Δ moves the
     rubber too, so the loads are placed by the whole field, u = K t(X + u) J_s + Δ.  The
     alternation of Δ and the linear fixed point settles (Δ changes by 4 µm, then 0.08 µm,
-    ...), the mesh is refined about the material contact where the linear fixed point put
-    it, and the placement is the whole field's: the lens's pressure, carried to where each
-    material cell now is (X + u), is centred on the lens (measured 0.3 µm off), where the
-    placement by the linear part alone leaves it off by Δ's share, 7.3 µm."""
+    ...), the mesh is refined about the contact's edge where the linear fixed point put the
+    rubber under it (0.34 mm downstream), and the placement is the whole field's: the
+    lens's pressure, carried to where each material cell now is (X + u), is centred on the
+    lens (measured 0.3 µm off), where the placement by the linear part alone leaves it off
+    by Δ's share, 7.3 µm; and Δ is the block's response to the loads so placed."""
     from pipeline.synth import Deformation, large_strain_correction, simulate_field
 
     scene = _lens_frame_block_scene(["lens_frame_loads", "large_strain"])
@@ -545,9 +546,10 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     rec, ls = field.lens_frame_loads, field.large_strain
     changes = rec["block_correction_rms_changes_m"]
     assert rec["block_correction_rounds"] >= 2 and changes[-1] < 1e-8 < changes[0]
-    centre = rec["contact_centre_in_material_coordinates_m"][0]
-    assert 300e-6 < centre < 700e-6 and ls["edge_centre_x_m"] == pytest.approx(centre,
-                                                                                abs=20e-6)
+    centre = rec["edge_centre_in_material_coordinates_m"][0]
+    # (the mesh is built in the first round: its Δ moves the edge by ~1 µm)
+    assert 250e-6 < centre < 500e-6 and ls["edge_centre_x_m"] == pytest.approx(centre,
+                                                                                abs=10e-6)
     assert 0.005 < ls["max_delta_over_max_lateral"] < 0.1
     X, _ = np.meshgrid(tr.x_m, tr.y_m)
     ux = Deformation.of(field.x_m, field.y_m, field.total()[:2]).on_grid(tr.x_m, tr.y_m)[0]
