@@ -455,18 +455,24 @@ def test_the_program_tunes_glibc_to_keep_freed_memory():
     assert tuned is (sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc")
 
 
-def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path):
+@pytest.mark.parametrize("lens", [(), ("lens_frame_loads", "lens_normal_pressure")],
+                         ids=["loads_at_X", "loads_where_the_rubber_is"])
+def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path, lens):
     """``large_strain`` from the scene file to the report, on a small block and coarse meshes
     (the accuracy at the seed's contact is measured in analyses/): the synthesis adds the
     finite-strain part Δ on its own mesh, finer than the inversion's (no inverse crime); the
     inversion's outer steps take it off until the maps stop moving; every solve is recorded;
     the report says what was done.  The tiny scene's sparse markers leave the recovered maps
     rough (its peak shear, hence its peak Δ, is not the truth's); the Δ the inversion ends
-    with is the synthesis's in size, not in detail."""
-    d = scene_dict(scene={"effects": ["large_strain", "read_noise"]},
+    with is the synthesis's in size, not in detail.  With the lens's loads where the rubber
+    is, the synthesis alternates Δ with the placement and the inversion states the lens
+    frame (its physics: ``test_synth``, ``test_inversion``)."""
+    d = scene_dict(scene={"effects": ["large_strain", "read_noise", *lens]},
                    camera={"width_px": 220, "height_px": 200}, synth={"n_frames": 14},
                    substrate={"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
-    d["effect"] = {"large_strain": {"fine_cell_m": 0.8e-3, "fine_extent_m": 1.6e-3,
+    # the fine region holds the material contact, 0.3 mm downstream with the lens's loads
+    d["effect"] = {"large_strain": {"fine_cell_m": 0.8e-3,
+                                    "fine_extent_m": 2.4e-3 if lens else 1.6e-3,
                                     "growth": 2.0, "edge_halvings": 0}}
     scene = write_toml(tmp_path / "ls.toml", d)
     assert main(["run", str(scene), "--out", str(tmp_path / "r"), "-q"]) == 0
@@ -485,6 +491,14 @@ def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path):
     md = (tmp_path / "r" / "report" / "report.md").read_text()
     assert "finite strain (large_strain)" in md and f"{ls['dofs']} unknowns" in md
     assert ("under-relaxed" in md) == (min(ls["relaxation"]) < 1)
+    if lens:
+        lf = json.loads((tmp_path / "r" / "synth" / "synth.json").read_text())[
+            "lens_frame_loads"]
+        assert lf["block_correction_rounds"] >= 2
+        assert lf["block_correction_rms_changes_m"][-1] < 1e-8
+        assert np.isfinite(inv["lens_frame"]["sliding_gradient"]["gradient"])
+        assert inv["lens_normal_pressure"]["placed"].startswith("where the rubber is")
+        assert "in the lens frame" in md
 
 
 def test_finite_block_runs_through_every_stage_and_is_recorded(tmp_path, monkeypatch):
