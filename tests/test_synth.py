@@ -564,3 +564,19 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
         deformation=Deformation.of(field.x_m, field.y_m, field.total()[:2]),
         edge_centre_x_m=ls["edge_centre_x_m"])
     assert np.sqrt(np.mean((again[:2] - field.from_large_strain[:2]) ** 2)) < 2e-8
+
+
+def test_a_fine_region_that_misses_the_material_contact_is_a_scene_error():
+    """With the loads where the rubber is, the material contact lies downstream of the
+    lens: a fine region about the apex that does not reach its far edge (1.6 mm against
+    0.34 + 1.46 mm) stops the synthesis with the key and the size it needs, before the
+    block is meshed."""
+    from pipeline.errors import InputError
+    from pipeline.synth import simulate_field
+
+    d = _lens_frame_block_scene(["lens_frame_loads", "large_strain"]).to_dict()
+    d.pop("path")
+    d["effect"]["large_strain"]["fine_extent_m"] = 1.6e-3
+    with pytest.raises(InputError, match=r"fine_extent_m = 0.0016 m does not cover the "
+                                         r"material contact.*at least 0.00180"):
+        simulate_field(scene_from_dict(d))
