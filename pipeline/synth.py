@@ -324,6 +324,11 @@ class DisplacementGrid:
         return out
 
 
+#: The last kernel :func:`surface_displacement` built, by its offsets and rubber (cleared
+#: when :func:`simulate_field` returns).
+_LAST_KERNEL: dict[tuple, NDArray] = {}
+
+
 def surface_displacement(
     tractions: TractionField,
     x_m: NDArray[np.float64],
@@ -354,9 +359,17 @@ def surface_displacement(
     # offsets observer − source covered by a 'valid' convolution, in order
     ox = (x_m[0] - xs[-1]) + d * np.arange(x_m.size + xs.size - 1)
     oy = (y_m[0] - ys[-1]) + d * np.arange(y_m.size + ys.size - 1)
-    OX, OY = np.meshgrid(ox, oy)
-    K = cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio, thickness_m)
-    del OX, OY
+    # the offsets are whole cells: the kernel of the same offsets and rubber is the last
+    # call's (the lens frame's fixed point calls this every step; a layer's kernel is ~2 s)
+    key = (int(round(ox[0] / d)), ox.size, int(round(oy[0] / d)), oy.size, d,
+           youngs_modulus_Pa, poisson_ratio, thickness_m)
+    K = _LAST_KERNEL.get(key)
+    if K is None:
+        _LAST_KERNEL.clear()  # one kernel alive at a time: the memory estimate counts one
+        OX, OY = np.meshgrid(ox, oy)
+        K = cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio, thickness_m)
+        del OX, OY
+        _LAST_KERNEL[key] = K
 
     def conv(kernel: NDArray, load: NDArray) -> NDArray:
         if not np.any(load):
@@ -1195,6 +1208,7 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
                 "thickness_m; thickness_m defaults to the seed's 15 mm) is too slender for a "
                 "contact on a layer — it bends as a column under the friction force")
         raise InternalError(f"displacement {u_max:.3g} m exceeds the grid margin {margin:.3g} m")
+    _LAST_KERNEL.clear()  # kept for the fixed points' steps only, not through the rendering
     return tr, field, cam, margin
 
 

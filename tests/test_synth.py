@@ -566,6 +566,55 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     assert np.sqrt(np.mean((again[:2] - field.from_large_strain[:2]) ** 2)) < 2e-8
 
 
+def test_the_free_sides_take_the_loads_where_the_rubber_is(monkeypatch):
+    """``finite_block`` with both lens effects: the free sides' correction is given the
+    loads the whole field places — its pressure part the lens's pressure and its lateral
+    part at X + u times J_s, its shear part the friction there — as the linear part's cells
+    carry them (the finite elements stood in for by a recorder: the placement is what is
+    checked; the correction's physics is ``test_finite_block_adds_the_free_sides…``)."""
+    from pipeline.mechanics import finite_block
+    from pipeline.synth import Deformation, analytic_loads, simulate_field
+
+    seen = []
+
+    class Recorder:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def correction_on_grid(self, x_m, y_m, **loads):
+            seen.append(loads)
+            return np.zeros((3, y_m.size, x_m.size)), type("R", (), {"solve_s": 0.0})()
+
+        def to_dict(self):
+            return {}
+
+    monkeypatch.setattr(finite_block, "FiniteBlockCorrection", Recorder)
+    d = _lens_frame_scene(["finite_thickness", "finite_block", "lens_frame_loads",
+                           "lens_normal_pressure"]).to_dict()
+    d.pop("path")
+    d["substrate"].update({"length_m": 8e-3, "width_m": 8e-3, "thickness_m": 2e-3})
+    d["camera"].update({"width_px": 256, "height_px": 192})
+    d["synth"].update({"grid_m": 70e-6, "truth_grid_m": 70e-6})  # the layer's kernel is slow
+    d["effect"] = {"finite_block": {"fine_cell_m": 0.8e-3, "growth": 2.0},
+                   "lens_frame_loads": {"tolerance_m": 1e-7}}
+    scene = scene_from_dict(d)
+    tr, field, _, _ = simulate_field(scene)
+    assert len(seen) == 2  # the pressure's part and the shear's, one round (C = 0 settles)
+    dfm = Deformation.of(field.x_m, field.y_m, field.total()[:2])
+    friction, pressure, lateral = analytic_loads(scene, tr.contact, dfm)
+    # inside the contact (within 1 mm of the material contact's centre, 0.35 mm downstream):
+    # at its edge J_s is log-singular, and the field the loads were placed by is the last
+    # round's, within the fixed point's tolerance of this one
+    rng = np.random.default_rng(0)
+    r, th = 1e-3 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
+    X, Y = 0.35e-3 + r * np.cos(th), r * np.sin(th)
+    for got, want in ((seen[0]["pressure"], pressure), (seen[0]["shear_x"], lateral[0]),
+                      (seen[0]["shear_y"], lateral[1]), (seen[1]["shear_x"], friction)):
+        np.testing.assert_allclose(got(X, Y), want(X, Y), rtol=0, atol=300.0)  # 1e-3 p0
+    at_x = analytic_loads(scene, tr.contact)[1]
+    assert np.abs(seen[0]["pressure"](X, Y) - at_x(X, Y)).max() > 1e4
+
+
 def test_a_fine_region_that_misses_the_material_contact_is_a_scene_error():
     """With the loads where the rubber is, the material contact lies downstream of the
     lens: a fine region about the apex that does not reach its far edge (1.6 mm against
