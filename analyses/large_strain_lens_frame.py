@@ -71,15 +71,9 @@ def dense_truth(scene):
     X, Y = truth.x_m, truth.y_m
     sx, sy = (interpolate.RectBivariateSpline(field.y_m, field.x_m, c) for c in u)
     a = tr.contact.radius_m
-
-    def material(x):  # the material point now at lens-frame x: X + u(X) = x
-        p = np.array(x, float)
-        for _ in range(80):
-            p = np.asarray(x) - np.array([sx.ev(p[1], p[0]), sy.ev(p[1], p[0])])
-        return p
-
+    # the material contact's centre: its edge's material points' mean, as the stage centres
     th = np.linspace(0, 2 * np.pi, 72, endpoint=False)
-    o = np.mean([material([a * np.cos(t), a * np.sin(t)]) for t in th], axis=0)
+    o = np.mean(dfm.material_points(a * np.cos(th), a * np.sin(th)), axis=1)
     return {"x_m": X - o[0], "y_m": Y - o[1], "ux_m": sx(Y, X), "uy_m": sy(Y, X),
             "shear_x_Pa": truth.shear_x_Pa, "pressure_Pa": truth.pressure_Pa, "a_m": a,
             "friction_force_N": tr.friction_force_N, "synth_s": synth_s, "centre_m": o,
@@ -99,9 +93,9 @@ def invert(scene, t, kind: str):
                       sub.poisson_ratio)
         model = LargeStrainModel(block, scene.params("large_strain").mesh(a, "invert"), x, y)
     placed = maps._block_loads
-    if kind == "large strain, p at X":
-        def at_x(xc, yc, sh, p, R, motion, *rest):
-            return placed(xc, yc, sh, p, R, None, *rest)
+    if kind == "large strain, p at X":  # the block given the lens's pressure at X
+        def at_x(*args, **kwargs):
+            return placed(*args, **{**kwargs, "motion": None})
         maps._block_loads = at_x
     F = -t["friction_force_N"]
     try:

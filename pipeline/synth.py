@@ -324,11 +324,6 @@ class DisplacementGrid:
         return out
 
 
-#: The last kernel :func:`surface_displacement` built, by its offsets and rubber (cleared
-#: when :func:`simulate_field` returns).
-_LAST_KERNEL: dict[tuple, NDArray] = {}
-
-
 def surface_displacement(
     tractions: TractionField,
     x_m: NDArray[np.float64],
@@ -336,6 +331,7 @@ def surface_displacement(
     youngs_modulus_Pa: float,
     poisson_ratio: float,
     thickness_m: float | None = None,
+    kernels: dict[tuple, NDArray] | None = None,
 ) -> DisplacementGrid:
     """Aperiodic surface displacement at grid nodes from cell tractions.
 
@@ -349,6 +345,10 @@ def surface_displacement(
         E (Pa) and ν.
     thickness_m
         Bonded layer thickness, m; ``None`` for a half-space.
+    kernels
+        A caller's store of the last kernel, by its offsets and rubber: a fixed point that
+        calls this at every step reuses it (a layer's kernel takes ~2 s); ``None``: built
+        and dropped.
     """
     d = tractions.cell_m
     xs, ys = tractions.x_m, tractions.y_m
@@ -359,17 +359,18 @@ def surface_displacement(
     # offsets observer − source covered by a 'valid' convolution, in order
     ox = (x_m[0] - xs[-1]) + d * np.arange(x_m.size + xs.size - 1)
     oy = (y_m[0] - ys[-1]) + d * np.arange(y_m.size + ys.size - 1)
-    # the offsets are whole cells: the kernel of the same offsets and rubber is the last
-    # call's (the lens frame's fixed point calls this every step; a layer's kernel is ~2 s)
+    # the offsets are whole cells (checked above): they and the rubber name the kernel
     key = (int(round(ox[0] / d)), ox.size, int(round(oy[0] / d)), oy.size, d,
            youngs_modulus_Pa, poisson_ratio, thickness_m)
-    K = _LAST_KERNEL.get(key)
+    K = None if kernels is None else kernels.get(key)
     if K is None:
-        _LAST_KERNEL.clear()  # one kernel alive at a time: the memory estimate counts one
+        if kernels is not None:
+            kernels.clear()  # one kernel alive at a time: the memory estimate counts one
         OX, OY = np.meshgrid(ox, oy)
         K = cell_kernel(OX, OY, d, youngs_modulus_Pa, poisson_ratio, thickness_m)
         del OX, OY
-        _LAST_KERNEL[key] = K
+        if kernels is not None:
+            kernels[key] = K
 
     def conv(kernel: NDArray, load: NDArray) -> NDArray:
         if not np.any(load):
@@ -468,9 +469,8 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     Raises
     ------
     InputError
-        The grid reaches past the block, the material contact past the fine region, or the
-        non-linear solve does not reach the full load (the fraction reached and the
-        smallest J met are said).
+        The grid reaches past the block, or the non-linear solve does not reach the full
+        load (the fraction reached and the smallest J met are said).
     """
     from pipeline.mechanics.hyperelastic import ConvergenceError, LargeStrainBlock
     from pipeline.mechanics.layer import Block
@@ -479,20 +479,14 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     shear_x, pressure, lateral = analytic_loads(scene, contact, deformation)
     warm = model is not None
     if model is None:
-        mesh = scene.params("large_strain").mesh(a, "synth", scene.path)
-        if abs(edge_centre_x_m) + a > mesh["fine_extent_m"]:
-            raise InputError(
-                f"{scene.path}: [effect.large_strain] fine_extent_m = "
-                f"{mesh['fine_extent_m']:.4g} m does not cover the material contact, of "
-                f"radius {a:.4g} m about x = {edge_centre_x_m:.4g} m where the rubber under "
-                f"the lens now is (lens_frame_loads): at least "
-                f"{abs(edge_centre_x_m) + a:.4g} m (the value is in metres)")
-        model = LargeStrainBlock(Block.of_substrate(scene.substrate), **mesh,
+        model = LargeStrainBlock(Block.of_substrate(scene.substrate),
+                                 **scene.params("large_strain").mesh(a, "synth", scene.path),
                                  edge_centre_x_m=edge_centre_x_m)
+    lateral_x, lateral_y = lateral or (None, None)
     try:
         delta, corr = model.correction_on_grid(
-            x_m, y_m, shear_x=_summed(shear_x, lateral and lateral[0]),
-            shear_y=lateral and lateral[1], pressure=pressure, warm=warm)
+            x_m, y_m, shear_x=_summed(shear_x, lateral_x), shear_y=lateral_y,
+            pressure=pressure, warm=warm)
     except InputError as e:
         raise InputError(f"{scene.path}: {e}") from e
     except ConvergenceError as e:
@@ -528,15 +522,15 @@ def finite_block_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     from pipeline.mechanics.layer import Block
 
     shear_x, pressure, lateral = analytic_loads(scene, contact, deformation)
+    lateral_x, lateral_y = lateral or (None, None)
     try:
         if model is None:
             model = FiniteBlockCorrection(
                 Block.of_substrate(scene.substrate),
                 **scene.params("finite_block").mesh(contact.radius_m, "synth", scene.path))
         grid = "the synthesis's grid (the camera's field and the markers' travel)"
-        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure,
-                                           shear_x=lateral and lateral[0],
-                                           shear_y=lateral and lateral[1], what=grid)
+        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure, shear_x=lateral_x,
+                                           shear_y=lateral_y, what=grid)
         d_s, rs = model.correction_on_grid(x_m, y_m, shear_x=shear_x, what=grid)
     except InputError as e:
         raise InputError(f"{scene.path}: {e}") from e
@@ -1028,6 +1022,9 @@ def memory_estimate(scene: Scene) -> Estimate:
         if fe.bytes > max(parts.values()):
             driver = fe.driver
         parts["finite_block"] = fe.bytes
+    if scene.has("lens_frame_loads") and "large_strain" in parts and "finite_block" in parts:
+        # both blocks are kept through the rounds that place their loads
+        parts["both blocks"] = parts["large_strain"] + parts["finite_block"]
     # the parts are allocated one after another: the peak is the largest (smooth_uniform:
     # 246 MB estimated, 250 MB measured)
     return Estimate("synth", max(parts.values()), driver)
@@ -1058,11 +1055,13 @@ def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus
     extra = np.zeros((2, yg.size, xg.size)) if extra is None else extra
     u = field.total()[:2] + extra
     changes: list[float] = []
+    kernels: dict[tuple, NDArray] = {}  # the steps' kernel, dropped on return
     t0 = time.perf_counter()
     for _ in range(q.max_steps):
         dfm = Deformation.of(xg, yg, u)
         tr = traction_field(scene, syn.grid_m, deformation=dfm)
-        new = surface_displacement(tr, xg, yg, youngs_modulus_Pa, poisson_ratio, thickness_m)
+        new = surface_displacement(tr, xg, yg, youngs_modulus_Pa, poisson_ratio, thickness_m,
+                                   kernels)
         placed = new.total()[:2] + extra
         changes.append(float(np.sqrt(np.mean((placed - u) ** 2))))
         if changes[-1] < q.tolerance_m:
@@ -1086,10 +1085,34 @@ def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus
     record = {"steps": len(changes), "rms_changes_m": changes,
               "contact_centre_in_material_coordinates_m": [cx, 0.0],
               "edge_centre_in_material_coordinates_m": [float(np.mean(edge[0])), 0.0],
+              "edge_material_x_range_m": [float(edge[0].min()), float(edge[0].max())],
               "stretch_range_r<0.8a": [float(Js.min()), float(Js.max())],
               "wall_time_s": time.perf_counter() - t0}
     return tr, DisplacementGrid(x_m=xg, y_m=yg, from_pressure=new.from_pressure,
                                 from_shear=new.from_shear, lens_frame_loads=record)
+
+
+#: The most rounds :func:`block_corrected_field` alternates the block's corrections with the
+#: lens frame's placement (each a finite-element solve; three settle the seed's contact).
+MAX_BLOCK_ROUNDS = 10
+
+
+def _check_fine_regions(scene: Scene, contact: HertzContact, edge_x_m: tuple[float, float]
+                        ) -> None:
+    """Refuse a block mesh whose fine region about the apex (half-width ``fine_extent_m``)
+    does not reach the material contact's edge, whose reference positions span
+    ``edge_x_m`` along x (m) where the loads act where the rubber is."""
+    need = max(abs(edge_x_m[0]), abs(edge_x_m[1]))
+    for name in ("large_strain", "finite_block"):
+        if not scene.has(name):
+            continue
+        extent = scene.params(name).mesh(contact.radius_m, "synth", scene.path)["fine_extent_m"]
+        if need > extent:
+            raise InputError(
+                f"{scene.path}: [effect.{name}] fine_extent_m = {extent:.4g} m does not cover "
+                f"the material contact, whose edge reaches x = {edge_x_m[0]:.4g} … "
+                f"{edge_x_m[1]:.4g} m where the rubber under the lens now is "
+                f"(lens_frame_loads): at least {need:.4g} m (the value is in metres)")
 
 
 def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGrid,
@@ -1102,36 +1125,48 @@ def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGr
 
     With ``lens_frame_loads`` the corrections move the rubber too, and so where the lens's
     loads act: the fixed point u = K t(X + u) J_s + C(t(X + u) J_s) is found by alternating
-    the corrections C at the loads placed by the whole field (one warm-started solve each,
-    the meshes built once, refined about the material contact found by the linear fixed
-    point) and the linear fixed point with C held (:func:`lens_frame_fixed_point`), until
-    C changes by less than ``[effect.lens_frame_loads] tolerance_m`` (rms).  C is a few per
-    cent of the field and depends on the placement weakly: two to three rounds.
+    the corrections C at the loads placed by the whole field (one warm-started solve each;
+    the meshes built once in the first round, the large-strain mesh refined about the
+    contact's edge where the linear fixed point put the rubber under it) and the linear
+    fixed point with C held (:func:`lens_frame_fixed_point`), until C changes by less than
+    ``[effect.lens_frame_loads] tolerance_m`` (rms).  C is a few per cent of the field and
+    depends on the placement weakly: two to three rounds.
 
     Raises
     ------
     InputError
-        As the corrections, or the alternation did not settle in ``max_steps`` rounds.
+        As the corrections; a fine region that misses the material contact; or the
+        alternation did not settle in :data:`MAX_BLOCK_ROUNDS` rounds.
     """
     xg, yg = field.x_m, field.y_m
     lens = scene.has("lens_frame_loads")
-    q = scene.params("lens_frame_loads") if lens else None
-    # the mesh is refined about the contact's edge where the rubber under the lens's edge is
-    centre = field.lens_frame_loads["edge_centre_in_material_coordinates_m"][0] if lens \
-        else 0.0
-    models: dict[str, Any] = {}
+    centre = 0.0
+    if lens:
+        lf = field.lens_frame_loads
+        _check_fine_regions(scene, tr.contact, lf["edge_material_x_range_m"])
+        # the mesh is refined about the contact's edge where the rubber under it is
+        centre = lf["edge_centre_in_material_coordinates_m"][0]
+    models: dict[str, Any] = {}  # kept between rounds (under lens_frame_loads only)
     held = np.zeros((2, yg.size, xg.size))  # the corrections' lateral part the field holds
     changes: list[float] = []
-    for _ in range(q.max_steps if lens else 1):
+    steps: list[int] = []
+    t0 = time.perf_counter()
+    for _ in range(MAX_BLOCK_ROUNDS if lens else 1):
         dfm = Deformation.of(xg, yg, field.total()[:2] + held) if lens else None
         d_p = d_s = delta = None
         if scene.has("finite_block"):
-            d_p, d_s, fb_record, models["finite_block"] = finite_block_correction(
+            d_p, d_s, fb_record, fb_model = finite_block_correction(
                 scene, tr.contact, xg, yg, deformation=dfm, model=models.get("finite_block"))
+            if lens:
+                models["finite_block"] = fb_model
+            del fb_model
         if scene.has("large_strain"):
-            delta, ls_record, models["large_strain"] = large_strain_correction(
+            delta, ls_record, ls_model = large_strain_correction(
                 scene, tr.contact, xg, yg, deformation=dfm, model=models.get("large_strain"),
                 edge_centre_x_m=centre)
+            if lens:
+                models["large_strain"] = ls_model
+            del ls_model
         new = sum(d[:2] for d in (d_p, d_s, delta) if d is not None)
         changes.append(float(np.sqrt(np.mean((new - held) ** 2))))
         held = new
@@ -1139,18 +1174,23 @@ def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGr
             break
         tr, field = lens_frame_fixed_point(scene, field, youngs_modulus_Pa, poisson_ratio,
                                            thickness_m, extra=held)
-        if changes[-1] < q.tolerance_m:
+        steps.append(field.lens_frame_loads["steps"])
+        if changes[-1] < scene.params("lens_frame_loads").tolerance_m:
             break
     else:
         raise InputError(
             f"{scene.path}: [effect.lens_frame_loads]: the loads where the rubber is did not "
-            f"settle with the block's corrections in {q.max_steps} rounds (rms changes of the "
-            f"corrections {changes[0]:.3g} → {changes[-1]:.3g} m, tolerance_m = "
-            f"{q.tolerance_m:g}): raise max_steps or tolerance_m")
+            f"settle with the block's corrections in {MAX_BLOCK_ROUNDS} rounds (rms changes "
+            f"of the corrections {changes[0]:.3g} → {changes[-1]:.3g} m, tolerance_m = "
+            f"{scene.params('lens_frame_loads').tolerance_m:g}): the corrections are too "
+            "steep in where the loads act for this contact; raise tolerance_m")
     lens_record = field.lens_frame_loads
     if lens:
+        # the fixed point's own record is its last round's; the rounds' are these
         lens_record = {**lens_record, "block_correction_rounds": len(changes),
-                       "block_correction_rms_changes_m": changes}
+                       "block_correction_rms_changes_m": changes,
+                       "fixed_point_steps_by_round": steps,
+                       "block_rounds_wall_time_s": time.perf_counter() - t0}
     fb_rec = ls_rec = None
     if d_p is not None:
         fb_rec = fb_record
@@ -1208,7 +1248,6 @@ def simulate_field(scene: Scene) -> tuple[TractionField, DisplacementGrid, Camer
                 "thickness_m; thickness_m defaults to the seed's 15 mm) is too slender for a "
                 "contact on a layer — it bends as a column under the friction force")
         raise InternalError(f"displacement {u_max:.3g} m exceeds the grid margin {margin:.3g} m")
-    _LAST_KERNEL.clear()  # kept for the fixed points' steps only, not through the rendering
     return tr, field, cam, margin
 
 

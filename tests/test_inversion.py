@@ -739,9 +739,10 @@ def test_large_strain_inverts_a_neo_hookean_field_from_a_finer_mesh():
 def test_large_strain_with_the_loads_where_the_rubber_is():
     """``large_strain`` with ``lens_frame_loads``: the seed's loads on an 8 × 8 × 2 mm
     block, uniform 0.4 MPa in the lens frame, synthesised with Δ at the loads placed by the
-    whole field (the material contact 0.48 mm downstream) on a mesh a/1.5 halved twice, and
-    inverted on a coarser one (a/1.5 halved twice, 1.5× fewer unknowns; the dense field,
-    1 µm noise).  The block's loads are the material cells' — the lens's pressure placed
+    whole field (the material contact's edge centred 0.34 mm downstream) on a mesh a/2.25
+    halved twice, and inverted on a coarser one (a/1.5 halved twice, 1.5× fewer unknowns;
+    the dense field, 1 µm noise, centred on that edge's centre as the located stage
+    centres it).  The block's loads are the material cells' — the lens's pressure placed
     where the rubber is, J_s p(ξ) — and the lens frame's law reads no pressure dependence
     (|z| < 3) and no gradient (|g| < 0.008), the force within 1 %.  Measured: z +1.0,
     g −0.0026 ± 0.0009, force −0.24 %; the mutant that gives the block the pressure at X
@@ -752,7 +753,7 @@ def test_large_strain_with_the_loads_where_the_rubber_is():
     from pipeline.inversion.large_strain import LargeStrainModel
     from pipeline.mechanics.layer import Block
     from pipeline.scene import scene_from_dict
-    from pipeline.synth import simulate_field
+    from pipeline.synth import Deformation, simulate_field
 
     a = 1.4556e-3  # the Hertz radius of these loads
     scene = scene_from_dict({
@@ -769,15 +770,10 @@ def test_large_strain_with_the_loads_where_the_rubber_is():
         "effect": {"large_strain": {"fine_cell_m": a / 1.5, "edge_halvings": 2}}})
     tr, field, cam, _ = simulate_field(scene)
     sx, sy = (RectBivariateSpline(field.y_m, field.x_m, u) for u in field.total()[:2])
-
-    def material(x):  # the material point now at lens-frame x: X + u(X) = x
-        X = np.array(x, float)
-        for _ in range(80):
-            X = np.asarray(x) - np.array([sx.ev(X[1], X[0]), sy.ev(X[1], X[0])])
-        return X
-
     th = np.linspace(0, 2 * np.pi, 36, endpoint=False)
-    o = np.mean([material([a * np.cos(t), a * np.sin(t)]) for t in th], axis=0)
+    edge = Deformation.of(field.x_m, field.y_m, field.total()[:2]).material_points(
+        a * np.cos(th), a * np.sin(th))
+    o = np.mean(edge, axis=1)
     x0, x1, y0, y1 = cam.field_m()
     x, y = np.arange(x0 + 15e-6, x1, 30e-6), np.arange(y0 + 15e-6, y1, 30e-6)
     rng = np.random.default_rng(2)
@@ -794,7 +790,7 @@ def test_large_strain_with_the_loads_where_the_rubber_is():
                              correlation_length_m=100e-6, lens_frame_loads=True,
                              large_strain=model)
     rec, lf = st.info["large_strain"], st.info["lens_frame"]
-    assert 300e-6 < o[0] < 700e-6 and rec["converged"]
+    assert 250e-6 < o[0] < 500e-6 and rec["converged"]
     assert field.large_strain["dofs"] > 1.4 * rec["dofs"]
     law, grad = lf["shear_pressure_law"], lf["sliding_gradient"]
     assert abs(law["z_uniform"]) < 3 and abs(grad["gradient"]) < 0.008

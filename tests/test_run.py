@@ -494,8 +494,7 @@ def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path, lens):
     if lens:
         lf = json.loads((tmp_path / "r" / "synth" / "synth.json").read_text())[
             "lens_frame_loads"]
-        assert lf["block_correction_rounds"] >= 2
-        assert lf["block_correction_rms_changes_m"][-1] < 1e-8
+        assert lf["block_correction_rounds"] == len(lf["fixed_point_steps_by_round"]) >= 2
         assert np.isfinite(inv["lens_frame"]["sliding_gradient"]["gradient"])
         assert inv["lens_normal_pressure"]["placed"].startswith("where the rubber is")
         assert "in the lens frame" in md

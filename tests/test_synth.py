@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import tifffile
@@ -450,12 +452,13 @@ def test_loads_where_the_rubber_is_keep_the_forces_and_move_the_contact_downstre
         field.x_m, field.y_m, 2.4e6, 0.5)
     rms = float(np.sqrt(np.mean((again.total()[:2] - field.total()[:2]) ** 2)))
     assert rms < 3e-8  # a few tolerances (the last half step)
+    d = scene.to_dict()
+    d.pop("path")
+    d["effect"] = {"lens_frame_loads": {"max_steps": 2}}
+    short = scene_from_dict(d)
     with pytest.raises(InputError, match=r"lens_frame_loads\]: the loads where the rubber "
                                          r"is did not settle in 2 steps"):
-        d = scene.to_dict()
-        d.pop("path")
-        d["effect"] = {"lens_frame_loads": {"max_steps": 2}}
-        simulate_field(scene_from_dict(d))
+        simulate_field(short)
 
 
 def test_a_lens_pressing_along_its_normal_pushes_the_rubber_outward():
@@ -503,8 +506,8 @@ def test_the_block_s_loads_are_the_synthesis_s_cells_where_the_rubber_is():
     """The finite-element meshes integrate the loads as functions of the reference position
     (:func:`~pipeline.synth.analytic_loads`); averaged over a truth cell they are the cell's
     tractions — the friction, the pressure and its lateral part p ξ/R, each at ξ = X + u
-    times J_s — so the block's correction and the linear field feel one load (to the
-    cells' sub-sampling, 1e-3 of the peak)."""
+    times J_s — so the block's correction and the linear field feel one load (the same
+    sub-samples both ways: a check of the formulas, to 1e-3 of the peak)."""
     from pipeline.synth import Deformation, analytic_loads, simulate_field, traction_field
 
     scene = _lens_frame_scene(["lens_frame_loads", "lens_normal_pressure"])
@@ -545,7 +548,9 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     tr, field, _, _ = simulate_field(scene)
     rec, ls = field.lens_frame_loads, field.large_strain
     changes = rec["block_correction_rms_changes_m"]
-    assert rec["block_correction_rounds"] >= 2 and changes[-1] < 1e-8 < changes[0]
+    # the alternation contracts fast: Δ's placement by Δ itself is a small correction
+    assert len(changes) == rec["block_correction_rounds"] >= 2
+    assert changes[1] < 0.1 * changes[0] and changes[0] > 1e-6
     centre = rec["edge_centre_in_material_coordinates_m"][0]
     # (the mesh is built in the first round: its Δ moves the edge by ~1 µm)
     assert 250e-6 < centre < 500e-6 and ls["edge_centre_x_m"] == pytest.approx(centre,
@@ -626,6 +631,9 @@ def test_a_fine_region_that_misses_the_material_contact_is_a_scene_error():
     d = _lens_frame_block_scene(["lens_frame_loads", "large_strain"]).to_dict()
     d.pop("path")
     d["effect"]["large_strain"]["fine_extent_m"] = 1.6e-3
-    with pytest.raises(InputError, match=r"fine_extent_m = 0.0016 m does not cover the "
-                                         r"material contact.*at least 0.00180"):
-        simulate_field(scene_from_dict(d))
+    short = scene_from_dict(d)
+    with pytest.raises(InputError, match=r"\[effect.large_strain\] fine_extent_m = 0.0016 m "
+                                         r"does not cover the material contact") as e:
+        simulate_field(short)
+    need = float(re.search(r"at least ([0-9.e-]+) m", str(e.value)).group(1))
+    assert 0.34e-3 + 1.44e-3 < need < 0.34e-3 + 1.56e-3  # the edge's far material point

@@ -326,7 +326,10 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
         ``max_outer`` times; Δ is under-relaxed (θ halved, down to
         :data:`MIN_RELAXATION`, each time a change grows).  The record is
         ``info["large_strain"]`` (``relaxation``: θ of each step; ``converged`` false, with
-        the last change, when the loop ran out).
+        the last change, when the loop ran out; ``block_loads``: what the block was given).
+        With ``lens_frame_loads`` the block is given the lens's pressure on the material
+        cells, J_s p(ξ) placed by the step's fitted field; with ``lens_normal_pressure``
+        the shear maps plus the pressure's lateral part p ξ/R.
     finite_block
         The block's free sides (Krylov path): a :class:`~pipeline.inversion.finite_block.
         FiniteBlockModel` on the field's nodes, its Δ(t) taken off the field in the same
@@ -505,13 +508,15 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
                     theta = max(theta / 2, MIN_RELAXATION)
             if outer == max_outer:
                 break
-            loads = _block_loads(xc, yc, sh, pres.pressure_Pa, lens_radius_m,
-                                 FittedMotion(x_m, y_m, _fitted_field(
-                                     op, sh, support, delta,
-                                     None if known is None else known[1]))
-                                 if lens_frame_loads else None,
-                                 factor, contact_radius_m, lens_frame_apex_m,
-                                 lens_normal_pressure)
+            # the block's loads are the material cells': the lens's where the rubber is
+            # now, by the fitted field of these maps (Δ included)
+            motion = None
+            if lens_frame_loads:
+                motion = FittedMotion(x_m, y_m, _fitted_field(
+                    op, sh, support, delta, None if known is None else known[1]))
+            loads = _block_loads(xc, yc, sh, pres.pressure_Pa, lens_radius_m, motion=motion,
+                                 factor=factor, contact_radius_m=contact_radius_m,
+                                 apex_m=lens_frame_apex_m, lens_normal=lens_normal_pressure)
             try:
                 new = sum(m(xc, yc, *loads) for m in models.values())
             except ConvergenceError as e:  # the maps stand with the last Δ that was found
@@ -525,7 +530,11 @@ def invert_displacement(x_m: NDArray, y_m: NDArray, ux_m: NDArray, uy_m: NDArray
             done = failure is None and bool(changes) and changes[-1] < large_strain_tol
             loop = {"outer_steps": len(changes), "changes_in_sd": changes,
                     "relaxation": thetas, "tolerance_in_sd": large_strain_tol,
-                    "converged": done, "failed": failure}
+                    "converged": done, "failed": failure,
+                    "block_loads": ("the shear maps" + (" plus p ξ/R" if lens_normal_pressure
+                                                        else "") + "; the lens's pressure "
+                                    + ("where the rubber is, J_s p(ξ) by the fitted field"
+                                       if lens_frame_loads else "at X"))}
             for k, m in models.items():
                 info[k] = {**m.to_dict(), **loop}
             if failure is not None:
