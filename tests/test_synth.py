@@ -623,7 +623,7 @@ def test_the_free_sides_take_the_loads_where_the_rubber_is(monkeypatch):
 def test_a_fine_region_that_misses_the_material_contact_is_a_scene_error():
     """With the loads where the rubber is, the material contact lies downstream of the
     lens: a fine region about the apex that does not reach its far edge (1.6 mm against
-    0.34 + 1.46 mm) stops the synthesis with the key and the size it needs, before the
+    1.86 mm) stops the synthesis with the key and the size it needs, before the
     block is meshed."""
     from pipeline.errors import InputError
     from pipeline.synth import simulate_field
@@ -636,4 +636,5 @@ def test_a_fine_region_that_misses_the_material_contact_is_a_scene_error():
                                          r"does not cover the material contact") as e:
         simulate_field(short)
     need = float(re.search(r"at least ([0-9.e-]+) m", str(e.value)).group(1))
-    assert 0.34e-3 + 1.44e-3 < need < 0.34e-3 + 1.56e-3  # the edge's far material point
+    # the edge's farthest material point, 1.86 mm (the egg's far side: centre + a is 1.80)
+    assert 1.83e-3 < need < 1.90e-3
