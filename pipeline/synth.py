@@ -389,7 +389,7 @@ def surface_displacement(
 
 
 def analytic_loads(scene: Scene, contact: HertzContact,
-                   deformation: Deformation | None = None
+                   deformation: Deformation | None = None, centre_x_m: float = 0.0
                    ) -> tuple[Callable, Callable, tuple[Callable, Callable] | None]:
     """The scene's loads as functions (X, Y) ↦ Pa of the reference position: the friction
     along x, the pressure and (``lens_normal_pressure``) the pressure's lateral part p ξ/R
@@ -398,12 +398,14 @@ def analytic_loads(scene: Scene, contact: HertzContact,
 
     With ``deformation`` (``lens_frame_loads``) the point X carries the lens-frame loads at
     ξ = X + u(X) times the area stretch J_s(X) (per reference area, as
-    :func:`traction_field`); without, ξ = X.
+    :func:`traction_field`); without, ξ = X.  The functions take a block's coordinates,
+    centred ``centre_x_m`` (m) along x from the synthesis's origin.
     """
     a, R = contact.radius_m, scene.lens.radius_m
 
-    def lens_frame(X: NDArray, Y: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-        """ξ, η, the lens's pressure there and J_s."""
+    def lens_frame(Xb: NDArray, Y: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """ξ, η, the lens's pressure there and J_s at the block's point (Xb, Y)."""
+        X = Xb + centre_x_m
         if deformation is None:
             return X, Y, contact.pressure(np.hypot(X, Y)), np.ones(np.shape(X))
         ux, uy, J = deformation.at(X, Y)
@@ -442,7 +444,7 @@ def _summed(*loads: Callable | None) -> Callable | None:
 
 def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
                             y_m: NDArray, deformation: Deformation | None = None,
-                            model=None, edge_centre_x_m: float = 0.0
+                            model=None, centre_x_m: float = 0.0
                             ) -> tuple[NDArray, dict[str, Any], Any]:
     """What finite strain adds to the linear surface displacement on the grid (x_m, y_m).
 
@@ -459,8 +461,11 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     model
         The block an earlier call built (its mesh and set-up kept; Newton starts from its
         last solution moved by the linear response to the change of load); ``None``: built
-        here, refined about the contact's edge centred at ``edge_centre_x_m`` (m: the
-        material contact's centre when the loads act where the rubber is).
+        here.
+    centre_x_m
+        Where along x the block (and its mesh, refined about the contact's edge) is centred,
+        m: the material contact's centre when the loads act where the rubber is, as the
+        inversion centres it.
 
     Returns
     -------
@@ -476,16 +481,15 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     from pipeline.mechanics.layer import Block
 
     a = contact.radius_m
-    shear_x, pressure, lateral = analytic_loads(scene, contact, deformation)
+    shear_x, pressure, lateral = analytic_loads(scene, contact, deformation, centre_x_m)
     warm = model is not None
     if model is None:
         model = LargeStrainBlock(Block.of_substrate(scene.substrate),
-                                 **scene.params("large_strain").mesh(a, "synth", scene.path),
-                                 edge_centre_x_m=edge_centre_x_m)
+                                 **scene.params("large_strain").mesh(a, "synth", scene.path))
     lateral_x, lateral_y = lateral or (None, None)
     try:
         delta, corr = model.correction_on_grid(
-            x_m, y_m, shear_x=_summed(shear_x, lateral_x), shear_y=lateral_y,
+            x_m - centre_x_m, y_m, shear_x=_summed(shear_x, lateral_x), shear_y=lateral_y,
             pressure=pressure, warm=warm)
     except InputError as e:
         raise InputError(f"{scene.path}: {e}") from e
@@ -494,19 +498,20 @@ def large_strain_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
             f"{scene.path}: large_strain: {e} (the scene's loads: [lens] normal_force_N = "
             f"{scene.lens.normal_force_N:g}, peak pressure {contact.peak_pressure_Pa:.3g} Pa, "
             f"on [substrate] youngs_modulus_Pa = {scene.substrate.youngs_modulus_Pa:g})") from e
-    return delta, corr.to_dict(), model
+    return delta, {**corr.to_dict(), "block_centre_x_m": centre_x_m}, model
 
 
 def finite_block_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
                             y_m: NDArray, deformation: Deformation | None = None,
-                            model=None) -> tuple[NDArray, NDArray, dict[str, Any], Any]:
+                            model=None, centre_x_m: float = 0.0
+                            ) -> tuple[NDArray, NDArray, dict[str, Any], Any]:
     """What the block's free sides add to the bonded layer's surface displacement on the grid
     (x_m, y_m): the linear finite block less the same mesh continued sideways
     (:class:`~pipeline.mechanics.finite_block.FiniteBlockCorrection`, on the synthesis's
     mesh of ``[effect.finite_block]``, finer than the inversion's), under the pressure (with
     its lateral part, ``lens_normal_pressure``) and under the shear separately (the start-up
-    transient scales the shear's part alone), placed by ``deformation`` as
-    :func:`large_strain_correction`'s.
+    transient scales the shear's part alone), placed by ``deformation`` and centred at
+    ``centre_x_m`` as :func:`large_strain_correction`'s.
 
     Returns
     -------
@@ -521,20 +526,22 @@ def finite_block_correction(scene: Scene, contact: HertzContact, x_m: NDArray,
     from pipeline.mechanics.finite_block import FiniteBlockCorrection
     from pipeline.mechanics.layer import Block
 
-    shear_x, pressure, lateral = analytic_loads(scene, contact, deformation)
+    shear_x, pressure, lateral = analytic_loads(scene, contact, deformation, centre_x_m)
     lateral_x, lateral_y = lateral or (None, None)
+    xb = x_m - centre_x_m  # the block's coordinates
     try:
         if model is None:
             model = FiniteBlockCorrection(
                 Block.of_substrate(scene.substrate),
                 **scene.params("finite_block").mesh(contact.radius_m, "synth", scene.path))
         grid = "the synthesis's grid (the camera's field and the markers' travel)"
-        d_p, rp = model.correction_on_grid(x_m, y_m, pressure=pressure, shear_x=lateral_x,
+        d_p, rp = model.correction_on_grid(xb, y_m, pressure=pressure, shear_x=lateral_x,
                                            shear_y=lateral_y, what=grid)
-        d_s, rs = model.correction_on_grid(x_m, y_m, shear_x=shear_x, what=grid)
+        d_s, rs = model.correction_on_grid(xb, y_m, shear_x=shear_x, what=grid)
     except InputError as e:
         raise InputError(f"{scene.path}: {e}") from e
-    record = {**model.to_dict(), "solve_s": rp.solve_s + rs.solve_s,
+    record = {**model.to_dict(), "block_centre_x_m": centre_x_m,
+              "solve_s": rp.solve_s + rs.solve_s,
               "max_abs_delta_from_pressure_m": float(np.abs(d_p[:2]).max()),
               "max_abs_delta_from_shear_m": float(np.abs(d_s[:2]).max())}
     return d_p, d_s, record, model
@@ -1097,12 +1104,13 @@ def lens_frame_fixed_point(scene: Scene, field: DisplacementGrid, youngs_modulus
 MAX_BLOCK_ROUNDS = 10
 
 
-def _check_fine_regions(scene: Scene, contact: HertzContact, edge_x_m: tuple[float, float]
-                        ) -> None:
-    """Refuse a block mesh whose fine region about the apex (half-width ``fine_extent_m``)
-    does not reach the material contact's edge, whose reference positions span
-    ``edge_x_m`` along x (m) where the loads act where the rubber is."""
-    need = max(abs(edge_x_m[0]), abs(edge_x_m[1]))
+def _check_fine_regions(scene: Scene, contact: HertzContact, edge_x_m: tuple[float, float],
+                        centre_x_m: float) -> None:
+    """Refuse a block mesh whose fine region (half-width ``fine_extent_m`` about the block's
+    centre ``centre_x_m``, m) does not reach the material contact's edge, whose reference
+    positions span ``edge_x_m`` along x (m) where the loads act where the rubber is: an
+    egg, not a disc, about its centre."""
+    need = max(abs(edge_x_m[0] - centre_x_m), abs(edge_x_m[1] - centre_x_m))
     for name in ("large_strain", "finite_block"):
         if not scene.has(name):
             continue
@@ -1110,9 +1118,9 @@ def _check_fine_regions(scene: Scene, contact: HertzContact, edge_x_m: tuple[flo
         if need > extent:
             raise InputError(
                 f"{scene.path}: [effect.{name}] fine_extent_m = {extent:.4g} m does not cover "
-                f"the material contact, whose edge reaches x = {edge_x_m[0]:.4g} … "
-                f"{edge_x_m[1]:.4g} m where the rubber under the lens now is "
-                f"(lens_frame_loads): at least {need:.4g} m (the value is in metres)")
+                f"the material contact, whose edge reaches {need:.4g} m from its centre "
+                f"(x = {edge_x_m[0]:.4g} … {edge_x_m[1]:.4g} m where the rubber under the lens "
+                f"now is, lens_frame_loads): at least {need:.4g} m (the value is in metres)")
 
 
 def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGrid,
@@ -1126,8 +1134,9 @@ def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGr
     With ``lens_frame_loads`` the corrections move the rubber too, and so where the lens's
     loads act: the fixed point u = K t(X + u) J_s + C(t(X + u) J_s) is found by alternating
     the corrections C at the loads placed by the whole field (one warm-started solve each;
-    the meshes built once in the first round, the large-strain mesh refined about the
-    contact's edge where the linear fixed point put the rubber under it) and the linear
+    the meshes built once in the first round, the blocks centred where the linear fixed
+    point put the rubber under the contact's edge, as the inversion centres its maps) and
+    the linear
     fixed point with C held (:func:`lens_frame_fixed_point`), until C changes by less than
     ``[effect.lens_frame_loads] tolerance_m`` (rms).  C is a few per cent of the field and
     depends on the placement weakly: two to three rounds.
@@ -1142,10 +1151,12 @@ def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGr
     lens = scene.has("lens_frame_loads")
     centre = 0.0
     if lens:
+        # the blocks about the material contact (its edge's centre), as the inversion has
+        # them about its maps' origin: on a block a few contacts wide the free sides'
+        # correction depends on where they are
         lf = field.lens_frame_loads
-        _check_fine_regions(scene, tr.contact, lf["edge_material_x_range_m"])
-        # the mesh is refined about the contact's edge where the rubber under it is
         centre = lf["edge_centre_in_material_coordinates_m"][0]
+        _check_fine_regions(scene, tr.contact, lf["edge_material_x_range_m"], centre)
     models: dict[str, Any] = {}  # kept between rounds (under lens_frame_loads only)
     held = np.zeros((2, yg.size, xg.size))  # the corrections' lateral part the field holds
     changes: list[float] = []
@@ -1156,14 +1167,15 @@ def block_corrected_field(scene: Scene, tr: TractionField, field: DisplacementGr
         d_p = d_s = delta = None
         if scene.has("finite_block"):
             d_p, d_s, fb_record, fb_model = finite_block_correction(
-                scene, tr.contact, xg, yg, deformation=dfm, model=models.get("finite_block"))
+                scene, tr.contact, xg, yg, deformation=dfm, model=models.get("finite_block"),
+                centre_x_m=centre)
             if lens:
                 models["finite_block"] = fb_model
             del fb_model
         if scene.has("large_strain"):
             delta, ls_record, ls_model = large_strain_correction(
                 scene, tr.contact, xg, yg, deformation=dfm, model=models.get("large_strain"),
-                edge_centre_x_m=centre)
+                centre_x_m=centre)
             if lens:
                 models["large_strain"] = ls_model
             del ls_model

@@ -537,11 +537,12 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     """``lens_frame_loads`` with ``large_strain``: the neo-Hookean correction Δ moves the
     rubber too, so the loads are placed by the whole field, u = K t(X + u) J_s + Δ.  The
     alternation of Δ and the linear fixed point settles (Δ changes by 4 µm, then 0.08 µm,
-    ...), the mesh is refined about the contact's edge where the linear fixed point put the
-    rubber under it (0.34 mm downstream), and the placement is the whole field's: the
-    lens's pressure, carried to where each material cell now is (X + u), is centred on the
-    lens (measured 0.3 µm off), where the placement by the linear part alone leaves it off
-    by Δ's share, 7.3 µm; and Δ is the block's response to the loads so placed."""
+    ...), the block is centred where the linear fixed point put the rubber under the
+    contact's edge (0.34 mm downstream, as the inversion centres its maps), and the
+    placement is the whole field's: the lens's pressure, carried to where each material
+    cell now is (X + u), is centred on the lens (measured 0.3 µm off), where the placement
+    by the linear part alone leaves it off by Δ's share, 7.3 µm; and Δ is the block's
+    response to the loads so placed."""
     from pipeline.synth import Deformation, large_strain_correction, simulate_field
 
     scene = _lens_frame_block_scene(["lens_frame_loads", "large_strain"])
@@ -553,8 +554,8 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     assert changes[1] < 0.1 * changes[0] and changes[0] > 1e-6
     centre = rec["edge_centre_in_material_coordinates_m"][0]
     # (the mesh is built in the first round: its Δ moves the edge by ~1 µm)
-    assert 250e-6 < centre < 500e-6 and ls["edge_centre_x_m"] == pytest.approx(centre,
-                                                                                abs=10e-6)
+    assert 250e-6 < centre < 500e-6 and ls["block_centre_x_m"] == pytest.approx(centre,
+                                                                                 abs=10e-6)
     assert 0.005 < ls["max_delta_over_max_lateral"] < 0.1
     X, _ = np.meshgrid(tr.x_m, tr.y_m)
     ux = Deformation.of(field.x_m, field.y_m, field.total()[:2]).on_grid(tr.x_m, tr.y_m)[0]
@@ -567,7 +568,7 @@ def test_loads_where_the_rubber_is_follow_the_block_s_finite_strain():
     again, _, _ = large_strain_correction(
         scene, tr.contact, field.x_m, field.y_m,
         deformation=Deformation.of(field.x_m, field.y_m, field.total()[:2]),
-        edge_centre_x_m=ls["edge_centre_x_m"])
+        centre_x_m=ls["block_centre_x_m"])
     assert np.sqrt(np.mean((again[:2] - field.from_large_strain[:2]) ** 2)) < 2e-8
 
 
@@ -575,8 +576,9 @@ def test_the_free_sides_take_the_loads_where_the_rubber_is(monkeypatch):
     """``finite_block`` with both lens effects: the free sides' correction is given the
     loads the whole field places — its pressure part the lens's pressure and its lateral
     part at X + u times J_s, its shear part the friction there — as the linear part's cells
-    carry them (the finite elements stood in for by a recorder: the placement is what is
-    checked; the correction's physics is ``test_finite_block_adds_the_free_sides…``)."""
+    carry them, on a block centred on the material contact (the finite elements stood in
+    for by a recorder: the placement is what is checked; the correction's physics is
+    ``test_finite_block_adds_the_free_sides…``)."""
     from pipeline.mechanics import finite_block
     from pipeline.synth import Deformation, analytic_loads, simulate_field
 
@@ -587,7 +589,7 @@ def test_the_free_sides_take_the_loads_where_the_rubber_is(monkeypatch):
             pass
 
         def correction_on_grid(self, x_m, y_m, **loads):
-            seen.append(loads)
+            seen.append({**loads, "x_m": x_m})
             return np.zeros((3, y_m.size, x_m.size)), type("R", (), {"solve_s": 0.0})()
 
         def to_dict(self):
@@ -613,28 +615,31 @@ def test_the_free_sides_take_the_loads_where_the_rubber_is(monkeypatch):
     rng = np.random.default_rng(0)
     r, th = 1e-3 * np.sqrt(rng.uniform(0, 1, 400)), rng.uniform(0, 2 * np.pi, 400)
     X, Y = 0.35e-3 + r * np.cos(th), r * np.sin(th)
+    # the block is centred on the material contact (its grid, and its loads' coordinates)
+    c = field.x_m[0] - seen[0]["x_m"][0]
+    assert c == pytest.approx(field.finite_block["block_centre_x_m"], abs=1e-12)
+    assert 150e-6 < c < 400e-6  # 0.24 mm on this layer
     for got, want in ((seen[0]["pressure"], pressure), (seen[0]["shear_x"], lateral[0]),
                       (seen[0]["shear_y"], lateral[1]), (seen[1]["shear_x"], friction)):
-        np.testing.assert_allclose(got(X, Y), want(X, Y), rtol=0, atol=300.0)  # 1e-3 p0
+        np.testing.assert_allclose(got(X - c, Y), want(X, Y), rtol=0, atol=300.0)  # 1e-3 p0
     at_x = analytic_loads(scene, tr.contact)[1]
-    assert np.abs(seen[0]["pressure"](X, Y) - at_x(X, Y)).max() > 1e4
+    assert np.abs(seen[0]["pressure"](X - c, Y) - at_x(X, Y)).max() > 1e4
 
 
 def test_a_fine_region_that_misses_the_material_contact_is_a_scene_error():
     """With the loads where the rubber is, the material contact lies downstream of the
-    lens: a fine region about the apex that does not reach its far edge (1.6 mm against
-    1.86 mm) stops the synthesis with the key and the size it needs, before the
-    block is meshed."""
+    lens, an egg about its centre: a fine region about that centre that does not reach its
+    far edge (1.5 mm against 1.52 mm) stops the synthesis with the key and the size it
+    needs, before the block is meshed."""
     from pipeline.errors import InputError
     from pipeline.synth import simulate_field
 
     d = _lens_frame_block_scene(["lens_frame_loads", "large_strain"]).to_dict()
     d.pop("path")
-    d["effect"]["large_strain"]["fine_extent_m"] = 1.6e-3
+    d["effect"]["large_strain"]["fine_extent_m"] = 1.5e-3  # a = 1.456 mm
     short = scene_from_dict(d)
-    with pytest.raises(InputError, match=r"\[effect.large_strain\] fine_extent_m = 0.0016 m "
+    with pytest.raises(InputError, match=r"\[effect.large_strain\] fine_extent_m = 0.0015 m "
                                          r"does not cover the material contact") as e:
         simulate_field(short)
     need = float(re.search(r"at least ([0-9.e-]+) m", str(e.value)).group(1))
-    # the edge's farthest material point, 1.86 mm (the egg's far side: centre + a is 1.80)
-    assert 1.83e-3 < need < 1.90e-3
+    assert 1.50e-3 < need < 1.56e-3  # the egg's far side, not a

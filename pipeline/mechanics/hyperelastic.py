@@ -444,9 +444,9 @@ class LargeStrainCorrection:
         How the non-linear solve went.
     linear_time_s
         Wall time of the linear solve, s.
-    dofs, fine_cell_m, fine_extent_m, edge_halvings, edge_centre_x_m
-        The mesh: unknowns, its fine cell and the extent it covers, m, how many times the
-        cell is halved at the contact's edge and where along x that edge is centred, m.
+    dofs, fine_cell_m, fine_extent_m, edge_halvings
+        The mesh: unknowns, its fine cell and the extent it covers, m, and how many times
+        the cell is halved at the contact's edge.
     """
 
     x_m: NDArray
@@ -459,14 +459,13 @@ class LargeStrainCorrection:
     fine_cell_m: float
     fine_extent_m: float
     edge_halvings: int = 0
-    edge_centre_x_m: float = 0.0
 
     def to_dict(self) -> dict:
         """The mesh and the solve, for the run's records (SI)."""
         r = self.report
         return {"dofs": self.dofs, "fine_cell_m": self.fine_cell_m,
                 "fine_extent_m": self.fine_extent_m, "edge_halvings": self.edge_halvings,
-                "edge_centre_x_m": self.edge_centre_x_m, "load_steps": r.steps,
+                "load_steps": r.steps,
                 "newton_iterations": r.iterations, "relative_residual": r.residual,
                 "min_J": r.min_J, "guess_abandoned": r.guess_abandoned,
                 "nonlinear_time_s": r.wall_time_s,
@@ -483,13 +482,11 @@ def _mesh_size(x: NDArray, y: NDArray, z: NDArray):
     return MeshSize.of_axes(2 * x.size - 1, y.size, z.size)
 
 
-def refine_at_edge(mesh, top_z_m: float, radius_m: float, cell_m: float, halvings: int,
-                   centre_x_m: float = 0.0):
+def refine_at_edge(mesh, top_z_m: float, radius_m: float, cell_m: float, halvings: int):
     """``mesh`` with its cells halved ``halvings`` times about the contact's edge.
 
     A uniform or graded shear steps to zero at the edge r = ``radius_m`` (the circle on the
-    top face z = ``top_z_m`` about (``centre_x_m``, 0): the apex, or the material contact's
-    centre where the loads act where the rubber is), where the displacement's gradient is singular:
+    top face z = ``top_z_m`` about the apex), where the displacement's gradient is singular:
     the error of the correction Δ concentrates there.  Within ``cell_m`` / 2^k of the circle
     (in r and in depth, k = 0 … halvings − 1) the longest edge is to be at most the fine
     cell's (its diagonal, √3 ``cell_m``) over 2^(k+1): tetrahedra longer than that are
@@ -506,8 +503,6 @@ def refine_at_edge(mesh, top_z_m: float, radius_m: float, cell_m: float, halving
         The top face's height, the edge's radius and the fine cell there, m.
     halvings
         How many times the cell halves at the edge (0: the mesh as given).
-    centre_x_m
-        The edge's centre on the x axis, m.
     """
     if halvings <= 0:
         return mesh
@@ -517,7 +512,7 @@ def refine_at_edge(mesh, top_z_m: float, radius_m: float, cell_m: float, halving
         c = p.mean(axis=1)
         longest = np.max([np.linalg.norm(p[:, i] - p[:, j], axis=0)
                           for i in range(4) for j in range(i + 1, 4)], axis=0)
-        d = np.maximum(np.abs(np.hypot(c[0] - centre_x_m, c[1]) - radius_m), top_z_m - c[2])
+        d = np.maximum(np.abs(np.hypot(c[0], c[1]) - radius_m), top_z_m - c[2])
         return longest, d
 
     longest, d = shape(mesh)
@@ -541,7 +536,7 @@ def refine_at_edge(mesh, top_z_m: float, radius_m: float, cell_m: float, halving
 
 
 def _half_block_mesh(axes: tuple[NDArray, NDArray, NDArray], edge_radius_m: float | None,
-                     cell_m: float, halvings: int, edge_centre_x_m: float = 0.0):
+                     cell_m: float, halvings: int):
     """The half block's tetrahedral mesh (x mirrored to the full length), refined about the
     contact's edge when asked."""
     from skfem import MeshTet
@@ -550,8 +545,7 @@ def _half_block_mesh(axes: tuple[NDArray, NDArray, NDArray], edge_radius_m: floa
     mesh = MeshTet.init_tensor(np.concatenate([-x[:0:-1], x]), y, z)
     if edge_radius_m is None or halvings <= 0:
         return mesh
-    return refine_at_edge(mesh, float(z[-1]), edge_radius_m, cell_m, halvings,
-                          edge_centre_x_m)
+    return refine_at_edge(mesh, float(z[-1]), edge_radius_m, cell_m, halvings)
 
 
 #: The largest tensor mesh that :func:`memory_estimate` refines to count its tetrahedra.
@@ -559,8 +553,7 @@ _COUNTED_TETS = 2_000_000
 
 
 def memory_estimate(block, fine_cell_m: float, fine_extent_m: float, growth: float = 1.5,
-                    edge_radius_m: float | None = None, edge_halvings: int = 0,
-                    edge_centre_x_m: float = 0.0):
+                    edge_radius_m: float | None = None, edge_halvings: int = 0):
     """Peak memory of building and solving :class:`LargeStrainBlock` on this mesh
     (:class:`~pipeline.budget.Estimate`, :data:`BYTES_PER_TET` a tetrahedron).  The tensor
     mesh is counted from its axes (nothing allocated); one refined about the contact's edge
@@ -576,7 +569,7 @@ def memory_estimate(block, fine_cell_m: float, fine_extent_m: float, growth: flo
     if edge_radius_m is not None and edge_halvings > 0:
         if size.tets <= _COUNTED_TETS:
             size = MeshSize.of_mesh(_half_block_mesh(axes, edge_radius_m, fine_cell_m,
-                                                     edge_halvings, edge_centre_x_m))
+                                                     edge_halvings))
         else:
             k = 2**edge_halvings
             size = MeshSize(nodes=k * size.nodes, tets=k * size.tets, dofs=k * size.dofs)
@@ -603,9 +596,9 @@ class LargeStrainBlock:
         The block.
     fine_cell_m, fine_extent_m, growth
         The mesh (as :class:`~pipeline.mechanics.layer.LayerModel`).
-    edge_radius_m, edge_halvings, edge_centre_x_m
-        The contact's edge, a circle about (``edge_centre_x_m``, 0), where the cell is halved
-        ``edge_halvings`` times (:func:`refine_at_edge`; none by default).
+    edge_radius_m, edge_halvings
+        The contact's edge, where the cell is halved ``edge_halvings`` times
+        (:func:`refine_at_edge`; none by default).
     method
         The linear solver (:func:`~pipeline.mechanics.solvers.saddle_solver`).
     max_memory
@@ -621,7 +614,7 @@ class LargeStrainBlock:
 
     def __init__(self, block, fine_cell_m: float, fine_extent_m: float,
                  growth: float = 1.5, edge_radius_m: float | None = None,
-                 edge_halvings: int = 0, edge_centre_x_m: float = 0.0, method: str = "auto",
+                 edge_halvings: int = 0, method: str = "auto",
                  max_memory: str | float | None = None) -> None:
         from skfem import Basis, ElementTetP1, ElementTetP2, ElementVector
 
@@ -632,7 +625,6 @@ class LargeStrainBlock:
         self.fine_cell_m, self.fine_extent_m = fine_cell_m, fine_extent_m
         halvings = edge_halvings if edge_radius_m is not None else 0
         self.edge_radius_m, self.edge_halvings = edge_radius_m, halvings
-        self.edge_centre_x_m = float(edge_centre_x_m)
         axes = block_axes(block, fine_cell_m, fine_extent_m, growth)
         budget = budget_bytes(max_memory)
         # the tensor mesh refused before anything is allocated, with the estimate; the
@@ -640,8 +632,7 @@ class LargeStrainBlock:
         check([memory_estimate(block, fine_cell_m, fine_extent_m, growth)], budget,
               "the large-strain block")
         self.top_z_m = float(axes[2][-1])
-        self.mesh = _half_block_mesh(axes, edge_radius_m, fine_cell_m, halvings,
-                                     self.edge_centre_x_m)
+        self.mesh = _half_block_mesh(axes, edge_radius_m, fine_cell_m, halvings)
         self.size = MeshSize.of_mesh(self.mesh)
         if halvings:
             check([mesh_memory_estimate(self.size, BYTES_PER_TET,
@@ -752,7 +743,7 @@ class LargeStrainBlock:
             x_m=X, y_m=Y, delta_m=(u_nl - u_lin).reshape(3, *X.shape),
             linear_m=u_lin.reshape(3, *X.shape), report=rep, linear_time_s=t_lin,
             dofs=self.dofs, fine_cell_m=self.fine_cell_m, fine_extent_m=self.fine_extent_m,
-            edge_halvings=self.edge_halvings, edge_centre_x_m=self.edge_centre_x_m)
+            edge_halvings=self.edge_halvings)
 
 
     def check_grid(self, x_m: NDArray, y_m: NDArray) -> None:
