@@ -474,6 +474,8 @@ def test_large_strain_runs_through_every_stage_and_is_recorded(tmp_path, lens):
     d["effect"] = {"large_strain": {"fine_cell_m": 0.8e-3,
                                     "fine_extent_m": 2.4e-3 if lens else 1.6e-3,
                                     "growth": 2.0, "edge_halvings": 0}}
+    if lens:  # the coarse mesh's Δ is rough: the placement settles to 1e-7 m, not 1e-8
+        d["effect"]["lens_frame_loads"] = {"tolerance_m": 1e-7}
     scene = write_toml(tmp_path / "ls.toml", d)
     assert main(["run", str(scene), "--out", str(tmp_path / "r"), "-q"]) == 0
     syn = json.loads((tmp_path / "r" / "synth" / "synth.json").read_text())["large_strain"]
